@@ -46,9 +46,16 @@ def _memory_gib() -> float | None:
 
 def _git() -> dict[str, Any]:
     try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True, timeout=10)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO, capture_output=True,
-                               text=True, timeout=10)
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True, timeout=10
+        )
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
         return {"commit": head.stdout.strip() or None, "dirty": bool(dirty.stdout.strip())}
     except (OSError, subprocess.SubprocessError):
         return {"commit": None, "dirty": None}
@@ -75,8 +82,12 @@ def machine_info(shared: bool = True) -> dict[str, Any]:
         "versions": versions,
         "git": _git(),
         "shared": shared,
-        "note": ("the machine was shared with other work while this ran; compare the ratios, "
-                 "which are measured against a baseline in the same run, not the absolute times") if shared else None,
+        "note": (
+            "the machine was shared with other work while this ran; compare the ratios, "
+            "which are measured against a baseline in the same run, not the absolute times"
+        )
+        if shared
+        else None,
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
 

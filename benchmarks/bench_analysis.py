@@ -40,9 +40,16 @@ def bare_fit(X, y, params) -> float:
     from catboost import CatBoostRegressor
 
     t = time.perf_counter()
-    CatBoostRegressor(iterations=params.iterations, learning_rate=params.learning_rate, depth=params.depth,
-                      random_seed=params.seed, thread_count=params.threads, one_hot_max_size=16,
-                      allow_writing_files=False, verbose=0).fit(X, y, cat_features=["algorithm"])
+    CatBoostRegressor(
+        iterations=params.iterations,
+        learning_rate=params.learning_rate,
+        depth=params.depth,
+        random_seed=params.seed,
+        thread_count=params.threads,
+        one_hot_max_size=16,
+        allow_writing_files=False,
+        verbose=0,
+    ).fit(X, y, cat_features=["algorithm"])
     return time.perf_counter() - t
 
 
@@ -101,8 +108,10 @@ def main() -> None:
     parser.add_argument("--no-profile", action="store_true", help="no timing wrappers, only summary.json's timing")
     args = parser.parse_args()
     if not args.data.is_dir():
-        sys.exit(f"bench_analysis: the published dataset is not at {args.data} (the shared data folder is absent); "
-                 "pass --data <folder with exp3/combined_*.csv>")
+        sys.exit(
+            f"bench_analysis: the published dataset is not at {args.data} (the shared data folder is absent); "
+            "pass --data <folder with exp3/combined_*.csv>"
+        )
     machine = machine_info()
 
     import numpy as np
@@ -140,29 +149,57 @@ def main() -> None:
 
     bare = median(before + after)
     figures = {
-        "rows": n_rows, "analysis_s": analysis_s, "analysis_total_from_summary_s": timing["total"],
-        "bare_catboost_fit_s": bare, "bare_fits_s": {"before": before, "after": after},
-        "ratio_analysis_to_bare_fit": analysis_s / bare, "target_s": TARGET_S, "under_target": analysis_s < TARGET_S,
-        "imports_and_setup_s": analysis_s - timing["total"], "import_dataset_s": import_s,
-        "summary_timing": timing, "artefacts_mib": artefacts_mib,
-        "stages": ({k: {"s": round(v, 3), "calls": stages.calls[k], "share": round(v / analysis_s, 3)}
-                    for k, v in stages.seconds.items()} if stages else None),
-        "options": {"folds": options.folds, "n_boot": options.n_boot, "scopes": list(options.scopes),
-                    "interaction_rows": options.interaction_rows, "n_candidates": options.n_candidates,
-                    "surrogate": params.__dict__},
+        "rows": n_rows,
+        "analysis_s": analysis_s,
+        "analysis_total_from_summary_s": timing["total"],
+        "bare_catboost_fit_s": bare,
+        "bare_fits_s": {"before": before, "after": after},
+        "ratio_analysis_to_bare_fit": analysis_s / bare,
+        "target_s": TARGET_S,
+        "under_target": analysis_s < TARGET_S,
+        "imports_and_setup_s": analysis_s - timing["total"],
+        "import_dataset_s": import_s,
+        "summary_timing": timing,
+        "artefacts_mib": artefacts_mib,
+        "stages": (
+            {
+                k: {"s": round(v, 3), "calls": stages.calls[k], "share": round(v / analysis_s, 3)}
+                for k, v in stages.seconds.items()
+            }
+            if stages
+            else None
+        ),
+        "options": {
+            "folds": options.folds,
+            "n_boot": options.n_boot,
+            "scopes": list(options.scopes),
+            "interaction_rows": options.interaction_rows,
+            "n_candidates": options.n_candidates,
+            "surrogate": params.__dict__,
+        },
     }
-    body = [["whole analysis (wall, from outside)", f"{analysis_s:.1f}", f"{analysis_s / bare:.0f}", ""],
-            ["  outside run_analysis's clock (imports; the profiler pre-imports them)",
-             f"{analysis_s - timing['total']:.1f}", "", ""],
-            ["bare CatBoost fit (same params, 9,600 rows)", f"{bare:.2f}", "1", ""]]
+    body = [
+        ["whole analysis (wall, from outside)", f"{analysis_s:.1f}", f"{analysis_s / bare:.0f}", ""],
+        [
+            "  outside run_analysis's clock (imports; the profiler pre-imports them)",
+            f"{analysis_s - timing['total']:.1f}",
+            "",
+            "",
+        ],
+        ["bare CatBoost fit (same params, 9,600 rows)", f"{bare:.2f}", "1", ""],
+    ]
     body += [[f"timing: {k}", f"{v:.1f}", "", f"{v / analysis_s:.0%}"] for k, v in timing.items()]
     if stages:
-        body += [[f"stage: {k}", f"{v:.1f}", "", f"{v / analysis_s:.0%} ({stages.calls[k]} calls)"]
-                 for k, v in sorted(stages.seconds.items(), key=lambda kv: kv[0].startswith("  "))]
+        body += [
+            [f"stage: {k}", f"{v:.1f}", "", f"{v / analysis_s:.0%} ({stages.calls[k]} calls)"]
+            for k, v in sorted(stages.seconds.items(), key=lambda kv: kv[0].startswith("  "))
+        ]
     text = table(["what", "s", "/ bare fit", "share"], body, align="lrrr")
     print()
-    print(f"analysis of {n_rows} rows, default options, report included; target {TARGET_S:.0f} s: "
-          f"{'met' if analysis_s < TARGET_S else 'NOT met'}")
+    print(
+        f"analysis of {n_rows} rows, default options, report included; target {TARGET_S:.0f} s: "
+        f"{'met' if analysis_s < TARGET_S else 'NOT met'}"
+    )
     print(text)
     path = write_result("analysis", {"benchmark": "analysis", "machine": machine, "figures": figures, "table": text})
     print(f"written to {path}")

@@ -49,15 +49,24 @@ def thread_probe(config: dict) -> None:
 
     found = torch.get_num_threads()
     torch.set_num_threads(1)  # what run_trial does with threads = floor(cpu) = 1
-    tune.report({"status": "ok", "torch_threads_found": found, "torch_threads_pinned": torch.get_num_threads(),
-                 "omp_num_threads": os.environ.get("OMP_NUM_THREADS"), "cpus_visible": len(os.sched_getaffinity(0))})
+    tune.report(
+        {
+            "status": "ok",
+            "torch_threads_found": found,
+            "torch_threads_pinned": torch.get_num_threads(),
+            "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
+            "cpus_visible": len(os.sched_getaffinity(0)),
+        }
+    )
 
 
 def probe_threads() -> dict:
     with tempfile.TemporaryDirectory(prefix="bench-threads-") as storage:
         grid = build_tuner(thread_probe, ["probe"], {"cpu": 1, "gpu": 0}, storage_path=storage, name="probe").fit()
         metrics = grid[0].metrics
-    return {k: metrics.get(k) for k in ("torch_threads_found", "torch_threads_pinned", "omp_num_threads", "cpus_visible")}
+    return {
+        k: metrics.get(k) for k in ("torch_threads_found", "torch_threads_pinned", "omp_num_threads", "cpus_visible")
+    }
 
 
 def run(rows: list[dict], concurrent: int) -> dict:
@@ -70,10 +79,17 @@ def run(rows: list[dict], concurrent: int) -> dict:
     if len(frame) != len(rows) or not (frame["status"] == "ok").all():
         raise RuntimeError(f"benchmark trials failed: {frame['error'].dropna().tolist()}")
     steps = int(frame["train_steps"].sum())
-    return {"concurrent": concurrent, "wall_s": wall, "trials_per_s": len(rows) / wall, "train_steps_per_s": steps / wall,
-            "trial_wall_s": frame["wall_s"].tolist(), "trial_steps_per_s": frame["steps_per_s"].tolist(),
-            "cpu_s": cpu.by_kind(), "cpu_s_per_process": cpu.per_process(),
-            "actor_startup_cpu_s": cpu.before_title(".train")}
+    return {
+        "concurrent": concurrent,
+        "wall_s": wall,
+        "trials_per_s": len(rows) / wall,
+        "train_steps_per_s": steps / wall,
+        "trial_wall_s": frame["wall_s"].tolist(),
+        "trial_steps_per_s": frame["steps_per_s"].tolist(),
+        "cpu_s": cpu.by_kind(),
+        "cpu_s_per_process": cpu.per_process(),
+        "actor_startup_cpu_s": cpu.before_title(".train"),
+    }
 
 
 def main() -> None:
@@ -85,9 +101,21 @@ def main() -> None:
     logging.getLogger("ray").setLevel(logging.WARNING)
     logging.getLogger("ray.tune.analysis.experiment_analysis").setLevel(logging.ERROR)
     machine = machine_info()
-    rows = [plan_row("bench", args.algorithm, args.task, args.direction, CONFIGS[args.algorithm], seed=100 + i,
-                     train_steps=args.steps, eval_episodes=args.episodes, config_id="bench-concurrency",
-                     trial_suffix=f"s{i}") for i in range(args.rows)]
+    rows = [
+        plan_row(
+            "bench",
+            args.algorithm,
+            args.task,
+            args.direction,
+            CONFIGS[args.algorithm],
+            seed=100 + i,
+            train_steps=args.steps,
+            eval_episodes=args.episodes,
+            config_id="bench-concurrency",
+            trial_suffix=f"s{i}",
+        )
+        for i in range(args.rows)
+    ]
     t = time.perf_counter()
     _connect(None, quiet=True)
     ray_init_s = time.perf_counter() - t
@@ -96,22 +124,29 @@ def main() -> None:
         threads = probe_threads()
         runs: dict[int, list[dict]] = {1: [], 2: []}
         for r in range(args.rounds):
-            for c in ((1, 2) if r % 2 == 0 else (2, 1)):
+            for c in (1, 2) if r % 2 == 0 else (2, 1):
                 runs[c].append(run(rows, c))
                 x = runs[c][-1]
-                print(f"round {r + 1}/{args.rounds}: max_concurrent={c}: {x['wall_s']:6.1f} s, "
-                      f"{x['train_steps_per_s']:6.0f} train steps/s", flush=True)
+                print(
+                    f"round {r + 1}/{args.rounds}: max_concurrent={c}: {x['wall_s']:6.1f} s, "
+                    f"{x['train_steps_per_s']:6.0f} train steps/s",
+                    flush=True,
+                )
     finally:
         ray.shutdown()
 
-    m = {c: {"wall_s": median([x["wall_s"] for x in runs[c]]),
-             "trials_per_s": median([x["trials_per_s"] for x in runs[c]]),
-             "train_steps_per_s": median([x["train_steps_per_s"] for x in runs[c]]),
-             "per_trial_steps_per_s": median([v for x in runs[c] for v in x["trial_steps_per_s"]]),
-             "per_trial_wall_s": median([v for x in runs[c] for v in x["trial_wall_s"]]),
-             "cpu_s": {k: median([x["cpu_s"][k] for x in runs[c]]) for k in runs[c][0]["cpu_s"]},
-             "actor_startup_cpu_s": median([x["actor_startup_cpu_s"] for x in runs[c]])}
-         for c in (1, 2)}
+    m = {
+        c: {
+            "wall_s": median([x["wall_s"] for x in runs[c]]),
+            "trials_per_s": median([x["trials_per_s"] for x in runs[c]]),
+            "train_steps_per_s": median([x["train_steps_per_s"] for x in runs[c]]),
+            "per_trial_steps_per_s": median([v for x in runs[c] for v in x["trial_steps_per_s"]]),
+            "per_trial_wall_s": median([v for x in runs[c] for v in x["trial_wall_s"]]),
+            "cpu_s": {k: median([x["cpu_s"][k] for x in runs[c]]) for k in runs[c][0]["cpu_s"]},
+            "actor_startup_cpu_s": median([x["actor_startup_cpu_s"] for x in runs[c]]),
+        }
+        for c in (1, 2)
+    }
     # On a machine shared with other CPU-bound work the wall-clock ratio understates the scaling: the
     # scheduler splits the cores among all runnable processes. CPU seconds do not depend on that share,
     # so also project the ratio for two cores of our own, in steady state (each actor's start-up, paid
@@ -127,38 +162,78 @@ def main() -> None:
         "per_trial_speed_ratio": m[2]["per_trial_steps_per_s"] / m[1]["per_trial_steps_per_s"],
         "projected_ratio_own_2_cores_from_cpu": projected,
         "worker_cpu_s_per_trial_steady": per_trial,
-        "actor_startup_cpu_s": {c: m[c]["actor_startup_cpu_s"] for c in (1, 2)}, "driver_and_ray_cpu_s_per_trial": overhead,
+        "actor_startup_cpu_s": {c: m[c]["actor_startup_cpu_s"] for c in (1, 2)},
+        "driver_and_ray_cpu_s_per_trial": overhead,
         "cpu_share_of_our_trials": {c: m[c]["cpu_s"]["ray workers"] / m[c]["wall_s"] for c in (1, 2)},
-        "target_ratio": 1.8, "median": m, "cluster_cpus": cluster_cpus, "ray_init_s": ray_init_s,
+        "target_ratio": 1.8,
+        "median": m,
+        "cluster_cpus": cluster_cpus,
+        "ray_init_s": ray_init_s,
         "threads_in_trial": {**threads, "run_trial_asserts": "torch.get_num_threads() == floor(cpu) = 1; every row ok"},
     }
     body = []
     for c in (1, 2):
         cpu = m[c]["cpu_s"]
-        body.append([f"max_concurrent={c}", f"{m[c]['wall_s']:.1f}", f"{m[c]['trials_per_s']:.4f}",
-                     f"{m[c]['train_steps_per_s']:.0f}", f"{m[c]['per_trial_steps_per_s']:.0f}",
-                     f"{cpu['ray workers']:.0f} / {cpu['driver']:.1f} / {cpu['ray system']:.1f}"])
-    body.append(["2 / 1", f"{m[2]['wall_s'] / m[1]['wall_s']:.3f}", f"{figures['throughput_ratio_trials']:.3f}",
-                 f"{figures['throughput_ratio_steps']:.3f}", f"{figures['per_trial_speed_ratio']:.3f}",
-                 f"{per_trial[2] / per_trial[1]:.3f} (steady worker CPU per trial)"])
+        body.append(
+            [
+                f"max_concurrent={c}",
+                f"{m[c]['wall_s']:.1f}",
+                f"{m[c]['trials_per_s']:.4f}",
+                f"{m[c]['train_steps_per_s']:.0f}",
+                f"{m[c]['per_trial_steps_per_s']:.0f}",
+                f"{cpu['ray workers']:.0f} / {cpu['driver']:.1f} / {cpu['ray system']:.1f}",
+            ]
+        )
+    body.append(
+        [
+            "2 / 1",
+            f"{m[2]['wall_s'] / m[1]['wall_s']:.3f}",
+            f"{figures['throughput_ratio_trials']:.3f}",
+            f"{figures['throughput_ratio_steps']:.3f}",
+            f"{figures['per_trial_speed_ratio']:.3f}",
+            f"{per_trial[2] / per_trial[1]:.3f} (steady worker CPU per trial)",
+        ]
+    )
     body.append(["2 / 1 projected for 2 cores of our own (CPU s)", "", f"{projected:.3f}", f"{projected:.3f}", "", ""])
-    text = table(["setting", "wall s", "trials/s", "train steps/s (sum)", "steps/s per trial",
-                  "CPU s workers / driver / Ray"], body)
+    text = table(
+        ["setting", "wall s", "trials/s", "train steps/s (sum)", "steps/s per trial", "CPU s workers / driver / Ray"],
+        body,
+    )
     print()
-    print(f"{args.rows} x {args.algorithm} {args.task} {args.direction}, {args.steps} steps, {args.episodes} eval "
-          f"episodes per engine; median of {args.rounds} run(s) per setting; Ray sees {cluster_cpus:g} CPUs")
+    print(
+        f"{args.rows} x {args.algorithm} {args.task} {args.direction}, {args.steps} steps, {args.episodes} eval "
+        f"episodes per engine; median of {args.rounds} run(s) per setting; Ray sees {cluster_cpus:g} CPUs"
+    )
     print(text)
-    print(f"CPU share our trial workers got: {figures['cpu_share_of_our_trials'][1]:.2f} core(s) with 1 at once, "
-          f"{figures['cpu_share_of_our_trials'][2]:.2f} with 2 at once")
-    print(f"inside a trial: torch found {threads['torch_threads_found']} thread(s), OMP_NUM_THREADS="
-          f"{threads['omp_num_threads']}, pinned to {threads['torch_threads_pinned']}; {threads['cpus_visible']} CPUs visible")
-    path = write_result("concurrency", {
-        "benchmark": "concurrency", "machine": machine,
-        "setup": {"algorithm": args.algorithm, "task": args.task, "direction": args.direction, "rows": args.rows,
-                  "train_steps": args.steps, "eval_episodes": args.episodes, "rounds": args.rounds,
-                  "config": CONFIGS[args.algorithm], "resources_per_trial": {"cpu": 1, "gpu": 0}},
-        "figures": figures, "runs": {str(c): runs[c] for c in runs}, "table": text,
-    })
+    print(
+        f"CPU share our trial workers got: {figures['cpu_share_of_our_trials'][1]:.2f} core(s) with 1 at once, "
+        f"{figures['cpu_share_of_our_trials'][2]:.2f} with 2 at once"
+    )
+    print(
+        f"inside a trial: torch found {threads['torch_threads_found']} thread(s), OMP_NUM_THREADS="
+        f"{threads['omp_num_threads']}, pinned to {threads['torch_threads_pinned']}; {threads['cpus_visible']} CPUs visible"
+    )
+    path = write_result(
+        "concurrency",
+        {
+            "benchmark": "concurrency",
+            "machine": machine,
+            "setup": {
+                "algorithm": args.algorithm,
+                "task": args.task,
+                "direction": args.direction,
+                "rows": args.rows,
+                "train_steps": args.steps,
+                "eval_episodes": args.episodes,
+                "rounds": args.rounds,
+                "config": CONFIGS[args.algorithm],
+                "resources_per_trial": {"cpu": 1, "gpu": 0},
+            },
+            "figures": figures,
+            "runs": {str(c): runs[c] for c in runs},
+            "table": text,
+        },
+    )
     print(f"written to {path}")
 
 

@@ -63,15 +63,24 @@ class Mark(BaseCallback):
 
 def train_rate(algorithm: str, task: str, engine: str, steps: int):
     env = DummyVecEnv([lambda: Monitor(envs.make_env(task, engine))])
-    model = getattr(stable_baselines3, algorithm)("MlpPolicy", env, seed=0, device="cpu", verbose=0,
-                                                  **EXTRA.get(algorithm, {}))
+    model = getattr(stable_baselines3, algorithm)(
+        "MlpPolicy", env, seed=0, device="cpu", verbose=0, **EXTRA.get(algorithm, {})
+    )
     mark = Mark(model.learning_starts if algorithm in OFF_POLICY else 0)
     model.learn(total_timesteps=steps, callback=mark)
     end = (time.perf_counter(), time.process_time())
     env.close()
-    since, n = (mark.t_mark, model.num_timesteps - mark.n_mark) if algorithm in OFF_POLICY else (mark.t_start, model.num_timesteps)
-    return model, {"train_steps_per_s": n / (end[0] - since[0]), "train_steps_per_cpu_s": n / (end[1] - since[1]),
-                   "train_steps_per_s_whole_run": model.num_timesteps / (end[0] - mark.t_start[0]), "measured_steps": n}
+    since, n = (
+        (mark.t_mark, model.num_timesteps - mark.n_mark)
+        if algorithm in OFF_POLICY
+        else (mark.t_start, model.num_timesteps)
+    )
+    return model, {
+        "train_steps_per_s": n / (end[0] - since[0]),
+        "train_steps_per_cpu_s": n / (end[1] - since[1]),
+        "train_steps_per_s_whole_run": model.num_timesteps / (end[0] - mark.t_start[0]),
+        "measured_steps": n,
+    }
 
 
 def eval_rate(model, task: str, engine: str, steps: int) -> float:
@@ -89,8 +98,11 @@ def eval_rate(model, task: str, engine: str, steps: int) -> float:
 
 def env_rate(task: str, engine: str, steps: int) -> float:
     env = envs.make_env(task, engine)
-    actions = np.random.default_rng(0).uniform(env.action_space.low, env.action_space.high,
-                                               (steps, *env.action_space.shape)).astype(np.float32)
+    actions = (
+        np.random.default_rng(0)
+        .uniform(env.action_space.low, env.action_space.high, (steps, *env.action_space.shape))
+        .astype(np.float32)
+    )
     env.reset(seed=0)
     t, c = time.perf_counter(), time.process_time()
     for a in actions:
@@ -122,12 +134,19 @@ def main() -> None:
                 model, r = train_rate(algorithm, task, engine, steps)
                 ev = {e: eval_rate(model, task, e, args.eval_steps) for e in envs.ENGINES}
                 base = env_rates[f"{task}/{engine}"]
-                rates[f"{algorithm}/{task}/{engine}"] = {**r, "eval_steps_per_s": ev, "env_steps_per_s": base,
-                                                         "train_over_env_cpu": r["train_steps_per_cpu_s"] / base["cpu"],
-                                                         "cpu_share": r["train_steps_per_s"] / r["train_steps_per_cpu_s"]}
-                print(f"{algorithm:4s} {task:16s} {engine:8s} train {r['train_steps_per_cpu_s']:7.0f} steps/CPU-s "
-                      f"({r['train_steps_per_s']:6.0f}/s wall), eval {ev['mujoco']['cpu']:6.0f} / "
-                      f"{ev['pybullet']['cpu']:6.0f} steps/CPU-s (mujoco / pybullet)", flush=True)
+                rates[f"{algorithm}/{task}/{engine}"] = {
+                    **r,
+                    "eval_steps_per_s": ev,
+                    "env_steps_per_s": base,
+                    "train_over_env_cpu": r["train_steps_per_cpu_s"] / base["cpu"],
+                    "cpu_share": r["train_steps_per_s"] / r["train_steps_per_cpu_s"],
+                }
+                print(
+                    f"{algorithm:4s} {task:16s} {engine:8s} train {r['train_steps_per_cpu_s']:7.0f} steps/CPU-s "
+                    f"({r['train_steps_per_s']:6.0f}/s wall), eval {ev['mujoco']['cpu']:6.0f} / "
+                    f"{ev['pybullet']['cpu']:6.0f} steps/CPU-s (mujoco / pybullet)",
+                    flush=True,
+                )
 
     def estimate(clock: str) -> dict:
         """Core-hours from steps per CPU second (``cpu``: a core of its own) or per wall second (``wall``)."""
@@ -138,60 +157,115 @@ def main() -> None:
                 for direction, (source, target) in DIRECTIONS.items():
                     r = rates[f"{algorithm}/{task}/{source}"]
                     train_s = TRAIN_STEPS / r[key]
-                    eval_s = sum(EVAL_EPISODES * EPISODE_LIMIT / r["eval_steps_per_s"][e][clock] for e in (source, target))
-                    cells[f"{algorithm}/{task}/{direction}"] = {"train_s": train_s, "eval_s_at_most": eval_s,
-                                                                "trial_s": train_s + eval_s}
+                    eval_s = sum(
+                        EVAL_EPISODES * EPISODE_LIMIT / r["eval_steps_per_s"][e][clock] for e in (source, target)
+                    )
+                    cells[f"{algorithm}/{task}/{direction}"] = {
+                        "train_s": train_s,
+                        "eval_s_at_most": eval_s,
+                        "trial_s": train_s + eval_s,
+                    }
                     per_algorithm[algorithm] += TRIALS_PER_CELL * (train_s + eval_s) / 3600
                     train += TRIALS_PER_CELL * train_s / 3600
                     evaluation += TRIALS_PER_CELL * eval_s / 3600
         total = train + evaluation
-        return {"core_hours": total, "core_hours_training": train, "core_hours_evaluation_at_most": evaluation,
-                "core_hours_per_algorithm": per_algorithm, "mean_trial_s": total * 3600 / n_trials,
-                "wall_days": {f"{c}_cores": total / c / 24 for c in (2, 16, 64)}, "per_cell": cells}
+        return {
+            "core_hours": total,
+            "core_hours_training": train,
+            "core_hours_evaluation_at_most": evaluation,
+            "core_hours_per_algorithm": per_algorithm,
+            "mean_trial_s": total * 3600 / n_trials,
+            "wall_days": {f"{c}_cores": total / c / 24 for c in (2, 16, 64)},
+            "per_cell": cells,
+        }
 
     n_trials = len(algorithms) * len(tasks) * len(DIRECTIONS) * TRIALS_PER_CELL
     cpu_est, wall_est = estimate("cpu"), estimate("wall")
     figures = {
-        "trials": n_trials, "estimate_cpu_clock": cpu_est, "estimate_wall_clock_this_machine": wall_est,
+        "trials": n_trials,
+        "estimate_cpu_clock": cpu_est,
+        "estimate_wall_clock_this_machine": wall_est,
         "wall_over_cpu": wall_est["core_hours"] / cpu_est["core_hours"],
-        "assumptions": {"train_steps": TRAIN_STEPS, "eval_episodes_per_engine": EVAL_EPISODES,
-                        "eval_episode_steps": f"{EPISODE_LIMIT} (the time limit: an upper bound)",
-                        "trials_per_cell": TRIALS_PER_CELL, "torch_threads": 1,
-                        "clock": "cpu: steps per CPU second of the process (what a core of its own gives); "
-                                 "wall: per wall second on this shared machine (slower by the CPU share it got)",
-                        "hyperparameters": "SB3 defaults (PPO n_steps=512); Table 1's values change PPO and A2C "
-                                           "rates little (updates per step are fixed by epochs / batch size)",
-                        "off_policy": "rate measured past learning_starts=100, one gradient step per env step",
-                        "not_included": "Ray start-up and per-trial overhead (bench_overhead: ~0.03 s a trial)"},
+        "assumptions": {
+            "train_steps": TRAIN_STEPS,
+            "eval_episodes_per_engine": EVAL_EPISODES,
+            "eval_episode_steps": f"{EPISODE_LIMIT} (the time limit: an upper bound)",
+            "trials_per_cell": TRIALS_PER_CELL,
+            "torch_threads": 1,
+            "clock": "cpu: steps per CPU second of the process (what a core of its own gives); "
+            "wall: per wall second on this shared machine (slower by the CPU share it got)",
+            "hyperparameters": "SB3 defaults (PPO n_steps=512); Table 1's values change PPO and A2C "
+            "rates little (updates per step are fixed by epochs / batch size)",
+            "off_policy": "rate measured past learning_starts=100, one gradient step per env step",
+            "not_included": "Ray start-up and per-trial overhead (bench_overhead: ~0.03 s a trial)",
+        },
     }
     body = []
     for algorithm in algorithms:
         for task in tasks:
             m, p = rates[f"{algorithm}/{task}/mujoco"], rates[f"{algorithm}/{task}/pybullet"]
             cm, cp = cpu_est["per_cell"][f"{algorithm}/{task}/mj2pb"], cpu_est["per_cell"][f"{algorithm}/{task}/pb2mj"]
-            body.append([algorithm, task, f"{m['train_steps_per_cpu_s']:,.0f}", f"{m['train_over_env_cpu']:.3f}",
-                         f"{p['train_steps_per_cpu_s']:,.0f}", f"{p['train_over_env_cpu']:.3f}",
-                         f"{cm['trial_s']:,.0f} / {cp['trial_s']:,.0f}"])
-    text = table(["algorithm", "task", "MuJoCo train steps/CPU-s", "/ env alone", "PyBullet train steps/CPU-s",
-                  "/ env alone", "trial CPU-s mj2pb / pb2mj"], body, align="llrrrrr")
-    summary = table(["algorithm", "core-hours (CPU clock)", "(wall clock here)"],
-                    [[a, f"{h:,.0f}", f"{wall_est['core_hours_per_algorithm'][a]:,.0f}"]
-                     for a, h in cpu_est["core_hours_per_algorithm"].items()]
-                    + [["all", f"{cpu_est['core_hours']:,.0f}", f"{wall_est['core_hours']:,.0f}"],
-                       ["  of which evaluation (at most)", f"{cpu_est['core_hours_evaluation_at_most']:,.0f}",
-                        f"{wall_est['core_hours_evaluation_at_most']:,.0f}"]])
+            body.append(
+                [
+                    algorithm,
+                    task,
+                    f"{m['train_steps_per_cpu_s']:,.0f}",
+                    f"{m['train_over_env_cpu']:.3f}",
+                    f"{p['train_steps_per_cpu_s']:,.0f}",
+                    f"{p['train_over_env_cpu']:.3f}",
+                    f"{cm['trial_s']:,.0f} / {cp['trial_s']:,.0f}",
+                ]
+            )
+    text = table(
+        [
+            "algorithm",
+            "task",
+            "MuJoCo train steps/CPU-s",
+            "/ env alone",
+            "PyBullet train steps/CPU-s",
+            "/ env alone",
+            "trial CPU-s mj2pb / pb2mj",
+        ],
+        body,
+        align="llrrrrr",
+    )
+    summary = table(
+        ["algorithm", "core-hours (CPU clock)", "(wall clock here)"],
+        [
+            [a, f"{h:,.0f}", f"{wall_est['core_hours_per_algorithm'][a]:,.0f}"]
+            for a, h in cpu_est["core_hours_per_algorithm"].items()
+        ]
+        + [
+            ["all", f"{cpu_est['core_hours']:,.0f}", f"{wall_est['core_hours']:,.0f}"],
+            [
+                "  of which evaluation (at most)",
+                f"{cpu_est['core_hours_evaluation_at_most']:,.0f}",
+                f"{wall_est['core_hours_evaluation_at_most']:,.0f}",
+            ],
+        ],
+    )
     print()
     print(text)
     print()
-    print(f"paper study, {n_trials:,} trials x {TRAIN_STEPS:,} steps + 2 x {EVAL_EPISODES} eval episodes "
-          f"(<= {EPISODE_LIMIT} steps each): {cpu_est['core_hours']:,.0f} core-hours; "
-          + ", ".join(f"{v:.1f} days on {k.split('_')[0]} cores" for k, v in cpu_est["wall_days"].items()))
+    print(
+        f"paper study, {n_trials:,} trials x {TRAIN_STEPS:,} steps + 2 x {EVAL_EPISODES} eval episodes "
+        f"(<= {EPISODE_LIMIT} steps each): {cpu_est['core_hours']:,.0f} core-hours; "
+        + ", ".join(f"{v:.1f} days on {k.split('_')[0]} cores" for k, v in cpu_est["wall_days"].items())
+    )
     print(summary)
-    path = write_result("core_hours", {
-        "benchmark": "core_hours", "machine": machine,
-        "setup": {"on_steps": args.on_steps, "off_steps": args.off_steps, "eval_steps": args.eval_steps},
-        "rates": rates, "env_rates": env_rates, "figures": figures, "table": text, "summary": summary,
-    })
+    path = write_result(
+        "core_hours",
+        {
+            "benchmark": "core_hours",
+            "machine": machine,
+            "setup": {"on_steps": args.on_steps, "off_steps": args.off_steps, "eval_steps": args.eval_steps},
+            "rates": rates,
+            "env_rates": env_rates,
+            "figures": figures,
+            "table": text,
+            "summary": summary,
+        },
+    )
     print(f"written to {path}")
 
 

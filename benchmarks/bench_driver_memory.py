@@ -49,19 +49,31 @@ def run(ids: list[str], plan: dict, size: int, early: int) -> dict:
     recorder = RssAfterTrial()
     with tempfile.TemporaryDirectory(prefix="bench-memory-") as out:
         start = time.perf_counter()
-        fit_in_chunks(tune.with_parameters(trivial, plan=plan, options=TrialOptions(out=out)), ids,
-                      {"cpu": 1, "gpu": 0}, size, storage_path=f"{out}/tune", name="bench-memory",
-                      callbacks=[recorder])
+        fit_in_chunks(
+            tune.with_parameters(trivial, plan=plan, options=TrialOptions(out=out)),
+            ids,
+            {"cpu": 1, "gpu": 0},
+            size,
+            storage_path=f"{out}/tune",
+            name="bench-memory",
+            callbacks=[recorder],
+        )
         wall = time.perf_counter() - start
     gc.collect()
     first = min(early, len(ids))
     rss_first = recorder.samples[first - 1][1]
     rss_last = recorder.samples[-1][1]
     growth = (rss_last - rss_first) * 1024 / max(len(ids) - first, 1)
-    return {"chunk": size, "trials": len(ids), "wall_s": wall, f"rss_after_{early}_mib": rss_first,
-            "rss_end_mib": rss_last, "growth_kib_per_trial": growth,
-            "paper_driver_mib": rss_first + (PAPER_TRIALS - first) * growth / 1024,
-            "rss_per_trial": recorder.samples[:: max(1, len(ids) // 100)]}
+    return {
+        "chunk": size,
+        "trials": len(ids),
+        "wall_s": wall,
+        f"rss_after_{early}_mib": rss_first,
+        "rss_end_mib": rss_last,
+        "growth_kib_per_trial": growth,
+        "paper_driver_mib": rss_first + (PAPER_TRIALS - first) * growth / 1024,
+        "rss_per_trial": recorder.samples[:: max(1, len(ids) // 100)],
+    }
 
 
 def main() -> None:
@@ -83,14 +95,35 @@ def main() -> None:
         runs = [run(ids, plan, len(ids), args.chunk), run(ids, plan, args.chunk, args.chunk)]
     finally:
         ray.shutdown()
-    body = [[f"{r['chunk']:,}", f"{r['wall_s']:.1f}", f"{r[f'rss_after_{args.chunk}_mib']:.0f}", f"{r['rss_end_mib']:.0f}",
-             f"{r['growth_kib_per_trial']:.1f}", f"{r['paper_driver_mib']:.0f}"] for r in runs]
-    text = table(["trials per Tuner run", "wall s", f"RSS after {args.chunk} trials MiB", "RSS end MiB",
-                  "growth KiB/trial", f"projected at {PAPER_TRIALS:,} MiB"], body, align="rrrrrr")
+    body = [
+        [
+            f"{r['chunk']:,}",
+            f"{r['wall_s']:.1f}",
+            f"{r[f'rss_after_{args.chunk}_mib']:.0f}",
+            f"{r['rss_end_mib']:.0f}",
+            f"{r['growth_kib_per_trial']:.1f}",
+            f"{r['paper_driver_mib']:.0f}",
+        ]
+        for r in runs
+    ]
+    text = table(
+        [
+            "trials per Tuner run",
+            "wall s",
+            f"RSS after {args.chunk} trials MiB",
+            "RSS end MiB",
+            "growth KiB/trial",
+            f"projected at {PAPER_TRIALS:,} MiB",
+        ],
+        body,
+        align="rrrrrr",
+    )
     print(f"{args.trials} near-zero trials; driver RSS at start {rss_start:.0f} MiB")
     print(text)
-    path = write_result("driver_memory", {"benchmark": "driver_memory", "machine": machine, "rss_start_mib": rss_start,
-                                          "runs": runs, "table": text})
+    path = write_result(
+        "driver_memory",
+        {"benchmark": "driver_memory", "machine": machine, "rss_start_mib": rss_start, "runs": runs, "table": text},
+    )
     print(f"written to {path}")
 
 

@@ -61,7 +61,11 @@ def bare(row: dict) -> dict:
     seed = int(row["seed"])
     train_env = DummyVecEnv([lambda: Monitor(gym.make(row["source_env"]))])
     model = getattr(stable_baselines3, row["algorithm"])(
-        "MlpPolicy", train_env, seed=seed, device="cpu", verbose=0,
+        "MlpPolicy",
+        train_env,
+        seed=seed,
+        device="cpu",
+        verbose=0,
         **{name: row[name] for name in space.applicable(row["algorithm"])},
     )
     t = time.perf_counter()
@@ -71,14 +75,20 @@ def bare(row: dict) -> dict:
     for side in ("source", "target"):
         eval_env = DummyVecEnv([lambda side=side: Monitor(gym.make(row[f"{side}_env"]))])
         eval_env.seed(seed)
-        rewards, _ = evaluate_policy(model, eval_env, n_eval_episodes=int(row["eval_episodes"]), deterministic=True,
-                                     return_episode_rewards=True)
+        rewards, _ = evaluate_policy(
+            model, eval_env, n_eval_episodes=int(row["eval_episodes"]), deterministic=True, return_episode_rewards=True
+        )
         returns[side] = float(np.mean(rewards))
         eval_env.close()
     train_env.close()
-    return {"wall_s": time.perf_counter() - start, "cpu_s": time.process_time() - cpu, "train_s": train_s,
-            "steps_per_s": row["train_steps"] / train_s,
-            "j_source": returns["source"], "j_target": returns["target"]}
+    return {
+        "wall_s": time.perf_counter() - start,
+        "cpu_s": time.process_time() - cpu,
+        "train_s": train_s,
+        "steps_per_s": row["train_steps"] / train_s,
+        "j_source": returns["source"],
+        "j_target": returns["target"],
+    }
 
 
 def sweep_once(rows: list[dict], warm: bool) -> dict:
@@ -128,8 +138,18 @@ def main() -> None:
     logging.getLogger("ray").setLevel(logging.WARNING)
     machine = machine_info()
     config = CONFIG if args.algorithm == "PPO" else {k: v for k, v in space.sample_table1(args.algorithm, 1)[0].items()}
-    row = plan_row("bench", args.algorithm, args.task, args.direction, config, seed=1, train_steps=args.steps,
-                   eval_episodes=args.episodes, config_id="bench-overhead", trial_suffix="s1")
+    row = plan_row(
+        "bench",
+        args.algorithm,
+        args.task,
+        args.direction,
+        config,
+        seed=1,
+        train_steps=args.steps,
+        eval_episodes=args.episodes,
+        config_id="bench-overhead",
+        trial_suffix="s1",
+    )
 
     first = bare(row)  # warm-up: first calls of torch and the engines, outside the medians
     print(f"warm-up: bare, first call in this process {first['wall_s']:6.2f} s", flush=True)
@@ -145,14 +165,18 @@ def main() -> None:
                 wall = runs[what][-1]["run_plan_s"]
             print(f"round {r + 1}/{args.rounds}: {what:5s} {wall:6.2f} s", flush=True)
 
-    same = all(s["j_source"] == [runs["bare"][0]["j_source"]] and s["j_target"] == [runs["bare"][0]["j_target"]]
-               for s in runs["warm"] + runs["cold"])
+    same = all(
+        s["j_source"] == [runs["bare"][0]["j_source"]] and s["j_target"] == [runs["bare"][0]["j_target"]]
+        for s in runs["warm"] + runs["cold"]
+    )
     b = median([x["wall_s"] for x in runs["bare"]])
     b_cpu = median([x["cpu_s"] for x in runs["bare"]])
     warm = median([x["run_plan_s"] for x in runs["warm"]])
     cold = median([x["run_plan_s"] for x in runs["cold"]])
-    cpu = {what: {kind: median([x["cpu_s"][kind] for x in runs[what]]) for kind in runs[what][0]["cpu_s"]}
-           for what in ("warm", "cold")}
+    cpu = {
+        what: {kind: median([x["cpu_s"][kind] for x in runs[what]]) for kind in runs[what][0]["cpu_s"]}
+        for what in ("warm", "cold")
+    }
     cpu_total = {what: median([sum(x["cpu_s"].values()) for x in runs[what]]) for what in ("warm", "cold")}
     init = median([x["ray_init_s"] for x in runs["warm"]])
     shutdown = median([x["ray_shutdown_s"] for x in runs["warm"]])
@@ -163,35 +187,65 @@ def main() -> None:
 
     amortised = None
     if args.amortised >= 2:
-        rows = [plan_row("bench", args.algorithm, args.task, args.direction, config, seed=1, train_steps=args.steps,
-                         eval_episodes=args.episodes, config_id="bench-overhead", trial_suffix=f"a{i}")
-                for i in range(args.amortised)]
+        rows = [
+            plan_row(
+                "bench",
+                args.algorithm,
+                args.task,
+                args.direction,
+                config,
+                seed=1,
+                train_steps=args.steps,
+                eval_episodes=args.episodes,
+                config_id="bench-overhead",
+                trial_suffix=f"a{i}",
+            )
+            for i in range(args.amortised)
+        ]
         a = sweep_once(rows, warm=True)
         written, walls = a["row_written_s"], a["trial_wall_s"]
         gaps = [written[i] - written[i - 1] - walls[i] for i in range(1, len(rows))]
         # CPU seconds per trial once the actor is up (its start-up taken out), all processes together:
         # unlike wall time, hardly moved by other work on a shared machine.
         steady_cpu = (sum(a["cpu_s"].values()) - a["actor_startup_cpu_s"]) / len(rows)
-        amortised = {"rows": len(rows), **a, "first_trial_overhead_s": written[0] - walls[0],
-                     "per_trial_overhead_s": median(gaps), "per_trial_overhead_each_s": gaps,
-                     "later_trials_inside_over_bare": median(walls[1:]) / b,
-                     "steady_cpu_s_per_trial": steady_cpu, "steady_cpu_over_bare": steady_cpu / b_cpu}
+        amortised = {
+            "rows": len(rows),
+            **a,
+            "first_trial_overhead_s": written[0] - walls[0],
+            "per_trial_overhead_s": median(gaps),
+            "per_trial_overhead_each_s": gaps,
+            "later_trials_inside_over_bare": median(walls[1:]) / b,
+            "steady_cpu_s_per_trial": steady_cpu,
+            "steady_cpu_over_bare": steady_cpu / b_cpu,
+        }
         print(f"amortised: {len(rows)} rows in {a['run_plan_s']:.2f} s", flush=True)
 
     per_trial = amortised["per_trial_overhead_s"] if amortised else warm - b
     paper_trial_s = PAPER_STEPS / bare_rate + (b - runs["bare"][0]["train_s"]) * PAPER_EPISODES / args.episodes
     fixed = warm - b
     figures = {
-        "bare_s": b, "bare_first_call_s": first["wall_s"], "sweep_ray_up_s": warm, "sweep_cold_s": cold,
-        "ratio_ray_up": warm / b, "ratio_cold": cold / b, "target_ratio": 1.03,
-        "ray_init_s": init, "ray_shutdown_s": shutdown,
-        "trial_inside_worker_s": inside, "inside_over_bare": inside / b,
-        "fixed_overhead_one_trial_s": fixed, "ray_startup_and_shutdown_s": cold - warm,
+        "bare_s": b,
+        "bare_first_call_s": first["wall_s"],
+        "sweep_ray_up_s": warm,
+        "sweep_cold_s": cold,
+        "ratio_ray_up": warm / b,
+        "ratio_cold": cold / b,
+        "target_ratio": 1.03,
+        "ray_init_s": init,
+        "ray_shutdown_s": shutdown,
+        "trial_inside_worker_s": inside,
+        "inside_over_bare": inside / b,
+        "fixed_overhead_one_trial_s": fixed,
+        "ray_startup_and_shutdown_s": cold - warm,
         "break_even_trial_s_for_target_one_trial": fixed / 0.03,
         "fresh_interpreter_import_s": imports,
-        "bare_cpu_s": b_cpu, "sweep_cpu_s": cpu, "sweep_cpu_total_s": cpu_total,
-        "cpu_ratio_ray_up": cpu_total["warm"] / b_cpu, "cpu_ratio_cold": cpu_total["cold"] / b_cpu,
-        "steps_per_s_bare": bare_rate, "steps_per_s_in_sweep": sweep_rate,
+        "bare_cpu_s": b_cpu,
+        "sweep_cpu_s": cpu,
+        "sweep_cpu_total_s": cpu_total,
+        "cpu_ratio_ray_up": cpu_total["warm"] / b_cpu,
+        "cpu_ratio_cold": cpu_total["cold"] / b_cpu,
+        "steps_per_s_bare": bare_rate,
+        "steps_per_s_in_sweep": sweep_rate,
         "per_trial_overhead_amortised_s": per_trial,
         "break_even_trial_s_for_target_amortised": per_trial / 0.03,
         "paper_trial_estimate_s": paper_trial_s,
@@ -202,38 +256,94 @@ def main() -> None:
     w = cpu["warm"]
     rows_out = [
         ["bare SB3 script", f"{b:.2f}", "1.000", f"{b_cpu:.1f}", "train + evaluate, imports done"],
-        ["  bare, first call in a process", f"{first['wall_s']:.2f}", f"{first['wall_s'] / b:.3f}", "",
-         "first env/torch calls included"],
-        ["sweep, Ray already up", f"{warm:.2f}", f"{warm / b:.3f}", f"{cpu_total['warm']:.1f}",
-         f"run_plan of 1 row; CPU: driver {w['driver']:.1f}, workers {w['ray workers']:.1f}, "
-         f"Ray system {w['ray system']:.1f}"],
-        ["sweep, cold (own ray.init)", f"{cold:.2f}", f"{cold / b:.3f}", f"{cpu_total['cold']:.1f}",
-         "as `shaprl sweep` runs it"],
+        [
+            "  bare, first call in a process",
+            f"{first['wall_s']:.2f}",
+            f"{first['wall_s'] / b:.3f}",
+            "",
+            "first env/torch calls included",
+        ],
+        [
+            "sweep, Ray already up",
+            f"{warm:.2f}",
+            f"{warm / b:.3f}",
+            f"{cpu_total['warm']:.1f}",
+            f"run_plan of 1 row; CPU: driver {w['driver']:.1f}, workers {w['ray workers']:.1f}, "
+            f"Ray system {w['ray system']:.1f}",
+        ],
+        [
+            "sweep, cold (own ray.init)",
+            f"{cold:.2f}",
+            f"{cold / b:.3f}",
+            f"{cpu_total['cold']:.1f}",
+            "as `shaprl sweep` runs it",
+        ],
         ["  run_trial inside the worker", f"{inside:.2f}", f"{inside / b:.3f}", "", "the row's wall_s (fresh actor)"],
         ["  ray.init / ray.shutdown", f"{init:.2f} / {shutdown:.2f}", "", "", "timed apart"],
         ["  fresh interpreter imports", f"{imports:.2f}", "", "", "what a new trial actor pays"],
     ]
     if amortised:
-        rows_out.append(["per trial, actors reused", f"{per_trial:.3f}", "", "",
-                         f"between row files, minus the trial; {amortised['rows']} rows in one run_plan"])
-        rows_out.append(["  run_trial inside, reused actor", f"{median(amortised['trial_wall_s'][1:]):.2f}",
-                         f"{amortised['later_trials_inside_over_bare']:.3f}", "", "rows 2.. of that run"])
-        rows_out.append(["  CPU per trial, actor start-up out", "", f"{amortised['steady_cpu_over_bare']:.3f}",
-                         f"{amortised['steady_cpu_s_per_trial']:.2f}",
-                         f"all processes; the actor's start-up ({amortised['actor_startup_cpu_s']:.1f} CPU s) once a run"])
-    rows_out.append([f"projected, {PAPER_STEPS // 1000}k-step trial", f"{paper_trial_s:.0f}",
-                     f"{figures['projected_ratio_paper_trial']:.4f}", "", "(trial + per-trial overhead) / trial"])
+        rows_out.append(
+            [
+                "per trial, actors reused",
+                f"{per_trial:.3f}",
+                "",
+                "",
+                f"between row files, minus the trial; {amortised['rows']} rows in one run_plan",
+            ]
+        )
+        rows_out.append(
+            [
+                "  run_trial inside, reused actor",
+                f"{median(amortised['trial_wall_s'][1:]):.2f}",
+                f"{amortised['later_trials_inside_over_bare']:.3f}",
+                "",
+                "rows 2.. of that run",
+            ]
+        )
+        rows_out.append(
+            [
+                "  CPU per trial, actor start-up out",
+                "",
+                f"{amortised['steady_cpu_over_bare']:.3f}",
+                f"{amortised['steady_cpu_s_per_trial']:.2f}",
+                f"all processes; the actor's start-up ({amortised['actor_startup_cpu_s']:.1f} CPU s) once a run",
+            ]
+        )
+    rows_out.append(
+        [
+            f"projected, {PAPER_STEPS // 1000}k-step trial",
+            f"{paper_trial_s:.0f}",
+            f"{figures['projected_ratio_paper_trial']:.4f}",
+            "",
+            "(trial + per-trial overhead) / trial",
+        ]
+    )
     text = table(["what", "wall s (median)", "/ bare", "CPU s", "note"], rows_out, align="lrrrl")
     print()
-    print(f"{args.algorithm} {args.task} {args.direction}, {args.steps} steps, {args.episodes} eval episodes per engine, "
-          f"median of {args.rounds} rounds; same returns in both: {same}")
+    print(
+        f"{args.algorithm} {args.task} {args.direction}, {args.steps} steps, {args.episodes} eval episodes per engine, "
+        f"median of {args.rounds} rounds; same returns in both: {same}"
+    )
     print(text)
-    path = write_result("overhead", {
-        "benchmark": "overhead", "machine": machine,
-        "setup": {"row": {k: v for k, v in row.items() if v is not None}, "rounds": args.rounds,
-                  "torch_threads": 1, "vec_env": "DummyVecEnv+Monitor", "evaluation": "evaluate_policy, deterministic"},
-        "figures": figures, "runs": runs, "amortised": amortised, "table": text,
-    })
+    path = write_result(
+        "overhead",
+        {
+            "benchmark": "overhead",
+            "machine": machine,
+            "setup": {
+                "row": {k: v for k, v in row.items() if v is not None},
+                "rounds": args.rounds,
+                "torch_threads": 1,
+                "vec_env": "DummyVecEnv+Monitor",
+                "evaluation": "evaluate_policy, deterministic",
+            },
+            "figures": figures,
+            "runs": runs,
+            "amortised": amortised,
+            "table": text,
+        },
+    )
     print(f"written to {path}")
 
 

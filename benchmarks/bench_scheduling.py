@@ -129,8 +129,11 @@ def main() -> None:
             options = TrialOptions(out=out)
             recorder = RssPerTrial()
             tuner = build_tuner(
-                tune.with_parameters(trivial, plan=plan, options=options), list(plan), {"cpu": 1, "gpu": 0},
-                storage_path=f"{out}/tune", name="bench-scheduling",
+                tune.with_parameters(trivial, plan=plan, options=options),
+                list(plan),
+                {"cpu": 1, "gpu": 0},
+                storage_path=f"{out}/tune",
+                name="bench-scheduling",
                 callbacks=[Progress(len(rows), mode="off"), _RecordLostTrials(plan, out), recorder],
             )
             t = time.perf_counter()
@@ -157,45 +160,86 @@ def main() -> None:
     ref = RAY_REFERENCE
     ref_extra = ref["wall_s"] - ref["ideal_s"]
     figures = {
-        "trials": n, "errors": errors, "auto_loggers": loggers, "wall_s": wall, "trials_per_s": n / wall,
-        "trials_per_s_after_early": late_rate, "ray_init_s": ray_init_s, "cluster_cpus": cpus,
-        "first_result_s": first_s, "driver_ms_per_trial": per_trial_ms, "overhead_ms_per_trial_slot": per_trial_ms * slots,
-        "driver_rss_mib": {"before": rss_before, f"after_{early}": rss_early, f"after_{n}": rss_last, "end": rss_end,
-                           "peak_sampled": peak.peak, "peak_getrusage": peak_rss_mib()},
+        "trials": n,
+        "errors": errors,
+        "auto_loggers": loggers,
+        "wall_s": wall,
+        "trials_per_s": n / wall,
+        "trials_per_s_after_early": late_rate,
+        "ray_init_s": ray_init_s,
+        "cluster_cpus": cpus,
+        "first_result_s": first_s,
+        "driver_ms_per_trial": per_trial_ms,
+        "overhead_ms_per_trial_slot": per_trial_ms * slots,
+        "driver_rss_mib": {
+            "before": rss_before,
+            f"after_{early}": rss_early,
+            f"after_{n}": rss_last,
+            "end": rss_end,
+            "peak_sampled": peak.peak,
+            "peak_getrusage": peak_rss_mib(),
+        },
         "driver_rss_growth_kib_per_trial": growth_kib,
-        "ray_processes_rss_mib": {"before": ray_before, "after": ray_after,
-                                  "total_before": sum(ray_before.values()), "total_after": sum(ray_after.values())},
+        "ray_processes_rss_mib": {
+            "before": ray_before,
+            "after": ray_after,
+            "total_before": sum(ray_before.values()),
+            "total_after": sum(ray_after.values()),
+        },
         "tune_storage_mib": storage_mib,
-        "cpu_s": cpu.by_kind(), "cpu_s_per_process": cpu.per_process(),
+        "cpu_s": cpu.by_kind(),
+        "cpu_s_per_process": cpu.per_process(),
         "projection_paper": {
             "trials": PAPER_TRIALS,
             "scheduling_s_2_slots": first_s + PAPER_TRIALS * per_trial_ms / 1000,
             "overhead_per_trial_slot_s": per_trial_ms * slots / 1000,
             "driver_rss_mib": rss_early + (PAPER_TRIALS - early) * growth_kib / 1024,
         },
-        "ray_reference": {**ref, "extra_s": ref_extra, "driver_ms_per_trial": ref_extra / ref["trials"] * 1000,
-                          "overhead_ms_per_trial_slot": ref_extra / (ref["trials"] / ref["cpus"]) * 1000,
-                          "efficiency": ref["ideal_s"] / ref["wall_s"]},
+        "ray_reference": {
+            **ref,
+            "extra_s": ref_extra,
+            "driver_ms_per_trial": ref_extra / ref["trials"] * 1000,
+            "overhead_ms_per_trial_slot": ref_extra / (ref["trials"] / ref["cpus"]) * 1000,
+            "efficiency": ref["ideal_s"] / ref["wall_s"],
+        },
     }
-    figures["ratio_driver_ms_per_trial_vs_ray"] = figures["driver_ms_per_trial"] / figures["ray_reference"]["driver_ms_per_trial"]
-    figures["ratio_slot_overhead_vs_ray"] = (figures["overhead_ms_per_trial_slot"]
-                                             / figures["ray_reference"]["overhead_ms_per_trial_slot"])
+    figures["ratio_driver_ms_per_trial_vs_ray"] = (
+        figures["driver_ms_per_trial"] / figures["ray_reference"]["driver_ms_per_trial"]
+    )
+    figures["ratio_slot_overhead_vs_ray"] = (
+        figures["overhead_ms_per_trial_slot"] / figures["ray_reference"]["overhead_ms_per_trial_slot"]
+    )
     p, r = figures["projection_paper"], figures["ray_reference"]
     body = [
         ["trials (near-zero work)", f"{n}", f"{ref['trials']:,} x 1 s"],
         ["CPUs (trial slots)", f"{cpus:g}", f"{ref['cpus']}"],
         ["wall s", f"{wall:.1f}", f"{ref['wall_s']:.0f} (ideal {ref['ideal_s']:.0f})"],
         ["fit() to the first result s", f"{first_s:.1f}", ""],
-        ["trials/s: whole run / after the first {early}".format(early=early), f"{n / wall:.1f} / {late_rate:.1f}",
-         f"{ref['trials'] / ref['wall_s']:.1f}"],
-        ["driver ms per trial (steady state)", f"{per_trial_ms:.1f}", f"{r['driver_ms_per_trial']:.1f} (extra / trials)"],
+        [
+            "trials/s: whole run / after the first {early}".format(early=early),
+            f"{n / wall:.1f} / {late_rate:.1f}",
+            f"{ref['trials'] / ref['wall_s']:.1f}",
+        ],
+        [
+            "driver ms per trial (steady state)",
+            f"{per_trial_ms:.1f}",
+            f"{r['driver_ms_per_trial']:.1f} (extra / trials)",
+        ],
         ["overhead ms per trial in each slot", f"{per_trial_ms * slots:.0f}", f"{r['overhead_ms_per_trial_slot']:.0f}"],
-        [f"driver RSS MiB: start / after {early} / after {n}", f"{rss_before:.0f} / {rss_early:.0f} / {rss_last:.0f}", ""],
+        [
+            f"driver RSS MiB: start / after {early} / after {n}",
+            f"{rss_before:.0f} / {rss_early:.0f} / {rss_last:.0f}",
+            "",
+        ],
         ["driver RSS peak MiB (sampled / getrusage)", f"{peak.peak:.0f} / {peak_rss_mib():.0f}", ""],
         ["driver RSS growth KiB per trial", f"{growth_kib:.1f}", ""],
         ["Ray processes RSS MiB before / after", f"{sum(ray_before.values()):.0f} / {sum(ray_after.values()):.0f}", ""],
         ["Tune storage MiB", f"{storage_mib:.1f}", ""],
-        [f"paper study ({PAPER_TRIALS:,} trials): scheduling on 2 slots", f"{p['scheduling_s_2_slots'] / 60:.1f} min", ""],
+        [
+            f"paper study ({PAPER_TRIALS:,} trials): scheduling on 2 slots",
+            f"{p['scheduling_s_2_slots'] / 60:.1f} min",
+            "",
+        ],
         ["paper study: projected driver RSS MiB", f"{p['driver_rss_mib']:.0f}", ""],
     ]
     text = table(["figure", "this run", "Ray reference"], body, align="lrr")
@@ -203,8 +247,16 @@ def main() -> None:
     print(f"{n} trials through build_tuner (auto loggers {'on' if loggers else 'off'}), {errors} errors")
     print(text)
     name = "scheduling-loggers" if loggers else "scheduling"
-    path = write_result(name, {"benchmark": name, "machine": machine, "figures": figures,
-                               "rss_per_trial": samples[:: max(1, n // 200)] + samples[-1:], "table": text})
+    path = write_result(
+        name,
+        {
+            "benchmark": name,
+            "machine": machine,
+            "figures": figures,
+            "rss_per_trial": samples[:: max(1, n // 200)] + samples[-1:],
+            "table": text,
+        },
+    )
     print(f"written to {path}")
 
 

@@ -21,7 +21,9 @@ import shaprl_ray.envs as envs
 def steps_per_second(task: str, engine: str, steps: int) -> float:
     env = envs.make_env(task, engine)
     rng = np.random.default_rng(0)
-    actions = rng.uniform(env.action_space.low, env.action_space.high, (steps, *env.action_space.shape)).astype(np.float32)
+    actions = rng.uniform(env.action_space.low, env.action_space.high, (steps, *env.action_space.shape)).astype(
+        np.float32
+    )
     env.reset(seed=0)
     start = time.perf_counter()
     for action in actions:

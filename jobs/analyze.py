@@ -47,9 +47,15 @@ def analyse(dataset: str, out: str, options: AnalysisOptions) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse(sys.argv[1:] if argv is None else argv)
-    options = AnalysisOptions(target=args.target, seed=args.seed, folds=args.folds, n_boot=args.bootstrap,
-                              scopes=tuple(args.scopes.split(",")), report=not args.no_report,
-                              surrogate=replace(SurrogateParams(), threads=args.num_cpus))
+    options = AnalysisOptions(
+        target=args.target,
+        seed=args.seed,
+        folds=args.folds,
+        n_boot=args.bootstrap,
+        scopes=tuple(args.scopes.split(",")),
+        report=not args.no_report,
+        surrogate=replace(SurrogateParams(), threads=args.num_cpus),
+    )
     # Under `ray job submit` the job's RAY_ADDRESS names its cluster; run directly, an embedded local
     # Ray (not whatever /tmp/ray remembers, which may be a head long gone). An http:// RAY_ADDRESS is
     # the Jobs API's (what `ray job submit` reads), not one a driver connects to.

@@ -27,10 +27,22 @@ import pandas as pd
 
 from shaprl_ray.common import DatasetError
 from shaprl_ray.dataset import ALGORITHMS, read_results
-from shaprl_ray.explanation import (bootstrap_importance, group_absent, interaction_table, shap_interactions,
-                                    shap_values, subsample)
-from shaprl_ray.surrogate import (SurrogateParams, cross_validate, design_matrix, feature_set, fit_catboost,
-                                  seed_variance)
+from shaprl_ray.explanation import (
+    bootstrap_importance,
+    group_absent,
+    interaction_table,
+    shap_interactions,
+    shap_values,
+    subsample,
+)
+from shaprl_ray.surrogate import (
+    SurrogateParams,
+    cross_validate,
+    design_matrix,
+    feature_set,
+    fit_catboost,
+    seed_variance,
+)
 from shaprl_ray.targets import get_target, reference_returns, target_values
 
 SCOPE_KINDS = ("pooled", "algorithm", "task_direction")
@@ -100,7 +112,9 @@ def load(dataset: str | os.PathLike, target: str) -> tuple[pd.DataFrame, pd.Seri
     return frame, y, skipped
 
 
-def scopes_of(frame: pd.DataFrame, kinds: tuple[str, ...]) -> tuple[list[tuple[str, str, np.ndarray]], list[dict[str, str]]]:
+def scopes_of(
+    frame: pd.DataFrame, kinds: tuple[str, ...]
+) -> tuple[list[tuple[str, str, np.ndarray]], list[dict[str, str]]]:
     """(name, kind, row mask) of every scope to fit, and the scopes left out with the reason."""
     scopes, skipped = [], []
     algorithms = [a for a in ALGORITHMS if (frame["algorithm"] == a).any()]
@@ -109,20 +123,33 @@ def scopes_of(frame: pd.DataFrame, kinds: tuple[str, ...]) -> tuple[list[tuple[s
         if len(algorithms) > 1:
             scopes.append(("pooled", "pooled", np.ones(len(frame), bool)))
         else:
-            skipped.append({"what": "scope pooled", "why": f"the data holds one algorithm ({algorithms[0]}); its own scope is the pooled model"})
+            skipped.append(
+                {
+                    "what": "scope pooled",
+                    "why": f"the data holds one algorithm ({algorithms[0]}); its own scope is the pooled model",
+                }
+            )
     if "algorithm" in kinds:
         scopes += [(a, "algorithm", (frame["algorithm"] == a).to_numpy()) for a in algorithms]
     if "task_direction" in kinds:
         if len(ctx) > 1:
-            scopes += [(f"{t}/{d}", "task_direction", ((frame["task"] == t) & (frame["direction"] == d)).to_numpy())
-                       for t, d in ctx.itertuples(index=False)]
+            scopes += [
+                (f"{t}/{d}", "task_direction", ((frame["task"] == t) & (frame["direction"] == d)).to_numpy())
+                for t, d in ctx.itertuples(index=False)
+            ]
         else:
-            skipped.append({"what": "task x direction scopes", "why": "the data holds one task x direction; it is the pooled scope"})
+            skipped.append(
+                {
+                    "what": "task x direction scopes",
+                    "why": "the data holds one task x direction; it is the pooled scope",
+                }
+            )
     return scopes, skipped
 
 
-def _shap_frame(rows: pd.DataFrame, X: pd.DataFrame, values: np.ndarray, base: float, pred: np.ndarray,
-                y: np.ndarray) -> pd.DataFrame:
+def _shap_frame(
+    rows: pd.DataFrame, X: pd.DataFrame, values: np.ndarray, base: float, pred: np.ndarray, y: np.ndarray
+) -> pd.DataFrame:
     out = rows[["trial_id", "config_id", "algorithm", "task", "direction"]].reset_index(drop=True).copy()
     for j, f in enumerate(X.columns):
         out[f"x:{f}"] = X[f].to_numpy()
@@ -144,8 +171,12 @@ def lr_gamma_grid(frame: pd.DataFrame, y: pd.Series, bins: int = GRID_BINS) -> d
     count = np.zeros((bins, bins), int)
     for (a, b), row in cells.iterrows():
         mean[a, b], count[a, b] = row["mean"], row["count"]
-    return {"learning_rate_edges": lr_edges.tolist(), "gamma_edges": g_edges.tolist(),
-            "mean": [[None if np.isnan(v) else float(v) for v in r] for r in mean], "count": count.tolist()}
+    return {
+        "learning_rate_edges": lr_edges.tolist(),
+        "gamma_edges": g_edges.tolist(),
+        "mean": [[None if np.isnan(v) else float(v) for v in r] for r in mean],
+        "count": count.tolist(),
+    }
 
 
 def _versions(frame: pd.DataFrame) -> dict[str, list[str]]:
@@ -170,8 +201,9 @@ def describe_study(frame: pd.DataFrame) -> dict[str, Any]:
     }
 
 
-def run_analysis(dataset: str | os.PathLike, out: str | os.PathLike, options: AnalysisOptions = AnalysisOptions()
-                 ) -> dict[str, Any]:
+def run_analysis(
+    dataset: str | os.PathLike, out: str | os.PathLike, options: AnalysisOptions = AnalysisOptions()
+) -> dict[str, Any]:
     """Analyse ``dataset`` and write the artefacts to ``out`` (see the module docstring).
 
     Returns the summary (the contents of ``summary.json``).
@@ -198,7 +230,9 @@ def run_analysis(dataset: str | os.PathLike, out: str | os.PathLike, options: An
         groups = rows["config_id"].to_numpy()
         n_cfg = len(np.unique(groups))
         if n_cfg < max(options.folds, 2):
-            skipped.append({"what": f"scope {name}", "why": f"{n_cfg} configuration(s), fewer than the {options.folds} folds"})
+            skipped.append(
+                {"what": f"scope {name}", "why": f"{n_cfg} configuration(s), fewer than the {options.folds} folds"}
+            )
             continue
         features = feature_set(rows)
         X = design_matrix(rows, features)
@@ -206,38 +240,69 @@ def run_analysis(dataset: str | os.PathLike, out: str | os.PathLike, options: An
         model = fit_catboost(X, ys, features, params)
         result = shap_values(model, X, features)
         _shap_frame(rows, X, result.values, result.expected_value, result.predictions, ys).to_parquet(
-            out / "shap" / f"{scope_file(name)}.parquet", index=False)
+            out / "shap" / f"{scope_file(name)}.parquet", index=False
+        )
         names, grouped = group_absent(result)
         ranking = bootstrap_importance(names, grouped, groups, n_boot=options.n_boot, seed=options.seed)
         rankings[name] = ranking.to_dict("records")
-        surrogates.append({"scope": name, "kind": kind, "target": options.target, **cv.as_dict(),
-                           **seed_variance(ys, groups), "features": features.names,
-                           "expected_value": result.expected_value})
+        surrogates.append(
+            {
+                "scope": name,
+                "kind": kind,
+                "target": options.target,
+                **cv.as_dict(),
+                **seed_variance(ys, groups),
+                "features": features.names,
+                "expected_value": result.expected_value,
+            }
+        )
         if kind == "algorithm":
             idx = subsample(len(X), options.interaction_rows, options.seed)
             inter = shap_interactions(model, X.iloc[idx].reset_index(drop=True), features)
-            interactions[name] = {"rows": int(len(idx)), "of_rows": int(len(X)),
-                                  "pairs": interaction_table(features.names, inter).to_dict("records")}
+            interactions[name] = {
+                "rows": int(len(idx)),
+                "of_rows": int(len(X)),
+                "pairs": interaction_table(features.names, inter).to_dict("records"),
+            }
             _interaction_frame(rows.iloc[idx], features.names, inter).to_parquet(
-                out / "shap" / f"interactions_{scope_file(name)}.parquet", index=False)
+                out / "shap" / f"interactions_{scope_file(name)}.parquet", index=False
+            )
         if kind in ("pooled", "algorithm"):
             algorithms = [a for a in ALGORITHMS if (rows["algorithm"] == a).any()]
-            sel = select(model, features, rows, pd.Series(ys), name, algorithms, target.lower_is_better,
-                         n_candidates=options.n_candidates, seed=options.seed)
+            sel = select(
+                model,
+                features,
+                rows,
+                pd.Series(ys),
+                name,
+                algorithms,
+                target.lower_is_better,
+                n_candidates=options.n_candidates,
+                seed=options.seed,
+            )
             selections += [s.as_dict() for s in sel]
         timing[f"scope {name}"] = time.perf_counter() - t
 
     if not surrogates:
         raise DatasetError("no scope has enough configurations to fit and cross-validate a surrogate")
-    grids = {a: lr_gamma_grid(frame[frame["algorithm"] == a], y[frame["algorithm"] == a])
-             for a in ALGORITHMS if (frame["algorithm"] == a).any()}
+    grids = {
+        a: lr_gamma_grid(frame[frame["algorithm"] == a], y[frame["algorithm"] == a])
+        for a in ALGORITHMS
+        if (frame["algorithm"] == a).any()
+    }
     summary: dict[str, Any] = {
         "dataset": str(dataset),
         "study": describe_study(frame),
         "target": {"name": target.name, "label": target.label, "lower_is_better": target.lower_is_better},
-        "options": {"seed": options.seed, "folds": options.folds, "n_boot": options.n_boot,
-                    "scopes": list(options.scopes), "interaction_rows": options.interaction_rows,
-                    "n_candidates": options.n_candidates, "surrogate": params.__dict__},
+        "options": {
+            "seed": options.seed,
+            "folds": options.folds,
+            "n_boot": options.n_boot,
+            "scopes": list(options.scopes),
+            "interaction_rows": options.interaction_rows,
+            "n_candidates": options.n_candidates,
+            "surrogate": params.__dict__,
+        },
         "surrogates": surrogates,
         "rankings": rankings,
         "interactions": interactions,
@@ -248,8 +313,11 @@ def run_analysis(dataset: str | os.PathLike, out: str | os.PathLike, options: An
     if options.target != "sensitivity" and "sensitivity" in frame and frame["sensitivity"].notna().any():
         t = time.perf_counter()
         summary["sensitivity"] = sensitivity_relation(frame, out)
-        sub = replace(options, target="sensitivity", scopes=tuple(k for k in options.scopes if k != "task_direction")
-                      or ("pooled",))
+        sub = replace(
+            options,
+            target="sensitivity",
+            scopes=tuple(k for k in options.scopes if k != "task_direction") or ("pooled",),
+        )
         try:
             explained = run_analysis(dataset, out / SENSITIVITY_DIR, sub)
             summary["sensitivity"]["surrogates"] = explained["surrogates"]
@@ -288,8 +356,11 @@ def sensitivity_relation(frame: pd.DataFrame, out: Path) -> dict[str, Any]:
     def correlate(group: pd.DataFrame) -> dict[str, Any]:
         entry: dict[str, Any] = {"n": int(len(group))}
         for name, y in (("gap", group["gap"]), ("abs_gap", group["gap"].abs())):
-            rho, p = (stats.spearmanr(group["sensitivity"], y) if len(group) >= 3 and group["sensitivity"].nunique() > 1
-                      else (np.nan, np.nan))
+            rho, p = (
+                stats.spearmanr(group["sensitivity"], y)
+                if len(group) >= 3 and group["sensitivity"].nunique() > 1
+                else (np.nan, np.nan)
+            )
             entry[f"spearman_{name}"], entry[f"p_{name}"] = float(rho), float(p)
         return entry
 
@@ -300,7 +371,9 @@ def sensitivity_relation(frame: pd.DataFrame, out: Path) -> dict[str, Any]:
     return {
         "settings": settings,
         "pooled": correlate(rows),
-        "by_context": [{"task": t, "direction": d, **correlate(g)} for (t, d), g in rows.groupby(["task", "direction"])],
+        "by_context": [
+            {"task": t, "direction": d, **correlate(g)} for (t, d), g in rows.groupby(["task", "direction"])
+        ],
     }
 
 
@@ -311,12 +384,14 @@ def _with_report(extra: dict[str, Any], summary: dict[str, Any]) -> dict[str, An
 def _interaction_frame(rows: pd.DataFrame, names: list[str], inter: np.ndarray) -> pd.DataFrame:
     n, f, _ = inter.shape
     ii, jj = np.meshgrid(np.arange(f), np.arange(f), indexing="ij")
-    return pd.DataFrame({
-        "trial_id": np.repeat(rows["trial_id"].to_numpy(), f * f),
-        "feature_i": np.tile(np.array(names)[ii.ravel()], n),
-        "feature_j": np.tile(np.array(names)[jj.ravel()], n),
-        "value": inter.reshape(n, f * f).ravel(),
-    })
+    return pd.DataFrame(
+        {
+            "trial_id": np.repeat(rows["trial_id"].to_numpy(), f * f),
+            "feature_i": np.tile(np.array(names)[ii.ravel()], n),
+            "feature_j": np.tile(np.array(names)[jj.ravel()], n),
+            "value": inter.reshape(n, f * f).ravel(),
+        }
+    )
 
 
 def write_summary(summary: dict[str, Any], out: str | os.PathLike, timing: dict[str, float] | None = None) -> Path:

@@ -40,8 +40,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from shaprl_ray.sweep import sweep
 
     progress = args.progress or ("log" if args.address else "bar")
-    summary = sweep(study, args.out, max_concurrent=args.max_concurrent, address=args.address,
-                    storage=args.storage, progress=progress, retry_failed=args.retry_failed)
+    summary = sweep(
+        study,
+        args.out,
+        max_concurrent=args.max_concurrent,
+        address=args.address,
+        storage=args.storage,
+        progress=progress,
+        retry_failed=args.retry_failed,
+    )
     print(f"shaprl sweep: {args.out}: {summary.line()}")
     return 0 if summary.missing == 0 else 1
 
@@ -57,8 +64,13 @@ def cmd_import(args: argparse.Namespace) -> int:
 def cmd_analyze(args: argparse.Namespace) -> int:
     from shaprl_ray.analysis import AnalysisOptions, run_analysis
 
-    options = AnalysisOptions(target=args.target, seed=args.seed, folds=args.folds, n_boot=args.bootstrap,
-                              scopes=tuple(args.scopes.split(",")))
+    options = AnalysisOptions(
+        target=args.target,
+        seed=args.seed,
+        folds=args.folds,
+        n_boot=args.bootstrap,
+        scopes=tuple(args.scopes.split(",")),
+    )
     summary = run_analysis(args.dataset, args.out, options)
     print(f"{len(summary['surrogates'])} surrogate(s); report: {args.out}/report.html")
     return 0
@@ -78,9 +90,21 @@ def cmd_validate(args: argparse.Namespace) -> int:
     contexts = args.contexts.split(",") if args.contexts else None
     scopes = args.scopes.split(",") if args.scopes else None
     progress = args.progress or ("log" if args.address else "bar")
-    run_validation(args.analysis, args.out, seeds=args.seeds, random_configs=args.random, train_steps=args.train_steps,
-                   eval_episodes=args.eval_episodes, target=args.target, scopes=scopes, contexts=contexts, seed=args.seed,
-                   max_concurrent=args.max_concurrent, address=args.address, progress=progress)
+    run_validation(
+        args.analysis,
+        args.out,
+        seeds=args.seeds,
+        random_configs=args.random,
+        train_steps=args.train_steps,
+        eval_episodes=args.eval_episodes,
+        target=args.target,
+        scopes=scopes,
+        contexts=contexts,
+        seed=args.seed,
+        max_concurrent=args.max_concurrent,
+        address=args.address,
+        progress=progress,
+    )
     print((Path(args.out) / REPORT_MD).read_text())
     print(f"shaprl validate: report in {Path(args.out) / REPORT_MD}")
     return 0
@@ -93,8 +117,10 @@ def cmd_sensitivity(args: argparse.Namespace) -> int:
 
     model = load_model(args.model, args.algorithm)
     result = policy_sensitivity(model, args.task, args.engine, episodes=args.episodes, delta=args.delta, seed=args.seed)
-    print(f"S(theta) = {result.norm:.3f} +- {result.norm_stderr:.3f}  ({args.task}, {args.engine}, delta {args.delta:g}, "
-          f"{result.episodes} episodes per side)")
+    print(
+        f"S(theta) = {result.norm:.3f} +- {result.norm_stderr:.3f}  ({args.task}, {args.engine}, delta {args.delta:g}, "
+        f"{result.episodes} episodes per side)"
+    )
     for name, value in result.gradient.items():
         print(f"  dJ/d{name:9s} {value:12.3f} +- {result.stderr[name]:.3f}")
     if args.json:
@@ -115,7 +141,9 @@ def build_parser() -> argparse.ArgumentParser:
     transfer = sub.add_parser("transfer", help="train PPO in each engine and evaluate it in both")
     transfer.add_argument("--task", default="InvertedPendulum", help="task name (default: %(default)s)")
     transfer.add_argument("--steps", type=int, default=20_000, help="training steps per engine (default: %(default)s)")
-    transfer.add_argument("--episodes", type=int, default=10, help="evaluation episodes per engine (default: %(default)s)")
+    transfer.add_argument(
+        "--episodes", type=int, default=10, help="evaluation episodes per engine (default: %(default)s)"
+    )
     transfer.add_argument("--seed", type=int, default=0)
     transfer.set_defaults(func=cmd_transfer)
 
@@ -128,13 +156,17 @@ def build_parser() -> argparse.ArgumentParser:
     analyze = sub.add_parser("analyze", help="fit, validate and explain surrogates of a dataset; write a report")
     analyze.add_argument("dataset", help="dataset folder (or its results/ folder, or one Parquet file)")
     analyze.add_argument("--out", required=True, help="analysis folder to write")
-    analyze.add_argument("--target", default="gap", choices=list(TARGETS),
-                         help="what the surrogate predicts (default: %(default)s)")
+    analyze.add_argument(
+        "--target", default="gap", choices=list(TARGETS), help="what the surrogate predicts (default: %(default)s)"
+    )
     analyze.add_argument("--seed", type=int, default=0)
     analyze.add_argument("--folds", type=int, default=5, help="cross-validation folds (default: %(default)s)")
     analyze.add_argument("--bootstrap", type=int, default=200, help="bootstrap replicates (default: %(default)s)")
-    analyze.add_argument("--scopes", default="pooled,algorithm,task_direction",
-                         help="comma-separated scope kinds to fit (default: %(default)s)")
+    analyze.add_argument(
+        "--scopes",
+        default="pooled,algorithm,task_direction",
+        help="comma-separated scope kinds to fit (default: %(default)s)",
+    )
     analyze.set_defaults(func=cmd_analyze)
 
     report = sub.add_parser("report", help="re-render report.html and figures of an analysis folder")
@@ -148,7 +180,9 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--address", default=None, help="Ray cluster address (default: an embedded local Ray)")
     sweep.add_argument("--storage", default=None, help="Tune storage path or URI (default: OUT/tune)")
     sweep.add_argument("--retry-failed", action="store_true", help="retrain trials whose row says failed")
-    sweep.add_argument("--progress", choices=("bar", "log", "off"), default=None, help="default: bar locally, log on a cluster")
+    sweep.add_argument(
+        "--progress", choices=("bar", "log", "off"), default=None, help="default: bar locally, log on a cluster"
+    )
     sweep.set_defaults(func=cmd_sweep)
 
     val = sub.add_parser("validate", help="train an analysis's selected configurations and random controls for real")

@@ -93,7 +93,9 @@ RESULTS_DIR = "results"
 def schema_markdown() -> str:
     """The schema as the Markdown table the README shows (a test keeps the two equal)."""
     lines = ["| column | type | nullable | meaning |", "|---|---|---|---|"]
-    lines += [f"| `{name}` | {typ} | {'yes' if nullable else 'no'} | {meaning} |" for name, typ, nullable, meaning in COLUMNS]
+    lines += [
+        f"| `{name}` | {typ} | {'yes' if nullable else 'no'} | {meaning} |" for name, typ, nullable, meaning in COLUMNS
+    ]
     return "\n".join(lines)
 
 
@@ -195,8 +197,11 @@ def filesystem(out: str | os.PathLike) -> tuple[pafs.FileSystem, str]:
 def row_files(fs: pafs.FileSystem, folder: str) -> list[str]:
     """The Parquet files directly under ``folder``, sorted; hidden temporaries of a write skipped."""
     infos = fs.get_file_info(pafs.FileSelector(folder, allow_not_found=True))
-    return sorted(i.path for i in infos if i.type == pafs.FileType.File and i.base_name.endswith(".parquet")
-                  and not i.base_name.startswith("."))
+    return sorted(
+        i.path
+        for i in infos
+        if i.type == pafs.FileType.File and i.base_name.endswith(".parquet") and not i.base_name.startswith(".")
+    )
 
 
 def _read_uri(uri: str) -> pa.Table:

@@ -73,7 +73,11 @@ def transfer_demo(task: str = "InvertedPendulum", steps: int = 20_000, episodes:
             env.reset(seed=seed + 10_000)
             returns[engine], _ = evaluate_policy(model, env, n_eval_episodes=episodes, deterministic=True)
         results[direction] = (returns[source], returns[target])
-        print(f"PPO {task}, trained {steps} steps in {source} ({env_id(task, source)}), {time.perf_counter() - start:.0f} s:")
+        print(
+            f"PPO {task}, trained {steps} steps in {source} ({env_id(task, source)}), {time.perf_counter() - start:.0f} s:"
+        )
         print(f"  return in {source:8s} {returns[source]:8.1f}   (source)")
-        print(f"  return in {target:8s} {returns[target]:8.1f}   (target)   gap {returns[source] - returns[target]:+.1f}")
+        print(
+            f"  return in {target:8s} {returns[target]:8.1f}   (target)   gap {returns[source] - returns[target]:+.1f}"
+        )
     return results

@@ -88,8 +88,9 @@ def group_absent(result: ShapResult) -> tuple[list[str], np.ndarray]:
     return names, values
 
 
-def bootstrap_importance(names: list[str], values: np.ndarray, groups: np.ndarray, n_boot: int = 200,
-                         seed: int = 0, level: float = 0.95) -> pd.DataFrame:
+def bootstrap_importance(
+    names: list[str], values: np.ndarray, groups: np.ndarray, n_boot: int = 200, seed: int = 0, level: float = 0.95
+) -> pd.DataFrame:
     """Mean |SHAP| per feature with bootstrap intervals for it and for its rank.
 
     :param values: (rows, features) SHAP values.
@@ -112,10 +113,17 @@ def bootstrap_importance(names: list[str], values: np.ndarray, groups: np.ndarra
     q = [(1 - level) / 2 * 100, (1 + level) / 2 * 100]
     low, high = np.percentile(boot, q, axis=0)
     rank_low, rank_high = np.percentile(boot_rank, q, axis=0)
-    table = pd.DataFrame({
-        "feature": names, "mean_abs_shap": point, "ci_low": low, "ci_high": high,
-        "rank": _ranks(point[None, :])[0], "rank_ci_low": rank_low, "rank_ci_high": rank_high,
-    })
+    table = pd.DataFrame(
+        {
+            "feature": names,
+            "mean_abs_shap": point,
+            "ci_low": low,
+            "ci_high": high,
+            "rank": _ranks(point[None, :])[0],
+            "rank_ci_low": rank_low,
+            "rank_ci_high": rank_high,
+        }
+    )
     return table.sort_values(["rank", "feature"]).reset_index(drop=True)
 
 
@@ -137,6 +145,12 @@ def interaction_table(features: list[str], inter: np.ndarray) -> pd.DataFrame:
     for i in range(len(features)):
         for j in range(i + 1, len(features)):
             v = inter[:, i, j]
-            rows.append({"feature_i": features[i], "feature_j": features[j],
-                         "mean": float(v.mean()), "mean_abs": float(np.abs(v).mean())})
+            rows.append(
+                {
+                    "feature_i": features[i],
+                    "feature_j": features[j],
+                    "mean": float(v.mean()),
+                    "mean_abs": float(np.abs(v).mean()),
+                }
+            )
     return pd.DataFrame(rows, columns=["feature_i", "feature_j", "mean", "mean_abs"])

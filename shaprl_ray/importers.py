@@ -38,8 +38,15 @@ SHAP_RLROBO_ENVS: dict[str, tuple[str, str]] = {
     "Walker2DMuJoCoEnv-v0": ("Walker2d", "pb2mj"),
 }
 SHAP_RLROBO_COLUMNS = (
-    "algorithm", *HYPERPARAMETERS, "train_reward", "train_reward_std", "test_reward",
-    "test_reward_std", "seed_repetition", "seed_value", "generalization_gap",
+    "algorithm",
+    *HYPERPARAMETERS,
+    "train_reward",
+    "train_reward_std",
+    "test_reward",
+    "test_reward_std",
+    "seed_repetition",
+    "seed_value",
+    "generalization_gap",
 )
 _FILE = re.compile(r"^combined_(?P<env>.+)\.csv$")
 _INTEGER_HYPERPARAMETERS = ("n_steps", "buffer_size")
@@ -89,7 +96,9 @@ def shap_rlrobo_rows(path: str | os.PathLike) -> list[dict[str, Any]]:
     path = Path(path)
     match = _FILE.match(path.name)
     if not match or match["env"] not in SHAP_RLROBO_ENVS:
-        raise DatasetError(f"{path.name}: unknown environment; expected combined_<ENV>.csv with ENV in {sorted(SHAP_RLROBO_ENVS)}")
+        raise DatasetError(
+            f"{path.name}: unknown environment; expected combined_<ENV>.csv with ENV in {sorted(SHAP_RLROBO_ENVS)}"
+        )
     task, direction = SHAP_RLROBO_ENVS[match["env"]]
     source_env, target_env = _env_ids(task, direction)
     frame = pd.read_csv(path)
@@ -105,28 +114,30 @@ def shap_rlrobo_rows(path: str | os.PathLike) -> list[dict[str, Any]]:
         algorithm = ALGORITHMS[int(record["algorithm"])]
         hp = {k: _value(record[k], k in _INTEGER_HYPERPARAMETERS) for k in HYPERPARAMETERS}
         cid = config_id(task, direction, algorithm, hp)
-        rows.append({
-            "study": SHAP_RLROBO_STUDY,
-            "trial_id": f"{cid}-r{int(record['seed_repetition'])}",
-            "config_id": cid,
-            "kind": "study",
-            "algorithm": algorithm,
-            "task": task,
-            "direction": direction,
-            "source_env": source_env,
-            "target_env": target_env,
-            "seed": int(record["seed_value"]),
-            **hp,
-            "train_steps": SHAP_RLROBO_TRAIN_STEPS,
-            "eval_episodes": SHAP_RLROBO_EVAL_EPISODES,
-            "j_source": _value(record["train_reward"]),
-            "j_source_std": _value(record["train_reward_std"]),
-            "j_target": _value(record["test_reward"]),
-            "j_target_std": _value(record["test_reward_std"]),
-            "gap": _value(record["generalization_gap"]),
-            "status": "ok",
-            "provenance": provenance,
-        })
+        rows.append(
+            {
+                "study": SHAP_RLROBO_STUDY,
+                "trial_id": f"{cid}-r{int(record['seed_repetition'])}",
+                "config_id": cid,
+                "kind": "study",
+                "algorithm": algorithm,
+                "task": task,
+                "direction": direction,
+                "source_env": source_env,
+                "target_env": target_env,
+                "seed": int(record["seed_value"]),
+                **hp,
+                "train_steps": SHAP_RLROBO_TRAIN_STEPS,
+                "eval_episodes": SHAP_RLROBO_EVAL_EPISODES,
+                "j_source": _value(record["train_reward"]),
+                "j_source_std": _value(record["train_reward_std"]),
+                "j_target": _value(record["test_reward"]),
+                "j_target_std": _value(record["test_reward_std"]),
+                "gap": _value(record["generalization_gap"]),
+                "status": "ok",
+                "provenance": provenance,
+            }
+        )
     return rows
 
 

@@ -35,7 +35,18 @@ from shaprl_ray.dataset import HYPERPARAMETERS, RESULTS_DIR, SCHEMA, filesystem,
 from shaprl_ray.envs import engines_of, env_id
 from shaprl_ray.study import Study
 
-IDENTITY = ("study", "trial_id", "config_id", "kind", "algorithm", "task", "direction", "source_env", "target_env", "seed")
+IDENTITY = (
+    "study",
+    "trial_id",
+    "config_id",
+    "kind",
+    "algorithm",
+    "task",
+    "direction",
+    "source_env",
+    "target_env",
+    "seed",
+)
 PLAN_COLUMNS = IDENTITY + HYPERPARAMETERS + ("train_steps", "eval_episodes")
 PLAN_SCHEMA = pa.schema([SCHEMA.field(name) for name in PLAN_COLUMNS])
 PLAN_FILE = "plan.parquet"
@@ -55,9 +66,19 @@ def build_plan(study: Study, kind: str = "study") -> list[dict[str, Any]]:
                 for c, config in enumerate(configs):
                     for s in range(study.seeds):
                         rows.append(
-                            plan_row(study.name, algorithm, task, direction, config, int(seeds[c, s]),
-                                     study.train_steps, study.eval_episodes, kind,
-                                     config_id=f"{algorithm}-{task}-{direction}-c{c:03d}", trial_suffix=f"s{s}")
+                            plan_row(
+                                study.name,
+                                algorithm,
+                                task,
+                                direction,
+                                config,
+                                int(seeds[c, s]),
+                                study.train_steps,
+                                study.eval_episodes,
+                                kind,
+                                config_id=f"{algorithm}-{task}-{direction}-c{c:03d}",
+                                trial_suffix=f"s{s}",
+                            )
                         )
     return rows
 

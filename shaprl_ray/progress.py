@@ -22,7 +22,11 @@ class Progress(tune.Callback):
     def __init__(self, total: int, done: int = 0, mode: str = "bar", every_s: float = 30.0) -> None:
         self.total, self.done, self.failed, self.mode, self.every_s = total, done, 0, mode, every_s
         self._start, self._start_done, self._last_log = time.monotonic(), done, 0.0
-        self._bar = tqdm(total=total, initial=done, unit="trial", file=sys.stderr, dynamic_ncols=True) if mode == "bar" else None
+        self._bar = (
+            tqdm(total=total, initial=done, unit="trial", file=sys.stderr, dynamic_ncols=True)
+            if mode == "bar"
+            else None
+        )
 
     def on_trial_result(self, iteration: int, trials: list, trial: Any, result: dict, **info) -> None:
         if result.get("status") != "ok":
@@ -43,8 +47,10 @@ class Progress(tune.Callback):
         elapsed = time.monotonic() - self._start
         rate = (self.done - self._start_done) / elapsed if elapsed > 0 else 0.0
         eta = (self.total - self.done) / rate if rate > 0 else float("nan")
-        return (f"shaprl sweep: {self.done}/{self.total} trials ({100 * self.done / max(self.total, 1):.1f}%), "
-                f"{self.failed} failed, {elapsed / 60:.1f} min elapsed, ETA {eta / 60:.1f} min")
+        return (
+            f"shaprl sweep: {self.done}/{self.total} trials ({100 * self.done / max(self.total, 1):.1f}%), "
+            f"{self.failed} failed, {elapsed / 60:.1f} min elapsed, ETA {eta / 60:.1f} min"
+        )
 
     def close(self) -> None:
         if self._bar is not None:

@@ -80,8 +80,9 @@ def _frame_for(rows: pd.DataFrame, features: FeatureSet) -> pd.DataFrame:
     return design_matrix(rows, features)
 
 
-def predict_configs(model: CatBoostRegressor, features: FeatureSet, configs: pd.DataFrame, algorithm: str,
-                    ctx: pd.DataFrame) -> np.ndarray:
+def predict_configs(
+    model: CatBoostRegressor, features: FeatureSet, configs: pd.DataFrame, algorithm: str, ctx: pd.DataFrame
+) -> np.ndarray:
     """Mean prediction over the contexts ``ctx`` of every configuration in ``configs``."""
     X = _frame_for(_expand(configs, algorithm, ctx), features)
     return np.asarray(model.predict(X)).reshape(len(configs), len(ctx)).mean(axis=1)
@@ -108,16 +109,25 @@ def closest_measured(frame: pd.DataFrame, y: pd.Series, algorithm: str, config: 
     if rows.empty:
         return []
     per_config = rows.groupby("config_id", sort=True).agg(
-        {**{c: "first" for c in CONTEXT}, **{h: "first" for h in space}, "_y": "mean", "seed": "count"})
+        {**{c: "first" for c in CONTEXT}, **{h: "first" for h in space}, "_y": "mean", "seed": "count"}
+    )
     target = np.array([_unit(config[h], space[h]) for h in space])
     coords = np.column_stack([[_unit(v, space[h]) for v in per_config[h]] for h in space])
     per_config["_distance"] = np.sqrt(((coords - target) ** 2).sum(axis=1))
     out = []
     for (task, direction), g in per_config.groupby(list(CONTEXT), sort=True):
         best = g.sort_values(["_distance"], kind="stable").iloc[0]
-        out.append({"task": task, "direction": direction, "config_id": best.name,
-                    **{h: _py(best[h]) for h in space}, "distance": float(best["_distance"]),
-                    "measured": float(best["_y"]), "n_seeds": int(best["seed"])})
+        out.append(
+            {
+                "task": task,
+                "direction": direction,
+                "config_id": best.name,
+                **{h: _py(best[h]) for h in space},
+                "distance": float(best["_distance"]),
+                "measured": float(best["_y"]),
+                "n_seeds": int(best["seed"]),
+            }
+        )
     return out
 
 
@@ -125,8 +135,9 @@ def _py(v: Any) -> Any:
     return v.item() if hasattr(v, "item") else v
 
 
-def explain_config(model: CatBoostRegressor, features: FeatureSet, config: dict[str, Any], algorithm: str,
-                   ctx: pd.DataFrame) -> tuple[float, dict[str, float]]:
+def explain_config(
+    model: CatBoostRegressor, features: FeatureSet, config: dict[str, Any], algorithm: str, ctx: pd.DataFrame
+) -> tuple[float, dict[str, float]]:
     """(base value, mean SHAP per feature over the contexts) of one configuration.
 
     SHAP values are linear in the model output, so the mean over contexts explains the mean prediction.
@@ -134,7 +145,9 @@ def explain_config(model: CatBoostRegressor, features: FeatureSet, config: dict[
     X = _frame_for(_expand(pd.DataFrame([config]), algorithm, ctx), features)
     result: ShapResult = shap_values(model, X, features)
     names, values = group_absent(result)
-    return result.expected_value, {n: float(v) for n, v in zip(names, values.mean(axis=0)) if n in _shown(names, config, features)}
+    return result.expected_value, {
+        n: float(v) for n, v in zip(names, values.mean(axis=0)) if n in _shown(names, config, features)
+    }
 
 
 def _shown(names: list[str], config: dict[str, Any], features: FeatureSet) -> set[str]:
@@ -142,8 +155,17 @@ def _shown(names: list[str], config: dict[str, Any], features: FeatureSet) -> se
     return {n for n in names if n not in features.numeric or n in config}
 
 
-def select(model: CatBoostRegressor, features: FeatureSet, frame: pd.DataFrame, y: pd.Series, scope: str,
-           algorithms: list[str], lower_is_better: bool, n_candidates: int = 4000, seed: int = 0) -> list[Selection]:
+def select(
+    model: CatBoostRegressor,
+    features: FeatureSet,
+    frame: pd.DataFrame,
+    y: pd.Series,
+    scope: str,
+    algorithms: list[str],
+    lower_is_better: bool,
+    n_candidates: int = 4000,
+    seed: int = 0,
+) -> list[Selection]:
     """The best and the worst configuration of ``model`` among ``algorithms``.
 
     :param frame: the rows the model was fitted on (their contexts and measured configurations).
@@ -166,9 +188,17 @@ def select(model: CatBoostRegressor, features: FeatureSet, frame: pd.DataFrame, 
         base, shap_ = explain_config(model, features, config, algorithm, ctx)
         X = _frame_for(_expand(pd.DataFrame([config]), algorithm, ctx), features)
         by_ctx = np.asarray(model.predict(X))
-        out.append(Selection(
-            scope=scope, kind=kind, algorithm=algorithm, config=config, predicted=float(pred[k]),
-            by_context={f"{t}/{d}": float(p) for (t, d), p in zip(ctx.itertuples(index=False), by_ctx)},
-            expected_value=base, shap=shap_, closest=closest_measured(frame, y, algorithm, config),
-        ))
+        out.append(
+            Selection(
+                scope=scope,
+                kind=kind,
+                algorithm=algorithm,
+                config=config,
+                predicted=float(pred[k]),
+                by_context={f"{t}/{d}": float(p) for (t, d), p in zip(ctx.itertuples(index=False), by_ctx)},
+                expected_value=base,
+                shap=shap_,
+                closest=closest_measured(frame, y, algorithm, config),
+            )
+        )
     return out

@@ -49,7 +49,9 @@ class Sensitivity:
         return json.dumps(asdict(self), sort_keys=True)
 
 
-def finite_difference(returns: ReturnsFn, parameters: Sequence[str] = PHYSICS_PARAMETERS, delta: float = 0.05) -> Sensitivity:
+def finite_difference(
+    returns: ReturnsFn, parameters: Sequence[str] = PHYSICS_PARAMETERS, delta: float = 0.05
+) -> Sensitivity:
     """Central differences of ``returns`` at scale 1 for each parameter, with common random numbers.
 
     :param returns: maps physics scales to per-episode returns (same seeds, same order each call).
@@ -98,8 +100,15 @@ def policy_returns(model, task: str, engine: str, episodes: int = 10, seed: int 
     return returns
 
 
-def policy_sensitivity(model, task: str, engine: str, episodes: int = 10, delta: float = 0.05, seed: int = 0,
-                       parameters: Sequence[str] = PHYSICS_PARAMETERS) -> Sensitivity:
+def policy_sensitivity(
+    model,
+    task: str,
+    engine: str,
+    episodes: int = 10,
+    delta: float = 0.05,
+    seed: int = 0,
+    parameters: Sequence[str] = PHYSICS_PARAMETERS,
+) -> Sensitivity:
     """S(theta) of a trained SB3 ``model`` at the physics of ``engine`` (costs 2 x parameters x episodes)."""
     return finite_difference(policy_returns(model, task, engine, episodes, seed), parameters, delta)
 

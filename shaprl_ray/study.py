@@ -236,7 +236,9 @@ def _check_sb3(algorithm: str, overrides: Mapping[str, Any]) -> None:
     for key, value in overrides.items():
         where = f"sb3.{algorithm}.{key}"
         if key in space.TABLE1[algorithm]:
-            raise StudyError(f"{where}: a Table 1 hyperparameter is sampled; narrow it under [space.{algorithm}] instead")
+            raise StudyError(
+                f"{where}: a Table 1 hyperparameter is sampled; narrow it under [space.{algorithm}] instead"
+            )
         if key in RESERVED_SB3:
             raise StudyError(f"{where}: set by the trial itself and cannot be overridden")
         if key == "action_noise_std" and key in EXTRA_SB3.get(algorithm, ()):

@@ -171,8 +171,9 @@ def folds_of(groups: np.ndarray, folds: int, seed: int) -> list[tuple[np.ndarray
     return list(splitter.split(np.zeros(len(groups)), groups=groups))
 
 
-def cross_validate(X: pd.DataFrame, y: np.ndarray, groups: np.ndarray, features: FeatureSet, params: SurrogateParams,
-                   folds: int = 5) -> CVScores:
+def cross_validate(
+    X: pd.DataFrame, y: np.ndarray, groups: np.ndarray, features: FeatureSet, params: SurrogateParams, folds: int = 5
+) -> CVScores:
     """Grouped K-fold scores of CatBoost, the paper's forest and the training-fold mean.
 
     :param X: design matrix (:func:`design_matrix`).
@@ -190,10 +191,15 @@ def cross_validate(X: pd.DataFrame, y: np.ndarray, groups: np.ndarray, features:
         oof_rf[test] = fit_forest(Xtr, y[train], features, params).predict(forest_matrix(Xte, features))
         oof_const[test] = y[train].mean()
     return CVScores(
-        n_rows=len(y), n_configs=len(np.unique(groups)), folds=folds,
-        cv_r2=float(r2_score(y, oof)), cv_mae=float(mean_absolute_error(y, oof)),
-        rf_cv_r2=float(r2_score(y, oof_rf)), rf_cv_mae=float(mean_absolute_error(y, oof_rf)),
-        constant_cv_r2=float(r2_score(y, oof_const)), constant_cv_mae=float(mean_absolute_error(y, oof_const)),
+        n_rows=len(y),
+        n_configs=len(np.unique(groups)),
+        folds=folds,
+        cv_r2=float(r2_score(y, oof)),
+        cv_mae=float(mean_absolute_error(y, oof)),
+        rf_cv_r2=float(r2_score(y, oof_rf)),
+        rf_cv_mae=float(mean_absolute_error(y, oof_rf)),
+        constant_cv_r2=float(r2_score(y, oof_const)),
+        constant_cv_mae=float(mean_absolute_error(y, oof_const)),
         oof=oof,
     )
 
@@ -213,5 +219,8 @@ def seed_variance(y: np.ndarray, groups: np.ndarray) -> dict[str, float]:
     within = float(((s - s.groupby(g).transform("mean")) ** 2).sum())
     repeated = bool((g.value_counts() > 1).any())
     fraction = within / total if total > 0 and repeated else float("nan")
-    return {"seed_variance_fraction": fraction, "r2_ceiling": 1.0 - fraction,
-            "seeds_per_config": float(g.value_counts().mean())}
+    return {
+        "seed_variance_fraction": fraction,
+        "r2_ceiling": 1.0 - fraction,
+        "seeds_per_config": float(g.value_counts().mean()),
+    }

@@ -67,8 +67,10 @@ class Summary:
     wall_s: float
 
     def line(self) -> str:
-        return (f"{self.ok + self.failed}/{self.planned} trials have a row ({self.ok} ok, {self.failed} failed, "
-                f"{self.missing} missing); this run trained {self.ran} in {self.wall_s / 60:.1f} min")
+        return (
+            f"{self.ok + self.failed}/{self.planned} trials have a row ({self.ok} ok, {self.failed} failed, "
+            f"{self.missing} missing); this run trained {self.ran} in {self.wall_s / 60:.1f} min"
+        )
 
 
 def _train(config: dict[str, Any], plan: Mapping[str, Mapping[str, Any]], options: TrialOptions) -> None:
@@ -96,8 +98,13 @@ def _train(config: dict[str, Any], plan: Mapping[str, Mapping[str, Any]], option
             pafs.copy_files(result["model_path"], target, destination_filesystem=fs)
             result["model_path"] = f"{str(options.out).rstrip('/')}/models/{Path(target).name}"
         write_row(result, options.out)
-    tune.report({"status": result["status"], "gap": result["gap"] if result["gap"] is not None else math.nan,
-                 "wall_s": result["wall_s"]})
+    tune.report(
+        {
+            "status": result["status"],
+            "gap": result["gap"] if result["gap"] is not None else math.nan,
+            "wall_s": result["wall_s"],
+        }
+    )
 
 
 class _RecordLostTrials(tune.Callback):
@@ -110,8 +117,11 @@ class _RecordLostTrials(tune.Callback):
         row = dict(self.plan[trial.config["trial_id"]])
         error = trial.get_error()
         message = " ".join(str(error).split())[-1500:] if error else "unknown error"
-        row.update(status="failed", error=f"worker failed after {trial.num_failures} attempt(s): {message}",
-                   provenance=PROVENANCE)
+        row.update(
+            status="failed",
+            error=f"worker failed after {trial.num_failures} attempt(s): {message}",
+            provenance=PROVENANCE,
+        )
         write_row(row, self.out)
 
 
@@ -151,17 +161,31 @@ def run_plan(
     resources = {"cpu": 1, "gpu": 0, **(resources or {})}
     out = str(out) if "://" in str(out) else str(Path(out).resolve())
     plan = {row["trial_id"]: dict(row) for row in rows}
-    options = TrialOptions(out=out, sb3=dict(sb3 or {}), cpu=resources["cpu"], gpu=resources["gpu"], save_models=save_models,
-                           sensitivity=sensitivity)
+    options = TrialOptions(
+        out=out,
+        sb3=dict(sb3 or {}),
+        cpu=resources["cpu"],
+        gpu=resources["gpu"],
+        save_models=save_models,
+        sensitivity=sensitivity,
+    )
     started = _connect(address, quiet=progress == "bar")
     # Without the auto loggers Tune finds no result.json per trial and says so for every trial.
     logging.getLogger("ray.tune.analysis.experiment_analysis").setLevel(logging.ERROR)
     bar = Progress(total or len(rows), done=done, mode=progress)
     try:
         size = chunk_size(ray.cluster_resources().get("CPU", 1) / max(resources["cpu"], 1e-9))
-        fit_in_chunks(tune.with_parameters(_train, plan=plan, options=options), list(plan), resources, size,
-                      storage_path=storage or _join(out, "tune"), name=name, max_concurrent=max_concurrent,
-                      retries=retries, callbacks=[bar, _RecordLostTrials(plan, out)])
+        fit_in_chunks(
+            tune.with_parameters(_train, plan=plan, options=options),
+            list(plan),
+            resources,
+            size,
+            storage_path=storage or _join(out, "tune"),
+            name=name,
+            max_concurrent=max_concurrent,
+            retries=retries,
+            callbacks=[bar, _RecordLostTrials(plan, out)],
+        )
     finally:
         bar.close()
         if started:
@@ -179,16 +203,28 @@ def chunk_size(slots: float) -> int:
     return max(TRIALS_PER_RUN, int(50 * slots))
 
 
-def fit_in_chunks(trainable: Any, trial_ids: Sequence[str], resources: Mapping[str, float], size: int, *,
-                  name: str = "sweep", **tuner_kwargs: Any) -> None:
+def fit_in_chunks(
+    trainable: Any,
+    trial_ids: Sequence[str],
+    resources: Mapping[str, float],
+    size: int,
+    *,
+    name: str = "sweep",
+    **tuner_kwargs: Any,
+) -> None:
     """Run the trials ``size`` at a time, one :func:`build_tuner` run each (``<name>-part<k>``).
 
     Tune's driver keeps a Trial object per trial until ``fit()`` returns; a fresh Tuner per chunk
     lets the driver's memory stay flat however long the study.
     """
     for part, first in enumerate(range(0, len(trial_ids), size)):
-        tuner = build_tuner(trainable, trial_ids[first:first + size], resources,
-                            name=f"{name}-part{part + 1}" if len(trial_ids) > size else name, **tuner_kwargs)
+        tuner = build_tuner(
+            trainable,
+            trial_ids[first : first + size],
+            resources,
+            name=f"{name}-part{part + 1}" if len(trial_ids) > size else name,
+            **tuner_kwargs,
+        )
         tuner.fit()
         del tuner
 
@@ -254,15 +290,31 @@ def sweep(
         have = {k: v for k, v in have.items() if k not in failed}
     todo = [row for row in rows if row["trial_id"] not in have]
     ran = run_plan(
-        todo, out, resources=study.resources, sb3=study.sb3, save_models=study.save_models,
+        todo,
+        out,
+        resources=study.resources,
+        sb3=study.sb3,
+        save_models=study.save_models,
         sensitivity=study.sensitivity if study.sensitivity.get("enabled") else None,
-        retries=study.retries, max_concurrent=max_concurrent, address=address, storage=storage,
-        name=study.name, progress=progress, total=len(rows), done=len(rows) - len(todo),
+        retries=study.retries,
+        max_concurrent=max_concurrent,
+        address=address,
+        storage=storage,
+        name=study.name,
+        progress=progress,
+        total=len(rows),
+        done=len(rows) - len(todo),
     )
     have = finished(out)
     statuses = [have.get(row["trial_id"]) for row in rows]
-    return Summary(planned=len(rows), ok=statuses.count("ok"), failed=statuses.count("failed"),
-                   missing=statuses.count(None), ran=ran, wall_s=time.perf_counter() - start)
+    return Summary(
+        planned=len(rows),
+        ok=statuses.count("ok"),
+        failed=statuses.count("failed"),
+        missing=statuses.count(None),
+        ran=ran,
+        wall_s=time.perf_counter() - start,
+    )
 
 
 def _connect(address: str | None, quiet: bool) -> bool:
@@ -274,8 +326,13 @@ def _connect(address: str | None, quiet: bool) -> bool:
     else:
         # "local": never attach to some other Ray that happens to run on this machine.
         # A free dashboard port leaves 8265 to a `ray start` head (jobs go there, not here).
-        ray.init(address="local", include_dashboard=False, dashboard_port=_free_port(),
-                 logging_level=logging.WARNING, log_to_driver=not quiet)
+        ray.init(
+            address="local",
+            include_dashboard=False,
+            dashboard_port=_free_port(),
+            logging_level=logging.WARNING,
+            log_to_driver=not quiet,
+        )
     return True
 
 

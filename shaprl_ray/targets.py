@@ -84,10 +84,12 @@ def reference_returns(frame: pd.DataFrame, quantile: float = REFERENCE_QUANTILE)
     :param quantile: which quantile counts as "the best this study reaches", in (0, 1].
     """
     source, target = _engines(frame["direction"])
-    measured = pd.concat([
-        pd.DataFrame({"task": frame["task"], "engine": source, "j": frame["j_source"]}),
-        pd.DataFrame({"task": frame["task"], "engine": target, "j": frame["j_target"]}),
-    ]).dropna()
+    measured = pd.concat(
+        [
+            pd.DataFrame({"task": frame["task"], "engine": source, "j": frame["j_source"]}),
+            pd.DataFrame({"task": frame["task"], "engine": target, "j": frame["j_target"]}),
+        ]
+    ).dropna()
     return {key: float(g.quantile(quantile)) for key, g in measured.groupby(["task", "engine"])["j"]}
 
 

@@ -73,8 +73,14 @@ def run_trial(
             n = train_env.action_space.shape[0]
             kwargs["action_noise"] = NormalActionNoise(np.zeros(n), noise_std * np.ones(n))
         model = getattr(stable_baselines3, algorithm)(
-            "MlpPolicy", train_env, seed=seed, device=device, verbose=0, tensorboard_log=None,
-            **hyperparameters, **kwargs,
+            "MlpPolicy",
+            train_env,
+            seed=seed,
+            device=device,
+            verbose=0,
+            tensorboard_log=None,
+            **hyperparameters,
+            **kwargs,
         )
 
         # 2. training for the budget
@@ -91,7 +97,10 @@ def run_trial(
             envs.append(eval_env)
             eval_env.seed(seed)
             returns, lengths = evaluate_policy(
-                model, eval_env, n_eval_episodes=int(row["eval_episodes"]), deterministic=True,
+                model,
+                eval_env,
+                n_eval_episodes=int(row["eval_episodes"]),
+                deterministic=True,
                 return_episode_rewards=True,
             )
             if not np.isfinite(returns).all():
@@ -102,8 +111,9 @@ def run_trial(
 
         # 4. optionally, how fragile the policy is to its own engine's physics (Theorem 1)
         if sensitivity:
-            s = policy_sensitivity(model, task, source, episodes=int(sensitivity["episodes"]),
-                                   delta=float(sensitivity["delta"]), seed=seed)
+            s = policy_sensitivity(
+                model, task, source, episodes=int(sensitivity["episodes"]), delta=float(sensitivity["delta"]), seed=seed
+            )
             if not np.isfinite(s.norm):
                 raise FloatingPointError("diverged: non-finite physics sensitivity")
             row["sensitivity"], row["sensitivity_json"] = s.norm, s.to_json()
@@ -115,8 +125,17 @@ def run_trial(
             row["model_path"] = str(path)
     except Exception as exc:  # a trial's failure is data, not a crash of the study
         row.update(status="failed", error=f"{type(exc).__name__}: {exc}"[:2000])
-        for key in ("j_source", "j_source_std", "j_target", "j_target_std", "ep_len_source", "ep_len_target", "gap",
-                    "sensitivity", "sensitivity_json"):
+        for key in (
+            "j_source",
+            "j_source_std",
+            "j_target",
+            "j_target_std",
+            "ep_len_source",
+            "ep_len_target",
+            "gap",
+            "sensitivity",
+            "sensitivity_json",
+        ):
             row[key] = None
     finally:
         for env in envs:

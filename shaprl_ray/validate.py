@@ -83,24 +83,47 @@ def validation_plan(
         task, direction = context.split("/")
         roles[config_id] = {**role, "algorithm": algorithm, "context": context, "config": dict(config)}
         for k, s in enumerate(_seeds(config_id, seed, seeds)):
-            rows.append(plan_row(study, algorithm, task, direction, config, s, train_steps, eval_episodes,
-                                 kind="validation", config_id=config_id, trial_suffix=f"s{k}"))
+            rows.append(
+                plan_row(
+                    study,
+                    algorithm,
+                    task,
+                    direction,
+                    config,
+                    s,
+                    train_steps,
+                    eval_episodes,
+                    kind="validation",
+                    config_id=config_id,
+                    trial_suffix=f"s{k}",
+                )
+            )
 
     for sel in selections:
         for context in sel["by_context"]:
             if wanted is not None and context not in wanted:
                 continue
             cid = f"val-{sel['scope']}-{sel['kind']}-{context.replace('/', '-')}"
-            add(cid, sel["algorithm"], context, sel["config"],
-                {"role": "selected", "scope": sel["scope"], "kind": sel["kind"],
-                 "predicted": sel["by_context"][context]})
+            add(
+                cid,
+                sel["algorithm"],
+                context,
+                sel["config"],
+                {
+                    "role": "selected",
+                    "scope": sel["scope"],
+                    "kind": sel["kind"],
+                    "predicted": sel["by_context"][context],
+                },
+            )
             algorithms = ALGORITHMS if sel["scope"] == "pooled" else (sel["algorithm"],)
             control_algorithms.setdefault(context, set()).update(algorithms)
     for context, algorithms in sorted(control_algorithms.items()):
         for algorithm in sorted(algorithms):
             key = f"val-random-{algorithm}-{context.replace('/', '-')}"
-            configs = space.sample(space.restrict(algorithm, {}), random_configs,
-                                   np.random.default_rng([seed, zlib.crc32(key.encode())]))
+            configs = space.sample(
+                space.restrict(algorithm, {}), random_configs, np.random.default_rng([seed, zlib.crc32(key.encode())])
+            )
             for i, config in enumerate(configs):
                 add(f"{key}-r{i:02d}", algorithm, context, config, {"role": "random"})
     if not rows:
@@ -148,9 +171,16 @@ def run_validation(
     get_target(target)
     # The transfer ratio's scale comes from the analysed study's returns, not the validation's few.
     refs = {tuple(k.split("/")): v for k, v in analysed.get("references", {}).items()} or None
-    rows, roles = validation_plan(selections, seeds=seeds, random_configs=random_configs, train_steps=train_steps,
-                                  eval_episodes=eval_episodes, seed=seed, contexts=contexts,
-                                  study=f"validate-{Path(analysis_dir).name}")
+    rows, roles = validation_plan(
+        selections,
+        seeds=seeds,
+        random_configs=random_configs,
+        train_steps=train_steps,
+        eval_episodes=eval_episodes,
+        seed=seed,
+        contexts=contexts,
+        study=f"validate-{Path(analysis_dir).name}",
+    )
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / ROLES_FILE).write_text(json.dumps({"target": target, "roles": roles}, indent=1, sort_keys=True))
@@ -161,8 +191,18 @@ def run_validation(
     if target == "sensitivity":
         settings = {**SENSITIVITY, **summary.get("sensitivity", {}).get("settings", {})}
         sensitivity = {"delta": settings["delta"], "episodes": settings["episodes"]}
-    run_plan(todo, out, resources=resources, sensitivity=sensitivity, max_concurrent=max_concurrent, address=address,
-             name="validate", progress=progress, total=len(rows), done=len(rows) - len(todo))
+    run_plan(
+        todo,
+        out,
+        resources=resources,
+        sensitivity=sensitivity,
+        max_concurrent=max_concurrent,
+        address=address,
+        name="validate",
+        progress=progress,
+        total=len(rows),
+        done=len(rows) - len(todo),
+    )
     report = validation_report(read_results(out), roles, target, refs)
     (out / REPORT_JSON).write_text(json.dumps(report, indent=1, sort_keys=True, default=_json_number))
     (out / REPORT_MD).write_text(render_markdown(report))
@@ -191,8 +231,12 @@ def _t_interval(values: np.ndarray) -> tuple[float, float]:
     return (float(values.mean() - half), float(values.mean() + half))
 
 
-def validation_report(frame: pd.DataFrame, roles: Mapping[str, Mapping[str, Any]], target: str,
-                      refs: Mapping[tuple[str, str], float] | None = None) -> dict[str, Any]:
+def validation_report(
+    frame: pd.DataFrame,
+    roles: Mapping[str, Mapping[str, Any]],
+    target: str,
+    refs: Mapping[tuple[str, str], float] | None = None,
+) -> dict[str, Any]:
     """Compare every selected configuration with the random controls (see the module docstring).
 
     :param refs: the transfer ratio's reference returns per (task, engine); default: this frame's.
@@ -213,17 +257,31 @@ def validation_report(frame: pd.DataFrame, roles: Mapping[str, Mapping[str, Any]
         if role["role"] != "selected":
             continue
         values = ok.loc[ok["config_id"] == cid, "value"].to_numpy(dtype=float)
-        peers = [c for c, r in controls.items() if r["context"] == role["context"]
-                 and (role["scope"] == "pooled" or r["algorithm"] == role["algorithm"])]
+        peers = [
+            c
+            for c, r in controls.items()
+            if r["context"] == role["context"] and (role["scope"] == "pooled" or r["algorithm"] == role["algorithm"])
+        ]
         peer_means = control_means.reindex(peers).dropna().to_numpy()
         mean = float(values.mean()) if len(values) else math.nan
-        percentile = float(np.mean([better(mean, m) for m in peer_means])) if len(peer_means) and len(values) else math.nan
-        entries.append({
-            "scope": role["scope"], "kind": role["kind"], "algorithm": role["algorithm"], "context": role["context"],
-            "config": role["config"], "predicted": role["predicted"], "measured_mean": mean,
-            "ci95": _t_interval(values), "n_seeds": int(len(values)), "n_controls": int(len(peer_means)),
-            "better_than_share_of_random": percentile,
-        })
+        percentile = (
+            float(np.mean([better(mean, m) for m in peer_means])) if len(peer_means) and len(values) else math.nan
+        )
+        entries.append(
+            {
+                "scope": role["scope"],
+                "kind": role["kind"],
+                "algorithm": role["algorithm"],
+                "context": role["context"],
+                "config": role["config"],
+                "predicted": role["predicted"],
+                "measured_mean": mean,
+                "ci95": _t_interval(values),
+                "n_seeds": int(len(values)),
+                "n_controls": int(len(peer_means)),
+                "better_than_share_of_random": percentile,
+            }
+        )
         key = (role["scope"], role["kind"])
         peer_values = ok.loc[ok["config_id"].isin(peers), "value"].to_numpy(dtype=float)
         acc = by_selection.setdefault(key, {"selected": [], "random": []})
@@ -238,30 +296,49 @@ def validation_report(frame: pd.DataFrame, roles: Mapping[str, Mapping[str, Any]
             p = float(stats.mannwhitneyu(acc["selected"], acc["random"], alternative=alternative).pvalue)
         else:
             p = math.nan
-        verdicts.append({
-            "scope": scope, "kind": kind, "n_selected_trials": len(acc["selected"]), "n_random_trials": len(acc["random"]),
-            "selected_mean": float(np.mean(acc["selected"])) if acc["selected"] else math.nan,
-            "random_mean": float(np.mean(acc["random"])) if acc["random"] else math.nan,
-            "test": f"one-sided Mann-Whitney U, alternative: selection {'better' if wants_better else 'worse'} than random",
-            "p_value": p,
-            "beats_random": bool(p < 0.05) if not math.isnan(p) else None,
-        })
-    return {"target": target, "lower_is_better": t.lower_is_better, "failed_trials": failed,
-            "configurations": entries, "verdicts": verdicts}
+        verdicts.append(
+            {
+                "scope": scope,
+                "kind": kind,
+                "n_selected_trials": len(acc["selected"]),
+                "n_random_trials": len(acc["random"]),
+                "selected_mean": float(np.mean(acc["selected"])) if acc["selected"] else math.nan,
+                "random_mean": float(np.mean(acc["random"])) if acc["random"] else math.nan,
+                "test": f"one-sided Mann-Whitney U, alternative: selection {'better' if wants_better else 'worse'} than random",
+                "p_value": p,
+                "beats_random": bool(p < 0.05) if not math.isnan(p) else None,
+            }
+        )
+    return {
+        "target": target,
+        "lower_is_better": t.lower_is_better,
+        "failed_trials": failed,
+        "configurations": entries,
+        "verdicts": verdicts,
+    }
 
 
 def render_markdown(report: Mapping[str, Any]) -> str:
     """The validation report as a Markdown page."""
     better = "lower" if report["lower_is_better"] else "higher"
-    lines = [f"# Closed-loop validation ({report['target']}, {better} is better)", "",
-             "| scope | kind | algorithm | context | predicted | measured mean | 95% CI | seeds | better than random |",
-             "|---|---|---|---|---:|---:|---|---:|---:|"]
+    lines = [
+        f"# Closed-loop validation ({report['target']}, {better} is better)",
+        "",
+        "| scope | kind | algorithm | context | predicted | measured mean | 95% CI | seeds | better than random |",
+        "|---|---|---|---|---:|---:|---|---:|---:|",
+    ]
     for e in report["configurations"]:
         lo, hi = e["ci95"]
-        lines.append(f"| {e['scope']} | {e['kind']} | {e['algorithm']} | {e['context']} | {e['predicted']:.2f} | "
-                     f"{e['measured_mean']:.2f} | [{lo:.2f}, {hi:.2f}] | {e['n_seeds']} | "
-                     f"{e['better_than_share_of_random']:.0%} of {e['n_controls']} |")
-    lines += ["", "| scope | kind | selected mean | random mean | test | p | verdict |", "|---|---|---:|---:|---|---:|---|"]
+        lines.append(
+            f"| {e['scope']} | {e['kind']} | {e['algorithm']} | {e['context']} | {e['predicted']:.2f} | "
+            f"{e['measured_mean']:.2f} | [{lo:.2f}, {hi:.2f}] | {e['n_seeds']} | "
+            f"{e['better_than_share_of_random']:.0%} of {e['n_controls']} |"
+        )
+    lines += [
+        "",
+        "| scope | kind | selected mean | random mean | test | p | verdict |",
+        "|---|---|---:|---:|---|---:|---|",
+    ]
     for v in report["verdicts"]:
         if v["beats_random"] is None:
             verdict = "not testable"
@@ -269,8 +346,10 @@ def render_markdown(report: Mapping[str, Any]) -> str:
             verdict = "beats random" if v["beats_random"] else "does not beat random"
         else:
             verdict = "worse than random, as predicted" if v["beats_random"] else "not worse than random"
-        lines.append(f"| {v['scope']} | {v['kind']} | {v['selected_mean']:.2f} | {v['random_mean']:.2f} | {v['test']} | "
-                     f"{v['p_value']:.3g} | {verdict} |")
+        lines.append(
+            f"| {v['scope']} | {v['kind']} | {v['selected_mean']:.2f} | {v['random_mean']:.2f} | {v['test']} | "
+            f"{v['p_value']:.3g} | {verdict} |"
+        )
     if report["failed_trials"]:
         lines += ["", f"{report['failed_trials']} trial(s) failed and are left out."]
     return "\n".join(lines) + "\n"

@@ -42,8 +42,14 @@ def ray_local():
     """An embedded Ray with 2 CPUs, shared by the session's tests and shut down at its end."""
     import ray
 
-    ray.init(address="local", num_cpus=2, include_dashboard=False, dashboard_port=free_port(),
-             logging_level="WARNING", log_to_driver=False)
+    ray.init(
+        address="local",
+        num_cpus=2,
+        include_dashboard=False,
+        dashboard_port=free_port(),
+        logging_level="WARNING",
+        log_to_driver=False,
+    )
     yield ray
     ray.shutdown()
 
@@ -66,11 +72,22 @@ def ray_head():
     env.pop("RAY_ADDRESS", None)
     log = open(Path(os.environ.get("TMPDIR", "/tmp")) / f"shaprl-ray-head-{dashboard_port}.log", "w")
     head = subprocess.Popen(
-        [str(BIN / "ray"), "start", "--head", "--block", "--num-cpus=2", f"--port={port}",
-         f"--dashboard-port={dashboard_port}", "--include-dashboard=true",
-         # its own job agent port: another Ray on the machine may hold the default 52365
-         f"--dashboard-agent-listen-port={agent_port}"],
-        env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+        [
+            str(BIN / "ray"),
+            "start",
+            "--head",
+            "--block",
+            "--num-cpus=2",
+            f"--port={port}",
+            f"--dashboard-port={dashboard_port}",
+            "--include-dashboard=true",
+            # its own job agent port: another Ray on the machine may hold the default 52365
+            f"--dashboard-agent-listen-port={agent_port}",
+        ],
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
     )
     try:
         deadline = time.monotonic() + 90

@@ -23,8 +23,16 @@ def known_gap(algorithm: str, hp: dict) -> float:
     return GAP_LR * np.log10(hp["learning_rate"] / 1e-4) - GAP_GAMMA * (hp["gamma"] - 0.8) / 0.2 + OFFSET[algorithm]
 
 
-def synthetic_rows(configs: int = 12, seeds: int = 2, algorithms=ALGORITHMS, contexts=(("Hopper", "mj2pb"), ("Hopper", "pb2mj")),
-                   noise: float = 10.0, seed: int = 0, pure_noise: bool = False, sensitivity: bool = False) -> list[dict]:
+def synthetic_rows(
+    configs: int = 12,
+    seeds: int = 2,
+    algorithms=ALGORITHMS,
+    contexts=(("Hopper", "mj2pb"), ("Hopper", "pb2mj")),
+    noise: float = 10.0,
+    seed: int = 0,
+    pure_noise: bool = False,
+    sensitivity: bool = False,
+) -> list[dict]:
     """Rows with the known gap; ``sensitivity`` adds an S(theta) that grows with |gap| (Theorem 1's bound)."""
     rng = np.random.default_rng(seed)
     rows = []
@@ -35,16 +43,32 @@ def synthetic_rows(configs: int = 12, seeds: int = 2, algorithms=ALGORITHMS, con
                 for s in range(seeds):
                     gap = (0.0 if pure_noise else known_gap(algorithm, hp)) + rng.normal(0, noise)
                     j_target = float(rng.uniform(0, 100))
-                    rows.append({
-                        "study": "synthetic", "trial_id": f"{cid}-s{s}", "config_id": cid, "kind": "study",
-                        "algorithm": algorithm, "task": task, "direction": direction,
-                        "source_env": "Hopper-v5", "target_env": "shaprl/HopperPyBullet-v5", "seed": s, **hp,
-                        "train_steps": 1000, "eval_episodes": 2, "j_source": j_target + gap, "j_target": j_target,
-                        "gap": gap, "status": "ok", "provenance": "synthetic", "sb3_version": "2.4.0",
-                    })
+                    rows.append(
+                        {
+                            "study": "synthetic",
+                            "trial_id": f"{cid}-s{s}",
+                            "config_id": cid,
+                            "kind": "study",
+                            "algorithm": algorithm,
+                            "task": task,
+                            "direction": direction,
+                            "source_env": "Hopper-v5",
+                            "target_env": "shaprl/HopperPyBullet-v5",
+                            "seed": s,
+                            **hp,
+                            "train_steps": 1000,
+                            "eval_episodes": 2,
+                            "j_source": j_target + gap,
+                            "j_target": j_target,
+                            "gap": gap,
+                            "status": "ok",
+                            "provenance": "synthetic",
+                            "sb3_version": "2.4.0",
+                        }
+                    )
                     if sensitivity:
                         rows[-1]["sensitivity"] = abs(gap) / 10 + float(rng.uniform(0, 5))
-                        rows[-1]["sensitivity_json"] = '{"delta": 0.05, "episodes": 5}' 
+                        rows[-1]["sensitivity_json"] = '{"delta": 0.05, "episodes": 5}'
     return rows
 
 

@@ -18,8 +18,9 @@ from shaprl_ray.surrogate import SurrogateParams
 from synthetic_results import synthetic_rows, write_synthetic
 
 ROOT = Path(__file__).resolve().parents[1]
-FAST = AnalysisOptions(folds=3, n_boot=30, n_candidates=300, interaction_rows=60,
-                       surrogate=SurrogateParams(iterations=80, forest_trees=30))
+FAST = AnalysisOptions(
+    folds=3, n_boot=30, n_candidates=300, interaction_rows=60, surrogate=SurrogateParams(iterations=80, forest_trees=30)
+)
 
 
 def _numbers(out: Path) -> dict:
@@ -51,8 +52,15 @@ def test_artefacts_and_summary(analysed) -> None:
     assert top["feature"] == "learning_rate" and top["ci_low"] <= top["mean_abs_shap"] <= top["ci_high"]
     assert {"rank_ci_low", "rank_ci_high"} <= set(top)
     assert set(s["interactions"]) == {"PPO", "A2C", "DDPG", "SAC"}
-    for f in ["shap/pooled.parquet", "shap/Hopper-mj2pb.parquet", "shap/interactions_DDPG.parquet",
-              "figures/beeswarm_SAC.png", "figures/beeswarm_SAC.svg", "figures/grid_DDPG.svg", "figures/dependence.png"]:
+    for f in [
+        "shap/pooled.parquet",
+        "shap/Hopper-mj2pb.parquet",
+        "shap/interactions_DDPG.parquet",
+        "figures/beeswarm_SAC.png",
+        "figures/beeswarm_SAC.svg",
+        "figures/grid_DDPG.svg",
+        "figures/dependence.png",
+    ]:
         assert (out / f).is_file(), f
     shap = pd.read_parquet(out / "shap/pooled.parquet")
     rebuilt = shap["expected_value"] + shap.filter(like="shap:").sum(axis=1)
@@ -78,7 +86,7 @@ def test_report_is_self_contained_and_readable(analysed) -> None:
     page = (out / "report.html").read_text()
     for needle in ('id="surrogate-scores"', 'id="selections"', "data:image/png;base64,", "Pattern 1", "Pattern 4"):
         assert needle in page
-    assert "<img src=\"http" not in page and 'alt=""' not in page
+    assert '<img src="http' not in page and 'alt=""' not in page
     assert page.count("<img") == len(json.loads((out / "summary.json").read_text())["figures"])
 
 
@@ -156,9 +164,25 @@ def test_without_sensitivity_there_is_no_such_section_or_target(analysed, tmp_pa
 def test_ray_job_script(tmp_path: Path) -> None:
     data = write_synthetic(tmp_path / "d", algorithms=("PPO", "SAC"), configs=6)
     proc = subprocess.run(
-        [sys.executable, str(ROOT / "jobs" / "analyze.py"), str(data), "--out", str(tmp_path / "a"), "--folds", "3",
-         "--bootstrap", "20", "--scopes", "pooled,algorithm", "--no-report"],
-        capture_output=True, text=True, timeout=180, cwd=ROOT)
+        [
+            sys.executable,
+            str(ROOT / "jobs" / "analyze.py"),
+            str(data),
+            "--out",
+            str(tmp_path / "a"),
+            "--folds",
+            "3",
+            "--bootstrap",
+            "20",
+            "--scopes",
+            "pooled,algorithm",
+            "--no-report",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        cwd=ROOT,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     s = json.loads((tmp_path / "a" / "summary.json").read_text())
     assert [x["scope"] for x in s["surrogates"]] == ["pooled", "PPO", "SAC"]

@@ -61,7 +61,10 @@ BREAKAGES = {
     "fractional CPUs": (lambda c: _worker(c).update(resources={"CPU": 16.5}), jsonschema.ValidationError),
     "node type without node_config": (lambda c: _worker(c).pop("node_config"), jsonschema.ValidationError),
     "unknown head node type": (lambda c: c.update(head_node_type="no-such-type"), ValueError),
-    "min_workers above max_workers": (lambda c: (_worker(c).update(min_workers=3), c.update(max_workers=2)), ValueError),
+    "min_workers above max_workers": (
+        lambda c: (_worker(c).update(min_workers=3), c.update(max_workers=2)),
+        ValueError,
+    ),
 }
 
 
@@ -119,8 +122,12 @@ def test_head_starts_ray_for_the_autoscaler_and_workers_connect_to_it(config) ->
 
 
 def test_setup_installs_like_the_makefile_into_the_images_checkout(config) -> None:
-    installs = [pip_install_spec(part) for cmd in config["setup_commands"] for part in re.split(r"\|\||&&|\(|\)", cmd)
-                if "pip install" in part]
+    installs = [
+        pip_install_spec(part)
+        for cmd in config["setup_commands"]
+        for part in re.split(r"\|\||&&|\(|\)", cmd)
+        if "pip install" in part
+    ]
     assert installs == [makefile_install()]
     # The working dir is mounted where the image installed the project (editable).
     workdir = [args for op, args in dockerfile_instructions() if op == "WORKDIR"][-1]

@@ -36,7 +36,7 @@ class PipInstall(NamedTuple):
 def pip_install_spec(command: str) -> PipInstall:
     """Parse one shell command ``... pip install [options] [-e target] [requirements]``."""
     words = shlex.split(command)
-    words = words[words.index("install", words.index("pip")) + 1:]
+    words = words[words.index("install", words.index("pip")) + 1 :]
     constraints, editables, requirements = [], [], []
     takes_value = {"-c": constraints, "--constraint": constraints, "-e": editables, "--editable": editables}
     valued_options = {"-i", "--index-url", "--extra-index-url", "-f", "--find-links", "-r", "--requirement"}
@@ -56,8 +56,11 @@ def pip_install_spec(command: str) -> PipInstall:
 
 def makefile_install() -> PipInstall:
     """The project install of the Makefile's venv rule (the line ``make test`` and CI run)."""
-    lines = [line for line in (REPO / "Makefile").read_text().splitlines()
-             if "pip install" in line and (" -e " in line or "--editable" in line)]
+    lines = [
+        line
+        for line in (REPO / "Makefile").read_text().splitlines()
+        if "pip install" in line and (" -e " in line or "--editable" in line)
+    ]
     assert len(lines) == 1, lines
     return pip_install_spec(lines[0])
 
@@ -80,8 +83,13 @@ def dockerfile_instructions(path: Path = DOCKERFILE) -> list[tuple[str, str]]:
 
 def run_commands() -> list[tuple[int, str]]:
     """(instruction index, one shell command) of every RUN, split at ``&&``, ``||`` and ``;``."""
-    return [(i, part.strip()) for i, (op, args) in enumerate(dockerfile_instructions()) if op == "RUN"
-            for part in re.split(r"&&|\|\||;", args) if part.strip()]
+    return [
+        (i, part.strip())
+        for i, (op, args) in enumerate(dockerfile_instructions())
+        if op == "RUN"
+        for part in re.split(r"&&|\|\||;", args)
+        if part.strip()
+    ]
 
 
 def copies() -> list[tuple[int, list[str], str]]:
@@ -130,8 +138,13 @@ def dockerignored(path: str) -> bool:
 
 def repo_files() -> list[str]:
     """Files git would commit: tracked plus untracked-but-not-ignored."""
-    listing = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard"], cwd=REPO,
-                             capture_output=True, text=True, check=True).stdout
+    listing = subprocess.run(
+        ["git", "ls-files", "--cached", "--others", "--exclude-standard"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
     return [f for f in listing.splitlines() if (REPO / f).is_file()]
 
 
@@ -148,7 +161,9 @@ def test_project_install_is_the_makefiles() -> None:
 
 def test_what_the_install_needs_is_copied_before_it() -> None:
     install_at = next(i for i, cmd in run_commands() if "pip install" in cmd and pip_install_spec(cmd).editables)
-    first_constrained = next(i for i, cmd in run_commands() if "pip install" in cmd and pip_install_spec(cmd).constraints)
+    first_constrained = next(
+        i for i, cmd in run_commands() if "pip install" in cmd and pip_install_spec(cmd).constraints
+    )
     copied_before = lambda at: {Path(s).as_posix() for i, sources, _ in copies() if i < at for s in sources}
     readme = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["readme"]
     assert "constraints.txt" in copied_before(first_constrained)
@@ -189,8 +204,13 @@ def test_copied_files_exist_and_reach_the_build_context() -> None:
 
 
 def test_dockerignore_keeps_local_state_out() -> None:
-    for path in (".venv/bin/python", ".git/HEAD", "runs/demo/summary.json", "shaprl_ray/__pycache__/cli.cpython-311.pyc",
-                 "shaprl_ray.egg-info/PKG-INFO"):
+    for path in (
+        ".venv/bin/python",
+        ".git/HEAD",
+        "runs/demo/summary.json",
+        "shaprl_ray/__pycache__/cli.cpython-311.pyc",
+        "shaprl_ray.egg-info/PKG-INFO",
+    ):
         assert dockerignored(path), path
     for path in ("shaprl_ray/cli.py", "shaprl_ray/presets/smoke.toml", "pyproject.toml", "jobs/sweep.py"):
         assert not dockerignored(path), path

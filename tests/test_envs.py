@@ -32,7 +32,9 @@ def test_task_definitions_reproduce_gymnasium(task: str) -> None:
         qpos_before = data.qpos.copy()
         obs, reward, terminated, truncated, _ = env.step(action)
         np.testing.assert_allclose(spec.observe(data.qpos, data.qvel), obs, atol=1e-6)
-        assert spec.reward(qpos_before, data.qpos, data.qvel, action, env.unwrapped.dt) == pytest.approx(reward, abs=1e-6)
+        assert spec.reward(qpos_before, data.qpos, data.qvel, action, env.unwrapped.dt) == pytest.approx(
+            reward, abs=1e-6
+        )
         assert spec.is_terminated(data.qpos, data.qvel) == terminated
         terminations += terminated
         if terminated or truncated:
@@ -107,8 +109,10 @@ def _qpos(env: gym.Env) -> np.ndarray:
 
 
 def test_zero_action_pendulum_falls_at_the_same_time() -> None:
-    lengths = {engine: [_episode(envs.make_env("InvertedPendulum", engine), None, s)[0] for s in range(5)]
-               for engine in envs.ENGINES}
+    lengths = {
+        engine: [_episode(envs.make_env("InvertedPendulum", engine), None, s)[0] for s in range(5)]
+        for engine in envs.ENGINES
+    }
     for mj, pb in zip(lengths["mujoco"], lengths["pybullet"]):
         assert abs(mj - pb) <= max(2, 0.1 * mj), lengths
 

@@ -6,8 +6,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from shaprl_ray.explanation import (ALGORITHM_GROUP, bootstrap_importance, group_absent, interaction_table,
-                                    shap_interactions, shap_values)
+from shaprl_ray.explanation import (
+    ALGORITHM_GROUP,
+    bootstrap_importance,
+    group_absent,
+    interaction_table,
+    shap_interactions,
+    shap_values,
+)
 from shaprl_ray.surrogate import SurrogateParams, design_matrix, feature_set, fit_catboost
 from synthetic_results import synthetic_rows
 

@@ -17,15 +17,31 @@ SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "shap-rlrobo"
 
 
 def _published_rows(algorithm: int, configs: int = 2, seeds: int = 3) -> list[dict]:
-    hp = {0: {"clip_range": 0.2, "n_steps": 512.0}, 1: {"gae_lambda": 0.95, "vf_coef": 0.5},
-          2: {"tau": 0.005, "buffer_size": 100000.0}, 3: {"tau": 0.005, "ent_coef": 0.1}}[algorithm]
+    hp = {
+        0: {"clip_range": 0.2, "n_steps": 512.0},
+        1: {"gae_lambda": 0.95, "vf_coef": 0.5},
+        2: {"tau": 0.005, "buffer_size": 100000.0},
+        3: {"tau": 0.005, "ent_coef": 0.1},
+    }[algorithm]
     rows = []
     for c in range(configs):
         for s in range(seeds):
             train, test = 100.0 + c, 40.0 + s
-            rows.append({"algorithm": algorithm, "learning_rate": 1e-3 * (c + 1), "gamma": 0.9, **hp,
-                         "train_reward": train, "train_reward_std": 1.0, "test_reward": test, "test_reward_std": 2.0,
-                         "seed_repetition": s, "seed_value": 1000 + s, "generalization_gap": train - test})
+            rows.append(
+                {
+                    "algorithm": algorithm,
+                    "learning_rate": 1e-3 * (c + 1),
+                    "gamma": 0.9,
+                    **hp,
+                    "train_reward": train,
+                    "train_reward_std": 1.0,
+                    "test_reward": test,
+                    "test_reward_std": 2.0,
+                    "seed_repetition": s,
+                    "seed_value": 1000 + s,
+                    "generalization_gap": train - test,
+                }
+            )
     return rows
 
 
@@ -72,11 +88,14 @@ def test_import_through_the_cli(published: Path, tmp_path: Path, capsys) -> None
     assert len(read_results(tmp_path / "ds")) == 18
 
 
-@pytest.mark.parametrize("env, rows, message", [
-    ("Hopper-v5", [{k: v for k, v in r.items() if k != "test_reward"} for r in _published_rows(0)], "test_reward"),
-    ("Pong-v5", _published_rows(0), "unknown environment"),
-    ("Hopper-v5", [{**r, "algorithm": 7} for r in _published_rows(0)], "algorithm codes"),
-])
+@pytest.mark.parametrize(
+    "env, rows, message",
+    [
+        ("Hopper-v5", [{k: v for k, v in r.items() if k != "test_reward"} for r in _published_rows(0)], "test_reward"),
+        ("Pong-v5", _published_rows(0), "unknown environment"),
+        ("Hopper-v5", [{**r, "algorithm": 7} for r in _published_rows(0)], "algorithm codes"),
+    ],
+)
 def test_bad_files_raise_one_line_errors(tmp_path: Path, env: str, rows: list[dict], message: str) -> None:
     folder = tmp_path / "bad"
     folder.mkdir()

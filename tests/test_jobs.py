@@ -35,14 +35,33 @@ def submit(url: str, script: str, *args: str, timeout: float) -> tuple[subproces
     may have a PATH whose ``python`` lacks the project (on the cluster, the image's is the venv's).
     """
     submission_id = f"shaprl-test-{uuid.uuid4().hex[:10]}"
-    command = [str(RAY), "job", "submit", "--address", url, "--submission-id", submission_id,
-               "--working-dir", str(REPO), "--runtime-env-json", json.dumps({"excludes": EXCLUDES}),
-               "--", sys.executable, script, *args]
+    command = [
+        str(RAY),
+        "job",
+        "submit",
+        "--address",
+        url,
+        "--submission-id",
+        submission_id,
+        "--working-dir",
+        str(REPO),
+        "--runtime-env-json",
+        json.dumps({"excludes": EXCLUDES}),
+        "--",
+        sys.executable,
+        script,
+        *args,
+    ]
     deadline = time.monotonic() + timeout
     for _ in range(10):
         try:
-            proc = subprocess.run(command, capture_output=True, text=True, timeout=max(1.0, deadline - time.monotonic()),
-                                  env={**os.environ, "RAY_USAGE_STATS_ENABLED": "0"})
+            proc = subprocess.run(
+                command,
+                capture_output=True,
+                text=True,
+                timeout=max(1.0, deadline - time.monotonic()),
+                env={**os.environ, "RAY_USAGE_STATS_ENABLED": "0"},
+            )
         except subprocess.TimeoutExpired:
             subprocess.run([str(RAY), "job", "stop", "--address", url, submission_id], capture_output=True, timeout=60)
             raise
@@ -50,8 +69,10 @@ def submit(url: str, script: str, *args: str, timeout: float) -> tuple[subproces
         if "No available agent to submit job" not in proc.stderr:
             return proc, submission_id
         time.sleep(2)
-    pytest.fail(f"{url} accepts no jobs: its job agent is down (another Ray on this machine may hold the "
-                f"agent's port, 52365 by default)\n{proc.stderr[-2000:]}")
+    pytest.fail(
+        f"{url} accepts no jobs: its job agent is down (another Ray on this machine may hold the "
+        f"agent's port, 52365 by default)\n{proc.stderr[-2000:]}"
+    )
 
 
 def job(url: str, submission_id: str) -> tuple[JobDetails, str]:
@@ -83,8 +104,9 @@ def test_job_scripts_are_their_cli_commands(script, command) -> None:
 def test_sweep_job_trains_every_planned_trial_on_the_cluster(ray_head, write_study, tmp_path) -> None:
     from ray.util.state import list_actors
 
-    study = write_study("tiny.toml", preset="smoke", algorithms=["PPO"], tasks=["InvertedPendulum"],
-                        directions=["mj2pb"], configs=1)
+    study = write_study(
+        "tiny.toml", preset="smoke", algorithms=["PPO"], tasks=["InvertedPendulum"], directions=["mj2pb"], configs=1
+    )
     out = tmp_path / "sweep"
     proc, submission_id = submit(ray_head, "jobs/sweep.py", "--study", str(study), "--out", str(out), timeout=150)
     info, logs = job(ray_head, submission_id)
@@ -104,9 +126,23 @@ def test_sweep_job_trains_every_planned_trial_on_the_cluster(ray_head, write_stu
 def test_analyze_job_writes_a_summary_with_surrogates(ray_head, tmp_path) -> None:
     data = write_synthetic(tmp_path / "data", configs=6, seeds=2, algorithms=("PPO", "SAC"))
     out = tmp_path / "analysis"
-    proc, submission_id = submit(ray_head, "jobs/analyze.py", str(data), "--out", str(out), "--folds", "3",
-                                 "--bootstrap", "20", "--scopes", "pooled", "--no-report", "--num-cpus", "1",
-                                 timeout=150)
+    proc, submission_id = submit(
+        ray_head,
+        "jobs/analyze.py",
+        str(data),
+        "--out",
+        str(out),
+        "--folds",
+        "3",
+        "--bootstrap",
+        "20",
+        "--scopes",
+        "pooled",
+        "--no-report",
+        "--num-cpus",
+        "1",
+        timeout=150,
+    )
     info, logs = job(ray_head, submission_id)
     assert proc.returncode == 0 and info.status == "SUCCEEDED", proc.stdout[-4000:] + proc.stderr[-2000:]
     summary = json.loads((out / "summary.json").read_text())
@@ -124,5 +160,7 @@ def test_bad_study_fails_the_job_with_one_error_line(ray_head, write_study, tmp_
     assert info.status == "FAILED" and "exit code 2" in (info.message or ""), info.message
     # What the entrypoint printed, after Ray's own "Running entrypoint for job ..." line: one line.
     printed = logs.split(f"Running entrypoint for job {submission_id}", 1)[1].splitlines()[1:]
-    assert printed == ["shaprl sweep: error: bad.toml: algorithms: unknown name 'TD3'; expected one of PPO, A2C, DDPG, SAC"]
+    assert printed == [
+        "shaprl sweep: error: bad.toml: algorithms: unknown name 'TD3'; expected one of PPO, A2C, DDPG, SAC"
+    ]
     assert not out.exists()

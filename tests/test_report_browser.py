@@ -40,8 +40,10 @@ def test_report_renders_in_a_browser(tmp_path: Path) -> None:
         page.goto(report.as_uri())
         page.wait_for_load_state("load")
         images = page.eval_on_selector_all(
-            "img", "imgs => imgs.map(i => ({src: i.src.slice(0, 30), alt: i.alt, complete: i.complete,"
-                   " w: i.naturalWidth, h: i.naturalHeight}))")
+            "img",
+            "imgs => imgs.map(i => ({src: i.src.slice(0, 30), alt: i.alt, complete: i.complete,"
+            " w: i.naturalWidth, h: i.naturalHeight}))",
+        )
         ARTIFACTS.mkdir(parents=True, exist_ok=True)
         page.screenshot(path=str(ARTIFACTS / "report.png"), full_page=True)
         scores = page.inner_text("#surrogate-scores")

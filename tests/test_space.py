@@ -11,14 +11,30 @@ from shaprl_ray.dataset import HYPERPARAMETERS
 
 # The paper's Table 1, written out independently of the module.
 TABLE1 = {
-    "PPO": {"learning_rate": "loguniform(0.0001, 0.01)", "gamma": "loguniform(0.8, 0.999)",
-            "clip_range": "uniform(0.1, 0.3)", "n_steps": "choice[128, 512, 1024, 2048]"},
-    "A2C": {"learning_rate": "loguniform(0.0001, 0.01)", "gamma": "loguniform(0.8, 0.999)",
-            "gae_lambda": "uniform(0.9, 0.99)", "vf_coef": "uniform(0.25, 1)"},
-    "DDPG": {"learning_rate": "loguniform(0.0001, 0.01)", "gamma": "loguniform(0.8, 0.999)",
-             "tau": "uniform(0.001, 0.01)", "buffer_size": "choice[10000, 100000, 1000000]"},
-    "SAC": {"learning_rate": "loguniform(0.0001, 0.01)", "gamma": "loguniform(0.8, 0.999)",
-            "tau": "uniform(0.001, 0.01)", "ent_coef": "uniform(0.01, 0.2)"},
+    "PPO": {
+        "learning_rate": "loguniform(0.0001, 0.01)",
+        "gamma": "loguniform(0.8, 0.999)",
+        "clip_range": "uniform(0.1, 0.3)",
+        "n_steps": "choice[128, 512, 1024, 2048]",
+    },
+    "A2C": {
+        "learning_rate": "loguniform(0.0001, 0.01)",
+        "gamma": "loguniform(0.8, 0.999)",
+        "gae_lambda": "uniform(0.9, 0.99)",
+        "vf_coef": "uniform(0.25, 1)",
+    },
+    "DDPG": {
+        "learning_rate": "loguniform(0.0001, 0.01)",
+        "gamma": "loguniform(0.8, 0.999)",
+        "tau": "uniform(0.001, 0.01)",
+        "buffer_size": "choice[10000, 100000, 1000000]",
+    },
+    "SAC": {
+        "learning_rate": "loguniform(0.0001, 0.01)",
+        "gamma": "loguniform(0.8, 0.999)",
+        "tau": "uniform(0.001, 0.01)",
+        "ent_coef": "uniform(0.01, 0.2)",
+    },
 }
 
 

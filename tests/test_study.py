@@ -51,7 +51,9 @@ def test_yaml_and_toml_give_the_same_study(tmp_path, write_study):
 
 
 def test_resolved_study_round_trips_through_toml():
-    study = parse_study({"preset": "smoke", "sb3": {"PPO": {"batch_size": 32, "policy_kwargs": {"net_arch": [32, 32]}}}})
+    study = parse_study(
+        {"preset": "smoke", "sb3": {"PPO": {"batch_size": 32, "policy_kwargs": {"net_arch": [32, 32]}}}}
+    )
     import tomllib
 
     assert parse_study(tomllib.loads(study.to_toml()), default_name="other") == study
@@ -97,8 +99,12 @@ def test_unparsable_file_and_unknown_study_exit_2_from_the_real_command(tmp_path
     bad = tmp_path / "broken.toml"
     bad.write_text("configs = [1,\n")
     for study in (str(bad), "no-such-study"):
-        proc = subprocess.run([sys.executable, "-m", "shaprl_ray", "sweep", "--study", study, "--out", str(tmp_path / "o")],
-                              capture_output=True, text=True, timeout=120)
+        proc = subprocess.run(
+            [sys.executable, "-m", "shaprl_ray", "sweep", "--study", study, "--out", str(tmp_path / "o")],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
         assert ("broken.toml: cannot parse" in proc.stderr) or ("no such file and no preset" in proc.stderr)
     assert not (tmp_path / "o").exists()

@@ -6,8 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from shaprl_ray.surrogate import (SurrogateParams, cross_validate, design_matrix, feature_set, folds_of,
-                                  seed_variance)
+from shaprl_ray.surrogate import SurrogateParams, cross_validate, design_matrix, feature_set, folds_of, seed_variance
 from shaprl_ray.targets import get_target, target_values, transfer_ratio
 from synthetic_results import synthetic_rows
 
@@ -38,7 +37,9 @@ def test_folds_keep_configurations_together() -> None:
 
 def _cv(frame: pd.DataFrame):
     f = feature_set(frame)
-    return cross_validate(design_matrix(frame, f), frame["gap"].to_numpy(), frame["config_id"].to_numpy(), f, FAST, folds=3)
+    return cross_validate(
+        design_matrix(frame, f), frame["gap"].to_numpy(), frame["config_id"].to_numpy(), f, FAST, folds=3
+    )
 
 
 def test_cross_validation_tells_signal_from_noise() -> None:
@@ -60,10 +61,14 @@ def test_seed_variance_is_the_within_configuration_share() -> None:
 
 def test_transfer_ratio_does_not_reward_learning_nothing() -> None:
     # Hopper's random return is 20; the references come from the frame (its 95th percentile).
-    frame = pd.DataFrame({
-        "task": ["Hopper"] * 4, "direction": ["mj2pb"] * 4,
-        "j_source": [20.0, 1020.0, 1020.0, 1020.0], "j_target": [20.0, 20.0, 1020.0, 520.0],
-    })
+    frame = pd.DataFrame(
+        {
+            "task": ["Hopper"] * 4,
+            "direction": ["mj2pb"] * 4,
+            "j_source": [20.0, 1020.0, 1020.0, 1020.0],
+            "j_target": [20.0, 20.0, 1020.0, 520.0],
+        }
+    )
     refs = {("Hopper", "mujoco"): 1020.0, ("Hopper", "pybullet"): 1020.0}
     ratio = transfer_ratio(frame, refs)
     assert ratio.tolist() == pytest.approx([0.0, 0.0, 1.0, 0.5])
@@ -72,8 +77,15 @@ def test_transfer_ratio_does_not_reward_learning_nothing() -> None:
 
 
 def test_targets_by_name() -> None:
-    frame = pd.DataFrame({"gap": [None, 3.0], "j_source": [5.0, 9.0], "j_target": [1.0, 6.0],
-                          "task": ["Hopper"] * 2, "direction": ["pb2mj"] * 2})
+    frame = pd.DataFrame(
+        {
+            "gap": [None, 3.0],
+            "j_source": [5.0, 9.0],
+            "j_target": [1.0, 6.0],
+            "task": ["Hopper"] * 2,
+            "direction": ["pb2mj"] * 2,
+        }
+    )
     assert target_values(frame, "gap").tolist() == [4.0, 3.0]
     assert target_values(frame, "j_target").tolist() == [1.0, 6.0]
     assert get_target("gap").lower_is_better and not get_target("transfer_ratio").lower_is_better

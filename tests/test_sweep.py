@@ -25,9 +25,16 @@ pytestmark = pytest.mark.slow
 
 def test_one_trial_trains_evaluates_both_engines_and_saves_its_model(tmp_path):
     torch.set_num_threads(2)
-    row = plan_row("t", "PPO", "InvertedPendulum", "mj2pb",
-                   {"learning_rate": 3e-4, "gamma": 0.99, "clip_range": 0.2, "n_steps": 128},
-                   seed=5, train_steps=128, eval_episodes=3)
+    row = plan_row(
+        "t",
+        "PPO",
+        "InvertedPendulum",
+        "mj2pb",
+        {"learning_rate": 3e-4, "gamma": 0.99, "clip_range": 0.2, "n_steps": 128},
+        seed=5,
+        train_steps=128,
+        eval_episodes=3,
+    )
     result = run_trial(row, threads=1, model_dir=tmp_path)
     assert result["status"] == "ok", result["error"]
     assert torch.get_num_threads() == 1  # the trial pins torch to the CPUs it holds
@@ -45,15 +52,24 @@ def test_one_trial_trains_evaluates_both_engines_and_saves_its_model(tmp_path):
 def test_a_trial_with_sensitivity_records_s_theta_at_its_source_physics(tmp_path):
     import json
 
-    row = plan_row("t", "PPO", "InvertedPendulum", "pb2mj",
-                   {"learning_rate": 3e-4, "gamma": 0.99, "clip_range": 0.2, "n_steps": 128},
-                   seed=5, train_steps=128, eval_episodes=2)
+    row = plan_row(
+        "t",
+        "PPO",
+        "InvertedPendulum",
+        "pb2mj",
+        {"learning_rate": 3e-4, "gamma": 0.99, "clip_range": 0.2, "n_steps": 128},
+        seed=5,
+        train_steps=128,
+        eval_episodes=2,
+    )
     plain = run_trial(row)
     assert plain.get("sensitivity") is None  # off unless asked for
     result = run_trial(row, sensitivity={"delta": 0.1, "episodes": 3})
     assert result["status"] == "ok", result["error"]
     detail = json.loads(result["sensitivity_json"])
-    assert set(detail["gradient"]) == {"mass", "friction", "gear"} and detail["delta"] == 0.1 and detail["episodes"] == 3
+    assert (
+        set(detail["gradient"]) == {"mass", "friction", "gear"} and detail["delta"] == 0.1 and detail["episodes"] == 3
+    )
     assert result["sensitivity"] == pytest.approx(math.sqrt(sum(v * v for v in detail["gradient"].values())))
     assert result["j_source"] == plain["j_source"]  # measuring S(theta) leaves the trial's own numbers alone
 
@@ -132,14 +148,44 @@ def test_failures_are_rows_and_the_study_goes_on(ray_local, tmp_path, monkeypatc
     good = {"learning_rate": 1e-3, "gamma": 0.99, "tau": 0.005, "ent_coef": 0.1}
     rows = [
         plan_row("v", "SAC", "Hopper", "mj2pb", good, 1, 200, 1, kind="validation"),
-        {**plan_row("v", "PPO", "Hopper", "mj2pb", {"learning_rate": 1e-3, "gamma": 0.99, "clip_range": 0.2,
-                                                   "n_steps": 128}, 1, 256, 1), "learning_rate": math.nan},
-        plan_row("v", "A2C", "Hopper", "pb2mj", {"learning_rate": 1e-3, "gamma": 0.99, "gae_lambda": 0.95,
-                                                 "vf_coef": 0.5}, 1, 200, 1),
-        plan_row("v", "DDPG", "Hopper", "mj2pb", {"learning_rate": 1e-3, "gamma": 0.99, "tau": 0.005,
-                                                  "buffer_size": 10_000}, 1, 200, 1),
+        {
+            **plan_row(
+                "v",
+                "PPO",
+                "Hopper",
+                "mj2pb",
+                {"learning_rate": 1e-3, "gamma": 0.99, "clip_range": 0.2, "n_steps": 128},
+                1,
+                256,
+                1,
+            ),
+            "learning_rate": math.nan,
+        },
+        plan_row(
+            "v",
+            "A2C",
+            "Hopper",
+            "pb2mj",
+            {"learning_rate": 1e-3, "gamma": 0.99, "gae_lambda": 0.95, "vf_coef": 0.5},
+            1,
+            200,
+            1,
+        ),
+        plan_row(
+            "v",
+            "DDPG",
+            "Hopper",
+            "mj2pb",
+            {"learning_rate": 1e-3, "gamma": 0.99, "tau": 0.005, "buffer_size": 10_000},
+            1,
+            200,
+            1,
+        ),
     ]
-    sb3 = {"A2C": {"policy_kwargs": {"activation_fn": "relu"}}, "DDPG": {"policy_kwargs": {"activation_fn": _KillWorker}}}
+    sb3 = {
+        "A2C": {"policy_kwargs": {"activation_fn": "relu"}},
+        "DDPG": {"policy_kwargs": {"activation_fn": _KillWorker}},
+    }
     out = f"file://{tmp_path}"  # through pyarrow.fs, as with cloud storage
     assert run_plan(rows, out, sb3=sb3, retries=1, progress="off") == 4
     frame = read_results(tmp_path).set_index("algorithm")
@@ -155,9 +201,22 @@ def test_failures_are_rows_and_the_study_goes_on(ray_local, tmp_path, monkeypatc
 
 
 def test_killed_sweep_resumes_without_lost_or_duplicate_trials(tmp_path, write_study):
-    study = write_study("kill.toml", preset="smoke", algorithms=["PPO"], tasks=["InvertedPendulum", "Hopper"], configs=2)
+    study = write_study(
+        "kill.toml", preset="smoke", algorithms=["PPO"], tasks=["InvertedPendulum", "Hopper"], configs=2
+    )
     out = tmp_path / "out"
-    command = [sys.executable, "-m", "shaprl_ray", "sweep", "--study", str(study), "--out", str(out), "--progress", "off"]
+    command = [
+        sys.executable,
+        "-m",
+        "shaprl_ray",
+        "sweep",
+        "--study",
+        str(study),
+        "--out",
+        str(out),
+        "--progress",
+        "off",
+    ]
     driver = subprocess.Popen(command, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 240

@@ -17,13 +17,24 @@ PPO_WORST = {"learning_rate": 1e-4, "gamma": 0.99, "clip_range": 0.3, "n_steps":
 
 
 def _selection(scope: str, kind: str, config: dict, contexts: dict[str, float]) -> dict:
-    return {"scope": scope, "kind": kind, "algorithm": "PPO", "config": config, "predicted": float(np.mean(list(contexts.values()))),
-            "by_context": contexts, "expected_value": 0.0, "shap": {}, "closest": []}
+    return {
+        "scope": scope,
+        "kind": kind,
+        "algorithm": "PPO",
+        "config": config,
+        "predicted": float(np.mean(list(contexts.values()))),
+        "by_context": contexts,
+        "expected_value": 0.0,
+        "shap": {},
+        "closest": [],
+    }
 
 
 def test_plan_has_k_seeds_per_selection_and_r_random_controls_per_context() -> None:
-    sels = [_selection("PPO", "best", PPO_BEST, {"Hopper/mj2pb": -5.0, "Hopper/pb2mj": 1.0}),
-            _selection("pooled", "worst", PPO_WORST, {"Hopper/mj2pb": 50.0})]
+    sels = [
+        _selection("PPO", "best", PPO_BEST, {"Hopper/mj2pb": -5.0, "Hopper/pb2mj": 1.0}),
+        _selection("pooled", "worst", PPO_WORST, {"Hopper/mj2pb": 50.0}),
+    ]
     rows, roles = validation_plan(sels, seeds=3, random_configs=4, train_steps=100, eval_episodes=2)
     selected = [r for r in rows if roles[r["config_id"]]["role"] == "selected"]
     random = [r for r in rows if roles[r["config_id"]]["role"] == "random"]
@@ -46,9 +57,20 @@ def _frame(values: dict[str, list[float]]) -> pd.DataFrame:
 
 
 def test_report_says_whether_the_selection_beat_random() -> None:
-    roles = {"sel": {"role": "selected", "scope": "PPO", "kind": "best", "algorithm": "PPO", "context": "Hopper/mj2pb",
-                     "config": PPO_BEST, "predicted": -3.0}}
-    roles.update({f"r{i}": {"role": "random", "algorithm": "PPO", "context": "Hopper/mj2pb", "config": {}} for i in range(6)})
+    roles = {
+        "sel": {
+            "role": "selected",
+            "scope": "PPO",
+            "kind": "best",
+            "algorithm": "PPO",
+            "context": "Hopper/mj2pb",
+            "config": PPO_BEST,
+            "predicted": -3.0,
+        }
+    }
+    roles.update(
+        {f"r{i}": {"role": "random", "algorithm": "PPO", "context": "Hopper/mj2pb", "config": {}} for i in range(6)}
+    )
     good = _frame({"sel": [-10.0, -9.0, -11.0], **{f"r{i}": [10.0 + i, 12.0 + i, 11.0 + i] for i in range(6)}})
     report = validation_report(good, roles, "gap")
     (entry,) = report["configurations"]
@@ -70,11 +92,15 @@ def test_report_says_whether_the_selection_beat_random() -> None:
 def test_validate_trains_selections_and_controls_as_validation_rows(tmp_path: Path) -> None:
     analysis = tmp_path / "analysis"
     analysis.mkdir()
-    sels = [_selection("PPO", "best", PPO_BEST, {"InvertedPendulum/mj2pb": -1.0}),
-            _selection("PPO", "worst", PPO_WORST, {"InvertedPendulum/mj2pb": 5.0})]
-    (analysis / "summary.json").write_text(json.dumps({
-        "selections": sels, "target": {"name": "gap"},
-        "study": {"train_steps": [256], "eval_episodes": [2]}}))
+    sels = [
+        _selection("PPO", "best", PPO_BEST, {"InvertedPendulum/mj2pb": -1.0}),
+        _selection("PPO", "worst", PPO_WORST, {"InvertedPendulum/mj2pb": 5.0}),
+    ]
+    (analysis / "summary.json").write_text(
+        json.dumps(
+            {"selections": sels, "target": {"name": "gap"}, "study": {"train_steps": [256], "eval_episodes": [2]}}
+        )
+    )
     out = tmp_path / "validation"
     report = run_validation(analysis, out, seeds=2, random_configs=2, progress="off")
     frame = read_results(out)

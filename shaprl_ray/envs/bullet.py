@@ -124,8 +124,9 @@ class BulletModel:
         with _quiet_c_output():
             self.client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
         self.client.setGravity(*model.opt.gravity)
-        self.client.setPhysicsEngineParameter(fixedTimeStep=self.dt, numSubSteps=0,
-                                           numSolverIterations=solver_iterations, deterministicOverlappingPairs=1)
+        self.client.setPhysicsEngineParameter(
+            fixedTimeStep=self.dt, numSubSteps=0, numSolverIterations=solver_iterations, deterministicOverlappingPairs=1
+        )
         self.qpos0 = model.qpos0.copy()
         self.qpos_spring = model.qpos_spring.copy()
         self.damping = model.dof_damping.copy()
@@ -163,16 +164,30 @@ class BulletModel:
                     orientation = body_quat
                 else:
                     position, orientation = anchor - prev_anchor, np.array([1.0, 0, 0, 0])
-                joint_type = {_MJ_SLIDE: pybullet.JOINT_PRISMATIC, _MJ_HINGE: pybullet.JOINT_REVOLUTE}.get(int(m.jnt_type[j]))
+                joint_type = {_MJ_SLIDE: pybullet.JOINT_PRISMATIC, _MJ_HINGE: pybullet.JOINT_REVOLUTE}.get(
+                    int(m.jnt_type[j])
+                )
                 if joint_type is None:
                     raise NotImplementedError(f"joint type {m.jnt_type[j]} of {m.joint(j).name!r}")
-                links.append(_Link(parent_link, position, orientation, joint_type, m.jnt_axis[j].copy(), b,
-                                   k == len(joints) - 1, anchor))
+                links.append(
+                    _Link(
+                        parent_link,
+                        position,
+                        orientation,
+                        joint_type,
+                        m.jnt_axis[j].copy(),
+                        b,
+                        k == len(joints) - 1,
+                        anchor,
+                    )
+                )
                 parent_link = len(links) - 1
                 self._joint_link[j] = parent_link
                 prev_anchor = anchor
             if not joints:
-                links.append(_Link(parent_link, body_pos, body_quat, pybullet.JOINT_FIXED, np.zeros(3), b, True, np.zeros(3)))
+                links.append(
+                    _Link(parent_link, body_pos, body_quat, pybullet.JOINT_FIXED, np.zeros(3), b, True, np.zeros(3))
+                )
                 parent_link = len(links) - 1
                 prev_anchor = np.zeros(3)
             self._body_link[b] = parent_link
@@ -184,12 +199,24 @@ class BulletModel:
         geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] == body and (m.geom_contype[g] or m.geom_conaffinity[g])]
         if not geoms:
             return -1
-        kwargs: dict[str, list] = {"shapeTypes": [], "radii": [], "halfExtents": [], "lengths": [],
-                                   "planeNormals": [], "collisionFramePositions": [], "collisionFrameOrientations": []}
+        kwargs: dict[str, list] = {
+            "shapeTypes": [],
+            "radii": [],
+            "halfExtents": [],
+            "lengths": [],
+            "planeNormals": [],
+            "collisionFramePositions": [],
+            "collisionFrameOrientations": [],
+        }
         for g in geoms:
             size, gtype = m.geom_size[g], int(m.geom_type[g])
-            shape = {_MJ_PLANE: pybullet.GEOM_PLANE, _MJ_SPHERE: pybullet.GEOM_SPHERE, _MJ_CAPSULE: pybullet.GEOM_CAPSULE,
-                     _MJ_CYLINDER: pybullet.GEOM_CYLINDER, _MJ_BOX: pybullet.GEOM_BOX}.get(gtype)
+            shape = {
+                _MJ_PLANE: pybullet.GEOM_PLANE,
+                _MJ_SPHERE: pybullet.GEOM_SPHERE,
+                _MJ_CAPSULE: pybullet.GEOM_CAPSULE,
+                _MJ_CYLINDER: pybullet.GEOM_CYLINDER,
+                _MJ_BOX: pybullet.GEOM_BOX,
+            }.get(gtype)
             if shape is None:
                 raise NotImplementedError(f"geom type {gtype} of {m.geom(g).name!r}")
             kwargs["shapeTypes"].append(shape)
@@ -239,8 +266,11 @@ class BulletModel:
             return False
         g1 = [g for g in range(m.ngeom) if m.geom_bodyid[g] == b1]
         g2 = [g for g in range(m.ngeom) if m.geom_bodyid[g] == b2]
-        return any((m.geom_contype[a] & m.geom_conaffinity[b]) or (m.geom_contype[b] & m.geom_conaffinity[a])
-                   for a in g1 for b in g2)
+        return any(
+            (m.geom_contype[a] & m.geom_conaffinity[b]) or (m.geom_contype[b] & m.geom_conaffinity[a])
+            for a in g1
+            for b in g2
+        )
 
     def _self_collisions(self) -> bool:
         bodies = range(1, self.model.nbody)
@@ -303,7 +333,9 @@ class BulletModel:
             tau = motor - self.damping * qvel - self.stiffness * (qpos - self.qpos_spring)
             if self._armature is not None:
                 tau = tau + self._armature_torque(qpos - self.qpos0, qvel, tau)
-            self.client.setJointMotorControlArray(self.robot, self._dof_links, pybullet.TORQUE_CONTROL, forces=tau.tolist())
+            self.client.setJointMotorControlArray(
+                self.robot, self._dof_links, pybullet.TORQUE_CONTROL, forces=tau.tolist()
+            )
             self.client.stepSimulation()
 
     def _armature_torque(self, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> np.ndarray:

@@ -138,7 +138,9 @@ class TaskSpec:
 
         return Path(gym_mujoco.__file__).parent / "assets" / self.xml_file
 
-    def reward(self, qpos_before: np.ndarray, qpos_after: np.ndarray, qvel_after: np.ndarray, action, dt: float) -> float:
+    def reward(
+        self, qpos_before: np.ndarray, qpos_after: np.ndarray, qvel_after: np.ndarray, action, dt: float
+    ) -> float:
         """Reward of one environment step from the root position before and the state after it."""
         reward = 0.0
         if self.forward_weight:
@@ -153,14 +155,58 @@ class TaskSpec:
 TASKS: dict[str, TaskSpec] = {
     spec.name: spec
     for spec in (
-        TaskSpec("InvertedPendulum", "InvertedPendulum-v5", "inverted_pendulum.xml", 2,
-                 full_state_observation, pendulum_fell, 0.0, 1.0, 0.0, uniform_noise, 0.01),
-        TaskSpec("HalfCheetah", "HalfCheetah-v5", "half_cheetah.xml", 5,
-                 locomotion_observation, never, 1.0, 0.0, 0.1, cheetah_noise, 0.1),
-        TaskSpec("Hopper", "Hopper-v5", "hopper.xml", 4,
-                 clipped_locomotion_observation, hopper_unhealthy, 1.0, 1.0, 1e-3, uniform_noise, 5e-3),
-        TaskSpec("Walker2d", "Walker2d-v5", "walker2d_v5.xml", 4,
-                 clipped_locomotion_observation, walker_unhealthy, 1.0, 1.0, 1e-3, uniform_noise, 5e-3),
+        TaskSpec(
+            "InvertedPendulum",
+            "InvertedPendulum-v5",
+            "inverted_pendulum.xml",
+            2,
+            full_state_observation,
+            pendulum_fell,
+            0.0,
+            1.0,
+            0.0,
+            uniform_noise,
+            0.01,
+        ),
+        TaskSpec(
+            "HalfCheetah",
+            "HalfCheetah-v5",
+            "half_cheetah.xml",
+            5,
+            locomotion_observation,
+            never,
+            1.0,
+            0.0,
+            0.1,
+            cheetah_noise,
+            0.1,
+        ),
+        TaskSpec(
+            "Hopper",
+            "Hopper-v5",
+            "hopper.xml",
+            4,
+            clipped_locomotion_observation,
+            hopper_unhealthy,
+            1.0,
+            1.0,
+            1e-3,
+            uniform_noise,
+            5e-3,
+        ),
+        TaskSpec(
+            "Walker2d",
+            "Walker2d-v5",
+            "walker2d_v5.xml",
+            4,
+            clipped_locomotion_observation,
+            walker_unhealthy,
+            1.0,
+            1.0,
+            1e-3,
+            uniform_noise,
+            5e-3,
+        ),
     )
 }
 

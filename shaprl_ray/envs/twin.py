@@ -65,8 +65,9 @@ class PyBulletTwinEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        qpos, qvel = self.spec_task.reset_noise(self.np_random, self.init_qpos, self.init_qvel,
-                                                self.spec_task.reset_noise_scale)
+        qpos, qvel = self.spec_task.reset_noise(
+            self.np_random, self.init_qpos, self.init_qvel, self.spec_task.reset_noise_scale
+        )
         self.set_state(qpos, qvel)
         return self._observation(), {}
 
