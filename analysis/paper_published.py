@@ -16,9 +16,11 @@ import sys
 import time
 from pathlib import Path
 
-from shaprl_ray.analysis import AnalysisOptions, run_analysis
-from shaprl_ray.common import ShaprlError
-from shaprl_ray.importers import import_shap_rlrobo
+from shaprl_ray.analysis.options import AnalysisOptions
+from shaprl_ray.analysis.pipeline import run_analysis
+from shaprl_ray.analysis.summary import Summary
+from shaprl_ray.errors import ShaprlError
+from shaprl_ray.store.importers import import_shap_rlrobo
 
 HERE = Path(__file__).resolve().parent
 DEFAULT_DATA = HERE.parent.parent / "shared" / "data" / "shap-rlrobo"
@@ -30,55 +32,59 @@ def _f(v: float | None, digits: int = 3) -> str:
     return "n/a" if v is None else f"{v:.{digits}f}"
 
 
+def _sig(v: float | None) -> str:
+    """A value to 3 significant digits; n/a where it could not be measured."""
+    return "n/a" if v is None else f"{v:.3g}"
+
+
 def _g(v: float) -> str:
     """A hyperparameter value: integers as integers, the rest to 3 significant digits."""
     return f"{int(v):,}" if float(v).is_integer() else f"{v:.3g}"
 
 
-def scores_table(summary: dict) -> list[str]:
+def scores_table(summary: Summary) -> list[str]:
     lines = [
-        "| scope | rows | CatBoost CV R^2 | CV MAE | paper's RandomForest R^2 | constant R^2 | seed ceiling | informative |",
+        "| scope | rows | CatBoost CV R^2 | CV MAE | paper's RandomForest R^2 | constant R^2 | seed ceiling "
+        "| informative |",
         "|---|---:|---:|---:|---:|---:|---:|---|",
     ]
-    for s in summary["surrogates"]:
+    for s in summary.surrogates:
         lines.append(
-            f"| {s['scope']} | {s['n_rows']} | {_f(s['cv_r2'])} | {s['cv_mae']:.3g} | {_f(s['rf_cv_r2'])} | "
-            f"{_f(s['constant_cv_r2'])} | {_f(s['r2_ceiling'])} | {'yes' if s['informative'] else 'NO'} |"
+            f"| {s.scope} | {s.n_rows} | {_f(s.cv_r2)} | {_sig(s.cv_mae)} | {_f(s.rf_cv_r2)} | "
+            f"{_f(s.constant_cv_r2)} | {_f(s.r2_ceiling)} | {'yes' if s.informative else 'NO'} |"
         )
     return lines
 
 
-def rankings_table(summary: dict, top: int = 4) -> list[str]:
+def rankings_table(summary: Summary, top: int = 4) -> list[str]:
     lines = ["| scope | feature (mean abs SHAP, 95% CI, rank CI) |", "|---|---|"]
-    for scope, ranking in summary["rankings"].items():
+    for scope, ranking in summary.rankings.items():
         if "/" in scope:
             continue
         cells = [
-            f"{r['feature']} {r['mean_abs_shap']:.3g} [{r['ci_low']:.3g}, {r['ci_high']:.3g}] "
-            f"(rank {r['rank_ci_low']:.0f}-{r['rank_ci_high']:.0f})"
+            f"{r.feature} {r.mean_abs_shap:.3g} [{r.ci_low:.3g}, {r.ci_high:.3g}] "
+            f"(rank {r.rank_ci_low:.0f}-{r.rank_ci_high:.0f})"
             for r in ranking[:top]
         ]
         lines.append(f"| {scope} | {'; '.join(cells)} |")
     return lines
 
 
-def selections_table(summary: dict) -> list[str]:
+def selections_table(summary: Summary) -> list[str]:
     lines = [
-        "| scope | kind | algorithm | configuration | predicted | nearest measured (mean over contexts) |",
+        "| scope | goal | algorithm | configuration | predicted | nearest measured (mean over contexts) |",
         "|---|---|---|---|---:|---:|",
     ]
-    for s in summary["selections"]:
-        config = ", ".join(f"{k}={_g(v)}" for k, v in s["config"].items())
-        measured = [c["measured"] for c in s["closest"]]
+    for s in summary.selections:
+        config = ", ".join(f"{k}={_g(v)}" for k, v in s.config.items())
+        measured = [c.measured for c in s.closest if c.measured is not None]
         mean = sum(measured) / len(measured) if measured else None
-        lines.append(
-            f"| {s['scope']} | {s['kind']} | {s['algorithm']} | {config} | {_f(s['predicted'], 2)} | {_f(mean, 2)} |"
-        )
+        lines.append(f"| {s.scope} | {s.goal} | {s.algorithm} | {config} | {_f(s.predicted, 2)} | {_f(mean, 2)} |")
     return lines
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     p.add_argument("--data", default=str(DEFAULT_DATA), help="the published data set (holds exp3/)")
     p.add_argument("--out", default="runs/paper-published", help="where the dataset and analyses go")
     p.add_argument("--markdown", default=str(HERE / "paper_published.md"), help="the numbers, as markdown")
@@ -100,9 +106,9 @@ def main(argv: list[str] | None = None) -> int:
             summary = run_analysis(out / "dataset", out / f"analysis-{target}", AnalysisOptions(target=target))
             wall = time.perf_counter() - start
             md += [
-                f"## Target: {summary['target']['label']}",
+                f"## Target: {summary.target.label}",
                 "",
-                f"{summary['study']['n_rows']} rows, {summary['study']['n_configs']} configurations; analysis took "
+                f"{summary.study.n_rows} rows, {summary.study.n_configs} configurations; analysis took "
                 f"{wall:.0f} s on this machine.",
                 "",
                 "### Can the surrogates be trusted?",
@@ -119,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
                 "",
             ]
             print(
-                f"{target}: {len(summary['surrogates'])} surrogates in {wall:.0f} s -> {out}/analysis-{target}/report.html"
+                f"{target}: {len(summary.surrogates)} surrogates in {wall:.0f} s -> {out}/analysis-{target}/report.html"
             )
     except ShaprlError as exc:
         print(f"paper_published.py: error: {exc}", file=sys.stderr)

@@ -1,12 +1,12 @@
 """The whole analysis of the published 9,600-row dataset against one bare CatBoost fit, same run.
 
 The dataset is the SHAP-RLROBO study's per-seed results (``../shared/data/shap-rlrobo/``),
-imported with :func:`shaprl_ray.importers.import_shap_rlrobo` into a temporary folder. The
-analysis is :func:`shaprl_ray.analysis.run_analysis` with its default options (every scope, 5
+imported with :func:`shaprl_ray.store.importers.import_shap_rlrobo` into a temporary folder. The
+analysis is :func:`shaprl_ray.analysis.pipeline.run_analysis` with its default options (every scope, 5
 folds, 200 bootstrap replicates, interaction values, selections, the HTML report), timed from
 outside (imports of the selection and report modules included, as ``shaprl analyze`` pays them) and
 by its own ``timing`` in ``summary.json``. The baseline is one ``CatBoostRegressor`` fit with the
-surrogate's parameters (:class:`shaprl_ray.surrogate.SurrogateParams`) on the same rows, the
+surrogate's parameters (:class:`shaprl_ray.analysis.options.SurrogateParams`) on the same rows, the
 algorithm as a categorical feature and the nine hyperparameters (NaN where absent), median of
 ``--fits`` fits before and as many after the analysis.
 
@@ -84,9 +84,9 @@ class Stages:
 
 
 def profile() -> Stages:
-    import shaprl_ray.analysis as analysis
-    import shaprl_ray.selection as selection
-    import shaprl_ray.surrogate as surrogate
+    import shaprl_ray.analysis.pipeline as analysis
+    import shaprl_ray.analysis.selection as selection
+    import shaprl_ray.analysis.surrogate as surrogate
 
     stages = Stages()
     stages.wrap(analysis, "load", "load the dataset")
@@ -114,12 +114,10 @@ def main() -> None:
         )
     machine = machine_info()
 
-    import numpy as np
-
-    from shaprl_ray.analysis import AnalysisOptions, load, run_analysis
-    from shaprl_ray.dataset import HYPERPARAMETERS
-    from shaprl_ray.importers import import_shap_rlrobo
-    from shaprl_ray.surrogate import SurrogateParams
+    from shaprl_ray.analysis.options import AnalysisOptions, SurrogateParams
+    from shaprl_ray.analysis.pipeline import load, run_analysis
+    from shaprl_ray.store.importers import import_shap_rlrobo
+    from shaprl_ray.vocab import HYPERPARAMETERS
 
     options = AnalysisOptions()
     params = options.surrogate

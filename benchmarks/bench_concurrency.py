@@ -1,14 +1,14 @@
 """Concurrency: trials per second with two trials at once on 2 cores against one at a time, same run.
 
 The same set of plan rows (``--rows`` trials of one algorithm on one task, ``--steps`` training
-steps each) goes through :func:`shaprl_ray.sweep.run_plan` with ``max_concurrent=1`` and with
+steps each) goes through :func:`shaprl_ray.training.sweep.run_plan` with ``max_concurrent=1`` and with
 ``max_concurrent=2`` on one embedded Ray (started once, before any timing), alternating
 ``1, 2, 2, 1, ...`` so drift on a shared machine hits both. Throughput is trials per second and
 training steps per second summed over the trials; the figure is the ratio of the two settings.
 
 Each trial pins torch to ``floor(cpu)`` = 1 thread and asserts it (``run_trial`` raises
 otherwise, so every ``ok`` row ran on one thread); the rows do not record the count, so a probe
-trial through the same Tune setup (:func:`shaprl_ray.sweep.build_tuner`) reports what torch and
+trial through the same Tune setup (:func:`shaprl_ray.training.sweep.build_tuner`) reports what torch and
 ``OMP_NUM_THREADS`` look like inside a trial before ``run_trial`` sets them. Usage::
 
     python benchmarks/bench_concurrency.py [--algorithm PPO] [--rows 4] [--steps 4096] [--rounds 3]
@@ -21,17 +21,19 @@ import logging
 import sys
 import tempfile
 import time
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import ray
 from ray import tune
 
-from shaprl_ray.dataset import read_results
-from shaprl_ray.plan import plan_row
-from shaprl_ray.sweep import _connect, build_tuner, run_plan
+from shaprl_ray.store.results import read_results
+from shaprl_ray.study.plan import plan_row
+from shaprl_ray.training.sweep import RunOptions, TrialOptions, build_tuner, connect_ray, run_plan
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import CpuSampler, machine_info, median, table, trial_arguments, write_result  # noqa: E402
+from _common import CpuSampler, machine_info, median, table, trial_arguments, write_result
 
 CONFIGS = {
     "SAC": {"learning_rate": 3e-4, "gamma": 0.99, "tau": 0.005, "ent_coef": 0.1},
@@ -63,17 +65,17 @@ def thread_probe(config: dict) -> None:
 def probe_threads() -> dict:
     with tempfile.TemporaryDirectory(prefix="bench-threads-") as storage:
         grid = build_tuner(thread_probe, ["probe"], {"cpu": 1, "gpu": 0}, storage_path=storage, name="probe").fit()
-        metrics = grid[0].metrics
+        metrics = grid[0].metrics or {}
     return {
         k: metrics.get(k) for k in ("torch_threads_found", "torch_threads_pinned", "omp_num_threads", "cpus_visible")
     }
 
 
-def run(rows: list[dict], concurrent: int) -> dict:
+def run(rows: Sequence[Mapping[str, Any]], concurrent: int) -> dict:
     with tempfile.TemporaryDirectory(prefix="bench-concurrency-") as out:
         t = time.perf_counter()
         with CpuSampler() as cpu:
-            run_plan(rows, out, progress="off", max_concurrent=concurrent)
+            run_plan(rows, out, TrialOptions(), RunOptions(progress="off", max_concurrent=concurrent))
         wall = time.perf_counter() - t
         frame = read_results(out)
     if len(frame) != len(rows) or not (frame["status"] == "ok").all():
@@ -117,7 +119,7 @@ def main() -> None:
         for i in range(args.rows)
     ]
     t = time.perf_counter()
-    _connect(None, quiet=True)
+    connect_ray(None, quiet=True)
     ray_init_s = time.perf_counter() - t
     cluster_cpus = ray.cluster_resources().get("CPU")
     try:
@@ -135,7 +137,7 @@ def main() -> None:
     finally:
         ray.shutdown()
 
-    m = {
+    m: dict[int, dict[str, Any]] = {
         c: {
             "wall_s": median([x["wall_s"] for x in runs[c]]),
             "trials_per_s": median([x["trials_per_s"] for x in runs[c]]),
@@ -211,7 +213,8 @@ def main() -> None:
     )
     print(
         f"inside a trial: torch found {threads['torch_threads_found']} thread(s), OMP_NUM_THREADS="
-        f"{threads['omp_num_threads']}, pinned to {threads['torch_threads_pinned']}; {threads['cpus_visible']} CPUs visible"
+        f"{threads['omp_num_threads']}, pinned to {threads['torch_threads_pinned']}; "
+        f"{threads['cpus_visible']} CPUs visible"
     )
     path = write_result(
         "concurrency",

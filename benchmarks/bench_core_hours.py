@@ -25,7 +25,9 @@ import argparse
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import stable_baselines3
 import torch
@@ -34,10 +36,10 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 import shaprl_ray.envs as envs
-from shaprl_ray.dataset import ALGORITHMS, TASKS
+from shaprl_ray.vocab import ALGORITHMS, ENGINES, TASKS
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine_info, table, write_result  # noqa: E402
+from _common import machine_info, table, write_result
 
 TRAIN_STEPS, EVAL_EPISODES, EPISODE_LIMIT, TRIALS_PER_CELL = 100_000, 10, 1000, 300
 DIRECTIONS = {"mj2pb": ("mujoco", "pybullet"), "pb2mj": ("pybullet", "mujoco")}
@@ -50,7 +52,10 @@ class Mark(BaseCallback):
 
     def __init__(self, mark: int) -> None:
         super().__init__()
-        self.mark, self.t_start, self.t_mark, self.n_mark = mark, None, None, None
+        self.mark = mark
+        self.t_start: tuple[float, float] = (0.0, 0.0)
+        self.t_mark: tuple[float, float] | None = None
+        self.n_mark = 0
 
     def _on_training_start(self) -> None:
         self.t_start = (time.perf_counter(), time.process_time())
@@ -61,7 +66,7 @@ class Mark(BaseCallback):
         return True
 
 
-def train_rate(algorithm: str, task: str, engine: str, steps: int):
+def train_rate(algorithm: str, task: str, engine: str, steps: int) -> tuple[Any, dict[str, float]]:
     env = DummyVecEnv([lambda: Monitor(envs.make_env(task, engine))])
     model = getattr(stable_baselines3, algorithm)(
         "MlpPolicy", env, seed=0, device="cpu", verbose=0, **EXTRA.get(algorithm, {})
@@ -70,11 +75,10 @@ def train_rate(algorithm: str, task: str, engine: str, steps: int):
     model.learn(total_timesteps=steps, callback=mark)
     end = (time.perf_counter(), time.process_time())
     env.close()
-    since, n = (
-        (mark.t_mark, model.num_timesteps - mark.n_mark)
-        if algorithm in OFF_POLICY
-        else (mark.t_start, model.num_timesteps)
-    )
+    if algorithm in OFF_POLICY and mark.t_mark is not None:
+        since, n = mark.t_mark, model.num_timesteps - mark.n_mark
+    else:
+        since, n = mark.t_start, model.num_timesteps
     return model, {
         "train_steps_per_s": n / (end[0] - since[0]),
         "train_steps_per_cpu_s": n / (end[1] - since[1]),
@@ -83,7 +87,7 @@ def train_rate(algorithm: str, task: str, engine: str, steps: int):
     }
 
 
-def eval_rate(model, task: str, engine: str, steps: int) -> float:
+def eval_rate(model: Any, task: str, engine: str, steps: int) -> dict[str, float]:
     env = DummyVecEnv([lambda: Monitor(envs.make_env(task, engine))])
     env.seed(0)
     obs = env.reset()
@@ -96,13 +100,11 @@ def eval_rate(model, task: str, engine: str, steps: int) -> float:
     return rate
 
 
-def env_rate(task: str, engine: str, steps: int) -> float:
+def env_rate(task: str, engine: str, steps: int) -> dict[str, float]:
     env = envs.make_env(task, engine)
-    actions = (
-        np.random.default_rng(0)
-        .uniform(env.action_space.low, env.action_space.high, (steps, *env.action_space.shape))
-        .astype(np.float32)
-    )
+    space = env.action_space
+    assert isinstance(space, gym.spaces.Box)
+    actions = np.random.default_rng(0).uniform(space.low, space.high, (steps, *space.shape)).astype(np.float32)
     env.reset(seed=0)
     t, c = time.perf_counter(), time.process_time()
     for a in actions:
@@ -125,14 +127,14 @@ def main() -> None:
     machine = machine_info()
     torch.set_num_threads(1)
     algorithms, tasks = args.algorithms.split(","), args.tasks.split(",")
-    env_rates = {f"{t}/{e}": env_rate(t, e, args.eval_steps) for t in tasks for e in envs.ENGINES}
+    env_rates = {f"{t}/{e}": env_rate(t, e, args.eval_steps) for t in tasks for e in ENGINES}
     rates: dict[str, dict] = {}
     for algorithm in algorithms:
         for task in tasks:
-            for engine in envs.ENGINES:
+            for engine in ENGINES:
                 steps = args.off_steps if algorithm in OFF_POLICY else args.on_steps
                 model, r = train_rate(algorithm, task, engine, steps)
-                ev = {e: eval_rate(model, task, e, args.eval_steps) for e in envs.ENGINES}
+                ev = {e: eval_rate(model, task, e, args.eval_steps) for e in ENGINES}
                 base = env_rates[f"{task}/{engine}"]
                 rates[f"{algorithm}/{task}/{engine}"] = {
                     **r,

@@ -2,8 +2,8 @@
 
     python benchmarks/bench_driver_memory.py [--trials 1200] [--chunk 300]
 
-Near-zero trials (the trainable only reports) through :func:`shaprl_ray.sweep.fit_in_chunks`, the
-loop :func:`shaprl_ray.sweep.run_plan` runs, on the 2-CPU embedded Ray: first with one chunk
+Near-zero trials (the trainable only reports) through :func:`shaprl_ray.training.sweep.fit_in_chunks`, the
+loop :func:`shaprl_ray.training.sweep.run_plan` runs, on the 2-CPU embedded Ray: first with one chunk
 holding every trial (what a single Tuner does), then with ``--chunk`` trials per Tuner run, in the
 same process. Reports the driver's RSS growth per trial in each, from ``--chunk`` finished trials
 (start-up and first-use allocations excluded) to the end.
@@ -20,18 +20,18 @@ import time
 
 os.environ.setdefault("TUNE_DISABLE_AUTO_CALLBACK_LOGGERS", "1")
 
-import ray  # noqa: E402
-from ray import tune  # noqa: E402
+import ray
+from _common import machine_info, rss_mib, table, write_result
+from ray import tune
 
-from _common import machine_info, rss_mib, table, write_result  # noqa: E402
-from shaprl_ray.plan import build_plan  # noqa: E402
-from shaprl_ray.study import load_study  # noqa: E402
-from shaprl_ray.sweep import TrialOptions, _connect, fit_in_chunks  # noqa: E402
+from shaprl_ray.study.plan import build_plan
+from shaprl_ray.study.study import load_study
+from shaprl_ray.training.sweep import TrialOptions, connect_ray, fit_in_chunks
 
 PAPER_TRIALS = 9600
 
 
-def trivial(config: dict, plan: dict, options: TrialOptions) -> None:
+def trivial(config: dict, plan: dict, out: str, options: TrialOptions) -> None:
     tune.report({"status": "ok"})
 
 
@@ -50,7 +50,7 @@ def run(ids: list[str], plan: dict, size: int, early: int) -> dict:
     with tempfile.TemporaryDirectory(prefix="bench-memory-") as out:
         start = time.perf_counter()
         fit_in_chunks(
-            tune.with_parameters(trivial, plan=plan, options=TrialOptions(out=out)),
+            tune.with_parameters(trivial, plan=plan, out=out, options=TrialOptions()),
             ids,
             {"cpu": 1, "gpu": 0},
             size,
@@ -87,7 +87,7 @@ def main() -> None:
     rows = build_plan(load_study("paper"))[: args.trials]
     plan = {row["trial_id"]: row for row in rows}
     ids = list(plan)
-    _connect(None, quiet=True)
+    connect_ray(None, quiet=True)
     try:
         rss_start = rss_mib()
         # The one-run case first: the chunked one then runs on an already grown heap, so its

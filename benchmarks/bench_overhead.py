@@ -1,9 +1,9 @@
 """Framework overhead: one trial through the sweep machinery against a bare SB3 script, same run.
 
-The bare script does what :func:`shaprl_ray.trial.run_trial` does for the same plan row, with
+The bare script does what :func:`shaprl_ray.training.trial.run_trial` does for the same plan row, with
 nothing around it: torch on one thread, ``DummyVecEnv([Monitor(env)])``, the algorithm with the
 row's hyperparameters and seed, ``learn``, then ``evaluate_policy`` in the source and the target
-engine. The sweep runs the same row through :func:`shaprl_ray.sweep.run_plan` on an embedded Ray
+engine. The sweep runs the same row through :func:`shaprl_ray.training.sweep.run_plan` on an embedded Ray
 (a Tune trial in a Ray actor, the row file written from the worker), timed two ways:
 
 - ``sweep (Ray up)``: ``run_plan`` with Ray already initialised (ray.init and shutdown timed apart);
@@ -24,12 +24,14 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Mapping, Sequence
+from functools import partial
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -40,21 +42,25 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 import shaprl_ray.envs  # noqa: F401  (registers the PyBullet twins; the bare script needs them too)
-from shaprl_ray import space
-from shaprl_ray.dataset import read_results
-from shaprl_ray.plan import plan_row
-from shaprl_ray.sweep import _connect, run_plan
+from shaprl_ray.store.results import read_results
+from shaprl_ray.study import space
+from shaprl_ray.study.plan import plan_row
+from shaprl_ray.training.sweep import RunOptions, TrialOptions, connect_ray, run_plan
+from shaprl_ray.vocab import applicable
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import CpuSampler, machine_info, median, table, trial_arguments, write_result  # noqa: E402
-
-import ray  # noqa: E402
+import ray
+from _common import CpuSampler, machine_info, median, table, trial_arguments, write_result
 
 CONFIG = {"learning_rate": 3e-4, "gamma": 0.99, "clip_range": 0.2, "n_steps": 512}
 PAPER_STEPS, PAPER_EPISODES = 100_000, 10
 
 
-def bare(row: dict) -> dict:
+def _monitored(env_id: str) -> Monitor:
+    return Monitor(gym.make(env_id))
+
+
+def bare(row: Mapping[str, Any]) -> dict:
     """The bare SB3 script: train ``row`` in its source engine, evaluate in both; wall time and returns."""
     start, cpu = time.perf_counter(), time.process_time()
     torch.set_num_threads(1)
@@ -66,14 +72,14 @@ def bare(row: dict) -> dict:
         seed=seed,
         device="cpu",
         verbose=0,
-        **{name: row[name] for name in space.applicable(row["algorithm"])},
+        **{name: row[name] for name in applicable(row["algorithm"])},
     )
     t = time.perf_counter()
     model.learn(total_timesteps=int(row["train_steps"]))
     train_s = time.perf_counter() - t
     returns = {}
     for side in ("source", "target"):
-        eval_env = DummyVecEnv([lambda side=side: Monitor(gym.make(row[f"{side}_env"]))])
+        eval_env = DummyVecEnv([partial(_monitored, row[f"{side}_env"])])
         eval_env.seed(seed)
         rewards, _ = evaluate_policy(
             model, eval_env, n_eval_episodes=int(row["eval_episodes"]), deterministic=True, return_episode_rewards=True
@@ -91,18 +97,18 @@ def bare(row: dict) -> dict:
     }
 
 
-def sweep_once(rows: list[dict], warm: bool) -> dict:
+def sweep_once(rows: Sequence[Mapping[str, Any]], warm: bool) -> dict:
     """``run_plan`` on ``rows`` into a fresh folder; with ``warm`` Ray is started (and timed) first."""
     with tempfile.TemporaryDirectory(prefix="bench-overhead-") as out:
         result: dict = {}
         if warm:
             t = time.perf_counter()
-            _connect(None, quiet=True)  # exactly what run_plan would do
+            connect_ray(None, quiet=True)  # exactly what run_plan would do
             result["ray_init_s"] = time.perf_counter() - t
         start_wall = time.time()
         t = time.perf_counter()
         with CpuSampler() as cpu:
-            run_plan(rows, out, progress="off", max_concurrent=1)
+            run_plan(rows, out, TrialOptions(), RunOptions(progress="off", max_concurrent=1))
         result["run_plan_s"] = time.perf_counter() - t
         result["cpu_s"] = cpu.by_kind()
         result["cpu_s_per_process"] = cpu.per_process()
@@ -125,7 +131,7 @@ def sweep_once(rows: list[dict], warm: bool) -> dict:
 def import_time() -> float:
     """Seconds a fresh interpreter takes to import what a trial worker imports (torch, SB3, engines)."""
     t = time.perf_counter()
-    subprocess.run([sys.executable, "-c", "import shaprl_ray.trial"], check=True)
+    subprocess.run([sys.executable, "-c", "import shaprl_ray.training.trial"], check=True)
     return time.perf_counter() - t
 
 
@@ -153,7 +159,7 @@ def main() -> None:
 
     first = bare(row)  # warm-up: first calls of torch and the engines, outside the medians
     print(f"warm-up: bare, first call in this process {first['wall_s']:6.2f} s", flush=True)
-    runs: dict[str, list[dict]] = {"bare": [], "warm": [], "cold": []}
+    runs: dict[str, list[dict[str, Any]]] = {"bare": [], "warm": [], "cold": []}
     for r in range(args.rounds):
         order = ("bare", "warm", "cold") if r % 2 == 0 else ("cold", "warm", "bare")
         for what in order:

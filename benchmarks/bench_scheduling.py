@@ -1,10 +1,10 @@
 """Scheduling: trials per second and the driver's memory through the sweep's own Tune setup.
 
 ``--trials`` trials of near-zero work (a trainable that only calls ``tune.report({"status": "ok"})``)
-run through :func:`shaprl_ray.sweep.build_tuner`, the very Tuner :func:`shaprl_ray.sweep.run_plan`
+run through :func:`shaprl_ray.training.sweep.build_tuner`, the very Tuner :func:`shaprl_ray.training.sweep.run_plan`
 builds: one trial per plan row, 1 CPU each, actors reused, the study's plan rows and options passed
 through ``tune.with_parameters``, the progress and lost-trial callbacks, Tune's auto loggers off
-(``TUNE_DISABLE_AUTO_CALLBACK_LOGGERS=1``, set by :mod:`shaprl_ray.sweep`). The plan rows are the
+(``TUNE_DISABLE_AUTO_CALLBACK_LOGGERS=1``, set by :func:`shaprl_ray.training.sweep.build_tuner`). The plan rows are the
 first ``--trials`` rows of the ``paper`` study.
 
 Recorded: wall time, the time to the first result (start-up) and the steady trials/s after ``--early``
@@ -23,33 +23,33 @@ from __future__ import annotations
 import os
 import sys
 
-if "--loggers" in sys.argv:  # must precede importing shaprl_ray.sweep, which sets the default
+if "--loggers" in sys.argv:  # build_tuner only sets the default (off) when nothing set it
     os.environ["TUNE_DISABLE_AUTO_CALLBACK_LOGGERS"] = "0"
 
-import argparse  # noqa: E402
-import logging  # noqa: E402
-import tempfile  # noqa: E402
-import threading  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
+import argparse
+import logging
+import tempfile
+import threading
+import time
+from pathlib import Path
 
-import ray  # noqa: E402
-from ray import tune  # noqa: E402
+import ray
+from ray import tune
 
-from shaprl_ray.plan import build_plan  # noqa: E402
-from shaprl_ray.progress import Progress  # noqa: E402
-from shaprl_ray.study import load_study  # noqa: E402
-from shaprl_ray.sweep import TrialOptions, _connect, _RecordLostTrials, build_tuner  # noqa: E402
+from shaprl_ray.study.plan import build_plan
+from shaprl_ray.study.study import load_study
+from shaprl_ray.training.progress import Progress
+from shaprl_ray.training.sweep import TrialOptions, _RecordLostTrials, build_tuner, connect_ray
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import CpuSampler, descendants, machine_info, peak_rss_mib, rss_mib, table, write_result  # noqa: E402
+from _common import CpuSampler, descendants, machine_info, peak_rss_mib, rss_mib, table, write_result
 
 PAPER_TRIALS = 9_600
 # Ray's published scalability figure: 10,000 trials of 1 s each on 16 CPUs took 715 s against 625 s ideal.
 RAY_REFERENCE = {"trials": 10_000, "trial_s": 1.0, "cpus": 16, "wall_s": 715.0, "ideal_s": 625.0}
 
 
-def trivial(config: dict, plan: dict, options: TrialOptions) -> None:
+def trivial(config: dict, plan: dict, out: str, options: TrialOptions) -> None:
     """Near-zero work: the trial's only action is the report every real trial ends with."""
     tune.report({"status": "ok"})
 
@@ -58,7 +58,8 @@ class RssPerTrial(tune.Callback):
     """The driver's RSS (MiB) each time a trial reports, in the driver's own process."""
 
     def __init__(self) -> None:
-        self.done, self.samples, self.start = 0, [], time.perf_counter()
+        self.done, self.start = 0, time.perf_counter()
+        self.samples: list[tuple[int, float, float]] = []
 
     def on_trial_result(self, iteration: int, trials: list, trial, result: dict, **info) -> None:
         self.done += 1
@@ -76,7 +77,7 @@ class PeakRss:
         while not self._stop.wait(self.interval):
             self.peak = max(self.peak, rss_mib())
 
-    def __enter__(self) -> "PeakRss":
+    def __enter__(self) -> PeakRss:
         self.peak = rss_mib()
         self._thread.start()
         return self
@@ -120,16 +121,16 @@ def main() -> None:
     plan = {row["trial_id"]: row for row in rows}
 
     t = time.perf_counter()
-    _connect(None, quiet=True)  # the embedded Ray run_plan starts
+    connect_ray(None, quiet=True)  # the embedded Ray run_plan starts
     ray_init_s = time.perf_counter() - t
     cpus = ray.cluster_resources().get("CPU")
     rss_before, ray_before = rss_mib(), ray_rss()
     try:
         with tempfile.TemporaryDirectory(prefix="bench-scheduling-") as out:
-            options = TrialOptions(out=out)
+            options = TrialOptions()
             recorder = RssPerTrial()
             tuner = build_tuner(
-                tune.with_parameters(trivial, plan=plan, options=options),
+                tune.with_parameters(trivial, plan=plan, out=out, options=options),
                 list(plan),
                 {"cpu": 1, "gpu": 0},
                 storage_path=f"{out}/tune",
@@ -140,7 +141,7 @@ def main() -> None:
             with PeakRss() as peak, CpuSampler() as cpu:
                 grid = tuner.fit()
             wall = time.perf_counter() - t
-            errors = sum(1 for r in grid if r.error)
+            errors = sum(1 for i in range(len(grid)) if grid[i].error)
             storage_mib = sum(f.stat().st_size for f in Path(out).rglob("*") if f.is_file()) / 2**20
             ray_after = ray_rss()
             rss_end = rss_mib()
@@ -216,7 +217,7 @@ def main() -> None:
         ["wall s", f"{wall:.1f}", f"{ref['wall_s']:.0f} (ideal {ref['ideal_s']:.0f})"],
         ["fit() to the first result s", f"{first_s:.1f}", ""],
         [
-            "trials/s: whole run / after the first {early}".format(early=early),
+            f"trials/s: whole run / after the first {early}",
             f"{n / wall:.1f} / {late_rate:.1f}",
             f"{ref['trials'] / ref['wall_s']:.1f}",
         ],

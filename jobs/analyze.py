@@ -18,43 +18,34 @@ from dataclasses import replace
 
 import ray
 
-from shaprl_ray.analysis import SCOPE_KINDS, AnalysisOptions, run_analysis
-from shaprl_ray.common import ShaprlError
-from shaprl_ray.targets import TARGETS
-from shaprl_ray.surrogate import SurrogateParams
+from shaprl_ray.analysis import options as analysis_options
+from shaprl_ray.errors import ShaprlError
 
 
 def parse(argv: list[str]) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="jobs/analyze.py", description="shaprl analyze, in a Ray task")
     p.add_argument("dataset")
     p.add_argument("--out", required=True)
-    p.add_argument("--target", default="gap", choices=list(TARGETS))
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--folds", type=int, default=5)
-    p.add_argument("--bootstrap", type=int, default=200)
-    p.add_argument("--scopes", default=",".join(SCOPE_KINDS))
+    analysis_options.add_arguments(p)
     p.add_argument("--num-cpus", type=int, default=2, help="CPUs the analysis task declares (default: %(default)s)")
     p.add_argument("--no-report", action="store_true", help="write summary.json and SHAP values only")
     p.add_argument("--address", help="Ray cluster to run on (default: the job's cluster, else an embedded local Ray)")
     return p.parse_args(argv)
 
 
-def analyse(dataset: str, out: str, options: AnalysisOptions) -> dict:
+def analyse(dataset: str, out: str, options: analysis_options.AnalysisOptions) -> dict[str, float | None]:
     """The task body: run the analysis and return the scores per scope (the summary is on disk)."""
+    from shaprl_ray.analysis.pipeline import run_analysis
+
     summary = run_analysis(dataset, out, options)
-    return {s["scope"]: round(s["cv_r2"], 3) for s in summary["surrogates"]}
+    return {s.scope: None if s.cv_r2 is None else round(s.cv_r2, 3) for s in summary.surrogates}
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parse(sys.argv[1:] if argv is None else argv)
-    options = AnalysisOptions(
-        target=args.target,
-        seed=args.seed,
-        folds=args.folds,
-        n_boot=args.bootstrap,
-        scopes=tuple(args.scopes.split(",")),
-        report=not args.no_report,
-        surrogate=replace(SurrogateParams(), threads=args.num_cpus),
+    defaults = analysis_options.AnalysisOptions()
+    options = analysis_options.from_args(
+        args, report=not args.no_report, surrogate=replace(defaults.surrogate, threads=args.num_cpus)
     )
     # Under `ray job submit` the job's RAY_ADDRESS names its cluster; run directly, an embedded local
     # Ray (not whatever /tmp/ray remembers, which may be a head long gone). An http:// RAY_ADDRESS is

@@ -1,7 +1,16 @@
 """shaprl-ray: sim-to-sim transfer of RL configurations between MuJoCo and PyBullet, at scale.
 
 Data flows one way: search space -> plan -> trial -> dataset -> surrogate -> explanation ->
-selection and report.
+selection and report. The package is layered the same way, and a module imports only from its
+own layer or the layers before it (``tests/test_layers.py`` checks it)::
+
+    vocab, errors, common     the vocabulary and helpers every layer shares
+    envs                      the tasks in MuJoCo and their PyBullet twins
+    study                     study files, Table 1 as Ray Tune domains, the plan
+    store                     the results schema, a study's output folder, importers
+    training                  one trial, the Ray Tune sweep, S(theta)
+    analysis                  targets, surrogates, SHAP, selections, summary.json, the report
+    closed_loop, demo, cli    what joins training and analysis, and the command line
 """
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"

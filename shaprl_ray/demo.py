@@ -6,29 +6,21 @@ again on the same folder and it trains only missing trials and re-analyses only 
 
 from __future__ import annotations
 
-import hashlib
 import time
 from pathlib import Path
 
-from shaprl_ray.dataset import results_path
+from shaprl_ray.store.results import ResultStore
 
 ANALYSIS_DIR = "analysis"
 FINGERPRINT = "dataset.sha256"
 
 
-def _fingerprint(dataset: Path) -> str:
-    digest = hashlib.sha256()
-    for path in sorted(results_path(dataset).glob("*.parquet")):
-        digest.update(path.name.encode())
-        digest.update(path.read_bytes())
-    return digest.hexdigest()
-
-
 def main_job(study: str = "smoke", out: str | Path = "runs/demo", seed: int = 0) -> Path:
     """Sweep ``study`` into ``out``, analyse it into ``out/analysis``; return the report's path."""
-    from shaprl_ray.analysis import AnalysisOptions, run_analysis
-    from shaprl_ray.study import load_study
-    from shaprl_ray.sweep import sweep
+    from shaprl_ray.analysis.options import AnalysisOptions
+    from shaprl_ray.analysis.pipeline import run_analysis
+    from shaprl_ray.study.study import load_study
+    from shaprl_ray.training.sweep import sweep
 
     out = Path(out)
     start = time.perf_counter()
@@ -36,7 +28,7 @@ def main_job(study: str = "smoke", out: str | Path = "runs/demo", seed: int = 0)
     print(f"sweep: {summary.line()}")
     analysis = out / ANALYSIS_DIR
     report = analysis / "report.html"
-    fingerprint = _fingerprint(out)
+    fingerprint = ResultStore(out).fingerprint()
     stamp = analysis / FINGERPRINT
     if report.exists() and stamp.exists() and stamp.read_text() == fingerprint:
         print(f"analysis: up to date with the dataset ({analysis})")
@@ -58,7 +50,8 @@ def transfer_demo(task: str = "InvertedPendulum", steps: int = 20_000, episodes:
     from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.monitor import Monitor
 
-    from shaprl_ray.envs import DIRECTIONS, engines_of, env_id, make_env
+    from shaprl_ray.envs import make_env
+    from shaprl_ray.vocab import DIRECTIONS, engines_of, env_id
 
     torch.set_num_threads(1)
     results = {}
@@ -67,14 +60,16 @@ def transfer_demo(task: str = "InvertedPendulum", steps: int = 20_000, episodes:
         start = time.perf_counter()
         model = PPO("MlpPolicy", make_env(task, source), seed=seed, verbose=0)
         model.learn(total_timesteps=steps)
-        returns = {}
+        returns: dict[str, float] = {}
         for engine in (source, target):
             env = Monitor(make_env(task, engine))
             env.reset(seed=seed + 10_000)
-            returns[engine], _ = evaluate_policy(model, env, n_eval_episodes=episodes, deterministic=True)
+            mean, _ = evaluate_policy(model, env, n_eval_episodes=episodes, deterministic=True)
+            returns[engine] = float(mean)  # type: ignore[arg-type]  # a float unless asked for episode lists
         results[direction] = (returns[source], returns[target])
         print(
-            f"PPO {task}, trained {steps} steps in {source} ({env_id(task, source)}), {time.perf_counter() - start:.0f} s:"
+            f"PPO {task}, trained {steps} steps in {source} ({env_id(task, source)}), "
+            f"{time.perf_counter() - start:.0f} s:"
         )
         print(f"  return in {source:8s} {returns[source]:8.1f}   (source)")
         print(

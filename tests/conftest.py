@@ -9,8 +9,9 @@ import subprocess
 import sys
 import time
 import urllib.request
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import pytest
 
@@ -35,6 +36,40 @@ def dashboard_up(url: str) -> bool:
             return response.status == 200
     except OSError:
         return False
+
+
+#: A folder of this name holds summaries that a test makes broken on purpose.
+INVALID = "deliberately-invalid"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def every_contract_file_matches_its_schema(tmp_path_factory: pytest.TempPathFactory):
+    """After the session, every summary.json, study.toml and plan.parquet any test produced must
+    validate against its schema, as their readers see them."""
+    yield
+    import tomllib
+
+    from shaprl_ray.analysis.summary import read_summary
+    from shaprl_ray.errors import ShaprlError
+    from shaprl_ray.store.results import ResultStore
+    from shaprl_ray.study.study import parse_study
+
+    problems = []
+    base = tmp_path_factory.getbasetemp()
+    checks = [
+        ("summary.json", lambda path: read_summary(path.parent)),
+        ("study.toml", lambda path: parse_study(tomllib.loads(path.read_text()), source=str(path))),
+        ("plan.parquet", lambda path: ResultStore(path.parent).read_plan_table()),
+    ]
+    for name, check in checks:
+        for path in base.rglob(name):
+            if INVALID in path.parts:
+                continue
+            try:
+                check(path)
+            except ShaprlError as exc:
+                problems.append(f"{path}: {exc}")
+    assert not problems, "contract files that break their schema:\n" + "\n".join(problems)
 
 
 @pytest.fixture(scope="session")
@@ -70,7 +105,8 @@ def ray_head():
     url = f"http://127.0.0.1:{dashboard_port}"
     env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}", "RAY_USAGE_STATS_ENABLED": "0"}
     env.pop("RAY_ADDRESS", None)
-    log = open(Path(os.environ.get("TMPDIR", "/tmp")) / f"shaprl-ray-head-{dashboard_port}.log", "w")
+    # open for the head's whole life (closed in the finally below), not a with-block
+    log = open(Path(os.environ.get("TMPDIR", "/tmp")) / f"shaprl-ray-head-{dashboard_port}.log", "w")  # noqa: SIM115
     head = subprocess.Popen(
         [
             str(BIN / "ray"),
@@ -113,7 +149,7 @@ def write_study(tmp_path: Path) -> Callable[..., Path]:
 
     Values go out as TOML (tables as ``[key]`` sections); the file's path is returned.
     """
-    from shaprl_ray.study import dump_toml
+    from shaprl_ray.study.study import dump_toml
 
     def write(filename: str = "study.toml", **keys: Any) -> Path:
         path = tmp_path / filename

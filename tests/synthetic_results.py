@@ -1,4 +1,4 @@
-"""Small results datasets with a known answer, written through the real schema (write_part).
+"""Small results datasets with a known answer, written through the real schema (ResultStore.write_rows).
 
 The gap is ``GAP_LR * log10(lr / 1e-4) - GAP_GAMMA * (gamma - 0.8) / 0.2`` plus an algorithm offset and
 seed noise: learning_rate matters most, gamma less, every other hyperparameter not at all; a low
@@ -11,8 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from shaprl_ray.dataset import ALGORITHMS, write_part
-from shaprl_ray.space import sample_table1
+from shaprl_ray.store.results import ResultStore
+from shaprl_ray.study.space import sample_table1
+from shaprl_ray.vocab import ALGORITHMS
 
 GAP_LR = 300.0
 GAP_GAMMA = 100.0
@@ -48,7 +49,7 @@ def synthetic_rows(
                             "study": "synthetic",
                             "trial_id": f"{cid}-s{s}",
                             "config_id": cid,
-                            "kind": "study",
+                            "row_kind": "study",
                             "algorithm": algorithm,
                             "task": task,
                             "direction": direction,
@@ -73,5 +74,5 @@ def synthetic_rows(
 
 
 def write_synthetic(path: Path, **kwargs) -> Path:
-    write_part(synthetic_rows(**kwargs), path, name="all")
+    ResultStore(path).write_rows(synthetic_rows(**kwargs), name="all")
     return path

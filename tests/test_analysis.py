@@ -5,28 +5,27 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pandas as pd
 import pytest
-
-from shaprl_ray.analysis import AnalysisOptions, run_analysis
-from shaprl_ray.cli import main
-from shaprl_ray.common import DatasetError
-from shaprl_ray.dataset import write_part
-from shaprl_ray.surrogate import SurrogateParams
 from synthetic_results import synthetic_rows, write_synthetic
 
+from shaprl_ray.analysis.options import fast
+from shaprl_ray.analysis.pipeline import run_analysis
+from shaprl_ray.cli import main
+from shaprl_ray.errors import DatasetError
+from shaprl_ray.store.results import ResultStore
+
 ROOT = Path(__file__).resolve().parents[1]
-FAST = AnalysisOptions(
-    folds=3, n_boot=30, n_candidates=300, interaction_rows=60, surrogate=SurrogateParams(iterations=80, forest_trees=30)
-)
+FAST = fast()
 
 
 def _numbers(out: Path) -> dict:
     summary = json.loads((out / "summary.json").read_text())
-    summary.pop("timing")
-    summary.pop("dataset")
+    for key in ("timing", "dataset", "provenance"):  # wall times, paths and dates differ between runs
+        summary.pop(key)
     return summary
 
 
@@ -39,7 +38,7 @@ def analysed(tmp_path_factory) -> tuple[Path, Path]:
 
 
 def test_artefacts_and_summary(analysed) -> None:
-    data, out = analysed
+    _data, out = analysed
     s = json.loads((out / "summary.json").read_text())
     scopes = [x["scope"] for x in s["surrogates"]]
     assert scopes == ["pooled", "PPO", "A2C", "DDPG", "SAC", "Hopper/mj2pb", "Hopper/pb2mj"]
@@ -69,7 +68,7 @@ def test_artefacts_and_summary(analysed) -> None:
 
 def test_selection_finds_the_known_optimum(analysed) -> None:
     _, out = analysed
-    sels = {(x["scope"], x["kind"]): x for x in json.loads((out / "summary.json").read_text())["selections"]}
+    sels = {(x["scope"], x["goal"]): x for x in json.loads((out / "summary.json").read_text())["selections"]}
     best, worst = sels[("pooled", "best")], sels[("pooled", "worst")]
     # The known gap falls with lower learning_rate and higher gamma; PPO has the smallest offset.
     assert best["algorithm"] == "PPO" and best["config"]["learning_rate"] < 5e-4
@@ -113,9 +112,9 @@ def test_report_command_re_renders(analysed, tmp_path: Path) -> None:
 
 def test_one_algorithm_one_context_leaves_out_what_cannot_be_computed(tmp_path: Path) -> None:
     data = write_synthetic(tmp_path / "d", algorithms=("SAC",), contexts=(("Hopper", "mj2pb"),), configs=12)
-    s = run_analysis(data, tmp_path / "a", AnalysisOptions(**{**FAST.__dict__, "report": False}))
-    assert [x["scope"] for x in s["surrogates"]] == ["SAC"]
-    skipped = " ".join(x["what"] for x in s["skipped"])
+    s = run_analysis(data, tmp_path / "a", replace(FAST, report=False))
+    assert [x.scope for x in s.surrogates] == ["SAC"]
+    skipped = " ".join(x.what for x in s.skipped)
     assert "pooled" in skipped and "task x direction" in skipped
 
 
@@ -123,7 +122,7 @@ def test_bad_input_is_a_one_line_error(tmp_path: Path, capsys) -> None:
     with pytest.raises(DatasetError, match="no dataset"):
         run_analysis(tmp_path / "nothing", tmp_path / "a", FAST)
     rows = synthetic_rows(configs=3)
-    write_part([{**r, "status": "failed"} for r in rows], tmp_path / "failed", name="x")
+    ResultStore(tmp_path / "failed").write_rows([{**r, "status": "failed"} for r in rows], name="x")
     with pytest.raises(DatasetError, match="no usable rows"):
         run_analysis(tmp_path / "failed", tmp_path / "a", FAST)
     pd.DataFrame(rows).drop(columns=["config_id"]).to_parquet(tmp_path / "nocfg.parquet")
@@ -138,15 +137,15 @@ def test_bad_input_is_a_one_line_error(tmp_path: Path, capsys) -> None:
 
 def test_sensitivity_is_related_to_the_gap_and_explained(tmp_path: Path) -> None:
     data = write_synthetic(tmp_path / "d", algorithms=("PPO", "SAC"), configs=8, sensitivity=True)
-    s = run_analysis(data, tmp_path / "a", FAST)
-    sens = s["sensitivity"]
-    assert sens["settings"] == {"delta": 0.05, "episodes": 5}
-    assert sens["pooled"]["n"] == 2 * 2 * 8 * 2 and sens["pooled"]["spearman_abs_gap"] > 0.8
-    assert {(c["task"], c["direction"]) for c in sens["by_context"]} == {("Hopper", "mj2pb"), ("Hopper", "pb2mj")}
+    sens = run_analysis(data, tmp_path / "a", FAST).sensitivity
+    assert sens is not None and sens.settings is not None
+    assert (sens.settings.delta, sens.settings.episodes) == (0.05, 5)
+    assert sens.pooled.n == 2 * 2 * 8 * 2 and (sens.pooled.spearman_abs_gap or 0) > 0.8
+    assert {(c.task, c.direction) for c in sens.by_context} == {("Hopper", "mj2pb"), ("Hopper", "pb2mj")}
     # S(theta) here follows |gap|, which follows the learning rate: its own surrogate must say so.
-    assert sens["rankings"]["pooled"][0]["feature"] == "learning_rate"
+    assert sens.rankings["pooled"][0].feature == "learning_rate"
     sub = json.loads((tmp_path / "a" / "sensitivity" / "summary.json").read_text())
-    assert sub["target"]["name"] == "sensitivity" and "sensitivity" not in sub
+    assert sub["target"]["name"] == "sensitivity" and sub["sensitivity"] is None
     page = (tmp_path / "a" / "report.html").read_text()
     assert 'id="sensitivity-gap"' in page and "sensitivity/report.html" in page
     assert (tmp_path / "a" / "figures" / "sensitivity_gap.png").is_file()
@@ -154,10 +153,10 @@ def test_sensitivity_is_related_to_the_gap_and_explained(tmp_path: Path) -> None
 
 def test_without_sensitivity_there_is_no_such_section_or_target(analysed, tmp_path: Path) -> None:
     data, out = analysed
-    assert "sensitivity" not in json.loads((out / "summary.json").read_text())
+    assert json.loads((out / "summary.json").read_text())["sensitivity"] is None
     assert 'id="sensitivity-gap"' not in (out / "report.html").read_text()
     with pytest.raises(DatasetError, match="sensitivity"):
-        run_analysis(data, tmp_path / "a", AnalysisOptions(**{**FAST.__dict__, "target": "sensitivity"}))
+        run_analysis(data, tmp_path / "a", replace(FAST, target="sensitivity"))
 
 
 @pytest.mark.slow

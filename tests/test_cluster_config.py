@@ -19,7 +19,6 @@ import ray.autoscaler
 import yaml
 from ray.autoscaler._private.util import prepare_config, validate_config
 from ray.scripts.scripts import start as ray_start
-
 from test_docker import DOCKERFILE, dockerfile_instructions, makefile_install, pip_install_spec
 
 REPO = Path(__file__).resolve().parents[1]
@@ -131,7 +130,9 @@ def test_setup_installs_like_the_makefile_into_the_images_checkout(config) -> No
     assert installs == [makefile_install()]
     # The working dir is mounted where the image installed the project (editable).
     workdir = [args for op, args in dockerfile_instructions() if op == "WORKDIR"][-1]
-    home = re.search(r"HOME=(\S+)", " ".join(args for op, args in dockerfile_instructions() if op == "ENV")).group(1)
+    env = re.search(r"HOME=(\S+)", " ".join(args for op, args in dockerfile_instructions() if op == "ENV"))
+    assert env is not None, "the Dockerfile sets no HOME"
+    home = env.group(1)
     assert config["file_mounts"] == {"~/shaprl-ray": "."}
     assert workdir == f"{home}/shaprl-ray"
     assert {".venv", "runs", ".git"} <= set(config["rsync_exclude"])

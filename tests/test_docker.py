@@ -164,7 +164,10 @@ def test_what_the_install_needs_is_copied_before_it() -> None:
     first_constrained = next(
         i for i, cmd in run_commands() if "pip install" in cmd and pip_install_spec(cmd).constraints
     )
-    copied_before = lambda at: {Path(s).as_posix() for i, sources, _ in copies() if i < at for s in sources}
+
+    def copied_before(at):
+        return {Path(s).as_posix() for i, sources, _ in copies() if i < at for s in sources}
+
     readme = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["readme"]
     assert "constraints.txt" in copied_before(first_constrained)
     assert {"constraints.txt", "pyproject.toml", readme, "shaprl_ray"} <= copied_before(install_at)
@@ -244,7 +247,10 @@ def test_image_builds_and_runs_as_its_user() -> None:
         pytest.skip(reason)
     tag = "shaprl-ray:test"
     subprocess.run(["docker", "build", "-f", str(DOCKERFILE), "-t", tag, str(REPO)], check=True, timeout=3600)
-    run = lambda *argv: subprocess.run(["docker", "run", "--rm", *argv], capture_output=True, text=True, timeout=300)
+
+    def run(*argv):
+        return subprocess.run(["docker", "run", "--rm", *argv], capture_output=True, text=True, timeout=300)
+
     uid = run("--entrypoint", "id", tag, "-u")
     assert uid.returncode == 0 and uid.stdout.strip() != "0"
     assert run(tag, "--help").returncode == 0  # ENTRYPOINT shaprl

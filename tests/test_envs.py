@@ -113,7 +113,7 @@ def test_zero_action_pendulum_falls_at_the_same_time() -> None:
         engine: [_episode(envs.make_env("InvertedPendulum", engine), None, s)[0] for s in range(5)]
         for engine in envs.ENGINES
     }
-    for mj, pb in zip(lengths["mujoco"], lengths["pybullet"]):
+    for mj, pb in zip(lengths["mujoco"], lengths["pybullet"], strict=False):
         assert abs(mj - pb) <= max(2, 0.1 * mj), lengths
 
 
@@ -122,7 +122,7 @@ def test_walkers_stand_fall_and_terminate_alike(task: str) -> None:
     """Same standing height, similar zero-action fall times, and random-action episodes that end."""
     zero = {e: [_episode(envs.make_env(task, e), None, s) for s in range(5)] for e in envs.ENGINES}
     # Standing on the floor (not dropped from the wrong height): root z after 20 steps within 2 cm.
-    for (_, mj_states), (_, pb_states) in zip(zero["mujoco"], zero["pybullet"]):
+    for (_, mj_states), (_, pb_states) in zip(zero["mujoco"], zero["pybullet"], strict=False):
         assert abs(mj_states[20][1] - pb_states[20][1]) < 0.02
     mean_mj = np.mean([n for n, _ in zero["mujoco"]])
     mean_pb = np.mean([n for n, _ in zero["pybullet"]])

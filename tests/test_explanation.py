@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from synthetic_results import synthetic_rows
 
-from shaprl_ray.explanation import (
+from shaprl_ray.analysis.explanation import (
     ALGORITHM_GROUP,
     bootstrap_importance,
     group_absent,
@@ -14,8 +15,8 @@ from shaprl_ray.explanation import (
     shap_interactions,
     shap_values,
 )
-from shaprl_ray.surrogate import SurrogateParams, design_matrix, feature_set, fit_catboost
-from synthetic_results import synthetic_rows
+from shaprl_ray.analysis.options import SurrogateParams
+from shaprl_ray.analysis.surrogate import design_matrix, feature_set, fit_catboost
 
 FAST = SurrogateParams(iterations=80)
 
@@ -30,7 +31,7 @@ def fitted():
 
 
 def test_efficiency_base_plus_shap_is_the_prediction(fitted) -> None:
-    frame, features, X, model = fitted
+    _frame, features, X, model = fitted
     r = shap_values(model, X, features)
     np.testing.assert_allclose(r.expected_value + r.values.sum(axis=1), model.predict(X), rtol=1e-6, atol=1e-6)
 
@@ -38,14 +39,14 @@ def test_efficiency_base_plus_shap_is_the_prediction(fitted) -> None:
 def test_native_values_agree_with_shap_tree_explainer(fitted) -> None:
     import shap
 
-    frame, features, X, model = fitted
+    _frame, features, X, model = fitted
     r = shap_values(model, X.iloc[:50], features)
     theirs = shap.TreeExplainer(model).shap_values(X.iloc[:50])
     np.testing.assert_allclose(r.values, theirs, atol=1e-6)
 
 
 def test_interaction_rows_sum_to_shap_values(fitted) -> None:
-    frame, features, X, model = fitted
+    _frame, features, X, model = fitted
     sub = X.iloc[:40].reset_index(drop=True)
     inter = shap_interactions(model, sub, features)
     np.testing.assert_allclose(inter.sum(axis=2), shap_values(model, sub, features).values, atol=1e-6)

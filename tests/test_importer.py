@@ -9,9 +9,9 @@ import pandas as pd
 import pytest
 
 from shaprl_ray.cli import main
-from shaprl_ray.common import DatasetError
-from shaprl_ray.dataset import read_results
-from shaprl_ray.importers import SHAP_RLROBO_COLUMNS, import_shap_rlrobo
+from shaprl_ray.errors import DatasetError
+from shaprl_ray.store.importers import SHAP_RLROBO_COLUMNS, import_shap_rlrobo
+from shaprl_ray.store.results import read_results
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "shap-rlrobo"
 
@@ -80,7 +80,7 @@ def test_import_maps_files_algorithms_and_seeds(published: Path, tmp_path: Path)
     assert ppo["tau"].isna().all() and ppo["ent_coef"].isna().all()  # absent, not a sentinel
     assert ppo["n_steps"].tolist() == [512] * 6
     np.testing.assert_allclose(d["gap"], d["j_source"] - d["j_target"])
-    assert set(d["train_steps"]) == {100_000} and set(d["status"]) == {"ok"} and set(d["kind"]) == {"study"}
+    assert set(d["train_steps"]) == {100_000} and set(d["status"]) == {"ok"} and set(d["row_kind"]) == {"study"}
 
 
 def test_import_through_the_cli(published: Path, tmp_path: Path, capsys) -> None:

@@ -16,11 +16,10 @@ from pathlib import Path
 
 import pytest
 from ray.job_submission import JobDetails, JobSubmissionClient
+from synthetic_results import write_synthetic
 
 from shaprl_ray import cli
-from shaprl_ray.dataset import read_results
-from shaprl_ray.plan import read_plan
-from synthetic_results import write_synthetic
+from shaprl_ray.store.results import ResultStore, read_results
 
 REPO = Path(__file__).resolve().parents[1]
 RAY = Path(sys.executable).parent / "ray"
@@ -83,7 +82,12 @@ def job(url: str, submission_id: str) -> tuple[JobDetails, str]:
 
 def test_job_main_attaches_to_the_jobs_cluster_unless_told_otherwise(monkeypatch) -> None:
     calls: list[list[str]] = []
-    monkeypatch.setattr(cli, "main", lambda argv: calls.append(argv) or 0)
+
+    def main(argv: list[str]) -> int:
+        calls.append(argv)
+        return 0
+
+    monkeypatch.setattr(cli, "main", main)
     assert cli.job_main("sweep", ["--study", "smoke", "--out", "s3://b/x"]) == 0
     assert cli.job_main("validate", ["a", "--out", "o", "--address=ray://head:10001"]) == 0
     assert cli.job_main("sweep", ["--address", "10.0.0.1:6379", "--study", "smoke", "--out", "o"]) == 0
@@ -111,7 +115,7 @@ def test_sweep_job_trains_every_planned_trial_on_the_cluster(ray_head, write_stu
     proc, submission_id = submit(ray_head, "jobs/sweep.py", "--study", str(study), "--out", str(out), timeout=150)
     info, logs = job(ray_head, submission_id)
     assert proc.returncode == 0 and info.status == "SUCCEEDED", proc.stdout[-4000:] + proc.stderr[-2000:]
-    plan, frame = read_plan(out), read_results(out)
+    plan, frame = ResultStore(out).read_plan(), read_results(out)
     assert len(plan) == 1
     assert sorted(frame.trial_id) == sorted(plan.trial_id)  # one row per planned trial
     assert (frame.status == "ok").all(), frame.error.tolist()

@@ -10,9 +10,9 @@ import shutil
 from pathlib import Path
 
 import pytest
-
-from shaprl_ray.dataset import ALGORITHMS
 from synthetic_results import write_synthetic
+
+from shaprl_ray.vocab import ALGORITHMS
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 ARTIFACTS = Path(__file__).resolve().parents[1] / "runs" / "ci-artifacts"
@@ -24,7 +24,8 @@ CONTEXTS = tuple((t, d) for t in ("Hopper", "HalfCheetah") for d in ("mj2pb", "p
 def test_report_renders_in_a_browser(tmp_path: Path) -> None:
     from playwright.sync_api import sync_playwright
 
-    from shaprl_ray.analysis import AnalysisOptions, run_analysis
+    from shaprl_ray.analysis.options import AnalysisOptions
+    from shaprl_ray.analysis.pipeline import run_analysis
 
     write_synthetic(tmp_path / "data", configs=10, contexts=CONTEXTS, sensitivity=True)
     out = tmp_path / "analysis"

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from shaprl_ray.envs import ENGINES, make_env
-from shaprl_ray.sensitivity import finite_difference, policy_sensitivity
+from shaprl_ray.training.sensitivity import finite_difference, policy_sensitivity
 
 
 def test_recovers_a_known_gradient_despite_episode_noise() -> None:
@@ -60,7 +60,7 @@ def test_physics_scales_reach_both_engines() -> None:
         base_model = base.mj_model if engine == "pybullet" else base.model
         np.testing.assert_allclose(model.body_mass, 2.0 * base_model.body_mass)
     engine = make_env("Hopper", "pybullet", physics={"mass": 2.0}).unwrapped.engine
-    torso_link = [i for i, link in enumerate(engine._links) if link.carries_body][0]
+    torso_link = next(i for i, link in enumerate(engine._links) if link.carries_body)
     assert engine.client.getDynamicsInfo(engine.robot, torso_link)[0] == pytest.approx(2.0 * 3.6652, rel=1e-3)
     with pytest.raises(ValueError, match="mass, friction, gear"):
         make_env("Hopper", "mujoco", physics={"gravity": 1.1})

@@ -5,9 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from shaprl_ray import space
-from shaprl_ray.common import StudyError
-from shaprl_ray.dataset import HYPERPARAMETERS
+from shaprl_ray.analysis.selection import draw
+from shaprl_ray.errors import StudyError, UnknownNameError
+from shaprl_ray.study import space
+from shaprl_ray.vocab import ALGORITHMS, HYPERPARAMETERS, INTEGER_HYPERPARAMETERS, applicable
+from shaprl_ray.vocab import TABLE1 as RANGES
 
 # The paper's Table 1, written out independently of the module.
 TABLE1 = {
@@ -39,20 +41,22 @@ TABLE1 = {
 
 
 def test_space_is_table1_exactly():
-    got = {algo: {name: space.describe(d) for name, d in domains.items()} for algo, domains in space.TABLE1.items()}
+    got = {algo: {name: r.describe() for name, r in ranges.items()} for algo, ranges in RANGES.items()}
     assert got == TABLE1
+    assert tuple(RANGES) == ALGORITHMS
+    assert all(set(ranges) <= set(HYPERPARAMETERS) for ranges in RANGES.values())
 
 
 @pytest.mark.parametrize("algorithm", list(TABLE1))
 def test_samples_stay_in_range_and_have_the_right_types(algorithm):
     configs = space.sample_table1(algorithm, 500, seed=1)
-    for name, domain in space.TABLE1[algorithm].items():
+    for name, r in RANGES[algorithm].items():
         values = [c[name] for c in configs]
-        if name in space.INTEGER_HYPERPARAMETERS:
+        if name in INTEGER_HYPERPARAMETERS:
             assert all(type(v) is int for v in values)
-            assert set(values) == set(domain.categories)  # 500 draws reach every listed value
+            assert set(values) == set(r.values)  # 500 draws reach every listed value
         else:
-            assert all(type(v) is float and domain.lower <= v <= domain.upper for v in values)
+            assert all(type(v) is float and r.low <= v <= r.high for v in values)
     space.validate_config(algorithm, configs[0])
 
 
@@ -72,11 +76,22 @@ def test_sampling_is_deterministic_given_the_seed():
     assert space.sample_table1("PPO", 20, seed=3) != space.sample_table1("PPO", 20, seed=4)
 
 
+def test_the_analysis_draws_what_tune_samples():
+    # The analysis's random search must not import Tune, yet sample the plan's distribution exactly.
+    for algorithm in ALGORITHMS:
+        narrowed = space.restrict(algorithm, {"learning_rate": [1e-4, 1e-3]})
+        tune_draws = space.sample(narrowed, 200, np.random.default_rng(7))
+        ours = draw(narrowed, 200, np.random.default_rng(7)).to_dict("records")
+        assert ours == tune_draws
+
+
 def test_applicable_hyperparameters():
-    assert space.applicable("A2C") == ("learning_rate", "gamma", "gae_lambda", "vf_coef")
-    assert set().union(*map(set, (space.applicable(a) for a in TABLE1))) == set(HYPERPARAMETERS)
-    with pytest.raises(StudyError, match="unknown algorithm 'TD3'"):
-        space.applicable("TD3")
+    assert applicable("A2C") == ("learning_rate", "gamma", "gae_lambda", "vf_coef")
+    assert set().union(*map(set, (applicable(a) for a in TABLE1))) == set(HYPERPARAMETERS)
+    with pytest.raises(UnknownNameError, match="unknown algorithm 'TD3'"):
+        applicable("TD3")
+    with pytest.raises(UnknownNameError, match="did you mean 'PPO'"):
+        applicable("ppo")
 
 
 @pytest.mark.parametrize(
@@ -97,8 +112,8 @@ def test_validate_config_rejects_points_outside_table1(config, message):
 
 def test_restrict_narrows_but_never_widens():
     narrowed = space.restrict("PPO", {"n_steps": [512, 128], "learning_rate": [1e-4, 1e-3], "clip_range": 0.2})
-    assert space.describe(narrowed["n_steps"]) == "choice[128, 512]"
-    assert space.describe(narrowed["learning_rate"]) == "loguniform(0.0001, 0.001)"
+    assert narrowed["n_steps"].describe() == "choice[128, 512]"
+    assert narrowed["learning_rate"].describe() == "loguniform(0.0001, 0.001)"
     configs = space.sample(narrowed, 50, np.random.default_rng(0))
     assert {c["clip_range"] for c in configs} == {0.2}
     assert all(c["learning_rate"] <= 1e-3 for c in configs)
@@ -108,7 +123,8 @@ def test_restrict_narrows_but_never_widens():
 
 
 def test_configurations_come_back_from_json_with_integer_list_values():
-    from shaprl_ray.space import python_config, validate_config
+    from shaprl_ray.study.space import validate_config
+    from shaprl_ray.vocab import python_config
 
     config = python_config({"learning_rate": 1e-3, "gamma": 0.99, "clip_range": 0.2, "n_steps": 512.0})
     assert config["n_steps"] == 512 and isinstance(config["n_steps"], int)

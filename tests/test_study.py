@@ -2,31 +2,30 @@
 
 import subprocess
 import sys
-from pathlib import Path
 
 import pandas as pd
 import pytest
 
 from shaprl_ray import cli
-from shaprl_ray.common import StudyError
-from shaprl_ray.dataset import ALGORITHMS, DIRECTIONS, HYPERPARAMETERS, TASKS
-from shaprl_ray.plan import PLAN_FILE, STUDY_FILE, build_plan, read_plan, write_plan
-from shaprl_ray.space import applicable
-from shaprl_ray.study import load_study, parse_study
+from shaprl_ray.errors import StudyError
+from shaprl_ray.store.results import PLAN_FILE, STUDY_FILE, ResultStore
+from shaprl_ray.study.plan import build_plan
+from shaprl_ray.study.study import Resources, load_study, parse_study
+from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, HYPERPARAMETERS, TASKS, applicable
 
 
 def test_paper_preset_is_the_papers_study():
     paper = load_study("paper")
-    assert (paper.algorithms, paper.tasks, paper.directions) == (ALGORITHMS, TASKS, DIRECTIONS)
+    assert (paper.algorithms, paper.tasks, paper.directions) == (ALGORITHMS, TASKS, tuple(DIRECTIONS))
     assert (paper.configs, paper.seeds, paper.train_steps, paper.eval_episodes) == (100, 3, 100_000, 10)
     assert paper.n_trials == 9600 and paper.space == {} and paper.sb3 == {}
-    assert paper.resources == {"cpu": 1, "gpu": 0}
+    assert paper.resources == Resources(cpu=1, gpu=0)
 
 
 @pytest.mark.parametrize("preset", ["small", "smoke"])
 def test_small_presets_cover_the_whole_grid(preset):
     study = load_study(preset)
-    assert (study.algorithms, study.tasks, study.directions) == (ALGORITHMS, TASKS, DIRECTIONS)
+    assert (study.algorithms, study.tasks, study.directions) == (ALGORITHMS, TASKS, tuple(DIRECTIONS))
     assert study.train_steps < 100_000 and study.name == preset
     if preset == "smoke":
         assert study.n_trials == 32 and study.train_steps <= 500
@@ -47,7 +46,7 @@ def test_yaml_and_toml_give_the_same_study(tmp_path, write_study):
     toml = load_study(write_study("s.toml", preset="smoke", seeds=2, resources={"cpu": 2}))
     (tmp_path / "s.yaml").write_text("preset: smoke\nseeds: 2\nresources:\n  cpu: 2\n")
     assert load_study(tmp_path / "s.yaml") == toml
-    assert toml.resources == {"cpu": 2, "gpu": 0}
+    assert toml.resources == Resources(cpu=2, gpu=0)
 
 
 def test_resolved_study_round_trips_through_toml():
@@ -141,10 +140,10 @@ def test_plan_is_deterministic_given_the_study_seed():
 def test_plan_is_written_next_to_the_results_and_guards_the_folder(tmp_path):
     study = load_study("smoke")
     rows = build_plan(study)
-    write_plan(study, rows, tmp_path)
+    ResultStore(tmp_path).write_plan(study.to_toml(), rows)
     assert (tmp_path / PLAN_FILE).is_file() and load_study(tmp_path / STUDY_FILE) == study
-    assert read_plan(tmp_path)["trial_id"].tolist() == [r["trial_id"] for r in rows]
-    write_plan(study, rows, tmp_path)  # same study again: fine (this is a resume)
+    assert ResultStore(tmp_path).read_plan()["trial_id"].tolist() == [r["trial_id"] for r in rows]
+    ResultStore(tmp_path).write_plan(study.to_toml(), rows)  # same study again: fine (this is a resume)
     other = parse_study({"preset": "smoke", "seed": 7})
     with pytest.raises(StudyError, match="different study"):
-        write_plan(other, build_plan(other), tmp_path)
+        ResultStore(tmp_path).write_plan(other.to_toml(), build_plan(other))

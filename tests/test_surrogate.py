@@ -5,10 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
-
-from shaprl_ray.surrogate import SurrogateParams, cross_validate, design_matrix, feature_set, folds_of, seed_variance
-from shaprl_ray.targets import get_target, target_values, transfer_ratio
 from synthetic_results import synthetic_rows
+
+from shaprl_ray.analysis.options import SurrogateParams
+from shaprl_ray.analysis.surrogate import cross_validate, design_matrix, feature_set, folds_of, seed_variance
+from shaprl_ray.analysis.targets import get_target, target_values, transfer_ratio
+from shaprl_ray.errors import UnknownNameError
 
 FAST = SurrogateParams(iterations=60, forest_trees=30)
 
@@ -89,5 +91,5 @@ def test_targets_by_name() -> None:
     assert target_values(frame, "gap").tolist() == [4.0, 3.0]
     assert target_values(frame, "j_target").tolist() == [1.0, 6.0]
     assert get_target("gap").lower_is_better and not get_target("transfer_ratio").lower_is_better
-    with pytest.raises(ValueError, match="valid targets"):
+    with pytest.raises(UnknownNameError, match=r"unknown target 'reward'; valid: gap"):
         get_target("reward")

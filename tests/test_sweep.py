@@ -1,24 +1,26 @@
 """The sweep on a real embedded Ray with real SB3 agents and both engines, at tiny budgets."""
 
+import contextlib
 import math
 import os
 import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pyarrow.dataset as pads
 import pytest
 import torch
 
-from shaprl_ray.common import StudyError, library_versions
-from shaprl_ray.dataset import ALGORITHMS, DIRECTIONS, HYPERPARAMETERS, SCHEMA, TASKS, read_results
-from shaprl_ray.plan import PLAN_FILE, STUDY_FILE, build_plan, plan_row, read_plan
-from shaprl_ray.space import applicable
-from shaprl_ray.study import load_study, parse_study
-from shaprl_ray.trial import run_trial
+from shaprl_ray.common import library_versions
+from shaprl_ray.errors import StudyError
+from shaprl_ray.store.results import PLAN_FILE, STUDY_FILE, ResultStore, read_results
+from shaprl_ray.store.schema import SCHEMA
+from shaprl_ray.study.plan import build_plan, plan_row
+from shaprl_ray.study.study import SensitivityOptions, load_study, parse_study
+from shaprl_ray.training.trial import run_trial
+from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, HYPERPARAMETERS, TASKS, applicable
 
 pytestmark = pytest.mark.slow
 
@@ -64,7 +66,7 @@ def test_a_trial_with_sensitivity_records_s_theta_at_its_source_physics(tmp_path
     )
     plain = run_trial(row)
     assert plain.get("sensitivity") is None  # off unless asked for
-    result = run_trial(row, sensitivity={"delta": 0.1, "episodes": 3})
+    result = run_trial(row, sensitivity=SensitivityOptions(enabled=True, delta=0.1, episodes=3))
     assert result["status"] == "ok", result["error"]
     detail = json.loads(result["sensitivity_json"])
     assert (
@@ -76,17 +78,17 @@ def test_a_trial_with_sensitivity_records_s_theta_at_its_source_physics(tmp_path
 
 @pytest.fixture(scope="module")
 def smoke(ray_local, tmp_path_factory):
-    from shaprl_ray.sweep import sweep
+    from shaprl_ray.training.sweep import RunOptions, sweep
 
     out = tmp_path_factory.mktemp("smoke")
     start = time.perf_counter()
-    summary = sweep(load_study("smoke"), out, progress="off")
+    summary = sweep(load_study("smoke"), out, RunOptions(progress="off"))
     return out, summary, time.perf_counter() - start
 
 
 def test_smoke_study_gives_one_row_per_planned_trial(smoke):
     out, summary, wall = smoke
-    plan = read_plan(out)
+    plan = ResultStore(out).read_plan()
     frame = read_results(out)
     print(f"smoke study: {len(frame)} trials in {wall:.0f} s")
     assert (out / STUDY_FILE).is_file() and (out / PLAN_FILE).is_file()
@@ -103,14 +105,14 @@ def test_smoke_study_gives_one_row_per_planned_trial(smoke):
 def test_smoke_rows_carry_the_plans_hyperparameters_and_nulls_elsewhere(smoke):
     out, _, _ = smoke
     frame = read_results(out).set_index("trial_id")
-    plan = read_plan(out).set_index("trial_id").loc[frame.index]
+    plan = ResultStore(out).read_plan().set_index("trial_id").loc[frame.index]
     for trial_id, row in frame.iterrows():
         for name in HYPERPARAMETERS:
             if name in applicable(row.algorithm):
                 assert row[name] == plan.loc[trial_id, name]
             else:
                 assert row[name] is None or math.isnan(row[name]), (trial_id, name)
-    assert (frame.provenance == "shaprl-ray").all() and (frame.kind == "study").all()
+    assert (frame.provenance == "shaprl-ray").all() and (frame.row_kind == "study").all()
     assert (frame.train_steps == 256).all() and (frame.eval_episodes == 2).all()
     for column, version in library_versions().items():
         assert (frame[column] == version).all()
@@ -118,15 +120,15 @@ def test_smoke_rows_carry_the_plans_hyperparameters_and_nulls_elsewhere(smoke):
 
 
 def test_rerun_trains_nothing_and_another_study_is_refused(smoke):
-    from shaprl_ray.sweep import sweep
+    from shaprl_ray.training.sweep import RunOptions, sweep
 
     out, _, _ = smoke
     before = {p.name: p.stat().st_mtime_ns for p in (out / "results").iterdir()}
-    summary = sweep(load_study("smoke"), out, progress="off")
+    summary = sweep(load_study("smoke"), out, RunOptions(progress="off"))
     assert summary.ran == 0 and summary.ok == 32
     assert {p.name: p.stat().st_mtime_ns for p in (out / "results").iterdir()} == before
     with pytest.raises(StudyError, match="different study"):
-        sweep(parse_study({"preset": "smoke", "seed": 1}), out, progress="off")
+        sweep(parse_study({"preset": "smoke", "seed": 1}), out, RunOptions(progress="off"))
 
 
 class _KillWorker:
@@ -139,15 +141,15 @@ class _KillWorker:
 def test_failures_are_rows_and_the_study_goes_on(ray_local, tmp_path, monkeypatch):
     from ray import cloudpickle
 
-    from shaprl_ray import sweep
-    from shaprl_ray.sweep import run_plan
+    from shaprl_ray.training import sweep
+    from shaprl_ray.training.sweep import RunOptions, TrialOptions, run_plan
 
     monkeypatch.setattr(sweep, "chunk_size", lambda slots: 3)  # two Tuner runs: 3 trials, then 1
 
     cloudpickle.register_pickle_by_value(sys.modules[__name__])  # workers cannot import tests/
     good = {"learning_rate": 1e-3, "gamma": 0.99, "tau": 0.005, "ent_coef": 0.1}
     rows = [
-        plan_row("v", "SAC", "Hopper", "mj2pb", good, 1, 200, 1, kind="validation"),
+        plan_row("v", "SAC", "Hopper", "mj2pb", good, 1, 200, 1, row_kind="validation"),
         {
             **plan_row(
                 "v",
@@ -187,11 +189,11 @@ def test_failures_are_rows_and_the_study_goes_on(ray_local, tmp_path, monkeypatc
         "DDPG": {"policy_kwargs": {"activation_fn": _KillWorker}},
     }
     out = f"file://{tmp_path}"  # through pyarrow.fs, as with cloud storage
-    assert run_plan(rows, out, sb3=sb3, retries=1, progress="off") == 4
+    assert run_plan(rows, out, TrialOptions(sb3=sb3), RunOptions(retries=1, progress="off")) == 4
     frame = read_results(tmp_path).set_index("algorithm")
     assert len(frame) == 4
     assert sorted(read_results(out).trial_id) == sorted(frame.trial_id)  # the URI reads back the same rows
-    assert frame.loc["SAC", "status"] == "ok" and frame.loc["SAC", "kind"] == "validation"
+    assert frame.loc["SAC", "status"] == "ok" and frame.loc["SAC", "row_kind"] == "validation"
     assert frame.loc["PPO", "status"] == "failed" and frame.loc["PPO", "error"]  # NaN learning rate
     assert frame.loc["PPO", "gap"] is None or math.isnan(frame.loc["PPO", "gap"])
     assert frame.loc["A2C", "status"] == "failed" and "not callable" in frame.loc["A2C", "error"]
@@ -228,10 +230,8 @@ def test_killed_sweep_resumes_without_lost_or_duplicate_trials(tmp_path, write_s
         driver.wait()
         time.sleep(3)
     finally:
-        try:
+        with contextlib.suppress(ProcessLookupError):
             os.killpg(driver.pid, signal.SIGKILL)  # what is left of the killed run's Ray
-        except ProcessLookupError:
-            pass
     done = len(list((out / "results").glob("*.parquet")))
     assert 2 <= done < 8
     rerun = subprocess.run(command, capture_output=True, text=True, timeout=300)

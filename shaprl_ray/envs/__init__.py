@@ -6,42 +6,24 @@ Importing this package registers the PyBullet twins with gymnasium::
     import shaprl_ray.envs
     env = gym.make("shaprl/HopperPyBullet-v5")
 
-Use :func:`env_id` / :func:`make_env` to go from the study's names (task, engine) to environments,
-and :func:`engines_of` to go from a transfer direction to its (source, target) engines.
+Use :func:`make_env` to go from the study's names (task, engine) to environments; the names
+themselves, the gymnasium ids (:func:`~shaprl_ray.vocab.env_id`) and a direction's engines
+(:func:`~shaprl_ray.vocab.engines_of`) are the vocabulary's.
 """
 
 from __future__ import annotations
 
 import warnings
-from typing import Mapping
+from collections.abc import Mapping
 
 import gymnasium as gym
 import mujoco
 
 from shaprl_ray.envs.physics import PHYSICS_PARAMETERS, scale_physics
 from shaprl_ray.envs.task import TASKS, get_task
+from shaprl_ray.vocab import DIRECTIONS, ENGINES, engines_of, env_id
 
-ENGINES = ("mujoco", "pybullet")
-DIRECTIONS = {"mj2pb": ("mujoco", "pybullet"), "pb2mj": ("pybullet", "mujoco")}
 MAX_EPISODE_STEPS = 1000
-
-
-def _check(name: str, value: str, valid) -> None:
-    if value not in valid:
-        raise ValueError(f"unknown {name} {value!r}; valid {name}s: {', '.join(valid)}")
-
-
-def env_id(task: str, engine: str) -> str:
-    """Gymnasium id of ``task`` (e.g. ``"Hopper"``) in ``engine`` (``"mujoco"`` or ``"pybullet"``)."""
-    spec = get_task(task)
-    _check("engine", engine, ENGINES)
-    return spec.mujoco_id if engine == "mujoco" else spec.pybullet_id
-
-
-def engines_of(direction: str) -> tuple[str, str]:
-    """(source engine, target engine) of a transfer direction (``"mj2pb"`` or ``"pb2mj"``)."""
-    _check("direction", direction, tuple(DIRECTIONS))
-    return DIRECTIONS[direction]
 
 
 def make_env(task: str, engine: str, physics: Mapping[str, float] | None = None, **kwargs) -> gym.Env:

@@ -69,7 +69,7 @@ def _quiet_c_output():
     try:
         yield
     finally:
-        for fd, copy in zip((1, 2), saved):
+        for fd, copy in zip((1, 2), saved, strict=False):
             os.dup2(copy, fd)
             os.close(copy)
         os.close(devnull)

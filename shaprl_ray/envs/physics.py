@@ -8,7 +8,7 @@ A scale of 1 leaves the model unchanged.
 
 from __future__ import annotations
 
-from typing import Mapping
+from collections.abc import Mapping
 
 import mujoco
 

@@ -29,9 +29,9 @@ All tasks are truncated at 1000 steps by gymnasium's ``TimeLimit``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -74,7 +74,7 @@ def never(qpos: np.ndarray, qvel: np.ndarray) -> bool:
 def hopper_unhealthy(qpos: np.ndarray, qvel: np.ndarray) -> bool:
     z, angle = qpos[1], qpos[2]
     state = np.concatenate([qpos, qvel])[2:]
-    healthy = bool(np.all((-100.0 < state) & (state < 100.0))) and 0.7 < z < np.inf and -0.2 < angle < 0.2
+    healthy = bool(np.all((state > -100.0) & (state < 100.0))) and 0.7 < z < np.inf and -0.2 < angle < 0.2
     return not healthy
 
 

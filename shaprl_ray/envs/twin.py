@@ -21,7 +21,7 @@ Parameters             ``task``; ``substeps`` (PyBullet steps per MuJoCo timeste
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import mujoco
@@ -45,7 +45,7 @@ class PyBulletTwinEnv(gym.Env):
     :param physics: relative scales of named physics parameters, e.g. ``{"mass": 1.05}``.
     """
 
-    metadata = {"render_modes": []}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
 
     def __init__(self, task: str, substeps: int | None = None, physics: dict[str, float] | None = None) -> None:
         self.spec_task = get_task(task)

@@ -23,8 +23,9 @@ from sklearn.ensemble import RandomForestRegressor
 from sklearn.metrics import mean_absolute_error, r2_score
 from sklearn.model_selection import GroupKFold
 
-from shaprl_ray.common import DatasetError
-from shaprl_ray.dataset import ALGORITHMS, DIRECTIONS, HYPERPARAMETERS, TASKS
+from shaprl_ray.analysis.options import SurrogateParams
+from shaprl_ray.errors import DatasetError
+from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, HYPERPARAMETERS, TASKS
 
 CATEGORICAL = ("algorithm", "task", "direction")
 # A surrogate must beat the constant predictor's cross-validated R^2 by this much to be believed.
@@ -33,42 +34,16 @@ MIN_R2_GAIN = 0.05
 
 @dataclass(frozen=True)
 class FeatureSet:
-    """The surrogate's inputs.
-
-    Attributes:
-        categorical: categorical columns (algorithm, task, direction) that vary in the data.
-        numeric: hyperparameter columns with at least one value in the data.
-    """
+    """The surrogate's inputs."""
 
     categorical: tuple[str, ...]
+    """Categorical columns (algorithm, task, direction) that vary in the data."""
     numeric: tuple[str, ...]
+    """Hyperparameter columns with at least one value in the data."""
 
     @property
     def names(self) -> list[str]:
         return [*self.categorical, *self.numeric]
-
-
-@dataclass(frozen=True)
-class SurrogateParams:
-    """CatBoost settings of every surrogate fit.
-
-    Attributes:
-        iterations: boosting rounds.
-        learning_rate: shrinkage per round.
-        depth: depth of the symmetric trees.
-        seed: random seed (CatBoost and the folds).
-        threads: CPU threads per fit; fixed so results do not depend on the machine.
-        forest_trees: trees of the paper's random forest.
-    """
-
-    # 200 rounds of depth-5 trees score within 0.01 R^2 of 300 x depth 6 on the published data
-    # and make interaction values ~5x cheaper (their cost grows steeply with depth).
-    iterations: int = 200
-    learning_rate: float = 0.1
-    depth: int = 5
-    seed: int = 0
-    threads: int = 2
-    forest_trees: int = 100
 
 
 def feature_set(frame: pd.DataFrame) -> FeatureSet:

@@ -28,8 +28,16 @@ class Progress(tune.Callback):
             else None
         )
 
-    def on_trial_result(self, iteration: int, trials: list, trial: Any, result: dict, **info) -> None:
-        if result.get("status") != "ok":
+    def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        # A trial reports once, at its end; counting completions (not results) keeps the count right
+        # should a trial ever report intermediate results.
+        self._count(ok=(trial.last_result or {}).get("status") == "ok")
+
+    def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        self._count(ok=False)
+
+    def _count(self, ok: bool) -> None:
+        if not ok:
             self.failed += 1
         self.done += 1
         if self._bar is not None:
@@ -38,9 +46,6 @@ class Progress(tune.Callback):
         elif self.mode == "log" and (time.monotonic() - self._last_log >= self.every_s or self.done == self.total):
             self._last_log = time.monotonic()
             print(self.line(), flush=True)
-
-    def on_trial_error(self, iteration: int, trials: list, trial: Any, **info) -> None:
-        self.on_trial_result(iteration, trials, trial, {"status": "failed"})
 
     def line(self) -> str:
         """``done/total (pct), failed, elapsed, ETA`` for logs."""

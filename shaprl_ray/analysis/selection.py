@@ -1,59 +1,45 @@
 """Selection: the best and the worst configuration according to a surrogate, over the whole space.
 
-The surrogate is optimised by random search over the Table 1 space (:func:`shaprl_ray.space.
-sample_table1`, seeded), not only over the sampled configurations: a configuration's predicted
-value is the surrogate's mean prediction over the task x direction contexts of the data, so the
-answer is a configuration to use everywhere (the paper's Pattern 4). Each selection is checked
-against the data through the measured configurations nearest to it in every context (the paper's
-Table 2), nearest in Table 1 coordinates scaled to [0, 1] (log scale where Table 1 samples
-log-uniformly, list position for list-valued hyperparameters).
+The surrogate is optimised by random search over the Table 1 space (:func:`draw`, seeded), not
+only over the sampled configurations: a configuration's predicted value is the surrogate's mean
+prediction over the task x direction contexts of the data, so the answer is a configuration to use
+everywhere (the paper's Pattern 4). Each selection is checked against the data through the measured
+configurations nearest to it in every context (the paper's Table 2), nearest in Table 1 coordinates
+scaled to [0, 1] (log scale where Table 1 samples log-uniformly, list position for list-valued
+hyperparameters, :meth:`~shaprl_ray.vocab.Range.unit`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 import pandas as pd
 from catboost import CatBoostRegressor
-from ray.tune.search.sample import Categorical
 
-from shaprl_ray.explanation import ShapResult, group_absent, shap_values
-from shaprl_ray.space import TABLE1, describe, python_config, sample_table1
-from shaprl_ray.surrogate import FeatureSet, design_matrix
+from shaprl_ray.analysis.explanation import ShapResult, group_absent, shap_values
+from shaprl_ray.analysis.summary import ClosestMeasured, Selection
+from shaprl_ray.analysis.surrogate import FeatureSet, design_matrix
+from shaprl_ray.common import to_python
+from shaprl_ray.vocab import CONTEXT, GOALS, TABLE1, Range, python_config
 
-CONTEXT = ("task", "direction")
 
+def draw(ranges: Mapping[str, Range], n: int, rng: np.random.Generator) -> pd.DataFrame:
+    """``n`` configurations from ``ranges``, hyperparameter after hyperparameter.
 
-@dataclass
-class Selection:
-    """One selected configuration.
-
-    Attributes:
-        scope: the surrogate that chose it (``pooled`` or an algorithm).
-        kind: ``best`` or ``worst``.
-        algorithm: its algorithm.
-        config: its hyperparameters (Table 1 names).
-        predicted: the surrogate's mean prediction over the contexts, target units.
-        by_context: prediction per ``task/direction``.
-        expected_value: the surrogate's base value.
-        shap: mean SHAP value per feature over the contexts (absent hyperparameters grouped).
-        closest: the nearest measured configuration per context, with its measured target mean.
+    The same draws as Ray Tune's samplers make for the plan (a test keeps them equal), without
+    importing Tune into the analysis.
     """
-
-    scope: str
-    kind: str
-    algorithm: str
-    config: dict[str, Any]
-    predicted: float
-    by_context: dict[str, float]
-    expected_value: float
-    shap: dict[str, float]
-    closest: list[dict[str, Any]]
-
-    def as_dict(self) -> dict[str, Any]:
-        return dict(self.__dict__)
+    columns = {}
+    for name, r in ranges.items():
+        if r.kind == "choice":
+            columns[name] = np.asarray(r.values)[rng.choice(np.arange(len(r.values)), size=n)]
+        elif r.log:
+            columns[name] = np.exp(rng.uniform(np.log(r.low), np.log(r.high), size=n))
+        else:
+            columns[name] = rng.uniform(r.low, r.high, size=n)
+    return pd.DataFrame(columns)
 
 
 def contexts(frame: pd.DataFrame) -> pd.DataFrame:
@@ -63,7 +49,7 @@ def contexts(frame: pd.DataFrame) -> pd.DataFrame:
 
 def candidates(algorithm: str, n: int, seed: int) -> pd.DataFrame:
     """``n`` configurations of ``algorithm`` drawn from the whole Table 1 space."""
-    return pd.DataFrame(sample_table1(algorithm, n, seed=seed))
+    return draw(TABLE1[algorithm], n, np.random.default_rng(seed))
 
 
 def _expand(configs: pd.DataFrame, algorithm: str, ctx: pd.DataFrame) -> pd.DataFrame:
@@ -88,17 +74,9 @@ def predict_configs(
     return np.asarray(model.predict(X)).reshape(len(configs), len(ctx)).mean(axis=1)
 
 
-def _unit(value: float, domain) -> float:
-    if isinstance(domain, Categorical):
-        cats = list(domain.categories)
-        return cats.index(min(cats, key=lambda c: abs(c - value))) / max(len(cats) - 1, 1)
-    lo, hi = domain.lower, domain.upper
-    if describe(domain).startswith("loguniform"):
-        return (np.log(value) - np.log(lo)) / (np.log(hi) - np.log(lo))
-    return (value - lo) / (hi - lo)
-
-
-def closest_measured(frame: pd.DataFrame, y: pd.Series, algorithm: str, config: dict[str, Any]) -> list[dict[str, Any]]:
+def closest_measured(
+    frame: pd.DataFrame, y: pd.Series, algorithm: str, config: Mapping[str, Any]
+) -> list[ClosestMeasured]:
     """Per context, the measured configuration of ``algorithm`` nearest to ``config``.
 
     :param frame: the measured rows.
@@ -111,33 +89,29 @@ def closest_measured(frame: pd.DataFrame, y: pd.Series, algorithm: str, config: 
     per_config = rows.groupby("config_id", sort=True).agg(
         {**{c: "first" for c in CONTEXT}, **{h: "first" for h in space}, "_y": "mean", "seed": "count"}
     )
-    target = np.array([_unit(config[h], space[h]) for h in space])
-    coords = np.column_stack([[_unit(v, space[h]) for v in per_config[h]] for h in space])
+    target = np.array([space[h].unit(config[h]) for h in space])
+    coords = np.column_stack([[space[h].unit(v) for v in per_config[h]] for h in space])
     per_config["_distance"] = np.sqrt(((coords - target) ** 2).sum(axis=1))
     out = []
     for (task, direction), g in per_config.groupby(list(CONTEXT), sort=True):
         best = g.sort_values(["_distance"], kind="stable").iloc[0]
         out.append(
-            {
-                "task": task,
-                "direction": direction,
-                "config_id": best.name,
-                **{h: _py(best[h]) for h in space},
-                "distance": float(best["_distance"]),
-                "measured": float(best["_y"]),
-                "n_seeds": int(best["seed"]),
-            }
+            ClosestMeasured(
+                task=task,
+                direction=direction,
+                config_id=best.name,
+                config={h: to_python(best[h]) for h in space},
+                distance=float(best["_distance"]),
+                measured=float(best["_y"]),
+                n_seeds=int(best["seed"]),
+            )
         )
     return out
 
 
-def _py(v: Any) -> Any:
-    return v.item() if hasattr(v, "item") else v
-
-
 def explain_config(
     model: CatBoostRegressor, features: FeatureSet, config: dict[str, Any], algorithm: str, ctx: pd.DataFrame
-) -> tuple[float, dict[str, float]]:
+) -> tuple[float, dict[str, float | None]]:
     """(base value, mean SHAP per feature over the contexts) of one configuration.
 
     SHAP values are linear in the model output, so the mean over contexts explains the mean prediction.
@@ -146,11 +120,11 @@ def explain_config(
     result: ShapResult = shap_values(model, X, features)
     names, values = group_absent(result)
     return result.expected_value, {
-        n: float(v) for n, v in zip(names, values.mean(axis=0)) if n in _shown(names, config, features)
+        n: float(v) for n, v in zip(names, values.mean(axis=0), strict=False) if n in _shown(names, config, features)
     }
 
 
-def _shown(names: list[str], config: dict[str, Any], features: FeatureSet) -> set[str]:
+def _shown(names: list[str], config: Mapping[str, Any], features: FeatureSet) -> set[str]:
     # Absent hyperparameters carry zero after grouping; leave them out of the breakdown.
     return {n for n in names if n not in features.numeric or n in config}
 
@@ -180,8 +154,8 @@ def select(
         configs = candidates(algorithm, n_candidates, seed + i)
         pool_.append((algorithm, configs, predict_configs(model, features, configs, algorithm, ctx)))
     out = []
-    for kind in ("best", "worst"):
-        pick_min = (kind == "best") == lower_is_better
+    for goal in GOALS:
+        pick_min = (goal == "best") == lower_is_better
         algorithm, configs, pred = min(pool_, key=lambda t: t[2].min() if pick_min else -t[2].max())
         k = int(np.argmin(pred) if pick_min else np.argmax(pred))
         config = python_config(configs.iloc[k].to_dict())
@@ -191,11 +165,13 @@ def select(
         out.append(
             Selection(
                 scope=scope,
-                kind=kind,
+                goal=goal,
                 algorithm=algorithm,
                 config=config,
                 predicted=float(pred[k]),
-                by_context={f"{t}/{d}": float(p) for (t, d), p in zip(ctx.itertuples(index=False), by_ctx)},
+                by_context={
+                    f"{t}/{d}": float(p) for (t, d), p in zip(ctx.itertuples(index=False), by_ctx, strict=True)
+                },
                 expected_value=base,
                 shap=shap_,
                 closest=closest_measured(frame, y, algorithm, config),

@@ -17,8 +17,9 @@ from typing import Any
 
 import pandas as pd
 
-from shaprl_ray.common import DatasetError
-from shaprl_ray.dataset import ALGORITHMS, HYPERPARAMETERS, write_part
+from shaprl_ray.errors import DatasetError
+from shaprl_ray.store.results import ResultStore
+from shaprl_ray.vocab import ALGORITHMS, HYPERPARAMETERS, INTEGER_HYPERPARAMETERS, engines_of, env_id
 
 SHAP_RLROBO_COMMIT = "9dd2ef0"
 SHAP_RLROBO_STUDY = "shap-rlrobo-exp3"
@@ -49,14 +50,13 @@ SHAP_RLROBO_COLUMNS = (
     "generalization_gap",
 )
 _FILE = re.compile(r"^combined_(?P<env>.+)\.csv$")
-_INTEGER_HYPERPARAMETERS = ("n_steps", "buffer_size")
 
 
 def _env_ids(task: str, direction: str) -> tuple[str, str]:
     # Our gymnasium ids, not the published PyBullet port's: rows must name environments this
     # project can make. The original file name stays in the provenance.
-    mujoco, pybullet = f"{task}-v5", f"shaprl/{task}PyBullet-v5"
-    return (mujoco, pybullet) if direction == "mj2pb" else (pybullet, mujoco)
+    source, target = engines_of(direction)
+    return env_id(task, source), env_id(task, target)
 
 
 def shap_rlrobo_files(folder: str | os.PathLike) -> list[Path]:
@@ -75,7 +75,7 @@ def shap_rlrobo_files(folder: str | os.PathLike) -> list[Path]:
 def _value(x: Any, integer: bool = False) -> Any:
     if x is None or (isinstance(x, float) and math.isnan(x)):
         return None
-    return int(round(float(x))) if integer else float(x)
+    return round(float(x)) if integer else float(x)
 
 
 def config_id(task: str, direction: str, algorithm: str, hyperparameters: dict[str, Any]) -> str:
@@ -112,14 +112,14 @@ def shap_rlrobo_rows(path: str | os.PathLike) -> list[dict[str, Any]]:
     rows = []
     for record in frame.to_dict("records"):
         algorithm = ALGORITHMS[int(record["algorithm"])]
-        hp = {k: _value(record[k], k in _INTEGER_HYPERPARAMETERS) for k in HYPERPARAMETERS}
+        hp = {k: _value(record[k], k in INTEGER_HYPERPARAMETERS) for k in HYPERPARAMETERS}
         cid = config_id(task, direction, algorithm, hp)
         rows.append(
             {
                 "study": SHAP_RLROBO_STUDY,
                 "trial_id": f"{cid}-r{int(record['seed_repetition'])}",
                 "config_id": cid,
-                "kind": "study",
+                "row_kind": "study",
                 "algorithm": algorithm,
                 "task": task,
                 "direction": direction,
@@ -141,7 +141,7 @@ def shap_rlrobo_rows(path: str | os.PathLike) -> list[dict[str, Any]]:
     return rows
 
 
-def import_shap_rlrobo(folder: str | os.PathLike, out: str | os.PathLike) -> list[Path]:
+def import_shap_rlrobo(folder: str | os.PathLike, out: str | os.PathLike) -> list[str]:
     """Import every per-seed CSV under ``folder`` into the dataset ``out``; one Parquet part per file.
 
     Returns the written parts. Trial ids must be unique across the files (a duplicate means a file
@@ -155,4 +155,5 @@ def import_shap_rlrobo(folder: str | os.PathLike, out: str | os.PathLike) -> lis
         if len(ids) < len(rows) or ids & seen:
             raise DatasetError(f"{f.name}: duplicate (configuration, seed repetition) rows")
         seen |= ids
-    return [write_part(rows, out, name=f"shap-rlrobo-{f.stem}") for f, rows in per_file if rows]
+    store = ResultStore(out)
+    return [store.write_rows(rows, name=f"shap-rlrobo-{f.stem}") for f, rows in per_file if rows]

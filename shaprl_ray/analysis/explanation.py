@@ -21,28 +21,25 @@ import numpy as np
 import pandas as pd
 from catboost import CatBoostRegressor
 
-from shaprl_ray.surrogate import FeatureSet, pool
+from shaprl_ray.analysis.surrogate import FeatureSet, pool
 
 ALGORITHM_GROUP = "algorithm+absent"
 
 
 @dataclass
 class ShapResult:
-    """SHAP values of one model on some rows.
-
-    Attributes:
-        features: feature names, the columns of ``values``.
-        values: (rows, features) SHAP values, in target units.
-        expected_value: the model's mean prediction over its training data (the SHAP base value).
-        predictions: the model's prediction per row.
-        X: the explained rows (the design matrix).
-    """
+    """SHAP values of one model on some rows."""
 
     features: list[str]
+    """Feature names, the columns of ``values``."""
     values: np.ndarray
+    """(rows, features) SHAP values, in target units."""
     expected_value: float
+    """The model's mean prediction over its training data (the SHAP base value)."""
     predictions: np.ndarray
+    """The model's prediction per row."""
     X: pd.DataFrame
+    """The explained rows (the design matrix)."""
 
 
 def shap_values(model: CatBoostRegressor, X: pd.DataFrame, features: FeatureSet) -> ShapResult:

@@ -6,7 +6,7 @@ an analysis (``<analysis>/summary.json``: best and worst, pooled and per algorit
 real with K fresh seeds in every task x direction it was selected for, beside K seeds of R random
 configurations from the same Table 1 space (per algorithm; the pooled selection is compared with
 all of them), through the sweep's own trial machinery. Validation trials are rows of the results
-schema with ``kind = "validation"``, so they can feed the next analysis.
+schema with ``row_kind = "validation"``, so they can feed the next analysis.
 
 Per selected configuration and context the report gives the predicted value, the measured mean
 with a 95% t-interval over seeds, and its percentile among the random controls' means. Whether a
@@ -18,40 +18,40 @@ from __future__ import annotations
 
 import json
 import math
-import zlib
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import pandas as pd
 from scipy import stats
 
-from shaprl_ray import space
-from shaprl_ray.common import ShaprlError
-from shaprl_ray.dataset import ALGORITHMS, read_results
-from shaprl_ray.plan import finished, plan_row
-from shaprl_ray.study import SENSITIVITY
-from shaprl_ray.targets import get_target, target_values, transfer_ratio
+from shaprl_ray.analysis.summary import Summary, read_summary
+from shaprl_ray.analysis.targets import get_target, target_values, transfer_ratio
+from shaprl_ray.common import seeded_rng
+from shaprl_ray.errors import ShaprlError
+from shaprl_ray.store.results import ResultStore, is_uri, read_results
+from shaprl_ray.study import space
+from shaprl_ray.study.plan import PlanRow, plan_row
+from shaprl_ray.study.study import Resources, SensitivityOptions
+from shaprl_ray.vocab import ALGORITHMS, python_config
 
 ROLES_FILE = "validation_plan.json"
 REPORT_JSON = "validation.json"
 REPORT_MD = "validation.md"
 
 
-def load_selections(analysis_dir: str | Path) -> tuple[list[dict[str, Any]], dict[str, Any]]:
-    """The selections and the summary of an analysis folder."""
-    path = Path(analysis_dir) / "summary.json"
-    if not path.is_file():
-        raise ShaprlError(f"{analysis_dir}: no summary.json (run `shaprl analyze` first)")
-    summary = json.loads(path.read_text())
-    selections = summary.get("selections") or []
-    if not selections:
-        raise ShaprlError(f"{path}: the analysis selected no configuration")
-    return [{**s, "config": space.python_config(s["config"])} for s in selections], summary
+def load_selections(analysis_dir: str | Path) -> tuple[list[dict[str, Any]], Summary]:
+    """The selections (as plain dicts with trainable configurations) and the summary of an analysis."""
+    summary = read_summary(analysis_dir)
+    if not summary.selections:
+        raise ShaprlError(f"{analysis_dir}: the analysis selected no configuration")
+    selections = [s.model_dump() for s in summary.selections]
+    return [{**s, "config": python_config(s["config"])} for s in selections], summary
 
 
 def _seeds(key: str, seed: int, n: int) -> list[int]:
-    rng = np.random.default_rng([seed, zlib.crc32(key.encode())])
+    rng = seeded_rng(seed, key)
     return [int(s) for s in rng.integers(0, 2**31 - 1, size=n)]
 
 
@@ -65,17 +65,17 @@ def validation_plan(
     seed: int = 0,
     study: str = "validation",
     contexts: Iterable[str] | None = None,
-) -> tuple[list[dict[str, Any]], dict[str, dict[str, Any]]]:
+) -> tuple[list[PlanRow], dict[str, dict[str, Any]]]:
     """Plan rows for the selections and their random controls, and each configuration's role.
 
-    :param selections: selections as in ``summary.json`` (scope, kind, algorithm, config, by_context).
+    :param selections: selections as in ``summary.json`` (scope, goal, algorithm, config, by_context).
     :param seeds: fresh training seeds K per configuration and context.
     :param random_configs: random control configurations R per algorithm and context.
     :param contexts: ``task/direction`` names to validate in (default: all a selection covers).
     :return: (plan rows, {config_id: role}) where a role names the selection or ``random``.
     """
     wanted = set(contexts) if contexts is not None else None
-    rows: list[dict[str, Any]] = []
+    rows: list[PlanRow] = []
     roles: dict[str, dict[str, Any]] = {}
     control_algorithms: dict[str, set[str]] = {}
 
@@ -93,7 +93,7 @@ def validation_plan(
                     s,
                     train_steps,
                     eval_episodes,
-                    kind="validation",
+                    row_kind="validation",
                     config_id=config_id,
                     trial_suffix=f"s{k}",
                 )
@@ -103,7 +103,7 @@ def validation_plan(
         for context in sel["by_context"]:
             if wanted is not None and context not in wanted:
                 continue
-            cid = f"val-{sel['scope']}-{sel['kind']}-{context.replace('/', '-')}"
+            cid = f"val-{sel['scope']}-{sel['goal']}-{context.replace('/', '-')}"
             add(
                 cid,
                 sel["algorithm"],
@@ -112,18 +112,16 @@ def validation_plan(
                 {
                     "role": "selected",
                     "scope": sel["scope"],
-                    "kind": sel["kind"],
+                    "goal": sel["goal"],
                     "predicted": sel["by_context"][context],
                 },
             )
-            algorithms = ALGORITHMS if sel["scope"] == "pooled" else (sel["algorithm"],)
-            control_algorithms.setdefault(context, set()).update(algorithms)
+            controls = ALGORITHMS if sel["scope"] == "pooled" else (sel["algorithm"],)
+            control_algorithms.setdefault(context, set()).update(controls)
     for context, algorithms in sorted(control_algorithms.items()):
         for algorithm in sorted(algorithms):
             key = f"val-random-{algorithm}-{context.replace('/', '-')}"
-            configs = space.sample(
-                space.restrict(algorithm, {}), random_configs, np.random.default_rng([seed, zlib.crc32(key.encode())])
-            )
+            configs = space.sample(space.restrict(algorithm, {}), random_configs, seeded_rng(seed, key))
             for i, config in enumerate(configs):
                 add(f"{key}-r{i:02d}", algorithm, context, config, {"role": "random"})
     if not rows:
@@ -143,7 +141,7 @@ def run_validation(
     scopes: Iterable[str] | None = None,
     contexts: Iterable[str] | None = None,
     seed: int = 0,
-    resources: Mapping[str, float] | None = None,
+    resources: Resources | None = None,
     max_concurrent: int | None = None,
     address: str | None = None,
     progress: str = "bar",
@@ -153,9 +151,9 @@ def run_validation(
     Budgets default to the analysed study's (``summary.json`` ``study``); a rerun on the same
     ``out`` trains only the trials that have no row yet.
     """
-    if "://" in str(out):
+    if is_uri(out):
         raise ShaprlError(f"--out {out}: validation writes its report with local file I/O; give a (shared) folder")
-    from shaprl_ray.sweep import run_plan  # starts Ray: only needed when something trains
+    from shaprl_ray.training.sweep import RunOptions, TrialOptions, run_plan  # torch and Ray: only to train
 
     selections, summary = load_selections(analysis_dir)
     if scopes is not None:
@@ -163,14 +161,17 @@ def run_validation(
         selections = [s for s in selections if s["scope"] in scopes]
         if not selections:
             raise ShaprlError(f"no selection of scope(s) {sorted(scopes)} in {analysis_dir}")
-    described = summary.get("study", {})
-    train_steps = train_steps or _single(described.get("train_steps"), "train_steps")
-    eval_episodes = eval_episodes or _single(described.get("eval_episodes"), "eval_episodes") or 10
-    analysed = summary.get("target", {})
-    target = target or analysed.get("name", "gap")
+    train_steps = train_steps or _single(summary.study.train_steps, "train_steps")
+    if train_steps is None:
+        raise ShaprlError(f"{analysis_dir}: the analysed study records no train_steps; pass --train-steps")
+    eval_episodes = eval_episodes or _single(summary.study.eval_episodes, "eval_episodes") or 10
+    target = target or summary.target.name
     get_target(target)
     # The transfer ratio's scale comes from the analysed study's returns, not the validation's few.
-    refs = {tuple(k.split("/")): v for k, v in analysed.get("references", {}).items()} or None
+    references = summary.target.references or {}
+    refs: dict[tuple[str, str], float] | None = {
+        (k.split("/")[0], k.split("/")[1]): v for k, v in references.items()
+    } or None
     rows, roles = validation_plan(
         selections,
         seeds=seeds,
@@ -184,24 +185,21 @@ def run_validation(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / ROLES_FILE).write_text(json.dumps({"target": target, "roles": roles}, indent=1, sort_keys=True))
-    have = finished(out)
+    have = ResultStore(out).statuses()
     todo = [row for row in rows if row["trial_id"] not in have]
     # Validating a sensitivity selection needs S(theta) of the fresh policies, measured as in the study.
     sensitivity = None
     if target == "sensitivity":
-        settings = {**SENSITIVITY, **summary.get("sensitivity", {}).get("settings", {})}
-        sensitivity = {"delta": settings["delta"], "episodes": settings["episodes"]}
+        settings = summary.sensitivity.settings if summary.sensitivity else None
+        sensitivity = SensitivityOptions(enabled=True)
+        if settings is not None:
+            sensitivity = SensitivityOptions(enabled=True, delta=settings.delta, episodes=settings.episodes)
     run_plan(
         todo,
         out,
-        resources=resources,
-        sensitivity=sensitivity,
-        max_concurrent=max_concurrent,
-        address=address,
-        name="validate",
-        progress=progress,
-        total=len(rows),
-        done=len(rows) - len(todo),
+        TrialOptions(resources=resources or Resources(), sensitivity=sensitivity),
+        RunOptions(max_concurrent=max_concurrent, address=address, name="validate", progress=progress),
+        already_done=len(rows) - len(todo),
     )
     report = validation_report(read_results(out), roles, target, refs)
     (out / REPORT_JSON).write_text(json.dumps(report, indent=1, sort_keys=True, default=_json_number))
@@ -252,7 +250,8 @@ def validation_report(
     controls = {cid: role for cid, role in roles.items() if role["role"] == "random"}
     control_means = ok[ok["config_id"].isin(controls)].groupby("config_id")["value"].mean()
     better = (lambda a, b: a < b) if t.lower_is_better else (lambda a, b: a > b)
-    entries, by_selection = [], {}
+    entries: list[dict[str, Any]] = []
+    by_selection: dict[tuple[str, str], dict[str, list[float]]] = {}
     for cid, role in sorted(roles.items()):
         if role["role"] != "selected":
             continue
@@ -270,26 +269,26 @@ def validation_report(
         entries.append(
             {
                 "scope": role["scope"],
-                "kind": role["kind"],
+                "goal": role["goal"],
                 "algorithm": role["algorithm"],
                 "context": role["context"],
                 "config": role["config"],
                 "predicted": role["predicted"],
                 "measured_mean": mean,
                 "ci95": _t_interval(values),
-                "n_seeds": int(len(values)),
-                "n_controls": int(len(peer_means)),
+                "n_seeds": len(values),
+                "n_controls": len(peer_means),
                 "better_than_share_of_random": percentile,
             }
         )
-        key = (role["scope"], role["kind"])
+        key = (role["scope"], role["goal"])
         peer_values = ok.loc[ok["config_id"].isin(peers), "value"].to_numpy(dtype=float)
         acc = by_selection.setdefault(key, {"selected": [], "random": []})
         acc["selected"].extend(values.tolist())
         acc["random"].extend(peer_values.tolist())
     verdicts = []
-    for (scope, kind), acc in sorted(by_selection.items()):
-        wants_better = kind == "best"
+    for (scope, goal), acc in sorted(by_selection.items()):
+        wants_better = goal == "best"
         # "less" means the selection's values tend to be smaller than the controls'.
         alternative = "less" if (t.lower_is_better == wants_better) else "greater"
         if len(acc["selected"]) and len(acc["random"]):
@@ -299,12 +298,13 @@ def validation_report(
         verdicts.append(
             {
                 "scope": scope,
-                "kind": kind,
+                "goal": goal,
                 "n_selected_trials": len(acc["selected"]),
                 "n_random_trials": len(acc["random"]),
                 "selected_mean": float(np.mean(acc["selected"])) if acc["selected"] else math.nan,
                 "random_mean": float(np.mean(acc["random"])) if acc["random"] else math.nan,
-                "test": f"one-sided Mann-Whitney U, alternative: selection {'better' if wants_better else 'worse'} than random",
+                "test": "one-sided Mann-Whitney U, alternative: selection "
+                f"{'better' if wants_better else 'worse'} than random",
                 "p_value": p,
                 "beats_random": bool(p < 0.05) if not math.isnan(p) else None,
             }
@@ -324,30 +324,30 @@ def render_markdown(report: Mapping[str, Any]) -> str:
     lines = [
         f"# Closed-loop validation ({report['target']}, {better} is better)",
         "",
-        "| scope | kind | algorithm | context | predicted | measured mean | 95% CI | seeds | better than random |",
+        "| scope | goal | algorithm | context | predicted | measured mean | 95% CI | seeds | better than random |",
         "|---|---|---|---|---:|---:|---|---:|---:|",
     ]
     for e in report["configurations"]:
         lo, hi = e["ci95"]
         lines.append(
-            f"| {e['scope']} | {e['kind']} | {e['algorithm']} | {e['context']} | {e['predicted']:.2f} | "
+            f"| {e['scope']} | {e['goal']} | {e['algorithm']} | {e['context']} | {e['predicted']:.2f} | "
             f"{e['measured_mean']:.2f} | [{lo:.2f}, {hi:.2f}] | {e['n_seeds']} | "
             f"{e['better_than_share_of_random']:.0%} of {e['n_controls']} |"
         )
     lines += [
         "",
-        "| scope | kind | selected mean | random mean | test | p | verdict |",
+        "| scope | goal | selected mean | random mean | test | p | verdict |",
         "|---|---|---:|---:|---|---:|---|",
     ]
     for v in report["verdicts"]:
         if v["beats_random"] is None:
             verdict = "not testable"
-        elif v["kind"] == "best":
+        elif v["goal"] == "best":
             verdict = "beats random" if v["beats_random"] else "does not beat random"
         else:
             verdict = "worse than random, as predicted" if v["beats_random"] else "not worse than random"
         lines.append(
-            f"| {v['scope']} | {v['kind']} | {v['selected_mean']:.2f} | {v['random_mean']:.2f} | {v['test']} | "
+            f"| {v['scope']} | {v['goal']} | {v['selected_mean']:.2f} | {v['random_mean']:.2f} | {v['test']} | "
             f"{v['p_value']:.3g} | {verdict} |"
         )
     if report["failed_trials"]:

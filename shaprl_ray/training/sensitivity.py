@@ -14,12 +14,17 @@ that remains is reported as the standard error of the per-episode differences.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
-from typing import Callable, Mapping, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from shaprl_ray.envs import PHYSICS_PARAMETERS, make_env
+from shaprl_ray.errors import ShaprlError
+
+if TYPE_CHECKING:
+    from stable_baselines3.common.base_class import BaseAlgorithm
 
 # Episode returns under physics scales, one return per evaluation seed (same seeds every call).
 ReturnsFn = Callable[[Mapping[str, float]], np.ndarray]
@@ -59,7 +64,7 @@ def finite_difference(
     :param delta: relative perturbation (0.05 = +-5%).
     """
     if not 0 < delta < 1:
-        raise ValueError(f"delta must be in (0, 1), got {delta}")
+        raise ShaprlError(f"delta must be in (0, 1), got {delta}")
     gradient, stderr = {}, {}
     episodes = 0
     for name in parameters:
@@ -76,7 +81,7 @@ def finite_difference(
     return Sensitivity(norm, gradient, stderr, norm_se, delta, episodes)
 
 
-def policy_returns(model, task: str, engine: str, episodes: int = 10, seed: int = 0) -> ReturnsFn:
+def policy_returns(model: BaseAlgorithm, task: str, engine: str, episodes: int = 10, seed: int = 0) -> ReturnsFn:
     """A :data:`ReturnsFn` that runs ``model``'s deterministic policy in ``task`` on ``engine``.
 
     Episode ``i`` always starts from reset seed ``seed + i``, whatever the physics.
@@ -101,7 +106,7 @@ def policy_returns(model, task: str, engine: str, episodes: int = 10, seed: int 
 
 
 def policy_sensitivity(
-    model,
+    model: BaseAlgorithm,
     task: str,
     engine: str,
     episodes: int = 10,
@@ -113,7 +118,7 @@ def policy_sensitivity(
     return finite_difference(policy_returns(model, task, engine, episodes, seed), parameters, delta)
 
 
-def load_model(path: str, algorithm: str | None = None):
+def load_model(path: str, algorithm: str | None = None) -> BaseAlgorithm:
     """Load an SB3 zip; ``algorithm`` (PPO, A2C, DDPG, SAC) is read from the file when not given."""
     import zipfile
 
@@ -132,5 +137,5 @@ def load_model(path: str, algorithm: str | None = None):
         elif "gae_lambda" in data:
             algorithm = "A2C"
         else:
-            raise ValueError(f"{path}: cannot tell the SB3 algorithm; pass it explicitly")
+            raise ShaprlError(f"{path}: cannot tell the SB3 algorithm; pass --algorithm")
     return getattr(sb3, algorithm).load(path, device="cpu")

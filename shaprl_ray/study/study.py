@@ -34,7 +34,7 @@ A study file names a subset of the paper's grid and the budgets; every key it om
     batch_size = 256
 
 Tables merge key by key with the preset's; lists and values replace. Any problem raises
-:class:`~shaprl_ray.common.StudyError` with one line that names the field.
+:class:`~shaprl_ray.errors.StudyError` with one line that names the field.
 """
 
 from __future__ import annotations
@@ -42,52 +42,88 @@ from __future__ import annotations
 import inspect
 import math
 import tomllib
-from dataclasses import asdict, dataclass, field
+from collections.abc import Iterable, Mapping
+from dataclasses import asdict, dataclass, field, fields
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import yaml
 
-from shaprl_ray import space
-from shaprl_ray.common import StudyError
-from shaprl_ray.dataset import ALGORITHMS, DIRECTIONS, TASKS
+from shaprl_ray.errors import StudyError, did_you_mean
+from shaprl_ray.study import space
+from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, TABLE1, TASKS, Range
 
 PRESETS = ("paper", "small", "smoke")
 #: SB3 arguments the trial sets itself; a study may not override them.
 RESERVED_SB3 = ("policy", "env", "seed", "verbose", "tensorboard_log", "device", "_init_setup_model")
 #: Extra study-level SB3 options the trial turns into SB3 objects, per algorithm.
 EXTRA_SB3 = {"DDPG": ("action_noise_std",), "SAC": ("action_noise_std",)}
-#: The ``[sensitivity]`` table's defaults: off; +-5% on each physics scale; 5 episodes per side.
-SENSITIVITY = {"enabled": False, "delta": 0.05, "episodes": 5}
+
+
+@dataclass(frozen=True)
+class Resources:
+    """What one trial holds while it runs (Ray resources)."""
+
+    cpu: float = 1
+    """CPUs per trial; torch gets ``floor(cpu)`` intra-op threads."""
+    gpu: float = 0
+    """GPUs per trial; fractions share a GPU."""
+
+
+@dataclass(frozen=True)
+class SensitivityOptions:
+    """The ``[sensitivity]`` table: whether and how each trial measures S(theta)."""
+
+    enabled: bool = False
+    """Record S(theta) of every trained policy (costs 2 x 3 physics parameters x episodes episodes)."""
+    delta: float = 0.05
+    """Relative perturbation of each physics scale, in (0, 1)."""
+    episodes: int = 5
+    """Evaluation episodes per perturbed physics (at least 2)."""
 
 
 @dataclass(frozen=True)
 class Study:
-    """A validated study description (see the module docstring for the meaning of each field)."""
+    """A validated study description; every field is a key of the study file."""
 
     name: str
+    """Study name (the results' ``study`` column); defaults to the file's stem."""
     algorithms: tuple[str, ...]
+    """SB3 algorithms: PPO, A2C, DDPG, SAC."""
     tasks: tuple[str, ...]
+    """Tasks: InvertedPendulum, HalfCheetah, Hopper, Walker2d."""
     directions: tuple[str, ...]
+    """Transfer directions: mj2pb (train MuJoCo, test PyBullet), pb2mj."""
     configs: int
+    """Sampled configurations per (algorithm, task, direction)."""
     seeds: int
+    """Training seeds per configuration."""
     train_steps: int
+    """Environment steps of training per trial."""
     eval_episodes: int
+    """Evaluation episodes per engine."""
     seed: int
+    """Seed of the plan (configurations and training seeds)."""
     retries: int
+    """Ray Tune retries of a trial whose worker died."""
     save_models: bool
-    resources: dict[str, float] = field(default_factory=dict)
+    """Keep each trained policy as an SB3 zip under ``<out>/models/``."""
+    resources: Resources = field(default_factory=Resources)
+    """Per-trial resources (``[resources]``)."""
     space: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Table 1 narrowed per algorithm (``[space.<ALGO>]``), never widened."""
     sb3: dict[str, dict[str, Any]] = field(default_factory=dict)
-    sensitivity: dict[str, Any] = field(default_factory=dict)
+    """SB3 constructor arguments other than Table 1's, per algorithm (``[sb3.<ALGO>]``)."""
+    sensitivity: SensitivityOptions = field(default_factory=SensitivityOptions)
+    """Physics sensitivity S(theta) of every policy (``[sensitivity]``)."""
 
     @property
     def n_trials(self) -> int:
         """Planned trials: algorithms x tasks x directions x configs x seeds."""
         return len(self.algorithms) * len(self.tasks) * len(self.directions) * self.configs * self.seeds
 
-    def search_space(self, algorithm: str) -> dict[str, Any]:
+    def search_space(self, algorithm: str) -> dict[str, Range]:
         """Table 1 of ``algorithm`` as narrowed by the study's ``[space.<algorithm>]`` table."""
         return space.restrict(algorithm, self.space.get(algorithm, {}))
 
@@ -133,10 +169,11 @@ def parse_study(data: Mapping[str, Any], default_name: str = "study", source: st
 
 
 def _validate(d: dict[str, Any]) -> Study:
-    known = {f for f in Study.__dataclass_fields__}
+    known = {f.name for f in fields(Study)}
     unknown = sorted(set(d) - known)
     if unknown:
-        raise StudyError(f"{unknown[0]}: unknown key; study keys are {', '.join(sorted(known | {'preset'}))}")
+        hint = did_you_mean(unknown[0], known)
+        raise StudyError(f"{unknown[0]}: unknown key{hint}; study keys are {', '.join(sorted(known | {'preset'}))}")
     if not isinstance(d["name"], str) or not d["name"] or "/" in d["name"]:
         raise StudyError(f"name: expected a non-empty string without '/', got {d['name']!r}")
     study = Study(
@@ -163,27 +200,33 @@ def _validate(d: dict[str, Any]) -> Study:
     return study
 
 
-def _sensitivity(value: Any) -> dict[str, Any]:
+def _table_keys(key: str, value: Any, table: type) -> dict[str, Any]:
+    valid = [f.name for f in fields(table)]
     if not isinstance(value, Mapping):
-        raise StudyError(f"sensitivity: expected a table with keys {', '.join(SENSITIVITY)}, got {value!r}")
-    unknown = sorted(set(value) - set(SENSITIVITY))
+        raise StudyError(f"{key}: expected a table with keys {', '.join(valid)}, got {value!r}")
+    unknown = sorted(set(value) - set(valid))
     if unknown:
-        raise StudyError(f"sensitivity.{unknown[0]}: unknown key; valid: {', '.join(SENSITIVITY)}")
-    value = {**SENSITIVITY, **value}
+        raise StudyError(f"{key}.{unknown[0]}: unknown key{did_you_mean(unknown[0], valid)}; valid: {', '.join(valid)}")
+    return {**asdict(table()), **value}
+
+
+def _sensitivity(value: Any) -> SensitivityOptions:
+    value = _table_keys("sensitivity", value, SensitivityOptions)
     enabled = _boolean("sensitivity.enabled", value["enabled"])
     delta = value["delta"]
     if isinstance(delta, bool) or not isinstance(delta, (int, float)) or not 0 < delta < 1:
         raise StudyError(f"sensitivity.delta: expected a relative perturbation in (0, 1), got {delta!r}")
     episodes = _integer("sensitivity.episodes", value["episodes"], 2)
-    return {"enabled": enabled, "delta": float(delta), "episodes": episodes}
+    return SensitivityOptions(enabled=enabled, delta=float(delta), episodes=episodes)
 
 
-def _names(key: str, value: Any, valid: tuple[str, ...]) -> tuple[str, ...]:
+def _names(key: str, value: Any, valid: Iterable[str]) -> tuple[str, ...]:
+    valid = tuple(valid)
     if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
         raise StudyError(f"{key}: expected a non-empty list of names from {', '.join(valid)}, got {value!r}")
     for v in value:
         if v not in valid:
-            raise StudyError(f"{key}: unknown name {v!r}; expected one of {', '.join(valid)}")
+            raise StudyError(f"{key}: unknown name {v!r}{did_you_mean(v, valid)}; expected one of {', '.join(valid)}")
     if len(set(value)) != len(value):
         raise StudyError(f"{key}: names repeat in {value!r}")
     return tuple(value)
@@ -203,19 +246,14 @@ def _boolean(key: str, value: Any) -> bool:
     return value
 
 
-def _resources(value: Any) -> dict[str, float]:
-    if not isinstance(value, Mapping):
-        raise StudyError(f"resources: expected a table with cpu and gpu, got {value!r}")
-    for key in value:
-        if key not in ("cpu", "gpu"):
-            raise StudyError(f"resources.{key}: unknown key; expected cpu or gpu")
-    out = {"cpu": value.get("cpu", 1), "gpu": value.get("gpu", 0)}
+def _resources(value: Any) -> Resources:
+    out = _table_keys("resources", value, Resources)
     for key, v in out.items():
         if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v < 0:
             raise StudyError(f"resources.{key}: expected a non-negative number, got {v!r}")
     if out["cpu"] <= 0:
         raise StudyError(f"resources.cpu: must be positive, got {out['cpu']!r}")
-    return out
+    return Resources(**out)
 
 
 def _per_algorithm(key: str, value: Any) -> dict[str, dict[str, Any]]:
@@ -223,7 +261,8 @@ def _per_algorithm(key: str, value: Any) -> dict[str, dict[str, Any]]:
         raise StudyError(f"{key}: expected a table per algorithm, got {value!r}")
     for algorithm, table in value.items():
         if algorithm not in ALGORITHMS:
-            raise StudyError(f"{key}.{algorithm}: unknown algorithm; expected one of {', '.join(ALGORITHMS)}")
+            hint = did_you_mean(algorithm, ALGORITHMS)
+            raise StudyError(f"{key}.{algorithm}: unknown algorithm{hint}; expected one of {', '.join(ALGORITHMS)}")
         if not isinstance(table, Mapping):
             raise StudyError(f"{key}.{algorithm}: expected a table, got {table!r}")
     return {algorithm: dict(table) for algorithm, table in value.items()}
@@ -235,7 +274,7 @@ def _check_sb3(algorithm: str, overrides: Mapping[str, Any]) -> None:
     params = inspect.signature(getattr(stable_baselines3, algorithm).__init__).parameters
     for key, value in overrides.items():
         where = f"sb3.{algorithm}.{key}"
-        if key in space.TABLE1[algorithm]:
+        if key in TABLE1[algorithm]:
             raise StudyError(
                 f"{where}: a Table 1 hyperparameter is sampled; narrow it under [space.{algorithm}] instead"
             )
@@ -250,7 +289,7 @@ def _check_sb3(algorithm: str, overrides: Mapping[str, Any]) -> None:
 
 
 def _preset(name: str) -> dict[str, Any]:
-    return tomllib.loads(resources.files("shaprl_ray").joinpath(f"presets/{name}.toml").read_text())
+    return tomllib.loads(resources.files("shaprl_ray.study").joinpath(f"presets/{name}.toml").read_text())
 
 
 def _read(path: Path) -> dict[str, Any]:

@@ -25,12 +25,14 @@ physics (:mod:`shaprl_ray.sensitivity`), recorded when the study enables it; low
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 
-from shaprl_ray.common import DatasetError
+from shaprl_ray.errors import DatasetError, check_name
+from shaprl_ray.vocab import DIRECTIONS
 
 # Mean return of uniform random actions over 30 episodes (seeds 0..29) in gymnasium's v5 MuJoCo
 # environments; the PyBullet twins restate the same rewards, so one value serves both engines.
@@ -42,38 +44,62 @@ CAP = 2.0
 
 @dataclass(frozen=True)
 class Target:
-    """One quantity the surrogate can explain.
-
-    Attributes:
-        name: the ``--target`` name.
-        label: axis label for figures.
-        lower_is_better: whether the best configuration minimises it.
-    """
+    """One quantity the surrogate can explain."""
 
     name: str
+    """The ``--target`` name."""
     label: str
+    """Axis label for figures, with the unit."""
     lower_is_better: bool
+    """Whether the best configuration minimises it."""
+    compute: Callable[[pd.DataFrame], pd.Series]
+    """The target's value for every row of a results frame (NaN where unknown)."""
+
+
+def _gap(frame: pd.DataFrame) -> pd.Series:
+    # Prefer the recorded gap; rebuild it where only the two returns are present.
+    gap = pd.to_numeric(frame["gap"], errors="coerce")
+    return gap.fillna(frame["j_source"] - frame["j_target"])
+
+
+def _j_target(frame: pd.DataFrame) -> pd.Series:
+    return pd.to_numeric(frame["j_target"], errors="coerce")
+
+
+def _sensitivity(frame: pd.DataFrame) -> pd.Series:
+    if "sensitivity" not in frame or frame["sensitivity"].isna().all():
+        raise DatasetError("no row has a physics sensitivity; run the study with [sensitivity] enabled = true")
+    return pd.to_numeric(frame["sensitivity"], errors="coerce")
+
+
+def _transfer_ratio(frame: pd.DataFrame) -> pd.Series:
+    return transfer_ratio(frame)
 
 
 TARGETS = {
-    "gap": Target("gap", "generalization gap J_source - J_target (return)", True),
-    "j_target": Target("j_target", "J_target, mean return in the transfer engine", False),
-    "transfer_ratio": Target("transfer_ratio", "transfer ratio (normalised target / source score)", False),
-    "sensitivity": Target("sensitivity", "physics sensitivity S(theta) = ||dJ/domega|| (return per unit scale)", True),
+    t.name: t
+    for t in (
+        Target("gap", "generalization gap J_source - J_target (return)", True, _gap),
+        Target("j_target", "J_target, mean return in the transfer engine", False, _j_target),
+        Target("transfer_ratio", "transfer ratio (normalised target / source score)", False, _transfer_ratio),
+        Target(
+            "sensitivity",
+            "physics sensitivity S(theta) = ||dJ/domega|| (return per unit scale)",
+            True,
+            _sensitivity,
+        ),
+    )
 }
 
 
 def get_target(name: str) -> Target:
-    """The :class:`Target` called ``name``; a ValueError naming the valid ones otherwise."""
-    try:
-        return TARGETS[name]
-    except KeyError:
-        raise ValueError(f"unknown target {name!r}; valid targets: {', '.join(TARGETS)}") from None
+    """The :class:`Target` called ``name``; an :class:`~shaprl_ray.errors.UnknownNameError` otherwise."""
+    return TARGETS[check_name("target", name, TARGETS)]
 
 
 def _engines(direction: pd.Series) -> tuple[pd.Series, pd.Series]:
-    source = direction.map({"mj2pb": "mujoco", "pb2mj": "pybullet"})
-    target = direction.map({"mj2pb": "pybullet", "pb2mj": "mujoco"})
+    source = direction.map({d: engines[0] for d, engines in DIRECTIONS.items()})
+    target = direction.map({d: engines[1] for d, engines in DIRECTIONS.items()})
     return source, target
 
 
@@ -99,7 +125,7 @@ def normalised_score(j: pd.Series, task: pd.Series, engine: pd.Series, refs: dic
     if unknown:
         raise DatasetError(f"no random-policy return for task(s) {unknown}")
     low = task.map(RANDOM_RETURNS).astype(float)
-    high = pd.Series([refs.get((t, e), np.nan) for t, e in zip(task, engine)], index=j.index)
+    high = pd.Series([refs.get((t, e), np.nan) for t, e in zip(task, engine, strict=False)], index=j.index)
     # A reference at or below random means nobody learned the task there: no scale to speak of.
     span = (high - low).where(high - low > 0)
     return (j - low) / span
@@ -121,15 +147,4 @@ def transfer_ratio(frame: pd.DataFrame, refs: dict[tuple[str, str], float] | Non
 
 def target_values(frame: pd.DataFrame, name: str) -> pd.Series:
     """The values of target ``name`` for every row of ``frame``, as floats (NaN where unknown)."""
-    get_target(name)
-    if name == "gap":
-        # Prefer the recorded gap; rebuild it where only the two returns are present.
-        gap = pd.to_numeric(frame["gap"], errors="coerce")
-        return gap.fillna(frame["j_source"] - frame["j_target"]).astype(float)
-    if name == "j_target":
-        return pd.to_numeric(frame["j_target"], errors="coerce").astype(float)
-    if name == "sensitivity":
-        if "sensitivity" not in frame or frame["sensitivity"].isna().all():
-            raise DatasetError("no row has a physics sensitivity; run the study with [sensitivity] enabled = true")
-        return pd.to_numeric(frame["sensitivity"], errors="coerce").astype(float)
-    return transfer_ratio(frame).astype(float)
+    return get_target(name).compute(frame).astype(float)

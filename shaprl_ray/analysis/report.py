@@ -1,0 +1,485 @@
+"""The report: figures (PNG and SVG) and one self-contained ``report.html`` from an analysis.
+
+The page is the Jinja2 template ``templates/report.html.j2``, fed by the typed summary
+(:class:`~shaprl_ray.analysis.summary.Summary`) and the figures drawn here from it and from the
+saved SHAP values (``shap/*.parquet``), so ``shaprl report <dir>`` re-renders without refitting.
+Every figure is embedded as a base64 PNG with alt text, next to the cross-validated scores of the
+surrogate it explains.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import itertools
+import os
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import jinja2
+import matplotlib
+import numpy as np
+import pandas as pd
+
+from shaprl_ray.analysis.summary import ContextCorrelation, Selection, Summary, SurrogateScore, read_summary
+from shaprl_ray.vocab import ALGORITHMS, HYPERPARAMETERS
+
+# Fixed metadata keeps the SVG and PNG bytes free of dates and versions.
+_SVG_META = {"Date": None, "Creator": None}
+_PNG_META = {"Software": None}
+SENSITIVITY_REPORT = "sensitivity/report.html"
+REPORT_FILE = "report.html"
+
+
+def _scope_file(scope: str) -> str:
+    return scope.replace("/", "-")
+
+
+@contextmanager
+def _matplotlib() -> Iterator[Any]:
+    """pyplot on the Agg backend with byte-stable SVGs, without changing the caller's settings."""
+    import matplotlib.pyplot as plt
+
+    backend = matplotlib.get_backend()
+    plt.switch_backend("Agg")
+    try:
+        with matplotlib.rc_context({"svg.hashsalt": "shaprl"}):
+            yield plt
+    finally:
+        plt.switch_backend(backend)
+
+
+@dataclass(frozen=True)
+class Figure:
+    """One embedded figure: its file stem, PNG bytes, alt text, the one-line reading of it and the
+    scores of the surrogate it explains (if any)."""
+
+    name: str
+    png: bytes
+    alt: str
+    caption: str
+    scores: SurrogateScore | None
+
+    @property
+    def data_uri(self) -> str:
+        return "data:image/png;base64," + base64.b64encode(self.png).decode()
+
+
+class _Figures:
+    """Saves figures as PNG and SVG under ``figures/`` and keeps them for the page."""
+
+    def __init__(self, out: Path, summary: Summary):
+        self.dir = out / "figures"
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.summary = summary
+        self.made: dict[str, Figure] = {}
+
+    def make(self, name: str, draw: Callable[[], Any], alt: str, caption: str, scope: str | None = None) -> Figure:
+        import matplotlib.pyplot as plt
+
+        fig = draw()
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=100, bbox_inches="tight", metadata=_PNG_META)
+        (self.dir / f"{name}.png").write_bytes(buf.getvalue())
+        fig.savefig(self.dir / f"{name}.svg", format="svg", bbox_inches="tight", metadata=_SVG_META)
+        plt.close(fig)
+        scores = self.summary.surrogate(scope) if scope else None
+        self.made[name] = Figure(name, buf.getvalue(), alt, caption, scores)
+        return self.made[name]
+
+
+def _load_shap(out: Path, scope: str) -> pd.DataFrame | None:
+    path = out / "shap" / f"{_scope_file(scope)}.parquet"
+    return pd.read_parquet(path) if path.exists() else None
+
+
+def _matrix(frame: pd.DataFrame) -> tuple[list[str], np.ndarray, np.ndarray]:
+    names = [c[5:] for c in frame.columns if c.startswith("shap:")]
+    values = frame[[f"shap:{n}" for n in names]].to_numpy(dtype=float)
+    data = np.column_stack([_numeric(frame[f"x:{n}"]) for n in names])
+    return names, values, data
+
+
+def _numeric(s: pd.Series) -> np.ndarray:
+    # Colour categorical features by their code (the beeswarm colours by value).
+    if s.dtype == object or isinstance(s.dtype, pd.StringDtype):
+        return pd.Series(pd.factorize(s, sort=True)[0], dtype=float).to_numpy()
+    return s.to_numpy(dtype=float)
+
+
+# --- figures ---------------------------------------------------------------------------------------
+def fig_surrogates(summary: Summary) -> Any:
+    import matplotlib.pyplot as plt
+
+    s = pd.DataFrame([x.model_dump() for x in summary.surrogates])
+    fig, ax = plt.subplots(figsize=(max(6, 0.8 * len(s)), 3.6))
+    x = np.arange(len(s))
+    bars = [("cv_r2", "CatBoost"), ("rf_cv_r2", "paper's RandomForest"), ("constant_cv_r2", "constant")]
+    for k, (col, label) in enumerate(bars):
+        ax.bar(x + (k - 1) * 0.27, s[col].astype(float), 0.27, label=label)
+    ax.scatter(x, s["r2_ceiling"].astype(float), marker="_", s=400, color="k", label="seed ceiling", zorder=3)
+    ax.axhline(0, color="grey", lw=0.8)
+    ax.set_xticks(x, s["scope"], rotation=45, ha="right")
+    ax.set_ylabel("cross-validated R^2")
+    ax.legend(fontsize=8, ncol=4, loc="lower center", bbox_to_anchor=(0.5, 1.0))
+    return fig
+
+
+def fig_rankings(summary: Summary, scopes: list[str]) -> Any:
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(scopes), figsize=(3.4 * len(scopes), 3.4), squeeze=False)
+    for ax, scope in zip(axes[0], scopes, strict=False):
+        r = pd.DataFrame([e.model_dump() for e in summary.rankings[scope]]).iloc[::-1]
+        err = np.vstack([r["mean_abs_shap"] - r["ci_low"], r["ci_high"] - r["mean_abs_shap"]])
+        ax.barh(r["feature"], r["mean_abs_shap"], xerr=err, color="#4c72b0", capsize=2)
+        ax.set_title(scope)
+        ax.set_xlabel("mean |SHAP|")
+    fig.tight_layout()
+    return fig
+
+
+def fig_beeswarm(frame: pd.DataFrame, title: str, xlim: tuple[float, float]) -> Any:
+    import matplotlib.pyplot as plt
+    import shap
+
+    names, values, data = _matrix(frame)
+    exp = shap.Explanation(
+        values=values, base_values=frame["expected_value"].to_numpy(), data=data, feature_names=names
+    )
+    fig, ax = plt.subplots(figsize=(6.5, 0.45 * len(names) + 1.5))
+    np.random.seed(0)  # the beeswarm shuffles its dots with numpy's global generator
+    shap.plots.beeswarm(exp, max_display=len(names), ax=ax, show=False, plot_size=None)
+    ax.set_xlim(*xlim)
+    ax.set_title(title)
+    return fig
+
+
+def fig_interactions(summary: Summary, algorithms: list[str]) -> Any:
+    import matplotlib.pyplot as plt
+    import seaborn as sns
+
+    n = len(algorithms)
+    cols = min(n, 2)
+    rows = int(np.ceil(n / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.8 * rows), squeeze=False)
+    for ax in axes.ravel()[n:]:
+        ax.axis("off")
+    for ax, a in zip(axes.ravel(), algorithms, strict=False):
+        pairs = pd.DataFrame([p.model_dump() for p in summary.interactions[a].pairs])
+        pairs = pairs[pairs["feature_i"].isin(HYPERPARAMETERS) & pairs["feature_j"].isin(HYPERPARAMETERS)]
+        hps = [h for h in HYPERPARAMETERS if h in set(pairs["feature_i"]) | set(pairs["feature_j"])]
+        m = pd.DataFrame(np.nan, index=hps, columns=hps)
+        for p in pairs.itertuples():
+            m.loc[p.feature_i, p.feature_j] = m.loc[p.feature_j, p.feature_i] = p.mean
+        lim = float(np.nanmax(np.abs(m.to_numpy()))) if m.notna().any().any() else 1.0
+        sns.heatmap(
+            m,
+            ax=ax,
+            cmap="RdBu_r",
+            center=0,
+            vmin=-lim,
+            vmax=lim,
+            annot=True,
+            fmt=".2f",
+            cbar_kws={"label": "mean SHAP interaction"},
+        )
+        ax.set_title(a)
+    fig.tight_layout()
+    return fig
+
+
+def fig_grid(summary: Summary, algorithm: str, label: str) -> Any:
+    import matplotlib.pyplot as plt
+    import seaborn as sns
+
+    grid = summary.lr_gamma_grid[algorithm]
+    lr, g = np.array(grid.learning_rate_edges), np.array(grid.gamma_edges)
+    mean = np.array([[np.nan if v is None else v for v in r] for r in grid.mean], dtype=float)
+    index = [f"{a:.4f}-{b:.4f}" for a, b in itertools.pairwise(lr)]
+    columns = [f"{a:.3f}-{b:.3f}" for a, b in itertools.pairwise(g)]
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    sns.heatmap(
+        pd.DataFrame(mean, index=index, columns=columns),
+        annot=True,
+        fmt=".1f",
+        cmap="RdYlGn_r",
+        ax=ax,
+        cbar_kws={"label": f"measured {label}"},
+    )
+    ax.set_xlabel("gamma")
+    ax.set_ylabel("learning_rate")
+    ax.set_title(f"{algorithm}: measured mean per learning_rate x gamma bin")
+    return fig
+
+
+def dependence_trends(frame: pd.DataFrame, feature: str, degree: int = 2) -> list[float] | None:
+    """Polynomial trend of SHAP against the feature (log10 for learning_rate); None if too few points."""
+    x, v = frame[f"x:{feature}"].to_numpy(float), frame[f"shap:{feature}"].to_numpy(float)
+    ok = np.isfinite(x)
+    if ok.sum() <= degree + 1:
+        return None
+    x = np.log10(x[ok]) if feature == "learning_rate" else x[ok]
+    return np.polyfit(x, v[ok], degree).tolist()
+
+
+def fig_dependence(per_context: Mapping[tuple[str, str], pd.DataFrame], tasks: list[str], directions: list[str]) -> Any:
+    import matplotlib.pyplot as plt
+
+    features = ["learning_rate", "gamma"]
+    fig, axes = plt.subplots(len(tasks), 2, figsize=(9, 2.6 * len(tasks)), squeeze=False)
+    colours = dict(zip(directions, ["#1f77b4", "#d62728"], strict=False))
+    for r, task in enumerate(tasks):
+        for c, feature in enumerate(features):
+            ax = axes[r, c]
+            for d in directions:
+                f = per_context.get((task, d))
+                if f is None or f"shap:{feature}" not in f:
+                    continue
+                x, v = f[f"x:{feature}"].to_numpy(float), f[f"shap:{feature}"].to_numpy(float)
+                ax.scatter(x, v, s=4, alpha=0.35, color=colours[d], label=d)
+                coef = dependence_trends(f, feature)
+                if coef is not None:
+                    grid = np.linspace(np.nanmin(x), np.nanmax(x), 100)
+                    gx = np.log10(grid) if feature == "learning_rate" else grid
+                    ax.plot(grid, np.polyval(coef, gx), color=colours[d], lw=2)
+            if feature == "learning_rate":
+                ax.set_xscale("log")
+            ax.axhline(0, color="grey", lw=0.6)
+            ax.set_title(f"{task}: {feature}", fontsize=9)
+            ax.set_ylabel("SHAP")
+            if r == 0 and c == 0:
+                ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def fig_waterfall(sel: Selection) -> Any:
+    import matplotlib.pyplot as plt
+    import shap
+
+    names = list(sel.shap)
+    data = [sel.config.get(n, np.nan) for n in names]
+    values = np.array([np.nan if sel.shap[n] is None else sel.shap[n] for n in names], dtype=float)
+    exp = shap.Explanation(
+        values=values,
+        base_values=sel.expected_value,
+        data=np.array(data, dtype=float),
+        feature_names=names,
+    )
+    shap.plots.waterfall(exp, max_display=len(names), show=False)
+    fig = plt.gcf()
+    fig.suptitle(f"{sel.scope} surrogate, {sel.goal}: {sel.algorithm} (mean over contexts)", fontsize=9)
+    return fig
+
+
+def fig_sensitivity(pairs: pd.DataFrame, by_context: list[ContextCorrelation]) -> Any:
+    import matplotlib.pyplot as plt
+    import seaborn as sns
+
+    contexts = sorted(set(zip(pairs["task"], pairs["direction"], strict=True)))
+    cols = min(len(contexts), 4)
+    rows = int(np.ceil(len(contexts) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.3 * cols, 3.0 * rows), squeeze=False)
+    for ax in axes.ravel()[len(contexts) :]:
+        ax.axis("off")
+    stats = {(c.task, c.direction): c for c in by_context}
+    for ax, (task, direction) in zip(axes.ravel(), contexts, strict=False):
+        g = pairs[(pairs["task"] == task) & (pairs["direction"] == direction)]
+        sns.scatterplot(
+            data=g,
+            x="sensitivity",
+            y="gap",
+            hue="algorithm",
+            hue_order=[a for a in ALGORITHMS if a in set(pairs["algorithm"])],
+            ax=ax,
+            s=18,
+            legend=ax is axes[0, 0],
+        )
+        c = stats.get((task, direction))
+        ax.set_title(f"{task} {direction}\nrho(S,|gap|) = {fmt(c.spearman_abs_gap if c else None)}", fontsize=9)
+        ax.set_xlabel("S(theta)")
+        ax.axhline(0, color="grey", lw=0.6)
+    fig.tight_layout()
+    return fig
+
+
+# --- words ------------------------------------------------------------------------------------------
+def fmt(value: Any) -> str:
+    """A number to 4 significant digits, a list comma-separated, None as n/a."""
+    if value is None:
+        return "n/a"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, list):
+        return ", ".join(fmt(x) for x in value)
+    return str(value)
+
+
+def verdict(s: SurrogateScore) -> str:
+    """One line on whether to believe a surrogate's SHAP values."""
+    if not s.informative:
+        return (
+            f"NOT TRUSTED: predicts no better than a constant or the held-out mean (CV R^2 {fmt(s.cv_r2)}, "
+            f"constant {fmt(s.constant_cv_r2)}); its SHAP values explain noise"
+        )
+    better = "better than" if (s.cv_r2 or 0) > (s.rf_cv_r2 or 0) else "no better than"
+    return f"informative: CV R^2 {s.cv_r2:.3f}, {better} the paper's RandomForest ({fmt(s.rf_cv_r2)})"
+
+
+def ceiling(s: SurrogateScore) -> str:
+    return "unknown (one seed per configuration)" if s.r2_ceiling is None else f"{s.r2_ceiling:.3f}"
+
+
+# --- the page ---------------------------------------------------------------------------------------
+def _environment() -> jinja2.Environment:
+    env = jinja2.Environment(
+        loader=jinja2.PackageLoader("shaprl_ray.analysis", "templates"),
+        autoescape=True,
+        undefined=jinja2.StrictUndefined,
+        trim_blocks=True,
+        lstrip_blocks=True,
+    )
+    env.filters.update(fmt=fmt, verdict=verdict, ceiling=ceiling, scope_file=_scope_file)
+    return env
+
+
+def render_report(summary: Summary, out: str | os.PathLike) -> list[str]:
+    """Draw the figures and write ``<out>/report.html`` from ``summary`` and ``<out>/shap/``.
+
+    Returns the figure names (each saved as ``figures/<name>.png`` and ``.svg``).
+    """
+    out = Path(out)
+    with _matplotlib():
+        figures = _draw(summary, out)
+    page = (
+        _environment()
+        .get_template("report.html.j2")
+        .render(
+            summary=summary,
+            target=summary.target,
+            figures=figures.made,
+            rank_scopes=[s for s in ["pooled", *ALGORITHMS] if s in summary.rankings],
+            hyperparameters=HYPERPARAMETERS,
+            algorithms=list(ALGORITHMS),
+            sensitivity_report=SENSITIVITY_REPORT,
+            has_sensitivity=summary.sensitivity is not None and (out / "sensitivity.parquet").exists(),
+        )
+    )
+    (out / REPORT_FILE).write_text(page)
+    return sorted(figures.made)
+
+
+def rerender(analysis_dir: str | os.PathLike) -> Path:
+    """Render the report of an analysis folder again from its ``summary.json`` (``shaprl report``)."""
+    render_report(read_summary(analysis_dir), analysis_dir)
+    return Path(analysis_dir) / REPORT_FILE
+
+
+def _draw(summary: Summary, out: Path) -> _Figures:
+    """Every figure the page shows, in the page's order."""
+    figs = _Figures(out, summary)
+    target = summary.target
+    figs.make(
+        "surrogate_scores",
+        lambda: fig_surrogates(summary),
+        "bar chart of cross-validated R^2 per surrogate",
+        "Bars: cross-validated R² of CatBoost, the paper's RandomForest and a constant per scope; "
+        "the black dash is the seed ceiling.",
+    )
+    rank_scopes = [s for s in ["pooled", *ALGORITHMS] if s in summary.rankings]
+    if rank_scopes:
+        figs.make(
+            "rankings",
+            lambda: fig_rankings(summary, rank_scopes),
+            "mean absolute SHAP per feature with 95% intervals",
+            "Bar length: mean |SHAP| (target units); whiskers: 95% bootstrap interval over configurations. "
+            "'algorithm+absent' is the algorithm together with the hyperparameters it lacks.",
+        )
+    algorithms = [a for a in ALGORITHMS if summary.surrogate(a) is not None]
+    frames = {a: f for a in algorithms if (f := _load_shap(out, a)) is not None}
+    if frames:
+        lo = min(float(np.min(f.filter(like="shap:").to_numpy())) for f in frames.values())
+        hi = max(float(np.max(f.filter(like="shap:").to_numpy())) for f in frames.values())
+        pad = 0.05 * (hi - lo or 1.0)
+        side = "Left" if target.lower_is_better else "Right"
+        for a, frame in frames.items():
+            figs.make(
+                f"beeswarm_{a}",
+                partial(fig_beeswarm, frame, a, (lo - pad, hi + pad)),
+                f"SHAP beeswarm of {a}",
+                f"Each dot is one trained policy of {a}; x: its SHAP value (shared axis across algorithms), colour: "
+                f"the feature's value. {side} means a better {target.name}.",
+                a,
+            )
+    inter_algs = [a for a in algorithms if a in summary.interactions]
+    if inter_algs:
+        notes = "; ".join(
+            f"{a}: {summary.interactions[a].rows} of {summary.interactions[a].of_rows} rows" for a in inter_algs
+        )
+        figs.make(
+            "interactions",
+            lambda: fig_interactions(summary, inter_algs),
+            "heatmaps of mean SHAP interaction per hyperparameter pair",
+            "Cell: mean SHAP interaction value of a hyperparameter pair; blue lowers the prediction jointly "
+            f"({notes}).",
+        )
+    if "DDPG" in summary.lr_gamma_grid:
+        figs.make(
+            "grid_DDPG",
+            lambda: fig_grid(summary, "DDPG", target.name),
+            "measured target per learning rate and gamma bin for DDPG",
+            "Cell: measured mean of the target over DDPG policies whose learning_rate and gamma fall in the bin "
+            "(no model involved).",
+        )
+    per_context, source = _per_context_shap(summary, out)
+    if per_context:
+        tasks = sorted({t for t, _ in per_context})
+        directions = sorted({d for _, d in per_context})
+        figs.make(
+            "dependence",
+            lambda: fig_dependence(per_context, tasks, directions),
+            "SHAP dependence of learning rate and gamma per task and direction",
+            f"Dots: SHAP value of learning_rate (left, log axis) and gamma (right) from {source}; lines: quadratic "
+            "trend, one colour per direction.",
+        )
+    for s in summary.selections:
+        figs.make(
+            f"waterfall_{_scope_file(s.scope)}_{s.goal}",
+            partial(fig_waterfall, s),
+            f"SHAP waterfall of the {s.goal} configuration of the {s.scope} surrogate",
+            "Bars: how each feature moves the prediction from the base value E[f(X)] to this configuration's "
+            "prediction.",
+            s.scope,
+        )
+    if summary.sensitivity is not None and (out / "sensitivity.parquet").exists():
+        pairs = pd.read_parquet(out / "sensitivity.parquet")
+        by_context = summary.sensitivity.by_context
+        figs.make(
+            "sensitivity_gap",
+            lambda: fig_sensitivity(pairs, by_context),
+            "scatter of physics sensitivity against the gap",
+            "Each dot is one trained policy: x its S(θ) at the source physics, y its measured gap; titles give "
+            "Spearman's rho with |gap|.",
+        )
+    return figs
+
+
+def _per_context_shap(summary: Summary, out: Path) -> tuple[dict[tuple[str, str], pd.DataFrame], str]:
+    """Each context's SHAP values: from its own surrogate, or the pooled one's restricted to it."""
+    per_context: dict[tuple[str, str], pd.DataFrame] = {}
+    for s in summary.surrogates:
+        if s.scope_type == "task_direction" and (frame := _load_shap(out, s.scope)) is not None:
+            task, direction = s.scope.split("/")
+            per_context[(task, direction)] = frame
+    if per_context:
+        return per_context, "its own task x direction surrogate"
+    pooled = _load_shap(out, "pooled") if summary.surrogate("pooled") else None
+    if pooled is None:
+        return {}, ""
+    groups = {(str(t), str(d)): g.reset_index(drop=True) for (t, d), g in pooled.groupby(["task", "direction"])}
+    return groups, "the pooled surrogate, restricted to that task x direction"

@@ -1,0 +1,209 @@
+"""The results schema: one row per trained policy, and the plan's rows (a prefix of it).
+
+The schema is the contract between the sweep (which writes rows), the importers (which translate
+other studies' results into it) and the analysis (which reads it). Rows pass :func:`validate_rows`
+before they are written and again when they are read (:mod:`shaprl_ray.store.results`), so a row
+that breaks the contract never reaches the analysis.
+
+Datasets written by earlier versions are read through :func:`migrate`: renamed columns get their
+new name, and columns added since then read as null.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+import pyarrow as pa
+
+from shaprl_ray.common import to_python
+from shaprl_ray.errors import DatasetError
+from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, HYPERPARAMETERS, ROW_KINDS, STATUSES, TASKS
+
+# (name, type, nullable, meaning). The README's schema table is generated from this list.
+COLUMNS: tuple[tuple[str, pa.DataType, bool, str], ...] = (
+    ("study", pa.string(), False, "study name"),
+    ("trial_id", pa.string(), False, "unique id of the trial within the study"),
+    ("config_id", pa.string(), False, "id of the configuration; its seeds share it"),
+    ("row_kind", pa.string(), False, "`study` for sampled trials, `validation` for trials of `shaprl validate`"),
+    ("algorithm", pa.string(), False, "PPO, A2C, DDPG or SAC"),
+    ("task", pa.string(), False, "InvertedPendulum, HalfCheetah, Hopper or Walker2d"),
+    ("direction", pa.string(), False, "mj2pb (train MuJoCo, test PyBullet) or pb2mj"),
+    ("source_env", pa.string(), False, "gymnasium id of the training environment"),
+    ("target_env", pa.string(), False, "gymnasium id of the transfer environment"),
+    ("seed", pa.int64(), False, "training seed"),
+    ("learning_rate", pa.float64(), True, "Table 1; null where the algorithm has none"),
+    ("gamma", pa.float64(), True, "Table 1 discount factor"),
+    ("clip_range", pa.float64(), True, "Table 1, PPO only"),
+    ("n_steps", pa.int64(), True, "Table 1, PPO only (rollout length per update)"),
+    ("gae_lambda", pa.float64(), True, "Table 1, A2C only"),
+    ("vf_coef", pa.float64(), True, "Table 1, A2C only"),
+    ("tau", pa.float64(), True, "Table 1, DDPG and SAC (target soft-update rate)"),
+    ("buffer_size", pa.int64(), True, "Table 1, DDPG only (replay buffer size, transitions)"),
+    ("ent_coef", pa.float64(), True, "Table 1, SAC only (fixed entropy coefficient)"),
+    ("train_steps", pa.int64(), False, "environment steps of training"),
+    ("eval_episodes", pa.int64(), True, "evaluation episodes per engine"),
+    ("j_source", pa.float64(), True, "mean episode return of the final policy in the source engine"),
+    ("j_source_std", pa.float64(), True, "std of those returns"),
+    ("j_target", pa.float64(), True, "mean episode return in the target engine"),
+    ("j_target_std", pa.float64(), True, "std of those returns"),
+    ("ep_len_source", pa.float64(), True, "mean episode length in the source engine, steps"),
+    ("ep_len_target", pa.float64(), True, "mean episode length in the target engine, steps"),
+    ("gap", pa.float64(), True, "j_source - j_target (the paper's generalization gap)"),
+    ("sensitivity", pa.float64(), True, "S(theta) = ||grad_omega J|| at the source physics (optional)"),
+    ("sensitivity_json", pa.string(), True, "partial derivatives and noise of S(theta), JSON (optional)"),
+    ("wall_s", pa.float64(), True, "wall time of the trial, seconds"),
+    ("steps_per_s", pa.float64(), True, "training environment steps per second"),
+    ("status", pa.string(), False, "ok or failed"),
+    ("error", pa.string(), True, "why a failed trial failed"),
+    ("model_path", pa.string(), True, "saved SB3 model, if the study saves models"),
+    ("provenance", pa.string(), False, "who produced the row: shaprl-ray or an importer's source"),
+    ("shaprl_version", pa.string(), True, "shaprl-ray version that trained the policy"),
+    ("sb3_version", pa.string(), True, "stable-baselines3 version"),
+    ("torch_version", pa.string(), True, "torch version"),
+    ("gymnasium_version", pa.string(), True, "gymnasium version"),
+    ("mujoco_version", pa.string(), True, "mujoco version"),
+    ("pybullet_version", pa.string(), True, "pybullet version"),
+)
+
+SCHEMA = pa.schema([pa.field(name, typ, nullable=nullable) for name, typ, nullable, _ in COLUMNS])
+COLUMN_NAMES = tuple(SCHEMA.names)
+
+#: A plan row: the trial's identity, its Table 1 values and its budgets (the row's first columns).
+IDENTITY = (
+    "study",
+    "trial_id",
+    "config_id",
+    "row_kind",
+    "algorithm",
+    "task",
+    "direction",
+    "source_env",
+    "target_env",
+    "seed",
+)
+PLAN_COLUMNS = (*IDENTITY, *HYPERPARAMETERS, "train_steps", "eval_episodes")
+PLAN_SCHEMA = pa.schema([SCHEMA.field(name) for name in PLAN_COLUMNS])
+#: What a trial measures: null in a failed row, whatever the trial got as far as measuring.
+MEASURED = (
+    "j_source",
+    "j_source_std",
+    "j_target",
+    "j_target_std",
+    "ep_len_source",
+    "ep_len_target",
+    "gap",
+    "sensitivity",
+    "sensitivity_json",
+)
+#: Columns renamed since the first release: old name -> new name.
+RENAMED = {"kind": "row_kind"}
+#: The categorical columns and their vocabulary.
+CATEGORIES = {
+    "algorithm": ALGORITHMS,
+    "task": TASKS,
+    "direction": tuple(DIRECTIONS),
+    "status": STATUSES,
+    "row_kind": ROW_KINDS,
+}
+
+
+def failed_row(row: Mapping[str, Any], error: str) -> dict[str, Any]:
+    """``row`` as a failed trial's row: ``status = "failed"``, ``error`` (at most 2,000 characters),
+    and every :data:`MEASURED` column null, so no partial measurement reaches the dataset."""
+    return {**row, "status": "failed", "error": error[:2000], **dict.fromkeys(MEASURED)}
+
+
+def schema_markdown() -> str:
+    """The schema as the Markdown table the README shows (a test keeps the two equal)."""
+    lines = ["| column | type | nullable | meaning |", "|---|---|---|---|"]
+    lines += [
+        f"| `{name}` | {typ} | {'yes' if nullable else 'no'} | {meaning} |" for name, typ, nullable, meaning in COLUMNS
+    ]
+    return "\n".join(lines)
+
+
+def validate_rows(rows: Iterable[Mapping[str, Any]]) -> pa.Table:
+    """Check rows against :data:`SCHEMA` and return them as an Arrow table.
+
+    Raises :class:`DatasetError` naming the first offending column: an unknown or missing column,
+    a null in a required column, a value of the wrong type, or an out-of-vocabulary category.
+    """
+    rows = list(rows)
+    known = set(COLUMN_NAMES)
+    columns: dict[str, list[Any]] = {name: [] for name in COLUMN_NAMES}
+    for i, row in enumerate(rows):
+        extra = set(row) - known
+        if extra:
+            raise DatasetError(f"row {i}: unknown column(s) {sorted(extra)}")
+        for name in COLUMN_NAMES:
+            columns[name].append(to_python(row.get(name)))
+    for field in SCHEMA:
+        if not field.nullable and any(v is None for v in columns[field.name]):
+            raise DatasetError(f"column '{field.name}' must not be null")
+    arrays = []
+    for field in SCHEMA:
+        try:
+            arrays.append(pa.array(columns[field.name], type=field.type))
+        except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError, ValueError) as exc:
+            raise DatasetError(f"column '{field.name}': {exc}") from None
+    table = pa.Table.from_arrays(arrays, schema=SCHEMA)
+    check_table(table)
+    return table
+
+
+def check_table(table: pa.Table, schema: pa.Schema = SCHEMA) -> None:
+    """Raise :class:`DatasetError` unless ``table`` has ``schema``'s types, nulls and vocabulary.
+
+    :param schema: :data:`SCHEMA` for result rows, :data:`PLAN_SCHEMA` for a plan
+    """
+    for field in schema:
+        if field.name not in table.column_names:
+            raise DatasetError(f"missing column '{field.name}'")
+        column = table.column(field.name)
+        if column.type != field.type and not pa.types.is_null(column.type):
+            raise DatasetError(f"column '{field.name}': type {column.type}, expected {field.type}")
+        if not field.nullable and column.null_count:
+            raise DatasetError(f"column '{field.name}' must not be null")
+    for name, allowed in CATEGORIES.items():
+        if name not in schema.names:
+            continue
+        bad = set(table.column(name).to_pylist()) - set(allowed)
+        if bad:
+            raise DatasetError(f"column '{name}': unknown value(s) {sorted(bad)}; expected one of {list(allowed)}")
+
+
+def migrate(table: pa.Table) -> pa.Table:
+    """``table`` in today's schema: renamed columns get their new name, missing nullable ones null.
+
+    Columns the schema does not know are dropped; a missing required column is left missing, for
+    :func:`check_table` to name.
+    """
+    table = table.rename_columns([RENAMED.get(name, name) for name in table.column_names])
+    columns, fields = [], []
+    for field in SCHEMA:
+        if field.name in table.column_names:
+            column = table.column(field.name)
+            if pa.types.is_null(column.type) or (column.type != field.type and _castable(column.type, field.type)):
+                column = column.cast(field.type)
+        elif field.nullable:
+            column = pa.nulls(len(table), field.type)
+        else:
+            continue
+        columns.append(column)
+        fields.append(pa.field(field.name, column.type, nullable=field.nullable))
+    return pa.Table.from_arrays(columns, schema=pa.schema(fields))
+
+
+def _family(t: pa.DataType) -> str:
+    if pa.types.is_integer(t) or pa.types.is_floating(t):
+        return "number"
+    if pa.types.is_string(t) or pa.types.is_large_string(t) or pa.types.is_string_view(t):
+        return "string"
+    return str(t)
+
+
+def _castable(source: pa.DataType, target: pa.DataType) -> bool:
+    # Files written by pandas rather than by the store: integers stored as floats (a column with
+    # nulls) and large or view strings read back as the schema's types; a lossy cast still fails.
+    return _family(source) == _family(target)

@@ -1,0 +1,184 @@
+"""The study's vocabulary: every name the paper and the project use, defined here and only here.
+
+==========================  ==================================================================
+Name                        Meaning
+==========================  ==================================================================
+:data:`ALGORITHMS`          the four SB3 algorithms of the paper, in the paper's order
+:data:`TASKS`               the four tasks (gymnasium v5 robots)
+:data:`ENGINES`             the physics engines a policy is trained or evaluated in
+:data:`DIRECTIONS`          transfer direction -> (source engine, target engine)
+:data:`HYPERPARAMETERS`     the nine Table 1 names, in the paper's order
+:data:`TABLE1`              algorithm -> {hyperparameter: :class:`Range`} (the paper's Table 1)
+:data:`ROW_KINDS`           the dataset's ``row_kind``: a sampled study trial or a validation one
+:data:`STATUSES`            the dataset's ``status`` of a trial
+:data:`SCOPE_TYPES`         what one surrogate is fitted on: all rows, one algorithm, one context
+:data:`GOALS`               what a selection looks for: the best or the worst configuration
+:data:`CONTEXT`             the columns that make a context (task x direction)
+:func:`env_id`              (task, engine) -> gymnasium id (the dataset's source_env/target_env)
+==========================  ==================================================================
+
+Ray Tune's domains of Table 1 (:mod:`shaprl_ray.study.space`) and every check of a name are built
+from these; nothing here imports a heavy library, so every layer can import it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Any, Literal
+
+import numpy as np
+
+from shaprl_ray.errors import StudyError, check_name
+
+ALGORITHMS = ("PPO", "A2C", "DDPG", "SAC")
+TASKS = ("InvertedPendulum", "HalfCheetah", "Hopper", "Walker2d")
+ENGINES = ("mujoco", "pybullet")
+DIRECTIONS: Mapping[str, tuple[str, str]] = MappingProxyType(
+    {"mj2pb": ("mujoco", "pybullet"), "pb2mj": ("pybullet", "mujoco")}
+)
+HYPERPARAMETERS = (
+    "learning_rate",
+    "gamma",
+    "clip_range",
+    "n_steps",
+    "gae_lambda",
+    "vf_coef",
+    "tau",
+    "buffer_size",
+    "ent_coef",
+)
+#: Hyperparameters drawn from a list; they are integers in SB3 and in the dataset.
+INTEGER_HYPERPARAMETERS = ("n_steps", "buffer_size")
+ROW_KINDS = ("study", "validation")
+STATUSES = ("ok", "failed")
+SCOPE_TYPES = ("pooled", "algorithm", "task_direction")
+GOALS = ("best", "worst")
+CONTEXT = ("task", "direction")
+
+
+@dataclass(frozen=True)
+class Range:
+    """The values one hyperparameter may take.
+
+    :param kind: ``"loguniform"`` or ``"uniform"`` over ``[low, high]``, or ``"choice"`` of ``values``
+    :param low: smallest value
+    :param high: largest value
+    :param values: the allowed values of a ``"choice"`` (sorted); empty otherwise
+    """
+
+    kind: Literal["loguniform", "uniform", "choice"]
+    low: float
+    high: float
+    values: tuple[float, ...] = ()
+
+    @classmethod
+    def choice(cls, values: list[Any] | tuple[Any, ...]) -> Range:
+        ordered = tuple(sorted(set(values)))
+        return cls("choice", ordered[0], ordered[-1], ordered)
+
+    @property
+    def log(self) -> bool:
+        return self.kind == "loguniform"
+
+    def describe(self) -> str:
+        """``loguniform(0.0001, 0.01)``, ``uniform(0.1, 0.3)`` or ``choice[128, 512]``."""
+        if self.kind == "choice":
+            return f"choice{list(self.values)}"
+        return f"{self.kind}({self.low:g}, {self.high:g})"
+
+    def contains(self, value: float) -> bool:
+        if self.kind == "choice":
+            return value in self.values
+        return self.low <= value <= self.high
+
+    def unit(self, value: float) -> float:
+        """``value`` in [0, 1] coordinates: log scale where Table 1 samples log-uniformly, list
+        position for a choice (the nearest listed value), linear otherwise."""
+        if self.kind == "choice":
+            nearest = min(self.values, key=lambda v: abs(v - value))
+            return self.values.index(nearest) / max(len(self.values) - 1, 1)
+        if self.high == self.low:
+            return 0.0
+        if self.log:
+            return (math.log(value) - math.log(self.low)) / (math.log(self.high) - math.log(self.low))
+        return (value - self.low) / (self.high - self.low)
+
+    def narrow(self, value: Any, where: str) -> Range:
+        """This range narrowed by a study's ``[space.<ALGO>]`` entry, never widened.
+
+        ``value`` is ``[low, high]`` or one number for a continuous range (kept log-uniform or
+        uniform), a list of allowed values or one value for a choice. ``where`` prefixes errors.
+        """
+        if self.kind == "choice":
+            values = value if isinstance(value, list) else [value]
+            if not values or any(not _is_int(v) or v not in self.values for v in values):
+                raise StudyError(f"{where}: {value!r} is not a non-empty subset of Table 1's {list(self.values)}")
+            return Range.choice(values)
+        if _is_number(value):
+            low = high = value
+        elif isinstance(value, list) and len(value) == 2 and all(_is_number(v) for v in value):
+            low, high = value
+        else:
+            raise StudyError(f"{where}: expected a number or [low, high], got {value!r}")
+        if not (self.low <= low <= high <= self.high):
+            raise StudyError(f"{where}: {value!r} leaves Table 1's range [{self.low:g}, {self.high:g}]")
+        if low == high:
+            return Range.choice([float(low)])
+        return Range(self.kind, float(low), float(high))
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+
+
+_SHARED = {"learning_rate": Range("loguniform", 1e-4, 1e-2), "gamma": Range("loguniform", 0.8, 0.999)}
+
+#: The paper's Table 1: algorithm -> {hyperparameter: range}, in the paper's order.
+TABLE1: Mapping[str, Mapping[str, Range]] = MappingProxyType(
+    {
+        "PPO": {**_SHARED, "clip_range": Range("uniform", 0.1, 0.3), "n_steps": Range.choice([128, 512, 1024, 2048])},
+        "A2C": {**_SHARED, "gae_lambda": Range("uniform", 0.9, 0.99), "vf_coef": Range("uniform", 0.25, 1.0)},
+        "DDPG": {
+            **_SHARED,
+            "tau": Range("uniform", 0.001, 0.01),
+            "buffer_size": Range.choice([10_000, 100_000, 1_000_000]),
+        },
+        "SAC": {**_SHARED, "tau": Range("uniform", 0.001, 0.01), "ent_coef": Range("uniform", 0.01, 0.2)},
+    }
+)
+
+
+def engines_of(direction: str) -> tuple[str, str]:
+    """(source engine, target engine) of a transfer direction (``"mj2pb"`` or ``"pb2mj"``)."""
+    return DIRECTIONS[check_name("direction", direction, DIRECTIONS)]
+
+
+def env_id(task: str, engine: str) -> str:
+    """Gymnasium id of ``task`` in ``engine``: gymnasium's own ``Hopper-v5`` for MuJoCo, the
+    project's twin ``shaprl/HopperPyBullet-v5`` for PyBullet (the dataset's ``source_env`` and
+    ``target_env``)."""
+    check_name("task", task, TASKS)
+    if check_name("engine", engine, ENGINES) == "mujoco":
+        return f"{task}-v5"
+    return f"shaprl/{task}PyBullet-v5"
+
+
+def applicable(algorithm: str) -> tuple[str, ...]:
+    """The Table 1 hyperparameters of ``algorithm``; the dataset holds null in the others."""
+    return tuple(TABLE1[check_name("algorithm", algorithm, ALGORITHMS)])
+
+
+def python_config(config: Mapping[str, Any]) -> dict[str, Any]:
+    """A configuration in plain Python types: ``n_steps`` and ``buffer_size`` as ints, the rest floats.
+
+    Configurations pass through pandas and JSON, where a list-valued hyperparameter turns into a
+    float (``512.0``); SB3 wants the integer.
+    """
+    return {name: int(value) if name in INTEGER_HYPERPARAMETERS else float(value) for name, value in config.items()}
