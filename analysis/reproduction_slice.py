@@ -26,14 +26,16 @@ import pandas as pd
 
 HERE = Path(__file__).resolve().parent
 ALGORITHMS = {0: "PPO", 1: "A2C"}  # the published files' algorithm codes
-HYPERPARAMETERS = {"PPO": ("learning_rate", "gamma", "clip_range", "n_steps"),
-                   "A2C": ("learning_rate", "gamma", "gae_lambda", "vf_coef")}
+HYPERPARAMETERS = {
+    "PPO": ("learning_rate", "gamma", "clip_range", "n_steps"),
+    "A2C": ("learning_rate", "gamma", "gae_lambda", "vf_coef"),
+}
 INTEGER = {"n_steps"}
 TASKS = ("InvertedPendulum", "Hopper")
 # direction -> (file of its source environment, source env id, target env id) per task; the ids are
 # those the published files and the paper's script use (pybullet-gym's for PyBullet).
 PYBULLET_GYM = {"InvertedPendulum": "InvertedPendulumMuJoCoEnv-v0", "Hopper": "HopperMuJoCoEnv-v0"}
-PUBLISHED = ("repository engineerkong/SHAP-RLROBO, commit 9dd2ef0, results_experiments/exp3/combined_<ENV>.csv")
+PUBLISHED = "repository engineerkong/SHAP-RLROBO, commit 9dd2ef0, results_experiments/exp3/combined_<ENV>.csv"
 
 
 def default_data() -> Path:
@@ -55,8 +57,13 @@ def quantile_positions(n: int, k: int) -> list[int]:
 def select(rows: pd.DataFrame, algorithm: str, per_cell: int) -> list[dict]:
     """The ``per_cell`` configurations of one cell spread over its mean gaps, with their seeds."""
     names = list(HYPERPARAMETERS[algorithm])
-    configs = (rows.groupby(names, dropna=False)["generalization_gap"].agg(["mean", "size"]).reset_index()
-               .sort_values(["mean", *names], kind="mergesort").reset_index(drop=True))
+    configs = (
+        rows.groupby(names, dropna=False)["generalization_gap"]
+        .agg(["mean", "size"])
+        .reset_index()
+        .sort_values(["mean", *names], kind="mergesort")
+        .reset_index(drop=True)
+    )
     if (configs["size"] != 3).any():
         raise ValueError(f"{algorithm}: every configuration should have 3 seeds, found {sorted(set(configs['size']))}")
     first = configs.drop_duplicates("mean").reset_index()  # "index": the rank among all configurations
@@ -65,15 +72,25 @@ def select(rows: pd.DataFrame, algorithm: str, per_cell: int) -> list[dict]:
         rank, config = int(first.loc[position, "index"]), first.iloc[position]
         seeds = rows[(rows[names] == config[names]).all(axis=1)].sort_values("seed_repetition")
         hyper = {n: (int(config[n]) if n in INTEGER else float(config[n])) for n in names}
-        picked.append({
-            "hyperparameters": hyper,
-            "gap_rank": f"{rank + 1} of {len(configs)} by mean gap",
-            "published_mean_gap": float(config["mean"]),
-            "published": [{"seed_repetition": int(r.seed_repetition), "seed": int(r.seed_value),
-                           "j_source": float(r.train_reward), "j_source_std": float(r.train_reward_std),
-                           "j_target": float(r.test_reward), "j_target_std": float(r.test_reward_std),
-                           "gap": float(r.generalization_gap)} for r in seeds.itertuples()],
-        })
+        picked.append(
+            {
+                "hyperparameters": hyper,
+                "gap_rank": f"{rank + 1} of {len(configs)} by mean gap",
+                "published_mean_gap": float(config["mean"]),
+                "published": [
+                    {
+                        "seed_repetition": int(r.seed_repetition),
+                        "seed": int(r.seed_value),
+                        "j_source": float(r.train_reward),
+                        "j_source_std": float(r.train_reward_std),
+                        "j_target": float(r.test_reward),
+                        "j_target_std": float(r.test_reward_std),
+                        "gap": float(r.generalization_gap),
+                    }
+                    for r in seeds.itertuples()
+                ],
+            }
+        )
     return picked
 
 
@@ -88,14 +105,26 @@ def build(data: Path, per_cell: int) -> dict:
             table = pd.read_csv(path)
             for code, algorithm in ALGORITHMS.items():
                 for config in select(table[table["algorithm"] == code], algorithm, per_cell):
-                    cells.append({"algorithm": algorithm, "task": task, "direction": direction,
-                                  "source_env": source, "target_env": target, **config})
+                    cells.append(
+                        {
+                            "algorithm": algorithm,
+                            "task": task,
+                            "direction": direction,
+                            "source_env": source,
+                            "target_env": target,
+                            **config,
+                        }
+                    )
     return {
         "source": PUBLISHED,
-        "selection": (f"per (algorithm, task, direction): the configurations at the quantiles (2i + 1) / "
-                      f"{2 * per_cell}, i < {per_cell}, of the distinct values of the configurations' mean published "
-                      f"gap over their 3 seeds (the first configuration in hyperparameter order for each value)"),
-        "returns": "J = mean return of the final policy over 10 deterministic evaluation episodes; gap = J_source - J_target",
+        "selection": (
+            f"per (algorithm, task, direction): the configurations at the quantiles (2i + 1) / "
+            f"{2 * per_cell}, i < {per_cell}, of the distinct values of the configurations' mean published "
+            f"gap over their 3 seeds (the first configuration in hyperparameter order for each value)"
+        ),
+        "returns": (
+            "J = mean return of the final policy over 10 deterministic evaluation episodes; gap = J_source - J_target"
+        ),
         "configurations": cells,
     }
 
@@ -124,7 +153,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{len(slice_['configurations'])} configurations written to {out}")
     for c in slice_["configurations"]:
         gaps = ", ".join(f"{s['gap']:.1f}" for s in c["published"])
-        print(f"  {c['algorithm']:4} {c['task']:16} {c['direction']}  mean gap {c['published_mean_gap']:8.1f}  ({gaps})")
+        print(
+            f"  {c['algorithm']:4} {c['task']:16} {c['direction']}  mean gap {c['published_mean_gap']:8.1f}  ({gaps})"
+        )
     return 0
 
 

@@ -14,17 +14,19 @@ Writes ``benchmarks/results/pybullet_gym_episodes.json`` and ``.md``.
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from _common import RESULTS, machine_info, table, write_result
 
 import shaprl_ray.envs.pybullet_gym as pybullet_gym
-from _common import RESULTS, machine_info, table, write_result
 
 
 def episodes(env_id: str, policy: str, n: int) -> dict[str, float]:
     """Mean, min and max episode length (steps) and mean return of ``n`` episodes."""
     env = gym.make(env_id)
+    space: Any = env.action_space
     rng = np.random.default_rng(0)
     lengths, returns = [], []
     for seed in range(n):
@@ -32,16 +34,23 @@ def episodes(env_id: str, policy: str, n: int) -> dict[str, float]:
         env.action_space.seed(seed)
         done, length, ret = False, 0, 0.0
         while not done:
-            action = (np.zeros(env.action_space.shape, dtype=np.float32) if policy == "zero"
-                      else rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32))
+            action = (
+                np.zeros(space.shape, dtype=np.float32)
+                if policy == "zero"
+                else rng.uniform(space.low, space.high).astype(np.float32)
+            )
             _, reward, terminated, truncated, _ = env.step(action)
             done, length, ret = terminated or truncated, length + 1, ret + float(reward)
         lengths.append(length)
         returns.append(ret)
     env.close()
-    return {"mean_length": float(np.mean(lengths)), "min_length": int(min(lengths)),
-            "max_length": int(max(lengths)), "mean_return": float(np.mean(returns)),
-            "std_return": float(np.std(returns))}
+    return {
+        "mean_length": float(np.mean(lengths)),
+        "min_length": int(min(lengths)),
+        "max_length": int(max(lengths)),
+        "mean_return": float(np.mean(returns)),
+        "std_return": float(np.std(returns)),
+    }
 
 
 def main() -> None:
@@ -55,16 +64,30 @@ def main() -> None:
     for task in pybullet_gym.ENVIRONMENTS:
         for policy in ("zero", "random"):
             for engine, env_id in (("pybullet-gym", pybullet_gym.env_id(task)), ("mujoco v5", f"{task}-v5")):
-                r = {"task": task, "policy": policy, "engine": engine, "env_id": env_id,
-                     **episodes(env_id, policy, args.episodes)}
+                r = {
+                    "task": task,
+                    "policy": policy,
+                    "engine": engine,
+                    "env_id": env_id,
+                    **episodes(env_id, policy, args.episodes),
+                }
                 results.append(r)
-                rows.append([task, policy, engine, f"{r['mean_length']:.1f}", f"{r['min_length']}-{r['max_length']}",
-                             f"{r['mean_return']:.1f} ± {r['std_return']:.1f}"])
+                rows.append(
+                    [
+                        task,
+                        policy,
+                        engine,
+                        f"{r['mean_length']:.1f}",
+                        f"{r['min_length']}-{r['max_length']}",
+                        f"{r['mean_return']:.1f} ± {r['std_return']:.1f}",
+                    ]
+                )
                 print(" | ".join(rows[-1]), flush=True)
     md = table(["task", "actions", "environment", "mean length", "range", "return (mean ± std)"], rows, "lllrrr")
     path = write_result("pybullet_gym_episodes", {"episodes": args.episodes, "results": results, "machine": machine})
     (RESULTS / "pybullet_gym_episodes.md").write_text(
-        f"Episodes of {args.episodes} seeds each (`python benchmarks/bench_pybullet_gym_episodes.py`):\n\n{md}\n")
+        f"Episodes of {args.episodes} seeds each (`python benchmarks/bench_pybullet_gym_episodes.py`):\n\n{md}\n"
+    )
     print(md)
     print(f"written to {path}")
 

@@ -15,6 +15,7 @@ import subprocess
 import sys
 import warnings
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -32,7 +33,8 @@ REFERENCE = Path(__file__).with_name("reference") / "pybullet_gym_v0.json.gz"
 V5_SHAPES = {"InvertedPendulum": (4, 1), "HalfCheetah": (17, 6), "Hopper": (11, 3), "Walker2d": (17, 6)}
 
 
-def make(task: str) -> pg_env.PyBulletGymEnv:
+def make(task: str) -> Any:
+    """The unwrapped environment (its task's class: the tests read its engine and attributes)."""
     return gym.make(pybullet_gym.env_id(task)).unwrapped
 
 
@@ -53,9 +55,11 @@ def test_assets_are_pybullet_gyms_files() -> None:
 
 
 def test_import_is_quiet_and_needs_neither_the_twin_nor_old_gym() -> None:
-    code = ("import sys, gymnasium as gym, shaprl_ray.envs.pybullet_gym as p\n"
-            "env = gym.make(p.env_id('Hopper')); env.reset(seed=0); env.step(env.action_space.sample()); env.close()\n"
-            "print(sorted(m for m in ('shaprl_ray.envs.twin', 'gym', 'pybulletgym') if m in sys.modules))")
+    code = (
+        "import sys, gymnasium as gym, shaprl_ray.envs.pybullet_gym as p\n"
+        "env = gym.make(p.env_id('Hopper')); env.reset(seed=0); env.step(env.action_space.sample()); env.close()\n"
+        "print(sorted(m for m in ('shaprl_ray.envs.twin', 'gym', 'pybulletgym') if m in sys.modules))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     assert out.stdout == "[]\n"  # no PyBullet banner, no argv line, none of those modules
     assert "pybullet build time" not in out.stderr and "argv" not in out.stderr
@@ -65,12 +69,12 @@ def test_import_is_quiet_and_needs_neither_the_twin_nor_old_gym() -> None:
 def test_spaces_dtypes_and_registration(task: str) -> None:
     env = gym.make(pybullet_gym.env_id(task))
     obs_size, act_size = V5_SHAPES[task]
-    assert env.spec.max_episode_steps == 1000
+    assert env.spec is not None and env.spec.max_episode_steps == 1000
     assert env.observation_space == gym.spaces.Box(-np.inf, np.inf, (obs_size,), np.float32)
     assert env.action_space == gym.spaces.Box(-1.0, 1.0, (act_size,), np.float32)
     obs, info = env.reset(seed=0)
     assert obs.dtype == np.float32 and obs.shape == (obs_size,) and info == {}
-    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    obs, reward, _, truncated, info = env.step(env.action_space.sample())
     assert obs.dtype == np.float32 and isinstance(reward, float) and not truncated
     assert info["reward_survive" if task == "InvertedPendulum" else "reward_forward"] is not None
     env.close()
@@ -117,9 +121,15 @@ def test_replays_the_original_to_the_bit(task: str) -> None:
             obs, reward, terminated, _, info = env.step(np.float32(step["action"]))
             np.testing.assert_array_equal(obs, np.float32(step["obs"]))
             assert reward == pytest.approx(step["reward"], abs=1e-12)
-            terms = ([info["reward_survive"]] if task == "InvertedPendulum" else
-                     [info["reward_forward"], *([info["reward_survive"]] if "reward_survive" in info else []),
-                      info["reward_ctrl"]])
+            terms = (
+                [info["reward_survive"]]
+                if task == "InvertedPendulum"
+                else [
+                    info["reward_forward"],
+                    *([info["reward_survive"]] if "reward_survive" in info else []),
+                    info["reward_ctrl"],
+                ]
+            )
             np.testing.assert_allclose(terms, step["terms"], rtol=0, atol=1e-12)
             assert terminated == step["done"]
             steps, terminations = steps + 1, terminations + terminated
@@ -206,9 +216,13 @@ def test_actuator_torques_in_the_engine(task: str) -> None:
         torque = mass_matrix @ (velocity_after(action) - still) / env.dt / eps
         assert torque[motors[k]] == pytest.approx(expected[k], rel=0.03)
         assert np.abs(np.delete(torque, motors[k])).max() < 0.05 * expected[k]
-    want = {"InvertedPendulum": [100.0], "HalfCheetah": [120, 90, 60, 140, 60, 30], "Hopper": [75, 75, 75],
-            "Walker2d": [40, 40, 12, 40, 40, 12]}[task]
-    np.testing.assert_allclose(expected, want)
+    want: dict[str, list[float]] = {
+        "InvertedPendulum": [100.0],
+        "HalfCheetah": [120.0, 90.0, 60.0, 140.0, 60.0, 30.0],
+        "Hopper": [75.0, 75.0, 75.0],
+        "Walker2d": [40.0, 40.0, 12.0, 40.0, 40.0, 12.0],
+    }
+    np.testing.assert_allclose(expected, want[task])
 
 
 @pytest.mark.parametrize("task", TASKS)
@@ -256,7 +270,9 @@ def test_termination_rules_at_hand_made_states() -> None:
     pendulum = pg_env.InvertedPendulumPyBulletGymEnv.is_terminated
     # Hopper: relative height > -0.3, |pitch| < 0.2, |obs[2:]| < 100, finite.
     assert not hopper(_obs("Hopper", -0.29, 0.19))
-    assert hopper(_obs("Hopper", -0.31, 0.0)) and hopper(_obs("Hopper", 0.0, 0.21)) and hopper(_obs("Hopper", 0.0, -0.21))
+    assert (
+        hopper(_obs("Hopper", -0.31, 0.0)) and hopper(_obs("Hopper", 0.0, 0.21)) and hopper(_obs("Hopper", 0.0, -0.21))
+    )
     assert hopper(_obs("Hopper", 0.0, 0.0, rest=100.0)) and hopper(_obs("Hopper", np.nan, 0.0))
     # Upright, that is a torso centre above 0.95 m (gymnasium's Hopper: above 0.7 m).
     assert not hopper(_obs("Hopper", 0.96 - 1.25, 0.0)) and hopper(_obs("Hopper", 0.94 - 1.25, 0.0))
@@ -292,7 +308,7 @@ def test_walker_rewards_at_hand_made_states(task: str) -> None:
         env.set_state(qpos, qvel)
         x_before = env._p.getLinkState(env.robot, env.torso)[0][0]
         action = np.linspace(-1.5, 1.5, env.action_space.shape[0]).astype(np.float32)
-        obs, reward, terminated, _, info = env.step(action)
+        _, reward, terminated, _, info = env.step(action)
         x_after = env._p.getLinkState(env.robot, env.torso)[0][0]
         assert terminated == terminal
         assert info["reward_forward"] == pytest.approx((x_after - x_before) / 0.0165, abs=1e-9)
@@ -337,14 +353,14 @@ def test_contact_cache_survives_reset_as_in_the_original() -> None:
 def test_starting_state_noise(task: str) -> None:
     """U(-0.1, 0.1) on the observed joints (root x, z and pitch included), zero velocity."""
     env = make(task)
-    positions = []
+    rows = []
     for seed in range(40):
         env.reset(seed=seed)
         joints = env._state_joints()
         states = env._p.getJointStates(env.robot, joints)
         assert all(s[1] == 0.0 for s in states)
-        positions.append([s[0] for s in states])
-    positions = np.array(positions)
+        rows.append([s[0] for s in states])
+    positions = np.array(rows)
     if task == "InvertedPendulum":
         assert np.all(positions[:, 0] == 0.0)  # the slider starts at 0
         positions = positions[:, 1:]
@@ -378,7 +394,8 @@ def test_ppo_trains_and_evaluates_across_engines() -> None:
     model.learn(total_timesteps=256)
     assert model.num_timesteps == 256
     for env in (train, Monitor(gym.make("InvertedPendulum-v5"))):
-        returns, lengths = evaluate_policy(model, env, n_eval_episodes=2, deterministic=True, return_episode_rewards=True)
+        result: Any = evaluate_policy(model, env, n_eval_episodes=2, deterministic=True, return_episode_rewards=True)
+        returns, lengths = result  # two lists with return_episode_rewards
         assert len(returns) == 2 and all(np.isfinite(returns)) and all(length >= 1 for length in lengths)
         if env is train:  # 1 per step, the terminal one included
             assert returns == pytest.approx([float(length) for length in lengths])
@@ -411,18 +428,24 @@ def _row(task: str, prop: str):
 @pytest.mark.parametrize("task", TASKS)
 def test_difference_table_numbers_match_both_engines(task: str) -> None:
     """The control period, actuator, dtype and gravity rows, read from pybullet-gym's port and from v5."""
-    v5 = gym.make(f"{task}-v5").unwrapped
+    v5: Any = gym.make(f"{task}-v5").unwrapped
     port = make(task)
     period = _row(task, "control period")
     assert f"{port.dt:g} s" in period.pybullet_gym and f"{v5.dt:g} s" in period.gymnasium_v5
     assert f"{v5.model.opt.timestep:g} s x {v5.frame_skip}" in period.gymnasium_v5
-    assert f"{-port._p.getPhysicsEngineParameters()['gravityAccelerationZ']:g} m/s²" == _row("all", "gravity").pybullet_gym
+    assert (
+        f"{-port._p.getPhysicsEngineParameters()['gravityAccelerationZ']:g} m/s²" == _row("all", "gravity").pybullet_gym
+    )
     assert f"{-v5.model.opt.gravity[2]:g} m/s²" == _row("all", "gravity").gymnasium_v5
     assert (port.observation_space.dtype.name, v5.observation_space.dtype.name) == tuple(
-        getattr(_row("all", "observation dtype"), f) for f in ("pybullet_gym", "gymnasium_v5"))
+        getattr(_row("all", "observation dtype"), f) for f in ("pybullet_gym", "gymnasium_v5")
+    )
     gears = v5.model.actuator_gear[:, 0]
     if task == "InvertedPendulum":
-        assert f"gear {gears[0]:g} (at most {gears[0] * v5.action_space.high[0]:g} N)" == _row(task, "actuator").gymnasium_v5
+        assert (
+            f"gear {gears[0]:g} (at most {gears[0] * v5.action_space.high[0]:g} N)"
+            == _row(task, "actuator").gymnasium_v5
+        )
         space = v5.action_space
         assert _row(task, "action space").gymnasium_v5 == f"Box({space.low[0]:g}, {space.high[0]:g}, {space.shape})"
         return

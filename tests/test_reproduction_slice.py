@@ -13,9 +13,14 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location("reproduction_slice", REPO / "analysis" / "reproduction_slice.py")
+assert _spec is not None and _spec.loader is not None
 slice_mod = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(slice_mod)
-DATA = (Path(os.environ["SHAPRL_SHARED"]) if os.environ.get("SHAPRL_SHARED") else REPO.parent / "shared") / "data" / "shap-rlrobo"
+DATA = (
+    (Path(os.environ["SHAPRL_SHARED"]) if os.environ.get("SHAPRL_SHARED") else REPO.parent / "shared")
+    / "data"
+    / "shap-rlrobo"
+)
 
 
 def test_quantile_positions_are_the_bins_middles() -> None:
@@ -29,10 +34,22 @@ def _published(gaps: list[float]) -> pd.DataFrame:
     rows = []
     for c, gap in enumerate(gaps):
         for rep in range(3):
-            rows.append({"algorithm": 0, "learning_rate": 1e-3 * (c + 1), "gamma": 0.9, "clip_range": 0.2,
-                         "n_steps": 128.0, "train_reward": 100.0 + gap + rep - 1, "train_reward_std": 1.0,
-                         "test_reward": 100.0, "test_reward_std": 2.0, "seed_repetition": rep, "seed_value": 10 * c + rep,
-                         "generalization_gap": gap + rep - 1})
+            rows.append(
+                {
+                    "algorithm": 0,
+                    "learning_rate": 1e-3 * (c + 1),
+                    "gamma": 0.9,
+                    "clip_range": 0.2,
+                    "n_steps": 128.0,
+                    "train_reward": 100.0 + gap + rep - 1,
+                    "train_reward_std": 1.0,
+                    "test_reward": 100.0,
+                    "test_reward_std": 2.0,
+                    "seed_repetition": rep,
+                    "seed_value": 10 * c + rep,
+                    "generalization_gap": gap + rep - 1,
+                }
+            )
     return pd.DataFrame(rows)
 
 
@@ -42,7 +59,12 @@ def test_select_spreads_over_distinct_gaps_and_keeps_the_seeds() -> None:
     # distinct mean gaps -50, 0, 10, 300: positions 0, 2, 3 -> -50, 10, 300; the four zeros count once
     assert [p["published_mean_gap"] for p in picked] == [-50.0, 10.0, 300.0]
     first = picked[0]
-    assert first["hyperparameters"] == {"learning_rate": pytest.approx(5e-3), "gamma": 0.9, "clip_range": 0.2, "n_steps": 128}
+    assert first["hyperparameters"] == {
+        "learning_rate": pytest.approx(5e-3),
+        "gamma": 0.9,
+        "clip_range": 0.2,
+        "n_steps": 128,
+    }
     assert isinstance(first["hyperparameters"]["n_steps"], int)
     assert [s["seed"] for s in first["published"]] == [40, 41, 42]
     assert [s["gap"] for s in first["published"]] == [-51.0, -50.0, -49.0]

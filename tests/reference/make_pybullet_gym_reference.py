@@ -24,10 +24,14 @@ from pathlib import Path
 import gym
 import numpy as np
 import pybullet
-import pybulletgym  # noqa: F401  (registers the *MuJoCoEnv-v0 ids)
+import pybulletgym
 
-IDS = {"InvertedPendulum": "InvertedPendulumMuJoCoEnv-v0", "HalfCheetah": "HalfCheetahMuJoCoEnv-v0",
-       "Hopper": "HopperMuJoCoEnv-v0", "Walker2d": "Walker2DMuJoCoEnv-v0"}
+IDS = {
+    "InvertedPendulum": "InvertedPendulumMuJoCoEnv-v0",
+    "HalfCheetah": "HalfCheetahMuJoCoEnv-v0",
+    "Hopper": "HopperMuJoCoEnv-v0",
+    "Walker2d": "Walker2DMuJoCoEnv-v0",
+}
 SEED = 7
 EPISODES = 3  # at least: later resets restore the saved state, the first one does not
 MAX_STEPS = 60  # per episode, and at least this many in all (Hopper's episodes are short)
@@ -44,18 +48,26 @@ def record(task: str, env_id: str) -> dict:
     env.unwrapped._p.setPhysicsEngineParameter(deterministicOverlappingPairs=1)
     env.seed(SEED)
     rng = np.random.default_rng(11)
-    episodes = []
-    while len(episodes) < EPISODES or sum(len(e["steps"]) for e in episodes) < MAX_STEPS:
+    episodes: list[dict] = []
+    total = 0
+    while len(episodes) < EPISODES or total < MAX_STEPS:
         obs = env.reset()
-        steps = []
+        steps: list[dict] = []
         for _ in range(MAX_STEPS):
             action = np.round(rng.uniform(-ACTION_BOUND, ACTION_BOUND, env.action_space.shape), 3)
             next_obs, reward, done, _ = env.step(action.astype(np.float32))
-            steps.append({"action": action.tolist(), "obs": np.asarray(next_obs, dtype=np.float64).tolist(),
-                          "reward": float(reward), "terms": [float(x) for x in env.unwrapped.rewards],
-                          "done": bool(done)})
+            steps.append(
+                {
+                    "action": action.tolist(),
+                    "obs": np.asarray(next_obs, dtype=np.float64).tolist(),
+                    "reward": float(reward),
+                    "terms": [float(x) for x in env.unwrapped.rewards],
+                    "done": bool(done),
+                }
+            )
             if done:
                 break
+        total += len(steps)
         episodes.append({"reset_obs": np.asarray(obs, dtype=np.float64).tolist(), "steps": steps})
     env.close()
     return {"env_id": env_id, "seed": SEED, "episodes": episodes}
@@ -63,10 +75,16 @@ def record(task: str, env_id: str) -> dict:
 
 def main() -> None:
     root = Path(pybulletgym.__file__).resolve().parents[1]
-    commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
-    data = {"pybullet_gym_commit": commit or os.environ.get("PYBULLET_GYM_COMMIT", "unknown"), "gym_version": gym.__version__,
-            "numpy_version": np.__version__, "pybullet_api_version": pybullet.getAPIVersion(),
-            "tasks": {task: record(task, env_id) for task, env_id in IDS.items()}}
+    commit = subprocess.run(
+        ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True
+    ).stdout.strip()
+    data = {
+        "pybullet_gym_commit": commit or os.environ.get("PYBULLET_GYM_COMMIT", "unknown"),
+        "gym_version": gym.__version__,
+        "numpy_version": np.__version__,
+        "pybullet_api_version": pybullet.getAPIVersion(),
+        "tasks": {task: record(task, env_id) for task, env_id in IDS.items()},
+    }
     out = Path(__file__).with_name("pybullet_gym_v0.json.gz")
     out.write_bytes(gzip.compress(json.dumps(data).encode(), mtime=0))
     print(f"wrote {out}")

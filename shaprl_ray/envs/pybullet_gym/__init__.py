@@ -149,7 +149,7 @@ onto this floor from 1 m leaves it at 2.5 m/s with restitution 0.
   (``deterministicOverlappingPairs=1``): the original's default orders them by memory address, so
   the same seed gave different contact-rich trajectories in different processes; sorted pairs are
   one of those orders, the same in every run.
-"""
+"""  # noqa: E501  (the difference table's rows)
 
 from __future__ import annotations
 
@@ -161,8 +161,11 @@ from shaprl_ray.envs.pybullet_gym.env import MAX_EPISODE_STEPS
 PYBULLET_GYM_COMMIT = "bc68201c8101c4e30dde95f425647a0709ee2f29"
 # task -> (gymnasium id here, pybullet-gym's id, environment class)
 ENVIRONMENTS: dict[str, tuple[str, str, str]] = {
-    "InvertedPendulum": ("shaprl/InvertedPendulumPyBulletGym-v0", "InvertedPendulumMuJoCoEnv-v0",
-                         "InvertedPendulumPyBulletGymEnv"),
+    "InvertedPendulum": (
+        "shaprl/InvertedPendulumPyBulletGym-v0",
+        "InvertedPendulumMuJoCoEnv-v0",
+        "InvertedPendulumPyBulletGymEnv",
+    ),
     "HalfCheetah": ("shaprl/HalfCheetahPyBulletGym-v0", "HalfCheetahMuJoCoEnv-v0", "HalfCheetahPyBulletGymEnv"),
     "Hopper": ("shaprl/HopperPyBulletGym-v0", "HopperMuJoCoEnv-v0", "HopperPyBulletGymEnv"),
     "Walker2d": ("shaprl/Walker2dPyBulletGym-v0", "Walker2DMuJoCoEnv-v0", "Walker2dPyBulletGymEnv"),
@@ -190,11 +193,21 @@ def register() -> None:
     """
     for gym_id, _, cls in ENVIRONMENTS.values():
         if gym_id not in gym.registry:
-            gym.register(id=gym_id, entry_point=f"shaprl_ray.envs.pybullet_gym.env:{cls}",
-                         max_episode_steps=MAX_EPISODE_STEPS)
+            gym.register(
+                id=gym_id, entry_point=f"shaprl_ray.envs.pybullet_gym.env:{cls}", max_episode_steps=MAX_EPISODE_STEPS
+            )
 
 
 register()
 
-__all__ = ["DIFFERENCES", "ENVIRONMENTS", "PYBULLET_GYM_COMMIT", "Difference", "differences",
-           "differences_markdown", "env_id", "original_id", "register"]
+__all__ = [
+    "DIFFERENCES",
+    "ENVIRONMENTS",
+    "PYBULLET_GYM_COMMIT",
+    "Difference",
+    "differences",
+    "differences_markdown",
+    "env_id",
+    "original_id",
+    "register",
+]

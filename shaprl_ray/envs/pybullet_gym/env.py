@@ -40,7 +40,7 @@ _LOAD_FLAGS = pybullet.URDF_USE_SELF_COLLISION | pybullet.URDF_USE_SELF_COLLISIO
 class PyBulletGymEnv(gym.Env[np.ndarray, np.ndarray]):
     """What the four environments share: the world, the robot loaded from MJCF, reset and close."""
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+    metadata = {"render_modes": []}  # noqa: RUF012  (gymnasium declares it an instance attribute)
     xml_file: ClassVar[str]
     substeps: ClassVar[int]  # PyBullet substeps per environment step (numSubSteps)
     dt = CONTROL_PERIOD
@@ -54,8 +54,12 @@ class PyBulletGymEnv(gym.Env[np.ndarray, np.ndarray]):
         # pybullet-gym leaves deterministicOverlappingPairs at 0, which orders colliding pairs by memory
         # address: its runs are not reproducible from process to process. Sorted pairs are one of the
         # orders the original could take, and the same in every run.
-        p.setPhysicsEngineParameter(fixedTimeStep=CONTROL_PERIOD, numSolverIterations=SOLVER_ITERATIONS,
-                                    numSubSteps=self.substeps, deterministicOverlappingPairs=1)
+        p.setPhysicsEngineParameter(
+            fixedTimeStep=CONTROL_PERIOD,
+            numSolverIterations=SOLVER_ITERATIONS,
+            numSubSteps=self.substeps,
+            deterministicOverlappingPairs=1,
+        )
         self.floor = self._load_floor()
         with _quiet_c_output():
             bodies = p.loadMJCF(str(ASSETS / self.xml_file), flags=_LOAD_FLAGS)
@@ -64,7 +68,9 @@ class PyBulletGymEnv(gym.Env[np.ndarray, np.ndarray]):
         self.links = {p.getJointInfo(self.robot, j)[12].decode(): j for j in range(p.getNumJoints(self.robot))}
         for j in range(p.getNumJoints(self.robot)):
             # XmlBasedRobot.addToScene: PyBullet's default velocity motors off.
-            p.setJointMotorControl2(self.robot, j, pybullet.POSITION_CONTROL, positionGain=0.1, velocityGain=0.1, force=0)
+            p.setJointMotorControl2(
+                self.robot, j, pybullet.POSITION_CONTROL, positionGain=0.1, velocityGain=0.1, force=0
+            )
         self._setup()
         # pybullet-gym restores the state saved at its first reset before every later one: the joints it
         # does not randomise (the pendulum's slider) restart from zero. PyBullet's contact points of the
@@ -86,8 +92,16 @@ class PyBulletGymEnv(gym.Env[np.ndarray, np.ndarray]):
     def _reset_joint(self, joint: int, position: float) -> None:
         """Joint.reset_position: set the joint at rest and switch its motor off again."""
         self._p.resetJointState(self.robot, joint, targetValue=position, targetVelocity=0)
-        self._p.setJointMotorControl2(self.robot, joint, controlMode=pybullet.POSITION_CONTROL, targetPosition=0,
-                                      targetVelocity=0, positionGain=0.1, velocityGain=0.1, force=0)
+        self._p.setJointMotorControl2(
+            self.robot,
+            joint,
+            controlMode=pybullet.POSITION_CONTROL,
+            targetPosition=0,
+            targetVelocity=0,
+            positionGain=0.1,
+            velocityGain=0.1,
+            force=0,
+        )
 
     def _check_action(self, action: np.ndarray) -> np.ndarray:
         a = np.asarray(action)
@@ -154,8 +168,12 @@ class InvertedPendulumPyBulletGymEnv(PyBulletGymEnv):
 
     def step(self, action: np.ndarray):
         a = self._check_action(action)
-        self._p.setJointMotorControl2(self.robot, self.slider, controlMode=pybullet.TORQUE_CONTROL,
-                                      force=self.force * float(np.clip(a[0], -1, +1)))
+        self._p.setJointMotorControl2(
+            self.robot,
+            self.slider,
+            controlMode=pybullet.TORQUE_CONTROL,
+            force=self.force * float(np.clip(a[0], -1, +1)),
+        )
         self._p.stepSimulation()
         state = self._state()
         # The survival reward is paid on the terminal step too.
@@ -197,8 +215,9 @@ class _WalkerEnv(PyBulletGymEnv):
             # second reset on (once the floor is among the parts) only the floor's base gets them. The
             # paper's scripts reset each environment once before training or evaluating it, so every
             # episode they ran had them; here they hold from the start.
-            self._p.changeDynamics(self.floor, -1, lateralFriction=0.8, spinningFriction=0.1, rollingFriction=0.1,
-                                   restitution=0.5)
+            self._p.changeDynamics(
+                self.floor, -1, lateralFriction=0.8, spinningFriction=0.1, rollingFriction=0.1, restitution=0.5
+            )
         self._x = 0.0
 
     def _state_joints(self) -> list[int]:
@@ -231,9 +250,13 @@ class _WalkerEnv(PyBulletGymEnv):
 
     def step(self, action: np.ndarray):
         a = self._check_action(action)
-        for j, limit, u in zip(self.motors, self.torque_limits, a):
-            self._p.setJointMotorControl2(bodyIndex=self.robot, jointIndex=j, controlMode=pybullet.TORQUE_CONTROL,
-                                          force=float(limit) * float(np.clip(u, -1, +1)))
+        for j, limit, u in zip(self.motors, self.torque_limits, a, strict=True):
+            self._p.setJointMotorControl2(
+                bodyIndex=self.robot,
+                jointIndex=j,
+                controlMode=pybullet.TORQUE_CONTROL,
+                force=float(limit) * float(np.clip(u, -1, +1)),
+            )
         self._p.stepSimulation()
         x_before, self._x = self._x, self._torso_x()
         forward = (self._x - x_before) / CONTROL_PERIOD
@@ -252,7 +275,14 @@ class HalfCheetahPyBulletGymEnv(_WalkerEnv):
 
     xml_file = "half_cheetah.xml"
     power = 1.0
-    power_coef = {"bthigh": 120.0, "bshin": 90.0, "bfoot": 60.0, "fthigh": 140.0, "fshin": 60.0, "ffoot": 30.0}
+    power_coef: ClassVar[dict[str, float]] = {
+        "bthigh": 120.0,
+        "bshin": 90.0,
+        "bfoot": 60.0,
+        "fthigh": 140.0,
+        "fshin": 60.0,
+        "ffoot": 30.0,
+    }
     alive_bonus = 0.0
     ctrl_cost_weight = 0.1
     clip_velocity = False
@@ -280,7 +310,10 @@ class Walker2dPyBulletGymEnv(_WalkerEnv):
 
     xml_file = "walker2d.xml"
     power = 0.40
-    power_coef = {"foot_joint": 30.0, "foot_left_joint": 30.0}  # Walker2D.robot_specific_reset
+    power_coef: ClassVar[dict[str, float]] = {
+        "foot_joint": 30.0,
+        "foot_left_joint": 30.0,
+    }  # Walker2D.robot_specific_reset
     alive_bonus = 1.0
     ctrl_cost_weight = 1e-3
     clip_velocity = True
@@ -289,5 +322,6 @@ class Walker2dPyBulletGymEnv(_WalkerEnv):
     def is_terminated(obs: np.ndarray) -> bool:
         """Walker2DMuJoCoEnv.step: obs[0] is the root z relative to its start, obs[1] the pitch."""
         height, ang = obs[0], obs[1]
-        return not (np.isfinite(obs).all() and (np.abs(obs[2:]) < 100).all() and 1.0 > height > -0.2
-                    and -1.0 < ang < 1.0)
+        return not (
+            np.isfinite(obs).all() and (np.abs(obs[2:]) < 100).all() and 1.0 > height > -0.2 and -1.0 < ang < 1.0
+        )
