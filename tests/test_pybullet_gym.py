@@ -456,3 +456,27 @@ def test_difference_table_numbers_match_both_engines(task: str) -> None:
         masses = [port._p.getDynamicsInfo(port.robot, j)[0] for j in range(port._p.getNumJoints(port.robot))]
         assert _row(task, "mass").pybullet_gym.startswith(f"{sum(masses):.1f} kg")
         assert _row(task, "mass").gymnasium_v5.startswith(f"{v5.model.body_mass.sum():g} kg")
+
+
+def test_difference_table_model_rows_match_both_engines() -> None:
+    """HalfCheetah's centres of mass at the body origins; the Hopper torso's inertia about pitch."""
+    import mujoco
+
+    v5: Any = gym.make("HalfCheetah-v5").unwrapped
+    mujoco.mj_forward(v5.model, v5.data)
+    port = make("HalfCheetah")
+    port.set_state(np.zeros(9), np.zeros(9))  # the zero pose: torso at 0.7 m, as v5's qpos0
+    offsets = []
+    for b in range(1, v5.model.nbody):
+        com = np.array(
+            port._p.getLinkState(port.robot, port.links[v5.model.body(b).name], computeForwardKinematics=1)[0]
+        )
+        np.testing.assert_allclose(com, v5.data.xpos[b], atol=1e-6)  # pybullet-gym: at the body's origin
+        offsets.append(np.linalg.norm(com - v5.data.xipos[b]))
+    assert f"up to {max(offsets):.2f} m" in _row("HalfCheetah", "centres of mass").pybullet_gym
+    hopper: Any = gym.make("Hopper-v5").unwrapped
+    port = make("Hopper")
+    torso_pb = port._p.getDynamicsInfo(port.robot, port.torso)[2][1]  # about y, the pitch axis
+    torso_mj = hopper.model.body_inertia[hopper.model.body("torso").id][1]
+    row = _row("all", "body inertias")
+    assert f"{torso_pb:.3f} kg m²" in row.pybullet_gym and f"{torso_mj:.3f} kg m²" in row.gymnasium_v5
