@@ -383,21 +383,28 @@ def test_zero_action_episode_lengths(task: str) -> None:
 
 
 @pytest.mark.slow
-def test_ppo_trains_and_evaluates_across_engines() -> None:
-    """A few hundred PPO steps in the paper's PyBullet pendulum, evaluated there and in MuJoCo v5."""
+@pytest.mark.parametrize("direction", ["pb2mj", "mj2pb"])
+def test_ppo_trains_and_evaluates_across_engines(direction: str) -> None:
+    """A few hundred PPO steps in one engine's pendulum, evaluated through SB3 there and in the other.
+
+    MuJoCo's pendulum takes actions in [-3, 3] and float64 observations, the paper's PyBullet one
+    [-1, 1] and float32: a policy crosses either way, as in the paper's script.
+    """
     from stable_baselines3 import PPO
     from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.monitor import Monitor
 
-    train = Monitor(gym.make(pybullet_gym.env_id("InvertedPendulum")))
-    model = PPO("MlpPolicy", train, n_steps=128, batch_size=64, n_epochs=2, seed=0, device="cpu")
+    pybullet = Monitor(gym.make(pybullet_gym.env_id("InvertedPendulum")))
+    mujoco = Monitor(gym.make("InvertedPendulum-v5"))
+    source, target = (pybullet, mujoco) if direction == "pb2mj" else (mujoco, pybullet)
+    model = PPO("MlpPolicy", source, n_steps=128, batch_size=64, n_epochs=2, seed=0, device="cpu")
     model.learn(total_timesteps=256)
     assert model.num_timesteps == 256
-    for env in (train, Monitor(gym.make("InvertedPendulum-v5"))):
+    for env in (source, target):
         result: Any = evaluate_policy(model, env, n_eval_episodes=2, deterministic=True, return_episode_rewards=True)
         returns, lengths = result  # two lists with return_episode_rewards
         assert len(returns) == 2 and all(np.isfinite(returns)) and all(length >= 1 for length in lengths)
-        if env is train:  # 1 per step, the terminal one included
+        if env is pybullet:  # 1 per step, the terminal one included
             assert returns == pytest.approx([float(length) for length in lengths])
 
 
