@@ -143,6 +143,34 @@ friction of the pair), so the floor's restitution of 0.5 does nothing against th
 Impacts still rebound, through the contact ERP of 0.9 at 4.125 ms substeps: a 1 kg ball dropped
 onto this floor from 1 m leaves it at 2.5 m/s with restitution 0.
 
+## How the paper's script ran them
+
+From engineerkong/SHAP-RLROBO ``scripts/CrossEnvRLHyperparameter.py`` (commit 9dd2ef0), installed
+as its README says (gym 0.22, numpy 1.24, pybullet-gym from git, whose last commit is bc68201,
+Stable-Baselines3 2.x with shimmy >= 2.0), on ``cuda:0`` by default:
+
+- Pairs ``<Task>-v5`` / ``<Task>MuJoCoEnv-v0`` (``Walker2DMuJoCoEnv-v0`` for Walker2d); "forward"
+  trains in MuJoCo (mj2pb), "reverse" in PyBullet (pb2mj).
+- Wrappers: ``gym.make`` (the registration's TimeLimit of 1000, OrderEnforcing) and the script's
+  gym copy of SB3's Monitor; SB3 puts a gym environment behind shimmy's ``GymV21CompatibilityV0``
+  (``reset(seed=s)`` calls ``seed(s)`` then ``reset()``; ``done`` with ``TimeLimit.truncated``
+  becomes ``truncated``) and adds its own Monitor. A gymnasium environment gets SB3's Monitor.
+  PyBullet observations reach the policy as float32 (SB3's buffers follow the float32 spaces),
+  MuJoCo's as float64.
+- Seeds: per seed repetition ``random.randint(0, 100000)`` (the CSVs' ``seed_value``) seeds
+  ``np.random``, the model and both environments (``env.seed(s); env.reset()`` for gym,
+  ``reset(seed=s)`` for gymnasium); the hyperparameters were drawn before, from the unseeded
+  ``np.random``.
+- Training: ``model.learn(100_000)`` with two callbacks. An ``EvalCallback`` on the training
+  environment itself (the same object, so its episodes cut into the training episode): 5
+  deterministic episodes every 10,000 steps; it saves a best model that the published numbers never
+  use. An early stop: every 5,000 steps the mean return of the last 5 training episodes is noted;
+  when none of the last 5 notes rose by more than 0.005 over the one before, 3 checks in a row,
+  training stops (at 35,000 steps at the earliest).
+- Evaluation: the final model, ``evaluate_policy(n_eval_episodes=10, deterministic=True)`` in the
+  training environment, then in the test environment, each going on from its seeded first reset;
+  J is the mean of the 10 returns, the gap ``J_train - J_test``.
+
 ## Version History
 
 - v0: this port of pybullet-gym bc68201's ``*MuJoCoEnv-v0``, with colliding pairs sorted
