@@ -105,19 +105,43 @@ def cmd_validate(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_sensitivity(args: argparse.Namespace) -> int:
-    from shaprl_ray.training.sensitivity import load_model, policy_sensitivity
+def _deltas(text: str) -> list[float]:
+    try:
+        return [float(d) for d in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
 
-    model = load_model(args.model, args.algorithm)
-    result = policy_sensitivity(model, args.task, args.engine, episodes=args.episodes, delta=args.delta, seed=args.seed)
-    print(
-        f"S(theta) = {result.norm:.3f} +- {result.norm_stderr:.3f}  ({args.task}, {args.engine}, delta {args.delta:g}, "
-        f"{result.episodes} episodes per side)"
-    )
-    for name, value in result.gradient.items():
-        print(f"  dJ/d{name:9s} {value:12.3f} +- {result.stderr[name]:.3f}")
+
+def cmd_sensitivity(args: argparse.Namespace) -> int:
+    from shaprl_ray.training.sensitivity import load_model, policy_returns, step_sweep, study_row_of_model
+    from shaprl_ray.vocab import engines_of
+
+    task, engine, algorithm = args.task, args.engine, args.algorithm
+    if args.study_dir is not None:
+        row = study_row_of_model(args.model, args.study_dir)
+        task, engine = task or row["task"], engine or engines_of(row["direction"])[0]
+        algorithm = algorithm or row["algorithm"]
+    if task is None or engine is None:
+        raise ShaprlError("--task and --engine are needed unless --study-dir names the model's row")
+    model = load_model(args.model, algorithm, study_dir=args.study_dir, trust=args.trust_model)
+    deltas = args.deltas or [args.delta]
+    results = step_sweep(policy_returns(model, task, engine, args.episodes, args.seed), deltas)
+    for r in results:
+        print(
+            f"S(theta) = {r.norm:.3f} +- {r.norm_stderr:.3f} (debiased {r.debiased:.3f})  ({task}, {engine}, "
+            f"delta {r.delta:g}, {r.episodes} episodes per physics, J0 {r.j0:.3f})"
+        )
+        for name, value in r.gradient.items():
+            print(
+                f"  dJ/d{name:9s} {value:12.3f} +- {r.stderr[name]:.3f}   "
+                f"d2J/d{name}^2 {r.curvature[name]:12.3f} +- {r.curvature_stderr[name]:.3f}"
+            )
+    if len(results) > 1:
+        norms = [r.norm for r in results]
+        spread = (max(norms) - min(norms)) / max(abs(sum(norms) / len(norms)), 1e-12)
+        print(f"S over deltas {', '.join(f'{d:g}' for d in deltas)}: (max - min) / mean = {spread:.3f}")
     if args.json:
-        print(json.dumps(json.loads(result.to_json()), indent=2))
+        print(json.dumps([json.loads(r.to_json()) for r in results], indent=2))
     return 0
 
 
@@ -177,12 +201,17 @@ def _validate(p: argparse.ArgumentParser) -> None:
 
 
 def _sensitivity(p: argparse.ArgumentParser) -> None:
-    p.add_argument("model", help="SB3 model zip (a study with save_models = true writes them)")
-    p.add_argument("--task", required=True, help="task the model was trained on")
-    p.add_argument("--engine", required=True, choices=ENGINES, help="source engine (its physics)")
-    p.add_argument("--algorithm", choices=ALGORITHMS, help="default: read from the zip")
-    p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per perturbed physics")
-    p.add_argument("--delta", type=float, default=0.05, help="relative perturbation (default: %(default)s)")
+    p.add_argument("model", help="SB3 model zip (a study with save_models = true writes them under OUT/models/)")
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument("--study-dir", help="the study folder that wrote the model (checked: a zip is a pickle)")
+    source.add_argument("--trust-model", action="store_true", help="load a zip from anywhere (runs its pickles)")
+    p.add_argument("--task", help="task the model was trained on (default: its row's)")
+    p.add_argument("--engine", choices=ENGINES, help="source engine, whose physics is perturbed (default: its row's)")
+    p.add_argument("--algorithm", choices=ALGORITHMS, help="default: its row's, or read from the zip")
+    p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per physics")
+    step = p.add_mutually_exclusive_group()
+    step.add_argument("--delta", type=float, default=0.05, help="relative perturbation (default: %(default)s)")
+    step.add_argument("--deltas", type=_deltas, help="several perturbations, e.g. 0.02,0.05,0.1 (stability)")
     p.add_argument("--seed", type=int, default=0, help="first evaluation seed")
     p.add_argument("--json", action="store_true", help="also print the result as JSON")
 

@@ -51,6 +51,10 @@ COLUMNS: tuple[tuple[str, pa.DataType, bool, str], ...] = (
     ("ep_len_target", pa.float64(), True, "mean episode length in the target engine, steps"),
     ("gap", pa.float64(), True, "j_source - j_target (the paper's generalization gap)"),
     ("sensitivity", pa.float64(), True, "S(theta) = ||grad_omega J|| at the source physics (optional)"),
+    ("sensitivity_se", pa.float64(), True, "standard error of S(theta), from the partials' covariance"),
+    ("sensitivity_debiased", pa.float64(), True, "S(theta) with the evaluation noise's inflation removed"),
+    ("sensitivity_j0", pa.float64(), True, "mean return at the unperturbed source physics (S(theta)'s episodes)"),
+    ("sensitivity_curvature", pa.float64(), True, "norm of the second differences (J+ + J- - 2 J0) / delta^2"),
     ("sensitivity_json", pa.string(), True, "partial derivatives and noise of S(theta), JSON (optional)"),
     ("wall_s", pa.float64(), True, "wall time of the trial, seconds"),
     ("steps_per_s", pa.float64(), True, "training environment steps per second"),
@@ -94,6 +98,10 @@ MEASURED = (
     "ep_len_target",
     "gap",
     "sensitivity",
+    "sensitivity_se",
+    "sensitivity_debiased",
+    "sensitivity_j0",
+    "sensitivity_curvature",
     "sensitivity_json",
 )
 #: Columns renamed since the first release: old name -> new name.

@@ -1,30 +1,46 @@
 """Physics sensitivity S(theta) = ||grad_omega J(pi_theta; omega)|| at the source physics.
 
-The paper's Theorem 1 bounds the transfer gap by S(theta) ||omega_S - omega_T||, and argues it
-with plots only. This module measures S(theta) for a trained policy by central finite differences
-over named physics parameters of the source engine (:data:`PHYSICS_PARAMETERS`: body-mass,
-friction and actuator-gear scales), each perturbed by a relative +-delta. omega is measured in
-relative units (1 = the task's own physics), so dJ/domega_i is "return per 100% change".
+The paper's Theorem 1 replaces the Lipschitz constant of J in the physics omega by S(theta); the
+Taylor step it rests on is a first-order approximation for a small change of omega, not a bound
+(a gradient norm at one point is a lower bound on the Lipschitz constant, not an upper one). This
+module measures S(theta) for a trained policy by central finite differences over named physics
+parameters of the source engine (:data:`PHYSICS_PARAMETERS`: body-mass, friction and actuator-gear
+scales), each perturbed by a relative +-delta. omega is in relative units (1 = the task's own
+physics), so dJ/domega_i is "return per 100% change".
 
-Common random numbers: the +delta and -delta evaluations use the same episode seeds and a
-deterministic policy, so the difference is the physics' effect, not evaluation noise; the noise
-that remains is reported as the standard error of the per-episode differences.
+Common random numbers: every evaluation (the unperturbed J_0, each +delta and -delta) uses the same
+episode seeds and the deterministic policy, so a difference is the physics' effect, not evaluation
+noise. What noise remains is estimated from the per-episode difference vectors, whose components
+share their episodes and so are correlated: the standard error of S uses their covariance, and S
+is also given debiased (noise inflates ``||g||^2`` by the trace of that covariance). The curvature
+``(J_+ + J_- - 2 J_0) / delta^2`` says how far the first-order picture holds; a sweep over several
+deltas (:func:`step_sweep`) says whether the estimate depends on the step (returns of terminating
+tasks jump where a perturbation flips a fall).
+
+SB3 model zips are pickles, so :func:`load_model` loads only a model a study wrote (under its
+``models/`` folder and named by one of its rows) unless told to trust the file.
 """
 
 from __future__ import annotations
 
 import json
+import logging
+import zipfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
-from typing import TYPE_CHECKING
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from shaprl_ray.envs import PHYSICS_PARAMETERS, make_env
 from shaprl_ray.errors import ShaprlError
+from shaprl_ray.store.results import MODELS_DIR, ResultStore, is_uri, read_results
 
 if TYPE_CHECKING:
     from stable_baselines3.common.base_class import BaseAlgorithm
+
+logger = logging.getLogger(__name__)
 
 # Episode returns under physics scales, one return per evaluation seed (same seeds every call).
 ReturnsFn = Callable[[Mapping[str, float]], np.ndarray]
@@ -35,20 +51,37 @@ class Sensitivity:
     """Finite-difference estimate of grad_omega J at omega = 1.
 
     Attributes:
-        norm: S(theta), the Euclidean norm of the gradient (return per unit relative change).
+        norm: S(theta) = ||g||, the Euclidean norm of the estimated gradient g (return per unit
+            relative change), as the paper defines it.
         gradient: dJ/domega_i for each physics parameter.
-        stderr: standard error of each partial from the paired per-episode differences.
-        norm_stderr: first-order (delta-method) standard error of the norm.
+        stderr: standard error of each partial, from the paired per-episode differences.
+        norm_stderr: delta-method standard error of ``norm`` with the partials' covariance
+            Sigma: ``sqrt(g' Sigma g) / ||g||`` (``sqrt(trace Sigma)`` where g = 0).
+        debiased: ``sqrt(max(||g||^2 - trace Sigma, 0))``; E||g||^2 = ||grad J||^2 + trace Sigma.
+        covariance: Sigma, the covariance of the estimated partials (parameter order of ``gradient``).
+        j0: mean return at the unperturbed physics (the same episodes).
+        curvature: ``(J_+ + J_- - 2 J_0) / delta^2`` for each parameter (return per unit^2).
+        curvature_stderr: standard error of each curvature, from the per-episode values.
         delta: relative perturbation used.
-        episodes: evaluation episodes per perturbed physics.
+        episodes: evaluation episodes per physics.
     """
 
     norm: float
     gradient: dict[str, float]
     stderr: dict[str, float]
     norm_stderr: float
+    debiased: float
+    covariance: list[list[float]]
+    j0: float
+    curvature: dict[str, float]
+    curvature_stderr: dict[str, float]
     delta: float
     episodes: int
+
+    @property
+    def curvature_norm(self) -> float:
+        """Euclidean norm of the per-parameter curvatures (return per unit^2)."""
+        return float(np.linalg.norm(list(self.curvature.values())))
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), sort_keys=True)
@@ -59,26 +92,58 @@ def finite_difference(
 ) -> Sensitivity:
     """Central differences of ``returns`` at scale 1 for each parameter, with common random numbers.
 
+    Costs ``1 + 2 x len(parameters)`` calls of ``returns``.
+
     :param returns: maps physics scales to per-episode returns (same seeds, same order each call).
     :param parameters: names of the physics parameters to perturb.
     :param delta: relative perturbation (0.05 = +-5%).
     """
     if not 0 < delta < 1:
         raise ShaprlError(f"delta must be in (0, 1), got {delta}")
-    gradient, stderr = {}, {}
-    episodes = 0
-    for name in parameters:
-        plus = np.asarray(returns({name: 1.0 + delta}), dtype=float)
-        minus = np.asarray(returns({name: 1.0 - delta}), dtype=float)
-        per_episode = (plus - minus) / (2.0 * delta)
-        episodes = len(per_episode)
-        gradient[name] = float(per_episode.mean())
-        stderr[name] = float(per_episode.std(ddof=1) / np.sqrt(episodes)) if episodes > 1 else float("nan")
-    g = np.array(list(gradient.values()))
-    se = np.array(list(stderr.values()))
+    base = np.asarray(returns({}), dtype=float)
+    plus = np.column_stack([np.asarray(returns({name: 1.0 + delta}), dtype=float) for name in parameters])
+    minus = np.column_stack([np.asarray(returns({name: 1.0 - delta}), dtype=float) for name in parameters])
+    n = len(base)
+    per_episode = (plus - minus) / (2.0 * delta)  # (episodes, parameters): one gradient per episode
+    second = (plus + minus - 2.0 * base[:, None]) / delta**2
+    g = per_episode.mean(axis=0)
+    if n > 1:
+        sigma = np.atleast_2d(np.cov(per_episode, rowvar=False, ddof=1)) / n
+        curvature_se = second.std(axis=0, ddof=1) / np.sqrt(n)
+    else:
+        sigma = np.full((len(parameters), len(parameters)), np.nan)
+        curvature_se = np.full(len(parameters), np.nan)
     norm = float(np.linalg.norm(g))
-    norm_se = float(np.sqrt(np.sum((g * se) ** 2)) / norm) if norm > 0 else float(np.linalg.norm(se))
-    return Sensitivity(norm, gradient, stderr, norm_se, delta, episodes)
+    trace = float(np.trace(sigma))
+    norm_se = float(np.sqrt(g @ sigma @ g) / norm) if norm > 0 else float(np.sqrt(trace))
+    return Sensitivity(
+        norm=norm,
+        gradient=dict(zip(parameters, map(float, g), strict=True)),
+        stderr=dict(zip(parameters, map(float, np.sqrt(np.diag(sigma))), strict=True)),
+        norm_stderr=norm_se,
+        debiased=float(np.sqrt(max(norm**2 - trace, 0.0))) if np.isfinite(trace) else norm,
+        covariance=sigma.tolist(),
+        j0=float(base.mean()),
+        curvature=dict(zip(parameters, map(float, second.mean(axis=0)), strict=True)),
+        curvature_stderr=dict(zip(parameters, map(float, curvature_se), strict=True)),
+        delta=delta,
+        episodes=n,
+    )
+
+
+def step_sweep(
+    returns: ReturnsFn, deltas: Sequence[float], parameters: Sequence[str] = PHYSICS_PARAMETERS
+) -> list[Sensitivity]:
+    """:func:`finite_difference` at each of ``deltas``; the unperturbed episodes are run once."""
+    cache: dict[tuple[tuple[str, float], ...], np.ndarray] = {}
+
+    def cached(physics: Mapping[str, float]) -> np.ndarray:
+        key = tuple(sorted(physics.items()))
+        if key not in cache:
+            cache[key] = returns(physics)
+        return cache[key]
+
+    return [finite_difference(cached, parameters, delta) for delta in deltas]
 
 
 def policy_returns(model: BaseAlgorithm, task: str, engine: str, episodes: int = 10, seed: int = 0) -> ReturnsFn:
@@ -114,28 +179,65 @@ def policy_sensitivity(
     seed: int = 0,
     parameters: Sequence[str] = PHYSICS_PARAMETERS,
 ) -> Sensitivity:
-    """S(theta) of a trained SB3 ``model`` at the physics of ``engine`` (costs 2 x parameters x episodes)."""
+    """S(theta) of a trained SB3 ``model`` at the physics of ``engine`` (costs (1 + 2 x parameters) x episodes)."""
     return finite_difference(policy_returns(model, task, engine, episodes, seed), parameters, delta)
 
 
-def load_model(path: str, algorithm: str | None = None) -> BaseAlgorithm:
-    """Load an SB3 zip; ``algorithm`` (PPO, A2C, DDPG, SAC) is read from the file when not given."""
-    import zipfile
+def study_row_of_model(path: str | Path, study_dir: str | Path) -> dict[str, Any]:
+    """The row of the study in ``study_dir`` that names the model at ``path``.
 
+    Raises :class:`ShaprlError` unless the file lies under ``<study_dir>/models/`` (links
+    resolved) and one of the study's rows records it as its ``model_path``.
+    """
+    if is_uri(study_dir):
+        raise ShaprlError(f"--study-dir {study_dir}: models are loaded from local files; give a (mounted) folder")
+    model = Path(path).resolve()
+    models = Path(ResultStore(study_dir).path(MODELS_DIR)).resolve()
+    if not model.is_relative_to(models):
+        raise ShaprlError(f"{path}: not under {models}; only models the study wrote are loaded (or --trust-model)")
+    frame = read_results(study_dir)
+    hits = [i for i, named in frame["model_path"].dropna().items() if Path(named).resolve() == model]
+    if not hits:
+        raise ShaprlError(f"{path}: no row of {study_dir} names this model; only models the study wrote are loaded")
+    return dict(frame.loc[hits[0]].to_dict())
+
+
+def load_model(
+    path: str | Path,
+    algorithm: str | None = None,
+    *,
+    study_dir: str | Path | None = None,
+    trust: bool = False,
+) -> BaseAlgorithm:
+    """Load an SB3 zip; ``algorithm`` (PPO, A2C, DDPG, SAC) is read from the file when not given.
+
+    An SB3 zip holds pickles, which run code when loaded: the file must be one that the study in
+    ``study_dir`` wrote (:func:`study_row_of_model`), unless ``trust`` is set, which loads any file
+    and logs a warning.
+    """
     import stable_baselines3 as sb3
 
+    if trust:
+        logger.warning("loading %s unchecked: an SB3 zip holds pickles, which run code when loaded", path)
+    elif study_dir is None:
+        raise ShaprlError(f"{path}: name the study that wrote it (--study-dir OUT), or pass --trust-model")
+    else:
+        study_row_of_model(path, study_dir)
     if algorithm is None:
-        with zipfile.ZipFile(path) as archive:
-            data = json.loads(archive.read("data"))
-        module = data.get("policy_class", {}).get("__module__", "")
-        if ".sac." in module:
-            algorithm = "SAC"
-        elif ".td3." in module:  # SB3's DDPG is TD3 without delay and target smoothing
-            algorithm = "DDPG" if data.get("policy_delay") == 1 else "TD3"
-        elif "clip_range" in data:
-            algorithm = "PPO"
-        elif "gae_lambda" in data:
-            algorithm = "A2C"
-        else:
-            raise ShaprlError(f"{path}: cannot tell the SB3 algorithm; pass --algorithm")
+        algorithm = _algorithm_of(path)
     return getattr(sb3, algorithm).load(path, device="cpu")
+
+
+def _algorithm_of(path: str | Path) -> str:
+    with zipfile.ZipFile(path) as archive:
+        data = json.loads(archive.read("data"))
+    module = data.get("policy_class", {}).get("__module__", "")
+    if ".sac." in module:
+        return "SAC"
+    if ".td3." in module:  # SB3's DDPG is TD3 without delay and target smoothing
+        return "DDPG" if data.get("policy_delay") == 1 else "TD3"
+    if "clip_range" in data:
+        return "PPO"
+    if "gae_lambda" in data:
+        return "A2C"
+    raise ShaprlError(f"{path}: cannot tell the SB3 algorithm; pass --algorithm")

@@ -144,7 +144,9 @@ def measure_sensitivity(model: BaseAlgorithm, row: dict[str, Any], options: Sens
     )
     if not np.isfinite(s.norm):
         raise FloatingPointError("diverged: non-finite physics sensitivity")
-    row["sensitivity"], row["sensitivity_json"] = s.norm, s.to_json()
+    row["sensitivity"], row["sensitivity_se"], row["sensitivity_debiased"] = s.norm, s.norm_stderr, s.debiased
+    row["sensitivity_j0"], row["sensitivity_curvature"] = s.j0, s.curvature_norm
+    row["sensitivity_json"] = s.to_json()
 
 
 def _vec_env(task: str, engine: str) -> DummyVecEnv:
