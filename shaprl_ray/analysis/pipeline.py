@@ -361,7 +361,7 @@ def analyse_sensitivity(
 ) -> SensitivitySection:
     """S(theta) against the gap (:func:`sensitivity_relation`), and a whole analysis of S(theta) in
     ``out/sensitivity/``; what cannot be fitted there goes to ``skipped``."""
-    section = sensitivity_relation(frame, out)
+    section = sensitivity_relation(frame, out, seed=options.seed)
     sub = replace(
         options,
         target="sensitivity",

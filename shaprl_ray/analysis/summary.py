@@ -157,16 +157,31 @@ class Skipped(Record):
 
 
 class Correlation(Record):
+    """S(theta) against the gap in a set of rows (:mod:`shaprl_ray.analysis.sensitivity`)."""
+
     n: Count
     spearman_gap: Number
     p_gap: Number
     spearman_abs_gap: Number
     p_abs_gap: Number
+    partial_spearman_abs_gap: Number = None
+    """Spearman correlation of S and |gap| given J_source (per context only)."""
+    p_partial: Number = None
+    elasticity_spearman: Number = None
+    """Spearman's rho of S / |J_source| and |gap| / |J_source| (per context only)."""
+    p_elasticity: Number = None
+    """Permutation p-value of ``elasticity_spearman`` (S permuted, the denominators kept)."""
+    n_below_2se: Count | None = None
+    """Rows whose S is below twice its standard error (None: no row records the error)."""
 
 
 class ContextCorrelation(Correlation):
     task: str
     direction: str
+    p_abs_gap_holm: Number = None
+    """``p_abs_gap``, Holm-adjusted across the contexts (as are the two below)."""
+    p_partial_holm: Number = None
+    p_elasticity_holm: Number = None
 
 
 class SensitivitySettings(Record):
@@ -179,7 +194,11 @@ class SensitivitySection(Record):
 
     settings: SensitivitySettings | None = None
     pooled: Correlation
+    """Every row together: contexts of tenfold different return scales, so no test of Theorem 1."""
     by_context: list[ContextCorrelation]
+    permutations: int | None = None
+    """Monte Carlo permutations of the elasticity test."""
+    permutation_seed: int | None = None
     surrogates: list[SurrogateScore] = Field(default_factory=list)
     rankings: dict[str, list[RankingEntry]] = Field(default_factory=dict)
 
