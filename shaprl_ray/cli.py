@@ -85,9 +85,10 @@ def cmd_report(args: argparse.Namespace) -> int:
 def cmd_validate(args: argparse.Namespace) -> int:
     from shaprl_ray.closed_loop import REPORT_MD, run_validation
 
-    run_validation(
+    report = run_validation(
         args.analysis,
         args.out,
+        dataset=args.dataset,
         seeds=args.seeds,
         random_configs=args.random,
         train_steps=args.train_steps,
@@ -101,6 +102,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
         progress=_progress(args),
     )
     print((Path(args.out) / REPORT_MD).read_text())
+    if not report.complete:
+        print(f"shaprl validate: {len(report.missing_trials)} planned trial(s) have no row; rerun", file=sys.stderr)
+        return 1
     print(f"shaprl validate: report in {Path(args.out) / REPORT_MD}")
     return 0
 
@@ -187,13 +191,14 @@ def _sweep(p: argparse.ArgumentParser) -> None:
 def _validate(p: argparse.ArgumentParser) -> None:
     p.add_argument("analysis", help="analysis folder (holds summary.json)")
     p.add_argument("--out", required=True, help="output folder for the validation trials and report")
-    p.add_argument("--seeds", type=int, default=3, help="fresh seeds K per configuration (default: %(default)s)")
+    p.add_argument("--seeds", type=int, default=3, help="seeds K, the same for every configuration of a context")
     p.add_argument("--random", type=int, default=10, help="random control configurations R per algorithm and context")
     p.add_argument("--train-steps", type=int, help="training budget (default: the analysed study's)")
     p.add_argument("--eval-episodes", type=int, help="evaluation episodes (default: the analysed study's)")
     p.add_argument("--target", choices=list(TARGETS), help="default: the analysis's target")
     p.add_argument("--scopes", help="comma-separated selection scopes, e.g. pooled,SAC (default: all)")
     p.add_argument("--contexts", help="comma-separated task/direction, e.g. Hopper/mj2pb (default: all)")
+    p.add_argument("--dataset", help="the analysed dataset (default: the one summary.json names)")
     p.add_argument("--seed", type=int, default=0, help="seed of the fresh training seeds and random controls")
     p.add_argument("--max-concurrent", type=int, help="cap on trials at once")
     p.add_argument("--address", help="Ray cluster address (default: an embedded local Ray)")

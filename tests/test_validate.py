@@ -1,14 +1,23 @@
-"""Closed-loop validation: the right trials, written as validation rows, and an honest verdict."""
+"""Closed-loop validation: the configuration is the unit, the arms are fair, and the verdicts are honest.
+
+Known answers on synthetic validation frames (no training): a configuration that is truly better
+than random is found, one that is not is not; the test's null is exact and keeps its size where a
+trial-level test would not; failures count against a configuration. One tiny real run trains the
+plan through the sweep's machinery.
+"""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
+from scipy import stats
 
 from shaprl_ray.analysis.options import AnalysisOptions
+from shaprl_ray.analysis.sensitivity import holm
 from shaprl_ray.analysis.summary import (
     OptionsRecord,
     Provenance,
@@ -17,20 +26,35 @@ from shaprl_ray.analysis.summary import (
     Summary,
     SurrogateSettings,
     TargetInfo,
+    read_validation,
     write_summary,
 )
-from shaprl_ray.closed_loop import run_validation, validation_plan, validation_report
-from shaprl_ray.store.results import read_results
+from shaprl_ray.closed_loop import (
+    analysed_study,
+    best_measured,
+    engine_warnings,
+    run_validation,
+    sb3_default,
+    sign_flip_test,
+    stratified_rank_test,
+    validation_plan,
+    validation_report,
+)
+from shaprl_ray.store.results import ResultStore, read_results
+from shaprl_ray.study import space
+from shaprl_ray.study.study import load_study
+from shaprl_ray.vocab import TABLE1, env_id
 
 PPO_BEST = {"learning_rate": 3e-3, "gamma": 0.9, "clip_range": 0.2, "n_steps": 128}
 PPO_WORST = {"learning_rate": 1e-4, "gamma": 0.99, "clip_range": 0.3, "n_steps": 128}
+CONTEXTS = ("Hopper/mj2pb", "Hopper/pb2mj", "Walker2d/mj2pb", "Walker2d/pb2mj")
 
 
-def _selection(scope: str, goal: str, config: dict, contexts: dict[str, float]) -> dict:
+def _selection(scope: str, goal: str, config: dict, contexts: dict[str, float], algorithm: str = "PPO") -> dict:
     return {
         "scope": scope,
         "goal": goal,
-        "algorithm": "PPO",
+        "algorithm": algorithm,
         "config": config,
         "predicted": float(np.mean(list(contexts.values()))),
         "by_context": contexts,
@@ -40,15 +64,15 @@ def _selection(scope: str, goal: str, config: dict, contexts: dict[str, float]) 
     }
 
 
-def summary_of(selections: list[dict], train_steps: int, eval_episodes: int) -> Summary:
-    """A summary.json holding only what validate reads: the selections, the target and the budgets."""
+def summary_of(selections: list[dict], dataset: Path, train_steps: int, eval_episodes: int) -> Summary:
+    """A summary.json holding only what validate reads: the dataset, selections, target and budgets."""
     options = AnalysisOptions()
     return Summary(
-        dataset="synthetic",
+        dataset=str(dataset),
         provenance=Provenance(shaprl_version=None, created="2026-01-01T00:00:00", command=[]),
         study=StudyDescription(
             studies=["synthetic"],
-            provenance=["synthetic"],
+            provenance=["shaprl-ray"],
             n_rows=0,
             n_configs=0,
             algorithms=["PPO"],
@@ -78,82 +102,322 @@ def summary_of(selections: list[dict], train_steps: int, eval_episodes: int) -> 
     )
 
 
-def test_plan_has_k_seeds_per_selection_and_r_random_controls_per_context() -> None:
-    sels = [
-        _selection("PPO", "best", PPO_BEST, {"Hopper/mj2pb": -5.0, "Hopper/pb2mj": 1.0}),
-        _selection("pooled", "worst", PPO_WORST, {"Hopper/mj2pb": 50.0}),
-    ]
-    rows, roles = validation_plan(sels, seeds=3, random_configs=4, train_steps=100, eval_episodes=2)
-    selected = [r for r in rows if roles[r["config_id"]]["role"] == "selected"]
-    random = [r for r in rows if roles[r["config_id"]]["role"] == "random"]
-    assert len(selected) == 3 * 3  # (2 contexts + 1 context) x 3 seeds
-    # Hopper/mj2pb: the pooled selection needs controls of all 4 algorithms; Hopper/pb2mj only PPO's.
-    assert len(random) == (4 * 4 + 1 * 4) * 3
-    assert {r["row_kind"] for r in rows} == {"validation"}
-    assert len({r["trial_id"] for r in rows}) == len(rows)
-    assert all(r["clip_range"] is None for r in rows if r["algorithm"] == "SAC")
-    again, _ = validation_plan(sels, seeds=3, random_configs=4, train_steps=100, eval_episodes=2)
-    assert again == rows  # deterministic: a rerun resumes the same trials
-
-
-def _frame(values: dict[str, list[float]]) -> pd.DataFrame:
+def dataset_rows(context: str, configs: list[dict], gaps: list[list[float | None]], algorithm: str = "PPO") -> list:
+    """Study rows of ``configs`` in ``context`` with the given per-seed gaps (None: a failed trial)."""
+    task, direction = context.split("/")
+    source, target = ("mujoco", "pybullet") if direction == "mj2pb" else ("pybullet", "mujoco")
     rows = []
-    for cid, vals in values.items():
-        for v in vals:
-            rows.append({"config_id": cid, "status": "ok", "gap": v, "j_source": 0.0, "j_target": -v})
+    for c, (config, values) in enumerate(zip(configs, gaps, strict=True)):
+        for s, gap in enumerate(values):
+            rows.append(
+                {
+                    "study": "synthetic",
+                    "trial_id": f"{algorithm}-{task}-{direction}-c{c}-s{s}",
+                    "config_id": f"{algorithm}-{task}-{direction}-c{c}",
+                    "row_kind": "study",
+                    "algorithm": algorithm,
+                    "task": task,
+                    "direction": direction,
+                    "source_env": env_id(task, source),
+                    "target_env": env_id(task, target),
+                    "seed": s,
+                    **config,
+                    "train_steps": 256,
+                    "eval_episodes": 2,
+                    "j_source": None if gap is None else 100.0 + gap,
+                    "j_target": None if gap is None else 100.0,
+                    "gap": gap,
+                    "status": "failed" if gap is None else "ok",
+                    "provenance": "shaprl-ray",
+                }
+            )
+    return rows
+
+
+def validation_frame(plan: dict, mean_of, noise: float = 1.0, seed: int = 0, failed=()) -> pd.DataFrame:
+    """Validation rows for every planned trial: gap = mean_of(config_id, arm) + N(0, noise)."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for cid, arm in sorted(plan["arms"].items()):
+        task, direction = arm["context"].split("/")
+        for k, s in enumerate(plan["seeds"][arm["context"]]):
+            tid = f"{cid}-s{k}"
+            gap = float(mean_of(cid, arm) + rng.normal(0, noise))
+            bad = tid in failed
+            rows.append(
+                {
+                    "trial_id": tid,
+                    "config_id": cid,
+                    "seed": s,
+                    "task": task,
+                    "direction": direction,
+                    "status": "failed" if bad else "ok",
+                    "gap": None if bad else gap,
+                    "j_source": None if bad else 0.0,
+                    "j_target": None if bad else -gap,
+                }
+            )
     return pd.DataFrame(rows)
 
 
-def test_report_says_whether_the_selection_beat_random() -> None:
-    roles = {
-        "sel": {
-            "role": "selected",
-            "scope": "PPO",
-            "goal": "best",
-            "algorithm": "PPO",
-            "context": "Hopper/mj2pb",
-            "config": PPO_BEST,
-            "predicted": -3.0,
-        }
-    }
-    roles.update(
-        {f"r{i}": {"role": "random", "algorithm": "PPO", "context": "Hopper/mj2pb", "config": {}} for i in range(6)}
+def _plan(selections: list[dict], **kwargs) -> dict:
+    _, plan = validation_plan(selections, algorithms=["PPO"], train_steps=100, eval_episodes=2, **kwargs)
+    return plan
+
+
+# --- the plan -----------------------------------------------------------------------------------
+
+
+def test_every_configuration_of_a_context_gets_the_same_seeds_and_controls_come_from_the_study_space() -> None:
+    sels = [
+        _selection("PPO", "best", PPO_BEST, {"Hopper/mj2pb": -5.0, "Hopper/pb2mj": 1.0}),
+        _selection("pooled", "worst", {**PPO_WORST, "n_steps": 512}, {"Hopper/mj2pb": 50.0}),
+    ]
+    narrowed = {"PPO": space.restrict("PPO", {"n_steps": [128], "learning_rate": [1e-3, 2e-3]}), "A2C": TABLE1["A2C"]}
+    rows, plan = validation_plan(
+        sels, algorithms=["PPO", "A2C"], seeds=3, random_configs=4, train_steps=100, eval_episodes=2, spaces=narrowed
     )
-    good = _frame({"sel": [-10.0, -9.0, -11.0], **{f"r{i}": [10.0 + i, 12.0 + i, 11.0 + i] for i in range(6)}})
-    report = validation_report(good, roles, "gap")
-    (entry,) = report["configurations"]
-    assert entry["measured_mean"] == pytest.approx(-10.0)
-    assert entry["ci95"][0] < -10.0 < entry["ci95"][1]
-    assert entry["better_than_share_of_random"] == 1.0
-    (verdict,) = report["verdicts"]
-    assert verdict["beats_random"] is True and verdict["p_value"] < 0.01
-    assert "Mann-Whitney" in verdict["test"]
-    bad = _frame({"sel": [20.0, 21.0, 19.0], **{f"r{i}": [10.0 + i, 12.0 + i, 11.0 + i] for i in range(6)}})
-    report = validation_report(bad, roles, "gap")
-    assert report["verdicts"][0]["beats_random"] is False
-    assert report["configurations"][0]["better_than_share_of_random"] == 0.0
-    # For j_target higher is better, so the same trials (j_target = -gap) read the other way round.
-    assert validation_report(good, roles, "j_target")["verdicts"][0]["beats_random"] is True
+    arms = plan["arms"]
+    seeds_of: dict[str, set] = {}
+    for r in rows:
+        seeds_of.setdefault(f"{r['task']}/{r['direction']}", set()).add((r["config_id"], r["seed"]))
+    for context, pairs in seeds_of.items():
+        by_config: dict[str, list[int]] = {}
+        for cid, s in pairs:
+            by_config.setdefault(cid, []).append(s)
+        assert {tuple(sorted(v)) for v in by_config.values()} == {tuple(sorted(plan["seeds"][context]))}
+    assert len({tuple(v) for v in plan["seeds"].values()}) == 2  # contexts differ, configurations within do not
+    best = arms["val-Hopper-mj2pb-PPO-best"]
+    pooled = arms["val-Hopper-mj2pb-pooled-worst"]
+    assert len(best["controls"]) == 4 and len(pooled["controls"]) == 8  # pooled: PPO's and A2C's, not all four
+    assert {arms[c]["algorithm"] for c in pooled["controls"]} == {"PPO", "A2C"}
+    for cid in best["controls"]:
+        assert arms[cid]["config"]["n_steps"] == 128 and 1e-3 <= arms[cid]["config"]["learning_rate"] <= 2e-3
+    # SB3's PPO default (n_steps 2048) is inside Table 1 but outside this study's space, and is said so.
+    assert arms[best["default"]]["label"] == "SB3 default (outside the study's space)"
+    assert arms[best["default"]]["config"]["n_steps"] == 2048
+    assert pooled["default"] is None and pooled["incumbent"] is None  # worst selections: random only
+    assert {r["row_kind"] for r in rows} == {"validation"} and len({r["trial_id"] for r in rows}) == len(rows)
+    again, _ = validation_plan(
+        sels, algorithms=["PPO", "A2C"], seeds=3, random_configs=4, train_steps=100, eval_episodes=2, spaces=narrowed
+    )
+    assert again == rows  # deterministic: a rerun resumes the same trials
+
+
+def test_sb3_defaults_come_from_sb3_and_say_where_they_leave_table_1() -> None:
+    config, label = sb3_default("A2C", TABLE1["A2C"])
+    assert config == {"learning_rate": 7e-4, "gamma": 0.99, "gae_lambda": 1.0, "vf_coef": 0.5}
+    assert label == "SB3 default (outside Table 1)"  # gae_lambda 1.0 is outside U(0.9, 0.99)
+    assert sb3_default("PPO", TABLE1["PPO"]) == (
+        {"learning_rate": 3e-4, "gamma": 0.99, "clip_range": 0.2, "n_steps": 2048},
+        "SB3 default",
+    )
+    assert (sb3_default("DDPG", TABLE1["DDPG"])[0] or {})["buffer_size"] == 1_000_000
+    config, why = sb3_default("SAC", TABLE1["SAC"])
+    assert config is None and "ent_coef='auto'" in why
+    # The A2C default is trained with its own gae_lambda, although plan_row checks Table 1.
+    rows, plan = validation_plan(
+        [_selection("A2C", "best", {"learning_rate": 1e-3, "gamma": 0.9, "gae_lambda": 0.95, "vf_coef": 0.5},
+                    {"Hopper/mj2pb": 0.0}, algorithm="A2C")],
+        algorithms=["A2C"], seeds=1, random_configs=1, train_steps=100, eval_episodes=2,
+    )  # fmt: skip
+    (default,) = [r for r in rows if plan["arms"][r["config_id"]]["arm"] == "default"]
+    assert default["gae_lambda"] == 1.0
+    _, plan = validation_plan(
+        [_selection("SAC", "best", {"learning_rate": 1e-3, "gamma": 0.9, "tau": 0.005, "ent_coef": 0.1},
+                    {"Hopper/mj2pb": 0.0}, algorithm="SAC")],
+        algorithms=["SAC"], seeds=1, random_configs=1, train_steps=100, eval_episodes=2,
+    )  # fmt: skip
+    assert not any(a["arm"] == "default" for a in plan["arms"].values())
+    assert any("SAC" in note and "auto" in note for note in plan["notes"])
+
+
+def test_the_incumbent_is_the_best_seed_mean_with_failures_at_the_worst(tmp_path: Path) -> None:
+    configs = [dict(PPO_BEST, learning_rate=lr) for lr in (1e-4, 1e-3, 5e-3)]
+    # c0: mean 10; c1: a lucky seed at -50 and a failed one (the context's worst, 10): mean -20; c2: -5
+    rows = dataset_rows("Hopper/mj2pb", configs, [[10.0, 10.0], [-50.0, None], [-5.0, -5.0]])
+    ResultStore(tmp_path).write_rows(rows, name="all")
+    frame = analysed_study(tmp_path).frame
+    best = best_measured(frame, "gap")
+    assert best[("Hopper/mj2pb", "PPO")]["source_config_id"] == "PPO-Hopper-mj2pb-c1"
+    assert best[("Hopper/mj2pb", "PPO")]["recorded"] == pytest.approx((-50.0 + 10.0) / 2)
+    assert best[("Hopper/mj2pb", None)] == best[("Hopper/mj2pb", "PPO")]
+    assert best[("Hopper/mj2pb", "PPO")]["config"] == configs[1]
+
+
+def test_the_space_and_the_sb3_settings_come_from_the_study_folder(tmp_path: Path) -> None:
+    study = load_study("smoke")  # narrows PPO's n_steps to [128]
+    store = ResultStore(tmp_path)
+    store.write_plan(study.to_toml(), [])
+    store.write_rows(dataset_rows("Hopper/mj2pb", [PPO_BEST], [[1.0]]), name="all")
+    analysed = analysed_study(tmp_path)
+    assert analysed.space_source == f"study.toml of {tmp_path}"
+    assert analysed.space("PPO")["n_steps"].values == (128,)
+    imported = tmp_path / "imported"
+    ResultStore(imported).write_rows(dataset_rows("Hopper/mj2pb", [PPO_BEST], [[1.0]]), name="all")
+    assert analysed_study(imported).space_source.startswith("Table 1")
+
+
+def test_analysed_rows_from_other_engines_or_projects_are_named() -> None:
+    frame = pd.DataFrame(dataset_rows("Hopper/pb2mj", [PPO_BEST], [[1.0]]))
+    assert engine_warnings(frame, ["Hopper/pb2mj"]) == []
+    paper = frame.assign(source_env="shaprl/HopperPyBulletGym-v0")
+    (warning,) = engine_warnings(paper, ["Hopper/pb2mj"])
+    assert "shaprl/HopperPyBulletGym-v0 -> Hopper-v5" in warning and "shaprl/HopperPyBullet-v5" in warning
+    imported = frame.assign(provenance="shap-rlrobo@9dd2ef0:exp3/combined_HopperMuJoCoEnv-v0.csv")
+    (warning,) = engine_warnings(imported, ["Hopper/pb2mj"])
+    assert "imported" in warning and "shap-rlrobo" in warning
+
+
+# --- the statistics -----------------------------------------------------------------------------
+
+
+def test_the_stratified_rank_test_is_exact() -> None:
+    # Best in both of two contexts among 1 + 3: p = (1/4)^2 exactly; half-ranks for ties.
+    assert stratified_rank_test([[9, 1, 2, 3], [9, 1, 2, 3]]) == (1.0, 1 / 16, 16)
+    share, p, n = stratified_rank_test([[2, 1, 2, 3]])
+    assert (share, p, n) == (0.5, 0.75, 4)
+    # Against a Monte Carlo of the same stratified permutation null, with unequal R per context.
+    rng = np.random.default_rng(0)
+    scores = [rng.normal(size=r + 1) + np.r_[0.8, np.zeros(r)] for r in (10, 10, 5, 2)]
+    share, p, n = stratified_rank_test(scores)
+    assert n == 11 * 11 * 6 * 3
+    draws = 40_000
+    null = np.zeros(draws)
+    for v in scores:
+        j = rng.integers(len(v), size=draws)
+        beats = (v[j][:, None] > v[None, :]).sum(1) + 0.5 * ((v[j][:, None] == v[None, :]).sum(1) - 1)
+        null += beats / (len(v) - 1)
+    mc = np.mean(null / len(scores) >= share - 1e-12)
+    assert p == pytest.approx(mc, abs=4 * np.sqrt(mc * (1 - mc) / draws))
+
+
+def test_the_configuration_level_test_keeps_its_size_where_trial_level_mann_whitney_does_not() -> None:
+    """H0: the selection is one more random configuration. Seeds cluster within configurations
+    (configuration SD 1, seed SD 0.3): the review's W6 says a trial-level test is anti-conservative."""
+    rng = np.random.default_rng(1)
+    sims, contexts, r, k = 400, 4, 10, 3
+    ours, mwu = 0, 0
+    for _ in range(sims):
+        trials = rng.normal(size=(contexts, r + 1, 1)) + 0.3 * rng.normal(size=(contexts, r + 1, k))
+        _, p, _ = stratified_rank_test([-trials[c].mean(axis=1) for c in range(contexts)])
+        ours += p < 0.05
+        p_trials = stats.mannwhitneyu(trials[:, 0].ravel(), trials[:, 1:].ravel(), alternative="less").pvalue
+        mwu += p_trials < 0.05
+    assert ours / sims <= 0.05 + 2.5 * np.sqrt(0.05 * 0.95 / sims)
+    assert mwu / sims > 0.10  # pseudo-replication: twice and more the nominal 5% of false "verdicts"
+
+
+def test_sign_flip_test_is_exact_when_small_and_seeded_when_not() -> None:
+    assert sign_flip_test([1.0, 2.0, 3.0]) == (2.0, 1 / 8, "exact", 8)
+    assert sign_flip_test([1.0, -1.0])[1] == 0.75  # observed 0: three of four patterns reach it
+    big = sign_flip_test(np.linspace(-1, 2, 24), seed=3)
+    assert big[2:] == ("monte carlo", 9999) and big == sign_flip_test(np.linspace(-1, 2, 24), seed=3)
+
+
+def test_holm_adjusts_step_down_and_ignores_untestable() -> None:
+    assert holm([0.01, 0.04, 0.03, None]) == pytest.approx([0.03, 0.06, 0.06, None])
+    assert holm([0.2, 0.9]) == pytest.approx([0.4, 0.9]) and holm([0.5, 0.9]) == [1.0, 1.0]
+
+
+# --- the report on synthetic frames with a known answer -----------------------------------------
+
+
+def test_a_truly_better_configuration_is_found_and_an_equal_one_is_not() -> None:
+    sels = [
+        _selection("PPO", "best", PPO_BEST, dict.fromkeys(CONTEXTS, -1.0)),
+        _selection("PPO", "worst", PPO_WORST, dict.fromkeys(CONTEXTS, 9.0)),
+    ]
+    plan = _plan(sels, seeds=3, random_configs=9)
+    control_mean = {cid: 10.0 * (i % 9) for i, cid in enumerate(sorted(plan["arms"]))}
+
+    def truly_better(cid: str, arm: dict) -> float:  # lower gap is better
+        return -20.0 if arm["arm"] == "selected" and arm["goal"] == "best" else control_mean[cid]
+
+    report = validation_report(validation_frame(plan, truly_better), plan, "gap")
+    assert report.complete and report.failure_rates == {k: 0.0 for k in ("default", "random", "selected")}
+    verdict = {(v.goal, v.comparison): v for v in report.verdicts}
+    assert set(verdict) == {("best", "random"), ("best", "default"), ("worst", "random")}  # no incumbent given
+    best = verdict[("best", "random")]
+    assert best.statistic == 1.0 and best.p_value == pytest.approx(10.0**-4) and best.null == "exact"
+    assert best.permutations == 10**4 and best.as_predicted is True
+    assert verdict[("best", "default")].as_predicted is True  # 12 seed pairs, exact: p = 2^-12
+    assert verdict[("best", "default")].p_value == pytest.approx(2.0**-12)
+    entry = next(e for e in report.selections if e.goal == "best")
+    assert entry.share_of_random_beaten == 1.0 and entry.rank == 1.0 and entry.n_controls == 9
+    assert [v.p_holm for v in report.verdicts] == pytest.approx(holm([v.p_value for v in report.verdicts]))
+
+    def equal(cid: str, arm: dict) -> float:  # the selection sits at the controls' median
+        return 40.0 if arm["arm"] in ("selected", "default") else control_mean[cid]
+
+    report = validation_report(validation_frame(plan, equal, noise=0.01), plan, "gap")
+    assert not any(v.as_predicted for v in report.verdicts)
+    assert all((v.p_value or 0) > 0.3 for v in report.verdicts if v.comparison == "random")
+    # j_target = -gap here, and higher is better: the same selection must still come out best.
+    report = validation_report(validation_frame(plan, truly_better), plan, "j_target")
+    assert {(v.goal, v.comparison): v.as_predicted for v in report.verdicts}[("best", "random")] is True
+
+
+def test_a_failed_trial_counts_as_the_worst_value_not_as_missing() -> None:
+    sels = [_selection("PPO", "best", PPO_BEST, dict.fromkeys(CONTEXTS, -1.0))]
+    plan = _plan(sels, seeds=3, random_configs=9)
+    selected = [cid for cid, a in plan["arms"].items() if a["arm"] == "selected"]
+    # The selection's one surviving seed is the best of all, but two of its three seeds diverge.
+    failed = {f"{cid}-s{k}" for cid in selected for k in (1, 2)}
+
+    control_mean = {cid: 10.0 * (i % 9) for i, cid in enumerate(sorted(plan["arms"]))}
+
+    def mean(cid: str, arm: dict) -> float:
+        return -10.0 if arm["arm"] == "selected" else control_mean[cid]
+
+    report = validation_report(validation_frame(plan, mean, failed=failed), plan, "gap")
+    entry = report.selections[0]
+    assert entry.measured_mean == pytest.approx(-10.0, abs=5) and entry.n_failed == 2
+    assert (entry.scored_mean or 0) > (entry.control_mean or 0)  # two worst values outweigh one good one
+    assert report.failure_rates["selected"] == pytest.approx(2 / 3)
+    random = next(v for v in report.verdicts if v.comparison == "random")
+    assert random.as_predicted is False and random.failure_rate_selection == pytest.approx(2 / 3)
+
+
+def test_missing_planned_rows_mean_no_verdict() -> None:
+    plan = _plan([_selection("PPO", "best", PPO_BEST, {"Hopper/mj2pb": -1.0})], seeds=2, random_configs=3)
+    frame = validation_frame(plan, lambda cid, arm: 0.0)
+    report = validation_report(frame.iloc[1:], plan, "gap")
+    assert not report.complete and report.verdicts == [] and report.missing_trials == [frame["trial_id"].iloc[0]]
+
+
+# --- one tiny real run --------------------------------------------------------------------------
 
 
 @pytest.mark.slow
-def test_validate_trains_selections_and_controls_as_validation_rows(tmp_path: Path) -> None:
+def test_validate_trains_every_arm_with_common_seeds_as_validation_rows(ray_local, tmp_path: Path) -> None:
+    context = "InvertedPendulum/mj2pb"
+    data = tmp_path / "data"
+    measured = [dict(PPO_BEST, learning_rate=lr) for lr in (1e-4, 1e-3)]
+    ResultStore(data).write_rows(dataset_rows(context, measured, [[5.0, 7.0], [1.0, 2.0]]), name="all")
     analysis = tmp_path / "analysis"
     analysis.mkdir()
-    sels = [
-        _selection("PPO", "best", PPO_BEST, {"InvertedPendulum/mj2pb": -1.0}),
-        _selection("PPO", "worst", PPO_WORST, {"InvertedPendulum/mj2pb": 5.0}),
-    ]
-    write_summary(summary_of(sels, train_steps=256, eval_episodes=2), analysis)
+    sels = [_selection("PPO", "best", PPO_BEST, {context: -1.0}), _selection("PPO", "worst", PPO_WORST, {context: 5.0})]
+    write_summary(summary_of(sels, data, train_steps=256, eval_episodes=2), analysis)
     out = tmp_path / "validation"
     report = run_validation(analysis, out, seeds=2, random_configs=2, progress="off")
     frame = read_results(out)
-    assert len(frame) == 2 * 2 + 2 * 2  # 2 selections x 2 seeds + 2 controls x 2 seeds
-    assert set(frame["row_kind"]) == {"validation"}
-    assert set(frame["train_steps"]) == {256}
+    # 2 selections + SB3's default + the incumbent + 2 random controls, 2 seeds each
+    assert len(frame) == 6 * 2 and set(frame["row_kind"]) == {"validation"}
     assert (frame["status"] == "ok").all(), frame["error"].tolist()
-    assert len(report["configurations"]) == 2 and len(report["verdicts"]) == 2
-    assert all(c["n_seeds"] == 2 and c["n_controls"] == 2 for c in report["configurations"])
+    assert frame.groupby("config_id")["seed"].apply(frozenset).nunique() == 1  # the same seeds everywhere
+    incumbent = frame[frame["config_id"].str.contains("incumbent")]
+    assert set(incumbent["learning_rate"]) == {1e-3}  # the measured configuration with the lowest gap
+    assert set(frame.loc[frame["config_id"].str.endswith("default"), "n_steps"]) == {2048}
+    assert report.complete and report.warnings == []
+    assert {(v.goal, v.comparison) for v in report.verdicts} == {
+        ("best", "random"),
+        ("best", "default"),
+        ("best", "incumbent"),
+        ("worst", "random"),
+    }
+    assert read_validation(out) == report
+    assert json.loads((out / "validation.json").read_text())["schema_version"] == 1
     assert (out / "validation.md").read_text().startswith("# Closed-loop validation")
     run_validation(analysis, out, seeds=2, random_configs=2, progress="off")  # resume: nothing new
-    assert len(read_results(out)) == 8
+    assert len(read_results(out)) == 12

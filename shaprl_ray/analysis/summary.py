@@ -257,6 +257,139 @@ class Summary(Record):
         return next((s for s in self.surrogates if s.scope == scope), None)
 
 
+VALIDATION_SCHEMA_VERSION = 1
+VALIDATION_FILE = "validation.json"
+
+
+class ValidationArm(Record):
+    """One configuration ``shaprl validate`` trained in one context, with the context's K seeds."""
+
+    config_id: str
+    arm: str
+    """``selected``, ``default`` (SB3's), ``incumbent`` (the best measured) or ``random``."""
+    label: str
+    algorithm: str
+    context: str
+    config: dict[str, float | int]
+    n_planned: Count
+    n_ok: Count
+    n_failed: Count
+    """Failed trials, and trials whose target could not be computed."""
+    mean: Number
+    """Mean target over the trials that did not fail."""
+    ci95: tuple[Number, Number]
+    """t-interval of ``mean`` over those trials."""
+    scored_mean: Number
+    """Mean target with every failed trial counted as the context's worst value (what the tests use)."""
+
+
+class ValidatedSelection(Record):
+    """A selection in one context: its measured value and its rank among the random controls."""
+
+    scope: str
+    goal: str
+    algorithm: str
+    context: str
+    config_id: str
+    config: dict[str, float | int]
+    predicted: Number
+    measured_mean: Number
+    ci95: tuple[Number, Number]
+    scored_mean: Number
+    n_ok: Count
+    n_failed: Count
+    n_controls: Count
+    control_mean: Number
+    """Mean of the random controls' scored means."""
+    share_of_random_beaten: Number
+    """Share of the controls whose scored mean the selection's beats in the predicted direction (ties 1/2)."""
+    rank: Number
+    """Rank among the controls and itself, 1 = most as predicted (mid-ranks for ties)."""
+    default_mean: Number = None
+    incumbent_mean: Number = None
+    incumbent_recorded: Number = None
+    """The incumbent's seed mean in the analysed dataset (its failures counted as the worst value)."""
+
+
+class ValidationVerdict(Record):
+    """One pre-planned test of ``shaprl validate``."""
+
+    scope: str
+    goal: str
+    algorithm: str
+    comparison: str
+    """``random``, ``default`` or ``incumbent``."""
+    hypothesis: str
+    test: str
+    contexts: Count
+    statistic: Number
+    p_value: Number
+    p_holm: Number
+    """``p_value`` Holm-adjusted across every verdict of the report."""
+    null: str
+    """``exact`` or ``monte carlo``."""
+    permutations: int
+    """Size of the exact null's permutation set, or the Monte Carlo draws."""
+    permutation_seed: int | None
+    alpha: float
+    as_predicted: bool | None
+    """``p_holm < alpha``; None where the test could not be made."""
+    failure_rate_selection: Number
+    failure_rate_comparison: Number
+
+
+class ValidationReport(Record):
+    """The contents of ``validation.json`` (written by ``shaprl validate``)."""
+
+    schema_version: int = VALIDATION_SCHEMA_VERSION
+    analysis: str
+    dataset: str | None
+    target: str
+    lower_is_better: bool
+    space_source: str
+    """Where the random controls' space came from."""
+    seeds: dict[str, list[int]]
+    """The K training seeds of each context (every arm of a context gets the same)."""
+    complete: bool
+    missing_trials: list[str]
+    failure_rates: dict[str, Number]
+    """Share of failed trials per arm kind."""
+    arms: list[ValidationArm]
+    selections: list[ValidatedSelection]
+    verdicts: list[ValidationVerdict]
+    warnings: list[str]
+
+
+def write_validation(report: ValidationReport, out: str | os.PathLike) -> Path:
+    """Write ``report`` as ``<out>/validation.json`` (written whole: a temporary file, then renamed)."""
+    path = Path(out) / VALIDATION_FILE
+    tmp = path.with_name(f".{VALIDATION_FILE}.tmp")
+    tmp.write_text(json.dumps(report.model_dump(mode="json"), indent=2, allow_nan=False) + "\n")
+    tmp.replace(path)
+    return path
+
+
+def read_validation(out: str | os.PathLike) -> ValidationReport:
+    """The validated ``validation.json`` of a validation folder; a one-line :class:`ShaprlError` otherwise."""
+    path = Path(out) / VALIDATION_FILE
+    if not path.is_file():
+        raise ShaprlError(f"{out}: no {VALIDATION_FILE} (run `shaprl validate` first)")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ShaprlError(f"{path}: not JSON ({exc})") from None
+    version = data.get("schema_version") if isinstance(data, dict) else None
+    if version != VALIDATION_SCHEMA_VERSION:
+        raise ShaprlError(
+            f"{path}: validation schema version {version!r}, this shaprl-ray reads {VALIDATION_SCHEMA_VERSION}"
+        )
+    try:
+        return ValidationReport.model_validate(data)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        raise ShaprlError(f"{path}: {'.'.join(str(p) for p in first['loc'])}: {first['msg']}") from None
+
+
 def write_summary(summary: Summary, out: str | os.PathLike) -> Path:
     """Write ``summary`` as ``<out>/summary.json`` (written whole: a temporary file, then renamed)."""
     path = Path(out) / SUMMARY_FILE
