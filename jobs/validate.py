@@ -5,7 +5,10 @@
 
 Same arguments as ``shaprl validate``, attached to the cluster the job runs on. ``--out`` must be
 a file system every node mounts (trials write their rows there, the driver its report); a cloud
-URI is not supported here. Resubmitting on the same ``--out`` trains only what is missing.
+URI is not supported here. The driver also reads the analysed dataset (the one ``summary.json``
+names, or ``--dataset``) for the best measured configurations, the study's space and its engines.
+Resubmitting on the same ``--out`` trains only what is missing; the job fails (exit 1) while
+planned trials have no row, and its report then holds no verdict.
 """
 
 from __future__ import annotations
