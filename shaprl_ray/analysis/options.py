@@ -22,10 +22,13 @@ def _flag(help: str, flag: str | None = None, **argparse_kwargs: Any) -> dict[st
 
 def _scope_types(text: str) -> tuple[str, ...]:
     names = tuple(name.strip() for name in text.split(",") if name.strip())
-    for name in names:
-        check_name("scope type", name, SCOPE_TYPES)
     if not names:
         raise argparse.ArgumentTypeError(f"expected comma-separated scope types from {', '.join(SCOPE_TYPES)}")
+    try:
+        for name in names:
+            check_name("scope type", name, SCOPE_TYPES)
+    except ShaprlError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
     return names
 
 
@@ -59,7 +62,9 @@ class AnalysisOptions:
     """Seed of every random choice (CatBoost, folds, bootstrap, subsample, random search)."""
     folds: int = field(default=5, metadata=_flag("cross-validation folds, grouped by configuration"))
     """Cross-validation folds K."""
-    n_boot: int = field(default=200, metadata=_flag("bootstrap replicates over configurations", flag="--bootstrap"))
+    n_boot: int = field(
+        default=200, metadata=_flag("bootstrap replicates over configurations", flag="--bootstrap", metavar="N")
+    )
     """Bootstrap replicates over configurations."""
     scopes: tuple[str, ...] = field(
         default=SCOPE_TYPES,

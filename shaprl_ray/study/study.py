@@ -145,7 +145,10 @@ def load_study(name_or_path: str | Path) -> Study:
         return parse_study(_preset(text), default_name=text)
     path = Path(text)
     if not path.is_file():
-        raise StudyError(f"study {text!r}: no such file and no preset of that name (presets: {', '.join(PRESETS)})")
+        hint = did_you_mean(text, PRESETS)
+        raise StudyError(
+            f"study {text!r}: no such file and no preset of that name{hint} (presets: {', '.join(PRESETS)})"
+        )
     return parse_study(_read(path), default_name=path.stem, source=path.name)
 
 
