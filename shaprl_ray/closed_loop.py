@@ -333,8 +333,8 @@ def validation_plan(
     def default(context: str, algorithm: str) -> str | None:
         config, label = sb3_default(algorithm, ranges(algorithm))
         if config is None:
-            if label not in notes:
-                notes.append(f"no default arm for {algorithm}: {label}")
+            note = f"no default arm for {algorithm}: {label}"
+            notes.extend([note] if note not in notes else [])
             return None
         cid = f"val-{context.replace('/', '-')}-{algorithm}-default"
         arms[cid] = Arm(arm="default", label=label, algorithm=algorithm, context=context, config=config)

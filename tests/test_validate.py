@@ -225,11 +225,11 @@ def test_sb3_defaults_come_from_sb3_and_say_where_they_leave_table_1() -> None:
     assert default["gae_lambda"] == 1.0
     _, plan = validation_plan(
         [_selection("SAC", "best", {"learning_rate": 1e-3, "gamma": 0.9, "tau": 0.005, "ent_coef": 0.1},
-                    {"Hopper/mj2pb": 0.0}, algorithm="SAC")],
+                    {"Hopper/mj2pb": 0.0, "Hopper/pb2mj": 0.0}, algorithm="SAC")],
         algorithms=["SAC"], seeds=1, random_configs=1, train_steps=100, eval_episodes=2,
     )  # fmt: skip
     assert not any(a["arm"] == "default" for a in plan["arms"].values())
-    assert any("SAC" in note and "auto" in note for note in plan["notes"])
+    assert plan["notes"] == ["no default arm for SAC: SB3's SAC default ent_coef='auto' is no number the dataset can hold"]
 
 
 def test_the_incumbent_is_the_best_seed_mean_with_failures_at_the_worst(tmp_path: Path) -> None:
