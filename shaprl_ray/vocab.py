@@ -9,6 +9,7 @@ Name                        Meaning
 :data:`DIRECTIONS`          transfer direction -> (source engine, target engine)
 :data:`HYPERPARAMETERS`     the nine Table 1 names, in the paper's order
 :data:`TABLE1`              algorithm -> {hyperparameter: :class:`Range`} (the paper's Table 1)
+:data:`SB3_DEFAULTS`        algorithm -> {hyperparameter: SB3's constructor default} (Table 1's names)
 :data:`ROW_KINDS`           the dataset's ``row_kind``: a sampled study trial or a validation one
 :data:`STATUSES`            the dataset's ``status`` of a trial
 :data:`SCOPE_TYPES`         what one surrogate is fitted on: all rows, one algorithm, one context
@@ -151,6 +152,20 @@ TABLE1: Mapping[str, Mapping[str, Range]] = MappingProxyType(
             "buffer_size": Range.choice([10_000, 100_000, 1_000_000]),
         },
         "SAC": {**_SHARED, "tau": Range("uniform", 0.001, 0.01), "ent_coef": Range("uniform", 0.01, 0.2)},
+    }
+)
+
+
+#: Stable-Baselines3's constructor defaults of the Table 1 hyperparameters (SB3 2.x; a test reads
+#: them back from SB3's signatures). Two lie outside Table 1: A2C's ``gae_lambda`` 1.0 (Table 1:
+#: uniform(0.9, 0.99)) and SAC's ``ent_coef`` ``"auto"`` (learned during training, starting at 1.0:
+#: no number). :mod:`shaprl_ray.analysis.tunability` says how it treats each.
+SB3_DEFAULTS: Mapping[str, Mapping[str, float | int | str]] = MappingProxyType(
+    {
+        "PPO": {"learning_rate": 3e-4, "gamma": 0.99, "clip_range": 0.2, "n_steps": 2048},
+        "A2C": {"learning_rate": 7e-4, "gamma": 0.99, "gae_lambda": 1.0, "vf_coef": 0.5},
+        "DDPG": {"learning_rate": 1e-3, "gamma": 0.99, "tau": 0.005, "buffer_size": 1_000_000},
+        "SAC": {"learning_rate": 3e-4, "gamma": 0.99, "tau": 0.005, "ent_coef": "auto"},
     }
 )
 
