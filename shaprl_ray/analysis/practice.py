@@ -1,0 +1,574 @@
+"""The practitioner's stage: what tuning buys, whether it holds across tasks, how sure we are.
+
+One more stage of the analysis (issue 14), run on each algorithm's validated surrogate. It joins
+the pure functions of :mod:`~shaprl_ray.analysis.tunability`, :mod:`~shaprl_ray.analysis.fanova`,
+:mod:`~shaprl_ray.analysis.generalisation`, :mod:`~shaprl_ray.analysis.conformal` and
+:mod:`~shaprl_ray.analysis.target_comparison` into the records of ``summary.json``'s
+``practice`` section (:class:`PracticeSection`, additive to the schema):
+
+- ``tunability``: per algorithm and context (and over all contexts), the gain of tuning each
+  hyperparameter, each pair and all of them from SB3's defaults, with their Shapley split;
+- ``ablation``: the greedy path from the defaults to the incumbent, its Shapley split, and the
+  local importance around the incumbent;
+- ``fanova`` and ``importance``: variance shares, and their ranks beside mean |SHAP| and the
+  permutation importance;
+- ``loto``/``lodo``, ``concordance`` and ``cross_context``: does it hold across tasks;
+- ``targets``: the best configuration under each target and where it stands under the others;
+- ``conformal``: the half-widths of the prediction intervals and their held-out coverage.
+
+Intervals of the games come from the fold models through ``interval`` (the pipeline passes the
+delete-d jackknife of the fold models, the statistics issue's), so this module fixes no method.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+import numpy as np
+import pandas as pd
+from pydantic import Field
+
+from shaprl_ray.analysis import conformal, fanova, generalisation, target_comparison, tunability
+from shaprl_ray.analysis.generalisation import Fit
+from shaprl_ray.analysis.selection import contexts as contexts_of
+from shaprl_ray.analysis.summary import Number, Record
+from shaprl_ray.analysis.surface import ALL_CONTEXTS, Predict
+from shaprl_ray.vocab import CONTEXT, Range
+
+#: (point, the same statistic under each fold model) -> (low, high).
+Interval = Callable[[float, Sequence[float]], tuple[float, float]]
+
+
+# --- records of summary.json's ``practice`` section ----------------------------------------------
+class DefaultRecord(Record):
+    """Where the games start for one hyperparameter (:class:`~shaprl_ray.analysis.tunability.Default`)."""
+
+    hyperparameter: str
+    sb3: float | int | str
+    values: list[float]
+    treatment: str
+    note: str = ""
+
+
+class Estimate(Record):
+    """A value of the full-data surrogate with its interval over the fold models."""
+
+    value: Number
+    low: Number = None
+    high: Number = None
+
+
+class PairGain(Record):
+    a: str
+    b: str
+    gain: Estimate
+    """Tuning the pair together, the rest at the defaults."""
+    synergy: Number
+    """``v({a, b}) - v({a}) - v({b})``: what tuning them together adds."""
+
+
+class TunabilityRecord(Record):
+    """The tunability game of one algorithm in one context (``all``: the mean over the contexts)."""
+
+    algorithm: str
+    context: str
+    default_prediction: Number
+    """The surrogate at SB3's defaults (target units)."""
+    incumbent: dict[str, float | int]
+    incumbent_prediction: Number
+    gain: Estimate
+    """What tuning everything buys (target units, positive = better)."""
+    single: dict[str, Estimate]
+    """What tuning each hyperparameter alone buys."""
+    pairs: list[PairGain]
+    shapley: dict[str, Estimate]
+    """The Shapley split of ``gain`` over the hyperparameters (HyperSHAP's tunability game)."""
+    candidates: int
+
+
+class AblationStepRecord(Record):
+    hyperparameter: str
+    value: float | int
+    gain: Number
+    """Cumulative gain after switching it (target units)."""
+
+
+class AblationRecord(Record):
+    algorithm: str
+    context: str
+    incumbent: dict[str, float | int]
+    path: list[AblationStepRecord]
+    shapley: dict[str, Number]
+    """The Shapley split of the incumbent's gain (HyperSHAP's ablation game)."""
+    local_importance: dict[str, Number]
+    """Each hyperparameter's share of the variance around the incumbent (DeepCAVE's LPI)."""
+
+
+class PairShareRecord(Record):
+    a: str
+    b: str
+    share: Number
+
+
+class FanovaRecord(Record):
+    algorithm: str
+    context: str
+    variance: Number
+    main: dict[str, Number]
+    total: dict[str, Number]
+    pairs: list[PairShareRecord]
+    higher_order: Number
+    points: int
+
+
+class ImportanceRecord(Record):
+    """The hyperparameters by fANOVA total share, mean |SHAP| and permutation importance."""
+
+    algorithm: str
+    measures: dict[str, dict[str, Number]]
+    ranks: dict[str, list[int]]
+    features: list[str]
+    spearman: dict[str, Number]
+    top: dict[str, str]
+    disagreements: list[str]
+    agree_on_top: bool
+
+
+class TransferRecord(Record):
+    """A held-out context ranked by a surrogate that never saw its task (or direction)."""
+
+    algorithm: str
+    held_out: str
+    context: str
+    configs: int
+    spearman: Number
+    p: Number
+    reference_spearman: Number
+    top_percentile: Number
+
+
+class ConcordanceRecord(Record):
+    algorithm: str
+    what: str
+    raters: list[str]
+    items: int
+    w: Number
+    mean_spearman: Number
+    p: Number
+    permutations: int
+
+
+class CrossContextRecord(Record):
+    algorithm: str
+    contexts: list[str]
+    spearman: list[list[Number]]
+    mean_spearman: Number
+    p: Number
+    permutations: int
+
+
+class ConformalRecord(Record):
+    """Split-conformal half-widths of a scope's predictions and their held-out coverage."""
+
+    scope: str
+    level: float
+    unit: str
+    half_width: dict[str, Number]
+    """Per cell (``task/direction``), target units; null: too few configurations for the level."""
+    configs: dict[str, int]
+    pooled: Number
+    coverage: Number
+    coverage_by_cell: dict[str, Number]
+    n: int
+    mean_half_width: Number
+
+
+class TargetBestRecord(Record):
+    target: str
+    config: dict[str, float | int]
+    predicted: Number
+    percentile: dict[str, Number]
+
+
+class TargetComparisonRecord(Record):
+    algorithm: str
+    targets: list[str]
+    best: list[TargetBestRecord]
+    importance_ranks: dict[str, list[int]] = Field(default_factory=dict)
+    importance_spearman: dict[str, Number] = Field(default_factory=dict)
+    gap_from_returns_spearman: Number = None
+    candidates: int
+
+
+class PracticeSection(Record):
+    """``summary.json``'s ``practice``: the practitioner's questions (see the module docstring)."""
+
+    defaults: dict[str, list[DefaultRecord]]
+    tunability: list[TunabilityRecord]
+    ablation: list[AblationRecord]
+    fanova: list[FanovaRecord]
+    importance: list[ImportanceRecord]
+    loto: list[TransferRecord]
+    lodo: list[TransferRecord]
+    concordance: list[ConcordanceRecord]
+    cross_context: list[CrossContextRecord]
+    conformal: list[ConformalRecord]
+    targets: list[TargetComparisonRecord]
+    settings: dict[str, float | int]
+
+
+# --- the stage -----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PracticeOptions:
+    """Knobs of the practitioner's stage (``AnalysisOptions.practice``)."""
+
+    candidates: int = 1000
+    """Random-search candidates per coalition of the tunability game, and of the target comparison."""
+    grid_points: int = 16
+    """fANOVA grid points per continuous range."""
+    level: float = 0.9
+    """Coverage level of the conformal intervals."""
+    permutations: int = 999
+    """Permutations of Kendall's W and of the cross-context transfer (no refits: cheap)."""
+    importance_repeats: int = 3
+    """Permutations per fold model and hyperparameter of the permutation importance."""
+
+
+def fast_practice() -> PracticeOptions:
+    """Seconds, not minutes: the tests' and the demo's settings."""
+    return PracticeOptions(candidates=150, grid_points=6, permutations=99, importance_repeats=1)
+
+
+@dataclass
+class FittedScope:
+    """What the pipeline hands the stage for one algorithm's scope."""
+
+    algorithm: str
+    rows: pd.DataFrame
+    """The scope's rows (the dataset's columns)."""
+    y: np.ndarray
+    """The target per row."""
+    predict: Predict
+    """The full-data surrogate."""
+    folds: list[tuple[Predict, np.ndarray]]
+    """Fold models (one partition of the configurations) with the indices of their held-out rows."""
+    oof: np.ndarray
+    """Out-of-fold predictions per row (one row per CV repeat, or one vector)."""
+    refit: Callable[[str], Fit]
+    """``refit(column)``: the surrogate's fit without feature ``column`` (``""``: all features)."""
+    mean_abs_shap: Mapping[str, float]
+    """Mean |SHAP| of the full-data surrogate per feature."""
+    others: Mapping[str, Predict] = field(default_factory=dict)
+    """Full-data surrogates of the other targets (``j_target``, ``j_source``, ``transfer_ratio``)."""
+
+
+@dataclass
+class StageResult:
+    """One algorithm's records (the pipeline joins them with :func:`assemble`)."""
+
+    defaults: list[DefaultRecord]
+    tunability: list[TunabilityRecord]
+    ablation: list[AblationRecord]
+    fanova: list[FanovaRecord]
+    importance: ImportanceRecord
+    loto: list[TransferRecord]
+    lodo: list[TransferRecord]
+    concordance: ConcordanceRecord | None
+    cross_context: CrossContextRecord | None
+    conformal: list[ConformalRecord]
+    targets: TargetComparisonRecord | None
+
+
+def practice_stage(
+    s: FittedScope,
+    space: Mapping[str, Range],
+    target: str,
+    lower_is_better: Mapping[str, bool],
+    interval: Interval,
+    options: PracticeOptions = PracticeOptions(),
+    seed: int = 0,
+) -> StageResult:
+    """Answer the practitioner's questions for one algorithm (see the module docstring).
+
+    :param space: the algorithm's search space (the effective space, or Table 1).
+    :param target: the name of the target ``s.predict`` predicts.
+    :param lower_is_better: target name -> orientation, for ``target`` and ``s.others``.
+    :param interval: turns a statistic of the full-data surrogate and of each fold model into an interval.
+    """
+    a, rows, y = s.algorithm, s.rows, np.asarray(s.y, dtype=float)
+    lower = lower_is_better[target]
+    ctx = contexts_of(rows)
+    groups = rows["config_id"].to_numpy()
+    cells = (rows["task"].astype(str) + "/" + rows["direction"].astype(str)).to_numpy()
+    defaults = tunability.defaults_of(a, space)
+
+    # 1. tunability and ablation from the defaults
+    game_args = (a, space, defaults, ctx, lower, options.candidates, seed)
+    games = tunability.tunability(s.predict, *game_args)
+    replicas = [tunability.tunability(f, *game_args) for f, _ in s.folds]
+    tun, abl = [], []
+    for k, g in enumerate(games):
+        tun.append(_tunability_record(g, [r[k] for r in replicas], interval))
+        one = ctx if g.context == ALL_CONTEXTS else ctx[_names(ctx) == g.context]
+        ab = tunability.ablation(s.predict, a, defaults, g.incumbent, one, lower, context=g.context)
+        lpi = tunability.local_importance(s.predict, a, space, g.incumbent, one, options.grid_points)
+        abl.append(
+            _record(
+                AblationRecord,
+                algorithm=a,
+                context=g.context,
+                incumbent=g.incumbent,
+                path=[AblationStepRecord(**step.__dict__) for step in ab.path],
+                shapley=ab.game.shapley(),
+                local_importance=lpi,
+            )
+        )
+
+    # 2. variance shares beside mean |SHAP| and permutation importance
+    shares = fanova.fanova(s.predict, a, space, ctx, options.grid_points)
+    perm = fanova.permutation_importance(s.folds, rows, y, list(space), groups, cells, options.importance_repeats, seed)
+    measures = {
+        "fanova_total": shares[-1].total,
+        "mean_abs_shap": {h: float(s.mean_abs_shap[h]) for h in space},
+        "permutation": perm,
+    }
+    agreement = fanova.compare_importances(measures)
+
+    # 3. across tasks and directions
+    transfer: dict[str, list[TransferRecord]] = {}
+    for by in ("task", "direction"):
+        if rows[by].nunique() < 2:
+            transfer[by] = []
+            continue
+        scores = generalisation.leave_one_out(rows, y, s.refit(by), by, lower, reference=_mean_oof(s.oof))
+        transfer[by] = [_record(TransferRecord, algorithm=a, **score.__dict__) for score in scores]
+    concordance = cross = None
+    if len(ctx) > 2:
+        models = generalisation.per_context_models(rows, y, s.refit(""))
+        names = list(models)
+        per_context = [fanova.fanova(models[c], a, space, ctx[_names(ctx) == c], options.grid_points)[0] for c in names]
+        matrix = np.array([[p.total[h] for h in space] for p in per_context])
+        w = generalisation.concordance(matrix, names, "importance", a, options.permutations, seed)
+        concordance = _record(ConcordanceRecord, **w.__dict__)
+        cc = generalisation.cross_context(rows, y, models, a, options.permutations, seed)
+        cross = _record(CrossContextRecord, **cc.__dict__)
+
+    # 5. conformal intervals of the predictions and their held-out coverage
+    conf = []
+    for unit in conformal.UNITS:
+        cal = conformal.calibrate(y, s.oof, groups, cells, options.level, unit)
+        cov = conformal.held_out_coverage(y, s.oof, groups, cells, options.level, unit, seed=seed)
+        conf.append(
+            _record(
+                ConformalRecord,
+                scope=a,
+                level=options.level,
+                unit=unit,
+                half_width=cal.half_width,
+                configs=cal.configs,
+                pooled=cal.pooled,
+                coverage=cov.coverage,
+                coverage_by_cell=cov.by_cell,
+                n=cov.n,
+                mean_half_width=cov.mean_half_width,
+            )
+        )
+
+    # 4. which target
+    targets = None
+    if s.others:
+        predicts = {target: s.predict, **s.others}
+        importance = {target: shares[-1].total}
+        for name, predict in s.others.items():
+            importance[name] = fanova.fanova(predict, a, space, ctx, options.grid_points)[-1].total
+        tc = target_comparison.compare_targets(
+            predicts, lower_is_better, a, space, ctx, importance, options.candidates, seed
+        )
+        targets = _record(
+            TargetComparisonRecord,
+            algorithm=a,
+            targets=tc.targets,
+            best=[_record(TargetBestRecord, **b.__dict__) for b in tc.best],
+            importance_ranks=tc.importance.ranks if tc.importance else {},
+            importance_spearman=tc.importance.spearman if tc.importance else {},
+            gap_from_returns_spearman=tc.gap_from_returns_spearman,
+            candidates=tc.candidates,
+        )
+    return StageResult(
+        defaults=[DefaultRecord(**{**d.__dict__, "values": list(d.values)}) for d in defaults.values()],
+        tunability=tun,
+        ablation=abl,
+        fanova=[_fanova_record(f) for f in shares],
+        importance=_record(
+            ImportanceRecord,
+            algorithm=a,
+            measures=measures,
+            ranks=agreement.ranks,
+            features=agreement.features,
+            spearman=agreement.spearman,
+            top=agreement.top,
+            disagreements=agreement.disagreements,
+            agree_on_top=agreement.agree_on_top,
+        ),
+        loto=transfer["task"],
+        lodo=transfer["direction"],
+        concordance=concordance,
+        cross_context=cross,
+        conformal=conf,
+        targets=targets,
+    )
+
+
+R = TypeVar("R", bound=Record)
+
+
+def _record(cls: type[R], **fields: Any) -> R:
+    """``cls`` validated from plain values (floats where the schema allows null, numpy scalars)."""
+    return cls.model_validate(fields)
+
+
+def _names(ctx: pd.DataFrame) -> np.ndarray:
+    return (ctx[CONTEXT[0]].astype(str) + "/" + ctx[CONTEXT[1]].astype(str)).to_numpy()
+
+
+def _mean_oof(oof: np.ndarray) -> np.ndarray:
+    oof = np.asarray(oof, dtype=float)
+    return oof.mean(axis=0) if oof.ndim == 2 else oof
+
+
+def _estimate(point: float, replicates: Sequence[float], interval: Interval) -> Estimate:
+    low, high = interval(point, replicates) if len(replicates) > 1 else (None, None)
+    return Estimate(value=point, low=low, high=high)
+
+
+def _tunability_record(
+    g: tunability.Tunability, replicas: list[tunability.Tunability], interval: Interval
+) -> TunabilityRecord:
+    players = g.game.players
+    phi = g.game.shapley()
+    phi_reps = [r.game.shapley() for r in replicas]
+    return TunabilityRecord(
+        algorithm=g.algorithm,
+        context=g.context,
+        default_prediction=g.default_prediction,
+        incumbent=g.incumbent,
+        incumbent_prediction=g.incumbent_prediction,
+        gain=_estimate(g.gain, [r.gain for r in replicas], interval),
+        single={h: _estimate(g.game.value([h]), [r.game.value([h]) for r in replicas], interval) for h in players},
+        pairs=[
+            PairGain(
+                a=p,
+                b=q,
+                gain=_estimate(g.game.value([p, q]), [r.game.value([p, q]) for r in replicas], interval),
+                synergy=g.game.synergy(p, q),
+            )
+            for i, p in enumerate(players)
+            for q in players[i + 1 :]
+        ],
+        shapley={h: _estimate(phi[h], [r[h] for r in phi_reps], interval) for h in players},
+        candidates=g.candidates,
+    )
+
+
+def _fanova_record(f: fanova.Fanova) -> FanovaRecord:
+    return _record(
+        FanovaRecord,
+        algorithm=f.algorithm,
+        context=f.context,
+        variance=f.variance,
+        main=f.main,
+        total=f.total,
+        pairs=[PairShareRecord(a=p.a, b=p.b, share=p.share) for p in f.pairs],
+        higher_order=f.higher_order,
+        points=f.points,
+    )
+
+
+def assemble(results: Mapping[str, StageResult], options: PracticeOptions) -> PracticeSection:
+    """The ``practice`` section from each algorithm's :class:`StageResult`."""
+    parts = list(results.values())
+    return PracticeSection(
+        defaults={a: r.defaults for a, r in results.items()},
+        tunability=[t for r in parts for t in r.tunability],
+        ablation=[t for r in parts for t in r.ablation],
+        fanova=[t for r in parts for t in r.fanova],
+        importance=[r.importance for r in parts],
+        loto=[t for r in parts for t in r.loto],
+        lodo=[t for r in parts for t in r.lodo],
+        concordance=[r.concordance for r in parts if r.concordance is not None],
+        cross_context=[r.cross_context for r in parts if r.cross_context is not None],
+        conformal=[t for r in parts for t in r.conformal],
+        targets=[r.targets for r in parts if r.targets is not None],
+        settings={k: v for k, v in options.__dict__.items()},
+    )
+
+
+def _g(v: float | None) -> str:
+    return "n/a" if v is None else f"{v:.3g}"
+
+
+def _ci(e: Estimate) -> str:
+    return _g(e.value) if e.low is None else f"{_g(e.value)} [{_g(e.low)}, {_g(e.high)}]"
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"] + [
+        "| " + " | ".join(r) + " |" for r in rows
+    ]
+
+
+def readme_tables(section: PracticeSection, target_label: str) -> list[str]:
+    """The section's headline tables in Markdown: tunability per algorithm, across tasks, coverage."""
+    lines = [
+        f"#### What tuning buys from SB3's defaults ({target_label}; mean over the contexts; 95% intervals)",
+        "",
+    ]
+    rows = []
+    for t in (t for t in section.tunability if t.context == ALL_CONTEXTS):
+        best = max(t.single, key=lambda h: t.single[h].value or 0.0)
+        singles = "; ".join(f"{h} {_ci(e)}" for h, e in t.single.items())
+        notes = "; ".join(d.note for d in section.defaults[t.algorithm] if d.note)
+        rows.append([t.algorithm, _g(t.default_prediction), _ci(t.gain), best, singles, notes or "SB3's own"])
+    lines += _table(["algorithm", "at defaults", "tune all", "worth tuning most", "tune one alone", "defaults"], rows)
+    lines += ["", "#### Does it hold across tasks?", ""]
+    rows = []
+    for w in section.concordance:
+        a = w.algorithm
+        loto = [x.spearman for x in section.loto if x.algorithm == a and x.spearman is not None]
+        ref = [x.reference_spearman for x in section.loto if x.algorithm == a and x.reference_spearman is not None]
+        lodo = [x.spearman for x in section.lodo if x.algorithm == a and x.spearman is not None]
+        top = [x.top_percentile for x in section.loto if x.algorithm == a and x.top_percentile is not None]
+        cc = next(c for c in section.cross_context if c.algorithm == a)
+        rows.append(
+            [
+                a,
+                f"{np.mean(loto):.2f} ({min(loto):.2f} to {max(loto):.2f})" if loto else "n/a",
+                f"{np.mean(ref):.2f}" if ref else "n/a",
+                f"{np.mean(top):.2f}" if top else "n/a",
+                f"{np.mean(lodo):.2f}" if lodo else "n/a",
+                f"{w.w:.2f} (p {w.p:.3f})",
+                f"{cc.mean_spearman:.2f} (p {cc.p:.3f})",
+            ]
+        )
+    header = ["algorithm", "leave-one-task-out rho", "in-context rho", "top pick percentile"]
+    lines += _table([*header, "leave-one-direction-out rho", "Kendall's W of importances", "cross-context rho"], rows)
+    lines += ["", "#### How far off? Conformal intervals and their coverage on held-out configurations", ""]
+    rows = []
+    for c in section.conformal:
+        widths = [v for v in c.half_width.values() if v is not None]
+        cell_coverage = [v for v in c.coverage_by_cell.values() if v is not None]
+        lowest = min(cell_coverage) if cell_coverage else None
+        rows.append(
+            [
+                c.scope,
+                "seed mean" if c.unit == "config" else "one seed",
+                f"{c.level:.0%}",
+                f"{c.coverage:.3f}" if c.coverage is not None else "n/a",
+                f"{lowest:.2f}" if lowest is not None else "n/a",
+                f"{np.median(widths):.3g}" if widths else "n/a",
+            ]
+        )
+    lines += _table(["algorithm", "covers", "level", "held-out coverage", "lowest cell", "median half-width"], rows)
+    return lines
