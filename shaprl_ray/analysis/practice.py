@@ -519,6 +519,16 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
     ]
 
 
+def worth_tuning(section: PracticeSection) -> dict[str, str]:
+    """Per algorithm, the hyperparameter whose tuning alone gains most over all contexts."""
+    out = {}
+    for t in section.tunability:
+        if t.context == ALL_CONTEXTS:
+            gains = {h: e.value or 0.0 for h, e in t.single.items()}
+            out[t.algorithm] = max(gains, key=gains.__getitem__)
+    return out
+
+
 def readme_tables(section: PracticeSection, target_label: str) -> list[str]:
     """The section's headline tables in Markdown: tunability per algorithm, across tasks, coverage."""
     lines = [
@@ -526,8 +536,9 @@ def readme_tables(section: PracticeSection, target_label: str) -> list[str]:
         "",
     ]
     rows = []
+    worth = worth_tuning(section)
     for t in (t for t in section.tunability if t.context == ALL_CONTEXTS):
-        best = max(t.single, key=lambda h: t.single[h].value or 0.0)
+        best = worth[t.algorithm]
         singles = "; ".join(f"{h} {_ci(e)}" for h, e in t.single.items())
         notes = "; ".join(d.note for d in section.defaults[t.algorithm] if d.note)
         rows.append([t.algorithm, _g(t.default_prediction), _ci(t.gain), best, singles, notes or "SB3's own"])
