@@ -15,13 +15,14 @@ surrogate (CatBoost with the pipeline's parameters, task and direction as catego
 and times each stage against one bare CatBoost fit on the 9,600 rows measured in the same run.
 It writes ``benchmarks/results/practice_stages.json`` and ``practice_stages.md``. Usage::
 
-    nice python benchmarks/bench_practice_stages.py [--data ../shared/data/shap-rlrobo] [--quick]
+    nice python benchmarks/bench_practice_stages.py [--data ../shared/data/shap-rlrobo] [--quick] [--render]
 """
 
 from __future__ import annotations
 
 import argparse
 import functools
+import json
 import sys
 import tempfile
 import time
@@ -71,7 +72,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA, help="the shap-rlrobo folder (default: %(default)s)")
     parser.add_argument("--quick", action="store_true", help="fewer candidates, grid points and permutations")
+    parser.add_argument("--render", action="store_true", help="only rewrite the .md from the last .json")
     args = parser.parse_args()
+    if args.render:
+        print(write_markdown(json.loads((RESULTS / "practice_stages.json").read_text())["figures"]))
+        return
     if not args.data.is_dir():
         sys.exit(f"bench_practice_stages: the published dataset is not at {args.data}; pass --data <folder>")
 
@@ -80,7 +85,7 @@ def main() -> None:
     from shaprl_ray.analysis.explanation import shap_values
     from shaprl_ray.analysis.options import SurrogateParams
     from shaprl_ray.analysis.pipeline import load
-    from shaprl_ray.analysis.practice import FittedScope, PracticeOptions, assemble, practice_stage, readme_tables
+    from shaprl_ray.analysis.practice import FittedScope, PracticeOptions, assemble, practice_stage
     from shaprl_ray.analysis.surrogate import design_matrix, feature_set, fit_catboost, folds_of
     from shaprl_ray.analysis.targets import target_values
     from shaprl_ray.store.importers import import_shap_rlrobo
@@ -169,6 +174,15 @@ def main() -> None:
         "practice": section.model_dump(mode="json"),
     }
     write_result("practice_stages", {"benchmark": "practice_stages", "machine": machine, "figures": figures})
+    print(write_markdown(figures))
+
+
+def write_markdown(figures: dict[str, Any]) -> str:
+    """``practice_stages.md`` from the figures of ``practice_stages.json``; returns its text."""
+    from shaprl_ray.analysis.practice import PracticeSection, readme_tables
+
+    section = PracticeSection.model_validate(figures["practice"])
+    seconds = figures["stages_s"]
     text = [
         "# The practitioner's stages on the published data (issue 14, phase 1)",
         "",
@@ -178,10 +192,11 @@ def main() -> None:
         *readme_tables(section, "gap, return units"),
         "",
         f"The stage took {seconds['practice stage']:.0f} s = {figures['ratio_stage_to_bare_fit']:.0f} bare CatBoost "
-        f"fits of the 9,600 rows ({bare:.2f} s each in the same run); with its surrogates {total:.0f} s.",
+        f"fits of the 9,600 rows ({figures['bare_catboost_fit_s']:.2f} s each in the same run); "
+        f"with its surrogates {sum(seconds.values()):.0f} s.",
     ]
     (RESULTS / "practice_stages.md").write_text("\n".join(text) + "\n")
-    print("\n".join(text))
+    return "\n".join(text)
 
 
 if __name__ == "__main__":

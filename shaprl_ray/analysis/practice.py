@@ -538,7 +538,10 @@ def readme_tables(section: PracticeSection, target_label: str) -> list[str]:
     rows = []
     worth = worth_tuning(section)
     for t in (t for t in section.tunability if t.context == ALL_CONTEXTS):
-        best = worth[t.algorithm]
+        most = t.single[worth[t.algorithm]].value or 0.0
+        # A runner-up whose interval reaches the top's gain is not told apart from it.
+        tied = [h for h, e in t.single.items() if h != worth[t.algorithm] and e.high is not None and e.high >= most]
+        best = worth[t.algorithm] + (f" (not told apart from {', '.join(tied)})" if tied else "")
         singles = "; ".join(f"{h} {_ci(e)}" for h, e in t.single.items())
         notes = "; ".join(d.note for d in section.defaults[t.algorithm] if d.note)
         rows.append([t.algorithm, _g(t.default_prediction), _ci(t.gain), best, singles, notes or "SB3's own"])
