@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import shaprl_ray.envs as envs
-from shaprl_ray.envs.bullet import BulletModel
+from shaprl_ray.envs.bullet import pybullet
 from shaprl_ray.envs.task import TASKS, get_task
 
 TASK_NAMES = list(TASKS)
@@ -21,24 +21,48 @@ def _random_actions(space: gym.spaces.Box, n: int, seed: int) -> np.ndarray:
 
 @pytest.mark.parametrize("task", TASK_NAMES)
 def test_task_definitions_reproduce_gymnasium(task: str) -> None:
-    """Fed MuJoCo's states, the shared functions give gymnasium's observations, rewards, terminations."""
+    """Fed MuJoCo's states, the shared functions give gymnasium's observations, rewards, terminations and info."""
     spec = get_task(task)
     env = gym.make(spec.mujoco_id)
-    data = env.unwrapped.data
-    obs, _ = env.reset(seed=1)
+    data, init_qpos = env.unwrapped.data, env.unwrapped.init_qpos
+    obs, info = env.reset(seed=1)
     np.testing.assert_allclose(spec.observe(data.qpos, data.qvel), obs, atol=1e-6)
+    assert spec.reset_info(data.qpos, init_qpos) == info
     terminations = 0
     for i, action in enumerate(_random_actions(env.action_space, 1000, seed=2)):
         qpos_before = data.qpos.copy()
-        obs, reward, terminated, truncated, _ = env.step(action)
+        obs, reward, terminated, truncated, info = env.step(action)
         np.testing.assert_allclose(spec.observe(data.qpos, data.qvel), obs, atol=1e-6)
-        assert spec.reward(qpos_before, data.qpos, data.qvel, action, env.unwrapped.dt) == pytest.approx(reward, abs=1e-6)
+        ours, our_info = spec.step_reward(qpos_before, data.qpos, data.qvel, action, env.unwrapped.dt, init_qpos)
+        assert ours == pytest.approx(reward, abs=1e-9)
+        assert our_info == info  # same keys, same values (to the last bit: the same arithmetic)
         assert spec.is_terminated(data.qpos, data.qvel) == terminated
         terminations += terminated
         if terminated or truncated:
-            obs, _ = env.reset(seed=100 + i)
+            obs, info = env.reset(seed=100 + i)
+            assert spec.reset_info(data.qpos, init_qpos) == info
     if task != "HalfCheetah":
         assert terminations > 0  # the termination rule was exercised, not only its negative
+
+
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_twin_info_has_gymnasium_keys_and_its_own_values(task: str) -> None:
+    """The twin's step and reset info carry gymnasium's keys, computed from the twin's own state."""
+    mj, pb = envs.make_env(task, "mujoco"), envs.make_env(task, "pybullet")
+    (_, mj_reset), (_, pb_reset) = mj.reset(seed=0), pb.reset(seed=0)
+    assert pb_reset.keys() == mj_reset.keys()
+    np.testing.assert_allclose(list(pb_reset.values()), list(mj_reset.values()), atol=1e-12)  # same start state
+    action = _random_actions(mj.action_space, 1, seed=0)[0]
+    x_before = pb.unwrapped.state()[0][0]
+    _, pb_reward, _, _, pb_info = pb.step(action)
+    _, _, _, _, mj_info = mj.step(action)
+    assert list(pb_info) == list(mj_info)
+    if "x_velocity" in pb_info:
+        x_after = pb.unwrapped.state()[0][0]
+        assert pb_info["x_position"] == x_after
+        assert pb_info["x_velocity"] == pytest.approx((x_after - x_before) / pb.unwrapped.dt)
+        assert pb_info["reward_ctrl"] == mj_info["reward_ctrl"]  # a function of the action alone
+    assert pb_reward == pytest.approx(sum(v for k, v in pb_info.items() if k.startswith("reward_")))
 
 
 @pytest.mark.parametrize("task", TASK_NAMES)
@@ -62,12 +86,16 @@ def test_same_seed_same_initial_state(task: str) -> None:
 
 @pytest.mark.parametrize("task", TASK_NAMES)
 def test_same_state_same_observation_bodies_and_inertia(task: str) -> None:
-    """At one (qpos, qvel): the same observation, body COM positions, and mass matrix (minus armature)."""
+    """At one (qpos, qvel): the same observation, body COM positions, and mass matrix.
+
+    The robot's PyBullet mass matrix is MuJoCo's M minus the armature; the rotors' is exactly the
+    armature of their dofs, so M + A is what the gear constraints make the joints feel.
+    """
     spec = get_task(task)
     model = mujoco.MjModel.from_xml_path(str(spec.xml_path))
     data = mujoco.MjData(model)
-    bullet = BulletModel(model)
     pb = envs.make_env(task, "pybullet").unwrapped
+    bullet, cid = pb.bullet, pb.bullet.client
     rng = np.random.default_rng(0)
     for _ in range(3):
         qpos = model.qpos0 + rng.uniform(-0.3, 0.3, model.nq)
@@ -76,17 +104,20 @@ def test_same_state_same_observation_bodies_and_inertia(task: str) -> None:
         mujoco.mj_forward(model, data)
         pb.set_state(qpos, qvel)
         np.testing.assert_allclose(pb._observation(), spec.observe(data.qpos, data.qvel), atol=1e-9)
-        bullet.set_state(qpos, qvel)
         com = bullet.body_positions()
         for b in range(1, model.nbody):
             np.testing.assert_allclose(com[model.body(b).name], data.xipos[b], atol=1e-9)
         mass_mj = np.zeros((model.nv, model.nv))
         mujoco.mj_fullM(model, data, mass_mj)
-        mass_pb = np.array(bullet.client.calculateMassMatrix(bullet.robot, (qpos - model.qpos0).tolist()))
+        mass_pb = np.array(pybullet.calculateMassMatrix(bullet.robot, (qpos - model.qpos0).tolist(), physicsClientId=cid))
         np.testing.assert_allclose(mass_pb, mass_mj - np.diag(model.dof_armature), atol=1e-9)
-    assert sum(bullet.client.getDynamicsInfo(bullet.robot, i)[0] for i in range(len(bullet._links))) == pytest.approx(
-        model.body_mass.sum()
-    )
+    rotors = bullet.rotor_dofs
+    assert rotors == [d for d in range(model.nv) if model.dof_armature[d] > 0]
+    if rotors:
+        rotor_mass = np.array(pybullet.calculateMassMatrix(bullet.rotors, [0.0] * len(rotors), physicsClientId=cid))
+        np.testing.assert_allclose(rotor_mass, np.diag(model.dof_armature[rotors]), atol=1e-12)
+    masses = [pybullet.getDynamicsInfo(bullet.robot, i, physicsClientId=cid)[0] for i in bullet.body_links().values()]
+    assert sum(masses) == pytest.approx(model.body_mass.sum())
 
 
 def _episode(env: gym.Env, actions: np.ndarray | None, seed: int) -> tuple[int, list[np.ndarray]]:
@@ -129,9 +160,17 @@ def test_walkers_stand_fall_and_terminate_alike(task: str) -> None:
         assert max(lengths) < 1000, (engine, lengths)
 
 
-def test_halfcheetah_rests_at_the_same_height() -> None:
-    heights = [_episode(envs.make_env("HalfCheetah", e), None, 0)[1][199][1] for e in envs.ENGINES]
-    assert abs(heights[0] - heights[1]) < 0.03, heights
+def test_halfcheetah_rests_on_the_floor_at_about_the_same_height() -> None:
+    """After 200 zero-action steps the twin's feet rest on the floor (Bullet's hard contacts: under
+    1 mm deep) and its torso within 5 cm of MuJoCo's. Two feet with friction make the rest pose
+    statically indeterminate: the landing leaves it (MuJoCo's soft contacts: 3.2 cm lower), so
+    the bound only catches gross errors such as a robot dropped from the wrong height."""
+    envs_ = {e: envs.make_env("HalfCheetah", e) for e in envs.ENGINES}
+    heights = [_episode(envs_[e], None, 0)[1][199][1] for e in envs.ENGINES]
+    assert abs(heights[0] - heights[1]) < 0.05, heights
+    bullet = envs_["pybullet"].unwrapped.bullet
+    depths = [c[8] for c in pybullet.getContactPoints(bullet.floor, bullet.robot, physicsClientId=bullet.client)]
+    assert depths and min(depths) > -1e-3, depths
 
 
 @pytest.mark.parametrize("task", ["Hopper", "Walker2d", "HalfCheetah"])
@@ -159,9 +198,9 @@ def test_floor_contacts_happen_in_both_engines() -> None:
         env.reset(seed=0)
         for _ in range(20):
             env.step(np.zeros(3, np.float32))
-    engine = pb.unwrapped.engine
+    bullet = pb.unwrapped.bullet
     assert mj.unwrapped.data.ncon > 0
-    assert len(engine.client.getContactPoints(engine.floor, engine.robot)) > 0
+    assert len(pybullet.getContactPoints(bullet.floor, bullet.robot, physicsClientId=bullet.client)) > 0
 
 
 def test_unknown_names_list_the_valid_ones() -> None:

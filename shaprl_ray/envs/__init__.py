@@ -7,7 +7,9 @@ Importing this package registers the PyBullet twins with gymnasium::
     env = gym.make("shaprl/HopperPyBullet-v5")
 
 Use :func:`env_id` / :func:`make_env` to go from the study's names (task, engine) to environments,
-and :func:`engines_of` to go from a transfer direction to its (source, target) engines.
+and :func:`engines_of` to go from a transfer direction to its (source, target) engines. The twins'
+physics has a version, :data:`TWIN_VERSION` (history in :mod:`shaprl_ray.envs.twin`): the ids stay
+the same across versions, so every result records it.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import mujoco
 
 from shaprl_ray.envs.physics import PHYSICS_PARAMETERS, scale_physics
 from shaprl_ray.envs.task import TASKS, get_task
+from shaprl_ray.envs.twin import TWIN_VERSION
 
 ENGINES = ("mujoco", "pybullet")
 DIRECTIONS = {"mj2pb": ("mujoco", "pybullet"), "pb2mj": ("pybullet", "mujoco")}
@@ -80,4 +83,5 @@ def _register() -> None:
 mujoco.set_mju_user_warning(_mujoco_warning)
 _register()
 
-__all__ = ["DIRECTIONS", "ENGINES", "PHYSICS_PARAMETERS", "TASKS", "engines_of", "env_id", "get_task", "make_env"]
+__all__ = ["DIRECTIONS", "ENGINES", "PHYSICS_PARAMETERS", "TASKS", "TWIN_VERSION", "engines_of", "env_id", "get_task",
+           "make_env"]

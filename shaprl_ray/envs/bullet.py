@@ -1,4 +1,4 @@
-"""The PyBullet engine of a twin: MuJoCo's compiled model, rebuilt as a PyBullet multibody.
+"""The PyBullet engine of a twin: MuJoCo's compiled model, rebuilt as PyBullet multibodies.
 
 Why not ``pybullet.loadMJCF``? It loads gymnasium's files, but what it builds is a different robot:
 it places every link's centre of mass at the body origin instead of at the geoms (the Hopper thigh's
@@ -23,26 +23,91 @@ geoms               capsules, spheres, boxes, cylinders and planes with MuJoCo's
                     exclusion.
 friction            per link, the max of its geoms' and the floor's sliding friction (MuJoCo's
                     pair rule is max; PyBullet multiplies, so the floor gets friction 1).
-actuators           torque = gear x clip(ctrl, ctrlrange) at every substep; PyBullet's default
-                    velocity motors and link damping are switched off.
-damping, springs    -damping x qvel - stiffness x (qpos - qpos_spring), at every substep.
-armature            a torque -A (M + A)^-1 (tau - c + f) at every substep, from PyBullet's own
-                    mass matrix M, bias forces c and the contact forces f of the substep
-                    before: the joint-space inertia becomes M + A, as in MuJoCo (exact in free
-                    motion, one substep late in contact).
+actuators           torque = gear x clip(ctrl, ctrlrange); PyBullet's default velocity motors
+                    and link damping are switched off.
+armature            a *rotor* per dof with armature A, in a fixed-base multibody of its own:
+                    inertia A about its axis (mass A for a slide), no collision shape, tied to
+                    its dof by a gear constraint (``JOINT_GEAR``, ratio -1, no position
+                    correction) so that it turns with the joint's velocity. Its kinetic energy
+                    is MuJoCo's armature term 1/2 A qdot^2, and Bullet's constraint solver sees
+                    the joint-space inertia M + A in the same solve as the contacts and joint
+                    limits: exact under constraints too, not only in free motion.
+damping, springs    -damping x qvel - stiffness x (qpos - qpos_spring), evaluated at the start
+                    of every ``stepSimulation`` call and held for its ``hold`` PyBullet steps.
 joint limits        PyBullet's hard joint limits at MuJoCo's ``range``.
 timestep            ``opt.timestep / substeps`` per PyBullet step, so an environment step spans
                     exactly MuJoCo's dt = timestep x frame_skip.
 ==================  ===========================================================================
 
+Bullet's solver and contact settings (:func:`engine_parameters`), all set explicitly; PyBullet's
+world defaults in brackets. Measured in ``benchmarks/bench_twin_solvers.py``
+(``benchmarks/results/twins_solvers.md``):
+
+================================  ==============  ================================================
+setting                           value           why
+================================  ==============  ================================================
+``constraintSolverType``          SI              [SI] sequential impulse. Dantzig's exact LCP
+                                                  was measured and rejected: Bullet 3.2's MLCP
+                                                  couples a constraint whose two sides are the
+                                                  same multibody from one side only
+                                                  (``computeConstraintMatrixOffDiagElement-
+                                                  MultiBody``), and an upper joint limit keeps
+                                                  its Jacobian on the other side, so with two
+                                                  rows active it drives joints through their
+                                                  upper limits (Hopper: 11 rad/s peaks against
+                                                  MuJoCo's 7).
+``numSolverIterations``           20              [50] close to a converged solve (200 x 20)
+                                                  after 20 steps, a small fraction of the gap to
+                                                  MuJoCo; 10 is further, 50 no closer to MuJoCo.
+``numNonContactInnerIterations``  1 (per task)    [1] sweeps over the non-contact rows (the
+                                                  rotors' gears, the joint limits) per iteration;
+                                                  each task sets its own (``twin.DEFAULTS``): the
+                                                  fewest that bring a limit's push-back within 2%
+                                                  of the converged solve (HalfCheetah 7, Hopper
+                                                  5: a heavy armature behind a light link passes
+                                                  an impulse a fraction per sweep).
+``solverResidualThreshold``       0               [1e-7] always run the iterations: the default
+                                                  stops on an absolute impulse residual, loose
+                                                  for light links (5e-4 free-motion error).
+``contactERP``, ``erp``           h / 0.02 s      [0.08, 0.2] penetration of a contact or a joint
+                                                  limit decays with MuJoCo's constraint time
+                                                  constant (``solref`` 0.02 s in all four models)
+                                                  whatever the step h, instead of a fixed
+                                                  fraction per step that made the stiffness
+                                                  depend on the substep count.
+``frictionERP``                   as contact ERP  [0.2] acts only with friction anchors, which are
+                                                  off; stated so that nothing is implicit.
+``enableConeFriction``            0 (box)         [1] MuJoCo's models use the pyramidal cone
+                                                  (``opt.cone = 0``); for planar motion it, the
+                                                  box and the cone all bound the in-plane friction
+                                                  by mu x normal force (measured: no difference).
+``warmStartingFactor``            0               [0.1] nothing carried from one step's solve to
+                                                  the next (multibody contacts ignore it anyway
+                                                  without articulated warm starting).
+``useSplitImpulse``               0               [1] Bullet 3.2's multibody contacts ignore split
+                                                  impulse (that branch is commented out); off,
+                                                  the setting says what happens.
+``contactBreakingThreshold``      0.02 m          [0.02] contact points up to 2 cm apart are kept
+                                                  as speculative contacts, so a fast foot stops at
+                                                  the floor within one step.
+``deterministicOverlappingPairs``  1              [0] contact order independent of history.
+``restitution`` (per body)        0               [0] MuJoCo's contacts do not bounce.
+``maxJointVelocity`` (per body)   1e6             [100] Bullet clamps every joint velocity; MuJoCo
+                                                  has no clamp (Walker2d reaches 58 rad/s).
+================================  ==============  ================================================
+
+A reset (:meth:`BulletModel.set_state`) drops Bullet's cached contact points, so nothing from
+before the reset can change what follows it.
+
 What remains different (the engines' difference, which the study measures):
-- Contacts: MuJoCo's soft, convex-optimised contacts (solref/solimp, margin) against Bullet's
-  sequential-impulse solver with its own ERP and penetration recovery; MuJoCo's elliptic versus
-  Bullet's pyramid-ish friction cone; torsional/rolling friction (condim 3: none in either).
+- Contacts: MuJoCo's soft, convex-optimised contacts (solref/solimp, margin) against Bullet's hard
+  contacts with Baumgarte penetration recovery (ERP); friction: MuJoCo's pyramidal cone against
+  Bullet's box, equal for in-plane forces; torsional/rolling friction: none in either.
 - Integrators: MuJoCo's RK4 (InvertedPendulum, Hopper, Walker2d) or Euler with implicit damping
-  (HalfCheetah) against Bullet's semi-implicit Euler on finer substeps.
+  (HalfCheetah) against Bullet's semi-implicit Euler on ``substeps`` finer steps; damping and
+  springs are explicit in the twin and held over a ``stepSimulation`` call.
 - Joint limits: MuJoCo's soft limit constraints against Bullet's hard limits.
-- Armature during contact (see above) and the explicit (not implicit) damping and spring torques.
+- The solver: Bullet's 20 sequential-impulse iterations against MuJoCo's converged Newton solve.
 """
 
 from __future__ import annotations
@@ -51,6 +116,7 @@ import contextlib
 import os
 import sys
 from dataclasses import dataclass
+from typing import Mapping
 
 import mujoco
 import numpy as np
@@ -58,8 +124,9 @@ import numpy as np
 
 @contextlib.contextmanager
 def _quiet_c_output():
-    """Silence what C code prints: PyBullet announces its build time (stderr) on import and argv
-    (stdout) on every connection, which would fill every trial's log and break progress bars."""
+    """Silence what C code prints: PyBullet announces its build time (stderr) on import, argv
+    (stdout) on every connection and "switched solver" on a solver change, which would fill every
+    trial's log and break progress bars."""
     sys.stdout.flush()
     sys.stderr.flush()
     saved = [os.dup(1), os.dup(2)]
@@ -75,13 +142,39 @@ def _quiet_c_output():
         os.close(devnull)
 
 
+
+
 with _quiet_c_output():
     import pybullet
-    from pybullet_utils import bullet_client
 
 # MuJoCo joint types (mjtJoint) and geom types (mjtGeom) used by the four tasks.
 _MJ_SLIDE, _MJ_HINGE = 2, 3
 _MJ_PLANE, _MJ_SPHERE, _MJ_CAPSULE, _MJ_CYLINDER, _MJ_BOX = 0, 2, 3, 5, 6
+_CONSTRAINT_TIME_CONSTANT = 0.02  # s: MuJoCo's solref[0] in all four models
+_MAX_JOINT_VELOCITY = 1e6  # rad/s or m/s: in effect no clamp, as in MuJoCo
+_GEAR_MAX_FORCE = 1e10  # N m: a gear never gives way
+
+
+def engine_parameters(dt: float) -> dict[str, float]:
+    """The twin's ``setPhysicsEngineParameter`` settings for PyBullet steps of ``dt`` s (module docstring)."""
+    erp = min(1.0, dt / _CONSTRAINT_TIME_CONSTANT)
+    return {
+        "constraintSolverType": pybullet.CONSTRAINT_SOLVER_LCP_SI,
+        "numSolverIterations": 20,
+        "numNonContactInnerIterations": 1,
+        "solverResidualThreshold": 0.0,
+        "erp": erp,
+        "contactERP": erp,
+        "frictionERP": erp,
+        "enableConeFriction": 0,
+        "warmStartingFactor": 0.0,
+        "useSplitImpulse": 0,
+        "contactBreakingThreshold": 0.02,
+        "deterministicOverlappingPairs": 1,
+    }
+
+
+_TUNABLE = tuple(engine_parameters(1e-3))
 
 
 def _xyzw(quat_wxyz: np.ndarray) -> list[float]:
@@ -112,34 +205,43 @@ class BulletModel:
 
     :param model: MuJoCo's compiled model (``mujoco.MjModel.from_xml_path``).
     :param substeps: PyBullet steps per MuJoCo timestep.
-    :param solver_iterations: Bullet's constraint-solver iterations per step. Its default, 50,
-        costs twice the time of 20; under random actions 20 moves the trajectories less than a
-        tenth as far from 50's as both are from MuJoCo's.
+    :param hold: PyBullet steps per ``stepSimulation`` call: the damping and spring torques are
+        evaluated at the start of a call and held for it (1 = every PyBullet step). Must divide the
+        PyBullet steps of every :meth:`step`.
+    :param parameters: overrides of :func:`engine_parameters`, e.g. ``{"numSolverIterations": 50}``
+        (the time step follows from ``substeps`` and ``hold``).
     """
 
-    def __init__(self, model: mujoco.MjModel, substeps: int = 1, solver_iterations: int = 20) -> None:
+    def __init__(self, model: mujoco.MjModel, substeps: int = 1, hold: int = 1,
+                 parameters: Mapping[str, float] | None = None) -> None:
+        if substeps < 1 or hold < 1:
+            raise ValueError(f"substeps ({substeps}) and hold ({hold}) must be positive")
+        unknown = set(parameters or {}) - set(_TUNABLE)
+        if unknown:
+            raise ValueError(f"unknown engine parameter(s) {sorted(unknown)}; valid: {', '.join(_TUNABLE)}")
         self.model = model
         self.substeps = substeps
-        self.dt = float(model.opt.timestep) / substeps
-        with _quiet_c_output():
-            self.client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
-        self.client.setGravity(*model.opt.gravity)
-        self.client.setPhysicsEngineParameter(fixedTimeStep=self.dt, numSubSteps=0,
-                                           numSolverIterations=solver_iterations, deterministicOverlappingPairs=1)
+        self.hold = hold
+        self.dt = float(model.opt.timestep) / substeps  # s per PyBullet step
         self.qpos0 = model.qpos0.copy()
         self.qpos_spring = model.qpos_spring.copy()
         self.damping = model.dof_damping.copy()
         self.stiffness = np.array([model.jnt_stiffness[model.dof_jntid[d]] for d in range(model.nv)])
-        self._armature = np.diag(model.dof_armature) if model.dof_armature.any() else None
-        self._previous: tuple | None = None  # last substep's (qvel, M, c, applied torque)
-        self._zeros = [0.0] * model.nv
         self.gear = model.actuator_gear[:, 0].copy()
         self.ctrlrange = model.actuator_ctrlrange.copy()
         self.actuated_dof = np.array([model.jnt_dofadr[j] for j in model.actuator_trnid[:, 0]])
-        self._links = self._plan_links()
-        self.floor, self.robot = self._build()
+        self.rotor_dofs = [d for d in range(model.nv) if model.dof_armature[d] > 0]
+        self.parameters = engine_parameters(self.dt) | dict(parameters or {})
+        self._call_dt = _exact_call_time(self.dt, hold)
+        with _quiet_c_output():  # PyBullet prints on connecting and on a solver change
+            self.client = pybullet.connect(pybullet.DIRECT)
+            self._links = self._plan_links()
+            self.floor, self.robot = self._build()
+            self.rotors = self._build_rotors()
+            self._configure()
         self._dof_links = [self._joint_link[j] for j in range(model.njnt)]
-        self._configure()
+        self._rotor_links = list(range(len(self.rotor_dofs)))
+        self.qpos, self.qvel = self.qpos0.copy(), np.zeros(model.nv)
 
     # --- construction ---------------------------------------------------------------------------
     def _plan_links(self) -> list[_Link]:
@@ -163,10 +265,7 @@ class BulletModel:
                     orientation = body_quat
                 else:
                     position, orientation = anchor - prev_anchor, np.array([1.0, 0, 0, 0])
-                joint_type = {_MJ_SLIDE: pybullet.JOINT_PRISMATIC, _MJ_HINGE: pybullet.JOINT_REVOLUTE}.get(int(m.jnt_type[j]))
-                if joint_type is None:
-                    raise NotImplementedError(f"joint type {m.jnt_type[j]} of {m.joint(j).name!r}")
-                links.append(_Link(parent_link, position, orientation, joint_type, m.jnt_axis[j].copy(), b,
+                links.append(_Link(parent_link, position, orientation, _joint_type(m, j), m.jnt_axis[j].copy(), b,
                                    k == len(joints) - 1, anchor))
                 parent_link = len(links) - 1
                 self._joint_link[j] = parent_link
@@ -180,7 +279,7 @@ class BulletModel:
         return links
 
     def _collision_shape(self, body: int, anchor: np.ndarray) -> int:
-        m, c = self.model, self.client
+        m, cid = self.model, self.client
         geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] == body and (m.geom_contype[g] or m.geom_conaffinity[g])]
         if not geoms:
             return -1
@@ -199,11 +298,12 @@ class BulletModel:
             kwargs["planeNormals"].append([0.0, 0.0, 1.0])
             kwargs["collisionFramePositions"].append((m.geom_pos[g] - anchor).tolist())
             kwargs["collisionFrameOrientations"].append(_xyzw(m.geom_quat[g]))
-        return c.createCollisionShapeArray(**kwargs)
+        return pybullet.createCollisionShapeArray(**kwargs, physicsClientId=cid)
 
     def _build(self) -> tuple[int, int]:
-        m, c = self.model, self.client
-        floor = c.createMultiBody(baseMass=0, baseCollisionShapeIndex=self._collision_shape(0, np.zeros(3)))
+        m, cid = self.model, self.client
+        floor = pybullet.createMultiBody(baseMass=0, baseCollisionShapeIndex=self._collision_shape(0, np.zeros(3)),
+                                         physicsClientId=cid)
         masses, shapes, inertial_pos, inertial_orn = [], [], [], []
         for link in self._links:
             if link.carries_body:
@@ -216,7 +316,7 @@ class BulletModel:
                 shapes.append(-1)
                 inertial_pos.append([0.0, 0.0, 0.0])
                 inertial_orn.append([0.0, 0.0, 0.0, 1.0])
-        robot = c.createMultiBody(
+        robot = pybullet.createMultiBody(
             baseMass=0,
             linkMasses=masses,
             linkCollisionShapeIndices=shapes,
@@ -229,8 +329,36 @@ class BulletModel:
             linkJointTypes=[link.joint_type for link in self._links],
             linkJointAxis=[link.axis.tolist() for link in self._links],
             flags=pybullet.URDF_USE_SELF_COLLISION if self._self_collisions() else 0,
+            physicsClientId=cid,
         )
         return floor, robot
+
+    def _build_rotors(self) -> int:
+        """The rotors: one link per dof with armature, on a fixed base of their own (-1: none).
+
+        A rotor carries its dof's armature A as inertia about its axis (as mass for a slide), has
+        no collision shape and keeps its centre of mass on its axis, so gravity does no work on it
+        (a slide rotor moves horizontally). Apart from the robot, the robot's mass matrix stays
+        MuJoCo's M - A and each gear ties two different bodies.
+        """
+        m, n = self.model, len(self.rotor_dofs)
+        if not n:
+            return -1
+        hinge = [_joint_type(m, int(m.dof_jntid[d])) == pybullet.JOINT_REVOLUTE for d in self.rotor_dofs]
+        return pybullet.createMultiBody(
+            baseMass=0,
+            linkMasses=[float(m.dof_armature[d]) for d in self.rotor_dofs],
+            linkCollisionShapeIndices=[-1] * n,
+            linkVisualShapeIndices=[-1] * n,
+            linkPositions=[[0.0, 0.0, 0.0]] * n,
+            linkOrientations=[[0.0, 0.0, 0.0, 1.0]] * n,
+            linkInertialFramePositions=[[0.0, 0.0, 0.0]] * n,
+            linkInertialFrameOrientations=[[0.0, 0.0, 0.0, 1.0]] * n,
+            linkParentIndices=[0] * n,
+            linkJointTypes=[pybullet.JOINT_REVOLUTE if h else pybullet.JOINT_PRISMATIC for h in hinge],
+            linkJointAxis=[[0.0, 1.0, 0.0] if h else [1.0, 0.0, 0.0] for h in hinge],
+            physicsClientId=self.client,
+        )
 
     def _collides(self, b1: int, b2: int) -> bool:
         """MuJoCo's contact filter between two bodies: contype/conaffinity, no parent-child pairs."""
@@ -247,93 +375,132 @@ class BulletModel:
         return any(self._collides(a, b) for a in bodies for b in bodies if a < b)
 
     def _configure(self) -> None:
-        m, c = self.model, self.client
+        m, cid = self.model, self.client
+        pybullet.setGravity(*m.opt.gravity, physicsClientId=cid)
+        pybullet.setPhysicsEngineParameter(fixedTimeStep=self._call_dt, numSubSteps=self.hold if self.hold > 1 else 0,
+                                           **self.parameters, physicsClientId=cid)
         floor_geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] == 0 and m.geom_type[g] == _MJ_PLANE]
         floor_friction = float(m.geom_friction[floor_geoms[0], 0]) if floor_geoms else 1.0
-        c.changeDynamics(self.floor, -1, lateralFriction=1.0, restitution=0.0)
+        pybullet.changeDynamics(self.floor, -1, lateralFriction=1.0, restitution=0.0, physicsClientId=cid)
         for i, link in enumerate(self._links):
-            kwargs: dict = {"linearDamping": 0.0, "angularDamping": 0.0, "jointDamping": 0.0}
+            kwargs: dict = {"jointDamping": 0.0}
             if link.carries_body:
                 geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] == link.body]
                 kwargs["lateralFriction"] = max([floor_friction] + [float(m.geom_friction[g, 0]) for g in geoms])
                 kwargs["restitution"] = 0.0
-                # Massless links get no inertia; PyBullet would otherwise derive one from the shapes.
+                # MuJoCo's principal inertia; PyBullet would otherwise derive one from the shapes.
                 kwargs["localInertiaDiagonal"] = m.body_inertia[link.body].tolist()
-            c.changeDynamics(self.robot, i, **kwargs)
+            pybullet.changeDynamics(self.robot, i, **kwargs, physicsClientId=cid)
         for j in range(m.njnt):
             if m.jnt_limited[j]:
                 lo, hi = m.jnt_range[j] - self.qpos0[m.jnt_qposadr[j]]
-                c.changeDynamics(self.robot, self._joint_link[j], jointLowerLimit=float(lo), jointUpperLimit=float(hi))
-        n = c.getNumJoints(self.robot)
-        c.setJointMotorControlArray(self.robot, list(range(n)), pybullet.VELOCITY_CONTROL, forces=[0.0] * n)
+                pybullet.changeDynamics(self.robot, self._joint_link[j], jointLowerLimit=float(lo), jointUpperLimit=float(hi),
+                                        physicsClientId=cid)
+        for i, d in enumerate(self.rotor_dofs):
+            pybullet.changeDynamics(self.rotors, i, localInertiaDiagonal=[float(m.dof_armature[d])] * 3, jointDamping=0.0,
+                                    physicsClientId=cid)
+            gear = pybullet.createConstraint(self.robot, self._joint_link[int(m.dof_jntid[d])], self.rotors, i,
+                                             pybullet.JOINT_GEAR, [0, 1, 0], [0, 0, 0], [0, 0, 0], physicsClientId=cid)
+            # ratio -1: qdot_joint - qdot_rotor = 0; no position correction (erp 0): only the
+            # velocities are tied, as MuJoCo's armature adds nothing but inertia.
+            pybullet.changeConstraint(gear, gearRatio=-1, erp=0.0, maxForce=_GEAR_MAX_FORCE, physicsClientId=cid)
+        for body in (self.robot, self.rotors)[: 2 if self.rotors >= 0 else 1]:
+            # A multibody's damping and velocity clamp are set on its base (link -1).
+            pybullet.changeDynamics(body, -1, linearDamping=0.0, angularDamping=0.0, maxJointVelocity=_MAX_JOINT_VELOCITY,
+                                    physicsClientId=cid)
+            n = pybullet.getNumJoints(body, physicsClientId=cid)
+            pybullet.setJointMotorControlArray(body, list(range(n)), pybullet.VELOCITY_CONTROL, forces=[0.0] * n,
+                                               physicsClientId=cid)
         self._filter_collisions()
 
     def _filter_collisions(self) -> None:
         """Enable exactly the link pairs that MuJoCo's contact filter lets collide."""
-        c = self.client
+        cid = self.client
         body_links = {link.body: i for i, link in enumerate(self._links) if link.carries_body}
         for b1, l1 in body_links.items():
-            c.setCollisionFilterPair(self.floor, self.robot, -1, l1, int(self._collides(0, b1)))
+            self._floor_filter = (l1, int(self._collides(0, b1)))
+            pybullet.setCollisionFilterPair(self.floor, self.robot, -1, l1, self._floor_filter[1], physicsClientId=cid)
             for b2, l2 in body_links.items():
                 if b1 < b2:
-                    c.setCollisionFilterPair(self.robot, self.robot, l1, l2, int(self._collides(b1, b2)))
+                    pybullet.setCollisionFilterPair(self.robot, self.robot, l1, l2, int(self._collides(b1, b2)),
+                                                    physicsClientId=cid)
 
     # --- state ----------------------------------------------------------------------------------
     def set_state(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
-        """Put the robot at MuJoCo's generalized position ``qpos`` and velocity ``qvel``."""
-        q = np.asarray(qpos, dtype=float) - self.qpos0
-        for j, link in enumerate(self._dof_links):
-            self.client.resetJointState(self.robot, link, float(q[j]), float(qvel[j]))
-        self._previous = None  # a jump in state is no contact force
+        """Put the robot at MuJoCo's generalized position ``qpos`` and velocity ``qvel``.
+
+        Bullet's cached contact points are dropped too, so the motion that follows depends on
+        (qpos, qvel) alone, not on what happened before.
+        """
+        qpos, qvel = np.asarray(qpos, dtype=float), np.asarray(qvel, dtype=float)
+        cid = self.client
+        # Setting a collision filter (here: setting one again) makes PyBullet rebuild the
+        # broadphase proxies of both bodies, which deletes their contact manifolds; otherwise the
+        # points of the last step survive a reset and join the first step after it.
+        link, enabled = self._floor_filter
+        pybullet.setCollisionFilterPair(self.floor, self.robot, -1, link, enabled, physicsClientId=cid)
+        pybullet.resetJointStatesMultiDof(self.robot, self._dof_links, [[x] for x in qpos - self.qpos0],
+                                          [[v] for v in qvel], physicsClientId=cid)
+        if self.rotor_dofs:
+            pybullet.resetJointStatesMultiDof(self.rotors, self._rotor_links, [[0.0]] * len(self.rotor_dofs),
+                                              [[qvel[d]] for d in self.rotor_dofs], physicsClientId=cid)
+        self._read_state()
 
     def get_state(self) -> tuple[np.ndarray, np.ndarray]:
         """MuJoCo's (qpos, qvel) of the current PyBullet state."""
-        states = self.client.getJointStates(self.robot, self._dof_links)
-        q = np.array([s[0] for s in states])
-        qd = np.array([s[1] for s in states])
-        return q + self.qpos0, qd
+        return self.qpos.copy(), self.qvel.copy()
+
+    def _read_state(self) -> None:
+        states = pybullet.getJointStates(self.robot, self._dof_links, physicsClientId=self.client)
+        self.qpos = np.array([s[0] for s in states]) + self.qpos0
+        self.qvel = np.array([s[1] for s in states])
 
     def step(self, ctrl: np.ndarray, n_steps: int) -> None:
         """Advance ``n_steps`` MuJoCo timesteps holding the actuator controls ``ctrl``."""
+        bullet_steps = n_steps * self.substeps
+        if bullet_steps % self.hold:
+            raise ValueError(f"{n_steps} MuJoCo steps are {bullet_steps} PyBullet steps, not a multiple of hold={self.hold}")
         ctrl = np.clip(np.asarray(ctrl, dtype=float), self.ctrlrange[:, 0], self.ctrlrange[:, 1])
         motor = np.zeros(self.model.nv)
         motor[self.actuated_dof] = self.gear * ctrl
-        for _ in range(n_steps * self.substeps):
-            qpos, qvel = self.get_state()
-            tau = motor - self.damping * qvel - self.stiffness * (qpos - self.qpos_spring)
-            if self._armature is not None:
-                tau = tau + self._armature_torque(qpos - self.qpos0, qvel, tau)
-            self.client.setJointMotorControlArray(self.robot, self._dof_links, pybullet.TORQUE_CONTROL, forces=tau.tolist())
-            self.client.stepSimulation()
-
-    def _armature_torque(self, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> np.ndarray:
-        """The torque -A (M + A)^-1 (tau - c + f) that gives the joints MuJoCo's inertia M + A.
-
-        PyBullet has no rotor inertia (armature). With its own mass matrix M and bias forces c, this
-        torque makes the joint accelerations those of inertia M + A. The contact forces f of this
-        substep are not known before the solver runs, so f is the generalized force the previous
-        substep's motion implies (M qdd + c - applied torque): exact in free motion, one substep
-        (at most 2 ms) late in contact.
-        """
-        mass = np.array(self.client.calculateMassMatrix(self.robot, q.tolist()))
-        bias = np.array(self.client.calculateInverseDynamics(self.robot, q.tolist(), qd.tolist(), self._zeros))
-        external = np.zeros_like(tau)
-        if self._previous is not None:
-            qd_prev, mass_prev, bias_prev, applied_prev = self._previous
-            external = mass_prev @ ((qd - qd_prev) / self.dt) + bias_prev - applied_prev
-        torque = -self._armature @ np.linalg.solve(mass + self._armature, tau - bias + external)
-        self._previous = (qd, mass, bias, tau + torque)
-        return torque
+        cid, robot, links = self.client, self.robot, self._dof_links
+        for _ in range(bullet_steps // self.hold):
+            tau = motor - self.damping * self.qvel - self.stiffness * (self.qpos - self.qpos_spring)
+            # A TORQUE_CONTROL torque stays applied through the call's internal steps.
+            pybullet.setJointMotorControlArray(robot, links, pybullet.TORQUE_CONTROL, forces=tau, physicsClientId=cid)
+            pybullet.stepSimulation(physicsClientId=cid)
+            self._read_state()
 
     def body_positions(self) -> dict[str, np.ndarray]:
         """World position of each MuJoCo body's centre of mass (MuJoCo's ``xipos``), by body name."""
-        out = {}
-        for i, link in enumerate(self._links):
-            if link.carries_body:
-                out[self.model.body(link.body).name] = np.array(self.client.getLinkState(self.robot, i)[0])
-        return out
+        return {name: np.array(pybullet.getLinkState(self.robot, i, physicsClientId=self.client)[0])
+                for name, i in self.body_links().items()}
+
+    def body_links(self) -> dict[str, int]:
+        """The PyBullet link of the robot carrying each MuJoCo body (mass, inertia, geoms), by body name."""
+        return {self.model.body(link.body).name: i for i, link in enumerate(self._links) if link.carries_body}
 
     def close(self) -> None:
         if self.client is not None:
-            self.client.disconnect()
+            pybullet.disconnect(physicsClientId=self.client)
             self.client = None
+
+
+def _joint_type(model: mujoco.MjModel, joint: int) -> int:
+    joint_type = {_MJ_SLIDE: pybullet.JOINT_PRISMATIC, _MJ_HINGE: pybullet.JOINT_REVOLUTE}.get(int(model.jnt_type[joint]))
+    if joint_type is None:
+        raise NotImplementedError(f"joint type {model.jnt_type[joint]} of {model.joint(joint).name!r}")
+    return joint_type
+
+
+def _exact_call_time(dt: float, hold: int) -> float:
+    """The time of one ``stepSimulation`` call of ``hold`` steps of ``dt``, checked to split exactly.
+
+    Bullet splits a call of time T into int(T / (T / n)) internal steps and carries the remainder to
+    the next call; unless that is exactly n with no remainder (it is for the four tasks' steps and
+    any power of two), calls would gain or lose a step.
+    """
+    total = dt * hold
+    if hold > 1 and (int(total / (total / hold)) != hold or total - hold * (total / hold) != 0.0):
+        raise ValueError(f"hold={hold} steps of {dt} s do not split exactly in floating point; use a power of two")
+    return total

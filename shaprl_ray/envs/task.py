@@ -25,26 +25,32 @@ Walker2d                      obs = [qpos[1:], clip(qvel, -10, 10)] (17); reward
 ============================  ======================================================================
 
 All tasks are truncated at 1000 steps by gymnasium's ``TimeLimit``.
+
+``info`` carries gymnasium v5's keys, so a user can see which reward term differs between engines:
+
+============================  ======================================================================
+Task                          step info (reset info)
+============================  ======================================================================
+InvertedPendulum              reward_survive (none)
+HalfCheetah                   x_position, x_velocity, reward_forward, reward_ctrl (x_position)
+Hopper, Walker2d              x_position, z_distance_from_origin, x_velocity, reward_forward,
+                              reward_ctrl, reward_survive (x_position, z_distance_from_origin)
+============================  ======================================================================
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
 
 # --- reward terms ------------------------------------------------------------------------------
-def forward_reward(x_before: float, x_after: float, dt: float, weight: float = 1.0) -> float:
-    """Forward progress of the root along x, m/s, times ``weight``."""
-    return weight * (x_after - x_before) / dt
-
-
 def control_cost(action: np.ndarray, weight: float) -> float:
-    """Quadratic action penalty ``weight * sum(action^2)``."""
-    return weight * float(np.sum(np.square(action)))
+    """Quadratic action penalty ``weight * sum(action^2)``, in gymnasium's arithmetic (float32 for float32 actions)."""
+    return weight * np.sum(np.square(action))
 
 
 # --- observations --------------------------------------------------------------------------------
@@ -138,16 +144,36 @@ class TaskSpec:
 
         return Path(gym_mujoco.__file__).parent / "assets" / self.xml_file
 
-    def reward(self, qpos_before: np.ndarray, qpos_after: np.ndarray, qvel_after: np.ndarray, action, dt: float) -> float:
-        """Reward of one environment step from the root position before and the state after it."""
-        reward = 0.0
-        if self.forward_weight:
-            reward += forward_reward(qpos_before[0], qpos_after[0], dt, self.forward_weight)
-        if self.healthy_reward and not self.is_terminated(qpos_after, qvel_after):
-            reward += self.healthy_reward
-        if self.ctrl_cost_weight:
-            reward -= control_cost(action, self.ctrl_cost_weight)
-        return reward
+    def step_reward(self, qpos_before: np.ndarray, qpos_after: np.ndarray, qvel_after: np.ndarray, action, dt: float,
+                    init_qpos: np.ndarray) -> tuple[float, dict[str, Any]]:
+        """Reward of one environment step and gymnasium v5's step ``info`` with its terms.
+
+        :param init_qpos: the model's ``qpos0`` (``z_distance_from_origin`` is measured from it).
+        """
+        if not self.forward_weight:  # InvertedPendulum: 1 while the pole stands, as an int
+            survive = int(not self.is_terminated(qpos_after, qvel_after))
+            return survive, {"reward_survive": survive}
+        x_velocity = (qpos_after[0] - qpos_before[0]) / dt
+        info: dict[str, Any] = {"x_position": qpos_after[0]}
+        if self.healthy_reward:
+            info["z_distance_from_origin"] = qpos_after[1] - init_qpos[1]
+        info["x_velocity"] = x_velocity
+        info["reward_forward"] = self.forward_weight * x_velocity
+        info["reward_ctrl"] = -control_cost(action, self.ctrl_cost_weight)
+        reward = info["reward_forward"] + info["reward_ctrl"]
+        if self.healthy_reward:
+            info["reward_survive"] = (not self.is_terminated(qpos_after, qvel_after)) * self.healthy_reward
+            reward = info["reward_forward"] + info["reward_survive"] + info["reward_ctrl"]
+        return reward, info
+
+    def reset_info(self, qpos: np.ndarray, init_qpos: np.ndarray) -> dict[str, Any]:
+        """Gymnasium v5's ``info`` of ``reset()`` at ``qpos`` (``init_qpos``: the model's ``qpos0``)."""
+        if not self.forward_weight:
+            return {}
+        info: dict[str, Any] = {"x_position": qpos[0]}
+        if self.healthy_reward:
+            info["z_distance_from_origin"] = qpos[1] - init_qpos[1]
+        return info
 
 
 TASKS: dict[str, TaskSpec] = {
