@@ -1,0 +1,436 @@
+"""The twin's datasheet: how closely each PyBullet twin follows its MuJoCo task, measured.
+
+Per task, for the twin of version :data:`~shaprl_ray.envs.twin.TWIN_VERSION`:
+
+* **free-motion error**: the relative error of the twin's joint accelerations against MuJoCo's
+  ``qacc`` at random states in the air (:func:`free_motion_error`; exact physics gives ~1e-13);
+* **divergence**: from the same states, under the same random actions, the largest difference of
+  any generalized coordinate (m or rad) and velocity (m/s or rad/s) between the twin and MuJoCo
+  after 1 and 20 environment steps; median over start states. "contact" states are MuJoCo's own
+  states of a random-action episode with the robot on the floor; "air" states are the same lifted
+  so high that the robot cannot reach the floor within 20 steps (InvertedPendulum has no floor:
+  its random-episode states are "air"). For scale: MuJoCo against itself with its other
+  integrator, from the same states (:func:`other_integrator`).
+* **fall time**: episode length under zero action (mean over seeds; HalfCheetah never ends).
+* **peak joint velocity**: the largest and the 99th-percentile |qvel| of the robot's joints (the
+  planar root excluded) under random actions, per engine.
+* **transfer**: the mean return of a PPO policy (Stable-Baselines3 defaults) trained in each engine,
+  evaluated deterministically in both.
+
+``shaprl twins`` (:func:`add_arguments`, :func:`run`) writes ``twins_datasheet.json`` and
+``twins_datasheet.md``; ``--fast`` uses a few hundred steps for a smoke test.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+
+import shaprl_ray.envs as envs
+from shaprl_ray.envs.bullet import BulletModel, pybullet
+from shaprl_ray.envs.physics import scale_physics
+from shaprl_ray.envs.task import get_task
+from shaprl_ray.envs.twin import DEFAULTS, TWIN_VERSION
+
+HORIZONS = (1, 20)
+_PLANAR_ROOT = 3  # rootx, rootz, rooty: not joints of the robot's body
+
+
+@dataclass(frozen=True)
+class Budget:
+    """How much each measurement runs (:data:`FULL` for the datasheet, :data:`FAST` for tests)."""
+
+    start_states: int = 20  # per regime (air, contact)
+    fall_seeds: int = 10
+    peak_steps: int = 5000
+    ppo_steps: int = 100_000
+    episodes: int = 10
+
+
+FULL = Budget()
+FAST = Budget(start_states=3, fall_seeds=2, peak_steps=200, ppo_steps=256, episodes=1)
+
+
+def _mujoco(task: str, integrator: int | None = None) -> gym.Env:
+    env = envs.make_env(task, "mujoco").unwrapped
+    if integrator is not None:
+        env.model.opt.integrator = integrator
+    return env
+
+
+def other_integrator(task: str) -> int:
+    """MuJoCo's other integrator for ``task``: RK4 where the task uses Euler, Euler where it uses RK4."""
+    model = _mujoco(task).model
+    euler, rk4 = int(mujoco.mjtIntegrator.mjINT_EULER), int(mujoco.mjtIntegrator.mjINT_RK4)
+    return rk4 if model.opt.integrator == euler else euler
+
+
+def _twin(task: str, **twin: Any) -> gym.Env:
+    return envs.make_env(task, "pybullet", **twin).unwrapped
+
+
+def _state(env: gym.Env) -> tuple[np.ndarray, np.ndarray]:
+    if hasattr(env, "data"):
+        return env.data.qpos.copy(), env.data.qvel.copy()
+    return env.state()
+
+
+def _actions(space: gym.spaces.Box, n: int, rng: np.random.Generator) -> np.ndarray:
+    return rng.uniform(space.low, space.high, size=(n, *space.shape)).astype(np.float32)
+
+
+def _joints(task: str, qvel: np.ndarray) -> np.ndarray:
+    return qvel[..., 0 if task == "InvertedPendulum" else _PLANAR_ROOT:]
+
+
+def free_states(model: mujoco.MjModel, n: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """``n`` random (qpos, qvel, ctrl) with every joint inside the middle 80% of its range, the planar
+    root 3 m above the floor (so nothing touches anything) and ctrl up to 1.5x its range (so that the
+    clip is exercised)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        qpos = model.qpos0.copy()
+        for j in range(model.njnt):
+            a = model.jnt_qposadr[j]
+            if model.jnt_limited[j]:
+                lo, hi = model.jnt_range[j]
+                qpos[a] = rng.uniform(lo + 0.1 * (hi - lo), hi - 0.1 * (hi - lo))
+            else:
+                qpos[a] += rng.uniform(-0.3, 0.3)
+        if model.nq > 2:  # the planar tasks' rootz
+            qpos[1] += 3.0
+        ctrl = 1.5 * rng.uniform(model.actuator_ctrlrange[:, 0], model.actuator_ctrlrange[:, 1])
+        out.append((qpos, rng.uniform(-1.0, 1.0, model.nv), ctrl))
+    return out
+
+
+def free_motion_error(model: mujoco.MjModel, bullet: BulletModel, n: int = 5, seed: int = 0) -> float:
+    """Largest relative error of the twin's joint accelerations against MuJoCo's ``qacc`` in free motion.
+
+    From :func:`free_states`, one PyBullet step of ``bullet`` (built with ``substeps=1, hold=1`` on a
+    ``model`` whose ``opt.timestep`` is one PyBullet step) gives (qvel' - qvel) / dt, which is the
+    acceleration at the state for Bullet's semi-implicit Euler; MuJoCo's ``mj_forward`` gives
+    ``qacc``. This checks gear, control clip, damping, springs, armature, gravity, inertia and axes.
+
+    :return: max over states of max |qacc_twin - qacc| / max |qacc|.
+    """
+    data = mujoco.MjData(model)
+    worst = 0.0
+    for qpos, qvel, ctrl in free_states(model, n, seed):
+        data.qpos[:], data.qvel[:], data.ctrl[:] = qpos, qvel, ctrl
+        mujoco.mj_forward(model, data)
+        bullet.set_state(qpos, qvel)
+        bullet.step(ctrl, 1)
+        qacc = (bullet.qvel - qvel) / bullet.dt
+        worst = max(worst, float(np.max(np.abs(qacc - data.qacc)) / np.max(np.abs(data.qacc))))
+    return worst
+
+
+def twin_free_motion_error(task: str, substeps: int | None = None, engine_parameters: dict[str, float] | None = None,
+                           physics: dict[str, float] | None = None, **_: Any) -> float:
+    """:func:`free_motion_error` of ``task``'s twin at its own PyBullet step (MuJoCo's timestep / substeps).
+
+    :param physics: relative scales applied to both engines' model.
+    """
+    model = mujoco.MjModel.from_xml_path(str(get_task(task).xml_path))
+    if physics:
+        scale_physics(model, physics)
+    default = DEFAULTS[task]
+    model.opt.timestep /= substeps or default["substeps"]
+    bullet = BulletModel(model, substeps=1, hold=1, parameters=default["engine_parameters"] | dict(engine_parameters or {}))
+    try:
+        return free_motion_error(model, bullet)
+    finally:
+        bullet.close()
+
+
+def limit_response_error(task: str, substeps: int | None = None, engine_parameters: dict[str, float] | None = None,
+                         **_: Any) -> float:
+    """Worst relative error of the twin's push-back from a joint limit in the step after it is crossed.
+
+    Each limited joint in turn is put 0.01 past either end of MuJoCo's range, at rest, in the air,
+    without gravity, springs or self-contact; one PyBullet step later its velocity must be
+    0.01 / 0.02 s = 0.5 back into the range (limit ERP = h / MuJoCo's time constant). Sequential
+    impulse falls short where a heavy armature sits behind a light link: its iterations pass the
+    impulse between the link and its rotor a fraction at a time.
+
+    :return: max over limits of |qvel - target| / |target| (0 for a task without limits).
+    """
+    model = mujoco.MjModel.from_xml_path(str(get_task(task).xml_path))
+    default = DEFAULTS[task]
+    model.opt.timestep /= substeps or default["substeps"]
+    bullet = BulletModel(model, parameters=default["engine_parameters"] | dict(engine_parameters or {}))
+    bullet.stiffness[:] = 0.0
+    cid = bullet.client
+    pybullet.setGravity(0, 0, 0, physicsClientId=cid)
+    links = list(bullet.body_links().values())
+    for a in links:
+        for b in links:
+            pybullet.setCollisionFilterPair(bullet.robot, bullet.robot, a, b, 0, physicsClientId=cid)
+    (qpos, _, _), = free_states(model, 1, seed=2)
+    worst = 0.0
+    for j in np.flatnonzero(model.jnt_limited):
+        for end, sign in ((1, 1.0), (0, -1.0)):
+            q = qpos.copy()
+            q[model.jnt_qposadr[j]] = model.jnt_range[j, end] + sign * 0.01
+            bullet.set_state(q, np.zeros(model.nv))
+            bullet.step(np.zeros(model.nu), 1)
+            worst = max(worst, abs(bullet.qvel[model.jnt_dofadr[j]] + sign * 0.5) / 0.5)
+    bullet.close()
+    return worst
+
+
+def start_states(task: str, n: int, seed: int = 0) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
+    """``n`` start states per regime (``"contact"``, ``"air"``) from MuJoCo's random-action episodes."""
+    env = _mujoco(task)
+    rng = np.random.default_rng(seed)
+    env.reset(seed=seed)
+    contact: list[tuple[np.ndarray, np.ndarray]] = []
+    floor = task != "InvertedPendulum"
+    t = 0
+    while len(contact) < n:
+        _, _, terminated, _, _ = env.step(_actions(env.action_space, 1, rng)[0])
+        t += 1
+        if terminated or t % 50 == 0:  # fresh episodes keep the states near the task's own
+            env.reset(seed=int(rng.integers(2**31)))
+        elif t % 7 == 0 and (env.data.ncon > 0 or not floor):
+            contact.append(_state(env))
+    if not floor:
+        return {"air": contact}
+    # Lifted so that a free fall over the longest horizon stays 1 m above the floor.
+    lift = 1.0 + 0.5 * 9.81 * (max(HORIZONS) * env.dt) ** 2
+    air = [(qpos + lift * (np.arange(len(qpos)) == 1), qvel) for qpos, qvel in contact]
+    return {"air": air, "contact": contact}
+
+
+Rollouts = list[dict[int, tuple[np.ndarray, np.ndarray]]]
+
+
+def rollouts(task: str, states: list[tuple[np.ndarray, np.ndarray]], engine: str = "pybullet", seed: int = 0,
+             horizons: tuple[int, ...] = HORIZONS, integrator: int | None = None, **twin: Any) -> Rollouts:
+    """From each of ``states``, the (qpos, qvel) after each horizon under random actions drawn from ``seed``
+    (the same actions for the same ``seed``, whatever the engine).
+
+    :param integrator: MuJoCo's integrator (``mjtIntegrator``) instead of the task's own.
+    :param twin: keyword arguments of the twin (``substeps``, ``hold``, ``engine_parameters``, ``physics``).
+    """
+    env = _mujoco(task, integrator) if engine == "mujoco" else _twin(task, **twin)
+    rng = np.random.default_rng(seed)
+    out = []
+    for qpos, qvel in states:
+        actions = _actions(env.action_space, max(horizons), rng)
+        env.set_state(qpos, qvel)
+        reached = {}
+        for t, action in enumerate(actions, start=1):
+            env.step(action)
+            if t in horizons:
+                reached[t] = _state(env)
+        out.append(reached)
+    env.close()
+    return out
+
+
+def compare(a: Rollouts, b: Rollouts) -> dict[str, dict[str, float]]:
+    """Median over start states of max |a - b| of qpos and qvel at each horizon:
+    ``{"1": {"qpos": ..., "qvel": ...}, "20": {...}}``."""
+    out = {}
+    for h in a[0]:
+        errors = [(np.max(np.abs(x[h][0] - y[h][0])), np.max(np.abs(x[h][1] - y[h][1]))) for x, y in zip(a, b)]
+        out[str(h)] = {"qpos": float(np.median([e[0] for e in errors])), "qvel": float(np.median([e[1] for e in errors]))}
+    return out
+
+
+def divergence(task: str, states: list[tuple[np.ndarray, np.ndarray]], seed: int = 0, **twin: Any) -> dict[str, dict[str, float]]:
+    """:func:`compare` of the twin's :func:`rollouts` with MuJoCo's from the same states and actions."""
+    return compare(rollouts(task, states, "mujoco", seed), rollouts(task, states, "pybullet", seed, **twin))
+
+
+def fall_times(task: str, engine: str, seeds: int, **twin: Any) -> list[int] | None:
+    """Zero-action episode lengths for reset seeds 0..seeds-1; None for a task that never ends."""
+    if not get_task(task).healthy_reward:
+        return None
+    env = envs.make_env(task, engine, **twin)
+    lengths = []
+    zero = np.zeros(env.action_space.shape, np.float32)
+    for seed in range(seeds):
+        env.reset(seed=seed)
+        for t in range(1, 1001):
+            _, _, terminated, truncated, _ = env.step(zero)
+            if terminated or truncated:
+                break
+        lengths.append(t)
+    env.close()
+    return lengths
+
+
+def peak_velocities(task: str, engine: str, steps: int, seed: int = 0, **twin: Any) -> dict[str, Any]:
+    """Max and 99th-percentile |qvel| per joint under ``steps`` random actions (rad/s or m/s)."""
+    env = envs.make_env(task, engine, **twin)
+    rng = np.random.default_rng(seed)
+    env.reset(seed=seed)
+    speeds = []
+    for action in _actions(env.action_space, steps, rng):
+        _, _, terminated, truncated, _ = env.step(action)
+        speeds.append(np.abs(_joints(task, _state(env.unwrapped)[1])))
+        if terminated or truncated:
+            env.reset()
+    env.close()
+    speeds_arr = np.array(speeds)
+    peak, p99 = speeds_arr.max(axis=0), np.percentile(speeds_arr, 99, axis=0)
+    return {"max": float(peak.max()), "p99": float(p99.max()), "per_joint_max": peak.round(2).tolist(),
+            "per_joint_p99": p99.round(2).tolist()}
+
+
+def ppo_transfer(task: str, steps: int, episodes: int, seed: int = 0) -> dict[str, dict[str, float]]:
+    """Mean return of PPO trained ``steps`` steps in each engine, evaluated in both.
+
+    :return: ``{trained_in: {evaluated_in: mean return}}``.
+    """
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.monitor import Monitor
+
+    torch.set_num_threads(1)
+    out: dict[str, dict[str, float]] = {}
+    for source in envs.ENGINES:
+        model = PPO("MlpPolicy", envs.make_env(task, source), seed=seed, verbose=0,
+                    n_steps=min(2048, steps), batch_size=min(64, steps))
+        model.learn(total_timesteps=steps)
+        out[source] = {}
+        for target in envs.ENGINES:
+            env = Monitor(envs.make_env(task, target))
+            env.reset(seed=seed + 10_000)
+            mean, _ = evaluate_policy(model, env, n_eval_episodes=episodes, deterministic=True)
+            out[source][target] = float(mean)
+            env.close()
+    return out
+
+
+def task_datasheet(task: str, budget: Budget, seed: int = 0, ppo: bool = True, **twin: Any) -> dict[str, Any]:
+    """Every measurement of the module docstring for one task."""
+    start = time.perf_counter()
+    states = start_states(task, budget.start_states, seed)
+    mj = {regime: rollouts(task, s, "mujoco", seed) for regime, s in states.items()}
+    sheet: dict[str, Any] = {
+        "free_motion_error": twin_free_motion_error(task, **twin),
+        "divergence": {regime: compare(mj[regime], rollouts(task, s, "pybullet", seed, **twin)) for regime, s in states.items()},
+        # The scale of a mere change of discretization: MuJoCo with its other integrator against itself.
+        "mujoco_other_integrator": {regime: compare(mj[regime], rollouts(task, s, "mujoco", seed, integrator=other_integrator(task)))
+                                    for regime, s in states.items()},
+        "fall_time": {e: fall_times(task, e, budget.fall_seeds, **(twin if e == "pybullet" else {})) for e in envs.ENGINES},
+        "peak_velocity": {e: peak_velocities(task, e, budget.peak_steps, seed, **(twin if e == "pybullet" else {}))
+                          for e in envs.ENGINES},
+    }
+    if ppo:
+        sheet["transfer"] = ppo_transfer(task, budget.ppo_steps, budget.episodes, seed)
+    sheet["seconds"] = round(time.perf_counter() - start, 1)
+    return sheet
+
+
+def _fmt(x: float | None, digits: int = 3) -> str:
+    return "—" if x is None else f"{x:.{digits}g}"
+
+
+def markdown(sheet: dict[str, Any]) -> str:
+    """The datasheet's tables in Markdown."""
+    b = sheet["budget"]
+    lines = [
+        f"Twin version {sheet['twin_version']}; {b['start_states']} start states per regime, {b['fall_seeds']} fall seeds, "
+        f"{b['peak_steps']:,} random steps for peaks, PPO {b['ppo_steps']:,} steps per engine, {b['episodes']} evaluation "
+        f"episodes; {sheet['seconds']:.0f} s. Regenerate: `{sheet['command']}`.",
+        "",
+        "Divergence from MuJoCo from the same states under the same random actions, median over start states of the "
+        "largest difference of any coordinate (qpos: m or rad; qvel: m/s or rad/s) after 1 and 20 steps. Free-motion: "
+        "relative error of the joint accelerations against MuJoCo's. For scale, the last column is MuJoCo against "
+        "itself with its other integrator (RK4 for Euler and back).",
+        "",
+        "| task | free-motion | air Δqvel @1 | air Δqpos @20 | contact Δqvel @1 | contact Δqpos @20 | "
+        "MuJoCo other integrator Δqpos @20 |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for task, t in sheet["tasks"].items():
+        d, other = t["divergence"], t["mujoco_other_integrator"]
+        contact = d.get("contact")
+        regime = "contact" if contact else "air"
+        lines.append(f"| {task} | {t['free_motion_error']:.0e} | {_fmt(d['air']['1']['qvel'])} | {_fmt(d['air']['20']['qpos'])} | "
+                     f"{_fmt(contact and contact['1']['qvel'])} | {_fmt(contact and contact['20']['qpos'])} | "
+                     f"{_fmt(other[regime]['20']['qpos'])} ({regime}) |")
+    lines += ["", "Zero-action episode length (steps, mean over seeds) and peak joint speed under random actions "
+              "(rad/s, max / 99th percentile over the robot's joints):", "",
+              "| task | fall MuJoCo | fall twin | peak MuJoCo | peak twin |", "|---|---:|---:|---:|---:|"]
+    for task, t in sheet["tasks"].items():
+        f, pk = t["fall_time"], t["peak_velocity"]
+        fall = {e: None if f[e] is None else float(np.mean(f[e])) for e in envs.ENGINES}
+        lines.append(f"| {task} | {_fmt(fall['mujoco'], 4)} | {_fmt(fall['pybullet'], 4)} | "
+                     f"{pk['mujoco']['max']:.1f} / {pk['mujoco']['p99']:.1f} | {pk['pybullet']['max']:.1f} / {pk['pybullet']['p99']:.1f} |")
+    if all("transfer" in t for t in sheet["tasks"].values()):
+        lines += ["", f"Mean return of PPO (Stable-Baselines3 defaults, seed {sheet['seed']}) trained {b['ppo_steps']:,} steps "
+                  "in one engine, evaluated deterministically in each:", "",
+                  "| task | MuJoCo → MuJoCo | MuJoCo → twin | twin → twin | twin → MuJoCo |", "|---|---:|---:|---:|---:|"]
+        for task, t in sheet["tasks"].items():
+            r = t["transfer"]
+            lines.append(f"| {task} | {r['mujoco']['mujoco']:.1f} | {r['mujoco']['pybullet']:.1f} | "
+                         f"{r['pybullet']['pybullet']:.1f} | {r['pybullet']['mujoco']:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+def datasheet(tasks: list[str], budget: Budget, seed: int = 0, command: str = "shaprl twins") -> dict[str, Any]:
+    """The datasheet of ``tasks`` as a JSON-ready dict."""
+    from shaprl_ray.common import library_versions
+
+    start = time.perf_counter()
+    sheet = {"twin_version": TWIN_VERSION, "budget": budget.__dict__, "seed": seed, "command": command,
+             "versions": library_versions(), "tasks": {task: task_datasheet(task, budget, seed) for task in tasks}}
+    sheet["seconds"] = round(time.perf_counter() - start, 1)
+    return sheet
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``shaprl twins``."""
+    parser.add_argument("--tasks", nargs="+", default=list(envs.TASKS), metavar="TASK", help="tasks (default: all four)")
+    parser.add_argument("--out", default="benchmarks/results", help="folder for twins_datasheet.json/.md")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--ppo-steps", type=int, default=FULL.ppo_steps, help="PPO training steps per engine")
+    parser.add_argument("--fast", action="store_true", help="a smoke test: a few hundred steps of everything")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Measure the datasheet and write it; 0 on success, 2 on bad input."""
+    for task in args.tasks:
+        if task not in envs.TASKS:
+            print(f"shaprl twins: unknown task {task!r}; valid tasks: {', '.join(envs.TASKS)}", file=sys.stderr)
+            return 2
+    if args.ppo_steps < 1:
+        print(f"shaprl twins: --ppo-steps must be positive, not {args.ppo_steps}", file=sys.stderr)
+        return 2
+    budget = FAST if args.fast else Budget(ppo_steps=args.ppo_steps)
+    out = Path(args.out)
+    command = "shaprl twins" + (" --fast" if args.fast else "") + (f" --ppo-steps {args.ppo_steps}" if args.ppo_steps != FULL.ppo_steps
+                                                                   and not args.fast else "")
+    sheet = datasheet(list(args.tasks), budget, args.seed, command)
+    out.mkdir(parents=True, exist_ok=True)
+    for name, text in (("twins_datasheet.json", json.dumps(sheet, indent=1) + "\n"), ("twins_datasheet.md", markdown(sheet))):
+        tmp = out / f".{name}.tmp"
+        tmp.write_text(text)
+        os.replace(tmp, out / name)  # a reader never sees half a file
+    print(markdown(sheet))
+    print(f"written to {out / 'twins_datasheet.json'} and {out / 'twins_datasheet.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    _parser = argparse.ArgumentParser(prog="shaprl twins", description=__doc__.splitlines()[0])
+    add_arguments(_parser)
+    sys.exit(run(_parser.parse_args()))

@@ -1,0 +1,49 @@
+"""``shaprl twins``: the datasheet's measurements at a smoke-test budget, and its command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import pytest
+
+from shaprl_ray.envs import datasheet
+from shaprl_ray.envs.twin import TWIN_VERSION
+
+
+def _args(*argv: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    datasheet.add_arguments(parser)
+    return parser.parse_args(list(argv))
+
+
+@pytest.mark.slow
+def test_fast_datasheet_writes_both_files(tmp_path: Path) -> None:
+    assert datasheet.run(_args("--fast", "--tasks", "InvertedPendulum", "Hopper", "--out", str(tmp_path))) == 0
+    sheet = json.loads((tmp_path / "twins_datasheet.json").read_text())
+    assert sheet["twin_version"] == TWIN_VERSION
+    hopper = sheet["tasks"]["Hopper"]
+    assert hopper["free_motion_error"] < 1e-7
+    assert set(hopper["divergence"]) == {"air", "contact"} and set(sheet["tasks"]["InvertedPendulum"]["divergence"]) == {"air"}
+    assert hopper["divergence"]["contact"]["20"]["qpos"] > 0.0  # two engines, not one run twice
+    assert len(hopper["fall_time"]["mujoco"]) == datasheet.FAST.fall_seeds
+    assert set(hopper["transfer"]) == {"mujoco", "pybullet"}
+    table = (tmp_path / "twins_datasheet.md").read_text()
+    assert f"Twin version {TWIN_VERSION}" in table and "| Hopper |" in table and "MuJoCo → twin" in table
+
+
+def test_bad_input_is_one_line_and_writes_nothing(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert datasheet.run(_args("--tasks", "Ant", "--out", str(tmp_path))) == 2
+    assert capsys.readouterr().err.strip() == "shaprl twins: unknown task 'Ant'; valid tasks: InvertedPendulum, HalfCheetah, Hopper, Walker2d"
+    assert datasheet.run(_args("--ppo-steps", "0", "--out", str(tmp_path))) == 2
+    assert not list(tmp_path.iterdir())
+
+
+def test_divergence_is_zero_between_identical_engines_and_not_otherwise() -> None:
+    states = datasheet.start_states("Hopper", 2)
+    twin = {regime: datasheet.rollouts("Hopper", s) for regime, s in states.items()}
+    again = {regime: datasheet.rollouts("Hopper", s) for regime, s in states.items()}
+    assert all(v == 0.0 for regime in states for h in datasheet.compare(twin[regime], again[regime]).values() for v in h.values())
+    mujoco = datasheet.rollouts("Hopper", states["contact"], "mujoco")
+    assert datasheet.compare(mujoco, twin["contact"])["20"]["qpos"] > 1e-3
