@@ -146,14 +146,15 @@ def test_zero_action_pendulum_falls_at_the_same_time() -> None:
 
 @pytest.mark.parametrize("task", ["Hopper", "Walker2d"])
 def test_walkers_stand_fall_and_terminate_alike(task: str) -> None:
-    """Same standing height, similar zero-action fall times, and random-action episodes that end."""
+    """Same standing height, zero-action fall times within 30% (measured over these 5 seeds: 0.82x
+    for Hopper, 0.84x for Walker2d), and random-action episodes that end."""
     zero = {e: [_episode(envs.make_env(task, e), None, s) for s in range(5)] for e in envs.ENGINES}
     # Standing on the floor (not dropped from the wrong height): root z after 20 steps within 2 cm.
     for (_, mj_states), (_, pb_states) in zip(zero["mujoco"], zero["pybullet"]):
         assert abs(mj_states[20][1] - pb_states[20][1]) < 0.02
     mean_mj = np.mean([n for n, _ in zero["mujoco"]])
     mean_pb = np.mean([n for n, _ in zero["pybullet"]])
-    assert 0.5 < mean_pb / mean_mj < 2.0, (mean_mj, mean_pb)
+    assert 0.7 < mean_pb / mean_mj < 1.3, (mean_mj, mean_pb)
     actions = _random_actions(envs.make_env(task, "mujoco").action_space, 1000, seed=3)
     for engine in envs.ENGINES:
         lengths = [_episode(envs.make_env(task, engine), actions, s)[0] for s in range(3)]

@@ -33,19 +33,20 @@ Substeps and hold are a fidelity/speed knob, measured against MuJoCo in
 Task              substeps  hold  inner  why
 ================  ========  ====  =====  ======================================================
 InvertedPendulum  2         4     1      MuJoCo's RK4 at 0.02 s needs finer first-order steps:
-                                         1 substep is 0.076 rad from MuJoCo after 20 steps, 2
-                                         are 0.008, 4 are 0.006 at half the speed; damping only
+                                         after 20 steps 1 substep is 0.076 rad from MuJoCo, 2
+                                         are 0.008, 4 are 0.006 at 1.2x the time; damping only
                                          (1 N s/m on a 10 kg cart): held over the env step; no
                                          armature, so no gears to iterate.
-HalfCheetah       1         1     7      MuJoCo's own Euler step of 0.01 s: 2 or 4 substeps are
-                                         no closer to MuJoCo (after 20 steps in contact) at 2-4x
-                                         the time; springs of 60-240 N m/rad are re-evaluated
-                                         every step.
-Hopper            1         4     5      Bullet's 2 ms step equals MuJoCo's, 2 or 4 substeps
+HalfCheetah       1         1     7      MuJoCo's own Euler step of 0.01 s; 2 or 4 substeps come
+                                         at most 20% closer to MuJoCo after 20 steps, are further
+                                         after one, and take 2-3x the time; springs of 60-240
+                                         N m/rad are re-evaluated every step.
+Hopper            1         4     5      Bullet's 2 ms step equals MuJoCo's; 2 or 4 substeps
                                          are no closer; damping only: one ``stepSimulation`` per
                                          env step.
-Walker2d          1         4     1      as Hopper; its armature (0.01) is light against its
-                                         links, so one sweep over the gears converges.
+Walker2d          1         4     1      as Hopper (2 or 4 substeps: 5% closer at 2-3x the
+                                         time); its armature (0.01) is light against its links,
+                                         so one sweep over the gears converges.
 ================  ========  ====  =====  ======================================================
 
 "inner" is ``numNonContactInnerIterations``, the sequential-impulse sweeps over the gears and joint
@@ -55,13 +56,15 @@ HalfCheetah and Hopper, whose armature outweighs their light links; 40% and 26% 
 
 Version History
 ---------------
-* v2: armature as rotor links coupled by gear constraints inside Bullet's (Dantzig) constraint
-  solve, exact under contacts and joint limits (v1's torque correction lagged them and let the
-  cheetah's front foot reach 58 rad/s); all contact and solver settings explicit (contact and
-  limit ERP from MuJoCo's 0.02 s time constant, box friction, no joint-velocity clamp); damping and
-  springs held over a ``stepSimulation`` call of ``hold`` steps; a reset restores the world saved
-  at construction (v1 kept cached contact points, so HalfCheetah's first step after a second
-  ``reset(seed=s)`` differed); gymnasium v5's ``info``.
+* v2: armature as rotors (a fixed-base multibody of their own) tied to their dofs by gear
+  constraints inside Bullet's sequential-impulse solve, so the joints feel M + A under contacts and
+  joint limits too (v1's torque correction lagged the constraints and let the cheetah's front foot
+  reach 58 rad/s against MuJoCo's 17); every contact and solver setting explicit (contact and limit
+  ERP from MuJoCo's 0.02 s time constant, box friction, no joint-velocity clamp, inner iterations
+  per task); damping and springs held over a ``stepSimulation`` call of ``hold`` steps, with new
+  substeps (InvertedPendulum 2, HalfCheetah 1); a reset drops Bullet's cached contact points (v1
+  kept them, so HalfCheetah's first step after a second ``reset(seed=s)`` differed and
+  ``check_env`` failed); gymnasium v5's ``info``.
 * v1: initial release: armature as a torque -A (M + A)^-1 (tau - c + f_prev) from the previous
   substep's contact forces, PyBullet's default contact settings with 20 SI iterations, damping and
   springs every substep.
