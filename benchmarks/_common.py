@@ -8,16 +8,17 @@ measured in the same run; absolute times are recorded for context.
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import platform
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from importlib import metadata
 from pathlib import Path
-import argparse
-from typing import Any, Sequence
+from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -46,9 +47,16 @@ def _memory_gib() -> float | None:
 
 def _git() -> dict[str, Any]:
     try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True, timeout=10)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO, capture_output=True,
-                               text=True, timeout=10)
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True, timeout=10
+        )
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
         return {"commit": head.stdout.strip() or None, "dirty": bool(dirty.stdout.strip())}
     except (OSError, subprocess.SubprocessError):
         return {"commit": None, "dirty": None}
@@ -75,8 +83,12 @@ def machine_info(shared: bool = True) -> dict[str, Any]:
         "versions": versions,
         "git": _git(),
         "shared": shared,
-        "note": ("the machine was shared with other work while this ran; compare the ratios, "
-                 "which are measured against a baseline in the same run, not the absolute times") if shared else None,
+        "note": (
+            "the machine was shared with other work while this ran; compare the ratios, "
+            "which are measured against a baseline in the same run, not the absolute times"
+        )
+        if shared
+        else None,
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
 
@@ -214,7 +226,7 @@ class CpuSampler:
         while not self._stop.wait(self.interval):
             self._sample()
 
-    def __enter__(self) -> "CpuSampler":
+    def __enter__(self) -> CpuSampler:
         self._sample(first=True)
         self._thread.start()
         return self

@@ -1,12 +1,12 @@
 """The whole analysis of the published 9,600-row dataset against one bare CatBoost fit, same run.
 
 The dataset is the SHAP-RLROBO study's per-seed results (``../shared/data/shap-rlrobo/``),
-imported with :func:`shaprl_ray.importers.import_shap_rlrobo` into a temporary folder. The
-analysis is :func:`shaprl_ray.analysis.run_analysis` with its default options (every scope, 5
+imported with :func:`shaprl_ray.store.importers.import_shap_rlrobo` into a temporary folder. The
+analysis is :func:`shaprl_ray.analysis.pipeline.run_analysis` with its default options (every scope, 5
 folds, 200 bootstrap replicates, interaction values, selections, the HTML report), timed from
 outside (imports of the selection and report modules included, as ``shaprl analyze`` pays them) and
 by its own ``timing`` in ``summary.json``. The baseline is one ``CatBoostRegressor`` fit with the
-surrogate's parameters (:class:`shaprl_ray.surrogate.SurrogateParams`) on the same rows, the
+surrogate's parameters (:class:`shaprl_ray.analysis.options.SurrogateParams`) on the same rows, the
 algorithm as a categorical feature and the nine hyperparameters (NaN where absent), median of
 ``--fits`` fits before and as many after the analysis.
 
@@ -40,9 +40,16 @@ def bare_fit(X, y, params) -> float:
     from catboost import CatBoostRegressor
 
     t = time.perf_counter()
-    CatBoostRegressor(iterations=params.iterations, learning_rate=params.learning_rate, depth=params.depth,
-                      random_seed=params.seed, thread_count=params.threads, one_hot_max_size=16,
-                      allow_writing_files=False, verbose=0).fit(X, y, cat_features=["algorithm"])
+    CatBoostRegressor(
+        iterations=params.iterations,
+        learning_rate=params.learning_rate,
+        depth=params.depth,
+        random_seed=params.seed,
+        thread_count=params.threads,
+        one_hot_max_size=16,
+        allow_writing_files=False,
+        verbose=0,
+    ).fit(X, y, cat_features=["algorithm"])
     return time.perf_counter() - t
 
 
@@ -77,9 +84,9 @@ class Stages:
 
 
 def profile() -> Stages:
-    import shaprl_ray.analysis as analysis
-    import shaprl_ray.selection as selection
-    import shaprl_ray.surrogate as surrogate
+    import shaprl_ray.analysis.pipeline as analysis
+    import shaprl_ray.analysis.selection as selection
+    import shaprl_ray.analysis.surrogate as surrogate
 
     stages = Stages()
     stages.wrap(analysis, "load", "load the dataset")
@@ -101,16 +108,16 @@ def main() -> None:
     parser.add_argument("--no-profile", action="store_true", help="no timing wrappers, only summary.json's timing")
     args = parser.parse_args()
     if not args.data.is_dir():
-        sys.exit(f"bench_analysis: the published dataset is not at {args.data} (the shared data folder is absent); "
-                 "pass --data <folder with exp3/combined_*.csv>")
+        sys.exit(
+            f"bench_analysis: the published dataset is not at {args.data} (the shared data folder is absent); "
+            "pass --data <folder with exp3/combined_*.csv>"
+        )
     machine = machine_info()
 
-    import numpy as np
-
-    from shaprl_ray.analysis import AnalysisOptions, load, run_analysis
-    from shaprl_ray.dataset import HYPERPARAMETERS
-    from shaprl_ray.importers import import_shap_rlrobo
-    from shaprl_ray.surrogate import SurrogateParams
+    from shaprl_ray.analysis.options import AnalysisOptions, SurrogateParams
+    from shaprl_ray.analysis.pipeline import load, run_analysis
+    from shaprl_ray.store.importers import import_shap_rlrobo
+    from shaprl_ray.vocab import HYPERPARAMETERS
 
     options = AnalysisOptions()
     params = options.surrogate
@@ -140,29 +147,57 @@ def main() -> None:
 
     bare = median(before + after)
     figures = {
-        "rows": n_rows, "analysis_s": analysis_s, "analysis_total_from_summary_s": timing["total"],
-        "bare_catboost_fit_s": bare, "bare_fits_s": {"before": before, "after": after},
-        "ratio_analysis_to_bare_fit": analysis_s / bare, "target_s": TARGET_S, "under_target": analysis_s < TARGET_S,
-        "imports_and_setup_s": analysis_s - timing["total"], "import_dataset_s": import_s,
-        "summary_timing": timing, "artefacts_mib": artefacts_mib,
-        "stages": ({k: {"s": round(v, 3), "calls": stages.calls[k], "share": round(v / analysis_s, 3)}
-                    for k, v in stages.seconds.items()} if stages else None),
-        "options": {"folds": options.folds, "n_boot": options.n_boot, "scopes": list(options.scopes),
-                    "interaction_rows": options.interaction_rows, "n_candidates": options.n_candidates,
-                    "surrogate": params.__dict__},
+        "rows": n_rows,
+        "analysis_s": analysis_s,
+        "analysis_total_from_summary_s": timing["total"],
+        "bare_catboost_fit_s": bare,
+        "bare_fits_s": {"before": before, "after": after},
+        "ratio_analysis_to_bare_fit": analysis_s / bare,
+        "target_s": TARGET_S,
+        "under_target": analysis_s < TARGET_S,
+        "imports_and_setup_s": analysis_s - timing["total"],
+        "import_dataset_s": import_s,
+        "summary_timing": timing,
+        "artefacts_mib": artefacts_mib,
+        "stages": (
+            {
+                k: {"s": round(v, 3), "calls": stages.calls[k], "share": round(v / analysis_s, 3)}
+                for k, v in stages.seconds.items()
+            }
+            if stages
+            else None
+        ),
+        "options": {
+            "folds": options.folds,
+            "n_boot": options.n_boot,
+            "scopes": list(options.scopes),
+            "interaction_rows": options.interaction_rows,
+            "n_candidates": options.n_candidates,
+            "surrogate": params.__dict__,
+        },
     }
-    body = [["whole analysis (wall, from outside)", f"{analysis_s:.1f}", f"{analysis_s / bare:.0f}", ""],
-            ["  outside run_analysis's clock (imports; the profiler pre-imports them)",
-             f"{analysis_s - timing['total']:.1f}", "", ""],
-            ["bare CatBoost fit (same params, 9,600 rows)", f"{bare:.2f}", "1", ""]]
+    body = [
+        ["whole analysis (wall, from outside)", f"{analysis_s:.1f}", f"{analysis_s / bare:.0f}", ""],
+        [
+            "  outside run_analysis's clock (imports; the profiler pre-imports them)",
+            f"{analysis_s - timing['total']:.1f}",
+            "",
+            "",
+        ],
+        ["bare CatBoost fit (same params, 9,600 rows)", f"{bare:.2f}", "1", ""],
+    ]
     body += [[f"timing: {k}", f"{v:.1f}", "", f"{v / analysis_s:.0%}"] for k, v in timing.items()]
     if stages:
-        body += [[f"stage: {k}", f"{v:.1f}", "", f"{v / analysis_s:.0%} ({stages.calls[k]} calls)"]
-                 for k, v in sorted(stages.seconds.items(), key=lambda kv: kv[0].startswith("  "))]
+        body += [
+            [f"stage: {k}", f"{v:.1f}", "", f"{v / analysis_s:.0%} ({stages.calls[k]} calls)"]
+            for k, v in sorted(stages.seconds.items(), key=lambda kv: kv[0].startswith("  "))
+        ]
     text = table(["what", "s", "/ bare fit", "share"], body, align="lrrr")
     print()
-    print(f"analysis of {n_rows} rows, default options, report included; target {TARGET_S:.0f} s: "
-          f"{'met' if analysis_s < TARGET_S else 'NOT met'}")
+    print(
+        f"analysis of {n_rows} rows, default options, report included; target {TARGET_S:.0f} s: "
+        f"{'met' if analysis_s < TARGET_S else 'NOT met'}"
+    )
     print(text)
     path = write_result("analysis", {"benchmark": "analysis", "machine": machine, "figures": figures, "table": text})
     print(f"written to {path}")

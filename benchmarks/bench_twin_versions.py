@@ -43,14 +43,15 @@ def _state(env: Any) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _joints(task: str, qvel: np.ndarray) -> np.ndarray:
-    return qvel[0 if task == "InvertedPendulum" else _PLANAR_ROOT:]
+    return qvel[0 if task == "InvertedPendulum" else _PLANAR_ROOT :]
 
 
 def _start_states(envs: Any, task: str, n: int) -> dict[str, list]:
     env = envs.make_env(task, "mujoco").unwrapped
     rng = np.random.default_rng(0)
     env.reset(seed=0)
-    states, t = [], 0
+    states: list[tuple[np.ndarray, np.ndarray]] = []
+    t = 0
     while len(states) < n:
         _, _, terminated, _, _ = env.step(rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32))
         t += 1
@@ -69,7 +70,9 @@ def _divergence(envs: Any, task: str, states: list) -> dict[str, float]:
     rng = np.random.default_rng(1)
     dq20, dv1 = [], []
     for qpos, qvel in states:
-        actions = rng.uniform(mj.action_space.low, mj.action_space.high, (20, *mj.action_space.shape)).astype(np.float32)
+        actions = rng.uniform(mj.action_space.low, mj.action_space.high, (20, *mj.action_space.shape)).astype(
+            np.float32
+        )
         mj.set_state(qpos, qvel)
         pb.set_state(qpos, qvel)
         for t, action in enumerate(actions, start=1):
@@ -90,11 +93,13 @@ def _fall(envs: Any, task: str, engine: str, seeds: int) -> float | None:
     lengths = []
     for seed in range(seeds):
         env.reset(seed=seed)
+        length = 1000
         for t in range(1, 1001):
             _, _, terminated, truncated, _ = env.step(np.zeros(env.action_space.shape, np.float32))
             if terminated or truncated:
+                length = t
                 break
-        lengths.append(t)
+        lengths.append(length)
     return float(np.mean(lengths))
 
 
@@ -104,12 +109,18 @@ def _peaks(envs: Any, task: str, engine: str, steps: int) -> dict[str, Any]:
     env.reset(seed=0)
     speeds = []
     for _ in range(steps):
-        _, _, terminated, truncated, _ = env.step(rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32))
+        _, _, terminated, truncated, _ = env.step(
+            rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
+        )
         speeds.append(np.abs(_joints(task, _state(env.unwrapped)[1])))
         if terminated or truncated:
             env.reset()
     s = np.array(speeds)
-    return {"max": float(s.max()), "p99": float(np.percentile(s, 99, axis=0).max()), "per_joint_max": s.max(axis=0).round(1).tolist()}
+    return {
+        "max": float(s.max()),
+        "p99": float(np.percentile(s, 99, axis=0).max()),
+        "per_joint_max": s.max(axis=0).round(1).tolist(),
+    }
 
 
 def _check_env(envs: Any, task: str) -> str:
@@ -127,7 +138,9 @@ def _check_env(envs: Any, task: str) -> str:
 def _rate(envs: Any, task: str, engine: str, steps: int) -> float:
     env = envs.make_env(task, engine)
     rng = np.random.default_rng(0)
-    actions = rng.uniform(env.action_space.low, env.action_space.high, (steps, *env.action_space.shape)).astype(np.float32)
+    actions = rng.uniform(env.action_space.low, env.action_space.high, (steps, *env.action_space.shape)).astype(
+        np.float32
+    )
     env.reset(seed=0)
     start = time.process_time()
     for action in actions:
@@ -158,8 +171,17 @@ def measure(states: int, steps: int, seeds: int) -> dict[str, Any]:
 
 def _run(source: Path, args: argparse.Namespace) -> dict[str, Any]:
     env = dict(os.environ, PYTHONPATH=str(source))
-    argv = [sys.executable, str(Path(__file__).resolve()), "--measure", "--states", str(args.states), "--steps", str(args.steps),
-            "--seeds", str(args.seeds)]
+    argv = [
+        sys.executable,
+        str(Path(__file__).resolve()),
+        "--measure",
+        "--states",
+        str(args.states),
+        "--steps",
+        str(args.steps),
+        "--seeds",
+        str(args.seeds),
+    ]
     done = subprocess.run(argv, env=env, cwd=source, capture_output=True, text=True, check=True)
     return json.loads(done.stdout.strip().splitlines()[-1])
 
@@ -171,12 +193,16 @@ def _cell(x: float | None, fmt: str = "{:.3f}") -> str:
 def markdown(result: dict[str, Any]) -> str:
     old, new = result["old_label"], result["new_label"]
     a, b = result[old]["tasks"], result[new]["tasks"]
-    lines = [f"Twin {old} (`{result['old_commit']}`) against {new}, measured by one run of "
-             f"`benchmarks/bench_twin_versions.py` ({result['states']} start states per regime, {result['steps']} random "
-             f"steps, {result['seeds']} fall seeds; {result['seconds']:.0f} s). MuJoCo's figures are the same for both.", "",
-             f"| task | Δqpos@20 contact {old} → {new} | Δqpos@20 air | Δqvel@1 contact | fall MuJoCo | fall {old} → {new} | "
-             f"peak MuJoCo max / p99 | peak {old} → {new} | check_env {old} → {new} | twin / MuJoCo {old} → {new} |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---|---:|"]
+    lines = [
+        f"Twin {old} (`{result['old_commit']}`) against {new}, measured by one run of "
+        f"`benchmarks/bench_twin_versions.py` ({result['states']} start states per regime, {result['steps']} random "
+        f"steps, {result['seeds']} fall seeds; {result['seconds']:.0f} s). MuJoCo's figures are the same for both.",
+        "",
+        f"| task | Δqpos@20 contact {old} → {new} | Δqpos@20 air | Δqvel@1 contact | fall MuJoCo | "
+        f"fall {old} → {new} | peak MuJoCo max / p99 | peak {old} → {new} | check_env {old} → {new} | "
+        f"twin / MuJoCo {old} → {new} |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---|---:|",
+    ]
     for task in b:
         x, y = a[task], b[task]
         dx, dy = x["divergence"], y["divergence"]
@@ -210,14 +236,26 @@ def main() -> None:
         print(json.dumps(measure(args.states, args.steps, args.seeds)))
         return
     if args.old is None or not (args.old / "shaprl_ray" / "envs").is_dir():
-        parser.error(f"--old must be a source tree of shaprl-ray (e.g. git worktree add --detach /tmp/twin-v1 5c788a5), not {args.old}")
+        parser.error(
+            f"--old must be a source tree of shaprl-ray (git worktree add --detach DIR 5c788a5), not {args.old}"
+        )
     from shaprl_ray.envs.twin import TWIN_VERSION
 
     start = time.perf_counter()
     new_label = f"v{TWIN_VERSION}"
-    commit = subprocess.run(["git", "-C", str(args.old), "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    result = {"old_label": args.old_label, "new_label": new_label, "old_commit": commit, "states": args.states,
-              "steps": args.steps, "seeds": args.seeds, args.old_label: _run(args.old.resolve(), args), new_label: _run(ROOT, args)}
+    commit = subprocess.run(
+        ["git", "-C", str(args.old), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+    ).stdout.strip()
+    result = {
+        "old_label": args.old_label,
+        "new_label": new_label,
+        "old_commit": commit,
+        "states": args.states,
+        "steps": args.steps,
+        "seeds": args.seeds,
+        args.old_label: _run(args.old.resolve(), args),
+        new_label: _run(ROOT, args),
+    }
     result["seconds"] = round(time.perf_counter() - start, 1)
     out = ROOT / "benchmarks" / "results"
     (out / "twins_versions.json").write_text(json.dumps(result, indent=1) + "\n")

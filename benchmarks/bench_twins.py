@@ -32,7 +32,9 @@ from shaprl_ray.envs.twin import TWIN_VERSION
 def steps_per_second(task: str, engine: str, steps: int) -> float:
     env = envs.make_env(task, engine)
     rng = np.random.default_rng(0)
-    actions = rng.uniform(env.action_space.low, env.action_space.high, (steps, *env.action_space.shape)).astype(np.float32)
+    actions = rng.uniform(env.action_space.low, env.action_space.high, (steps, *env.action_space.shape)).astype(
+        np.float32
+    )
     env.reset(seed=0)
     start = time.process_time()
     for action in actions:
@@ -77,10 +79,13 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="best of N, interleaving the engines")
     args = parser.parse_args()
     rows: dict[str, dict[str, float]] = {}
-    lines = [f"Twin version {TWIN_VERSION}; best of {args.repeats} x {args.steps} random-action steps. "
-             "Regenerate: `nice -n 10 python benchmarks/bench_twins.py`.", "",
-             "| task | MuJoCo steps/CPU s | twin steps/CPU s | twin / MuJoCo | Bullet floor µs/step | ceiling |",
-             "|---|---:|---:|---:|---:|---:|"]
+    lines = [
+        f"Twin version {TWIN_VERSION}; best of {args.repeats} x {args.steps} random-action steps. "
+        "Regenerate: `nice -n 10 python benchmarks/bench_twins.py`.",
+        "",
+        "| task | MuJoCo steps/CPU s | twin steps/CPU s | twin / MuJoCo | Bullet floor µs/step | ceiling |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
     for task in envs.TASKS:
         best = {e: 0.0 for e in envs.ENGINES}
         for _ in range(args.repeats):
@@ -88,15 +93,26 @@ def main() -> None:
                 best[engine] = max(best[engine], steps_per_second(task, engine, args.steps))
         floor = min(bullet_floor_us(task, args.steps) for _ in range(args.repeats))
         mujoco_us = 1e6 / best["mujoco"]
-        rows[task] = {"mujoco_steps_per_s": best["mujoco"], "twin_steps_per_s": best["pybullet"],
-                      "ratio": best["pybullet"] / best["mujoco"], "bullet_floor_us": floor, "ceiling": mujoco_us / floor}
+        rows[task] = {
+            "mujoco_steps_per_s": best["mujoco"],
+            "twin_steps_per_s": best["pybullet"],
+            "ratio": best["pybullet"] / best["mujoco"],
+            "bullet_floor_us": floor,
+            "ceiling": mujoco_us / floor,
+        }
         r = rows[task]
-        lines.append(f"| {task} | {r['mujoco_steps_per_s']:,.0f} | {r['twin_steps_per_s']:,.0f} | {r['ratio']:.2f} | "
-                     f"{floor:.0f} | {r['ceiling']:.2f} |")
+        lines.append(
+            f"| {task} | {r['mujoco_steps_per_s']:,.0f} | {r['twin_steps_per_s']:,.0f} | {r['ratio']:.2f} | "
+            f"{floor:.0f} | {r['ceiling']:.2f} |"
+        )
         print(lines[-1], flush=True)
     out = Path(__file__).parent / "results"
-    (out / "twins.json").write_text(json.dumps({"twin_version": TWIN_VERSION, "steps": args.steps, "repeats": args.repeats,
-                                                "tasks": rows}, indent=1) + "\n")
+    (out / "twins.json").write_text(
+        json.dumps(
+            {"twin_version": TWIN_VERSION, "steps": args.steps, "repeats": args.repeats, "tasks": rows}, indent=1
+        )
+        + "\n"
+    )
     (out / "twins.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     print(f"written to {out / 'twins.md'}")

@@ -109,7 +109,9 @@ def test_same_state_same_observation_bodies_and_inertia(task: str) -> None:
             np.testing.assert_allclose(com[model.body(b).name], data.xipos[b], atol=1e-9)
         mass_mj = np.zeros((model.nv, model.nv))
         mujoco.mj_fullM(model, data, mass_mj)
-        mass_pb = np.array(pybullet.calculateMassMatrix(bullet.robot, (qpos - model.qpos0).tolist(), physicsClientId=cid))
+        mass_pb = np.array(
+            pybullet.calculateMassMatrix(bullet.robot, (qpos - model.qpos0).tolist(), physicsClientId=cid)
+        )
         np.testing.assert_allclose(mass_pb, mass_mj - np.diag(model.dof_armature), atol=1e-9)
     rotors = bullet.rotor_dofs
     assert rotors == [d for d in range(model.nv) if model.dof_armature[d] > 0]
@@ -138,9 +140,11 @@ def _qpos(env: gym.Env) -> np.ndarray:
 
 
 def test_zero_action_pendulum_falls_at_the_same_time() -> None:
-    lengths = {engine: [_episode(envs.make_env("InvertedPendulum", engine), None, s)[0] for s in range(5)]
-               for engine in envs.ENGINES}
-    for mj, pb in zip(lengths["mujoco"], lengths["pybullet"]):
+    lengths = {
+        engine: [_episode(envs.make_env("InvertedPendulum", engine), None, s)[0] for s in range(5)]
+        for engine in envs.ENGINES
+    }
+    for mj, pb in zip(lengths["mujoco"], lengths["pybullet"], strict=True):
         assert abs(mj - pb) <= max(2, 0.1 * mj), lengths
 
 
@@ -150,7 +154,7 @@ def test_walkers_stand_fall_and_terminate_alike(task: str) -> None:
     for Hopper, 0.84x for Walker2d), and random-action episodes that end."""
     zero = {e: [_episode(envs.make_env(task, e), None, s) for s in range(5)] for e in envs.ENGINES}
     # Standing on the floor (not dropped from the wrong height): root z after 20 steps within 2 cm.
-    for (_, mj_states), (_, pb_states) in zip(zero["mujoco"], zero["pybullet"]):
+    for (_, mj_states), (_, pb_states) in zip(zero["mujoco"], zero["pybullet"], strict=True):
         assert abs(mj_states[20][1] - pb_states[20][1]) < 0.02
     mean_mj = np.mean([n for n, _ in zero["mujoco"]])
     mean_pb = np.mean([n for n, _ in zero["pybullet"]])

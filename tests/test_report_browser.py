@@ -10,9 +10,9 @@ import shutil
 from pathlib import Path
 
 import pytest
-
-from shaprl_ray.dataset import ALGORITHMS
 from synthetic_results import write_synthetic
+
+from shaprl_ray.vocab import ALGORITHMS
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 ARTIFACTS = Path(__file__).resolve().parents[1] / "runs" / "ci-artifacts"
@@ -24,7 +24,8 @@ CONTEXTS = tuple((t, d) for t in ("Hopper", "HalfCheetah") for d in ("mj2pb", "p
 def test_report_renders_in_a_browser(tmp_path: Path) -> None:
     from playwright.sync_api import sync_playwright
 
-    from shaprl_ray.analysis import AnalysisOptions, run_analysis
+    from shaprl_ray.analysis.options import AnalysisOptions
+    from shaprl_ray.analysis.pipeline import run_analysis
 
     write_synthetic(tmp_path / "data", configs=10, contexts=CONTEXTS, sensitivity=True)
     out = tmp_path / "analysis"
@@ -40,8 +41,10 @@ def test_report_renders_in_a_browser(tmp_path: Path) -> None:
         page.goto(report.as_uri())
         page.wait_for_load_state("load")
         images = page.eval_on_selector_all(
-            "img", "imgs => imgs.map(i => ({src: i.src.slice(0, 30), alt: i.alt, complete: i.complete,"
-                   " w: i.naturalWidth, h: i.naturalHeight}))")
+            "img",
+            "imgs => imgs.map(i => ({src: i.src.slice(0, 30), alt: i.alt, complete: i.complete,"
+            " w: i.naturalWidth, h: i.naturalHeight}))",
+        )
         ARTIFACTS.mkdir(parents=True, exist_ok=True)
         page.screenshot(path=str(ARTIFACTS / "report.png"), full_page=True)
         scores = page.inner_text("#surrogate-scores")

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 from shaprl_ray.envs import datasheet
 from shaprl_ray.envs.twin import TWIN_VERSION
+from shaprl_ray.errors import ShaprlError
 
 
 def _args(*argv: str) -> argparse.Namespace:
@@ -25,7 +28,9 @@ def test_fast_datasheet_writes_both_files(tmp_path: Path) -> None:
     assert sheet["twin_version"] == TWIN_VERSION
     hopper = sheet["tasks"]["Hopper"]
     assert hopper["free_motion_error"] < 1e-7
-    assert set(hopper["divergence"]) == {"air", "contact"} and set(sheet["tasks"]["InvertedPendulum"]["divergence"]) == {"air"}
+    assert set(hopper["divergence"]) == {"air", "contact"} and set(
+        sheet["tasks"]["InvertedPendulum"]["divergence"]
+    ) == {"air"}
     assert hopper["divergence"]["contact"]["20"]["qpos"] > 0.0  # two engines, not one run twice
     assert len(hopper["fall_time"]["mujoco"]) == datasheet.FAST.fall_seeds
     assert set(hopper["transfer"]) == {"mujoco", "pybullet"}
@@ -33,10 +38,19 @@ def test_fast_datasheet_writes_both_files(tmp_path: Path) -> None:
     assert f"Twin version {TWIN_VERSION}" in table and "| Hopper |" in table and "MuJoCo → twin" in table
 
 
-def test_bad_input_is_one_line_and_writes_nothing(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert datasheet.run(_args("--tasks", "Ant", "--out", str(tmp_path))) == 2
-    assert capsys.readouterr().err.strip() == "shaprl twins: unknown task 'Ant'; valid tasks: InvertedPendulum, HalfCheetah, Hopper, Walker2d"
-    assert datasheet.run(_args("--ppo-steps", "0", "--out", str(tmp_path))) == 2
+def test_bad_input_is_a_user_error_and_writes_nothing(tmp_path: Path) -> None:
+    with pytest.raises(
+        ShaprlError, match=r"unknown task 'hopper' \(did you mean 'Hopper'\?\); valid: InvertedPendulum"
+    ):
+        datasheet.run(_args("--tasks", "hopper", "--out", str(tmp_path)))
+    with pytest.raises(ShaprlError, match="--ppo-steps must be positive, not 0"):
+        datasheet.run(_args("--ppo-steps", "0", "--out", str(tmp_path)))
+    assert not list(tmp_path.iterdir())
+    # Run as a script: one line on stderr, exit status 1, no traceback.
+    argv = [sys.executable, datasheet.__file__, "--tasks", "Ant", "--out", str(tmp_path)]
+    done = subprocess.run(argv, capture_output=True, text=True, check=False)
+    assert done.returncode == 1, done.stderr
+    assert done.stderr.strip().startswith("shaprl twins: error: unknown task 'Ant'") and "Traceback" not in done.stderr
     assert not list(tmp_path.iterdir())
 
 
@@ -44,6 +58,11 @@ def test_divergence_is_zero_between_identical_engines_and_not_otherwise() -> Non
     states = datasheet.start_states("Hopper", 2)
     twin = {regime: datasheet.rollouts("Hopper", s) for regime, s in states.items()}
     again = {regime: datasheet.rollouts("Hopper", s) for regime, s in states.items()}
-    assert all(v == 0.0 for regime in states for h in datasheet.compare(twin[regime], again[regime]).values() for v in h.values())
+    assert all(
+        v == 0.0
+        for regime in states
+        for h in datasheet.compare(twin[regime], again[regime]).values()
+        for v in h.values()
+    )
     mujoco = datasheet.rollouts("Hopper", states["contact"], "mujoco")
     assert datasheet.compare(mujoco, twin["contact"])["20"]["qpos"] > 1e-3

@@ -15,8 +15,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import shaprl_ray.envs as envs
-from shaprl_ray.envs import datasheet
-from shaprl_ray.envs import twin
+from shaprl_ray.envs import datasheet, twin
 from shaprl_ray.envs.bullet import BulletModel, pybullet
 from shaprl_ray.envs.physics import scale_physics
 from shaprl_ray.envs.task import TASKS, get_task
@@ -29,7 +28,19 @@ FREE_MOTION_TOLERANCE = 1e-7  # measured: 1e-8 (HalfCheetah) down to 1e-15
 CONVERGED = {"numSolverIterations": 200, "numNonContactInnerIterations": 20}
 
 
-def _bullet_at_its_step(task: str, armature: bool = True, parameters: dict | None = None) -> tuple[mujoco.MjModel, BulletModel]:
+def _twin_of(env: gym.Env) -> PyBulletTwinEnv:
+    inner = env.unwrapped
+    assert isinstance(inner, PyBulletTwinEnv)
+    return inner
+
+
+def _twin(task: str) -> PyBulletTwinEnv:
+    return _twin_of(envs.make_env(task, "pybullet"))
+
+
+def _bullet_at_its_step(
+    task: str, armature: bool = True, parameters: dict | None = None
+) -> tuple[mujoco.MjModel, BulletModel]:
     """MuJoCo's model at one PyBullet step of the twin and a BulletModel of it (optionally without armature)."""
     model = mujoco.MjModel.from_xml_path(str(get_task(task).xml_path))
     model.opt.timestep /= DEFAULTS[task]["substeps"]
@@ -106,8 +117,11 @@ def test_lowest_point_of_every_body_matches_mujoco(task: str) -> None:
     bullet = BulletModel(model)
     cid = bullet.client
     # A plane far below, queried with getClosestPoints: the distance to it is a body's lowest point.
-    plane = pybullet.createMultiBody(baseCollisionShapeIndex=pybullet.createCollisionShape(pybullet.GEOM_PLANE, physicsClientId=cid),
-                                     basePosition=[0, 0, -20], physicsClientId=cid)
+    plane = pybullet.createMultiBody(
+        baseCollisionShapeIndex=pybullet.createCollisionShape(pybullet.GEOM_PLANE, physicsClientId=cid),
+        basePosition=[0, 0, -20],
+        physicsClientId=cid,
+    )
     for qpos, qvel, _ in datasheet.free_states(model, 5, seed=1):
         data.qpos[:] = qpos
         mujoco.mj_forward(model, data)
@@ -125,7 +139,7 @@ def test_lowest_point_of_every_body_matches_mujoco(task: str) -> None:
 def test_friction_limits_and_settings_are_mujocos(task: str) -> None:
     """Link friction x floor friction is MuJoCo's pair maximum; joint limits are range - qpos0;
     Bullet runs the stated settings."""
-    env = envs.make_env(task, "pybullet").unwrapped
+    env = _twin(task)
     bullet, model, cid = env.bullet, env.model, env.bullet.client
     floor_mu = pybullet.getDynamicsInfo(bullet.floor, -1, physicsClientId=cid)[1]
     plane = [g for g in range(model.ngeom) if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE]
@@ -181,13 +195,14 @@ def test_check_env_passes(task: str) -> None:
 def test_reset_forgets_everything(task: str) -> None:
     """After an episode with floor contacts, reset(seed) caches no contact point and replays a fresh
     env's episode to the last bit."""
-    actions = np.random.default_rng(0).uniform(-1, 1, (200, envs.make_env(task, "mujoco").action_space.shape[0])).astype(np.float32)
+    nu = mujoco.MjModel.from_xml_path(str(get_task(task).xml_path)).nu
+    actions = np.random.default_rng(0).uniform(-1, 1, (200, nu)).astype(np.float32)
     fresh = envs.make_env(task, "pybullet")
     fresh.reset(seed=7)
     expected = [fresh.step(a)[0] for a in actions[:15]]
     used = envs.make_env(task, "pybullet")
     used.reset(seed=3)
-    bullet = used.unwrapped.bullet
+    bullet = _twin_of(used).bullet
     for a in actions:  # until the robot touches the floor
         used.step(a)
         if pybullet.getContactPoints(bullet.floor, bullet.robot, physicsClientId=bullet.client):
@@ -229,5 +244,5 @@ def test_bad_settings_are_refused_in_one_line() -> None:
 
 def test_twin_registered_with_time_limit() -> None:
     env = gym.make("shaprl/HalfCheetahPyBullet-v5")
-    assert env.spec.max_episode_steps == 1000
+    assert env.spec is not None and env.spec.max_episode_steps == 1000
     assert isinstance(env.unwrapped, PyBulletTwinEnv)

@@ -115,11 +115,13 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Mapping
 
 import mujoco
 import numpy as np
+
+from shaprl_ray.errors import check_name
 
 
 @contextlib.contextmanager
@@ -136,12 +138,10 @@ def _quiet_c_output():
     try:
         yield
     finally:
-        for fd, copy in zip((1, 2), saved):
+        for fd, copy in zip((1, 2), saved, strict=True):
             os.dup2(copy, fd)
             os.close(copy)
         os.close(devnull)
-
-
 
 
 with _quiet_c_output():
@@ -212,13 +212,13 @@ class BulletModel:
         (the time step follows from ``substeps`` and ``hold``).
     """
 
-    def __init__(self, model: mujoco.MjModel, substeps: int = 1, hold: int = 1,
-                 parameters: Mapping[str, float] | None = None) -> None:
+    def __init__(
+        self, model: mujoco.MjModel, substeps: int = 1, hold: int = 1, parameters: Mapping[str, float] | None = None
+    ) -> None:
         if substeps < 1 or hold < 1:
             raise ValueError(f"substeps ({substeps}) and hold ({hold}) must be positive")
-        unknown = set(parameters or {}) - set(_TUNABLE)
-        if unknown:
-            raise ValueError(f"unknown engine parameter(s) {sorted(unknown)}; valid: {', '.join(_TUNABLE)}")
+        for name in parameters or {}:
+            check_name("engine parameter", name, _TUNABLE)
         self.model = model
         self.substeps = substeps
         self.hold = hold
@@ -265,13 +265,25 @@ class BulletModel:
                     orientation = body_quat
                 else:
                     position, orientation = anchor - prev_anchor, np.array([1.0, 0, 0, 0])
-                links.append(_Link(parent_link, position, orientation, _joint_type(m, j), m.jnt_axis[j].copy(), b,
-                                   k == len(joints) - 1, anchor))
+                links.append(
+                    _Link(
+                        parent_link,
+                        position,
+                        orientation,
+                        _joint_type(m, j),
+                        m.jnt_axis[j].copy(),
+                        b,
+                        k == len(joints) - 1,
+                        anchor,
+                    )
+                )
                 parent_link = len(links) - 1
                 self._joint_link[j] = parent_link
                 prev_anchor = anchor
             if not joints:
-                links.append(_Link(parent_link, body_pos, body_quat, pybullet.JOINT_FIXED, np.zeros(3), b, True, np.zeros(3)))
+                links.append(
+                    _Link(parent_link, body_pos, body_quat, pybullet.JOINT_FIXED, np.zeros(3), b, True, np.zeros(3))
+                )
                 parent_link = len(links) - 1
                 prev_anchor = np.zeros(3)
             self._body_link[b] = parent_link
@@ -283,12 +295,24 @@ class BulletModel:
         geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] == body and (m.geom_contype[g] or m.geom_conaffinity[g])]
         if not geoms:
             return -1
-        kwargs: dict[str, list] = {"shapeTypes": [], "radii": [], "halfExtents": [], "lengths": [],
-                                   "planeNormals": [], "collisionFramePositions": [], "collisionFrameOrientations": []}
+        kwargs: dict[str, list] = {
+            "shapeTypes": [],
+            "radii": [],
+            "halfExtents": [],
+            "lengths": [],
+            "planeNormals": [],
+            "collisionFramePositions": [],
+            "collisionFrameOrientations": [],
+        }
         for g in geoms:
             size, gtype = m.geom_size[g], int(m.geom_type[g])
-            shape = {_MJ_PLANE: pybullet.GEOM_PLANE, _MJ_SPHERE: pybullet.GEOM_SPHERE, _MJ_CAPSULE: pybullet.GEOM_CAPSULE,
-                     _MJ_CYLINDER: pybullet.GEOM_CYLINDER, _MJ_BOX: pybullet.GEOM_BOX}.get(gtype)
+            shape = {
+                _MJ_PLANE: pybullet.GEOM_PLANE,
+                _MJ_SPHERE: pybullet.GEOM_SPHERE,
+                _MJ_CAPSULE: pybullet.GEOM_CAPSULE,
+                _MJ_CYLINDER: pybullet.GEOM_CYLINDER,
+                _MJ_BOX: pybullet.GEOM_BOX,
+            }.get(gtype)
             if shape is None:
                 raise NotImplementedError(f"geom type {gtype} of {m.geom(g).name!r}")
             kwargs["shapeTypes"].append(shape)
@@ -302,8 +326,9 @@ class BulletModel:
 
     def _build(self) -> tuple[int, int]:
         m, cid = self.model, self.client
-        floor = pybullet.createMultiBody(baseMass=0, baseCollisionShapeIndex=self._collision_shape(0, np.zeros(3)),
-                                         physicsClientId=cid)
+        floor = pybullet.createMultiBody(
+            baseMass=0, baseCollisionShapeIndex=self._collision_shape(0, np.zeros(3)), physicsClientId=cid
+        )
         masses, shapes, inertial_pos, inertial_orn = [], [], [], []
         for link in self._links:
             if link.carries_body:
@@ -367,8 +392,11 @@ class BulletModel:
             return False
         g1 = [g for g in range(m.ngeom) if m.geom_bodyid[g] == b1]
         g2 = [g for g in range(m.ngeom) if m.geom_bodyid[g] == b2]
-        return any((m.geom_contype[a] & m.geom_conaffinity[b]) or (m.geom_contype[b] & m.geom_conaffinity[a])
-                   for a in g1 for b in g2)
+        return any(
+            (m.geom_contype[a] & m.geom_conaffinity[b]) or (m.geom_contype[b] & m.geom_conaffinity[a])
+            for a in g1
+            for b in g2
+        )
 
     def _self_collisions(self) -> bool:
         bodies = range(1, self.model.nbody)
@@ -377,8 +405,12 @@ class BulletModel:
     def _configure(self) -> None:
         m, cid = self.model, self.client
         pybullet.setGravity(*m.opt.gravity, physicsClientId=cid)
-        pybullet.setPhysicsEngineParameter(fixedTimeStep=self._call_dt, numSubSteps=self.hold if self.hold > 1 else 0,
-                                           **self.parameters, physicsClientId=cid)
+        pybullet.setPhysicsEngineParameter(
+            fixedTimeStep=self._call_dt,
+            numSubSteps=self.hold if self.hold > 1 else 0,
+            **self.parameters,
+            physicsClientId=cid,
+        )
         floor_geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] == 0 and m.geom_type[g] == _MJ_PLANE]
         floor_friction = float(m.geom_friction[floor_geoms[0], 0]) if floor_geoms else 1.0
         pybullet.changeDynamics(self.floor, -1, lateralFriction=1.0, restitution=0.0, physicsClientId=cid)
@@ -394,23 +426,49 @@ class BulletModel:
         for j in range(m.njnt):
             if m.jnt_limited[j]:
                 lo, hi = m.jnt_range[j] - self.qpos0[m.jnt_qposadr[j]]
-                pybullet.changeDynamics(self.robot, self._joint_link[j], jointLowerLimit=float(lo), jointUpperLimit=float(hi),
-                                        physicsClientId=cid)
+                pybullet.changeDynamics(
+                    self.robot,
+                    self._joint_link[j],
+                    jointLowerLimit=float(lo),
+                    jointUpperLimit=float(hi),
+                    physicsClientId=cid,
+                )
         for i, d in enumerate(self.rotor_dofs):
-            pybullet.changeDynamics(self.rotors, i, localInertiaDiagonal=[float(m.dof_armature[d])] * 3, jointDamping=0.0,
-                                    physicsClientId=cid)
-            gear = pybullet.createConstraint(self.robot, self._joint_link[int(m.dof_jntid[d])], self.rotors, i,
-                                             pybullet.JOINT_GEAR, [0, 1, 0], [0, 0, 0], [0, 0, 0], physicsClientId=cid)
+            pybullet.changeDynamics(
+                self.rotors,
+                i,
+                localInertiaDiagonal=[float(m.dof_armature[d])] * 3,
+                jointDamping=0.0,
+                physicsClientId=cid,
+            )
+            gear = pybullet.createConstraint(
+                self.robot,
+                self._joint_link[int(m.dof_jntid[d])],
+                self.rotors,
+                i,
+                pybullet.JOINT_GEAR,
+                [0, 1, 0],
+                [0, 0, 0],
+                [0, 0, 0],
+                physicsClientId=cid,
+            )
             # ratio -1: qdot_joint - qdot_rotor = 0; no position correction (erp 0): only the
             # velocities are tied, as MuJoCo's armature adds nothing but inertia.
             pybullet.changeConstraint(gear, gearRatio=-1, erp=0.0, maxForce=_GEAR_MAX_FORCE, physicsClientId=cid)
         for body in (self.robot, self.rotors)[: 2 if self.rotors >= 0 else 1]:
             # A multibody's damping and velocity clamp are set on its base (link -1).
-            pybullet.changeDynamics(body, -1, linearDamping=0.0, angularDamping=0.0, maxJointVelocity=_MAX_JOINT_VELOCITY,
-                                    physicsClientId=cid)
+            pybullet.changeDynamics(
+                body,
+                -1,
+                linearDamping=0.0,
+                angularDamping=0.0,
+                maxJointVelocity=_MAX_JOINT_VELOCITY,
+                physicsClientId=cid,
+            )
             n = pybullet.getNumJoints(body, physicsClientId=cid)
-            pybullet.setJointMotorControlArray(body, list(range(n)), pybullet.VELOCITY_CONTROL, forces=[0.0] * n,
-                                               physicsClientId=cid)
+            pybullet.setJointMotorControlArray(
+                body, list(range(n)), pybullet.VELOCITY_CONTROL, forces=[0.0] * n, physicsClientId=cid
+            )
         self._filter_collisions()
 
     def _filter_collisions(self) -> None:
@@ -422,8 +480,9 @@ class BulletModel:
             pybullet.setCollisionFilterPair(self.floor, self.robot, -1, l1, self._floor_filter[1], physicsClientId=cid)
             for b2, l2 in body_links.items():
                 if b1 < b2:
-                    pybullet.setCollisionFilterPair(self.robot, self.robot, l1, l2, int(self._collides(b1, b2)),
-                                                    physicsClientId=cid)
+                    pybullet.setCollisionFilterPair(
+                        self.robot, self.robot, l1, l2, int(self._collides(b1, b2)), physicsClientId=cid
+                    )
 
     # --- state ----------------------------------------------------------------------------------
     def set_state(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
@@ -439,11 +498,17 @@ class BulletModel:
         # points of the last step survive a reset and join the first step after it.
         link, enabled = self._floor_filter
         pybullet.setCollisionFilterPair(self.floor, self.robot, -1, link, enabled, physicsClientId=cid)
-        pybullet.resetJointStatesMultiDof(self.robot, self._dof_links, [[x] for x in qpos - self.qpos0],
-                                          [[v] for v in qvel], physicsClientId=cid)
+        pybullet.resetJointStatesMultiDof(
+            self.robot, self._dof_links, [[x] for x in qpos - self.qpos0], [[v] for v in qvel], physicsClientId=cid
+        )
         if self.rotor_dofs:
-            pybullet.resetJointStatesMultiDof(self.rotors, self._rotor_links, [[0.0]] * len(self.rotor_dofs),
-                                              [[qvel[d]] for d in self.rotor_dofs], physicsClientId=cid)
+            pybullet.resetJointStatesMultiDof(
+                self.rotors,
+                self._rotor_links,
+                [[0.0]] * len(self.rotor_dofs),
+                [[qvel[d]] for d in self.rotor_dofs],
+                physicsClientId=cid,
+            )
         self._read_state()
 
     def get_state(self) -> tuple[np.ndarray, np.ndarray]:
@@ -459,7 +524,9 @@ class BulletModel:
         """Advance ``n_steps`` MuJoCo timesteps holding the actuator controls ``ctrl``."""
         bullet_steps = n_steps * self.substeps
         if bullet_steps % self.hold:
-            raise ValueError(f"{n_steps} MuJoCo steps are {bullet_steps} PyBullet steps, not a multiple of hold={self.hold}")
+            raise ValueError(
+                f"{n_steps} MuJoCo steps are {bullet_steps} PyBullet steps, not a multiple of hold={self.hold}"
+            )
         ctrl = np.clip(np.asarray(ctrl, dtype=float), self.ctrlrange[:, 0], self.ctrlrange[:, 1])
         motor = np.zeros(self.model.nv)
         motor[self.actuated_dof] = self.gear * ctrl
@@ -473,8 +540,10 @@ class BulletModel:
 
     def body_positions(self) -> dict[str, np.ndarray]:
         """World position of each MuJoCo body's centre of mass (MuJoCo's ``xipos``), by body name."""
-        return {name: np.array(pybullet.getLinkState(self.robot, i, physicsClientId=self.client)[0])
-                for name, i in self.body_links().items()}
+        return {
+            name: np.array(pybullet.getLinkState(self.robot, i, physicsClientId=self.client)[0])
+            for name, i in self.body_links().items()
+        }
 
     def body_links(self) -> dict[str, int]:
         """The PyBullet link of the robot carrying each MuJoCo body (mass, inertia, geoms), by body name."""
@@ -487,7 +556,9 @@ class BulletModel:
 
 
 def _joint_type(model: mujoco.MjModel, joint: int) -> int:
-    joint_type = {_MJ_SLIDE: pybullet.JOINT_PRISMATIC, _MJ_HINGE: pybullet.JOINT_REVOLUTE}.get(int(model.jnt_type[joint]))
+    joint_type = {_MJ_SLIDE: pybullet.JOINT_PRISMATIC, _MJ_HINGE: pybullet.JOINT_REVOLUTE}.get(
+        int(model.jnt_type[joint])
+    )
     if joint_type is None:
         raise NotImplementedError(f"joint type {model.jnt_type[joint]} of {model.joint(joint).name!r}")
     return joint_type

@@ -28,6 +28,7 @@ import json
 import os
 import sys
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -41,6 +42,7 @@ from shaprl_ray.envs.bullet import BulletModel, pybullet
 from shaprl_ray.envs.physics import scale_physics
 from shaprl_ray.envs.task import get_task
 from shaprl_ray.envs.twin import DEFAULTS, TWIN_VERSION
+from shaprl_ray.errors import ShaprlError, check_name
 
 HORIZONS = (1, 20)
 _PLANAR_ROOT = 3  # rootx, rootz, rooty: not joints of the robot's body
@@ -90,7 +92,7 @@ def _actions(space: gym.spaces.Box, n: int, rng: np.random.Generator) -> np.ndar
 
 
 def _joints(task: str, qvel: np.ndarray) -> np.ndarray:
-    return qvel[..., 0 if task == "InvertedPendulum" else _PLANAR_ROOT:]
+    return qvel[..., 0 if task == "InvertedPendulum" else _PLANAR_ROOT :]
 
 
 def free_states(model: mujoco.MjModel, n: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -137,8 +139,13 @@ def free_motion_error(model: mujoco.MjModel, bullet: BulletModel, n: int = 5, se
     return worst
 
 
-def twin_free_motion_error(task: str, substeps: int | None = None, engine_parameters: dict[str, float] | None = None,
-                           physics: dict[str, float] | None = None, **_: Any) -> float:
+def twin_free_motion_error(
+    task: str,
+    substeps: int | None = None,
+    engine_parameters: Mapping[str, float] | None = None,
+    physics: dict[str, float] | None = None,
+    **_: Any,
+) -> float:
     """:func:`free_motion_error` of ``task``'s twin at its own PyBullet step (MuJoCo's timestep / substeps).
 
     :param physics: relative scales applied to both engines' model.
@@ -148,15 +155,18 @@ def twin_free_motion_error(task: str, substeps: int | None = None, engine_parame
         scale_physics(model, physics)
     default = DEFAULTS[task]
     model.opt.timestep /= substeps or default["substeps"]
-    bullet = BulletModel(model, substeps=1, hold=1, parameters=default["engine_parameters"] | dict(engine_parameters or {}))
+    bullet = BulletModel(
+        model, substeps=1, hold=1, parameters=default["engine_parameters"] | dict(engine_parameters or {})
+    )
     try:
         return free_motion_error(model, bullet)
     finally:
         bullet.close()
 
 
-def limit_response_error(task: str, substeps: int | None = None, engine_parameters: dict[str, float] | None = None,
-                         **_: Any) -> float:
+def limit_response_error(
+    task: str, substeps: int | None = None, engine_parameters: Mapping[str, float] | None = None, **_: Any
+) -> float:
     """Worst relative error of the twin's push-back from a joint limit in the step after it is crossed.
 
     Each limited joint in turn is put 0.01 past either end of MuJoCo's range, at rest, in the air,
@@ -178,7 +188,7 @@ def limit_response_error(task: str, substeps: int | None = None, engine_paramete
     for a in links:
         for b in links:
             pybullet.setCollisionFilterPair(bullet.robot, bullet.robot, a, b, 0, physicsClientId=cid)
-    (qpos, _, _), = free_states(model, 1, seed=2)
+    ((qpos, _, _),) = free_states(model, 1, seed=2)
     worst = 0.0
     for j in np.flatnonzero(model.jnt_limited):
         for end, sign in ((1, 1.0), (0, -1.0)):
@@ -217,8 +227,15 @@ def start_states(task: str, n: int, seed: int = 0) -> dict[str, list[tuple[np.nd
 Rollouts = list[dict[int, tuple[np.ndarray, np.ndarray]]]
 
 
-def rollouts(task: str, states: list[tuple[np.ndarray, np.ndarray]], engine: str = "pybullet", seed: int = 0,
-             horizons: tuple[int, ...] = HORIZONS, integrator: int | None = None, **twin: Any) -> Rollouts:
+def rollouts(
+    task: str,
+    states: list[tuple[np.ndarray, np.ndarray]],
+    engine: str = "pybullet",
+    seed: int = 0,
+    horizons: tuple[int, ...] = HORIZONS,
+    integrator: int | None = None,
+    **twin: Any,
+) -> Rollouts:
     """From each of ``states``, the (qpos, qvel) after each horizon under random actions drawn from ``seed``
     (the same actions for the same ``seed``, whatever the engine).
 
@@ -246,12 +263,19 @@ def compare(a: Rollouts, b: Rollouts) -> dict[str, dict[str, float]]:
     ``{"1": {"qpos": ..., "qvel": ...}, "20": {...}}``."""
     out = {}
     for h in a[0]:
-        errors = [(np.max(np.abs(x[h][0] - y[h][0])), np.max(np.abs(x[h][1] - y[h][1]))) for x, y in zip(a, b)]
-        out[str(h)] = {"qpos": float(np.median([e[0] for e in errors])), "qvel": float(np.median([e[1] for e in errors]))}
+        errors = [
+            (np.max(np.abs(x[h][0] - y[h][0])), np.max(np.abs(x[h][1] - y[h][1]))) for x, y in zip(a, b, strict=True)
+        ]
+        out[str(h)] = {
+            "qpos": float(np.median([e[0] for e in errors])),
+            "qvel": float(np.median([e[1] for e in errors])),
+        }
     return out
 
 
-def divergence(task: str, states: list[tuple[np.ndarray, np.ndarray]], seed: int = 0, **twin: Any) -> dict[str, dict[str, float]]:
+def divergence(
+    task: str, states: list[tuple[np.ndarray, np.ndarray]], seed: int = 0, **twin: Any
+) -> dict[str, dict[str, float]]:
     """:func:`compare` of the twin's :func:`rollouts` with MuJoCo's from the same states and actions."""
     return compare(rollouts(task, states, "mujoco", seed), rollouts(task, states, "pybullet", seed, **twin))
 
@@ -265,11 +289,13 @@ def fall_times(task: str, engine: str, seeds: int, **twin: Any) -> list[int] | N
     zero = np.zeros(env.action_space.shape, np.float32)
     for seed in range(seeds):
         env.reset(seed=seed)
+        length = 1000
         for t in range(1, 1001):
             _, _, terminated, truncated, _ = env.step(zero)
             if terminated or truncated:
+                length = t
                 break
-        lengths.append(t)
+        lengths.append(length)
     env.close()
     return lengths
 
@@ -288,8 +314,12 @@ def peak_velocities(task: str, engine: str, steps: int, seed: int = 0, **twin: A
     env.close()
     speeds_arr = np.array(speeds)
     peak, p99 = speeds_arr.max(axis=0), np.percentile(speeds_arr, 99, axis=0)
-    return {"max": float(peak.max()), "p99": float(p99.max()), "per_joint_max": peak.round(2).tolist(),
-            "per_joint_p99": p99.round(2).tolist()}
+    return {
+        "max": float(peak.max()),
+        "p99": float(p99.max()),
+        "per_joint_max": peak.round(2).tolist(),
+        "per_joint_p99": p99.round(2).tolist(),
+    }
 
 
 def ppo_transfer(task: str, steps: int, episodes: int, seed: int = 0) -> dict[str, dict[str, float]]:
@@ -305,8 +335,14 @@ def ppo_transfer(task: str, steps: int, episodes: int, seed: int = 0) -> dict[st
     torch.set_num_threads(1)
     out: dict[str, dict[str, float]] = {}
     for source in envs.ENGINES:
-        model = PPO("MlpPolicy", envs.make_env(task, source), seed=seed, verbose=0,
-                    n_steps=min(2048, steps), batch_size=min(64, steps))
+        model = PPO(
+            "MlpPolicy",
+            envs.make_env(task, source),
+            seed=seed,
+            verbose=0,
+            n_steps=min(2048, steps),
+            batch_size=min(64, steps),
+        )
         model.learn(total_timesteps=steps)
         out[source] = {}
         for target in envs.ENGINES:
@@ -325,13 +361,21 @@ def task_datasheet(task: str, budget: Budget, seed: int = 0, ppo: bool = True, *
     mj = {regime: rollouts(task, s, "mujoco", seed) for regime, s in states.items()}
     sheet: dict[str, Any] = {
         "free_motion_error": twin_free_motion_error(task, **twin),
-        "divergence": {regime: compare(mj[regime], rollouts(task, s, "pybullet", seed, **twin)) for regime, s in states.items()},
+        "divergence": {
+            regime: compare(mj[regime], rollouts(task, s, "pybullet", seed, **twin)) for regime, s in states.items()
+        },
         # The scale of a mere change of discretization: MuJoCo with its other integrator against itself.
-        "mujoco_other_integrator": {regime: compare(mj[regime], rollouts(task, s, "mujoco", seed, integrator=other_integrator(task)))
-                                    for regime, s in states.items()},
-        "fall_time": {e: fall_times(task, e, budget.fall_seeds, **(twin if e == "pybullet" else {})) for e in envs.ENGINES},
-        "peak_velocity": {e: peak_velocities(task, e, budget.peak_steps, seed, **(twin if e == "pybullet" else {}))
-                          for e in envs.ENGINES},
+        "mujoco_other_integrator": {
+            regime: compare(mj[regime], rollouts(task, s, "mujoco", seed, integrator=other_integrator(task)))
+            for regime, s in states.items()
+        },
+        "fall_time": {
+            e: fall_times(task, e, budget.fall_seeds, **(twin if e == "pybullet" else {})) for e in envs.ENGINES
+        },
+        "peak_velocity": {
+            e: peak_velocities(task, e, budget.peak_steps, seed, **(twin if e == "pybullet" else {}))
+            for e in envs.ENGINES
+        },
     }
     if ppo:
         sheet["transfer"] = ppo_transfer(task, budget.ppo_steps, budget.episodes, seed)
@@ -347,9 +391,9 @@ def markdown(sheet: dict[str, Any]) -> str:
     """The datasheet's tables in Markdown."""
     b = sheet["budget"]
     lines = [
-        f"Twin version {sheet['twin_version']}; {b['start_states']} start states per regime, {b['fall_seeds']} fall seeds, "
-        f"{b['peak_steps']:,} random steps for peaks, PPO {b['ppo_steps']:,} steps per engine, {b['episodes']} evaluation "
-        f"episodes; {sheet['seconds']:.0f} s. Regenerate: `{sheet['command']}`.",
+        f"Twin version {sheet['twin_version']}; {b['start_states']} start states per regime, "
+        f"{b['fall_seeds']} fall seeds, {b['peak_steps']:,} random steps for peaks, PPO {b['ppo_steps']:,} steps per "
+        f"engine, {b['episodes']} evaluation episodes; {sheet['seconds']:.0f} s. Regenerate: `{sheet['command']}`.",
         "",
         "Divergence from MuJoCo from the same states under the same random actions, median over start states of the "
         "largest difference of any coordinate (qpos: m or rad; qvel: m/s or rad/s) after 1 and 20 steps. Free-motion: "
@@ -364,25 +408,43 @@ def markdown(sheet: dict[str, Any]) -> str:
         d, other = t["divergence"], t["mujoco_other_integrator"]
         contact = d.get("contact")
         regime = "contact" if contact else "air"
-        lines.append(f"| {task} | {t['free_motion_error']:.0e} | {_fmt(d['air']['1']['qvel'])} | {_fmt(d['air']['20']['qpos'])} | "
-                     f"{_fmt(contact and contact['1']['qvel'])} | {_fmt(contact and contact['20']['qpos'])} | "
-                     f"{_fmt(other[regime]['20']['qpos'])} ({regime}) |")
-    lines += ["", "Zero-action episode length (steps, mean over seeds) and peak joint speed under random actions "
-              "(rad/s, max / 99th percentile over the robot's joints):", "",
-              "| task | fall MuJoCo | fall twin | peak MuJoCo | peak twin |", "|---|---:|---:|---:|---:|"]
+        lines.append(
+            f"| {task} | {t['free_motion_error']:.0e} | {_fmt(d['air']['1']['qvel'])} | "
+            f"{_fmt(d['air']['20']['qpos'])} | "
+            f"{_fmt(contact and contact['1']['qvel'])} | {_fmt(contact and contact['20']['qpos'])} | "
+            f"{_fmt(other[regime]['20']['qpos'])} ({regime}) |"
+        )
+    lines += [
+        "",
+        "Zero-action episode length (steps, mean over seeds) and peak joint speed under random actions "
+        "(rad/s, max / 99th percentile over the robot's joints):",
+        "",
+        "| task | fall MuJoCo | fall twin | peak MuJoCo | peak twin |",
+        "|---|---:|---:|---:|---:|",
+    ]
     for task, t in sheet["tasks"].items():
         f, pk = t["fall_time"], t["peak_velocity"]
         fall = {e: None if f[e] is None else float(np.mean(f[e])) for e in envs.ENGINES}
-        lines.append(f"| {task} | {_fmt(fall['mujoco'], 4)} | {_fmt(fall['pybullet'], 4)} | "
-                     f"{pk['mujoco']['max']:.1f} / {pk['mujoco']['p99']:.1f} | {pk['pybullet']['max']:.1f} / {pk['pybullet']['p99']:.1f} |")
+        lines.append(
+            f"| {task} | {_fmt(fall['mujoco'], 4)} | {_fmt(fall['pybullet'], 4)} | "
+            f"{pk['mujoco']['max']:.1f} / {pk['mujoco']['p99']:.1f} | "
+            f"{pk['pybullet']['max']:.1f} / {pk['pybullet']['p99']:.1f} |"
+        )
     if all("transfer" in t for t in sheet["tasks"].values()):
-        lines += ["", f"Mean return of PPO (Stable-Baselines3 defaults, seed {sheet['seed']}) trained {b['ppo_steps']:,} steps "
-                  "in one engine, evaluated deterministically in each:", "",
-                  "| task | MuJoCo → MuJoCo | MuJoCo → twin | twin → twin | twin → MuJoCo |", "|---|---:|---:|---:|---:|"]
+        lines += [
+            "",
+            f"Mean return of PPO (Stable-Baselines3 defaults, seed {sheet['seed']}) trained {b['ppo_steps']:,} steps "
+            "in one engine, evaluated deterministically in each:",
+            "",
+            "| task | MuJoCo → MuJoCo | MuJoCo → twin | twin → twin | twin → MuJoCo |",
+            "|---|---:|---:|---:|---:|",
+        ]
         for task, t in sheet["tasks"].items():
             r = t["transfer"]
-            lines.append(f"| {task} | {r['mujoco']['mujoco']:.1f} | {r['mujoco']['pybullet']:.1f} | "
-                         f"{r['pybullet']['pybullet']:.1f} | {r['pybullet']['mujoco']:.1f} |")
+            lines.append(
+                f"| {task} | {r['mujoco']['mujoco']:.1f} | {r['mujoco']['pybullet']:.1f} | "
+                f"{r['pybullet']['pybullet']:.1f} | {r['pybullet']['mujoco']:.1f} |"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -391,15 +453,23 @@ def datasheet(tasks: list[str], budget: Budget, seed: int = 0, command: str = "s
     from shaprl_ray.common import library_versions
 
     start = time.perf_counter()
-    sheet = {"twin_version": TWIN_VERSION, "budget": budget.__dict__, "seed": seed, "command": command,
-             "versions": library_versions(), "tasks": {task: task_datasheet(task, budget, seed) for task in tasks}}
+    sheet = {
+        "twin_version": TWIN_VERSION,
+        "budget": budget.__dict__,
+        "seed": seed,
+        "command": command,
+        "versions": library_versions(),
+        "tasks": {task: task_datasheet(task, budget, seed) for task in tasks},
+    }
     sheet["seconds"] = round(time.perf_counter() - start, 1)
     return sheet
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``shaprl twins``."""
-    parser.add_argument("--tasks", nargs="+", default=list(envs.TASKS), metavar="TASK", help="tasks (default: all four)")
+    parser.add_argument(
+        "--tasks", nargs="+", default=list(envs.TASKS), metavar="TASK", help="tasks (default: all four)"
+    )
     parser.add_argument("--out", default="benchmarks/results", help="folder for twins_datasheet.json/.md")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--ppo-steps", type=int, default=FULL.ppo_steps, help="PPO training steps per engine")
@@ -407,21 +477,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Measure the datasheet and write it; 0 on success, 2 on bad input."""
+    """Measure the datasheet and write it; bad input raises :class:`~shaprl_ray.errors.ShaprlError`
+    before anything runs or is written."""
     for task in args.tasks:
-        if task not in envs.TASKS:
-            print(f"shaprl twins: unknown task {task!r}; valid tasks: {', '.join(envs.TASKS)}", file=sys.stderr)
-            return 2
+        check_name("task", task, envs.TASKS)
     if args.ppo_steps < 1:
-        print(f"shaprl twins: --ppo-steps must be positive, not {args.ppo_steps}", file=sys.stderr)
-        return 2
+        raise ShaprlError(f"--ppo-steps must be positive, not {args.ppo_steps}")
     budget = FAST if args.fast else Budget(ppo_steps=args.ppo_steps)
     out = Path(args.out)
-    command = "shaprl twins" + (" --fast" if args.fast else "") + (f" --ppo-steps {args.ppo_steps}" if args.ppo_steps != FULL.ppo_steps
-                                                                   and not args.fast else "")
+    command = (
+        "shaprl twins"
+        + (" --fast" if args.fast else "")
+        + (f" --ppo-steps {args.ppo_steps}" if args.ppo_steps != FULL.ppo_steps and not args.fast else "")
+    )
     sheet = datasheet(list(args.tasks), budget, args.seed, command)
     out.mkdir(parents=True, exist_ok=True)
-    for name, text in (("twins_datasheet.json", json.dumps(sheet, indent=1) + "\n"), ("twins_datasheet.md", markdown(sheet))):
+    for name, text in (
+        ("twins_datasheet.json", json.dumps(sheet, indent=1) + "\n"),
+        ("twins_datasheet.md", markdown(sheet)),
+    ):
         tmp = out / f".{name}.tmp"
         tmp.write_text(text)
         os.replace(tmp, out / name)  # a reader never sees half a file
@@ -431,6 +505,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 if __name__ == "__main__":
-    _parser = argparse.ArgumentParser(prog="shaprl twins", description=__doc__.splitlines()[0])
+    _parser = argparse.ArgumentParser(prog="shaprl twins", description=(__doc__ or "").splitlines()[0])
     add_arguments(_parser)
-    sys.exit(run(_parser.parse_args()))
+    try:
+        sys.exit(run(_parser.parse_args()))
+    except ShaprlError as error:
+        sys.exit(f"shaprl twins: error: {error}")

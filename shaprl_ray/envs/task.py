@@ -40,9 +40,10 @@ Hopper, Walker2d              x_position, z_distance_from_origin, x_velocity, re
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -80,7 +81,7 @@ def never(qpos: np.ndarray, qvel: np.ndarray) -> bool:
 def hopper_unhealthy(qpos: np.ndarray, qvel: np.ndarray) -> bool:
     z, angle = qpos[1], qpos[2]
     state = np.concatenate([qpos, qvel])[2:]
-    healthy = bool(np.all((-100.0 < state) & (state < 100.0))) and 0.7 < z < np.inf and -0.2 < angle < 0.2
+    healthy = bool(np.all((state > -100.0) & (state < 100.0))) and 0.7 < z < np.inf and -0.2 < angle < 0.2
     return not healthy
 
 
@@ -144,8 +145,15 @@ class TaskSpec:
 
         return Path(gym_mujoco.__file__).parent / "assets" / self.xml_file
 
-    def step_reward(self, qpos_before: np.ndarray, qpos_after: np.ndarray, qvel_after: np.ndarray, action, dt: float,
-                    init_qpos: np.ndarray) -> tuple[float, dict[str, Any]]:
+    def step_reward(
+        self,
+        qpos_before: np.ndarray,
+        qpos_after: np.ndarray,
+        qvel_after: np.ndarray,
+        action,
+        dt: float,
+        init_qpos: np.ndarray,
+    ) -> tuple[float, dict[str, Any]]:
         """Reward of one environment step and gymnasium v5's step ``info`` with its terms.
 
         :param init_qpos: the model's ``qpos0`` (``z_distance_from_origin`` is measured from it).
@@ -179,14 +187,58 @@ class TaskSpec:
 TASKS: dict[str, TaskSpec] = {
     spec.name: spec
     for spec in (
-        TaskSpec("InvertedPendulum", "InvertedPendulum-v5", "inverted_pendulum.xml", 2,
-                 full_state_observation, pendulum_fell, 0.0, 1.0, 0.0, uniform_noise, 0.01),
-        TaskSpec("HalfCheetah", "HalfCheetah-v5", "half_cheetah.xml", 5,
-                 locomotion_observation, never, 1.0, 0.0, 0.1, cheetah_noise, 0.1),
-        TaskSpec("Hopper", "Hopper-v5", "hopper.xml", 4,
-                 clipped_locomotion_observation, hopper_unhealthy, 1.0, 1.0, 1e-3, uniform_noise, 5e-3),
-        TaskSpec("Walker2d", "Walker2d-v5", "walker2d_v5.xml", 4,
-                 clipped_locomotion_observation, walker_unhealthy, 1.0, 1.0, 1e-3, uniform_noise, 5e-3),
+        TaskSpec(
+            "InvertedPendulum",
+            "InvertedPendulum-v5",
+            "inverted_pendulum.xml",
+            2,
+            full_state_observation,
+            pendulum_fell,
+            0.0,
+            1.0,
+            0.0,
+            uniform_noise,
+            0.01,
+        ),
+        TaskSpec(
+            "HalfCheetah",
+            "HalfCheetah-v5",
+            "half_cheetah.xml",
+            5,
+            locomotion_observation,
+            never,
+            1.0,
+            0.0,
+            0.1,
+            cheetah_noise,
+            0.1,
+        ),
+        TaskSpec(
+            "Hopper",
+            "Hopper-v5",
+            "hopper.xml",
+            4,
+            clipped_locomotion_observation,
+            hopper_unhealthy,
+            1.0,
+            1.0,
+            1e-3,
+            uniform_noise,
+            5e-3,
+        ),
+        TaskSpec(
+            "Walker2d",
+            "Walker2d-v5",
+            "walker2d_v5.xml",
+            4,
+            clipped_locomotion_observation,
+            walker_unhealthy,
+            1.0,
+            1.0,
+            1e-3,
+            uniform_noise,
+            5e-3,
+        ),
     )
 }
 

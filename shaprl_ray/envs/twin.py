@@ -72,7 +72,7 @@ Version History
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import mujoco
@@ -106,17 +106,27 @@ class PyBulletTwinEnv(gym.Env):
     :param physics: relative scales of named physics parameters, e.g. ``{"mass": 1.05}``.
     """
 
-    metadata = {"render_modes": []}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
 
-    def __init__(self, task: str, substeps: int | None = None, hold: int | None = None,
-                 engine_parameters: dict[str, float] | None = None, physics: dict[str, float] | None = None) -> None:
+    def __init__(
+        self,
+        task: str,
+        substeps: int | None = None,
+        hold: int | None = None,
+        engine_parameters: dict[str, float] | None = None,
+        physics: dict[str, float] | None = None,
+    ) -> None:
         self.spec_task = get_task(task)
         self.model = mujoco.MjModel.from_xml_path(str(self.spec_task.xml_path))
         if physics:
             scale_physics(self.model, physics)
         default = DEFAULTS[task]
-        self.bullet = BulletModel(self.model, substeps or default["substeps"], hold or default["hold"],
-                                  default["engine_parameters"] | dict(engine_parameters or {}))
+        self.bullet = BulletModel(
+            self.model,
+            substeps or default["substeps"],
+            hold or default["hold"],
+            default["engine_parameters"] | dict(engine_parameters or {}),
+        )
         self.frame_skip = self.spec_task.frame_skip
         self.dt = float(self.model.opt.timestep) * self.frame_skip
         self.init_qpos = self.model.qpos0.copy()
@@ -128,8 +138,9 @@ class PyBulletTwinEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        qpos, qvel = self.spec_task.reset_noise(self.np_random, self.init_qpos, self.init_qvel,
-                                                self.spec_task.reset_noise_scale)
+        qpos, qvel = self.spec_task.reset_noise(
+            self.np_random, self.init_qpos, self.init_qvel, self.spec_task.reset_noise_scale
+        )
         self.set_state(qpos, qvel)
         return self._observation(), self.spec_task.reset_info(self.bullet.qpos, self.init_qpos)
 
