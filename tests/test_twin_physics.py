@@ -7,6 +7,7 @@ test proves it catches a halved gear, missing damping, halved springs and missin
 from __future__ import annotations
 
 import copy
+import gc
 
 import gymnasium as gym
 import mujoco
@@ -240,6 +241,15 @@ def test_bad_settings_are_refused_in_one_line() -> None:
     model.opt.timestep = 0.0013  # 7 x 0.0013 s does not split into 7 equal doubles
     with pytest.raises(ValueError, match="do not split exactly"):
         BulletModel(model, hold=7)
+
+
+def test_a_dropped_twin_disconnects_its_world() -> None:
+    env = envs.make_env("Hopper", "pybullet")
+    client = _twin_of(env).bullet.client
+    assert pybullet.getConnectionInfo(physicsClientId=client)["isConnected"]
+    del env
+    gc.collect()
+    assert not pybullet.getConnectionInfo(physicsClientId=client)["isConnected"]
 
 
 def test_twin_registered_with_time_limit() -> None:

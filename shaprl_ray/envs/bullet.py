@@ -554,6 +554,14 @@ class BulletModel:
             pybullet.disconnect(physicsClientId=self.client)
             self.client = None
 
+    def __del__(self) -> None:
+        # An environment dropped without close() must not keep its PyBullet world (PyBullet allows
+        # a limited number of connections per process, and each world holds its memory).
+        if getattr(self, "client", None) is not None:
+            # pybullet.error: the interpreter is shutting down and PyBullet has gone first.
+            with contextlib.suppress(pybullet.error):
+                self.close()
+
 
 def _joint_type(model: mujoco.MjModel, joint: int) -> int:
     joint_type = {_MJ_SLIDE: pybullet.JOINT_PRISMATIC, _MJ_HINGE: pybullet.JOINT_REVOLUTE}.get(
