@@ -43,58 +43,63 @@ Bullet's solver and contact settings (:func:`engine_parameters`), all set explic
 world defaults in brackets. Measured in ``benchmarks/bench_twin_solvers.py``
 (``benchmarks/results/twins_solvers.md``):
 
-================================  ==============  ================================================
-setting                           value           why
-================================  ==============  ================================================
-``constraintSolverType``          SI              [SI] sequential impulse. Dantzig's exact LCP
-                                                  was measured and rejected: Bullet 3.2's MLCP
-                                                  couples a constraint whose two sides are the
-                                                  same multibody from one side only
-                                                  (``computeConstraintMatrixOffDiagElement-
-                                                  MultiBody``), and an upper joint limit keeps
-                                                  its Jacobian on the other side, so with two
-                                                  rows active it drives joints through their
-                                                  upper limits (Hopper: 11 rad/s peaks against
-                                                  MuJoCo's 7).
-``numSolverIterations``           20              [50] close to a converged solve (200 x 20)
-                                                  after 20 steps, a small fraction of the gap to
-                                                  MuJoCo; 10 is further, 50 no closer to MuJoCo.
-``numNonContactInnerIterations``  1 (per task)    [1] sweeps over the non-contact rows (the
-                                                  rotors' gears, the joint limits) per iteration;
-                                                  each task sets its own (``twin.DEFAULTS``): the
-                                                  fewest that bring a limit's push-back within 2%
-                                                  of the converged solve (HalfCheetah 7, Hopper
-                                                  5: a heavy armature behind a light link passes
-                                                  an impulse a fraction per sweep).
-``solverResidualThreshold``       0               [1e-7] always run the iterations: the default
-                                                  stops on an absolute impulse residual, loose
-                                                  for light links (5e-4 free-motion error).
-``contactERP``, ``erp``           h / 0.02 s      [0.08, 0.2] penetration of a contact or a joint
-                                                  limit decays with MuJoCo's constraint time
-                                                  constant (``solref`` 0.02 s in all four models)
-                                                  whatever the step h, instead of a fixed
-                                                  fraction per step that made the stiffness
-                                                  depend on the substep count.
-``frictionERP``                   as contact ERP  [0.2] acts only with friction anchors, which are
-                                                  off; stated so that nothing is implicit.
-``enableConeFriction``            0 (box)         [1] MuJoCo's models use the pyramidal cone
-                                                  (``opt.cone = 0``); for planar motion it, the
-                                                  box and the cone all bound the in-plane friction
-                                                  by mu x normal force (measured: no difference).
-``warmStartingFactor``            0               [0.1] nothing carried from one step's solve to
-                                                  the next (multibody contacts ignore it anyway
-                                                  without articulated warm starting).
-``useSplitImpulse``               0               [1] Bullet 3.2's multibody contacts ignore split
-                                                  impulse (that branch is commented out); off,
-                                                  the setting says what happens.
-``contactBreakingThreshold``      0.02 m          [0.02] contact points up to 2 cm apart are kept
-                                                  as speculative contacts, so a fast foot stops at
-                                                  the floor within one step.
-``deterministicOverlappingPairs``  1              [0] contact order independent of history.
-``restitution`` (per body)        0               [0] MuJoCo's contacts do not bounce.
-``maxJointVelocity`` (per body)   1e6             [100] Bullet clamps every joint velocity; MuJoCo
-                                                  has no clamp (Walker2d reaches 58 rad/s).
-================================  ==============  ================================================
+==================================  ==============  ================================================
+setting                             value           why
+==================================  ==============  ================================================
+``constraintSolverType``            SI              [SI] sequential impulse. Dantzig's exact LCP
+                                                    was measured and rejected: Bullet 3.2's MLCP
+                                                    couples a constraint whose two sides are the
+                                                    same multibody from one side only
+                                                    (``computeConstraintMatrixOffDiagElement-
+                                                    MultiBody``), and an upper joint limit keeps
+                                                    its Jacobian on the other side, so with two
+                                                    rows active it drives joints through their
+                                                    upper limits (Hopper, 20 steps in the air:
+                                                    0.054 rad from MuJoCo where SI is 0.008; peaks
+                                                    of 12.5 rad/s against MuJoCo's 7.1).
+``numSolverIterations``             20              [50] close to a converged solve (200 x 20)
+                                                    after 20 steps, a small fraction of the gap to
+                                                    MuJoCo; 10 is further, 50 no closer to MuJoCo.
+``numNonContactInnerIterations``    1 (per task)    [1] sweeps over the non-contact rows (the
+                                                    rotors' gears, the joint limits) per iteration;
+                                                    each task sets its own (``twin.DEFAULTS``): the
+                                                    fewest that bring a limit's push-back within 2%
+                                                    of the converged solve (HalfCheetah 7, Hopper
+                                                    5: a heavy armature behind a light link passes
+                                                    an impulse a fraction per sweep).
+``solverResidualThreshold``         0               [1e-7] always run the iterations: the default
+                                                    stops on an absolute impulse residual, loose
+                                                    for light links (5e-4 free-motion error).
+``contactERP``, ``erp``             h / 0.02 s      [0.08, 0.2] penetration of a contact or a joint
+                                                    limit decays with MuJoCo's constraint time
+                                                    constant (``solref`` 0.02 s in all four models)
+                                                    whatever the step h, instead of a fixed
+                                                    fraction per step that made the stiffness
+                                                    depend on the substep count. (Bullet's
+                                                    default happens to end closer to MuJoCo after
+                                                    20 steps in contact for Hopper and HalfCheetah
+                                                    and further for Walker2d; it is no parameter
+                                                    of MuJoCo's, so it stays out.)
+``frictionERP``                     as contact ERP  [0.2] acts only with friction anchors, which are
+                                                    off; stated so that nothing is implicit.
+``enableConeFriction``              0 (box)         [1] MuJoCo's models use the pyramidal cone
+                                                    (``opt.cone = 0``); for planar motion it, the
+                                                    box and the cone all bound the in-plane friction
+                                                    by mu x normal force (measured: no difference).
+``warmStartingFactor``              0               [0.1] nothing carried from one step's solve to
+                                                    the next (multibody contacts ignore it anyway
+                                                    without articulated warm starting).
+``useSplitImpulse``                 0               [1] Bullet 3.2's multibody contacts ignore split
+                                                    impulse (that branch is commented out); off,
+                                                    the setting says what happens.
+``contactBreakingThreshold``        0.02 m          [0.02] contact points up to 2 cm apart are kept
+                                                    as speculative contacts, so a fast foot stops at
+                                                    the floor within one step.
+``deterministicOverlappingPairs``   1               [0] contact order independent of history.
+``restitution`` (per body)          0               [0] MuJoCo's contacts do not bounce.
+``maxJointVelocity`` (per body)     1e6             [100] Bullet clamps every joint velocity; MuJoCo
+                                                    has no clamp (Walker2d reaches 58 rad/s).
+==================================  ==============  ================================================
 
 A reset (:meth:`BulletModel.set_state`) drops Bullet's cached contact points, so nothing from
 before the reset can change what follows it.

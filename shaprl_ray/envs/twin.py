@@ -34,7 +34,7 @@ Task              substeps  hold  inner  why
 ================  ========  ====  =====  ======================================================
 InvertedPendulum  2         4     1      MuJoCo's RK4 at 0.02 s needs finer first-order steps:
                                          after 20 steps 1 substep is 0.076 rad from MuJoCo, 2
-                                         are 0.008, 4 are 0.006 at 1.2x the time; damping only
+                                         are 0.008, 4 are 0.006 at 1.3x the time; damping only
                                          (1 N s/m on a 10 kg cart): held over the env step; no
                                          armature, so no gears to iterate.
 HalfCheetah       1         1     7      MuJoCo's own Euler step of 0.01 s; 2 or 4 substeps come
@@ -44,8 +44,8 @@ HalfCheetah       1         1     7      MuJoCo's own Euler step of 0.01 s; 2 or
 Hopper            1         4     5      Bullet's 2 ms step equals MuJoCo's; 2 or 4 substeps
                                          are no closer; damping only: one ``stepSimulation`` per
                                          env step.
-Walker2d          1         4     1      as Hopper (2 or 4 substeps: 5% closer at 2-3x the
-                                         time); its armature (0.01) is light against its links,
+Walker2d          1         4     1      as Hopper (2 or 4 substeps: 5% closer at 1.7-3x
+                                         the time); its armature (0.01) is light against its links,
                                          so one sweep over the gears converges.
 ================  ========  ====  =====  ======================================================
 
