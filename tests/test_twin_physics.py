@@ -82,10 +82,10 @@ def test_free_motion_check_catches_wrong_physics(task: str) -> None:
             continue
         model, bullet = _bullet_at_its_step(task)
         mutate(bullet)
-        assert datasheet.free_motion_error(model, bullet) > 1e-3, name
+        assert datasheet.free_motion_error(model, bullet) > 100 * FREE_MOTION_TOLERANCE, name
     if model.dof_armature.any():
         model, bullet = _bullet_at_its_step(task, armature=False)
-        assert datasheet.free_motion_error(model, bullet) > 1e-3, "no armature"
+        assert datasheet.free_motion_error(model, bullet) > 100 * FREE_MOTION_TOLERANCE, "no armature"
 
 
 def _lowest_points_mujoco(model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, float]:
