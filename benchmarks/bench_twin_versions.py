@@ -34,6 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from shaprl_ray.vocab import ENGINES
+
 ROOT = Path(__file__).resolve().parents[1]
 _PLANAR_ROOT = 3
 
@@ -157,11 +159,11 @@ def measure(states: int, steps: int, seeds: int) -> dict[str, Any]:
     out: dict[str, Any] = {"source": str(Path(envs.__file__).resolve().parents[2]), "tasks": {}}
     for task in envs.TASKS:
         start = _start_states(envs, task, states)
-        rates = {e: max(_rate(envs, task, e, steps) for _ in range(3)) for e in envs.ENGINES}
+        rates = {e: max(_rate(envs, task, e, steps) for _ in range(3)) for e in ENGINES}
         out["tasks"][task] = {
             "divergence": {regime: _divergence(envs, task, s) for regime, s in start.items()},
-            "fall": {e: _fall(envs, task, e, seeds) for e in envs.ENGINES},
-            "peak": {e: _peaks(envs, task, e, steps) for e in envs.ENGINES},
+            "fall": {e: _fall(envs, task, e, seeds) for e in ENGINES},
+            "peak": {e: _peaks(envs, task, e, steps) for e in ENGINES},
             "check_env": _check_env(envs, task),
             "steps_per_s": rates,
             "ratio": rates["pybullet"] / rates["mujoco"],

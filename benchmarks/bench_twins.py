@@ -27,14 +27,14 @@ import numpy as np
 import shaprl_ray.envs as envs
 from shaprl_ray.envs.bullet import pybullet
 from shaprl_ray.envs.twin import TWIN_VERSION
+from shaprl_ray.vocab import ENGINES
 
 
 def steps_per_second(task: str, engine: str, steps: int) -> float:
     env = envs.make_env(task, engine)
     rng = np.random.default_rng(0)
-    actions = rng.uniform(env.action_space.low, env.action_space.high, (steps, *env.action_space.shape)).astype(
-        np.float32
-    )
+    box = envs.action_box(env)
+    actions = rng.uniform(box.low, box.high, (steps, *box.shape)).astype(np.float32)
     env.reset(seed=0)
     start = time.process_time()
     for action in actions:
@@ -63,7 +63,8 @@ def bullet_floor_us(task: str, steps: int) -> float:
     env.reset(seed=0)
     pybullet.stepSimulation = timed  # the twin calls pybullet.stepSimulation(physicsClientId=...)
     try:
-        for action in rng.uniform(env.action_space.low, env.action_space.high, (steps, *env.action_space.shape)):
+        box = envs.action_box(env)
+        for action in rng.uniform(box.low, box.high, (steps, *box.shape)):
             _, _, terminated, truncated, _ = env.step(action.astype(np.float32))
             if terminated or truncated:
                 env.reset()
@@ -87,9 +88,9 @@ def main() -> None:
         "|---|---:|---:|---:|---:|---:|",
     ]
     for task in envs.TASKS:
-        best = {e: 0.0 for e in envs.ENGINES}
+        best = {e: 0.0 for e in ENGINES}
         for _ in range(args.repeats):
-            for engine in envs.ENGINES:
+            for engine in ENGINES:
                 best[engine] = max(best[engine], steps_per_second(task, engine, args.steps))
         floor = min(bullet_floor_us(task, args.steps) for _ in range(args.repeats))
         mujoco_us = 1e6 / best["mujoco"]

@@ -58,9 +58,14 @@ def paper_results() -> str:
     return re.sub(r"^(#+) ", r"#\1 ", body, flags=re.M)
 
 
-def twin_speed() -> str:
-    """``benchmarks/results/twins.md`` (written by ``benchmarks/bench_twins.py``)."""
-    return (RESULTS / "twins.md").read_text().strip()
+def include(path: str) -> Callable[[], str]:
+    """A region that is the file at ``path`` (relative to the repository), as its script wrote it."""
+
+    def region() -> str:
+        return (ROOT / path).read_text().strip()
+
+    region.__doc__ = f"``{path}``"
+    return region
 
 
 def _f(value: float, digits: int = 2) -> str:
@@ -131,6 +136,16 @@ def _core_hours(d: dict[str, Any]) -> list[str]:
     ]
 
 
+def _twins(d: dict[str, Any]) -> list[str]:
+    ratios = ", ".join(f"{task} {t['ratio']:.2f}" for task, t in d["tasks"].items())
+    return [
+        f"PyBullet twin (v{d['twin_version']}) env steps per CPU second / MuJoCo's",
+        ">= 0.5 (HalfCheetah: what Bullet's own step allows)",
+        ratios,
+        "`python benchmarks/bench_twins.py`",
+    ]
+
+
 BENCHMARKS: dict[str, Callable[[dict[str, Any]], list[str]]] = {
     "overhead": _overhead,
     "concurrency": _concurrency,
@@ -138,6 +153,7 @@ BENCHMARKS: dict[str, Callable[[dict[str, Any]], list[str]]] = {
     "driver_memory": _driver_memory,
     "analysis": _analysis,
     "core_hours": _core_hours,
+    "twins": _twins,
 }
 
 
@@ -155,7 +171,9 @@ REGIONS: dict[str, Callable[[], str]] = {
     "schema": schema,
     "study-example": study_example,
     "paper-results": paper_results,
-    "twin-speed": twin_speed,
+    "twin-speed": include("benchmarks/results/twins.md"),  # benchmarks/bench_twins.py
+    "twin-datasheet": include("benchmarks/results/twins_datasheet.md"),  # shaprl twins
+    "twin-versions": include("benchmarks/results/twins_versions.md"),  # benchmarks/bench_twin_versions.py
     "benchmarks": benchmarks,
 }
 

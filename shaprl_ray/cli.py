@@ -16,7 +16,7 @@ from pathlib import Path
 from shaprl_ray.analysis import options as analysis_options
 from shaprl_ray.analysis.targets import TARGETS
 from shaprl_ray.errors import ShaprlError
-from shaprl_ray.vocab import ALGORITHMS, ENGINES
+from shaprl_ray.vocab import ALGORITHMS, ENGINES, TASKS
 
 PROGRESS = ("bar", "log", "off")
 
@@ -121,6 +121,20 @@ def cmd_sensitivity(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_twins(args: argparse.Namespace) -> int:
+    from shaprl_ray.envs import datasheet
+
+    return datasheet.run(args)
+
+
+def _twins(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--tasks", nargs="+", default=list(TASKS), metavar="TASK", help="tasks (default: all four)")
+    p.add_argument("--out", default="benchmarks/results", help="folder for twins_datasheet.json/.md")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--ppo-steps", type=int, default=None, help="PPO training steps per engine (default: 100,000)")
+    p.add_argument("--fast", action="store_true", help="a smoke test: a few hundred steps of everything")
+
+
 def _demo(p: argparse.ArgumentParser) -> None:
     p.add_argument("--study", default="smoke", help="preset or study file (default: %(default)s)")
     p.add_argument("--out", default="runs/demo", help="output folder (default: %(default)s)")
@@ -199,6 +213,7 @@ COMMANDS: dict[str, Command] = {
     "sweep": ("train a study's policies with Ray Tune (resumes where it stopped)", _sweep, cmd_sweep),
     "validate": ("train an analysis's selected configurations and random controls for real", _validate, cmd_validate),
     "sensitivity": ("S(theta): finite-difference physics sensitivity of a saved model", _sensitivity, cmd_sensitivity),
+    "twins": ("measure the PyBullet twins against MuJoCo: the twin's datasheet", _twins, cmd_twins),
 }
 
 

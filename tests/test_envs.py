@@ -10,6 +10,7 @@ import pytest
 import shaprl_ray.envs as envs
 from shaprl_ray.envs.bullet import pybullet
 from shaprl_ray.envs.task import TASKS, get_task
+from shaprl_ray.vocab import ENGINES, engines_of
 
 TASK_NAMES = list(TASKS)
 
@@ -24,16 +25,16 @@ def test_task_definitions_reproduce_gymnasium(task: str) -> None:
     """Fed MuJoCo's states, the shared functions give gymnasium's observations, rewards, terminations and info."""
     spec = get_task(task)
     env = gym.make(spec.mujoco_id)
-    data, init_qpos = env.unwrapped.data, env.unwrapped.init_qpos
+    data, init_qpos = envs.base_env(env).data, envs.base_env(env).init_qpos
     obs, info = env.reset(seed=1)
     np.testing.assert_allclose(spec.observe(data.qpos, data.qvel), obs, atol=1e-6)
     assert spec.reset_info(data.qpos, init_qpos) == info
     terminations = 0
-    for i, action in enumerate(_random_actions(env.action_space, 1000, seed=2)):
+    for i, action in enumerate(_random_actions(envs.action_box(env), 1000, seed=2)):
         qpos_before = data.qpos.copy()
         obs, reward, terminated, truncated, info = env.step(action)
         np.testing.assert_allclose(spec.observe(data.qpos, data.qvel), obs, atol=1e-6)
-        ours, our_info = spec.step_reward(qpos_before, data.qpos, data.qvel, action, env.unwrapped.dt, init_qpos)
+        ours, our_info = spec.step_reward(qpos_before, data.qpos, data.qvel, action, envs.base_env(env).dt, init_qpos)
         assert ours == pytest.approx(reward, abs=1e-9)
         assert our_info == info  # same keys, same values (to the last bit: the same arithmetic)
         assert spec.is_terminated(data.qpos, data.qvel) == terminated
@@ -52,15 +53,15 @@ def test_twin_info_has_gymnasium_keys_and_its_own_values(task: str) -> None:
     (_, mj_reset), (_, pb_reset) = mj.reset(seed=0), pb.reset(seed=0)
     assert pb_reset.keys() == mj_reset.keys()
     np.testing.assert_allclose(list(pb_reset.values()), list(mj_reset.values()), atol=1e-12)  # same start state
-    action = _random_actions(mj.action_space, 1, seed=0)[0]
-    x_before = pb.unwrapped.state()[0][0]
+    action = _random_actions(envs.action_box(mj), 1, seed=0)[0]
+    x_before = envs.base_env(pb).state()[0][0]
     _, pb_reward, _, _, pb_info = pb.step(action)
     _, _, _, _, mj_info = mj.step(action)
     assert list(pb_info) == list(mj_info)
     if "x_velocity" in pb_info:
-        x_after = pb.unwrapped.state()[0][0]
+        x_after = envs.base_env(pb).state()[0][0]
         assert pb_info["x_position"] == x_after
-        assert pb_info["x_velocity"] == pytest.approx((x_after - x_before) / pb.unwrapped.dt)
+        assert pb_info["x_velocity"] == pytest.approx((x_after - x_before) / envs.base_env(pb).dt)
         assert pb_info["reward_ctrl"] == mj_info["reward_ctrl"]  # a function of the action alone
     assert pb_reward == pytest.approx(sum(v for k, v in pb_info.items() if k.startswith("reward_")))
 
@@ -70,8 +71,9 @@ def test_spaces_and_control_period_match(task: str) -> None:
     mj = envs.make_env(task, "mujoco")
     pb = envs.make_env(task, "pybullet")
     assert pb.observation_space == mj.observation_space
-    assert pb.action_space == mj.action_space
-    assert pb.unwrapped.dt == pytest.approx(mj.unwrapped.dt)
+    assert pb.action_space == envs.action_box(mj)
+    assert envs.base_env(pb).dt == pytest.approx(envs.base_env(mj).dt)
+    assert pb.spec is not None and mj.spec is not None
     assert pb.spec.max_episode_steps == mj.spec.max_episode_steps == 1000
 
 
@@ -94,7 +96,7 @@ def test_same_state_same_observation_bodies_and_inertia(task: str) -> None:
     spec = get_task(task)
     model = mujoco.MjModel.from_xml_path(str(spec.xml_path))
     data = mujoco.MjData(model)
-    pb = envs.make_env(task, "pybullet").unwrapped
+    pb = envs.base_env(envs.make_env(task, "pybullet"))
     bullet, cid = pb.bullet, pb.bullet.client
     rng = np.random.default_rng(0)
     for _ in range(3):
@@ -125,7 +127,7 @@ def test_same_state_same_observation_bodies_and_inertia(task: str) -> None:
 def _episode(env: gym.Env, actions: np.ndarray | None, seed: int) -> tuple[int, list[np.ndarray]]:
     env.reset(seed=seed)
     states = []
-    zero = np.zeros(env.action_space.shape, np.float32)
+    zero = np.zeros(envs.action_box(env).shape, np.float32)
     for t in range(1000):
         _, _, terminated, truncated, _ = env.step(zero if actions is None else actions[t % len(actions)])
         states.append(_qpos(env))
@@ -135,14 +137,14 @@ def _episode(env: gym.Env, actions: np.ndarray | None, seed: int) -> tuple[int, 
 
 
 def _qpos(env: gym.Env) -> np.ndarray:
-    inner = env.unwrapped
+    inner = envs.base_env(env)
     return inner.state()[0] if hasattr(inner, "state") else inner.data.qpos.copy()
 
 
 def test_zero_action_pendulum_falls_at_the_same_time() -> None:
     lengths = {
         engine: [_episode(envs.make_env("InvertedPendulum", engine), None, s)[0] for s in range(5)]
-        for engine in envs.ENGINES
+        for engine in ENGINES
     }
     for mj, pb in zip(lengths["mujoco"], lengths["pybullet"], strict=True):
         assert abs(mj - pb) <= max(2, 0.1 * mj), lengths
@@ -152,15 +154,15 @@ def test_zero_action_pendulum_falls_at_the_same_time() -> None:
 def test_walkers_stand_fall_and_terminate_alike(task: str) -> None:
     """Same standing height, zero-action fall times within 30% (measured over these 5 seeds: 0.82x
     for Hopper, 0.84x for Walker2d), and random-action episodes that end."""
-    zero = {e: [_episode(envs.make_env(task, e), None, s) for s in range(5)] for e in envs.ENGINES}
+    zero = {e: [_episode(envs.make_env(task, e), None, s) for s in range(5)] for e in ENGINES}
     # Standing on the floor (not dropped from the wrong height): root z after 20 steps within 2 cm.
     for (_, mj_states), (_, pb_states) in zip(zero["mujoco"], zero["pybullet"], strict=True):
         assert abs(mj_states[20][1] - pb_states[20][1]) < 0.02
     mean_mj = np.mean([n for n, _ in zero["mujoco"]])
     mean_pb = np.mean([n for n, _ in zero["pybullet"]])
     assert 0.7 < mean_pb / mean_mj < 1.3, (mean_mj, mean_pb)
-    actions = _random_actions(envs.make_env(task, "mujoco").action_space, 1000, seed=3)
-    for engine in envs.ENGINES:
+    actions = _random_actions(envs.action_box(envs.make_env(task, "mujoco")), 1000, seed=3)
+    for engine in ENGINES:
         lengths = [_episode(envs.make_env(task, engine), actions, s)[0] for s in range(3)]
         assert max(lengths) < 1000, (engine, lengths)
 
@@ -170,10 +172,10 @@ def test_halfcheetah_rests_on_the_floor_at_about_the_same_height() -> None:
     1 mm deep) and its torso within 5 cm of MuJoCo's. Two feet with friction make the rest pose
     statically indeterminate: the landing leaves it (MuJoCo's soft contacts: 3.2 cm lower), so
     the bound only catches gross errors such as a robot dropped from the wrong height."""
-    envs_ = {e: envs.make_env("HalfCheetah", e) for e in envs.ENGINES}
-    heights = [_episode(envs_[e], None, 0)[1][199][1] for e in envs.ENGINES]
+    envs_ = {e: envs.make_env("HalfCheetah", e) for e in ENGINES}
+    heights = [_episode(envs_[e], None, 0)[1][199][1] for e in ENGINES]
     assert abs(heights[0] - heights[1]) < 0.05, heights
-    bullet = envs_["pybullet"].unwrapped.bullet
+    bullet = envs.base_env(envs_["pybullet"]).bullet
     depths = [c[8] for c in pybullet.getContactPoints(bullet.floor, bullet.robot, physicsClientId=bullet.client)]
     assert depths and min(depths) > -1e-3, depths
 
@@ -181,10 +183,10 @@ def test_halfcheetah_rests_on_the_floor_at_about_the_same_height() -> None:
 @pytest.mark.parametrize("task", ["Hopper", "Walker2d", "HalfCheetah"])
 def test_fixed_actions_move_the_torso_the_same_way(task: str) -> None:
     """Under one fixed action sequence, the root moves in the same direction in both engines at first."""
-    space = envs.make_env(task, "mujoco").action_space
+    space = envs.action_box(envs.make_env(task, "mujoco"))
     actions = np.tile(space.high * 0.8, (8, 1)).astype(np.float32)
     moves = {}
-    for engine in envs.ENGINES:
+    for engine in ENGINES:
         env = envs.make_env(task, engine)
         env.reset(seed=0)
         start = _qpos(env)
@@ -203,8 +205,8 @@ def test_floor_contacts_happen_in_both_engines() -> None:
         env.reset(seed=0)
         for _ in range(20):
             env.step(np.zeros(3, np.float32))
-    bullet = pb.unwrapped.bullet
-    assert mj.unwrapped.data.ncon > 0
+    bullet = envs.base_env(pb).bullet
+    assert envs.base_env(mj).data.ncon > 0
     assert len(pybullet.getContactPoints(bullet.floor, bullet.robot, physicsClientId=bullet.client)) > 0
 
 
@@ -214,11 +216,11 @@ def test_unknown_names_list_the_valid_ones() -> None:
     with pytest.raises(ValueError, match="mujoco, pybullet"):
         envs.env_id("Hopper", "bullet")
     with pytest.raises(ValueError, match="mj2pb, pb2mj"):
-        envs.engines_of("mj2mj")
+        engines_of("mj2mj")
 
 
 def test_registered_ids() -> None:
     for task in TASK_NAMES:
         assert f"shaprl/{task}PyBullet-v5" in gym.registry
         assert envs.env_id(task, "pybullet") == f"shaprl/{task}PyBullet-v5"
-    assert envs.engines_of("pb2mj") == ("pybullet", "mujoco")
+    assert engines_of("pb2mj") == ("pybullet", "mujoco")

@@ -121,3 +121,4 @@ def test_full_published_folder(tmp_path: Path) -> None:
     assert len(d.groupby(["task", "direction"])) == 8
     np.testing.assert_allclose(d["gap"], d["j_source"] - d["j_target"], atol=1e-6)
     assert (d["provenance"].str.startswith("shap-rlrobo@9dd2ef0:exp3/combined_")).all()
+    assert d["twin_version"].isna().all()  # the paper trained in pybullet-gym, not in a twin

@@ -411,7 +411,7 @@ def test_ppo_trains_and_evaluates_across_engines(direction: str) -> None:
 def test_env_ids_and_unknown_task() -> None:
     assert pybullet_gym.env_id("Walker2d") == "shaprl/Walker2dPyBulletGym-v0"
     assert pybullet_gym.original_id("Walker2d") == "Walker2DMuJoCoEnv-v0"
-    with pytest.raises(ValueError, match="valid tasks: InvertedPendulum, HalfCheetah, Hopper, Walker2d"):
+    with pytest.raises(ValueError, match="valid: InvertedPendulum, HalfCheetah, Hopper, Walker2d"):
         pybullet_gym.env_id("Ant")
     pybullet_gym.register()  # idempotent
     assert all(pybullet_gym.env_id(t) in gym.registry for t in TASKS)

@@ -7,8 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from shaprl_ray.envs import ENGINES, make_env
+from shaprl_ray.envs import make_env
+from shaprl_ray.envs.bullet import pybullet
 from shaprl_ray.training.sensitivity import finite_difference, policy_sensitivity
+from shaprl_ray.vocab import ENGINES
 
 
 def test_recovers_a_known_gradient_despite_episode_noise() -> None:
@@ -55,12 +57,13 @@ def test_real_engines_feel_mass_but_not_gear_without_action(engine: str) -> None
 def test_physics_scales_reach_both_engines() -> None:
     for engine in ENGINES:
         heavy = make_env("Hopper", engine, physics={"mass": 2.0}).unwrapped
-        model = heavy.mj_model if engine == "pybullet" else heavy.model
+        model = heavy.model  # the twin exposes its MuJoCo model as gymnasium's MujocoEnv does
         base = make_env("Hopper", engine).unwrapped
-        base_model = base.mj_model if engine == "pybullet" else base.model
+        base_model = base.model
         np.testing.assert_allclose(model.body_mass, 2.0 * base_model.body_mass)
-    engine = make_env("Hopper", "pybullet", physics={"mass": 2.0}).unwrapped.engine
-    torso_link = next(i for i, link in enumerate(engine._links) if link.carries_body)
-    assert engine.client.getDynamicsInfo(engine.robot, torso_link)[0] == pytest.approx(2.0 * 3.6652, rel=1e-3)
+    bullet = make_env("Hopper", "pybullet", physics={"mass": 2.0}).unwrapped.bullet
+    torso = bullet.body_links()["torso"]
+    mass = pybullet.getDynamicsInfo(bullet.robot, torso, physicsClientId=bullet.client)[0]
+    assert mass == pytest.approx(2.0 * 3.6652, rel=1e-3)
     with pytest.raises(ValueError, match="mass, friction, gear"):
         make_env("Hopper", "mujoco", physics={"gravity": 1.1})

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 from synthetic_results import synthetic_rows
 
+from shaprl_ray.envs.twin import TWIN_VERSION
 from shaprl_ray.errors import DatasetError, StudyError
 from shaprl_ray.store import results
 from shaprl_ray.store.results import CORRUPT_DIR, RESULTS_DIR, ResultStore, read_results
@@ -91,6 +92,7 @@ def test_the_folder_of_an_earlier_version_reads_in_todays_schema(tmp_path: Path)
     frame = read_results(tmp_path / "legacy")
     assert len(frame) == 4 and set(frame["row_kind"]) == {"study"} and "kind" not in frame
     assert frame["shaprl_version"].isna().all()  # that version did not record itself
+    assert set(frame["twin_version"]) == {"1"}  # it trained in the first twin
     store = ResultStore(tmp_path / "legacy")
     study = parse_study(LEGACY_STUDY)
     store.write_plan(study.to_toml(), build_plan(study))  # its plan is this study's plan
@@ -110,6 +112,7 @@ def test_a_sweep_folder_of_an_earlier_version_resumes(ray_local, tmp_path: Path)
     frame = read_results(folder).set_index("trial_id")
     assert frame.loc[missing.stem, "shaprl_version"] is not None
     assert frame.drop(index=missing.stem)["shaprl_version"].isna().all()  # the old rows were not retrained
+    assert frame.loc[missing.stem, "twin_version"] == TWIN_VERSION != "1"  # the analysis must not pool them
     assert (folder / "command.txt").read_text().count("\n") == 1
 
 

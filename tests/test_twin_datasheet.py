@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from shaprl_ray import cli
 from shaprl_ray.envs import datasheet
 from shaprl_ray.envs.twin import TWIN_VERSION
 from shaprl_ray.errors import ShaprlError
@@ -17,7 +18,7 @@ from shaprl_ray.errors import ShaprlError
 
 def _args(*argv: str) -> argparse.Namespace:
     parser = argparse.ArgumentParser()
-    datasheet.add_arguments(parser)
+    cli._twins(parser)
     return parser.parse_args(list(argv))
 
 
@@ -46,10 +47,10 @@ def test_bad_input_is_a_user_error_and_writes_nothing(tmp_path: Path) -> None:
     with pytest.raises(ShaprlError, match="--ppo-steps must be positive, not 0"):
         datasheet.run(_args("--ppo-steps", "0", "--out", str(tmp_path)))
     assert not list(tmp_path.iterdir())
-    # Run as a script: one line on stderr, exit status 1, no traceback.
-    argv = [sys.executable, datasheet.__file__, "--tasks", "Ant", "--out", str(tmp_path)]
+    # Through the command line: one line on stderr, exit status 2, no traceback.
+    argv = [sys.executable, "-m", "shaprl_ray", "twins", "--tasks", "Ant", "--out", str(tmp_path)]
     done = subprocess.run(argv, capture_output=True, text=True, check=False)
-    assert done.returncode == 1, done.stderr
+    assert done.returncode == 2, done.stderr
     assert done.stderr.strip().startswith("shaprl twins: error: unknown task 'Ant'") and "Traceback" not in done.stderr
     assert not list(tmp_path.iterdir())
 

@@ -21,6 +21,7 @@ from shaprl_ray.envs.bullet import BulletModel, pybullet
 from shaprl_ray.envs.physics import scale_physics
 from shaprl_ray.envs.task import TASKS, get_task
 from shaprl_ray.envs.twin import DEFAULTS, TWIN_VERSION, PyBulletTwinEnv
+from shaprl_ray.vocab import ENGINES
 
 TASK_NAMES = list(TASKS)
 FREE_MOTION_TOLERANCE = 1e-7  # measured: 1e-8 (HalfCheetah) down to 1e-15
@@ -30,7 +31,7 @@ CONVERGED = {"numSolverIterations": 200, "numNonContactInnerIterations": 20}
 
 
 def _twin_of(env: gym.Env) -> PyBulletTwinEnv:
-    inner = env.unwrapped
+    inner = envs.base_env(env)
     assert isinstance(inner, PyBulletTwinEnv)
     return inner
 
@@ -189,7 +190,7 @@ def test_no_joint_velocity_clamp(task: str) -> None:
 def test_check_env_passes(task: str) -> None:
     """gymnasium's own checker, step determinism after a second reset(seed) included."""
     env = envs.make_env(task, "pybullet")
-    check_env(env.unwrapped, skip_render_check=True)
+    check_env(envs.base_env(env), skip_render_check=True)
 
 
 @pytest.mark.parametrize("task", ["HalfCheetah", "Hopper"])
@@ -218,7 +219,7 @@ def test_reset_forgets_everything(task: str) -> None:
 def test_halfcheetah_peak_joint_speed_stays_near_mujocos() -> None:
     """Under random actions the cheetah's joints, slammed into their limits all the time, peak where
     MuJoCo's do (v1's lagged armature: 58 rad/s on the front foot against MuJoCo's 17)."""
-    peaks = {e: datasheet.peak_velocities("HalfCheetah", e, 1000) for e in envs.ENGINES}
+    peaks = {e: datasheet.peak_velocities("HalfCheetah", e, 1000) for e in ENGINES}
     mj, pb = peaks["mujoco"], peaks["pybullet"]
     assert pb["max"] < 1.3 * mj["max"], peaks
     np.testing.assert_allclose(pb["per_joint_p99"], mj["per_joint_p99"], rtol=0.25)
@@ -236,7 +237,7 @@ def test_bad_settings_are_refused_in_one_line() -> None:
     with pytest.raises(ValueError, match="not a multiple of hold"):
         env = envs.make_env("Hopper", "pybullet", hold=8)
         env.reset(seed=0)
-        env.step(env.action_space.sample())
+        env.step(envs.action_box(env).sample())
     model = mujoco.MjModel.from_xml_path(str(get_task("Hopper").xml_path))
     model.opt.timestep = 0.0013  # 7 x 0.0013 s does not split into 7 equal doubles
     with pytest.raises(ValueError, match="do not split exactly"):
@@ -255,4 +256,4 @@ def test_a_dropped_twin_disconnects_its_world() -> None:
 def test_twin_registered_with_time_limit() -> None:
     env = gym.make("shaprl/HalfCheetahPyBullet-v5")
     assert env.spec is not None and env.spec.max_episode_steps == 1000
-    assert isinstance(env.unwrapped, PyBulletTwinEnv)
+    assert isinstance(envs.base_env(env), PyBulletTwinEnv)

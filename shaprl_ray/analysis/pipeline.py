@@ -267,7 +267,9 @@ def describe_study(frame: pd.DataFrame) -> StudyDescription:
         train_steps=sorted({int(v) for v in frame["train_steps"].dropna()}),
         eval_episodes=sorted({int(v) for v in frame["eval_episodes"].dropna()}),
         seeds_per_config=float(frame.groupby("config_id").size().mean()),
-        versions={c: sorted({str(v) for v in frame[c].dropna()}) for c in TRACKED_LIBRARIES if c in frame},
+        versions={
+            c: sorted({str(v) for v in frame[c].dropna()}) for c in (*TRACKED_LIBRARIES, "twin_version") if c in frame
+        },
     )
 
 

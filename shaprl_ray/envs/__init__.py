@@ -17,15 +17,34 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Mapping
+from typing import Any
 
 import gymnasium as gym
 import mujoco
+from gymnasium import spaces
 
 from shaprl_ray.envs.physics import PHYSICS_PARAMETERS, scale_physics
 from shaprl_ray.envs.task import TASKS, get_task
-from shaprl_ray.vocab import DIRECTIONS, ENGINES, engines_of, env_id
+from shaprl_ray.vocab import env_id
 
 MAX_EPISODE_STEPS = 1000
+
+
+def base_env(env: gym.Env) -> Any:
+    """``env`` under gymnasium's wrappers: gymnasium's ``MujocoEnv`` or the PyBullet twin.
+
+    Typed loosely on purpose: the two engines' model, data and state accessors differ, and the
+    tests and the datasheet read each one's own.
+    """
+    return env.unwrapped
+
+
+def action_box(env: gym.Env) -> spaces.Box:
+    """The task's action space: a Box of joint torques in every task here."""
+    space = env.action_space
+    if not isinstance(space, spaces.Box):
+        raise TypeError(f"{env}: expected a Box action space, got {space}")
+    return space
 
 
 def make_env(task: str, engine: str, physics: Mapping[str, float] | None = None, **kwargs) -> gym.Env:
@@ -39,7 +58,7 @@ def make_env(task: str, engine: str, physics: Mapping[str, float] | None = None,
             kwargs["physics"] = dict(physics)
         return gym.make(env_id(task, engine), **kwargs)
     env = gym.make(env_id(task, engine), **kwargs)
-    scale_physics(env.unwrapped.model, physics)
+    scale_physics(base_env(env).model, physics)
     return env
 
 
@@ -65,4 +84,4 @@ mujoco.set_mju_user_warning(_mujoco_warning)
 _register()
 
 
-__all__ = ["DIRECTIONS", "ENGINES", "PHYSICS_PARAMETERS", "TASKS", "engines_of", "env_id", "get_task", "make_env"]
+__all__ = ["PHYSICS_PARAMETERS", "TASKS", "action_box", "base_env", "get_task", "make_env"]

@@ -262,7 +262,7 @@ class BulletModel:
             body_pos = m.body_pos[b] - self._body_anchor[parent_body]
             body_quat = m.body_quat[b].copy()
             joints = list(range(m.body_jntadr[b], m.body_jntadr[b] + m.body_jntnum[b]))
-            prev_anchor = None
+            prev_anchor: np.ndarray | None = None
             for k, j in enumerate(joints):
                 anchor = m.jnt_pos[j].copy()
                 if k == 0:
@@ -292,6 +292,7 @@ class BulletModel:
                 parent_link = len(links) - 1
                 prev_anchor = np.zeros(3)
             self._body_link[b] = parent_link
+            assert prev_anchor is not None  # set by the body's last joint, or to its origin above
             self._body_anchor[b] = prev_anchor
         return links
 

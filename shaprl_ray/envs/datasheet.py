@@ -17,7 +17,7 @@ Per task, for the twin of version :data:`~shaprl_ray.envs.twin.TWIN_VERSION`:
 * **transfer**: the mean return of a PPO policy (Stable-Baselines3 defaults) trained in each engine,
   evaluated deterministically in both.
 
-``shaprl twins`` (:func:`add_arguments`, :func:`run`) writes ``twins_datasheet.json`` and
+``shaprl twins`` (its arguments are the CLI's; :func:`run`) writes ``twins_datasheet.json`` and
 ``twins_datasheet.md``; ``--fast`` uses a few hundred steps for a smoke test.
 """
 
@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -43,6 +42,7 @@ from shaprl_ray.envs.physics import scale_physics
 from shaprl_ray.envs.task import get_task
 from shaprl_ray.envs.twin import DEFAULTS, TWIN_VERSION
 from shaprl_ray.errors import ShaprlError, check_name
+from shaprl_ray.vocab import ENGINES
 
 HORIZONS = (1, 20)
 _PLANAR_ROOT = 3  # rootx, rootz, rooty: not joints of the robot's body
@@ -63,8 +63,8 @@ FULL = Budget()
 FAST = Budget(start_states=3, fall_seeds=2, peak_steps=200, ppo_steps=256, episodes=1)
 
 
-def _mujoco(task: str, integrator: int | None = None) -> gym.Env:
-    env = envs.make_env(task, "mujoco").unwrapped
+def _mujoco(task: str, integrator: int | None = None) -> Any:
+    env = envs.base_env(envs.make_env(task, "mujoco"))
     if integrator is not None:
         env.model.opt.integrator = integrator
     return env
@@ -77,11 +77,11 @@ def other_integrator(task: str) -> int:
     return rk4 if model.opt.integrator == euler else euler
 
 
-def _twin(task: str, **twin: Any) -> gym.Env:
-    return envs.make_env(task, "pybullet", **twin).unwrapped
+def _twin(task: str, **twin: Any) -> Any:
+    return envs.base_env(envs.make_env(task, "pybullet", **twin))
 
 
-def _state(env: gym.Env) -> tuple[np.ndarray, np.ndarray]:
+def _state(env: Any) -> tuple[np.ndarray, np.ndarray]:
     if hasattr(env, "data"):
         return env.data.qpos.copy(), env.data.qvel.copy()
     return env.state()
@@ -188,7 +188,7 @@ def limit_response_error(
     for a in links:
         for b in links:
             pybullet.setCollisionFilterPair(bullet.robot, bullet.robot, a, b, 0, physicsClientId=cid)
-    ((qpos, _, _),) = free_states(model, 1, seed=2)
+    ((qpos, _qvel, _ctrl),) = free_states(model, 1, seed=2)
     worst = 0.0
     for j in np.flatnonzero(model.jnt_limited):
         for end, sign in ((1, 1.0), (0, -1.0)):
@@ -210,7 +210,7 @@ def start_states(task: str, n: int, seed: int = 0) -> dict[str, list[tuple[np.nd
     floor = task != "InvertedPendulum"
     t = 0
     while len(contact) < n:
-        _, _, terminated, _, _ = env.step(_actions(env.action_space, 1, rng)[0])
+        _, _, terminated, _, _ = env.step(_actions(envs.action_box(env), 1, rng)[0])
         t += 1
         if terminated or t % 50 == 0:  # fresh episodes keep the states near the task's own
             env.reset(seed=int(rng.integers(2**31)))
@@ -246,7 +246,7 @@ def rollouts(
     rng = np.random.default_rng(seed)
     out = []
     for qpos, qvel in states:
-        actions = _actions(env.action_space, max(horizons), rng)
+        actions = _actions(envs.action_box(env), max(horizons), rng)
         env.set_state(qpos, qvel)
         reached = {}
         for t, action in enumerate(actions, start=1):
@@ -286,7 +286,7 @@ def fall_times(task: str, engine: str, seeds: int, **twin: Any) -> list[int] | N
         return None
     env = envs.make_env(task, engine, **twin)
     lengths = []
-    zero = np.zeros(env.action_space.shape, np.float32)
+    zero = np.zeros(envs.action_box(env).shape, np.float32)
     for seed in range(seeds):
         env.reset(seed=seed)
         length = 1000
@@ -306,9 +306,9 @@ def peak_velocities(task: str, engine: str, steps: int, seed: int = 0, **twin: A
     rng = np.random.default_rng(seed)
     env.reset(seed=seed)
     speeds = []
-    for action in _actions(env.action_space, steps, rng):
+    for action in _actions(envs.action_box(env), steps, rng):
         _, _, terminated, truncated, _ = env.step(action)
-        speeds.append(np.abs(_joints(task, _state(env.unwrapped)[1])))
+        speeds.append(np.abs(_joints(task, _state(envs.base_env(env))[1])))
         if terminated or truncated:
             env.reset()
     env.close()
@@ -334,7 +334,7 @@ def ppo_transfer(task: str, steps: int, episodes: int, seed: int = 0) -> dict[st
 
     torch.set_num_threads(1)
     out: dict[str, dict[str, float]] = {}
-    for source in envs.ENGINES:
+    for source in ENGINES:
         model = PPO(
             "MlpPolicy",
             envs.make_env(task, source),
@@ -345,11 +345,11 @@ def ppo_transfer(task: str, steps: int, episodes: int, seed: int = 0) -> dict[st
         )
         model.learn(total_timesteps=steps)
         out[source] = {}
-        for target in envs.ENGINES:
+        for target in ENGINES:
             env = Monitor(envs.make_env(task, target))
             env.reset(seed=seed + 10_000)
             mean, _ = evaluate_policy(model, env, n_eval_episodes=episodes, deterministic=True)
-            out[source][target] = float(mean)
+            out[source][target] = float(mean)  # type: ignore[arg-type]  # a float without return_episode_rewards
             env.close()
     return out
 
@@ -369,12 +369,9 @@ def task_datasheet(task: str, budget: Budget, seed: int = 0, ppo: bool = True, *
             regime: compare(mj[regime], rollouts(task, s, "mujoco", seed, integrator=other_integrator(task)))
             for regime, s in states.items()
         },
-        "fall_time": {
-            e: fall_times(task, e, budget.fall_seeds, **(twin if e == "pybullet" else {})) for e in envs.ENGINES
-        },
+        "fall_time": {e: fall_times(task, e, budget.fall_seeds, **(twin if e == "pybullet" else {})) for e in ENGINES},
         "peak_velocity": {
-            e: peak_velocities(task, e, budget.peak_steps, seed, **(twin if e == "pybullet" else {}))
-            for e in envs.ENGINES
+            e: peak_velocities(task, e, budget.peak_steps, seed, **(twin if e == "pybullet" else {})) for e in ENGINES
         },
     }
     if ppo:
@@ -424,7 +421,7 @@ def markdown(sheet: dict[str, Any]) -> str:
     ]
     for task, t in sheet["tasks"].items():
         f, pk = t["fall_time"], t["peak_velocity"]
-        fall = {e: None if f[e] is None else float(np.mean(f[e])) for e in envs.ENGINES}
+        fall = {e: None if f[e] is None else float(np.mean(f[e])) for e in ENGINES}
         lines.append(
             f"| {task} | {_fmt(fall['mujoco'], 4)} | {_fmt(fall['pybullet'], 4)} | "
             f"{pk['mujoco']['max']:.1f} / {pk['mujoco']['p99']:.1f} | "
@@ -465,22 +462,13 @@ def datasheet(tasks: list[str], budget: Budget, seed: int = 0, command: str = "s
     return sheet
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The options of ``shaprl twins``."""
-    parser.add_argument(
-        "--tasks", nargs="+", default=list(envs.TASKS), metavar="TASK", help="tasks (default: all four)"
-    )
-    parser.add_argument("--out", default="benchmarks/results", help="folder for twins_datasheet.json/.md")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--ppo-steps", type=int, default=FULL.ppo_steps, help="PPO training steps per engine")
-    parser.add_argument("--fast", action="store_true", help="a smoke test: a few hundred steps of everything")
-
-
 def run(args: argparse.Namespace) -> int:
     """Measure the datasheet and write it; bad input raises :class:`~shaprl_ray.errors.ShaprlError`
     before anything runs or is written."""
     for task in args.tasks:
         check_name("task", task, envs.TASKS)
+    if args.ppo_steps is None:
+        args.ppo_steps = FULL.ppo_steps
     if args.ppo_steps < 1:
         raise ShaprlError(f"--ppo-steps must be positive, not {args.ppo_steps}")
     budget = FAST if args.fast else Budget(ppo_steps=args.ppo_steps)
@@ -502,12 +490,3 @@ def run(args: argparse.Namespace) -> int:
     print(markdown(sheet))
     print(f"written to {out / 'twins_datasheet.json'} and {out / 'twins_datasheet.md'}")
     return 0
-
-
-if __name__ == "__main__":
-    _parser = argparse.ArgumentParser(prog="shaprl twins", description=(__doc__ or "").splitlines()[0])
-    add_arguments(_parser)
-    try:
-        sys.exit(run(_parser.parse_args()))
-    except ShaprlError as error:
-        sys.exit(f"shaprl twins: error: {error}")

@@ -12,14 +12,14 @@ from collections.abc import Mapping
 
 import mujoco
 
+from shaprl_ray.errors import check_name
+
 PHYSICS_PARAMETERS = ("mass", "friction", "gear")
 
 
 def check_physics(scales: Mapping[str, float]) -> None:
-    unknown = set(scales) - set(PHYSICS_PARAMETERS)
-    if unknown:
-        raise ValueError(f"unknown physics parameter(s) {sorted(unknown)}; valid: {', '.join(PHYSICS_PARAMETERS)}")
     for name, scale in scales.items():
+        check_name("physics parameter", name, PHYSICS_PARAMETERS)
         if not scale > 0:
             raise ValueError(f"physics scale {name}={scale} must be positive")
 

@@ -47,6 +47,8 @@ from typing import Any
 
 import numpy as np
 
+from shaprl_ray.errors import check_name
+
 
 # --- reward terms ------------------------------------------------------------------------------
 def control_cost(action: np.ndarray, weight: float) -> float:
@@ -244,8 +246,5 @@ TASKS: dict[str, TaskSpec] = {
 
 
 def get_task(name: str) -> TaskSpec:
-    """The :class:`TaskSpec` called ``name``; a ValueError listing the valid names otherwise."""
-    try:
-        return TASKS[name]
-    except KeyError:
-        raise ValueError(f"unknown task {name!r}; valid tasks: {', '.join(TASKS)}") from None
+    """The :class:`TaskSpec` called ``name``; an :class:`~shaprl_ray.errors.UnknownNameError` otherwise."""
+    return TASKS[check_name("task", name, TASKS)]

@@ -72,7 +72,7 @@ Version History
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any
 
 import gymnasium as gym
 import mujoco
@@ -106,7 +106,7 @@ class PyBulletTwinEnv(gym.Env):
     :param physics: relative scales of named physics parameters, e.g. ``{"mass": 1.05}``.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+    metadata = {"render_modes": []}  # noqa: RUF012  # gymnasium's Env declares it an instance attribute
 
     def __init__(
         self,

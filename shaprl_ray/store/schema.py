@@ -15,6 +15,7 @@ from collections.abc import Iterable, Mapping
 from typing import Any
 
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from shaprl_ray.common import to_python
 from shaprl_ray.errors import DatasetError
@@ -58,6 +59,7 @@ COLUMNS: tuple[tuple[str, pa.DataType, bool, str], ...] = (
     ("error", pa.string(), True, "why a failed trial failed"),
     ("model_path", pa.string(), True, "saved SB3 model, if the study saves models"),
     ("provenance", pa.string(), False, "who produced the row: shaprl-ray or an importer's source"),
+    ("twin_version", pa.string(), True, "physics version of the PyBullet twin the row used; null where it used none"),
     ("shaprl_version", pa.string(), True, "shaprl-ray version that trained the policy"),
     ("sb3_version", pa.string(), True, "stable-baselines3 version"),
     ("torch_version", pa.string(), True, "torch version"),
@@ -98,6 +100,9 @@ MEASURED = (
 )
 #: Columns renamed since the first release: old name -> new name.
 RENAMED = {"kind": "row_kind"}
+#: Columns added since the first release, as a file written before them reads: the column's value
+#: for a row of shaprl-ray's own (provenance ``shaprl-ray``), and null for an imported row.
+ADDED_WITH_DEFAULT = {"twin_version": "1"}  # 0.1.0 trained in the first twin
 #: The categorical columns and their vocabulary.
 CATEGORIES = {
     "algorithm": ALGORITHMS,
@@ -186,6 +191,11 @@ def migrate(table: pa.Table) -> pa.Table:
             column = table.column(field.name)
             if pa.types.is_null(column.type) or (column.type != field.type and _castable(column.type, field.type)):
                 column = column.cast(field.type)
+        elif field.name in ADDED_WITH_DEFAULT and "provenance" in table.column_names:
+            native = pc.equal(table.column("provenance"), "shaprl-ray")
+            column = pc.if_else(
+                native, pa.scalar(ADDED_WITH_DEFAULT[field.name], field.type), pa.scalar(None, field.type)
+            )
         elif field.nullable:
             column = pa.nulls(len(table), field.type)
         else:

@@ -31,6 +31,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from shaprl_ray.common import library_versions
 from shaprl_ray.envs import make_env
+from shaprl_ray.envs.twin import TWIN_VERSION
 from shaprl_ray.store.schema import failed_row
 from shaprl_ray.study.study import SensitivityOptions
 from shaprl_ray.training.sensitivity import policy_sensitivity
@@ -58,7 +59,14 @@ def run_trial(
         (:mod:`shaprl_ray.training.sensitivity`); None skips it
     """
     start = time.perf_counter()
-    row: dict[str, Any] = {**plan_row, "status": "ok", "error": None, "provenance": PROVENANCE, **library_versions()}
+    row: dict[str, Any] = {
+        **plan_row,
+        "status": "ok",
+        "error": None,
+        "provenance": PROVENANCE,
+        "twin_version": TWIN_VERSION,  # every direction trains or evaluates in the twin
+        **library_versions(),
+    }
     envs: list[VecEnv] = []
     try:
         # Ray's OMP_NUM_THREADS handling differs between versions; set torch's pool ourselves.

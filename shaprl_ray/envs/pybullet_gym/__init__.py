@@ -185,6 +185,7 @@ import gymnasium as gym
 
 from shaprl_ray.envs.pybullet_gym.differences import DIFFERENCES, Difference, differences, differences_markdown
 from shaprl_ray.envs.pybullet_gym.env import MAX_EPISODE_STEPS
+from shaprl_ray.errors import check_name
 
 PYBULLET_GYM_COMMIT = "bc68201c8101c4e30dde95f425647a0709ee2f29"
 # task -> (gymnasium id here, pybullet-gym's id, environment class)
@@ -202,10 +203,7 @@ ENVIRONMENTS: dict[str, tuple[str, str, str]] = {
 
 def env_id(task: str) -> str:
     """Gymnasium id of the paper's PyBullet environment for ``task`` (e.g. ``"Hopper"``)."""
-    try:
-        return ENVIRONMENTS[task][0]
-    except KeyError:
-        raise ValueError(f"unknown task {task!r}; valid tasks: {', '.join(ENVIRONMENTS)}") from None
+    return ENVIRONMENTS[check_name("task", task, ENVIRONMENTS)][0]
 
 
 def original_id(task: str) -> str:

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+from shaprl_ray.errors import check_name
+
 ALL = "all"
 TASK_ORDER = (ALL, "InvertedPendulum", "HalfCheetah", "Hopper", "Walker2d")
 
@@ -206,8 +208,8 @@ DIFFERENCES: tuple[Difference, ...] = (
 
 def differences(task: str | None = None) -> list[Difference]:
     """The rows of ``task`` (those of every task included), or all rows when ``task`` is None."""
-    if task is not None and task not in TASK_ORDER:
-        raise ValueError(f"unknown task {task!r}; valid tasks: {', '.join(TASK_ORDER[1:])}")
+    if task is not None:
+        check_name("task", task, TASK_ORDER[1:])
     return [row for row in DIFFERENCES if task is None or row.task in (ALL, task)]
 
 
