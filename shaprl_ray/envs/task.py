@@ -48,6 +48,7 @@ from typing import Any
 import numpy as np
 
 from shaprl_ray.errors import check_name
+from shaprl_ray.vocab import env_id
 
 
 # --- reward terms ------------------------------------------------------------------------------
@@ -109,37 +110,38 @@ def cheetah_noise(rng: np.random.Generator, qpos0: np.ndarray, qvel0: np.ndarray
 
 @dataclass(frozen=True)
 class TaskSpec:
-    """One task's definition, independent of the physics engine.
-
-    Attributes:
-        name: the study's task name.
-        mujoco_id: gymnasium's MuJoCo environment id.
-        xml_file: the MJCF file gymnasium ships (in ``gymnasium/envs/mujoco/assets``).
-        frame_skip: physics steps per environment step.
-        observe: (qpos, qvel) -> observation vector.
-        is_terminated: (qpos, qvel) -> whether the episode ends.
-        forward_weight: weight of the forward-velocity reward (0 for tasks without one).
-        healthy_reward: reward per step while not terminated (InvertedPendulum: 1).
-        ctrl_cost_weight: weight of the quadratic control cost.
-        reset_noise: (rng, qpos0, qvel0, scale) -> initial (qpos, qvel).
-        reset_noise_scale: scale of the reset noise.
-    """
+    """One task's definition, independent of the physics engine."""
 
     name: str
-    mujoco_id: str
+    """The study's task name (one of :data:`~shaprl_ray.vocab.TASKS`)."""
     xml_file: str
+    """The MJCF file gymnasium ships (in ``gymnasium/envs/mujoco/assets``)."""
     frame_skip: int
+    """Physics steps per environment step."""
     observe: Callable[[np.ndarray, np.ndarray], np.ndarray]
+    """(qpos, qvel) -> observation vector."""
     is_terminated: Callable[[np.ndarray, np.ndarray], bool]
+    """(qpos, qvel) -> whether the episode ends."""
     forward_weight: float
+    """Weight of the forward-velocity reward (0 for tasks without one)."""
     healthy_reward: float
+    """Reward per step while not terminated (InvertedPendulum: 1)."""
     ctrl_cost_weight: float
+    """Weight of the quadratic control cost."""
     reset_noise: Callable
+    """(rng, qpos0, qvel0, scale) -> initial (qpos, qvel)."""
     reset_noise_scale: float
+    """Scale of the reset noise."""
+
+    @property
+    def mujoco_id(self) -> str:
+        """Gymnasium's own MuJoCo environment id."""
+        return env_id(self.name, "mujoco")
 
     @property
     def pybullet_id(self) -> str:
-        return f"shaprl/{self.name}PyBullet-v5"
+        """The PyBullet twin's environment id."""
+        return env_id(self.name, "pybullet")
 
     @property
     def xml_path(self) -> Path:
@@ -191,7 +193,6 @@ TASKS: dict[str, TaskSpec] = {
     for spec in (
         TaskSpec(
             "InvertedPendulum",
-            "InvertedPendulum-v5",
             "inverted_pendulum.xml",
             2,
             full_state_observation,
@@ -204,7 +205,6 @@ TASKS: dict[str, TaskSpec] = {
         ),
         TaskSpec(
             "HalfCheetah",
-            "HalfCheetah-v5",
             "half_cheetah.xml",
             5,
             locomotion_observation,
@@ -217,7 +217,6 @@ TASKS: dict[str, TaskSpec] = {
         ),
         TaskSpec(
             "Hopper",
-            "Hopper-v5",
             "hopper.xml",
             4,
             clipped_locomotion_observation,
@@ -230,7 +229,6 @@ TASKS: dict[str, TaskSpec] = {
         ),
         TaskSpec(
             "Walker2d",
-            "Walker2d-v5",
             "walker2d_v5.xml",
             4,
             clipped_locomotion_observation,
