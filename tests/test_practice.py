@@ -34,6 +34,16 @@ def _fit(without: str):
     return fit
 
 
+def _n(value: float | None) -> float:
+    """A number the schema allows to be null, which here must have been measured."""
+    assert value is not None
+    return value
+
+
+def _predictor(model, features: FeatureSet):
+    return lambda frame: np.asarray(model.predict(design_matrix(frame, features)))
+
+
 def _spread(point: float, replicates) -> tuple[float, float]:
     """An interval that is easy to check: the fold models' range, widened to hold the point."""
     return min(point, *replicates), max(point, *replicates)
@@ -50,7 +60,7 @@ def section() -> PracticeSection:
     folds = []
     for train, test in folds_of(rows["config_id"].to_numpy(), 3, 0):
         fold = fit_catboost(X.iloc[train], y[train], features, PARAMS)
-        folds.append((lambda frame, m=fold: np.asarray(m.predict(design_matrix(frame, features))), test))
+        folds.append((_predictor(fold, features), test))
         oof[test] = folds[-1][0](rows.iloc[test])
     model = fit_catboost(X, y, features, PARAMS)
     j_target = fit_catboost(X, rows["j_target"].to_numpy(dtype=float), features, PARAMS)
@@ -58,12 +68,12 @@ def section() -> PracticeSection:
         algorithm="A2C",
         rows=rows,
         y=y,
-        predict=lambda frame: np.asarray(model.predict(design_matrix(frame, features))),
+        predict=_predictor(model, features),
         folds=folds,
         oof=oof,
         refit=_fit,
         mean_abs_shap=dict(zip(features.names, np.abs(shap_values(model, X, features).values).mean(0), strict=True)),
-        others={"j_target": lambda frame: np.asarray(j_target.predict(design_matrix(frame, features)))},
+        others={"j_target": _predictor(j_target, features)},
     )
     result = practice_stage(fitted, TABLE1["A2C"], "gap", {"gap": True, "j_target": False}, _spread, fast_practice())
     return assemble({"A2C": result}, fast_practice())
@@ -81,25 +91,25 @@ def test_learning_rate_is_worth_tuning_and_its_gain_is_the_known_one(section: Pr
     every = next(t for t in section.tunability if t.context == "all")
     assert [t.context for t in section.tunability] == [*(f"{t}/{d}" for t, d in CONTEXTS), "all"]
     lr = every.single["learning_rate"]
-    assert lr.value == pytest.approx(GAP_LR * np.log10(7), rel=0.25)
-    assert lr.low <= lr.value <= lr.high
-    assert max(every.single, key=lambda h: every.single[h].value) == "learning_rate"
-    assert every.single["vf_coef"].value < 0.2 * lr.value
-    assert sum(e.value for e in every.shapley.values()) == pytest.approx(every.gain.value)
+    assert _n(lr.value) == pytest.approx(GAP_LR * np.log10(7), rel=0.25)
+    assert _n(lr.low) <= _n(lr.value) <= _n(lr.high)
+    assert max(every.single, key=lambda h: _n(every.single[h].value)) == "learning_rate"
+    assert _n(every.single["vf_coef"].value) < 0.2 * _n(lr.value)
+    assert sum(_n(e.value) for e in every.shapley.values()) == pytest.approx(every.gain.value)
     assert every.incumbent["learning_rate"] < 2e-4
     ablation = next(a for a in section.ablation if a.context == "all")
     assert ablation.path[0].hyperparameter == "learning_rate"
-    assert max(ablation.local_importance, key=ablation.local_importance.get) == "learning_rate"
+    assert max(ablation.local_importance, key=lambda h: _n(ablation.local_importance[h])) == "learning_rate"
 
 
 def test_importances_agree_and_the_effect_holds_across_tasks(section: PracticeSection) -> None:
     [importance] = section.importance
     assert importance.agree_on_top and importance.top["fanova_total"] == "learning_rate"
     assert [x.held_out for x in section.loto] == ["task=Hopper"] * 2 + ["task=Walker2d"] * 2
-    assert min(x.spearman for x in section.loto) > 0.6
-    assert min(x.spearman for x in section.lodo) > 0.6
+    assert min(_n(x.spearman) for x in section.loto) > 0.6
+    assert min(_n(x.spearman) for x in section.lodo) > 0.6
     [cross] = section.cross_context
-    assert cross.mean_spearman > 0.6 and cross.p < 0.05
+    assert _n(cross.mean_spearman) > 0.6 and _n(cross.p) < 0.05
     [w] = section.concordance
     assert w.what == "importance" and w.items == 4 and len(w.raters) == 4
 
@@ -108,7 +118,7 @@ def test_conformal_coverage_and_the_target_comparison_are_recorded(section: Prac
     assert [c.unit for c in section.conformal] == ["config", "row"]
     for c in section.conformal:
         assert set(c.half_width) == {f"{t}/{d}" for t, d in CONTEXTS}
-        assert 0.6 <= c.coverage <= 1.0  # 24 configurations a cell: held-out coverage near the level
+        assert 0.6 <= _n(c.coverage) <= 1.0  # 24 configurations a cell: held-out coverage near the level
     [targets] = section.targets
     assert targets.targets == ["gap", "j_target"]
     # J_target of the synthetic rows is noise: its best configuration stands anywhere under the gap.
