@@ -251,8 +251,15 @@ def _environment() -> jinja2.Environment:
         trim_blocks=True,
         lstrip_blocks=True,
     )
-    env.filters["g"] = lambda v: "n/a" if v is None else f"{v:.3g}"
+    env.filters["g"] = _g
     return env
+
+
+def _g(value: float | None) -> str:
+    """3 significant digits; a whole number (n_steps=2048) in full; n/a where not measured."""
+    if value is None:
+        return "n/a"
+    return str(int(value)) if float(value).is_integer() else f"{value:.3g}"
 
 
 def _mean(values: Iterable[float | None]) -> float | None:
