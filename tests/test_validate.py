@@ -229,7 +229,8 @@ def test_sb3_defaults_come_from_sb3_and_say_where_they_leave_table_1() -> None:
         algorithms=["SAC"], seeds=1, random_configs=1, train_steps=100, eval_episodes=2,
     )  # fmt: skip
     assert not any(a["arm"] == "default" for a in plan["arms"].values())
-    assert plan["notes"] == ["no default arm for SAC: SB3's SAC default ent_coef='auto' is no number the dataset can hold"]
+    (note,) = plan["notes"]  # once, not once per context
+    assert note == "no default arm for SAC: SB3's SAC default ent_coef='auto' is no number the dataset can hold"
 
 
 def test_the_incumbent_is_the_best_seed_mean_with_failures_at_the_worst(tmp_path: Path) -> None:
