@@ -49,8 +49,8 @@ def test_a_relation_through_j_source_only_is_not_taken_for_one_with_the_gap(tmp_
     assert abs(_n(by["Hopper"].partial_spearman_abs_gap)) < 0.2 and _n(by["Hopper"].p_partial_holm) > 0.05
     assert abs(_n(by["Hopper"].elasticity_spearman)) < 0.2 and _n(by["Hopper"].p_elasticity_holm) > 0.05
     assert _n(by["Walker2d"].partial_spearman_abs_gap) > 0.8 and _n(by["Walker2d"].p_partial_holm) < 1e-6
-    assert _n(by["Walker2d"].elasticity_spearman) > 0.8 and _n(by["Walker2d"].p_elasticity_holm) <= 2 * 2 / 2000
-    assert section.permutations == 1999 and section.permutation_seed == 0
+    assert _n(by["Walker2d"].elasticity_spearman) > 0.8 and _n(by["Walker2d"].p_elasticity_holm) <= 2 / 1000
+    assert section.permutations == 999 and section.permutation_seed == 0
     assert by["Hopper"].n_below_2se == 0
     ps = [c.p_partial for c in section.by_context]
     assert [c.p_partial_holm for c in section.by_context] == pytest.approx(holm(ps))

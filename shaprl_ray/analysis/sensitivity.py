@@ -35,7 +35,7 @@ from shaprl_ray.analysis.summary import ContextCorrelation, Correlation, Sensiti
 from shaprl_ray.analysis.targets import target_values
 
 #: Monte Carlo permutations of the elasticity test's null.
-PERMUTATIONS = 1999
+PERMUTATIONS = 999
 
 
 def holm(p_values: Sequence[float | None]) -> list[float | None]:
