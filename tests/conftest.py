@@ -44,12 +44,12 @@ INVALID = "deliberately-invalid"
 
 @pytest.fixture(scope="session", autouse=True)
 def every_contract_file_matches_its_schema(tmp_path_factory: pytest.TempPathFactory):
-    """After the session, every summary.json, study.toml and plan.parquet any test produced must
+    """After the session, every summary.json, validation.json, study.toml and plan.parquet any test produced must
     validate against its schema, as their readers see them."""
     yield
     import tomllib
 
-    from shaprl_ray.analysis.summary import read_summary
+    from shaprl_ray.analysis.summary import read_summary, read_validation
     from shaprl_ray.errors import ShaprlError
     from shaprl_ray.store.results import ResultStore
     from shaprl_ray.study.study import parse_study
@@ -58,6 +58,7 @@ def every_contract_file_matches_its_schema(tmp_path_factory: pytest.TempPathFact
     base = tmp_path_factory.getbasetemp()
     checks = [
         ("summary.json", lambda path: read_summary(path.parent)),
+        ("validation.json", lambda path: read_validation(path.parent)),
         ("study.toml", lambda path: parse_study(tomllib.loads(path.read_text()), source=str(path))),
         ("plan.parquet", lambda path: ResultStore(path.parent).read_plan_table()),
     ]

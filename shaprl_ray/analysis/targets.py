@@ -20,7 +20,7 @@ Higher is better; 1 means it kept all of its source performance.
 
 ``sensitivity``: S(theta) = ||grad_omega J||, the physics sensitivity of the policy at its source
 physics (:mod:`shaprl_ray.sensitivity`), recorded when the study enables it; lower is better
-(Theorem 1 bounds |gap| by S(theta) times the distance between the engines' physics).
+(Theorem 1's first-order step relates |gap| to S(theta) times the distance between the engines' physics).
 """
 
 from __future__ import annotations

@@ -17,7 +17,7 @@ A study file names a subset of the paper's grid and the budgets; every key it om
     save_models = false          # keep each trained policy as an SB3 zip under <out>/models/
 
     [sensitivity]                # optional: record S(theta) of every trained policy (Theorem 1)
-    enabled = false              # costs 2 x 3 physics parameters x episodes extra episodes a trial
+    enabled = false              # costs (1 + 2 x 3 physics parameters) x episodes extra episodes a trial
     delta = 0.05                 # relative perturbation of each physics scale
     episodes = 5                 # evaluation episodes per perturbed physics
 
@@ -76,7 +76,7 @@ class SensitivityOptions:
     """The ``[sensitivity]`` table: whether and how each trial measures S(theta)."""
 
     enabled: bool = False
-    """Record S(theta) of every trained policy (costs 2 x 3 physics parameters x episodes episodes)."""
+    """Record S(theta) of every trained policy (costs (1 + 2 x 3 physics parameters) x episodes episodes)."""
     delta: float = 0.05
     """Relative perturbation of each physics scale, in (0, 1)."""
     episodes: int = 5
