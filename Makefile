@@ -1,17 +1,27 @@
 # Two commands do everything on a fresh machine: `make demo` and `make test`.
-# Each makes the virtual environment on first use; torch is pinned through constraints.txt
-# so pip takes the CPU build instead of several GB of CUDA wheels.
+# Each makes the virtual environment on first use, from the lock (requirements/lock-dev.txt:
+# every package at one version; requirements/compile.sh regenerates it).
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+LOCK := requirements/lock-dev.txt
+# torch's build: the lock pins its release, TORCH picks the build, the CPU one unless asked
+# (`make TORCH=cu126` for CUDA 12.6; its CUDA libraries are then not locked). The build comes
+# from pip's own indexes where they have it (this machine's local wheel), else from PyTorch's
+# index of that build: PyPI's Linux torch is the CUDA build, several GB.
+TORCH ?= cpu
+TORCH_REQ = torch==$(shell sed -n 's/^torch==//p' $(LOCK))+$(TORCH)
 
 .PHONY: demo test bench clean-venv
 
-$(STAMP): pyproject.toml constraints.txt
+$(STAMP): pyproject.toml $(LOCK)
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -c constraints.txt -e '.[dev]'
+	$(PY) -m pip install -q -c $(LOCK) pip
+	$(PY) -m pip install -q -c $(LOCK) '$(TORCH_REQ)' 2>/dev/null \
+	  || { echo "$(TORCH_REQ): not on pip's indexes, taking PyTorch's"; \
+	       $(PY) -m pip install -q -c $(LOCK) --extra-index-url https://download.pytorch.org/whl/$(TORCH) '$(TORCH_REQ)'; }
+	$(PY) -m pip install -q -c $(LOCK) -e '.[dev]'
 	touch $(STAMP)
 
 demo: $(STAMP)
