@@ -35,8 +35,11 @@ DEBIAN_MIRROR = "http://deb.debian.org/debian"
 # What python:3.11-slim offers the Dockerfile: python3 with its venv module (Debian's is a
 # package of its own). The base's image config mirrors python:3.11-slim's.
 BASE_PACKAGES = ("python3", "python3-venv")
-BASE_CONFIG = ("ENV PATH=/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin", "ENV LANG=C.UTF-8",
-               'CMD ["/bin/bash"]')
+BASE_CONFIG = (
+    "ENV PATH=/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin",
+    "ENV LANG=C.UTF-8",
+    'CMD ["/bin/bash"]',
+)
 CA_BUNDLE = Path("/etc/ssl/certs/ca-certificates.crt")
 
 
@@ -82,8 +85,9 @@ def podman_problem() -> str | None:
     for tool in ("podman", "runc"):
         if shutil.which(tool) is None:
             return f"no {tool} binary (Debian: apt-get install podman runc)"
-    info = subprocess.run([*podman(), "info", "--format", "{{.Host.OCIRuntime.Name}}"], capture_output=True,
-                          text=True, timeout=120)
+    info = subprocess.run(
+        [*podman(), "info", "--format", "{{.Host.OCIRuntime.Name}}"], capture_output=True, text=True, timeout=120
+    )
     if info.returncode != 0:
         return "`podman info` failed: " + ((info.stderr.strip().splitlines() or ["?"])[-1])
     return None
@@ -94,8 +98,9 @@ def image_exists(tag: str) -> bool:
 
 
 def image_id(tag: str) -> str | None:
-    done = subprocess.run([*podman(), "image", "inspect", "--format", "{{.Id}}", tag], capture_output=True, text=True,
-                          timeout=60)
+    done = subprocess.run(
+        [*podman(), "image", "inspect", "--format", "{{.Id}}", tag], capture_output=True, text=True, timeout=60
+    )
     return done.stdout.strip() if done.returncode == 0 else None
 
 
@@ -116,8 +121,11 @@ def make_base(tag: str = BASE, mirror: str = DEBIAN_MIRROR) -> str:
         raise ImageError("debootstrap needs root; as another user pass a base image (--base)")
     with tempfile.TemporaryDirectory(prefix="shaprl-base-") as tmp:
         root = Path(tmp) / "rootfs"
-        run(["debootstrap", "--variant=minbase", f"--include={','.join(BASE_PACKAGES)}", "bookworm", str(root),
-             mirror], timeout=900, what="debootstrap")
+        run(
+            ["debootstrap", "--variant=minbase", f"--include={','.join(BASE_PACKAGES)}", "bookworm", str(root), mirror],
+            timeout=900,
+            what="debootstrap",
+        )
         # The downloaded packages, package lists and apt's caches are debootstrap's, not the image's.
         for pattern in ("var/cache/apt/archives/*.deb", "var/cache/apt/*.bin", "var/lib/apt/lists/*"):
             for leftover in glob.glob(str(root / pattern)):
@@ -137,11 +145,29 @@ def place_local_torch_wheel(folder: Path = WHEELS) -> Path:
     ``pip download --no-index`` looks only where pip's own configuration points (its
     find-links), so this takes the local file and never an index's CUDA build.
     """
-    release = next(line.split("==", 1)[1].strip() for line in (REPO / "requirements" / "lock.txt").read_text().splitlines()
-                   if line.startswith("torch=="))
+    release = next(
+        line.split("==", 1)[1].strip()
+        for line in (REPO / "requirements" / "lock.txt").read_text().splitlines()
+        if line.startswith("torch==")
+    )
     before = set(folder.glob("*.whl"))
-    found = subprocess.run([sys.executable, "-m", "pip", "download", "-q", "--no-deps", "--no-index", "-d", str(folder),
-                            f"torch=={release}+cpu"], capture_output=True, text=True, timeout=600)
+    found = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "download",
+            "-q",
+            "--no-deps",
+            "--no-index",
+            "-d",
+            str(folder),
+            f"torch=={release}+cpu",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     placed = sorted(set(folder.glob("*.whl")) - before)
     if found.returncode != 0 or len(placed) != 1:
         raise ImageError(f"torch=={release}+cpu: no local wheel in pip's find-links; pass --torch-index")
@@ -168,8 +194,11 @@ def build(tag: str = IMAGE, base: str = BASE, torch_index: str | None = None, ti
     mounts = ["-v", f"{CA_BUNDLE}:{CA_BUNDLE}:ro"] if CA_BUNDLE.is_file() else []
     old = image_id(tag)
     try:
-        run([*podman(), "build", "-f", str(DOCKERFILE), "-t", tag, *args, *mounts, *ulimits(), str(REPO)],
-            timeout=timeout, what="podman build")
+        run(
+            [*podman(), "build", "-f", str(DOCKERFILE), "-t", tag, *args, *mounts, *ulimits(), str(REPO)],
+            timeout=timeout,
+            what="podman build",
+        )
         drop_replaced(old, tag)
     finally:
         if placed is not None:
@@ -179,8 +208,11 @@ def build(tag: str = IMAGE, base: str = BASE, torch_index: str | None = None, ti
 
 def image_size(tag: str) -> int:
     """The image's size in bytes, as `podman image inspect` reports it."""
-    return int(run([*podman(), "image", "inspect", "--format", "{{.Size}}", tag], timeout=60, what="podman image inspect")
-               .stdout.strip())
+    return int(
+        run(
+            [*podman(), "image", "inspect", "--format", "{{.Size}}", tag], timeout=60, what="podman image inspect"
+        ).stdout.strip()
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -190,7 +222,9 @@ def main(argv: list[str] | None = None) -> int:
     b = sub.add_parser("build", help="build the image")
     b.add_argument("--tag", default=IMAGE)
     b.add_argument("--base", default=None, help=f"base image (default: {BASE}, made first if missing)")
-    b.add_argument("--torch-index", default=None, help="PyTorch's index of the CPU build (default: this machine's wheel)")
+    b.add_argument(
+        "--torch-index", default=None, help="PyTorch's index of the CPU build (default: this machine's wheel)"
+    )
     args = parser.parse_args(argv)
     try:
         problem = podman_problem()

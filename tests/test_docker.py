@@ -18,11 +18,11 @@ import re
 import secrets
 import shlex
 import subprocess
-import sys
 import time
 import tomllib
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator, NamedTuple
+from typing import Any, NamedTuple
 
 import pandas as pd
 import pytest
@@ -48,15 +48,23 @@ class PipInstall(NamedTuple):
 def pip_words(command: str) -> list[str]:
     """The words after ``pip install`` in one shell command, redirections left out."""
     words = [w for w in shlex.split(command) if not re.match(r"\d*[<>]", w)]
-    return words[words.index("install", words.index("pip")) + 1:]
+    return words[words.index("install", words.index("pip")) + 1 :]
 
 
 def pip_install_spec(command: str) -> PipInstall:
     """Parse one shell command ``... pip install [options] [-e target] [requirements]``."""
     words = pip_words(command)
-    constraints, editables, requirements = [], [], []
-    takes_value = {"-c": constraints, "--constraint": constraints, "-e": editables, "--editable": editables,
-                   "-r": requirements, "--requirement": requirements}
+    constraints: list[str] = []
+    editables: list[str] = []
+    requirements: list[str] = []
+    takes_value = {
+        "-c": constraints,
+        "--constraint": constraints,
+        "-e": editables,
+        "--editable": editables,
+        "-r": requirements,
+        "--requirement": requirements,
+    }
     valued_options = {"-i", "--index-url", "--extra-index-url", "-f", "--find-links"}
     i = 0
     while i < len(words):
@@ -75,8 +83,9 @@ def pip_install_spec(command: str) -> PipInstall:
 def makefile_commands() -> list[str]:
     """The shell commands of the Makefile's venv rule, as make expands them (``make -n``)."""
     venv = "/nonexistent-venv"
-    listing = subprocess.run(["make", "-n", "-B", f"VENV={venv}", f"{venv}/.installed"], cwd=REPO,
-                             capture_output=True, text=True, check=True).stdout
+    listing = subprocess.run(
+        ["make", "-n", "-B", f"VENV={venv}", f"{venv}/.installed"], cwd=REPO, capture_output=True, text=True, check=True
+    ).stdout
     commands = []
     for part in re.split(r"&&|\|\||;|\n", listing.replace("\\\n", " ")):
         part = part.strip(" {}")
@@ -126,8 +135,13 @@ def stage_of(index: int) -> str:
 
 def run_commands() -> list[tuple[int, str]]:
     """(instruction index, one shell command) of every RUN, split at ``&&``, ``||`` and ``;``."""
-    return [(i, part.strip()) for i, (op, args) in enumerate(dockerfile_instructions()) if op == "RUN"
-            for part in re.split(r"&&|\|\||;", args) if part.strip()]
+    return [
+        (i, part.strip())
+        for i, (op, args) in enumerate(dockerfile_instructions())
+        if op == "RUN"
+        for part in re.split(r"&&|\|\||;", args)
+        if part.strip()
+    ]
 
 
 def dockerfile_pip_installs() -> list[tuple[int, str, PipInstall]]:
@@ -181,14 +195,19 @@ def dockerignored(path: str) -> bool:
 
 def repo_files() -> list[str]:
     """Files git would commit: tracked plus untracked-but-not-ignored."""
-    listing = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard"], cwd=REPO,
-                             capture_output=True, text=True, check=True).stdout
+    listing = subprocess.run(
+        ["git", "ls-files", "--cached", "--others", "--exclude-standard"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
     return [f for f in listing.splitlines() if (REPO / f).is_file()]
 
 
 def lock_pins(path: Path) -> dict[str, str]:
     """{canonical name: version} of a lock file's ``name==version`` lines."""
-    pins = {}
+    pins: dict[str, str] = {}
     for line in path.read_text().splitlines():
         match = re.match(r"([A-Za-z0-9][A-Za-z0-9._-]*)==(\S+)", line)
         if match:
@@ -213,8 +232,13 @@ def test_every_makefile_install_comes_from_the_dev_lock() -> None:
 
 def test_torch_build_is_a_choice_of_the_makefile() -> None:
     venv = "/nonexistent-venv"
-    listing = subprocess.run(["make", "-n", "-B", f"VENV={venv}", "TORCH=cu126", f"{venv}/.installed"], cwd=REPO,
-                             capture_output=True, text=True, check=True).stdout
+    listing = subprocess.run(
+        ["make", "-n", "-B", f"VENV={venv}", "TORCH=cu126", f"{venv}/.installed"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
     assert "torch==2.13.0+cu126" in listing and "https://download.pytorch.org/whl/cu126" in listing
 
 
@@ -224,14 +248,19 @@ def test_image_installs_come_from_the_runtime_lock_without_a_cache() -> None:
     for _, cmd, spec in installs:
         assert "--no-cache-dir" in pip_words(cmd), cmd  # no pip cache in any layer
         assert "[dev]" not in cmd and "lock-dev" not in cmd, cmd  # no dev extras in the image
-        assert spec.constraints == ("requirements/lock.txt",) or "--no-deps" in pip_words(cmd) \
-            or spec.requirements == ("requirements/lock.txt",), cmd
+        assert (
+            spec.constraints == ("requirements/lock.txt",)
+            or "--no-deps" in pip_words(cmd)
+            or spec.requirements == ("requirements/lock.txt",)
+        ), cmd
     build = [spec for i, _, spec in installs if stage_of(i) == "build"]
     assert PipInstall((), (), ("requirements/lock.txt",)) in build
     # The runtime stage installs only the project itself; its dependencies are the build stage's venv.
     runtime = [(cmd, spec) for i, cmd, spec in installs if stage_of(i) == "runtime"]
     assert [spec.editables for _, spec in runtime] == [(".",)] and "--no-deps" in pip_words(runtime[0][0])
-    assert any(sources == ["/home/shaprl/venv"] for i, sources, _ in copies(from_context=False) if stage_of(i) == "runtime")
+    assert any(
+        sources == ["/home/shaprl/venv"] for i, sources, _ in copies(from_context=False) if stage_of(i) == "runtime"
+    )
 
 
 def test_build_arguments_default_to_what_a_user_elsewhere_wants() -> None:
@@ -250,8 +279,13 @@ def test_what_the_installs_need_is_copied_before_them() -> None:
     installs = dockerfile_pip_installs()
     lock_at = next(i for i, _, spec in installs if "requirements/lock.txt" in spec.constraints + spec.requirements)
     project_at = next(i for i, _, spec in installs if spec.editables)
-    copied_before = lambda at: {Path(s).as_posix() for i, sources, _ in copies() if i < at and stage_of(i) == stage_of(at)
-                                for s in sources}
+
+    def copied_before(at: int) -> set[str]:
+        """What the stage of instruction AT copied from the build context before it."""
+        return {
+            Path(s).as_posix() for i, sources, _ in copies() if i < at and stage_of(i) == stage_of(at) for s in sources
+        }
+
     readme = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["readme"]
     assert {"requirements/lock.txt", "docker/wheels"} <= copied_before(lock_at)
     assert {"pyproject.toml", readme, "shaprl_ray", "jobs"} <= copied_before(project_at)
@@ -291,17 +325,28 @@ def test_copied_files_exist_and_reach_the_build_context() -> None:
         assert not [f for f in under if dockerignored(f)], source
     # A wheel put into docker/wheels/ for a build reaches it (and git never takes it).
     assert not dockerignored("docker/wheels/torch-2.13.0+cpu-cp311-cp311-manylinux_2_28_x86_64.whl")
-    ignored = subprocess.run(["git", "check-ignore", "-q", "docker/wheels/torch-2.13.0+cpu-cp311-cp311-linux_x86_64.whl"],
-                             cwd=REPO)
+    ignored = subprocess.run(
+        ["git", "check-ignore", "-q", "docker/wheels/torch-2.13.0+cpu-cp311-cp311-linux_x86_64.whl"], cwd=REPO
+    )
     assert ignored.returncode == 0
 
 
 def test_dockerignore_keeps_local_state_out() -> None:
-    for path in (".venv/bin/python", ".git/HEAD", "runs/demo/summary.json", "shaprl_ray/__pycache__/cli.cpython-311.pyc",
-                 "shaprl_ray.egg-info/PKG-INFO"):
+    for path in (
+        ".venv/bin/python",
+        ".git/HEAD",
+        "runs/demo/summary.json",
+        "shaprl_ray/__pycache__/cli.cpython-311.pyc",
+        "shaprl_ray.egg-info/PKG-INFO",
+    ):
         assert dockerignored(path), path
-    for path in ("shaprl_ray/cli.py", "shaprl_ray/presets/smoke.toml", "pyproject.toml", "jobs/sweep.py",
-                 "requirements/lock.txt"):
+    for path in (
+        "shaprl_ray/cli.py",
+        "shaprl_ray/presets/smoke.toml",
+        "pyproject.toml",
+        "jobs/sweep.py",
+        "requirements/lock.txt",
+    ):
         assert not dockerignored(path), path
 
 
@@ -318,20 +363,27 @@ def test_default_command_is_a_cli_command_writing_under_home() -> None:
 
 # --- the image --------------------------------------------------------------------------------
 
+# docker/image.py is a script, not part of the package: loaded from its path.
 _spec = importlib.util.spec_from_file_location("shaprl_docker_image", REPO / "docker" / "image.py")
+assert _spec is not None and _spec.loader is not None
 image_tool = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(image_tool)
 
 IMAGE_USER_UID = 1000  # the Dockerfile's useradd --uid
 IN_IMAGE_RUNS = "/home/shaprl/runs"
 RESULTS = os.environ.get("SHAPRL_IMAGE_RESULTS")  # where the image stage writes its figures
-_figures: dict[str, object] = {}
+_figures: dict[str, Any] = {}
 
 
-def _podman_run(image: str, *argv: str, timeout: float = 300, check: bool = True,
-                options: tuple[str, ...] = ()) -> subprocess.CompletedProcess[str]:
-    done = subprocess.run([*image_tool.podman(), "run", "--rm", *image_tool.ulimits(), *options, image, *argv],
-                          capture_output=True, text=True, timeout=timeout)
+def _podman_run(
+    image: str, *argv: str, timeout: float = 300, check: bool = True, options: tuple[str, ...] = ()
+) -> subprocess.CompletedProcess[str]:
+    done = subprocess.run(
+        [*image_tool.podman(), "run", "--rm", *image_tool.ulimits(), *options, image, *argv],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
     if check:
         assert done.returncode == 0, (done.stdout + done.stderr)[-4000:]
     return done
@@ -365,8 +417,10 @@ def image() -> Iterator[str]:
     if problem:
         pytest.skip(f"podman cannot run here: {problem}")
     if os.environ.get("SHAPRL_IMAGE_STAGE") != "1":
-        pytest.skip("builds and runs the 3 GB image (about 10 min): CI's image stage runs it "
-                    "(.ci/image, or SHAPRL_IMAGE_STAGE=1)")
+        pytest.skip(
+            "builds and runs the 3 GB image (about 10 min): CI's image stage runs it "
+            "(.ci/image, or SHAPRL_IMAGE_STAGE=1)"
+        )
     tag = os.environ.get("SHAPRL_IMAGE")
     if not tag:
         base = os.environ.get("SHAPRL_BASE_IMAGE")
@@ -386,27 +440,35 @@ def image() -> Iterator[str]:
 
 
 def _write_figures(path: Path) -> None:
-    podman = subprocess.run([*image_tool.podman(), "version", "--format", "{{.Client.Version}}"],
-                            capture_output=True, text=True).stdout.strip()
-    figures = {"what": "the image stage of CI (.ci/image): build once, run the demo, a two-container Ray cluster",
-               "podman": podman, "size_gb": round(int(_figures["size_bytes"]) / 1e9, 2), **_figures}
-    for key in ("SHAPRL_IMAGE_SETUP_S",):
-        if os.environ.get(key):
-            figures["setup_s"] = float(os.environ[key])
+    podman = subprocess.run(
+        [*image_tool.podman(), "version", "--format", "{{.Client.Version}}"], capture_output=True, text=True
+    ).stdout.strip()
+    figures = {
+        "what": "the image stage of CI (.ci/image): build once, run the demo, a two-container Ray cluster",
+        "podman": podman,
+        "size_gb": round(int(_figures["size_bytes"]) / 1e9, 2),
+        **_figures,
+    }
+    if os.environ.get("SHAPRL_IMAGE_SETUP_S"):  # .ci/image's apt installs, timed there
+        figures["setup_s"] = float(os.environ["SHAPRL_IMAGE_SETUP_S"])
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(figures, indent=2) + "\n")
 
 
 @pytest.mark.slow
 def test_image_holds_exactly_the_runtime_lock_and_nothing_to_throw_away(image: str) -> None:
-    freeze = _podman_run(image, "-m", "pip", "freeze", "--all", "--exclude-editable",
-                         options=("--entrypoint", "python")).stdout
+    freeze = _podman_run(
+        image, "-m", "pip", "freeze", "--all", "--exclude-editable", options=("--entrypoint", "python")
+    ).stdout
     installed = {canonicalize_name(n): v for n, v in (line.split("==", 1) for line in freeze.split())}
     expected = {**lock_pins(LOCK), "torch": lock_pins(LOCK)["torch"] + "+cpu"}  # the CPU build by default
     assert installed == expected  # no dev extras, nothing unlocked
-    checks = _sh(image, "id -u; command -v rsync ssh ray; python -c 'import shaprl_ray; print(shaprl_ray.__file__)'; "
-                        "ls -A /tmp; ls -d ~/.cache /root/.cache /etc/pip.conf 2>/dev/null || true",
-                 options=("--user", "0")).stdout.split()
+    checks = _sh(
+        image,
+        "id -u; command -v rsync ssh ray; python -c 'import shaprl_ray; print(shaprl_ray.__file__)'; "
+        "ls -A /tmp; ls -d ~/.cache /root/.cache /etc/pip.conf 2>/dev/null || true",
+        options=("--user", "0"),
+    ).stdout.split()
     assert checks[1:4] == ["/usr/bin/rsync", "/usr/bin/ssh", "/home/shaprl/venv/bin/ray"]
     assert checks[4] == "/home/shaprl/shaprl-ray/shaprl_ray/__init__.py"  # editable, where cluster.yaml mounts
     assert checks[5:] == []  # no wheels, pip caches or build-time configuration left behind
@@ -430,8 +492,9 @@ def test_demo_writes_its_report_to_the_host_as_the_images_user(image: str, tmp_p
 
 
 def _exec(container: str, *argv: str, timeout: float = 120, check: bool = True) -> subprocess.CompletedProcess[str]:
-    done = subprocess.run([*image_tool.podman(), "exec", container, *argv], capture_output=True, text=True,
-                          timeout=timeout)
+    done = subprocess.run(
+        [*image_tool.podman(), "exec", container, *argv], capture_output=True, text=True, timeout=timeout
+    )
     if check:
         assert done.returncode == 0, (done.stdout + done.stderr)[-4000:]
     return done
@@ -444,16 +507,22 @@ def _wait(what: str, ready, timeout: float) -> None:
         time.sleep(2)
 
 
-ALIVE_NODES = ("import json, ray; ray.init(address='auto', logging_level='ERROR'); "
-               "print(json.dumps(sorted(n['NodeID'] for n in ray.nodes() if n['Alive'])))")
-JOB_STATUS = ("import sys; from ray.job_submission import JobSubmissionClient; "
-              "print(JobSubmissionClient('http://127.0.0.1:8265').get_job_status(sys.argv[1]).value)")
+ALIVE_NODES = (
+    "import json, ray; ray.init(address='auto', logging_level='ERROR'); "
+    "print(json.dumps(sorted(n['NodeID'] for n in ray.nodes() if n['Alive'])))"
+)
+JOB_STATUS = (
+    "import sys; from ray.job_submission import JobSubmissionClient; "
+    "print(JobSubmissionClient('http://127.0.0.1:8265').get_job_status(sys.argv[1]).value)"
+)
 # How many calls of Tune's trainables' train() (one a trial here) each node ran: actor tasks
 # named after the trainable (`<trainable>.train`).
-TRAIN_TASK_NODES = ("import collections, json; from ray.util.state import list_tasks; "
-                    "tasks = list_tasks(address='http://127.0.0.1:8265', filters=[('type', '=', 'ACTOR_TASK')], "
-                    "detail=True, limit=10000); "
-                    "print(json.dumps(collections.Counter(t.node_id for t in tasks if t.name.endswith('.train'))))")
+TRAIN_TASK_NODES = (
+    "import collections, json; from ray.util.state import list_tasks; "
+    "tasks = list_tasks(address='http://127.0.0.1:8265', filters=[('type', '=', 'ACTOR_TASK')], "
+    "detail=True, limit=10000); "
+    "print(json.dumps(collections.Counter(t.node_id for t in tasks if t.name.endswith('.train'))))"
+)
 
 
 @pytest.mark.slow
@@ -467,36 +536,91 @@ def test_two_container_ray_cluster_runs_the_smoke_study(image: str, tmp_path: Pa
     network, head, worker = f"shaprl-test-{suffix}", f"shaprl-head-{suffix}", f"shaprl-worker-{suffix}"
     runs = tmp_path / "runs"
     options, owner = host_runs(runs)
-    env = ["-e", "RAY_AUTH_MODE=token", "-e", f"RAY_AUTH_TOKEN={secrets.token_hex(32)}", "-e", "RAY_USAGE_STATS_ENABLED=0"]
+    env = [
+        "-e",
+        "RAY_AUTH_MODE=token",
+        "-e",
+        f"RAY_AUTH_TOKEN={secrets.token_hex(32)}",
+        "-e",
+        "RAY_USAGE_STATS_ENABLED=0",
+    ]
     # One CPU each, so the 2-core machine's trials spread over both nodes; a small object store
     # in a /dev/shm sized for it (podman's default /dev/shm is 64 MB).
-    node = [*image_tool.ulimits(), "--network", network, "--shm-size=256m", "-v", f"{runs}:{IN_IMAGE_RUNS}", *options,
-            *env, "--entrypoint=", image]
+    node = [
+        *image_tool.ulimits(),
+        "--network",
+        network,
+        "--shm-size=256m",
+        "-v",
+        f"{runs}:{IN_IMAGE_RUNS}",
+        *options,
+        *env,
+        "--entrypoint=",
+        image,
+    ]
     ray_start = "ray start --block --num-cpus=1 --object-store-memory=100000000 --disable-usage-stats"
     out = f"{IN_IMAGE_RUNS}/cluster-smoke"
     podman = image_tool.podman()
     subprocess.run([*podman, "network", "create", network], check=True, capture_output=True, timeout=60)
     try:
         start = time.monotonic()
-        subprocess.run([*podman, "run", "-d", "--name", head, "--network-alias", "head", *node, "bash", "-c",
-                        f"{ray_start} --head --port=6379 --dashboard-host=0.0.0.0"],
-                       check=True, capture_output=True, timeout=120)
-        subprocess.run([*podman, "run", "-d", "--name", worker, *node, "bash", "-c", f"{ray_start} --address=head:6379"],
-                       check=True, capture_output=True, timeout=120)
+        subprocess.run(
+            [
+                *podman,
+                "run",
+                "-d",
+                "--name",
+                head,
+                "--network-alias",
+                "head",
+                *node,
+                "bash",
+                "-c",
+                f"{ray_start} --head --port=6379 --dashboard-host=0.0.0.0",
+            ],
+            check=True,
+            capture_output=True,
+            timeout=120,
+        )
+        subprocess.run(
+            [*podman, "run", "-d", "--name", worker, *node, "bash", "-c", f"{ray_start} --address=head:6379"],
+            check=True,
+            capture_output=True,
+            timeout=120,
+        )
         nodes: list[str] = []
 
         def two_nodes() -> bool:
             nonlocal nodes
             done = _exec(head, "python", "-c", ALIVE_NODES, check=False)
-            nodes = json.loads(done.stdout.strip().splitlines()[-1]) if done.returncode == 0 and done.stdout.strip() else []
+            nodes = (
+                json.loads(done.stdout.strip().splitlines()[-1]) if done.returncode == 0 and done.stdout.strip() else []
+            )
             return len(nodes) == 2
 
         _wait("a head and a worker node alive", two_nodes, timeout=180)
         _figures["cluster_up_s"] = round(time.monotonic() - start, 1)
         start = time.monotonic()
-        job = _exec(head, "ray", "job", "submit", "--address", "http://127.0.0.1:8265", "--submission-id", f"smoke-{suffix}",
-                    "--working-dir", "/home/shaprl/shaprl-ray", "--", "python", "jobs/sweep.py", "--study", "smoke",
-                    "--out", out, timeout=1200)
+        job = _exec(
+            head,
+            "ray",
+            "job",
+            "submit",
+            "--address",
+            "http://127.0.0.1:8265",
+            "--submission-id",
+            f"smoke-{suffix}",
+            "--working-dir",
+            "/home/shaprl/shaprl-ray",
+            "--",
+            "python",
+            "jobs/sweep.py",
+            "--study",
+            "smoke",
+            "--out",
+            out,
+            timeout=1200,
+        )
         _figures["cluster_smoke_s"] = round(time.monotonic() - start, 1)
         status = _exec(head, "python", "-c", JOB_STATUS, f"smoke-{suffix}").stdout.strip()
         assert status == "SUCCEEDED", job.stdout[-3000:] + status
@@ -506,8 +630,23 @@ def test_two_container_ray_cluster_runs_the_smoke_study(image: str, tmp_path: Pa
         assert (rows.status == "ok").all(), rows.error.dropna().tolist()
         # Trials ran on both nodes: Tune's trial actors (ImplicitFunc), each writing its rows into
         # the shared folder from the node it ran on.
-        actors = json.loads(_exec(head, "ray", "list", "actors", "--address", "http://127.0.0.1:8265", "--detail",
-                                  "--format", "json", "--limit", "10000", "--filter", "class_name=ImplicitFunc").stdout)
+        actors = json.loads(
+            _exec(
+                head,
+                "ray",
+                "list",
+                "actors",
+                "--address",
+                "http://127.0.0.1:8265",
+                "--detail",
+                "--format",
+                "json",
+                "--limit",
+                "10000",
+                "--filter",
+                "class_name=ImplicitFunc",
+            ).stdout
+        )
         assert {a["node_id"] for a in actors} == set(nodes), (actors, nodes)
         assert {f.stat().st_uid for f in (runs / "cluster-smoke" / "results").iterdir()} == {owner}
         trains = json.loads(_exec(head, "python", "-c", TRAIN_TASK_NODES).stdout.strip().splitlines()[-1])

@@ -26,7 +26,7 @@ PROJECT = "shaprl-ray"
 
 def lock_pins(path: Path) -> dict[str, str]:
     """{canonical name: version} of a lock file's ``name==version`` lines."""
-    pins = {}
+    pins: dict[str, str] = {}
     for line in path.read_text().splitlines():
         match = re.match(r"([A-Za-z0-9][A-Za-z0-9._-]*)==(\S+)", line)
         if match:
@@ -62,8 +62,9 @@ def test_lock_pins_every_direct_requirement_inside_its_range(lock: Path, extras:
             continue
         name = canonicalize_name(requirement.name)
         assert name in pins, f"{lock.name} has no {requirement}: run requirements/compile.sh"
-        assert requirement.specifier.contains(pins[name], prereleases=True), \
+        assert requirement.specifier.contains(pins[name], prereleases=True), (
             f"{lock.name}: {name}=={pins[name]} is outside pyproject.toml's {requirement}: run requirements/compile.sh"
+        )
 
 
 def test_lock_keeps_the_constraints_with_torch_at_its_release_only() -> None:
@@ -87,7 +88,7 @@ def test_dev_lock_is_the_runtime_lock_plus_the_dev_tools() -> None:
 
 
 def _installed() -> dict[str, metadata.Distribution]:
-    dists = {}
+    dists: dict[str, metadata.Distribution] = {}
     for dist in metadata.distributions():
         dists.setdefault(canonicalize_name(dist.metadata["Name"]), dist)
     return dists
@@ -104,8 +105,12 @@ def test_lock_is_closed_under_what_its_packages_require(lock: Path, extras: tupl
     while todo:
         requirement, needed_by = todo.pop()
         name = canonicalize_name(requirement.name)
-        assert name in pins, f"{lock.name} lacks {name}, which {needed_by} needs ({requirement}): run requirements/compile.sh"
-        assert requirement.specifier.contains(pins[name], prereleases=True), f"{lock.name}: {name}=={pins[name]} vs {requirement}"
+        assert name in pins, (
+            f"{lock.name} lacks {name}, which {needed_by} needs ({requirement}): run requirements/compile.sh"
+        )
+        assert requirement.specifier.contains(pins[name], prereleases=True), (
+            f"{lock.name}: {name}=={pins[name]} vs {requirement}"
+        )
         asked = set(requirement.extras)
         if name in reached and asked <= reached[name]:
             continue
