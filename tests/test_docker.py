@@ -363,15 +363,24 @@ def test_default_command_is_a_cli_command_writing_under_home() -> None:
 
 # --- the image --------------------------------------------------------------------------------
 
-# docker/image.py is a script, not part of the package: loaded from its path.
-_spec = importlib.util.spec_from_file_location("shaprl_docker_image", REPO / "docker" / "image.py")
-assert _spec is not None and _spec.loader is not None
-image_tool = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(image_tool)
+
+def _script_module(name: str, path: Path) -> Any:
+    """A script of the repository that is not part of the package, loaded from its path."""
+    spec = importlib.util.spec_from_file_location(name, path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+image_tool = _script_module("shaprl_docker_image", REPO / "docker" / "image.py")
+# The benchmarks' result writer, for the image stage's figures (machine and load recorded with them).
+bench_common = _script_module("shaprl_bench_common", REPO / "benchmarks" / "_common.py")
 
 IMAGE_USER_UID = 1000  # the Dockerfile's useradd --uid
 IN_IMAGE_RUNS = "/home/shaprl/runs"
-RESULTS = os.environ.get("SHAPRL_IMAGE_RESULTS")  # where the image stage writes its figures
+WRITE_RESULTS = os.environ.get("SHAPRL_IMAGE_RESULTS") == "1"  # the image stage writes benchmarks/results/image.json
+
 _figures: dict[str, Any] = {}
 
 
@@ -421,6 +430,7 @@ def image() -> Iterator[str]:
             "builds and runs the 3 GB image (about 10 min): CI's image stage runs it "
             "(.ci/image, or SHAPRL_IMAGE_STAGE=1)"
         )
+    machine = bench_common.machine_info()  # the load at the start, before the build
     tag = os.environ.get("SHAPRL_IMAGE")
     if not tag:
         base = os.environ.get("SHAPRL_BASE_IMAGE")
@@ -435,24 +445,28 @@ def image() -> Iterator[str]:
     _figures["image"] = tag
     _figures["size_bytes"] = image_tool.image_size(tag)
     yield tag
-    if RESULTS:
-        _write_figures(Path(RESULTS))
+    if WRITE_RESULTS:
+        _write_figures(machine)
 
 
-def _write_figures(path: Path) -> None:
+def _write_figures(machine: dict[str, Any]) -> Path:
+    """benchmarks/results/image.json, through the benchmarks' own writer (machine and load with it)."""
     podman = subprocess.run(
         [*image_tool.podman(), "version", "--format", "{{.Client.Version}}"], capture_output=True, text=True
     ).stdout.strip()
-    figures = {
-        "what": "the image stage of CI (.ci/image): build once, run the demo, a two-container Ray cluster",
-        "podman": podman,
-        "size_gb": round(int(_figures["size_bytes"]) / 1e9, 2),
-        **_figures,
-    }
+    figures = {"size_gb": round(int(_figures["size_bytes"]) / 1e9, 2), **_figures}
     if os.environ.get("SHAPRL_IMAGE_SETUP_S"):  # .ci/image's apt installs, timed there
         figures["setup_s"] = float(os.environ["SHAPRL_IMAGE_SETUP_S"])
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(figures, indent=2) + "\n")
+    setup = {
+        "what": "CI's image stage (.ci/image): docker/Dockerfile built once with podman, the main job run in "
+        "it, its packages compared with the lock, the smoke study on a two-container Ray cluster",
+        "podman": podman,
+        "seconds": "base_s: debootstrap + import; build_s: podman build; demo_s: shaprl demo in the image; "
+        "cluster_up_s: both nodes alive; cluster_smoke_s: ray job submit of the smoke study to its end",
+    }
+    return bench_common.write_result(
+        "image", {"benchmark": "image", "machine": machine, "setup": setup, "figures": figures}
+    )
 
 
 @pytest.mark.slow
