@@ -11,7 +11,7 @@
 #   BASE_IMAGE   a Debian image with Python 3.11 (python3 and its venv module)
 #   TORCH        torch's build: cpu, or a CUDA build such as cu126 (its CUDA libraries unlocked)
 #   TORCH_INDEX  PyTorch's index of that build; empty: pip's own indexes and docker/wheels/ only
-# docker/image.sh builds it with neither (a Debian base made by debootstrap, the CPU wheel
+# docker/image.py builds it with neither (a Debian base made by debootstrap, the CPU wheel
 # through docker/wheels/) and tests what it built.
 ARG BASE_IMAGE=python:3.11-slim
 
