@@ -12,7 +12,14 @@
 #   TORCH        torch's build: cpu, or a CUDA build such as cu126 (its CUDA libraries unlocked)
 #   TORCH_INDEX  PyTorch's index of that build; empty: pip's own indexes and docker/wheels/ only
 # docker/image.py builds it with neither (a Debian base made by debootstrap, the CPU wheel
-# through docker/wheels/) and tests what it built.
+# through docker/wheels/), with podman where no Docker engine runs; as root there:
+#
+#   python docker/image.py build        # localhost/shaprl-ray:local
+#   install -d -o 1000 -g 1000 runs     # the image's user writes it (rootful podman maps no uids)
+#   podman --runtime runc --cgroup-manager cgroupfs run --rm --ulimit nofile=20000:20000 \
+#       --ulimit nproc=32768:32768 -v "$PWD/runs:/home/shaprl/runs" localhost/shaprl-ray:local
+#
+# (as another user, rootless: --userns=keep-id:uid=1000,gid=1000, and runs/ stays the user's).
 ARG BASE_IMAGE=python:3.11-slim
 
 # What both stages share: the user and the environment.
