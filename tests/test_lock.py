@@ -9,6 +9,7 @@ made by the Makefile) is not exactly the dev lock.
 from __future__ import annotations
 
 import re
+import sysconfig
 import tomllib
 from importlib import metadata
 from pathlib import Path
@@ -88,8 +89,11 @@ def test_dev_lock_is_the_runtime_lock_plus_the_dev_tools() -> None:
 
 
 def _installed() -> dict[str, metadata.Distribution]:
+    """The distributions installed in this environment's site-packages (not whatever else is on
+    sys.path: an imported ray puts its vendored psutil and colorama there)."""
+    folders = sorted({sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]})
     dists: dict[str, metadata.Distribution] = {}
-    for dist in metadata.distributions():
+    for dist in metadata.distributions(path=folders):
         dists.setdefault(canonicalize_name(dist.metadata["Name"]), dist)
     return dists
 
