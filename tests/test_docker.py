@@ -342,7 +342,7 @@ def test_dockerignore_keeps_local_state_out() -> None:
         assert dockerignored(path), path
     for path in (
         "shaprl_ray/cli.py",
-        "shaprl_ray/presets/smoke.toml",
+        "shaprl_ray/study/presets/smoke.toml",
         "pyproject.toml",
         "jobs/sweep.py",
         "requirements/lock.txt",
@@ -378,6 +378,8 @@ image_tool = _script_module("shaprl_docker_image", REPO / "docker" / "image.py")
 bench_common = _script_module("shaprl_bench_common", REPO / "benchmarks" / "_common.py")
 
 IMAGE_USER_UID = 1000  # the Dockerfile's useradd --uid
+# Past pyproject's per-test 900 s: the first image test also builds the image (its module fixture).
+IMAGE_TEST_TIMEOUT_S = 3600
 IN_IMAGE_RUNS = "/home/shaprl/runs"
 WRITE_RESULTS = os.environ.get("SHAPRL_IMAGE_RESULTS") == "1"  # the image stage writes benchmarks/results/image.json
 
@@ -470,6 +472,7 @@ def _write_figures(machine: dict[str, Any]) -> Path:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(IMAGE_TEST_TIMEOUT_S)
 def test_image_holds_exactly_the_runtime_lock_and_nothing_to_throw_away(image: str) -> None:
     freeze = _podman_run(
         image, "-m", "pip", "freeze", "--all", "--exclude-editable", options=("--entrypoint", "python")
@@ -490,6 +493,7 @@ def test_image_holds_exactly_the_runtime_lock_and_nothing_to_throw_away(image: s
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(IMAGE_TEST_TIMEOUT_S)
 def test_demo_writes_its_report_to_the_host_as_the_images_user(image: str, tmp_path: Path) -> None:
     runs = tmp_path / "runs"
     options, owner = host_runs(runs)
@@ -540,6 +544,7 @@ TRAIN_TASK_NODES = (
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(IMAGE_TEST_TIMEOUT_S)
 def test_two_container_ray_cluster_runs_the_smoke_study(image: str, tmp_path: Path) -> None:
     """A head and a worker container of the image on a podman network, as cluster.yaml's nodes.
 
