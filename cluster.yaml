@@ -102,11 +102,15 @@ rsync_exclude:
   - .pytest_cache
 
 # The image has the project installed; this installs it the way the Makefile does when it is
-# missing, e.g. on an image other than the project's.
+# missing, e.g. on an image other than the project's: from the lock, with PyTorch's CPU build
+# first (PyPI's Linux torch is the CUDA build).
 setup_commands:
   - >-
     python -c "import shaprl_ray, ray" 2>/dev/null ||
-    (cd ~/shaprl-ray && python -m pip install -q -c constraints.txt -e '.[dev]')
+    (cd ~/shaprl-ray &&
+    python -m pip install -q -c requirements/lock-dev.txt --extra-index-url https://download.pytorch.org/whl/cpu
+    'torch==2.13.0+cpu' &&
+    python -m pip install -q -c requirements/lock-dev.txt -e '.[dev]')
 # The autoscaler on the head drives EC2 through boto3, which the project does not depend on.
 head_setup_commands:
   - python -m pip install -q 'boto3>=1.26'

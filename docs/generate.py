@@ -136,6 +136,34 @@ def _core_hours(d: dict[str, Any]) -> list[str]:
     ]
 
 
+def _image(d: dict[str, Any]) -> list[str]:
+    f = d["figures"]
+    return [
+        "the image (`docker/Dockerfile`), built and run for real",
+        "-",
+        f"{f['size_gb']:.2f} GB; built in {f['build_s'] / 60:.1f} min, the main job in it {f['demo_s'] / 60:.1f} min, "
+        f"the smoke study on a 2-container cluster {f['cluster_smoke_s'] / 60:.1f} min",
+        "`SHAPRL_IMAGE_RESULTS=1 bash .ci/image` (as root)",
+    ]
+
+
+def image() -> str:
+    """The image stage's figures (``benchmarks/results/image.json``, written by ``.ci/image``)."""
+    data = _results("image")
+    if data is None:
+        return "The image stage has not been measured yet (`bash .ci/image`)."
+    f, m = data["figures"], data["machine"]
+    return (
+        f"Measured by CI's image stage on a {m['nproc']}-core machine shared with other work (load "
+        f"{m['loadavg_at_start'][0]:.0f}-{m['loadavg_at_end'][0]:.0f}, so upper bounds): the image is "
+        f"**{f['size_gb']:.2f} GB** (`podman image inspect`; most of it the venv: torch, CatBoost, Ray, "
+        f"pybullet); the base took {f['base_s']:.0f} s, the build {f['build_s']:.0f} s, the main job in the image "
+        f"{f['demo_s']:.0f} s, and the smoke study on the two-container cluster {f['cluster_smoke_s']:.0f} s "
+        f"(its trials split {f['cluster_train_tasks_by_node'][0]} / {f['cluster_train_tasks_by_node'][1]} "
+        "between the nodes)."
+    )
+
+
 def _twins(d: dict[str, Any]) -> list[str]:
     ratios = ", ".join(f"{task} {t['ratio']:.2f}" for task, t in d["tasks"].items())
     return [
@@ -154,6 +182,7 @@ BENCHMARKS: dict[str, Callable[[dict[str, Any]], list[str]]] = {
     "analysis": _analysis,
     "core_hours": _core_hours,
     "twins": _twins,
+    "image": _image,
 }
 
 
@@ -175,6 +204,7 @@ REGIONS: dict[str, Callable[[], str]] = {
     "twin-datasheet": include("benchmarks/results/twins_datasheet.md"),  # shaprl twins
     "twin-versions": include("benchmarks/results/twins_versions.md"),  # benchmarks/bench_twin_versions.py
     "benchmarks": benchmarks,
+    "image": image,
 }
 
 

@@ -19,7 +19,7 @@ import ray.autoscaler
 import yaml
 from ray.autoscaler._private.util import prepare_config, validate_config
 from ray.scripts.scripts import start as ray_start
-from test_docker import DOCKERFILE, dockerfile_instructions, makefile_install, pip_install_spec
+from test_docker import DOCKERFILE, dockerfile_instructions, makefile_install, makefile_pip_installs, pip_install_spec
 
 REPO = Path(__file__).resolve().parents[1]
 SCHEMA = json.loads((Path(ray.autoscaler.__file__).parent / "ray-schema.json").read_text())
@@ -127,7 +127,8 @@ def test_setup_installs_like_the_makefile_into_the_images_checkout(config) -> No
         for part in re.split(r"\|\||&&|\(|\)", cmd)
         if "pip install" in part
     ]
-    assert installs == [makefile_install()]
+    torch_first = [p for p in makefile_pip_installs() if any(r.startswith("torch==") for r in p.requirements)][:1]
+    assert installs == [*torch_first, makefile_install()]
     # The working dir is mounted where the image installed the project (editable).
     workdir = [args for op, args in dockerfile_instructions() if op == "WORKDIR"][-1]
     env = re.search(r"HOME=(\S+)", " ".join(args for op, args in dockerfile_instructions() if op == "ENV"))

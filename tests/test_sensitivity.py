@@ -6,12 +6,13 @@ from __future__ import annotations
 import json
 import logging
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
 from shaprl_ray.cli import main
-from shaprl_ray.envs import make_env
+from shaprl_ray.envs import base_env, make_env
 from shaprl_ray.envs.bullet import pybullet
 from shaprl_ray.errors import ShaprlError
 from shaprl_ray.store.results import ResultStore
@@ -138,7 +139,7 @@ def test_s_theta_of_a_real_policy_is_deterministic(engine: str) -> None:
 def test_real_engines_feel_mass_but_not_gear_without_action(engine: str) -> None:
     """With zero actions the gear cannot matter (exactly 0); the body masses do."""
     policy = _ZeroPolicy(make_env("Hopper", engine).action_space.shape)
-    s = policy_sensitivity(policy, "Hopper", engine, episodes=2, delta=0.1, parameters=["mass", "gear"])
+    s = policy_sensitivity(policy, "Hopper", engine, episodes=2, delta=0.1, parameters=["mass", "gear"])  # type: ignore[arg-type]  # duck-typed: only predict()
     assert s.gradient["gear"] == 0.0
     assert s.gradient["mass"] != 0.0
     assert s.norm == pytest.approx(abs(s.gradient["mass"]))
@@ -146,12 +147,11 @@ def test_real_engines_feel_mass_but_not_gear_without_action(engine: str) -> None
 
 def test_physics_scales_reach_both_engines() -> None:
     for engine in ENGINES:
-        heavy = make_env("Hopper", engine, physics={"mass": 2.0}).unwrapped
-        model = heavy.model  # the twin exposes its MuJoCo model as gymnasium's MujocoEnv does
-        base = make_env("Hopper", engine).unwrapped
-        base_model = base.model
+        # the twin exposes its MuJoCo model as gymnasium's MujocoEnv does
+        model = base_env(make_env("Hopper", engine, physics={"mass": 2.0})).model
+        base_model = base_env(make_env("Hopper", engine)).model
         np.testing.assert_allclose(model.body_mass, 2.0 * base_model.body_mass)
-    bullet = make_env("Hopper", "pybullet", physics={"mass": 2.0}).unwrapped.bullet
+    bullet = base_env(make_env("Hopper", "pybullet", physics={"mass": 2.0})).bullet
     torso = bullet.body_links()["torso"]
     mass = pybullet.getDynamicsInfo(bullet.robot, torso, physicsClientId=bullet.client)[0]
     assert mass == pytest.approx(2.0 * 3.6652, rel=1e-3)
@@ -206,9 +206,11 @@ def test_only_models_the_study_wrote_are_loaded(tmp_path: Path, caplog) -> None:
     with pytest.raises(ShaprlError, match="--trust-model"):
         load_model(stray)
     with caplog.at_level(logging.WARNING):
-        assert load_model(stray, trust=True).n_steps == 64
+        trusted: Any = load_model(stray, trust=True)  # a PPO: its n_steps says the right file loaded
+        assert trusted.n_steps == 64
     assert "pickles" in caplog.text
-    assert load_model(model, study_dir=tmp_path / "study").n_steps == 64
+    owned: Any = load_model(model, study_dir=tmp_path / "study")
+    assert owned.n_steps == 64
 
 
 def test_cli_measures_a_study_model_over_several_steps(tmp_path: Path, capsys) -> None:
