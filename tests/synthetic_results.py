@@ -2,7 +2,8 @@
 
 The gap is ``GAP_LR * log10(lr / 1e-4) - GAP_GAMMA * (gamma - 0.8) / 0.2`` plus an algorithm offset and
 seed noise: learning_rate matters most, gamma less, every other hyperparameter not at all; a low
-learning_rate with a high gamma gives the lowest gap.
+learning_rate with a high gamma gives the lowest gap. ``effect="algorithm"`` keeps only the
+algorithm offsets (:data:`ALGORITHM_ONLY`, the statistical review's case), ``pure_noise`` none at all.
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ from shaprl_ray.vocab import ALGORITHMS
 GAP_LR = 300.0
 GAP_GAMMA = 100.0
 OFFSET = {"PPO": 0.0, "A2C": 50.0, "DDPG": 100.0, "SAC": 150.0}
+# Only the algorithm matters: on-policy low, off-policy high (the review's W2 demonstration).
+ALGORITHM_ONLY = {"PPO": 0.0, "A2C": 50.0, "DDPG": 400.0, "SAC": 450.0}
 
 
 def known_gap(algorithm: str, hp: dict) -> float:
@@ -33,8 +36,12 @@ def synthetic_rows(
     seed: int = 0,
     pure_noise: bool = False,
     sensitivity: bool = False,
+    effect: str = "known",
 ) -> list[dict]:
-    """Rows with the known gap; ``sensitivity`` adds an S(theta) that grows with |gap| (Theorem 1's bound)."""
+    """Rows with the known gap; ``sensitivity`` adds an S(theta) that grows with |gap| (Theorem 1's bound).
+
+    :param effect: ``known`` (:func:`known_gap`) or ``algorithm`` (:data:`ALGORITHM_ONLY` offsets only).
+    """
     rng = np.random.default_rng(seed)
     rows = []
     for a_i, algorithm in enumerate(algorithms):
@@ -42,7 +49,8 @@ def synthetic_rows(
             for c, hp in enumerate(sample_table1(algorithm, configs, seed=seed + 100 * a_i + c_i)):
                 cid = f"{algorithm}-{task}-{direction}-{c}"
                 for s in range(seeds):
-                    gap = (0.0 if pure_noise else known_gap(algorithm, hp)) + rng.normal(0, noise)
+                    signal = known_gap(algorithm, hp) if effect == "known" else ALGORITHM_ONLY[algorithm]
+                    gap = (0.0 if pure_noise else signal) + rng.normal(0, noise)
                     j_target = float(rng.uniform(0, 100))
                     rows.append(
                         {

@@ -43,7 +43,18 @@ def test_artefacts_and_summary(analysed) -> None:
     scopes = [x["scope"] for x in s["surrogates"]]
     assert scopes == ["pooled", "PPO", "A2C", "DDPG", "SAC", "Hopper/mj2pb", "Hopper/pb2mj"]
     for x in s["surrogates"]:
-        assert {"scope", "target", "n_rows", "cv_r2", "cv_mae", "rf_cv_r2", "constant_cv_r2", "r2_ceiling"} <= set(x)
+        assert {
+            "scope",
+            "target",
+            "n_rows",
+            "cv_r2",
+            "cv_mae",
+            "rf_same_cv_r2",
+            "paper_rf_cv_r2",
+            "context_cv_r2",
+            "constant_cv_r2",
+            "r2_ceiling",
+        } <= set(x)
         assert x["target"] == "gap"
     pooled = s["surrogates"][0]
     assert pooled["n_rows"] == 4 * 2 * 10 * 2 and pooled["informative"] and pooled["cv_r2"] > pooled["constant_cv_r2"]

@@ -1,16 +1,30 @@
-"""Explanation: exact TreeSHAP values, interaction values and their uncertainty.
+"""Explanation: exact SHAP values, their importance ranking, its uncertainty and its null.
 
-SHAP values come from CatBoost's own exact TreeSHAP (``get_feature_importance(type="ShapValues")``)
-so they satisfy efficiency: the expected value plus a row's SHAP values is the model's prediction.
+**Which SHAP values.** In a scope of one algorithm the values are path-dependent TreeSHAP (the
+paper's and CatBoost's default value function). A scope that pools algorithms explains each row
+against a background of its own algorithm's rows (interventional SHAP, algorithm-matched): with
+the path-dependent values a present ``tau`` of a SAC row is compared with a background half of
+whose cover are PPO and A2C rows (no ``tau``, so below every ``tau`` under ``nan_mode=Min``), and
+``tau`` absorbs the on-policy/off-policy contrast. Matched, a hyperparameter an algorithm lacks
+gets 0 (to rounding) and one it has is compared with its own algorithm's values only; the algorithm's
+own effect, the mean prediction of its rows minus the mean over all rows, is the ``algorithm``
+feature's value. Both satisfy efficiency: expected value plus a row's values is its prediction.
 
-A hyperparameter that an algorithm lacks is missing in that algorithm's rows, yet a pooled model can
-still give it a SHAP value there (its missing-value branch stands in for "which algorithm is this").
-:func:`group_absent` moves that credit to the algorithm, so the pooled ranking reports the algorithm
-together with the hyperparameters missing for it as one group, ``algorithm+absent``.
+**Importance** of a feature is its mean |SHAP| over the scope's rows (:func:`importance`).
 
-:func:`bootstrap_importance` resamples configurations (all seeds of one together) of the SHAP
-matrix, not refits: it measures how much the global importance depends on which configurations
-were sampled, for the fitted model.
+**Intervals** (:func:`jackknife_intervals`): the R x K cross-validation fold models each give the
+same statistic on their own training rows (fitted and explained there), and the delete-d
+jackknife (Shao & Wu 1989; d = the configurations of a fold) turns their spread into a standard
+error of the full-data statistic. It includes the model's own estimation uncertainty, which a
+bootstrap of one fitted model's SHAP matrix leaves out. Rank intervals come from draws of the
+jackknife's normal approximation (its covariance across features included).
+
+**Null** (:func:`null_test`): the same statistic after permuting the feature across
+configurations (seeds together, within the cells of the other categorical features) and
+refitting, repeated; the p-value comes from a log-normal fitted to those draws (Altmann et al.
+2010, PIMP; a t predictive tail, since its parameters are estimated), so that it can be small
+enough to survive Holm's correction across a scope's features with 20 refits, and the count of
+draws at or above the observed value is kept beside it.
 """
 
 from __future__ import annotations
@@ -20,10 +34,19 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 from catboost import CatBoostRegressor
+from scipy import stats
 
 from shaprl_ray.analysis.surrogate import FeatureSet, pool
+from shaprl_ray.analysis.treeshap import leaf_index, shap_interventional, shap_path_dependent, trees_of
 
-ALGORITHM_GROUP = "algorithm+absent"
+#: The value functions, as summary.json names them.
+PATH_DEPENDENT = "path_dependent"
+MATCHED = "interventional_by_algorithm"
+
+
+def shap_method(features: FeatureSet) -> str:
+    """The value function of a scope with these features: matched by algorithm where it pools them."""
+    return MATCHED if "algorithm" in features.categorical else PATH_DEPENDENT
 
 
 @dataclass
@@ -35,17 +58,74 @@ class ShapResult:
     values: np.ndarray
     """(rows, features) SHAP values, in target units."""
     expected_value: float
-    """The model's mean prediction over its training data (the SHAP base value)."""
+    """The mean prediction over the background (the scope's rows): the base of every row's values."""
     predictions: np.ndarray
     """The model's prediction per row."""
     X: pd.DataFrame
     """The explained rows (the design matrix)."""
 
 
-def shap_values(model: CatBoostRegressor, X: pd.DataFrame, features: FeatureSet) -> ShapResult:
-    """Exact TreeSHAP values of ``model`` on the rows ``X``."""
-    raw = np.asarray(model.get_feature_importance(pool(X, features), type="ShapValues"))
-    return ShapResult(features.names, raw[:, :-1], float(raw[0, -1]), np.asarray(model.predict(pool(X, features))), X)
+def _unique(X: pd.DataFrame) -> tuple[pd.DataFrame, np.ndarray, np.ndarray]:
+    """The distinct rows of ``X`` (a configuration's seeds share one), each row's distinct row, and counts."""
+    codes = pd.MultiIndex.from_frame(X.astype(str)).factorize()[0] if len(X) else np.zeros(0, int)
+    _, first, inverse, counts = np.unique(codes, return_index=True, return_inverse=True, return_counts=True)
+    return X.iloc[first].reset_index(drop=True), inverse, counts
+
+
+def shap_values(
+    model: CatBoostRegressor, X: pd.DataFrame, features: FeatureSet, background: pd.DataFrame | None = None
+) -> ShapResult:
+    """Exact SHAP values of ``model`` on the rows ``X`` (the module docstring says which).
+
+    :param background: the rows the model was fitted on (default ``X``): the path-dependent
+        values use the model's own covers; the matched values explain each row against the rows of
+        its algorithm here, and the expected value is the mean prediction over these rows.
+    """
+    background = X if background is None else background
+    rows, inverse, _ = _unique(X)
+    ref, _, weight = _unique(background)
+    trees = trees_of(model)
+    leaves = leaf_index(model, pool(rows, features))
+    predictions = np.asarray(model.predict(pool(rows, features)))[inverse]
+    if shap_method(features) == PATH_DEPENDENT:
+        values, expected = shap_path_dependent(trees, leaves)
+        return ShapResult(features.names, values[inverse], expected, predictions, X)
+    ref_leaves = np.repeat(leaf_index(model, pool(ref, features)), weight, axis=0)
+    ref_algorithm = np.repeat(ref["algorithm"].to_numpy(), weight)
+    values, base = shap_interventional(trees, leaves, ref_leaves, rows["algorithm"].to_numpy(), ref_algorithm)
+    expected = float(np.average(np.asarray(model.predict(pool(ref, features))), weights=weight))
+    values[:, features.names.index("algorithm")] = base - expected
+    return ShapResult(features.names, values[inverse], expected, predictions, X)
+
+
+def importance(result: ShapResult) -> np.ndarray:
+    """Mean |SHAP| per feature over the explained rows (target units)."""
+    return np.abs(result.values).mean(axis=0)
+
+
+def feature_importance(model: CatBoostRegressor, X: pd.DataFrame, features: FeatureSet, feature: str) -> float:
+    """:func:`importance` of one ``feature`` of a model fitted on ``X``, explained on ``X``,
+    computed from the trees that split on it only (what a null refit needs, at a fraction of the cost)."""
+    j = features.names.index(feature)
+    rows, inverse, counts = _unique(X)
+    if shap_method(features) == MATCHED and feature == "algorithm":
+        pred = np.asarray(model.predict(pool(rows, features)))[inverse]
+        by_algorithm = pd.Series(pred).groupby(X["algorithm"].to_numpy()).transform("mean").to_numpy()
+        return float(np.abs(by_algorithm - pred.mean()).mean())
+    every = trees_of(model)
+    used = (every.level_feature == j).any(axis=1)
+    if not used.any():
+        return 0.0
+    trees = every.using(j)
+    leaves = leaf_index(model, pool(rows, features))[:, used]
+    if shap_method(features) == PATH_DEPENDENT:
+        values, _ = shap_path_dependent(trees, leaves)
+    else:
+        algorithm = rows["algorithm"].to_numpy()
+        values, _ = shap_interventional(
+            trees, leaves, np.repeat(leaves, counts, axis=0), algorithm, np.repeat(algorithm, counts)
+        )
+    return float((np.abs(values[:, j]) * counts).sum() / counts.sum())
 
 
 def subsample(n: int, max_rows: int | None, seed: int) -> np.ndarray:
@@ -56,72 +136,52 @@ def subsample(n: int, max_rows: int | None, seed: int) -> np.ndarray:
 
 
 def shap_interactions(model: CatBoostRegressor, X: pd.DataFrame, features: FeatureSet) -> np.ndarray:
-    """Exact SHAP interaction values, (rows, features, features); row i sums to SHAP value i.
+    """Exact (path-dependent) SHAP interaction values, (rows, features, features); row i sums to
+    the path-dependent SHAP value i.
 
     Off-diagonal entry (i, j) is half the interaction of the pair (CatBoost's convention, as shap's).
     """
-    raw = np.asarray(model.get_feature_importance(pool(X, features), type="ShapInteractionValues"))
+    raw = np.asarray(model.get_feature_importance(pool(X, features), type="ShapInteractionValues", thread_count=1))
     return raw[:, :-1, :-1]
 
 
-def group_absent(result: ShapResult) -> tuple[list[str], np.ndarray]:
-    """SHAP values with an absent hyperparameter's credit moved to the algorithm.
-
-    Returns (names, values): the algorithm column becomes :data:`ALGORITHM_GROUP`, and in each row
-    the SHAP value of every hyperparameter missing there is added to it and zeroed. Rows still sum
-    to the same prediction. Without an algorithm feature the values are returned unchanged.
-    """
-    if "algorithm" not in result.features:
-        return list(result.features), result.values.copy()
-    values = result.values.copy()
-    a = result.features.index("algorithm")
-    for j, name in enumerate(result.features):
-        if name in ("algorithm", "task", "direction"):
-            continue
-        absent = result.X[name].isna().to_numpy()
-        values[absent, a] += values[absent, j]
-        values[absent, j] = 0.0
-    names = [ALGORITHM_GROUP if n == "algorithm" else n for n in result.features]
-    return names, values
-
-
-def bootstrap_importance(
-    names: list[str], values: np.ndarray, groups: np.ndarray, n_boot: int = 200, seed: int = 0, level: float = 0.95
+def jackknife_intervals(
+    point: np.ndarray,
+    replicates: np.ndarray,
+    held_out_share: float,
+    n_draws: int = 200,
+    seed: int = 0,
+    level: float = 0.95,
 ) -> pd.DataFrame:
-    """Mean |SHAP| per feature with bootstrap intervals for it and for its rank.
+    """Intervals of importances and their ranks from statistics of subsample refits.
 
-    :param values: (rows, features) SHAP values.
-    :param groups: configuration id per row; the bootstrap draws configurations with replacement.
-    :param n_boot: bootstrap replicates.
-    :param level: confidence level of the percentile intervals.
-    :return: one row per feature, most important first: ``feature, mean_abs_shap, ci_low, ci_high,
-        rank, rank_ci_low, rank_ci_high`` (rank 1 = most important).
+    :param point: (features,) the statistic of the model fitted on all rows.
+    :param replicates: (fold models, features) the same statistic of each fold model on its own
+        training rows.
+    :param held_out_share: d / n, the share of configurations a fold model did not see.
+    :param n_draws: normal draws (covariance from the jackknife) whose ranks give the rank intervals.
+    :return: one row per feature: ``mean_abs_shap, se, ci_low, ci_high, rank, rank_ci_low, rank_ci_high``.
     """
-    codes, _ = pd.factorize(pd.Series(groups), sort=True)
-    n_cfg = codes.max() + 1
-    sums = np.zeros((n_cfg, values.shape[1]))
-    np.add.at(sums, codes, np.abs(values))
-    counts = np.bincount(codes, minlength=n_cfg).astype(float)
-    point = np.abs(values).mean(axis=0)
-    rng = np.random.default_rng(seed)
-    weights = rng.multinomial(n_cfg, np.full(n_cfg, 1.0 / n_cfg), size=n_boot).astype(float)
-    boot = (weights @ sums) / (weights @ counts)[:, None]
-    boot_rank = _ranks(boot)
+    s, _ = replicates.shape
+    inflation = (1.0 - held_out_share) / held_out_share  # (n - d) / d
+    dev = replicates - replicates.mean(axis=0)
+    cov = inflation * (dev.T @ dev) / s
+    se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    z = stats.norm.ppf((1 + level) / 2)
+    draws = np.random.default_rng(seed).multivariate_normal(point, cov, size=n_draws, method="eigh")
     q = [(1 - level) / 2 * 100, (1 + level) / 2 * 100]
-    low, high = np.percentile(boot, q, axis=0)
-    rank_low, rank_high = np.percentile(boot_rank, q, axis=0)
-    table = pd.DataFrame(
+    rank_low, rank_high = np.percentile(_ranks(draws), q, axis=0)
+    return pd.DataFrame(
         {
-            "feature": names,
             "mean_abs_shap": point,
-            "ci_low": low,
-            "ci_high": high,
+            "se": se,
+            "ci_low": np.clip(point - z * se, 0.0, None),
+            "ci_high": point + z * se,
             "rank": _ranks(point[None, :])[0],
             "rank_ci_low": rank_low,
             "rank_ci_high": rank_high,
         }
     )
-    return table.sort_values(["rank", "feature"]).reset_index(drop=True)
 
 
 def _ranks(a: np.ndarray) -> np.ndarray:
@@ -130,6 +190,50 @@ def _ranks(a: np.ndarray) -> np.ndarray:
     ranks = np.empty_like(order)
     np.put_along_axis(ranks, order, np.arange(1, a.shape[1] + 1)[None, :].repeat(a.shape[0], 0), axis=1)
     return ranks
+
+
+@dataclass(frozen=True)
+class NullTest:
+    """A feature's importance against its permutation null."""
+
+    null_mean: float
+    """Mean of the statistic over the permuted refits."""
+    null_sd: float
+    p: float
+    """One-sided p-value: a log-normal fitted to the null draws, t predictive tail."""
+    exceed: int
+    """Null draws at or above the observed statistic."""
+
+
+def predictive_p(observed: float, draws: np.ndarray) -> float:
+    """P(a new null draw >= ``observed``) for normal draws with estimated mean and SD (t predictive tail)."""
+    draws = np.asarray(draws, float)
+    b = len(draws)
+    scale = float(np.std(draws, ddof=1)) * np.sqrt(1 + 1 / b) if b > 1 else 0.0
+    if scale == 0 or not np.isfinite(scale):
+        return 0.0 if observed > draws.max() else 1.0
+    return float(stats.t.sf((observed - draws.mean()) / scale, df=b - 1))
+
+
+def null_test(observed: float, draws: np.ndarray) -> NullTest:
+    """Observed importance against its null draws (see the module docstring)."""
+    draws = np.asarray(draws, float)
+    floor = 1e-12 * max(float(np.max(draws, initial=0.0)), observed, 1.0)
+    p = predictive_p(float(np.log(max(observed, floor))), np.log(np.maximum(draws, floor)))
+    sd = float(draws.std(ddof=1)) if len(draws) > 1 else 0.0
+    return NullTest(float(draws.mean()), sd, p, int((draws >= observed).sum()))
+
+
+def holm(p: np.ndarray, alpha: float) -> np.ndarray:
+    """Which hypotheses Holm's step-down procedure rejects at family-wise level ``alpha``."""
+    p = np.asarray(p, float)
+    order = np.argsort(p, kind="stable")
+    reject = np.zeros(len(p), bool)
+    for i, k in enumerate(order):
+        if p[k] > alpha / (len(p) - i):
+            break
+        reject[k] = True
+    return reject
 
 
 def interaction_table(features: list[str], inter: np.ndarray) -> pd.DataFrame:

@@ -41,12 +41,15 @@ class SurrogateParams:
     """Shrinkage per round."""
     depth: int = 5
     """Depth of the symmetric trees."""
+    border_count: int = 254
+    """Split candidates per numeric feature (CatBoost's CPU default)."""
     seed: int = 0
     """Random seed (CatBoost and the folds); the analysis sets it to its own ``seed``."""
     threads: int = 2
-    """CPU threads per fit; fixed so results do not depend on the machine."""
+    """CPU cores the analysis uses: that many worker processes, each fit single-threaded, so the
+    numbers do not depend on it (1: no worker processes)."""
     forest_trees: int = 100
-    """Trees of the random-forest baseline."""
+    """Trees of the random forest on the surrogate's own features (the ``rf_same`` baseline)."""
 
 
 @dataclass(frozen=True)
@@ -56,20 +59,47 @@ class AnalysisOptions:
     target: str = field(default="gap", metadata=_flag("what the surrogate predicts", choices=list(TARGETS)))
     """``gap``, ``j_target``, ``transfer_ratio`` or ``sensitivity`` (:mod:`shaprl_ray.analysis.targets`)."""
     seed: int = field(default=0, metadata=_flag("seed of every random choice of the analysis"))
-    """Seed of every random choice (CatBoost, folds, bootstrap, subsample, random search)."""
+    """Seed of every random choice (CatBoost, folds, permutations, candidates)."""
     folds: int = field(default=5, metadata=_flag("cross-validation folds, grouped by configuration"))
     """Cross-validation folds K."""
-    n_boot: int = field(default=200, metadata=_flag("bootstrap replicates over configurations", flag="--bootstrap"))
-    """Bootstrap replicates over configurations."""
+    repeats: int = field(default=5, metadata=_flag("repeats of the K-fold cross-validation, each with new folds"))
+    """Repeats R of the K-fold cross-validation: R x K fold models per scope, the paired tests'
+    folds and the ensemble behind the intervals and the pessimistic selection."""
+    forest_repeats: int = 2
+    """How many of the repeats also fit the two random-forest baselines (on the same folds); each
+    forest costs 2-8 CatBoost fits, and 2 x K paired folds already decide their comparison."""
+    permutations: int = field(
+        default=19, metadata=_flag("label permutations of the cross-validation's permutation test")
+    )
+    """Permutations of the test of the CV score (each a K-fold refit)."""
+    null_permutations: int = field(
+        default=20, metadata=_flag("permutations (each a refit) per feature of the importance null")
+    )
+    """Refits per feature with that feature permuted across configurations: the null of its mean |SHAP|."""
+    n_boot: int = field(
+        default=200,
+        metadata=_flag("draws from the intervals' normal approximation for the rank intervals", flag="--bootstrap"),
+    )
+    """Draws from the jackknife's normal approximation of the importances, whose ranks give the rank intervals."""
+    alpha: float = 0.05
+    """Level of every test (permutation, null with Holm's correction, paired comparison)."""
     scopes: tuple[str, ...] = field(
         default=SCOPE_TYPES,
         metadata=_flag(f"comma-separated scope types to fit, from {','.join(SCOPE_TYPES)}", type=_scope_types),
     )
     """Which scope types get a surrogate (a subset of :data:`~shaprl_ray.vocab.SCOPE_TYPES`)."""
+    include_validation: bool = field(
+        default=False, metadata=_flag("analyse the rows of `shaprl validate` too", action="store_true")
+    )
+    """Whether rows of kind ``validation`` enter the analysis beside the study's rows."""
     interaction_rows: int | None = 1000
     """Rows per algorithm whose interaction values are computed (a seeded subsample; None: all)."""
     n_candidates: int = 4000
-    """Random-search candidates per algorithm when selecting."""
+    """Random-search candidates per algorithm when selecting (before the trust region)."""
+    pessimism: float = 1.0
+    """Selections rank candidates by the fold models' mean plus this many of their SDs (the worse side)."""
+    region_share: float = 0.01
+    """Share of the ranked candidates (at least 10) whose ranges make the near-optimal region."""
     surrogate: SurrogateParams = field(default_factory=SurrogateParams)
     """CatBoost settings."""
     report: bool = True
@@ -81,6 +111,13 @@ class AnalysisOptions:
             raise ShaprlError(f"scopes: name at least one scope type of {', '.join(SCOPE_TYPES)}")
         for scope_type in self.scopes:
             check_name("scope type", scope_type, SCOPE_TYPES)
+        for name in ("folds", "repeats", "n_boot", "n_candidates"):
+            if getattr(self, name) < (2 if name == "folds" else 1):
+                raise ShaprlError(f"{name}: {getattr(self, name)} is too small")
+        if not 1 <= self.forest_repeats <= self.repeats:
+            raise ShaprlError(f"forest_repeats: {self.forest_repeats} is not between 1 and repeats ({self.repeats})")
+        if self.permutations < 2 or self.null_permutations < 2:
+            raise ShaprlError("permutations and null_permutations: at least 2 each (a null needs a spread)")
 
 
 def _cli_fields() -> list[Any]:
@@ -95,7 +132,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add one flag per command-line field of :class:`AnalysisOptions`, with its default and help."""
     for f in _cli_fields():
         default = _default(f)
-        kwargs: dict[str, Any] = {"type": type(default), **f.metadata["argparse"]}
+        kwargs: dict[str, Any] = dict(f.metadata["argparse"])
+        if "action" not in kwargs:
+            kwargs.setdefault("type", type(default))
         shown = ",".join(default) if isinstance(default, tuple) else default
         parser.add_argument(
             f.metadata["flag"] or f"--{f.name.replace('_', '-')}",
@@ -113,12 +152,16 @@ def from_args(args: argparse.Namespace, **overrides: Any) -> AnalysisOptions:
 
 
 def fast(**overrides: Any) -> AnalysisOptions:
-    """The same analysis with few folds, bootstrap replicates, candidates and trees: seconds, not minutes."""
+    """The same analysis with few folds, repeats, permutations, candidates and trees: seconds, not minutes."""
     quick: dict[str, Any] = {
         "folds": 3,
-        "n_boot": 30,
+        "repeats": 2,
+        "forest_repeats": 1,
+        "permutations": 5,
+        "null_permutations": 5,
+        "n_boot": 50,
         "n_candidates": 300,
         "interaction_rows": 60,
-        "surrogate": SurrogateParams(iterations=80, forest_trees=30),
+        "surrogate": SurrogateParams(iterations=80, forest_trees=30, threads=1),
     }
     return replace(AnalysisOptions(), **{**quick, **overrides})

@@ -1,17 +1,20 @@
-"""The analysis pipeline: dataset -> surrogates -> validation -> SHAP -> selections -> report.
+"""The analysis pipeline: dataset -> surrogates -> validation -> SHAP -> nulls -> selections -> report.
 
 :func:`run_analysis` fits one surrogate per scope (the pooled data, each algorithm, each task x
-direction), scores it by grouped cross-validation, explains it and writes to ``out``:
+direction), scores it by repeated grouped cross-validation against baselines and a permutation
+test, explains it, tests every feature's importance against a permutation null and writes to ``out``:
 
 - ``summary.json``: the numbers (:class:`~shaprl_ray.analysis.summary.Summary`: surrogate scores,
-  rankings with bootstrap intervals, interactions, selections, what was skipped and why). Wall
-  times live only under its ``timing`` key.
+  rankings with intervals and nulls, interactions, selections, failure rates, what was skipped and
+  why, the methods). Wall and CPU times live only under its ``timing`` key.
 - ``shap/<scope>.parquet``: per row its feature values (``x:<f>``), SHAP values (``shap:<f>``),
   base value, prediction and target; ``shap/interactions_<algorithm>.parquet`` likewise, long form.
 - ``sensitivity.parquet`` and ``sensitivity/``: where the rows carry S(theta), its relation to the
-  measured gap per task x direction, and a whole analysis of S(theta) as the target (SHAP of
-  which configurations make policies fragile to physics change).
+  measured gap per task x direction, and a whole analysis of S(theta) as the target.
 - ``report.html`` and ``figures/`` (rendered by :mod:`shaprl_ray.analysis.report` from the summary).
+
+The fits (thousands: R x K folds, the permutation test's and the nulls' refits) run as seeded
+tasks of :mod:`shaprl_ray.analysis.refits`, in ``surrogate.threads`` worker processes.
 """
 
 from __future__ import annotations
@@ -20,25 +23,42 @@ import logging
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from importlib import metadata
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
+from scipy import stats
 
 from shaprl_ray.analysis.explanation import (
-    bootstrap_importance,
-    group_absent,
+    MATCHED,
+    PATH_DEPENDENT,
+    holm,
     interaction_table,
-    shap_interactions,
-    shap_values,
-    subsample,
+    jackknife_intervals,
+    null_test,
+    predictive_p,
+    shap_method,
 )
 from shaprl_ray.analysis.options import AnalysisOptions
-from shaprl_ray.analysis.selection import select
+from shaprl_ray.analysis.refits import Runner, ScopeData, final_task, fold_task, null_task, permutation_task
+from shaprl_ray.analysis.selection import (
+    contexts,
+    draw,
+    effective_spaces,
+    expand,
+    measured_configs,
+    select,
+    space_record,
+    trust_region,
+)
 from shaprl_ray.analysis.sensitivity import sensitivity_relation
 from shaprl_ray.analysis.summary import (
+    ComparisonRecord,
+    FailureRate,
     Interactions,
     LrGammaGrid,
     OptionsRecord,
@@ -54,19 +74,52 @@ from shaprl_ray.analysis.summary import (
     TargetInfo,
     write_summary,
 )
-from shaprl_ray.analysis.surrogate import cross_validate, design_matrix, feature_set, fit_catboost, seed_variance
+from shaprl_ray.analysis.surrogate import (
+    cell_means,
+    compare,
+    corrected_se,
+    design_matrix,
+    feature_set,
+    r2,
+    repeated_folds,
+    seed_variance,
+)
 from shaprl_ray.analysis.targets import get_target, reference_returns, target_values
-from shaprl_ray.common import TRACKED_LIBRARIES
+from shaprl_ray.common import TRACKED_LIBRARIES, seeded_rng
 from shaprl_ray.errors import DatasetError
 from shaprl_ray.store.results import read_results
-from shaprl_ray.vocab import ALGORITHMS, TABLE1
+from shaprl_ray.vocab import ALGORITHMS, TABLE1, Range
 
 logger = logging.getLogger(__name__)
 
 REQUIRED = ("config_id", "trial_id", "algorithm", "task", "direction", "seed", "learning_rate", "gamma")
-# Equal-width bins of the paper's Figure 4 (learning_rate x gamma of DDPG), over Table 1's ranges.
+# Bins of the paper's Figure 4 (learning_rate x gamma of DDPG) and of the failure rates, spaced as
+# Table 1 samples them (both log-uniform), so the cells hold comparable counts.
 GRID_BINS = 5
 SENSITIVITY_DIR = "sensitivity"
+
+#: The statistical methods, as summary.json states them.
+METHODS = {
+    "cv": "R x K-fold cross-validation grouped by configuration; cv_r2 = mean over repeats of the R^2 of "
+    "each repeat's out-of-fold predictions, cv_r2_sd their SD; the interval and every model comparison "
+    "use the per-fold R^2 with the Nadeau-Bengio correction (paired, identical folds)",
+    "ceiling": "one-way ANOVA intraclass correlation 1 - MS_within / MS_total over configurations",
+    "permutation": "hyperparameters permuted across configurations within the context cells (seeds together), "
+    "refitted on the first repeat's folds; p from a normal fit to the null R^2 (t predictive tail), "
+    "the count of null R^2 at or above the observed beside it",
+    "informative": "p_permutation <= alpha and the interval's lower end cv_r2_low > 0",
+    PATH_DEPENDENT: "SHAP values of a scope of one algorithm: path-dependent TreeSHAP (CatBoost's and the paper's)",
+    MATCHED: "SHAP values of a scope pooling algorithms: interventional, each row against its own algorithm's rows; "
+    "the algorithm's value is its rows' mean prediction minus the overall mean",
+    "intervals": "delete-d jackknife over the R x K fold models (each fitted and explained on its training "
+    "configurations, d = the held-out ones): 95% normal interval; rank intervals from normal draws",
+    "null": "the feature permuted across configurations within the cells of the other categorical features "
+    "(seeds together) and refitted, null_permutations times; p from a log-normal fit to the null (t predictive "
+    "tail); significant: Holm across the scope's features at alpha",
+    "selection": "candidates from the effective space inside the trust region (distance to a measured "
+    "configuration <= the median nearest-neighbour distance), ranked by the fold models' mean plus "
+    "pessimism x their SD on the unfavourable side",
+}
 
 
 def scope_file(scope: str) -> str:
@@ -102,11 +155,14 @@ class ScopeResult:
     selections: list[Selection]
 
 
-def load(dataset: str | os.PathLike, target: str) -> tuple[pd.DataFrame, pd.Series, list[Skipped]]:
-    """The usable rows of ``dataset`` and their target, plus the rows left out and why.
+def load(
+    dataset: str | os.PathLike, target: str, include_validation: bool = False
+) -> tuple[pd.DataFrame, pd.Series, list[Skipped], list[FailureRate]]:
+    """The usable rows of ``dataset`` and their target, the rows left out and why, and the failure rates.
 
-    Usable: row kind ``study``, status ``ok`` and a finite target. Raises :class:`DatasetError`
-    when a required column is empty or nothing usable is left.
+    Usable: row kind ``study`` (and ``validation`` with ``include_validation``), status ``ok`` and
+    a finite target. Raises :class:`DatasetError` when a required column is empty or nothing
+    usable is left.
     """
     get_target(target)
     frame = read_results(dataset)
@@ -114,9 +170,17 @@ def load(dataset: str | os.PathLike, target: str) -> tuple[pd.DataFrame, pd.Seri
     if missing:
         raise DatasetError(f"dataset {dataset} lacks column(s) {missing}")
     skipped = []
-    keep = (frame["row_kind"] == "study") & (frame["status"] == "ok")
-    if (~keep).any():
-        skipped.append(Skipped(what=f"{int((~keep).sum())} row(s)", why="not row_kind=study with status=ok"))
+    kinds = ("study", "validation") if include_validation else ("study",)
+    of_kind = frame["row_kind"].isin(kinds)
+    if (~of_kind).any():
+        counts = frame.loc[~of_kind, "row_kind"].value_counts().sort_index()
+        what = ", ".join(f"{n} {k}" for k, n in counts.items())
+        why = "validation rows enter only with --include-validation" if "validation" in counts else "row kind"
+        skipped.append(Skipped(what=f"{int((~of_kind).sum())} row(s) ({what})", why=why))
+    failures = failure_rates(frame[of_kind])
+    keep = of_kind & (frame["status"] == "ok")
+    if (of_kind & ~keep).any():
+        skipped.append(Skipped(what=f"{int((of_kind & ~keep).sum())} row(s)", why="failed trials (see failure rates)"))
     frame = frame[keep].reset_index(drop=True)
     y = target_values(frame, target) if len(frame) else pd.Series(dtype=float)
     finite = np.isfinite(y.to_numpy(dtype=float))
@@ -125,7 +189,41 @@ def load(dataset: str | os.PathLike, target: str) -> tuple[pd.DataFrame, pd.Seri
     frame, y = frame[finite].reset_index(drop=True), y[finite].reset_index(drop=True)
     if frame.empty:
         raise DatasetError(f"dataset {dataset} has no usable rows (row_kind=study, status=ok, with a {target})")
-    return frame, y, skipped
+    return frame, y, skipped, failures
+
+
+def bin_edges(value_range: Range, bins: int = GRID_BINS) -> np.ndarray:
+    """``bins + 1`` edges over a Table 1 range, geometric where it samples log-uniformly."""
+    if value_range.log:
+        return np.geomspace(value_range.low, value_range.high, bins + 1)
+    return np.linspace(value_range.low, value_range.high, bins + 1)
+
+
+def _bin(values: pd.Series, edges: np.ndarray) -> np.ndarray:
+    return np.clip(np.digitize(values.to_numpy(dtype=float), edges) - 1, 0, len(edges) - 2)
+
+
+def failure_rates(frame: pd.DataFrame) -> list[FailureRate]:
+    """Failed trials per algorithm and learning-rate bin (log-spaced over Table 1's range)."""
+    out = []
+    for a in algorithms_in(frame):
+        rows = frame[frame["algorithm"] == a]
+        edges = bin_edges(TABLE1[a]["learning_rate"])
+        b = _bin(rows["learning_rate"], edges)
+        failed = (rows["status"] != "ok").to_numpy()
+        for i in range(len(edges) - 1):
+            n = int((b == i).sum())
+            if n:
+                out.append(
+                    FailureRate(
+                        algorithm=a,
+                        learning_rate_low=float(edges[i]),
+                        learning_rate_high=float(edges[i + 1]),
+                        trials=n,
+                        failed=int(failed[b == i].sum()),
+                    )
+                )
+    return out
 
 
 def scopes_of(frame: pd.DataFrame, scope_types: tuple[str, ...]) -> tuple[list[Scope], list[Skipped]]:
@@ -153,15 +251,34 @@ def scopes_of(frame: pd.DataFrame, scope_types: tuple[str, ...]) -> tuple[list[S
     return scopes, skipped
 
 
-def fit_scope(
-    scope: Scope, frame: pd.DataFrame, y: pd.Series, options: AnalysisOptions, out: Path
-) -> ScopeResult | Skipped:
-    """Fit, cross-validate and explain one scope's surrogate; select from it (pooled and algorithms).
+def _cells(rows: pd.DataFrame, columns: list[str]) -> np.ndarray:
+    """Each row's cell of ``columns`` as one label ('' for no columns)."""
+    if not columns:
+        return np.full(len(rows), "", dtype=object)
+    return rows[columns].astype(str).agg("/".join, axis=1).to_numpy()
 
-    Writes the scope's SHAP values (and interaction values, for an algorithm) under ``out/shap/``.
-    Returns what it could not do as a :class:`Skipped` instead (too few configurations for the folds).
+
+@dataclass
+class Prepared:
+    """A scope ready for its tasks: its rows, data, and the selection candidates per algorithm."""
+
+    scope: Scope
+    rows: pd.DataFrame
+    data: ScopeData
+    candidates: dict[str, pd.DataFrame] = field(default_factory=dict)
+    """Per algorithm, the candidate configurations inside the trust region."""
+    radius: dict[str, float] = field(default_factory=dict)
+    spaces: dict[str, dict[str, Range]] = field(default_factory=dict)
+    ctx: pd.DataFrame | None = None
+
+
+def prepare(
+    scope: Scope, frame: pd.DataFrame, y: pd.Series, options: AnalysisOptions, spaces: dict[str, dict[str, Range]]
+) -> Prepared | Skipped:
+    """The scope's design matrix, folds, permutation strata and selection candidates.
+
+    Returns a :class:`Skipped` instead when it has too few configurations for the folds.
     """
-    params = replace(options.surrogate, seed=options.seed)
     rows, ys = frame[scope.mask].reset_index(drop=True), y[scope.mask].to_numpy(dtype=float)
     groups = rows["config_id"].to_numpy()
     n_cfg = len(np.unique(groups))
@@ -169,56 +286,222 @@ def fit_scope(
         return Skipped(
             what=f"scope {scope.name}", why=f"{n_cfg} configuration(s), fewer than the {options.folds} folds"
         )
-    # 1. the surrogate and its out-of-fold evidence
     features = feature_set(rows)
     X = design_matrix(rows, features)
-    cv = cross_validate(X, ys, groups, features, params, folds=options.folds)
-    model = fit_catboost(X, ys, features, params)
-    # 2. SHAP values, with the absent hyperparameters' credit given to the algorithm, and their intervals
-    result = shap_values(model, X, features)
-    _shap_frame(rows, X, result.values, result.expected_value, result.predictions, ys).to_parquet(
-        out / "shap" / f"{scope_file(scope.name)}.parquet", index=False
+    categorical = list(features.categorical)
+    strata = {h: _cells(X, categorical) for h in features.numeric}
+    strata.update({c: _cells(X, [o for o in categorical if o != c]) for c in categorical})
+    data = ScopeData(
+        name=scope.name,
+        scope_type=scope.scope_type,
+        X=X,
+        y=ys,
+        groups=groups,
+        features=features,
+        cells=_cells(X, categorical),
+        strata=strata,
+        folds=repeated_folds(groups, options.folds, options.repeats, options.seed),
+        params=replace(options.surrogate, seed=options.seed),
+        forest_repeats=options.forest_repeats,
+        seed=options.seed,
+        interaction_rows=options.interaction_rows,
     )
-    names, grouped = group_absent(result)
-    ranking = bootstrap_importance(names, grouped, groups, n_boot=options.n_boot, seed=options.seed)
+    prepared = Prepared(scope, rows, data, spaces=spaces)
+    if scope.scope_type in ("pooled", "algorithm"):
+        prepared.ctx = contexts(rows)
+        for a in algorithms_in(rows):
+            drawn = draw(spaces[a], options.n_candidates, seeded_rng(options.seed, "candidates", a))
+            inside, radius = trust_region(drawn, measured_configs(rows, ys, a), a)
+            prepared.candidates[a] = drawn[inside].reset_index(drop=True)
+            prepared.radius[a] = radius
+            data.candidates[a] = expand(prepared.candidates[a], a, prepared.ctx, features)
+        data.returns = {
+            c: pd.to_numeric(rows[c], errors="coerce").to_numpy(dtype=float) for c in ("j_source", "j_target")
+        }
+    return prepared
+
+
+def _scores(p: Prepared, folds_out: list[dict[str, Any]], permuted: list[np.ndarray], options: AnalysisOptions) -> dict:
+    """Cross-validated scores, baselines, comparisons and the permutation test of one scope."""
+    d = p.data
+    y = d.y
+    cells = d.cells
+    per_fold: dict[str, list[float]] = {"catboost": [], "constant": [], "context": [], "rf_same": [], "paper_rf": []}
+    by_repeat: dict[str, list[float]] = {k: [] for k in per_fold}
+    mae: list[float] = []
+    shares = []
+    first = np.full(len(y), np.nan)
+    i = 0
+    for r, repeat in enumerate(d.folds):
+        oof = {k: np.full(len(y), np.nan) for k in per_fold}
+        for train, test in repeat:
+            out = folds_out[i]
+            i += 1
+            shares.append(len(test) / len(train))
+            preds = {
+                "catboost": out["catboost"],
+                "constant": np.full(len(test), y[train].mean()),
+                "context": cell_means(cells, y, train, test),
+            }
+            if "rf_same" in out:
+                preds.update(rf_same=out["rf_same"], paper_rf=out["paper_rf"])
+            for k, v in preds.items():
+                oof[k][test] = v
+                per_fold[k].append(r2(y[test], v))
+        for k in per_fold:
+            if r < d.forest_repeats or k not in ("rf_same", "paper_rf"):
+                by_repeat[k].append(r2(y, oof[k]))
+        mae.append(float(np.abs(y - oof["catboost"]).mean()))
+        if r == 0:
+            first = oof["catboost"]
+    share = float(np.mean(shares))
+    cat = np.array(per_fold["catboost"])
+    n_forest = d.forest_repeats * len(d.folds[0])
+    se = corrected_se(cat, share)
+    half = stats.t.ppf(0.975, df=len(cat) - 1) * se
+    cv_r2 = float(np.mean(by_repeat["catboost"]))
+    comparisons = {
+        "context": compare("context", cat, np.array(per_fold["context"]), share, options.alpha),
+        "rf_same": compare("rf_same", cat[:n_forest], np.array(per_fold["rf_same"]), share, options.alpha),
+        "paper_rf": compare("paper_rf", cat[:n_forest], np.array(per_fold["paper_rf"]), share, options.alpha),
+    }
+    observed = r2(y, first)
+    null = np.array([r2(y, oof) for oof in permuted])
+    p_perm = predictive_p(observed, null) if len(null) > 1 else None
+    context = float(np.mean(by_repeat["context"]))
+    return {
+        "repeats": len(d.folds),
+        "cv_r2": cv_r2,
+        "cv_r2_sd": float(np.std(by_repeat["catboost"], ddof=1)) if len(d.folds) > 1 else None,
+        "cv_r2_low": cv_r2 - half,
+        "cv_r2_high": cv_r2 + half,
+        "cv_mae": float(np.mean(mae)),
+        "constant_cv_r2": float(np.mean(by_repeat["constant"])),
+        "context_cv_r2": context,
+        "hp_gain_r2": cv_r2 - context,
+        "rf_same_cv_r2": float(np.mean(by_repeat["rf_same"])),
+        "paper_rf_cv_r2": float(np.mean(by_repeat["paper_rf"])),
+        "comparisons": {
+            k: ComparisonRecord(**{f: getattr(c, f) for f in ("diff", "se", "p", "verdict", "folds")})
+            for k, c in comparisons.items()
+        },
+        "p_permutation": p_perm,
+        "permutation_null_mean": float(null.mean()) if len(null) else None,
+        "permutation_exceed": int((null >= observed).sum()),
+        "permutations": len(null),
+        "informative": bool(p_perm is not None and p_perm <= options.alpha and cv_r2 - half > 0),
+    }
+
+
+def _ranking(
+    p: Prepared,
+    final: dict[str, Any],
+    folds_out: list[dict[str, Any]],
+    nulls: dict[str, list[float]],
+    options: AnalysisOptions,
+) -> list[RankingEntry]:
+    """The scope's features by mean |SHAP|, with jackknife intervals and their permutation nulls."""
+    d = p.data
+    names = d.features.names
+    held_out = float(np.mean([len(np.unique(d.groups[test])) for repeat in d.folds for _, test in repeat])) / len(
+        np.unique(d.groups)
+    )
+    table = jackknife_intervals(
+        final["importance"],
+        np.stack([f["importance"] for f in folds_out]),
+        held_out,
+        n_draws=options.n_boot,
+        seed=options.seed,
+    )
+    table.insert(0, "feature", names)
+    tests = [null_test(float(table["mean_abs_shap"][j]), np.array(nulls[f])) for j, f in enumerate(names)]
+    table["null_mean_abs_shap"] = [t.null_mean for t in tests]
+    table["null_sd"] = [t.null_sd for t in tests]
+    table["p_null"] = [t.p for t in tests]
+    table["null_exceed"] = [t.exceed for t in tests]
+    table["significant"] = holm(np.array([t.p for t in tests]), options.alpha)
+    table = table.sort_values(["rank", "feature"]).reset_index(drop=True)
+    return [RankingEntry.model_validate(r) for r in table.to_dict("records")]
+
+
+def _paper_rf(scope_type: str) -> str:
+    return {
+        "algorithm": "Pattern 1 (SHAPImpactExplainer): RandomForest(100) on the algorithm's 4 hyperparameters",
+        "pooled": "Pattern 4 (SHAPConfigAnalyzer): RandomForest(200, max_depth=10) on seed means, "
+        "algorithm + 9 hyperparameters",
+        "task_direction": "Pattern 3 (SHAPTransferExplainer): RandomForest(100, max_depth=10, min_samples_split=5), "
+        "algorithm + 9 hyperparameters, NaN filled",
+    }[scope_type]
+
+
+def finish_scope(
+    p: Prepared,
+    final: dict[str, Any],
+    folds_out: list[dict[str, Any]],
+    permuted: list[np.ndarray],
+    nulls: dict[str, list[float]],
+    options: AnalysisOptions,
+    out: Path,
+) -> ScopeResult:
+    """Assemble one scope's scores, ranking, interactions and selections; write its SHAP values."""
+    d = p.data
+    result = final["shap"]
+    _shap_frame(p.rows, d.X, result.values, result.expected_value, result.predictions, d.y).to_parquet(
+        out / "shap" / f"{scope_file(p.scope.name)}.parquet", index=False
+    )
     score = SurrogateScore.model_validate(
         {
-            "scope": scope.name,
-            "scope_type": scope.scope_type,
+            "scope": p.scope.name,
+            "scope_type": p.scope.scope_type,
             "target": options.target,
-            **cv.as_dict(),
-            **seed_variance(ys, groups),
-            "features": features.names,
+            "n_rows": len(d.y),
+            "n_configs": len(np.unique(d.groups)),
+            "folds": options.folds,
+            **_scores(p, folds_out, permuted, options),
+            **seed_variance(d.y, d.groups),
+            "paper_rf": _paper_rf(p.scope.scope_type),
+            "features": d.features.names,
             "expected_value": result.expected_value,
+            "shap_method": shap_method(d.features),
         }
     )
-    # 3. interactions of each algorithm's hyperparameters (the paper's Pattern 2)
+    ceiling = score.r2_ceiling
+    if ceiling is not None and ceiling > 0 and score.cv_r2 is not None:
+        score = score.model_copy(update={"ceiling_share": score.cv_r2 / ceiling})
     interactions = None
-    if scope.scope_type == "algorithm":
-        idx = subsample(len(X), options.interaction_rows, options.seed)
-        inter = shap_interactions(model, X.iloc[idx].reset_index(drop=True), features)
-        pairs = interaction_table(features.names, inter).to_dict("records")
-        interactions = Interactions.model_validate({"rows": len(idx), "of_rows": len(X), "pairs": pairs})
-        _interaction_frame(rows.iloc[idx], features.names, inter).to_parquet(
-            out / "shap" / f"interactions_{scope_file(scope.name)}.parquet", index=False
+    if "interactions" in final:
+        idx, inter = final["interaction_rows"], final["interactions"]
+        pairs = interaction_table(d.features.names, inter).to_dict("records")
+        interactions = Interactions.model_validate({"rows": len(idx), "of_rows": len(d.X), "pairs": pairs})
+        _interaction_frame(p.rows.iloc[idx], d.features.names, inter).to_parquet(
+            out / "shap" / f"interactions_{scope_file(p.scope.name)}.parquet", index=False
         )
-    # 4. the best and the worst configuration (the paper's Pattern 4)
     selections: list[Selection] = []
-    if scope.scope_type in ("pooled", "algorithm"):
-        target = get_target(options.target)
+    if p.candidates and p.ctx is not None:
+        n_ctx = len(p.ctx)
+        pool_ = [
+            (a, configs, np.stack([f["candidates"][a].reshape(len(configs), n_ctx) for f in folds_out]))
+            for a, configs in p.candidates.items()
+            if len(configs)
+        ]
         selections = select(
-            model,
-            features,
-            rows,
-            pd.Series(ys),
-            scope.name,
-            algorithms_in(rows),
-            target.lower_is_better,
-            n_candidates=options.n_candidates,
-            seed=options.seed,
+            scope=p.scope.name,
+            model=final["model"],
+            features=d.features,
+            X=d.X,
+            frame=p.rows,
+            y=d.y,
+            pool_=pool_,
+            ctx=p.ctx,
+            spaces=p.spaces,
+            radius=p.radius,
+            lower_is_better=get_target(options.target).lower_is_better,
+            pessimism=options.pessimism,
+            region_share=options.region_share,
+            returns=final["returns"],
         )
-    entries = [RankingEntry.model_validate(r) for r in ranking.to_dict("records")]
-    return ScopeResult(score, entries, interactions, selections)
+    ranking = _ranking(p, final, folds_out, nulls, options)
+    return ScopeResult(score, ranking, interactions, selections)
 
 
 def _shap_frame(
@@ -235,12 +518,11 @@ def _shap_frame(
 
 
 def lr_gamma_grid(frame: pd.DataFrame, y: pd.Series, algorithm: str, bins: int = GRID_BINS) -> LrGammaGrid:
-    """Measured target mean (and count) in equal-width learning_rate x gamma bins of Table 1's ranges."""
-    lr, gamma = TABLE1[algorithm]["learning_rate"], TABLE1[algorithm]["gamma"]
-    lr_edges = np.linspace(lr.low, lr.high, bins + 1)
-    g_edges = np.linspace(gamma.low, gamma.high, bins + 1)
-    i = np.clip(np.digitize(frame["learning_rate"], lr_edges) - 1, 0, bins - 1)
-    j = np.clip(np.digitize(frame["gamma"], g_edges) - 1, 0, bins - 1)
+    """Measured target mean (and count) per learning_rate x gamma cell; bins spaced as Table 1
+    samples each (log-uniform: geometric), so cells hold comparable counts."""
+    lr_edges = bin_edges(TABLE1[algorithm]["learning_rate"], bins)
+    g_edges = bin_edges(TABLE1[algorithm]["gamma"], bins)
+    i, j = _bin(frame["learning_rate"], lr_edges), _bin(frame["gamma"], g_edges)
     cells = pd.DataFrame({"i": i, "j": j, "y": y.to_numpy()}).groupby(["i", "j"])["y"].agg(["mean", "count"])
     mean = np.full((bins, bins), np.nan)
     count = np.zeros((bins, bins), int)
@@ -289,24 +571,54 @@ def run_analysis(
     t0 = time.perf_counter()
     timing: dict[str, float] = {}
     target = get_target(options.target)
-    frame, y, skipped = load(dataset, options.target)
+    frame, y, skipped, failures = load(dataset, options.target, options.include_validation)
     out = Path(out)
     (out / "shap").mkdir(parents=True, exist_ok=True)
     scopes, skipped_scopes = scopes_of(frame, options.scopes)
     skipped += skipped_scopes
+    spaces, space_source = effective_spaces(dataset, frame)
 
-    results: list[ScopeResult] = []
+    prepared: list[Prepared] = []
     for scope in scopes:
-        t = time.perf_counter()
-        result = fit_scope(scope, frame, y, options, out)
-        if isinstance(result, Skipped):
-            skipped.append(result)
-            continue
-        results.append(result)
-        timing[f"scope {scope.name}"] = time.perf_counter() - t
-        logger.debug("scope %s fitted in %.1f s", scope.name, timing[f"scope {scope.name}"])
-    if not results:
+        p = prepare(scope, frame, y, options, spaces)
+        if isinstance(p, Skipped):
+            skipped.append(p)
+        else:
+            prepared.append(p)
+    if not prepared:
         raise DatasetError("no scope has enough configurations to fit and cross-validate a surrogate")
+    timing["prepare"] = time.perf_counter() - t0
+
+    t = time.perf_counter()
+    B, N = options.permutations, options.null_permutations
+    with Runner({p.scope.name: p.data for p in prepared}, options.surrogate.threads) as runner:
+        # Queue everything before waiting for anything: the biggest scope's tasks first.
+        pending: dict[str, dict[str, Callable[[], list[Any]]]] = {}
+        for p in prepared:
+            name, d = p.scope.name, p.data
+            pending[name] = {
+                "final": runner.submit("final fits", final_task, [(name,)]),
+                "folds": runner.submit(
+                    "cross-validation folds",
+                    fold_task,
+                    [(name, r, k) for r in range(len(d.folds)) for k in range(len(d.folds[r]))],
+                ),
+                "permutation": runner.submit("permutation test", permutation_task, [(name, b) for b in range(B)]),
+                "nulls": runner.submit(
+                    "importance nulls", null_task, [(name, f, b) for f in d.features.names for b in range(N)]
+                ),
+            }
+        results: list[ScopeResult] = []
+        for p in prepared:
+            name, wait = p.scope.name, pending[p.scope.name]
+            draws = wait["nulls"]()
+            nulls = {f: draws[i * N : (i + 1) * N] for i, f in enumerate(p.data.features.names)}
+            results.append(
+                finish_scope(p, wait["final"]()[0], wait["folds"](), wait["permutation"](), nulls, options, out)
+            )
+            timing[f"scope {name} done"] = time.perf_counter() - t
+    timing["fits (wall)"] = time.perf_counter() - t
+    timing.update({f"cpu: {kind}": seconds for kind, seconds in runner.cpu.items()})
 
     sensitivity = None
     if options.target != "sensitivity" and frame["sensitivity"].notna().any():
@@ -331,6 +643,14 @@ def run_analysis(
             interaction_rows=options.interaction_rows,
             n_candidates=options.n_candidates,
             surrogate=SurrogateSettings(**asdict(replace(options.surrogate, seed=options.seed))),
+            repeats=options.repeats,
+            forest_repeats=options.forest_repeats,
+            permutations=options.permutations,
+            null_permutations=options.null_permutations,
+            alpha=options.alpha,
+            include_validation=options.include_validation,
+            pessimism=options.pessimism,
+            region_share=options.region_share,
         ),
         surrogates=[r.score for r in results],
         rankings={r.score.scope: r.ranking for r in results},
@@ -342,6 +662,10 @@ def run_analysis(
         selections=[s for r in results for s in r.selections],
         skipped=skipped,
         sensitivity=sensitivity,
+        methods=METHODS,
+        spaces=space_record(spaces),
+        space_source=space_source,
+        failures=failures,
     )
     timing["analysis"] = time.perf_counter() - t0
     if options.report:

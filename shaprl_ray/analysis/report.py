@@ -116,27 +116,41 @@ def fig_surrogates(summary: Summary) -> Any:
     import matplotlib.pyplot as plt
 
     s = pd.DataFrame([x.model_dump() for x in summary.surrogates])
-    fig, ax = plt.subplots(figsize=(max(6, 0.8 * len(s)), 3.6))
+    fig, ax = plt.subplots(figsize=(max(6, 0.9 * len(s)), 3.8))
     x = np.arange(len(s))
-    bars = [("cv_r2", "CatBoost"), ("rf_cv_r2", "paper's RandomForest"), ("constant_cv_r2", "constant")]
+    bars = [
+        ("cv_r2", "CatBoost"),
+        ("context_cv_r2", "context mean"),
+        ("rf_same_cv_r2", "RandomForest, same features"),
+        ("paper_rf_cv_r2", "the paper's surrogate"),
+    ]
+    width = 0.8 / len(bars)
     for k, (col, label) in enumerate(bars):
-        ax.bar(x + (k - 1) * 0.27, s[col].astype(float), 0.27, label=label)
+        offset = (k - (len(bars) - 1) / 2) * width
+        values = s[col].astype(float)
+        if col == "cv_r2":
+            low, high = s["cv_r2_low"].astype(float), s["cv_r2_high"].astype(float)
+            ax.bar(x + offset, values, width, yerr=np.vstack([values - low, high - values]), capsize=2, label=label)
+        else:
+            ax.bar(x + offset, values, width, label=label)
     ax.scatter(x, s["r2_ceiling"].astype(float), marker="_", s=400, color="k", label="seed ceiling", zorder=3)
     ax.axhline(0, color="grey", lw=0.8)
     ax.set_xticks(x, s["scope"], rotation=45, ha="right")
     ax.set_ylabel("cross-validated R^2")
-    ax.legend(fontsize=8, ncol=4, loc="lower center", bbox_to_anchor=(0.5, 1.0))
+    ax.legend(fontsize=8, ncol=3, loc="lower center", bbox_to_anchor=(0.5, 1.0))
     return fig
 
 
 def fig_rankings(summary: Summary, scopes: list[str]) -> Any:
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(scopes), figsize=(3.4 * len(scopes), 3.4), squeeze=False)
+    fig, axes = plt.subplots(1, len(scopes), figsize=(3.4 * len(scopes), 3.6), squeeze=False)
     for ax, scope in zip(axes[0], scopes, strict=False):
         r = pd.DataFrame([e.model_dump() for e in summary.rankings[scope]]).iloc[::-1]
         err = np.vstack([r["mean_abs_shap"] - r["ci_low"], r["ci_high"] - r["mean_abs_shap"]])
-        ax.barh(r["feature"], r["mean_abs_shap"], xerr=err, color="#4c72b0", capsize=2)
+        colours = ["#4c72b0" if sig else "#c8c8c8" for sig in r["significant"].fillna(False)]
+        ax.barh(r["feature"], r["mean_abs_shap"], xerr=err, color=colours, capsize=2)
+        ax.scatter(r["null_mean_abs_shap"].astype(float), r["feature"], marker="|", s=120, color="#a00", zorder=3)
         ax.set_title(scope)
         ax.set_xlabel("mean |SHAP|")
     fig.tight_layout()
@@ -200,20 +214,28 @@ def fig_grid(summary: Summary, algorithm: str, label: str) -> Any:
     grid = summary.lr_gamma_grid[algorithm]
     lr, g = np.array(grid.learning_rate_edges), np.array(grid.gamma_edges)
     mean = np.array([[np.nan if v is None else v for v in r] for r in grid.mean], dtype=float)
-    index = [f"{a:.4f}-{b:.4f}" for a, b in itertools.pairwise(lr)]
+    count = np.array(grid.count)
+    index = [f"{a:.2g}-{b:.2g}" for a, b in itertools.pairwise(lr)]
     columns = [f"{a:.3f}-{b:.3f}" for a, b in itertools.pairwise(g)]
-    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    annot = np.array(
+        [
+            [f"{m:.0f}\nn={n}" if n else "" for m, n in zip(mr, nr, strict=True)]
+            for mr, nr in zip(mean, count, strict=True)
+        ]
+    )
+    fig, ax = plt.subplots(figsize=(7, 4.8))
     sns.heatmap(
         pd.DataFrame(mean, index=index, columns=columns),
-        annot=True,
-        fmt=".1f",
+        annot=annot,
+        fmt="",
+        annot_kws={"fontsize": 8},
         cmap="RdYlGn_r",
         ax=ax,
         cbar_kws={"label": f"measured {label}"},
     )
-    ax.set_xlabel("gamma")
-    ax.set_ylabel("learning_rate")
-    ax.set_title(f"{algorithm}: measured mean per learning_rate x gamma bin")
+    ax.set_xlabel("gamma (log-spaced bins)")
+    ax.set_ylabel("learning_rate (log-spaced bins)")
+    ax.set_title(f"{algorithm}: measured mean and rows per learning_rate x gamma bin")
     return fig
 
 
@@ -262,7 +284,8 @@ def fig_waterfall(sel: Selection) -> Any:
     import matplotlib.pyplot as plt
     import shap
 
-    names = list(sel.shap)
+    # The hyperparameters the selected algorithm lacks carry exactly 0: leave them out.
+    names = [n for n in sel.shap if n not in HYPERPARAMETERS or n in sel.config]
     data = [sel.config.get(n, np.nan) for n in names]
     values = np.array([np.nan if sel.shap[n] is None else sel.shap[n] for n in names], dtype=float)
     exp = shap.Explanation(
@@ -322,13 +345,18 @@ def fmt(value: Any) -> str:
 
 def verdict(s: SurrogateScore) -> str:
     """One line on whether to believe a surrogate's SHAP values."""
+    interval = f"CV R^2 {fmt(s.cv_r2)} [{fmt(s.cv_r2_low)}, {fmt(s.cv_r2_high)}]"
     if not s.informative:
         return (
-            f"NOT TRUSTED: predicts no better than a constant or the held-out mean (CV R^2 {fmt(s.cv_r2)}, "
-            f"constant {fmt(s.constant_cv_r2)}); its SHAP values explain noise"
+            f"NOT TRUSTED: {interval}, permutation p = {fmt(s.p_permutation)}; the hyperparameters are not shown "
+            "to predict beyond the context; its SHAP values explain noise"
         )
-    better = "better than" if (s.cv_r2 or 0) > (s.rf_cv_r2 or 0) else "no better than"
-    return f"informative: CV R^2 {s.cv_r2:.3f}, {better} the paper's RandomForest ({fmt(s.rf_cv_r2)})"
+    paper = s.comparisons.get("paper_rf")
+    versus = ""
+    if paper:
+        relation = {"better": "better than", "worse": "worse than"}.get(paper.verdict, "comparable to")
+        versus = f"; {relation} the paper's surrogate ({fmt(s.paper_rf_cv_r2)})"
+    return f"informative: {interval}, permutation p = {fmt(s.p_permutation)}, {fmt(s.ceiling_share)} of the ceiling{versus}"
 
 
 def ceiling(s: SurrogateScore) -> str:
@@ -388,17 +416,20 @@ def _draw(summary: Summary, out: Path) -> _Figures:
         "surrogate_scores",
         lambda: fig_surrogates(summary),
         "bar chart of cross-validated R^2 per surrogate",
-        "Bars: cross-validated R² of CatBoost, the paper's RandomForest and a constant per scope; "
-        "the black dash is the seed ceiling.",
+        "Bars: cross-validated R² per scope (mean over repeats) of CatBoost (whiskers: its 95% interval), the "
+        "context mean, a RandomForest on the same features and the paper's own surrogate; the black dash is the "
+        "seed ceiling (intraclass correlation).",
     )
     rank_scopes = [s for s in ["pooled", *ALGORITHMS] if s in summary.rankings]
     if rank_scopes:
         figs.make(
             "rankings",
             lambda: fig_rankings(summary, rank_scopes),
-            "mean absolute SHAP per feature with 95% intervals",
-            "Bar length: mean |SHAP| (target units); whiskers: 95% bootstrap interval over configurations. "
-            "'algorithm+absent' is the algorithm together with the hyperparameters it lacks.",
+            "mean absolute SHAP per feature with 95% intervals and the permutation null",
+            "Bar length: mean |SHAP| (target units); whiskers: 95% jackknife interval over the cross-validation's "
+            "fold models; red tick: the mean of the permutation null. Grey bars are not significant against it "
+            "(Holm). 'algorithm' is the algorithm's own effect; a hyperparameter is explained against its own "
+            "algorithm's rows.",
         )
     algorithms = [a for a in ALGORITHMS if summary.surrogate(a) is not None]
     frames = {a: f for a in algorithms if (f := _load_shap(out, a)) is not None}
@@ -433,8 +464,8 @@ def _draw(summary: Summary, out: Path) -> _Figures:
             "grid_DDPG",
             lambda: fig_grid(summary, "DDPG", target.name),
             "measured target per learning rate and gamma bin for DDPG",
-            "Cell: measured mean of the target over DDPG policies whose learning_rate and gamma fall in the bin "
-            "(no model involved).",
+            "Cell: measured mean of the target and number of rows over DDPG policies whose learning_rate and gamma "
+            "fall in the bin, log-spaced as Table 1 samples them (no model involved).",
         )
     per_context, source = _per_context_shap(summary, out)
     if per_context:

@@ -22,7 +22,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 
 from shaprl_ray.errors import ShaprlError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 SUMMARY_FILE = "summary.json"
 
 
@@ -70,8 +70,29 @@ class TargetInfo(Record):
     """The transfer ratio's J_ref per ``task/engine`` (only for that target)."""
 
 
+class ComparisonRecord(Record):
+    """The surrogate against one baseline on the same folds (Nadeau-Bengio corrected paired t-test)."""
+
+    diff: Number
+    """Mean per-fold R^2 of the surrogate minus the baseline's."""
+    se: Number
+    """Corrected standard error of ``diff``."""
+    p: Number
+    """Two-sided p-value."""
+    verdict: str
+    """``better``, ``comparable`` or ``worse`` at the analysis's ``alpha``."""
+    folds: Count
+    """Paired folds."""
+
+
 class SurrogateScore(Record):
-    """Out-of-fold scores of one scope's surrogate and of its baselines, on the same folds."""
+    """Out-of-fold scores of one scope's surrogate and of its baselines, on the same folds.
+
+    R^2 is computed over all out-of-fold predictions of one repeat of the K-fold CV; ``cv_r2`` is
+    its mean over the repeats and ``cv_r2_sd`` their SD (how much the fold assignment alone moves
+    it). ``cv_r2_low``/``cv_r2_high`` is a 95% interval from the per-fold R^2 with the
+    Nadeau-Bengio correction for overlapping training sets.
+    """
 
     scope: str
     scope_type: str
@@ -79,18 +100,49 @@ class SurrogateScore(Record):
     n_rows: Count
     n_configs: Count
     folds: Count
+    repeats: Count = 1
     cv_r2: Number
+    cv_r2_sd: Number = None
+    cv_r2_low: Number = None
+    cv_r2_high: Number = None
     cv_mae: Number
-    rf_cv_r2: Number
-    rf_cv_mae: Number
     constant_cv_r2: Number
-    constant_cv_mae: Number
+    context_cv_r2: Number = None
+    """R^2 of the mean per cell of the scope's categorical features (task x direction, x algorithm
+    where the scope pools algorithms; the algorithm in a task x direction scope)."""
+    hp_gain_r2: Number = None
+    """``cv_r2 - context_cv_r2``: what the hyperparameters add to knowing the context."""
+    rf_same_cv_r2: Number = None
+    """A random forest on the surrogate's own features (categories as integer codes)."""
+    paper_rf_cv_r2: Number = None
+    """The paper's own surrogate for this kind of scope, as its code builds it (``paper_rf``)."""
+    paper_rf: str = ""
+    """Which of the paper's surrogates ``paper_rf_cv_r2`` scores."""
+    comparisons: dict[str, ComparisonRecord] = Field(default_factory=dict)
+    """The surrogate against ``context``, ``rf_same`` and ``paper_rf``."""
+    p_permutation: Number = None
+    """Permutation test of the CV R^2 (first repeat's folds): the hyperparameters permuted across
+    configurations within the context cells, seeds together, refitted; p from a normal fitted to
+    the permuted R^2 (t predictive tail)."""
+    permutation_exceed: Count = 0
+    """Permuted refits whose R^2 reached the observed one (exact p >= (1 + this) / (permutations + 1))."""
+    permutation_null_mean: Number = None
+    """Mean CV R^2 of the permuted refits (about ``context_cv_r2`` minus what fitting noise costs)."""
+    permutations: Count = 0
     informative: bool
+    """``p_permutation <= alpha`` and ``cv_r2_low > 0``: the hyperparameters carry signal beyond the
+    context, and the surrogate predicts held-out configurations better than their mean."""
     seed_variance_fraction: Number
     r2_ceiling: Number
+    """Intraclass correlation ``1 - MS_within / MS_total``: the best out-of-sample R^2 of any model
+    of the configuration."""
+    ceiling_share: Number = None
+    """``cv_r2 / r2_ceiling``: how much of the attainable R^2 the surrogate reaches."""
     seeds_per_config: Number
     features: list[str]
     expected_value: Number
+    shap_method: str = ""
+    """``path_dependent`` or ``interventional_by_algorithm`` (:mod:`shaprl_ray.analysis.explanation`)."""
 
 
 class RankingEntry(Record):
@@ -101,6 +153,17 @@ class RankingEntry(Record):
     rank: Count
     rank_ci_low: Number
     rank_ci_high: Number
+    se: Number = None
+    """Jackknife standard error of ``mean_abs_shap`` over the fold models."""
+    null_mean_abs_shap: Number = None
+    """Mean of the statistic over refits with this feature permuted across configurations."""
+    null_sd: Number = None
+    p_null: Number = None
+    """One-sided p-value against the null (log-normal fit to the null refits)."""
+    null_exceed: Count = 0
+    """Null refits whose statistic reached the observed one."""
+    significant: bool | None = None
+    """``p_null`` rejected by Holm's procedure across the scope's features at ``alpha``."""
 
 
 class InteractionPair(Record):
@@ -119,10 +182,23 @@ class Interactions(Record):
 
 
 class LrGammaGrid(Record):
+    """Measured target mean and count per learning_rate x gamma cell, bins spaced as Table 1 samples
+    (log-uniform: geometric edges)."""
+
     learning_rate_edges: list[float]
     gamma_edges: list[float]
     mean: list[list[Number]]
     count: list[list[int]]
+
+
+class FailureRate(Record):
+    """Trials that failed (diverged or raised) per algorithm and learning-rate bin."""
+
+    algorithm: str
+    learning_rate_low: float
+    learning_rate_high: float
+    trials: Count
+    failed: Count
 
 
 class ClosestMeasured(Record):
@@ -134,21 +210,66 @@ class ClosestMeasured(Record):
     config: dict[str, float | int]
     distance: Number
     measured: Number
+    j_source: Number = None
+    j_target: Number = None
     n_seeds: Count
 
 
+class RegionRange(Record):
+    """One hyperparameter's range among the top-ranked candidates (the near-optimal region)."""
+
+    hyperparameter: str
+    low: float
+    high: float
+    values: list[float | int] = Field(default_factory=list)
+    """For a list-valued hyperparameter: the values the top candidates take."""
+    width: Number
+    """The range's share of the effective range, in Table 1's unit coordinates."""
+    constrained: bool
+    """Whether the region pins it down at all (narrower than half the range, or a subset of the list)."""
+
+
+class SpaceRange(Record):
+    kind: str
+    low: float
+    high: float
+    values: list[float] = Field(default_factory=list)
+
+
 class Selection(Record):
-    """A configuration a surrogate selects (the paper's Pattern 4)."""
+    """A configuration a surrogate selects (the paper's Pattern 4), with what it rests on."""
 
     scope: str
     goal: str
     algorithm: str
     config: dict[str, float | int]
     predicted: Number
+    """The fold models' mean prediction, averaged over the contexts."""
     by_context: dict[str, Number]
+    """The fold models' mean prediction per ``task/direction``."""
     expected_value: Number
     shap: dict[str, Number]
+    """Mean SHAP value per feature over the contexts, of the full-data surrogate."""
     closest: list[ClosestMeasured]
+    predicted_sd: Number = None
+    """SD of the fold models' predictions (each averaged over the contexts)."""
+    pessimistic: Number = None
+    """The ranking score: ``predicted`` plus ``pessimism`` SDs on the unfavourable side."""
+    fold_predictions: list[Number] = Field(default_factory=list)
+    full_model_predicted: Number = None
+    candidates: Count = 0
+    """Candidates inside the trust region that were ranked."""
+    trust_radius: Number = None
+    """Largest distance (unit coordinates) a candidate may have to a measured configuration."""
+    region: list[RegionRange] = Field(default_factory=list)
+    j_source: Number = None
+    """Predicted source return (mean over contexts; a full-data surrogate of ``j_source``)."""
+    j_target: Number = None
+    j_source_by_context: dict[str, Number] = Field(default_factory=dict)
+    j_target_by_context: dict[str, Number] = Field(default_factory=dict)
+    j_source_percentile: Number = None
+    """Share of measured configurations (same context) whose source return is below the predicted
+    one, averaged over contexts: near 0, a "best gap" that learned little."""
 
 
 class Skipped(Record):
@@ -188,6 +309,7 @@ class SurrogateSettings(Record):
     iterations: int
     learning_rate: float
     depth: int
+    border_count: int = 254
     seed: int
     threads: int
     forest_trees: int
@@ -203,6 +325,14 @@ class OptionsRecord(Record):
     interaction_rows: int | None
     n_candidates: int
     surrogate: SurrogateSettings
+    repeats: int = 1
+    forest_repeats: int = 1
+    permutations: int = 0
+    null_permutations: int = 0
+    alpha: float = 0.05
+    include_validation: bool = False
+    pessimism: float = 0.0
+    region_share: float = 0.0
 
 
 class Provenance(Record):
@@ -229,6 +359,13 @@ class Summary(Record):
     selections: list[Selection]
     skipped: list[Skipped]
     sensitivity: SensitivitySection | None = None
+    methods: dict[str, str] = Field(default_factory=dict)
+    """One sentence per statistical method the numbers come from (SHAP values, intervals, nulls, ...)."""
+    spaces: dict[str, dict[str, SpaceRange]] = Field(default_factory=dict)
+    """Each algorithm's effective space, where selection candidates come from."""
+    space_source: str = ""
+    """``study.toml`` (its ``[space.*]`` tables) or ``observed`` (the measured ranges)."""
+    failures: list[FailureRate] = Field(default_factory=list)
     figures: list[str] = Field(default_factory=list)
     timing: dict[str, float] = Field(default_factory=dict)
     """Wall times, seconds (the only part that differs between two runs of the same analysis)."""

@@ -1,26 +1,30 @@
 """The surrogate: a model from configuration to target, and the evidence for believing it.
 
 The explained model is a :class:`catboost.CatBoostRegressor` with the algorithm (and the task and
-direction, where the data holds more than one) as native categorical features; a hyperparameter
-that an algorithm lacks is a missing value, which CatBoost sends down its own branch, rather than a
-sentinel number that would sit on the same axis as real values.
+direction, where the data holds more than one) as native categorical features. A hyperparameter
+that an algorithm lacks is a missing value, which CatBoost's default ``nan_mode=Min`` treats as
+smaller than every real value: a sentinel at minus infinity on the hyperparameter's own axis, so a
+split on ``tau`` also separates the on-policy algorithms (no ``tau``) from SAC and DDPG. The
+explanation (:mod:`shaprl_ray.analysis.explanation`) accounts for that; the fit does not need to.
 
-Before any SHAP value is read, :func:`cross_validate` scores it with K-fold cross-validation
+Before any SHAP value is read, the surrogate is scored by repeated K-fold cross-validation
 grouped by configuration (the seeds of one configuration never straddle train and test), beside
-a constant predictor and the paper's surrogate (a scikit-learn random forest with the algorithm as
-an integer) on the same folds. :func:`seed_variance` gives the share of the target's variance that
-lies between seeds of one configuration: no surrogate of the configuration can explain it.
+baselines on the very same folds (:data:`BASELINES`): a constant, the mean per context cell, a
+random forest on the same features and the paper's own surrogate as its code builds it.
+:func:`compare` tests a difference of two models on those folds with the Nadeau-Bengio corrected
+paired t-test. :func:`seed_variance` gives the share of the target's variance that lies between
+seeds of one configuration, which no model of the configuration can explain.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 from catboost import CatBoostRegressor, Pool
+from scipy import stats
 from sklearn.ensemble import RandomForestRegressor
-from sklearn.metrics import mean_absolute_error, r2_score
 from sklearn.model_selection import GroupKFold
 
 from shaprl_ray.analysis.options import SurrogateParams
@@ -28,8 +32,20 @@ from shaprl_ray.errors import DatasetError
 from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, HYPERPARAMETERS, TASKS
 
 CATEGORICAL = ("algorithm", "task", "direction")
-# A surrogate must beat the constant predictor's cross-validated R^2 by this much to be believed.
-MIN_R2_GAIN = 0.05
+#: Baselines scored on the surrogate's folds, in the order the report shows them.
+BASELINES = ("constant", "context", "rf_same", "paper_rf")
+#: The paper's random forests (SHAP-RLROBO, ``scripts/``), as its code builds them.
+PAPER_FOREST = {
+    # SHAPImpactExplainer (Pattern 1, per algorithm): sklearn's defaults on the algorithm's four
+    # hyperparameters, per-seed rows, no task or direction.
+    "algorithm": {"n_estimators": 100},
+    # SHAPConfigAnalyzer (Pattern 4, all algorithms): seed-averaged rows, algorithm code + the
+    # nine hyperparameters (NaN where absent), no task or direction, random_state=42.
+    "pooled": {"n_estimators": 200, "max_depth": 10, "random_state": 42},
+    # SHAPTransferExplainer (Pattern 3, per task x direction): algorithm code + hyperparameters,
+    # NaN filled with 0 (n_steps, buffer_size) or the column's median, per-seed rows.
+    "task_direction": {"n_estimators": 100, "max_depth": 10, "min_samples_split": 5},
+}
 
 
 @dataclass(frozen=True)
@@ -65,16 +81,22 @@ def design_matrix(frame: pd.DataFrame, features: FeatureSet) -> pd.DataFrame:
     return X.reset_index(drop=True)
 
 
+def _codes(X: pd.DataFrame, columns: tuple[str, ...] | list[str]) -> pd.DataFrame:
+    """Categories as the paper's integer codes (PPO=0 ... SAC=3), numbers unchanged."""
+    vocab = {"algorithm": ALGORITHMS, "task": TASKS, "direction": DIRECTIONS}
+    Z = X[list(columns)].copy()
+    for c in Z.columns:
+        if c in vocab:
+            Z[c] = Z[c].map({v: i for i, v in enumerate(vocab[c])}).astype(float)
+    return Z
+
+
 def forest_matrix(X: pd.DataFrame, features: FeatureSet) -> np.ndarray:
-    """The paper's encoding for its random forest: categories as integer codes (PPO=0 ... SAC=3).
+    """The random forest's encoding of the surrogate's features: categories as integer codes.
 
     Missing hyperparameters stay NaN, which scikit-learn's forests split on natively.
     """
-    vocab = {"algorithm": ALGORITHMS, "task": TASKS, "direction": DIRECTIONS}
-    Z = X.copy()
-    for c in features.categorical:
-        Z[c] = Z[c].map({v: i for i, v in enumerate(vocab[c])}).astype(float)
-    return Z.to_numpy(dtype=float)
+    return _codes(X, features.names).to_numpy(dtype=float)
 
 
 def pool(X: pd.DataFrame, features: FeatureSet, y: np.ndarray | None = None) -> Pool:
@@ -82,13 +104,14 @@ def pool(X: pd.DataFrame, features: FeatureSet, y: np.ndarray | None = None) -> 
 
 
 def fit_catboost(X: pd.DataFrame, y: np.ndarray, features: FeatureSet, params: SurrogateParams) -> CatBoostRegressor:
-    """Fit the explained surrogate on ``(X, y)``."""
+    """Fit the explained surrogate on ``(X, y)`` (single-threaded: the analysis runs fits side by side)."""
     model = CatBoostRegressor(
         iterations=params.iterations,
         learning_rate=params.learning_rate,
         depth=params.depth,
+        border_count=params.border_count,
         random_seed=params.seed,
-        thread_count=params.threads,
+        thread_count=1,
         # One-hot the few-valued categoricals: exact, and far cheaper than CatBoost's target statistics.
         one_hot_max_size=16,
         allow_writing_files=False,
@@ -99,101 +122,134 @@ def fit_catboost(X: pd.DataFrame, y: np.ndarray, features: FeatureSet, params: S
 
 
 def fit_forest(X: pd.DataFrame, y: np.ndarray, features: FeatureSet, params: SurrogateParams) -> RandomForestRegressor:
-    """Fit the paper's surrogate: scikit-learn's default random forest on the integer encoding."""
-    forest = RandomForestRegressor(n_estimators=params.forest_trees, random_state=params.seed, n_jobs=params.threads)
+    """Fit the random forest on the surrogate's own features (the ``rf_same`` baseline)."""
+    forest = RandomForestRegressor(n_estimators=params.forest_trees, random_state=params.seed, n_jobs=1)
     forest.fit(forest_matrix(X, features), y)
-    # Parallel prediction sums the trees in thread order, which changes the last bits between runs.
-    forest.n_jobs = 1
     return forest
 
 
-@dataclass
-class CVScores:
-    """Out-of-fold scores of the surrogate, the paper's forest and a constant, on the same folds.
+def paper_forest_predict(
+    scope_type: str,
+    X: pd.DataFrame,
+    y: np.ndarray,
+    groups: np.ndarray,
+    train: np.ndarray,
+    test: np.ndarray,
+    seed: int,
+) -> np.ndarray:
+    """Out-of-fold predictions of the paper's surrogate for ``scope_type`` (:data:`PAPER_FOREST`).
 
-    R^2 and MAE are computed once over all out-of-fold predictions (MAE in target units).
+    :param X: the scope's design matrix (its rows, all folds).
+    :param groups: configuration per row; the Pattern-4 forest is fitted on configuration means.
+    :param train: training rows of the fold; ``test``: its test rows.
+    :return: a prediction per test row.
     """
-
-    n_rows: int
-    n_configs: int
-    folds: int
-    cv_r2: float
-    cv_mae: float
-    rf_cv_r2: float
-    rf_cv_mae: float
-    constant_cv_r2: float
-    constant_cv_mae: float
-    oof: np.ndarray = field(repr=False)
-
-    @property
-    def informative(self) -> bool:
-        """Whether the surrogate predicts clearly better than the constant (:data:`MIN_R2_GAIN`) and
-        better than the held-out mean (a positive R^2): otherwise its SHAP values explain noise."""
-        return bool(self.cv_r2 > max(self.constant_cv_r2 + MIN_R2_GAIN, 0.0))
-
-    def as_dict(self) -> dict[str, float | int | bool]:
-        d = {k: v for k, v in self.__dict__.items() if k != "oof"}
-        d["informative"] = self.informative
-        return d
+    settings = {"random_state": seed, "n_jobs": 1, **PAPER_FOREST[scope_type]}
+    if scope_type == "algorithm":  # an algorithm scope's matrix holds that algorithm's hyperparameters only
+        Z = X[[h for h in HYPERPARAMETERS if h in X]].to_numpy(dtype=float)
+        forest = RandomForestRegressor(**settings).fit(Z[train], y[train])
+        return forest.predict(Z[test])
+    columns = [c for c in ("algorithm", *HYPERPARAMETERS) if c in X]
+    Z = _codes(X, columns)
+    if "algorithm" not in X:
+        Z.insert(0, "algorithm", 0.0)  # one algorithm in the data: the paper's code column is constant
+    if scope_type == "pooled":
+        means = pd.DataFrame(Z.iloc[train]).assign(_y=y[train], _g=groups[train]).groupby("_g", sort=True).mean()
+        forest = RandomForestRegressor(**settings).fit(means.drop(columns="_y").to_numpy(dtype=float), means["_y"])
+        return forest.predict(Z.iloc[test].to_numpy(dtype=float))
+    fill = {c: 0.0 if c in ("n_steps", "buffer_size", "algorithm") else Z[c].iloc[train].median() for c in Z}
+    Z = Z.fillna(fill).fillna(0.0)  # a column with no value among the training rows: the paper's code leaves NaN
+    forest = RandomForestRegressor(**settings).fit(Z.iloc[train].to_numpy(dtype=float), y[train])
+    return forest.predict(Z.iloc[test].to_numpy(dtype=float))
 
 
-def folds_of(groups: np.ndarray, folds: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(train, test) row indices of K folds that keep every configuration in one fold."""
+def cell_means(cells: np.ndarray, y: np.ndarray, train: np.ndarray, test: np.ndarray) -> np.ndarray:
+    """The ``context`` baseline: the training mean of each test row's cell (the overall training
+    mean for a cell with no training row)."""
+    means = pd.Series(y[train]).groupby(cells[train]).mean()
+    return pd.Series(cells[test]).map(means).fillna(y[train].mean()).to_numpy(dtype=float)
+
+
+def repeated_folds(
+    groups: np.ndarray, folds: int, repeats: int, seed: int
+) -> list[list[tuple[np.ndarray, np.ndarray]]]:
+    """``repeats`` K-fold splits, each keeping every configuration in one fold: repeat r, fold k."""
     n_groups = len(np.unique(groups))
     if n_groups < folds:
         raise DatasetError(f"{n_groups} configuration(s) cannot fill {folds} cross-validation folds")
-    splitter = GroupKFold(n_splits=folds, shuffle=True, random_state=seed)
-    return list(splitter.split(np.zeros(len(groups)), groups=groups))
+    out = []
+    for r in range(repeats):
+        splitter = GroupKFold(n_splits=folds, shuffle=True, random_state=seed + r)
+        out.append(list(splitter.split(np.zeros(len(groups)), groups=groups)))
+    return out
 
 
-def cross_validate(
-    X: pd.DataFrame, y: np.ndarray, groups: np.ndarray, features: FeatureSet, params: SurrogateParams, folds: int = 5
-) -> CVScores:
-    """Grouped K-fold scores of CatBoost, the paper's forest and the training-fold mean.
+def r2(y: np.ndarray, pred: np.ndarray) -> float:
+    """Coefficient of determination of ``pred`` against ``y`` (NaN when ``y`` is constant)."""
+    total = float(((y - y.mean()) ** 2).sum())
+    return 1.0 - float(((y - pred) ** 2).sum()) / total if total > 0 else float("nan")
 
-    :param X: design matrix (:func:`design_matrix`).
-    :param y: target per row.
-    :param groups: configuration id per row; a configuration's seeds share a fold.
-    :param folds: number of folds K.
+
+@dataclass(frozen=True)
+class Comparison:
+    """A paired comparison of two models' per-fold R^2 on the same folds (Nadeau & Bengio 2003)."""
+
+    baseline: str
+    diff: float
+    """Mean per-fold R^2 of the surrogate minus the baseline's."""
+    se: float
+    """Corrected standard error of ``diff``: the folds' training sets overlap, so the naive one is too small."""
+    p: float
+    """Two-sided p-value of the corrected paired t-test (t with folds x repeats - 1 degrees of freedom)."""
+    verdict: str
+    """``better``, ``comparable`` or ``worse`` at level ``alpha``."""
+    folds: int
+    """Paired folds the test used."""
+
+
+def corrected_se(per_fold: np.ndarray, test_share: float) -> float:
+    """Nadeau-Bengio standard error of the mean of ``per_fold`` values from repeated K-fold CV.
+
+    :param test_share: test rows over training rows of one fold (1 / (K - 1)).
     """
-    y = np.asarray(y, dtype=float)
-    oof = np.empty_like(y)
-    oof_rf = np.empty_like(y)
-    oof_const = np.empty_like(y)
-    for train, test in folds_of(np.asarray(groups), folds, params.seed):
-        Xtr, Xte = X.iloc[train], X.iloc[test]
-        oof[test] = fit_catboost(Xtr, y[train], features, params).predict(pool(Xte, features))
-        oof_rf[test] = fit_forest(Xtr, y[train], features, params).predict(forest_matrix(Xte, features))
-        oof_const[test] = y[train].mean()
-    return CVScores(
-        n_rows=len(y),
-        n_configs=len(np.unique(groups)),
-        folds=folds,
-        cv_r2=float(r2_score(y, oof)),
-        cv_mae=float(mean_absolute_error(y, oof)),
-        rf_cv_r2=float(r2_score(y, oof_rf)),
-        rf_cv_mae=float(mean_absolute_error(y, oof_rf)),
-        constant_cv_r2=float(r2_score(y, oof_const)),
-        constant_cv_mae=float(mean_absolute_error(y, oof_const)),
-        oof=oof,
-    )
+    j = len(per_fold)
+    if j < 2:
+        return float("nan")
+    return float(np.sqrt((1.0 / j + test_share) * np.var(per_fold, ddof=1)))
+
+
+def compare(baseline: str, ours: np.ndarray, theirs: np.ndarray, test_share: float, alpha: float) -> Comparison:
+    """Corrected paired t-test of per-fold scores ``ours - theirs`` (one entry per shared fold)."""
+    d = np.asarray(ours, float) - np.asarray(theirs, float)
+    diff, se = float(d.mean()), corrected_se(d, test_share)
+    if not np.isfinite(se) or se == 0:
+        p = 1.0 if diff == 0 else 0.0
+    else:
+        p = float(2 * stats.t.sf(abs(diff) / se, df=len(d) - 1))
+    verdict = "comparable" if p >= alpha else ("better" if diff > 0 else "worse")
+    return Comparison(baseline, diff, se, p, verdict, len(d))
 
 
 def seed_variance(y: np.ndarray, groups: np.ndarray) -> dict[str, float]:
-    """How much of the target's variance lies between seeds of one configuration.
+    """How much of the target's variance lies between seeds of one configuration (one-way ANOVA).
 
-    Returns ``seed_variance_fraction`` (within-configuration sum of squares over the total) and
-    ``r2_ceiling`` = 1 - that fraction: the R^2 of predicting every seed by its configuration's
-    mean, the most a surrogate of the configuration can reach on these rows (it is optimistic for
-    configurations with a single seed, which contribute no within-configuration variance). Both
-    are NaN when no configuration has two seeds: the ceiling cannot be measured then.
+    With ``MS_within = SS_within / (N - C)`` and ``MS_total = SS_total / (N - 1)`` over N rows in C
+    configurations, ``seed_variance_fraction = MS_within / MS_total`` estimates the share of the
+    variance of one seed's target that is seed noise, and ``r2_ceiling = 1 - that`` the
+    intraclass correlation: the out-of-sample R^2 of the configurations' true means, the most any
+    model of the configuration can reach on held-out configurations. (``1 - SS_within /
+    SS_total`` would be the in-sample R^2 of the sample means, which have seen each seed's noise:
+    it overstates the ceiling, by about half the noise share with 3 seeds.) Both are NaN when no
+    configuration has two seeds.
     """
     s = pd.Series(np.asarray(y, dtype=float))
     g = pd.Series(np.asarray(groups))
+    n, c = len(s), g.nunique()
     total = float(((s - s.mean()) ** 2).sum())
     within = float(((s - s.groupby(g).transform("mean")) ** 2).sum())
-    repeated = bool((g.value_counts() > 1).any())
-    fraction = within / total if total > 0 and repeated else float("nan")
+    fraction = float("nan")
+    if n > c and total > 0:
+        fraction = (within / (n - c)) / (total / (n - 1))
     return {
         "seed_variance_fraction": fraction,
         "r2_ceiling": 1.0 - fraction,

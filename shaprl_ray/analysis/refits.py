@@ -1,0 +1,212 @@
+"""Every model fit of an analysis, as seeded independent tasks, run inline or in worker processes.
+
+An analysis refits its surrogates thousands of times (repeated cross-validation, the permutation
+test of the CV score, the importance nulls), each fit single-threaded. :class:`Runner` runs the
+tasks in ``threads`` worker processes (or inline for 1) and returns their results in submission
+order; a task's randomness comes from :func:`~shaprl_ray.common.seeded_rng` of its own name, so the
+numbers do not depend on the number of workers or on which worker ran what.
+
+The tasks:
+
+- :func:`fold_task`: one cross-validation fold: CatBoost's out-of-fold predictions, its
+  importances on its own training rows (the jackknife's replicates), its predictions of the
+  selection candidates, and, in the first ``forest_repeats`` repeats, both random forests'.
+- :func:`permutation_task`: the first repeat's K-fold CV with the hyperparameters permuted across
+  configurations (seeds together) within the context cells: one draw of the CV score's null.
+- :func:`null_task`: one refit with one feature permuted the same way: a draw of its importance's null.
+- :func:`final_task`: the full-data surrogate, its SHAP values, interaction values and the
+  surrogates of the source and target returns.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import time
+from collections import defaultdict
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from threadpoolctl import threadpool_limits
+
+from shaprl_ray.analysis.explanation import (
+    feature_importance,
+    importance,
+    shap_interactions,
+    shap_values,
+    subsample,
+)
+from shaprl_ray.analysis.options import SurrogateParams
+from shaprl_ray.analysis.surrogate import (
+    FeatureSet,
+    fit_catboost,
+    fit_forest,
+    forest_matrix,
+    paper_forest_predict,
+    pool,
+)
+from shaprl_ray.common import seeded_rng
+
+
+@dataclass
+class ScopeData:
+    """What the tasks of one scope need (shipped once to every worker)."""
+
+    name: str
+    scope_type: str
+    X: pd.DataFrame
+    """The scope's design matrix."""
+    y: np.ndarray
+    groups: np.ndarray
+    """Configuration id per row."""
+    features: FeatureSet
+    cells: np.ndarray
+    """Each row's cell of the scope's categorical features (the hyperparameters are permuted within)."""
+    strata: dict[str, np.ndarray]
+    """Per feature, the cell each row's configuration is permuted within (the other categoricals)."""
+    folds: list[list[tuple[np.ndarray, np.ndarray]]]
+    params: SurrogateParams
+    forest_repeats: int
+    seed: int
+    interaction_rows: int | None = None
+    candidates: dict[str, pd.DataFrame] = field(default_factory=dict)
+    """Per algorithm, the candidates' design matrix (candidate x context, context fastest)."""
+    returns: dict[str, np.ndarray] = field(default_factory=dict)
+    """``j_source`` and ``j_target`` per row, for the selections' return surrogates."""
+
+
+_DATA: dict[str, ScopeData] = {}
+
+
+def _install(data: dict[str, ScopeData]) -> None:
+    """Worker initializer: the scopes' data, and one BLAS thread (the workers are the parallelism)."""
+    _DATA.clear()
+    _DATA.update(data)
+    threadpool_limits(1)
+
+
+def permute(d: ScopeData, columns: list[str], strata: np.ndarray, rng: np.random.Generator) -> pd.DataFrame:
+    """``d.X`` with ``columns`` permuted across configurations within ``strata`` (seeds stay together)."""
+    _, first, inverse = np.unique(d.groups, return_index=True, return_inverse=True)
+    cell = strata[first]
+    order = np.arange(len(first))
+    for c in np.unique(cell):
+        idx = np.flatnonzero(cell == c)
+        order[idx] = idx[rng.permutation(len(idx))]
+    X = d.X.copy()
+    X[columns] = d.X[columns].iloc[first[order][inverse]].to_numpy()
+    return X
+
+
+def fold_task(scope: str, r: int, k: int) -> dict[str, Any]:
+    """One fold of the repeated cross-validation (see the module docstring)."""
+    d = _DATA[scope]
+    train, test = d.folds[r][k]
+    X_train = d.X.iloc[train].reset_index(drop=True)
+    model = fit_catboost(X_train, d.y[train], d.features, d.params)
+    out: dict[str, Any] = {
+        "catboost": np.asarray(model.predict(pool(d.X.iloc[test], d.features))),
+        "importance": importance(shap_values(model, X_train, d.features)),
+        "candidates": {a: np.asarray(model.predict(pool(c, d.features))) for a, c in d.candidates.items()},
+    }
+    if r < d.forest_repeats:
+        forest = fit_forest(X_train, d.y[train], d.features, d.params)
+        out["rf_same"] = forest.predict(forest_matrix(d.X.iloc[test], d.features))
+        out["paper_rf"] = paper_forest_predict(d.scope_type, d.X, d.y, d.groups, train, test, d.params.seed)
+    return out
+
+
+def permutation_task(scope: str, b: int) -> np.ndarray:
+    """Out-of-fold predictions of the first repeat with the hyperparameters permuted (draw ``b``)."""
+    d = _DATA[scope]
+    rng = seeded_rng(d.seed, "permutation", scope, str(b))
+    X = permute(d, list(d.features.numeric), d.cells, rng)
+    oof = np.empty_like(d.y)
+    for train, test in d.folds[0]:
+        model = fit_catboost(X.iloc[train], d.y[train], d.features, d.params)
+        oof[test] = model.predict(pool(X.iloc[test], d.features))
+    return oof
+
+
+def null_task(scope: str, feature: str, b: int) -> float:
+    """The importance of ``feature`` after permuting it across configurations and refitting (draw ``b``)."""
+    d = _DATA[scope]
+    rng = seeded_rng(d.seed, "null", scope, feature, str(b))
+    X = permute(d, [feature], d.strata[feature], rng)
+    model = fit_catboost(X, d.y, d.features, d.params)
+    return feature_importance(model, X, d.features, feature)
+
+
+def final_task(scope: str) -> dict[str, Any]:
+    """The full-data surrogate with its SHAP values (and interactions, returns surrogates)."""
+    d = _DATA[scope]
+    model = fit_catboost(d.X, d.y, d.features, d.params)
+    result = shap_values(model, d.X, d.features)
+    out: dict[str, Any] = {"model": model, "shap": result, "importance": importance(result)}
+    if d.scope_type == "algorithm":
+        idx = subsample(len(d.X), d.interaction_rows, d.seed)
+        out["interaction_rows"] = idx
+        out["interactions"] = shap_interactions(model, d.X.iloc[idx].reset_index(drop=True), d.features)
+    out["returns"] = {
+        name: fit_catboost(d.X, values, d.features, d.params)
+        for name, values in d.returns.items()
+        if np.isfinite(values).all()
+    }
+    return out
+
+
+@dataclass
+class Runner:
+    """Runs tasks over the installed scopes, inline (``workers`` 1) or in worker processes."""
+
+    data: dict[str, ScopeData]
+    workers: int
+    cpu: dict[str, float] = field(default_factory=lambda: defaultdict(float))
+    """CPU seconds per task kind (the tasks' own clocks, summed over workers)."""
+
+    def __enter__(self) -> Runner:
+        if self.workers > 1:
+            self._pool: ProcessPoolExecutor | None = ProcessPoolExecutor(
+                max_workers=self.workers,
+                # spawn: a fresh interpreter per worker, never a fork of a process holding CatBoost's threads
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=_install,
+                initargs=(self.data,),
+            )
+        else:
+            self._pool = None
+            self._limits = threadpool_limits(1)
+            _install(self.data)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(cancel_futures=True)
+        else:
+            self._limits.unregister()
+            _DATA.clear()
+
+    def submit(self, kind: str, fn: Callable[..., Any], calls: Sequence[tuple[Any, ...]]) -> Callable[[], list[Any]]:
+        """Start ``fn(*args)`` for every ``args`` of ``calls``; calling the result waits for their
+        values, in the order of ``calls`` (so every kind of task can be queued before any is awaited)."""
+        if self._pool is None:
+            results = [_timed(fn, *args) for args in calls]
+            self.cpu[kind] += sum(seconds for _, seconds in results)
+            values = [value for value, _ in results]
+            return lambda: values
+        futures = [self._pool.submit(_timed, fn, *args) for args in calls]
+
+        def collect() -> list[Any]:
+            results = [f.result() for f in futures]
+            self.cpu[kind] += sum(seconds for _, seconds in results)
+            return [value for value, _ in results]
+
+        return collect
+
+
+def _timed(fn: Callable[..., Any], *args: Any) -> tuple[Any, float]:
+    start = time.process_time()
+    return fn(*args), time.process_time() - start

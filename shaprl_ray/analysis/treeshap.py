@@ -1,0 +1,257 @@
+"""Exact Shapley values of CatBoost's oblivious trees, fast enough to recompute after every refit.
+
+CatBoost's own ``ShapValues`` costs a fixed ~0.1-0.3 s a call whatever the number of rows, and its
+interventional mode (``reference_data``) ~0.5 s; the permutation nulls and the fold-model intervals
+of the analysis need thousands of them. An oblivious tree of depth ``d`` sends every row to one of
+``2^d`` leaves, and the bits of the leaf index are the outcomes of the tree's ``d`` splits, so a
+tree's Shapley values depend on a row only through its leaf. They are computed here once per
+(tree, leaf) by enumerating the coalitions of the tree's (at most ``d``) features, then gathered
+per row: exact, with no sampling or approximation. Two value functions:
+
+- **path-dependent** (:func:`shap_path_dependent`): ``v(S)`` follows the row on the splits of the
+  features in ``S`` and weighs both branches by the training cover elsewhere, walking from the
+  root (the tree's last split) to the leaves. It is CatBoost's default ``ShapValues`` and the
+  paper's ``shap.TreeExplainer`` value function; ``tests/test_treeshap.py`` checks both against a
+  brute-force enumeration to 1e-9.
+- **interventional** (:func:`shap_interventional`): ``v(S) = mean_b f(x_S, b_-S)`` over a
+  background of rows ``b`` (Janzing et al. 2020), which may differ per explained row: with
+  ``groups``, a row is explained against the background rows of its own group (its algorithm), so
+  an algorithm-specific hyperparameter is compared with values of its own algorithm only. The
+  hyperparameters of a random search are independent by design, so this marginal value function
+  is also the conditional one. It equals CatBoost's ``reference_data`` mode (tested).
+
+A split must read one feature (float borders and one-hot categories, which is all a surrogate with
+``one_hot_max_size`` above its category counts has); a model with CTR splits is refused.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from catboost import CatBoostRegressor, Pool
+
+from shaprl_ray.errors import DatasetError
+
+
+@dataclass(frozen=True)
+class Trees:
+    """An oblivious-tree ensemble as arrays, every tree padded to the deepest one's depth."""
+
+    n_features: int
+    """Features of the model's input (flat indices)."""
+    level_feature: np.ndarray
+    """(trees, depth) flat feature index of each level's split; -1 for a padding level."""
+    values: np.ndarray
+    """(trees, 2^depth) leaf values, times the model's scale (padding leaves: 0)."""
+    weights: np.ndarray
+    """(trees, 2^depth) training weight (cover) of each leaf."""
+    bias: float
+    """The model's bias: its prediction is bias + the sum of the trees' leaf values."""
+
+    @property
+    def depth(self) -> int:
+        return int(self.level_feature.shape[1])
+
+    def using(self, feature: int) -> Trees:
+        """Only the trees that split on ``feature``: the others give it no credit, in either value
+        function, so its Shapley values come out the same at a fraction of the cost (the expected
+        value and the other features' values do not)."""
+        keep = (self.level_feature == feature).any(axis=1)
+        return Trees(self.n_features, self.level_feature[keep], self.values[keep], self.weights[keep], 0.0)
+
+
+def trees_of(model: CatBoostRegressor) -> Trees:
+    """The trees of a fitted CatBoost regressor (read from its JSON export)."""
+    with tempfile.TemporaryDirectory(prefix="shaprl-trees-") as tmp:
+        path = os.path.join(tmp, "model.json")
+        model.save_model(path, format="json")
+        with open(path) as fh:
+            data = json.load(fh)
+    info = data["features_info"]
+    flat = {
+        "FloatFeature": {f["feature_index"]: f["flat_feature_index"] for f in info.get("float_features", [])},
+        "OneHotFeature": {f["feature_index"]: f["flat_feature_index"] for f in info.get("categorical_features", [])},
+    }
+    index_key = {"FloatFeature": "float_feature_index", "OneHotFeature": "cat_feature_index"}
+    n_features = 1 + max(
+        f["flat_feature_index"] for kind in ("float_features", "categorical_features") for f in info.get(kind, [])
+    )
+    trees = data["oblivious_trees"]
+    depth = max(len(t["splits"]) for t in trees)
+    level_feature = np.full((len(trees), depth), -1, dtype=np.int64)
+    values = np.zeros((len(trees), 2**depth))
+    weights = np.zeros((len(trees), 2**depth))
+    for t, tree in enumerate(trees):
+        for level, split in enumerate(tree["splits"]):
+            kind = split["split_type"]
+            if kind not in flat:
+                raise DatasetError(f"tree {t} splits on a {kind}; exact SHAP here needs one-feature splits")
+            level_feature[t, level] = flat[kind][split[index_key[kind]]]
+        leaves = len(tree["leaf_values"])
+        values[t, :leaves] = tree["leaf_values"]
+        weights[t, :leaves] = tree["leaf_weights"]
+    scale, bias = data.get("scale_and_bias", [1.0, [0.0]])
+    return Trees(n_features, level_feature, values * scale, weights, float(bias[0]))
+
+
+def leaf_index(model: CatBoostRegressor, data: Pool) -> np.ndarray:
+    """(rows, trees) leaf of every row in every tree (bit ``l`` = the outcome of split ``l``)."""
+    return np.asarray(model.calc_leaf_indexes(data, thread_count=1), dtype=np.int64)
+
+
+def _players(trees: Trees) -> tuple[np.ndarray, np.ndarray]:
+    """Each tree's distinct features as players: (trees, depth) flat index (-1: none) and level mask."""
+    n_trees, depth = trees.level_feature.shape
+    feature = np.full((n_trees, depth), -1, dtype=np.int64)
+    mask = np.zeros((n_trees, depth), dtype=np.int64)
+    for t in range(n_trees):
+        for k, f in enumerate(dict.fromkeys(int(f) for f in trees.level_feature[t] if f >= 0)):
+            feature[t, k] = f
+            mask[t, k] = sum(1 << level for level in range(depth) if trees.level_feature[t, level] == f)
+    return feature, mask
+
+
+def _shapley(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Shapley values of every player from ``values[t, M, p]``, a game over level masks ``M``.
+
+    :param values: (trees, 2^depth masks, patterns) value of the coalition whose splits are ``M``.
+    :param mask: (trees, players) level mask of each player (0: a null player, whose value is 0 and
+        who changes no other player's value).
+    :return: (trees, players, patterns).
+    """
+    n_trees, n_players = mask.shape
+    subsets = np.arange(2**n_players)
+    members = (subsets[:, None] >> np.arange(n_players)[None, :]) & 1  # (subsets, players)
+    # The level mask of every coalition of players, per tree.
+    coalition_mask = np.bitwise_or.reduce(np.where(members[None, :, :] == 1, mask[:, None, :], 0), axis=2)
+    v = np.take_along_axis(values, coalition_mask[:, :, None], axis=1)  # (trees, subsets, patterns)
+    size = members.sum(axis=1)
+    weight = np.array(
+        [math.factorial(s) * math.factorial(n_players - s - 1) / math.factorial(n_players) for s in range(n_players)]
+    )
+    out = np.empty((n_trees, n_players, values.shape[2]))
+    for i in range(n_players):
+        without = subsets[members[:, i] == 0]
+        out[:, i, :] = np.einsum("s,tsp->tp", weight[size[without]], v[:, without | (1 << i), :] - v[:, without, :])
+    return out
+
+
+def _gather(phi: np.ndarray, feature: np.ndarray, leaves: np.ndarray, n_features: int) -> np.ndarray:
+    """Per row, the sum over trees of its leaf's player values, by flat feature: (rows, n_features)."""
+    _, n_players, n_patterns = phi.shape
+    flat = phi.reshape(-1)
+    out = np.zeros((leaves.shape[0], n_features))
+    for f in np.unique(feature[feature >= 0]):
+        t, k = np.nonzero(feature == f)  # a feature is one player of a tree at most
+        out[:, f] = flat[((t * n_players + k) * n_patterns)[None, :] + leaves[:, t]].sum(axis=1)
+    return out
+
+
+def _node_cover(weights: np.ndarray, node: np.ndarray) -> np.ndarray:
+    """(trees, nodes) summed leaf weights of every node, ``node[L]`` naming leaf L's node."""
+    n_trees, size = weights.shape
+    flat = np.bincount((node[None, :] + size * np.arange(n_trees)[:, None]).ravel(), weights=weights.ravel())
+    return np.pad(flat, (0, n_trees * size - len(flat))).reshape(n_trees, size)
+
+
+def shap_path_dependent(trees: Trees, leaves: np.ndarray) -> tuple[np.ndarray, float]:
+    """Path-dependent TreeSHAP values of the rows whose leaves are ``leaves``.
+
+    :param leaves: (rows, trees) from :func:`leaf_index`.
+    :return: ((rows, n_features) SHAP values, the expected value) with efficiency: a row's values
+        plus the expected value are the model's prediction.
+    """
+    n_trees, depth = trees.level_feature.shape
+    masks = leaf = patterns = np.arange(2**depth)
+    # ratio[t, level, L]: cover of L's node below ``level`` over the cover of its node above it,
+    # walking from the root (the last level) down; 0 where the node above holds no training rows.
+    ratio = np.ones((n_trees, depth, 2**depth))
+    for level in range(depth):
+        below = leaf >> level  # L's node just below this level (its bits from ``level`` up)
+        above = below >> 1
+        num = _node_cover(trees.weights, below)[:, below]
+        den = _node_cover(trees.weights, above)[:, above]
+        ratio[:, level, :] = np.divide(num, den, out=np.zeros_like(num), where=den > 0)
+    # weight[t, M, L]: product of the ratios over the levels outside M (the branches not followed).
+    outside = ((masks[:, None] >> np.arange(depth)[None, :]) & 1) == 0  # (masks, levels)
+    weight = np.prod(np.where(outside[None, :, :, None], ratio[:, None, :, :], 1.0), axis=2)
+    # v[t, M, p] = sum over the leaves L that agree with pattern p on the levels of M.
+    agree = ((leaf[None, None, :] ^ patterns[None, :, None]) & masks[:, None, None]) == 0  # (M, p, L)
+    values = np.einsum("tml,mpl->tmp", weight * trees.values[:, None, :], agree.astype(float))
+    feature, mask = _players(trees)
+    phi = _shapley(values, mask)
+    expected = trees.bias + float(values[:, 0, 0].sum())
+    return _gather(phi, feature, leaves, trees.n_features), expected
+
+
+@lru_cache(maxsize=8)
+def _interventional_index(depth: int) -> tuple[np.ndarray, ...]:
+    """Index arrays of :func:`shap_interventional` for trees of ``depth``.
+
+    v(M) at pattern p depends on p only through s = p & M, and on a background leaf q only through
+    r = q & ~M: summing over the 3^depth triples (M, s, r) instead of all (M, p, q) is the saving.
+    Returns the map q -> (M, r) as a 0/1 matrix, each triple's (M, r) and hybrid leaf s | r, the
+    first triple of each (M, s), and each (M, p)'s position among the (M, s).
+    """
+    size = 2**depth
+    m_all, q_all = np.divmod(np.arange(size * size), size)
+    to_mr = np.zeros((size, size * size))  # background leaf q -> (M, r = q & ~M)
+    to_mr[q_all, m_all * size + (q_all & ~m_all & (size - 1))] = 1.0
+    # In (M, s) order, so the terms of one (M, s) are adjacent: np.add.reduceat sums them.
+    triples = [(m, s, r) for m in range(size) for s in range(size) for r in range(size) if not (s & ~m or r & m)]
+    tm, ts, tr = (np.array(c) for c in zip(*triples, strict=True))
+    target = tm * size + ts
+    starts = np.flatnonzero(np.r_[True, target[1:] != target[:-1]])
+    at_mp = m_all * size + (q_all & m_all)  # (M, p) -> (M, s = p & M)
+    # (M, p) -> position of (M, p & M) among the reduced sums
+    where = np.searchsorted(target[starts], at_mp)
+    return to_mr, tm * size + tr, ts | tr, starts, where
+
+
+def shap_interventional(
+    trees: Trees,
+    leaves: np.ndarray,
+    background: np.ndarray,
+    groups: np.ndarray | None = None,
+    background_groups: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Interventional SHAP values against a background, matched by group when ``groups`` is given.
+
+    :param leaves: (rows, trees) leaves of the explained rows.
+    :param background: (background rows, trees) leaves of the background rows.
+    :param groups: group label of each explained row; a row is explained against the background
+        rows with the same label in ``background_groups``. None: one background for all.
+    :return: ((rows, n_features) SHAP values, (rows,) base value of each row: the mean prediction
+        over its background), with efficiency: values plus base value = prediction.
+    """
+    n_trees, depth = trees.level_feature.shape
+    size = 2**depth
+    feature, mask = _players(trees)
+    if groups is None or background_groups is None:
+        groups = np.zeros(len(leaves), dtype=np.int64)
+        background_groups = np.zeros(len(background), dtype=np.int64)
+    to_mr, at_mr, leaf_of, starts, where = _interventional_index(depth)
+    leaf_values = trees.values[:, leaf_of]  # (trees, triples): the hybrid leaf of each (M, s, r)
+    out = np.zeros((len(leaves), trees.n_features))
+    base = np.zeros(len(leaves))
+    for g in np.unique(groups):
+        rows = np.flatnonzero(groups == g)
+        ref = background[background_groups == g]
+        if len(ref) == 0:
+            raise DatasetError(f"no background rows for group {g!r}")
+        # hist[t, q]: share of the background in leaf q of tree t.
+        hist = np.bincount((ref + size * np.arange(n_trees)).ravel(), minlength=n_trees * size)
+        hist = hist.reshape(n_trees, size) / len(ref)
+        by_mr = hist @ to_mr  # (trees, M * size + r): background share with bits r off M
+        w = np.add.reduceat(by_mr[:, at_mr] * leaf_values, starts, axis=1)  # (trees, (M, s) pairs)
+        values = w[:, where].reshape(n_trees, size, size)  # (trees, M, p)
+        phi = _shapley(values, mask)
+        out[rows] = _gather(phi, feature, leaves[rows], trees.n_features)
+        base[rows] = trees.bias + float((hist * trees.values).sum())
+    return out, base
