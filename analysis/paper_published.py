@@ -3,10 +3,14 @@
     python analysis/paper_published.py [--data ../shared/data/shap-rlrobo] [--out runs/paper-published]
 
 Reads the SHAP-RLROBO per-seed CSVs (9,600 rows), imports them into our dataset schema, analyses
-them for the paper's target (the gap) and for the transfer ratio, and writes
-``analysis/paper_published.md``: the surrogate scores, the rankings with their bootstrap intervals
-and the selected configurations, with the report and figures under ``--out``. Every number in the
-markdown comes from the ``summary.json`` of that run; rerun this script to regenerate it.
+them for the paper's target (the gap) and for the transfer ratio with the default options, and
+writes ``analysis/paper_published.md``: whether each surrogate can be trusted (repeated grouped CV
+against its baselines, the paper's own surrogates scored out of sample among them, the
+permutation test, the seed ceiling), the rankings against their permutation nulls, the selected
+configurations with their near-optimal regions, and whether the paper's four patterns survive, each
+claim checked against the numbers. Reports and figures go under ``--out``. Every number in the
+markdown comes from the ``summary.json`` (and ``shap/*.parquet``) of that run; rerun this script
+to regenerate it.
 """
 
 from __future__ import annotations
@@ -16,15 +20,41 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+import pandas as pd
+from scipy import stats
+
 from shaprl_ray.analysis.options import AnalysisOptions
-from shaprl_ray.analysis.pipeline import run_analysis
-from shaprl_ray.analysis.summary import Summary
+from shaprl_ray.analysis.pipeline import load, scope_file
+from shaprl_ray.analysis.pipeline import run_analysis as analyse
+from shaprl_ray.analysis.summary import RankingEntry, Summary
 from shaprl_ray.errors import ShaprlError
 from shaprl_ray.store.importers import import_shap_rlrobo
+from shaprl_ray.vocab import ALGORITHMS, HYPERPARAMETERS
 
 HERE = Path(__file__).resolve().parent
 DEFAULT_DATA = HERE.parent.parent / "shared" / "data" / "shap-rlrobo"
 TARGETS = ("gap", "transfer_ratio")
+
+# The paper's Pattern 1 (section 5), claim by claim: (algorithm, hyperparameter, sign of its effect
+# on the gap as its value grows: -1 lowers the gap, +1 raises it).
+PATTERN1 = [
+    ("PPO", "learning_rate", -1, "higher values promote better generalization"),
+    ("PPO", "gamma", +1, "higher gamma leads to overfitting"),
+    ("PPO", "clip_range", +1, "larger clip ranges ... elevated Shapley values"),
+    ("A2C", "learning_rate", -1, "higher learning rates ... improve generalizability"),
+    ("A2C", "gamma", +1, "lower gamma improve[s] generalizability"),
+    ("DDPG", "learning_rate", -1, "lower learning rates hurt generalizability"),
+    ("DDPG", "gamma", +1, "lower gamma improves it"),
+    ("SAC", "gamma", +1, "gamma is most critical, with lower values reducing gaps"),
+]
+# The paper's Pattern 2 interactions (its Figure 3 values).
+PATTERN2 = [
+    ("DDPG", "learning_rate", "gamma"),
+    ("PPO", "learning_rate", "clip_range"),
+    ("SAC", "learning_rate", "ent_coef"),
+    ("SAC", "gamma", "ent_coef"),
+]
 
 
 def _f(v: float | None, digits: int = 3) -> str:
@@ -37,50 +67,238 @@ def _sig(v: float | None) -> str:
     return "n/a" if v is None else f"{v:.3g}"
 
 
+def _p(v: float | None) -> str:
+    return "n/a" if v is None else (f"{v:.2g}" if v >= 1e-4 else "<1e-4")
+
+
 def _g(v: float) -> str:
     """A hyperparameter value: integers as integers, the rest to 3 significant digits."""
     return f"{int(v):,}" if float(v).is_integer() else f"{v:.3g}"
 
 
-def scores_table(summary: Summary) -> list[str]:
+def in_sample_ceilings(dataset: Path, target: str, summary: Summary) -> dict[str, float]:
+    """The ceiling as shaprl-ray 0.1 computed it, ``1 - SS_within / SS_total``, per scope (for comparison)."""
+    frame, y, _, _ = load(dataset, target)
+    out = {}
+    for s in summary.surrogates:
+        if s.scope_type == "pooled":
+            mask = np.ones(len(frame), bool)
+        elif s.scope_type == "algorithm":
+            mask = (frame["algorithm"] == s.scope).to_numpy()
+        else:
+            task, direction = s.scope.split("/")
+            mask = ((frame["task"] == task) & (frame["direction"] == direction)).to_numpy()
+        v, g = pd.Series(y[mask].to_numpy()), frame.loc[mask, "config_id"].to_numpy()
+        within = float(((v - v.groupby(g).transform("mean")) ** 2).sum())
+        out[s.scope] = 1 - within / float(((v - v.mean()) ** 2).sum())
+    return out
+
+
+def scores_table(summary: Summary, old_ceiling: dict[str, float]) -> list[str]:
     lines = [
-        "| scope | rows | CatBoost CV R^2 | CV MAE | paper's RandomForest R^2 | constant R^2 | seed ceiling "
-        "| informative |",
-        "|---|---:|---:|---:|---:|---:|---:|---|",
+        "| scope | rows | CatBoost CV R^2 (SD over repeats) | 95% low | permutation p | seed ceiling (0.1's in-sample) "
+        "| share of ceiling | context mean R^2 | hyperparameters add | RF, same features | the paper's surrogate "
+        "| CatBoost vs the paper's | informative |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|",
     ]
     for s in summary.surrogates:
+        versus = s.comparisons.get("paper_rf")
         lines.append(
-            f"| {s.scope} | {s.n_rows} | {_f(s.cv_r2)} | {_sig(s.cv_mae)} | {_f(s.rf_cv_r2)} | "
-            f"{_f(s.constant_cv_r2)} | {_f(s.r2_ceiling)} | {'yes' if s.informative else 'NO'} |"
+            f"| {s.scope} | {s.n_rows} | {_f(s.cv_r2)} ({_f(s.cv_r2_sd)}) | {_f(s.cv_r2_low)} | {_p(s.p_permutation)} "
+            f"| {_f(s.r2_ceiling)} ({_f(old_ceiling.get(s.scope))}) | {_f(s.ceiling_share, 2)} | {_f(s.context_cv_r2)} "
+            f"| {_f(s.hp_gain_r2)} | {_f(s.rf_same_cv_r2)} | {_f(s.paper_rf_cv_r2)} "
+            f"| {versus.verdict if versus else 'n/a'} ({_f(versus.diff if versus else None)}) "
+            f"| {'yes' if s.informative else 'NO'} |"
         )
     return lines
 
 
-def rankings_table(summary: Summary, top: int = 4) -> list[str]:
-    lines = ["| scope | feature (mean abs SHAP, 95% CI, rank CI) |", "|---|---|"]
+def _entry(r: RankingEntry) -> str:
+    mark = "" if r.significant else " (n.s.)"
+    return (
+        f"{r.feature} {_sig(r.mean_abs_shap)} [{_sig(r.ci_low)}, {_sig(r.ci_high)}] "
+        f"vs null {_sig(r.null_mean_abs_shap)}, p {_p(r.p_null)}{mark}"
+    )
+
+
+def rankings_table(summary: Summary) -> list[str]:
+    lines = [
+        "| scope | feature: mean abs SHAP [95% CI] vs its permutation null (n.s.: not significant, Holm) |",
+        "|---|---|",
+    ]
     for scope, ranking in summary.rankings.items():
         if "/" in scope:
             continue
-        cells = [
-            f"{r.feature} {r.mean_abs_shap:.3g} [{r.ci_low:.3g}, {r.ci_high:.3g}] "
-            f"(rank {r.rank_ci_low:.0f}-{r.rank_ci_high:.0f})"
-            for r in ranking[:top]
-        ]
-        lines.append(f"| {scope} | {'; '.join(cells)} |")
+        lines.append(f"| {scope} | {'; '.join(_entry(r) for r in ranking)} |")
     return lines
 
 
 def selections_table(summary: Summary) -> list[str]:
     lines = [
-        "| scope | goal | algorithm | configuration | predicted | nearest measured (mean over contexts) |",
-        "|---|---|---|---|---:|---:|",
+        "| scope | goal | algorithm | configuration | predicted (fold SD) | pins down | J_source, J_target "
+        "(source percentile) | nearest measured |",
+        "|---|---|---|---|---:|---|---|---:|",
     ]
     for s in summary.selections:
         config = ", ".join(f"{k}={_g(v)}" for k, v in s.config.items())
         measured = [c.measured for c in s.closest if c.measured is not None]
         mean = sum(measured) / len(measured) if measured else None
-        lines.append(f"| {s.scope} | {s.goal} | {s.algorithm} | {config} | {_f(s.predicted, 2)} | {_f(mean, 2)} |")
+        pinned = ", ".join(
+            f"{r.hyperparameter} {_g(r.low)}-{_g(r.high)}" if not r.values else f"{r.hyperparameter} {r.values}"
+            for r in s.region
+            if r.constrained
+        )
+        lines.append(
+            f"| {s.scope} | {s.goal} | {s.algorithm} | {config} | {_f(s.predicted, 2)} ({_f(s.predicted_sd, 2)}) "
+            f"| {pinned or 'nothing'} | {_sig(s.j_source)}, {_sig(s.j_target)} ({_f(s.j_source_percentile, 2)}) "
+            f"| {_f(mean, 2)} |"
+        )
     return lines
+
+
+def _direction(out: Path, scope: str, feature: str) -> float | None:
+    """Spearman's rho between a feature's value and its SHAP value in a scope: the sign of its effect."""
+    path = out / "shap" / f"{scope_file(scope)}.parquet"
+    if not path.is_file():
+        return None
+    frame = pd.read_parquet(path, columns=[f"x:{feature}", f"shap:{feature}"]).dropna()
+    if len(frame) < 3 or frame[f"x:{feature}"].nunique() < 2:
+        return None
+    return float(stats.spearmanr(frame[f"x:{feature}"], frame[f"shap:{feature}"])[0])
+
+
+def _ranked(summary: Summary, scope: str) -> list[RankingEntry]:
+    return [r for r in summary.rankings.get(scope, []) if r.feature in HYPERPARAMETERS]
+
+
+def _entry_of(summary: Summary, scope: str, feature: str) -> RankingEntry | None:
+    return next((r for r in summary.rankings.get(scope, []) if r.feature == feature), None)
+
+
+Row = tuple[str, str, str, str]
+
+
+def pattern1(summary: Summary, out: Path) -> list[Row]:
+    """Main impacts: each claimed direction, the claimed orders, the 'ambiguous' hyperparameters."""
+    rows: list[Row] = []
+    for algorithm, feature, sign, claim in PATTERN1:
+        entry, rho = _entry_of(summary, algorithm, feature), _direction(out, algorithm, feature)
+        if entry is None or rho is None:
+            continue
+        here = (
+            f"mean abs SHAP {_sig(entry.mean_abs_shap)} (null {_sig(entry.null_mean_abs_shap)}), "
+            f"rho(value, SHAP) {rho:+.2f}"
+        )
+        holds = np.sign(rho) == sign and abs(rho) >= 0.1
+        verdict = "not significant" if not entry.significant else ("holds" if holds else "does not hold (sign)")
+        rows.append(("1", f"{algorithm}: {feature}: {claim}", here, verdict))
+    if ppo := _ranked(summary, "PPO"):
+        verdict = "holds" if ppo[0].feature == "learning_rate" else "does not hold"
+        rows.append(("1", "PPO: learning rate is most influential", f"first: {ppo[0].feature}", verdict))
+    if sac := [r.feature for r in _ranked(summary, "SAC")]:
+        verdict = "holds" if sac[0] == "gamma" and sac.index("learning_rate") == 2 else "does not hold"
+        rows.append(("1", "SAC: gamma most critical, learning rate third", f"order: {', '.join(sac)}", verdict))
+    gains = {
+        a: s.hp_gain_r2 for a in ALGORITHMS if (s := summary.surrogate(a)) is not None and s.hp_gain_r2 is not None
+    }
+    if gains:
+        verdict = "holds" if min(gains, key=lambda a: gains[a]) == "A2C" else "does not hold"
+        claim = "A2C has the lowest hyperparameter sensitivity (R^2 the hyperparameters add, scale-free)"
+        rows.append(("1", claim, ", ".join(f"{a} {_f(g)}" for a, g in gains.items()), verdict))
+    for algorithm, feature in [(a, f) for a in ("A2C", "SAC") for f in ("gae_lambda", "vf_coef", "tau", "ent_coef")]:
+        if (entry := _entry_of(summary, algorithm, feature)) is not None:
+            here = (
+                f"mean abs SHAP {_sig(entry.mean_abs_shap)} vs null {_sig(entry.null_mean_abs_shap)}, "
+                f"p {_p(entry.p_null)}"
+            )
+            verdict = "an effect" if entry.significant else "no effect distinguishable from noise"
+            rows.append(("1", f"{algorithm}: {feature} has a 'bidirectional' / 'ambiguous' effect", here, verdict))
+    return rows
+
+
+def pattern2(summary: Summary) -> list[Row]:
+    """Interactions: where each claimed pair ranks among the hyperparameter pairs (no null: descriptive)."""
+    rows: list[Row] = []
+    for algorithm, a, b in PATTERN2:
+        inter = summary.interactions.get(algorithm)
+        if inter is None:
+            continue
+        pairs = sorted(
+            (p for p in inter.pairs if p.feature_i in HYPERPARAMETERS and p.feature_j in HYPERPARAMETERS),
+            key=lambda p: -(p.mean_abs or 0),
+        )
+        rank = next((i for i, p in enumerate(pairs) if {p.feature_i, p.feature_j} == {a, b}), None)
+        if rank is None:
+            continue
+        here = (
+            f"mean abs interaction {_sig(pairs[rank].mean_abs)}, rank {rank + 1} of {len(pairs)} hyperparameter pairs"
+        )
+        rows.append(("2", f"{algorithm}: {a} x {b} is a strong interaction", here, "descriptive (no null)"))
+    return rows
+
+
+def pattern3(summary: Summary, out: Path) -> list[Row]:
+    """Task and direction: which context the hyperparameters explain most, and whether both directions agree."""
+    contexts = [s for s in summary.surrogates if s.scope_type == "task_direction"]
+    if not contexts:
+        return []
+    ordered = sorted(contexts, key=lambda s: -(s.hp_gain_r2 if s.hp_gain_r2 is not None else -np.inf))
+    here = ", ".join(f"{s.scope} {_f(s.hp_gain_r2)}{'' if s.informative else ' (not informative)'}" for s in ordered)
+    verdict = "holds" if ordered[0].scope.startswith("HalfCheetah/") else "does not hold"
+    claim = "HalfCheetah is the most sensitive to hyperparameters, InvertedPendulum stable (R^2 they add)"
+    rows: list[Row] = [("3", claim, here, verdict)]
+    tasks = sorted({s.scope.split("/")[0] for s in contexts})
+    for feature in ("learning_rate", "gamma"):
+        signs = {task: [_direction(out, f"{task}/{d}", feature) for d in ("mj2pb", "pb2mj")] for task in tasks}
+        pairs = {task: (a, b) for task, (a, b) in signs.items() if a is not None and b is not None}
+        here = "rho(value, SHAP) mj2pb/pb2mj: " + ", ".join(f"{t} {a:+.2f}/{b:+.2f}" for t, (a, b) in pairs.items())
+        same = all(np.sign(a) == np.sign(b) for a, b in pairs.values())
+        verdict = "holds (same sign)" if same else "does not hold everywhere"
+        rows.append(("3", f"both directions show similar {feature} patterns", here, verdict))
+    return rows
+
+
+def pattern4(summary: Summary) -> list[Row]:
+    """Selection: the pooled best and worst against the paper's A2C and SAC, and what their regions pin down."""
+    rows: list[Row] = []
+    claims = (("best", "A2C", "high learning rate, low gamma"), ("worst", "SAC", "high gamma, low learning rate"))
+    for goal, algorithm, claim in claims:
+        sel = next((s for s in summary.selections if s.scope == "pooled" and s.goal == goal), None)
+        if sel is None:
+            continue
+        region = {r.hyperparameter: r for r in sel.region}
+        ranges = "; ".join(
+            f"{h} {_g(r.low)}-{_g(r.high)}{'' if r.constrained else ' (not pinned)'}"
+            for h, r in region.items()
+            if h in ("learning_rate", "gamma")
+        )
+        here = (
+            f"{sel.algorithm}, predicted {_f(sel.predicted, 1)} (fold SD {_f(sel.predicted_sd, 1)}); {ranges}; "
+            f"source-return percentile {_f(sel.j_source_percentile, 2)}"
+        )
+        lr, gamma = region.get("learning_rate"), region.get("gamma")
+        # The geometric middle of Table 1's ranges: 1e-3 for the learning rate, ~0.894 for gamma.
+        if lr is None or gamma is None:
+            shape = False
+        elif goal == "best":
+            shape = lr.constrained and lr.low >= 1e-3 and gamma.constrained and gamma.high <= 0.894
+        else:
+            shape = lr.constrained and lr.high <= 1e-3 and gamma.constrained and gamma.low >= 0.894
+        verdict = ("same algorithm" if sel.algorithm == algorithm else "another algorithm") + (
+            ", same shape" if shape else ", not that shape"
+        )
+        rows.append(("4", f"{goal}: {algorithm}, {claim}", here, verdict))
+    return rows
+
+
+def patterns(summary: Summary, out: Path) -> list[str]:
+    """Each of the paper's claims (gap target) against the numbers."""
+    rows = [*pattern1(summary, out), *pattern2(summary), *pattern3(summary, out), *pattern4(summary)]
+    return [
+        "| pattern | the paper says | here | verdict |",
+        "|---|---|---|---|",
+        *(f"| {' | '.join(r)} |" for r in rows),
+    ]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -90,6 +308,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--markdown", default=str(HERE / "paper_published.md"), help="the numbers, as markdown")
     args = p.parse_args(argv)
     out = Path(args.out)
+    options = AnalysisOptions()
     try:
         if not (out / "dataset" / "results").is_dir():
             import_shap_rlrobo(args.data, out / "dataset")
@@ -97,25 +316,28 @@ def main(argv: list[str] | None = None) -> int:
             "# The paper's published results, analysed by shaprl-ray",
             "",
             "Generated by `python analysis/paper_published.py` from the SHAP-RLROBO per-seed results "
-            "(9,600 trained policies: 4 algorithms x 4 tasks x 2 directions x 100 configurations x 3 seeds). "
-            f"Reports: `{out}/analysis-<target>/report.html`.",
+            "(9,600 trained policies: 4 algorithms x 4 tasks x 2 directions x 100 configurations x 3 seeds), "
+            f"with the default analysis: {options.repeats} x {options.folds}-fold cross-validation grouped by "
+            f"configuration, {options.permutations} permutations of the CV score, {options.null_permutations} null "
+            f"refits per feature, tests at {options.alpha}. Reports: `{out}/analysis-<target>/report.html`.",
             "",
         ]
         for target in TARGETS:
             start = time.perf_counter()
-            summary = run_analysis(out / "dataset", out / f"analysis-{target}", AnalysisOptions(target=target))
+            where = out / f"analysis-{target}"
+            summary = analyse(out / "dataset", where, AnalysisOptions(target=target))
             wall = time.perf_counter() - start
             md += [
                 f"## Target: {summary.target.label}",
                 "",
                 f"{summary.study.n_rows} rows, {summary.study.n_configs} configurations; analysis took "
-                f"{wall:.0f} s on this machine.",
+                f"{wall:.0f} s on this machine ({summary.options.surrogate.threads} worker processes).",
                 "",
                 "### Can the surrogates be trusted?",
                 "",
-                *scores_table(summary),
+                *scores_table(summary, in_sample_ceilings(out / "dataset", target, summary)),
                 "",
-                "### Rankings (pooled and per algorithm)",
+                "### Rankings against their nulls (pooled and per algorithm)",
                 "",
                 *rankings_table(summary),
                 "",
@@ -124,9 +346,9 @@ def main(argv: list[str] | None = None) -> int:
                 *selections_table(summary),
                 "",
             ]
-            print(
-                f"{target}: {len(summary.surrogates)} surrogates in {wall:.0f} s -> {out}/analysis-{target}/report.html"
-            )
+            if target == "gap":
+                md += ["### Do the paper's four patterns survive?", "", *patterns(summary, where), ""]
+            print(f"{target}: {len(summary.surrogates)} surrogates in {wall:.0f} s -> {where}/report.html")
     except ShaprlError as exc:
         print(f"paper_published.py: error: {exc}", file=sys.stderr)
         return 2

@@ -2,50 +2,54 @@
 
 The dataset is the SHAP-RLROBO study's per-seed results (``../shared/data/shap-rlrobo/``),
 imported with :func:`shaprl_ray.store.importers.import_shap_rlrobo` into a temporary folder. The
-analysis is :func:`shaprl_ray.analysis.pipeline.run_analysis` with its default options (every scope, 5
-folds, 200 bootstrap replicates, interaction values, selections, the HTML report), timed from
-outside (imports of the selection and report modules included, as ``shaprl analyze`` pays them) and
-by its own ``timing`` in ``summary.json``. The baseline is one ``CatBoostRegressor`` fit with the
-surrogate's parameters (:class:`shaprl_ray.analysis.options.SurrogateParams`) on the same rows, the
-algorithm as a categorical feature and the nine hyperparameters (NaN where absent), median of
-``--fits`` fits before and as many after the analysis.
+analysis is :func:`shaprl_ray.analysis.pipeline.run_analysis` with its default options (every scope,
+5 x 5 repeated cross-validation with both forests on 2 repeats, 19 permutations of the CV score,
+20 null refits per feature of every scope, interaction values, selections, the HTML report) on
+``threads`` = 2 worker processes, timed from outside, and by its own ``timing`` in
+``summary.json``: wall time of the fits and of the report, and CPU seconds per kind of task
+(summed over the workers).
 
-Finer stages come from timing wrappers around the pipeline's functions (a clock read per call):
-cross-validation (its CatBoost and forest fits apart), the final fit, SHAP values, the bootstrap,
-interaction values, selection. Usage::
+The unit is one bare CatBoost fit of the reference settings (200 rounds of depth-5 trees, 254
+borders, learning rate 0.1, 2 threads) on the same 9,600 rows, the algorithm as a categorical
+feature and the nine hyperparameters (NaN where absent): median of ``--fits`` fits before and as
+many after the analysis. The target, 5 minutes on 2 cores, is stated in that unit: 300 s over the
+reference fit's time on the idle machine (:data:`REFERENCE_FIT_S`, measured there before this
+analysis grew its nulls), so a loaded machine slows both sides alike. Usage::
 
-    python benchmarks/bench_analysis.py [--data ../shared/data/shap-rlrobo] [--fits 3] [--no-profile]
+    python benchmarks/bench_analysis.py [--data ../shared/data/shap-rlrobo] [--fits 3] [--threads 2]
 """
 
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import sys
 import tempfile
 import time
-from collections import defaultdict
+from dataclasses import replace
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = REPO.parent / "shared" / "data" / "shap-rlrobo"
-TARGET_S = 60.0
+TARGET_S = 300.0
+#: The reference fit on the idle 2-core machine (benchmarks/results/analysis.json of commit dd05e6e).
+REFERENCE_FIT_S = 0.284
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine_info, median, table, write_result  # noqa: E402
 
 
-def bare_fit(X, y, params) -> float:
+def bare_fit(X, y) -> float:
     from catboost import CatBoostRegressor
 
     t = time.perf_counter()
     CatBoostRegressor(
-        iterations=params.iterations,
-        learning_rate=params.learning_rate,
-        depth=params.depth,
-        random_seed=params.seed,
-        thread_count=params.threads,
+        iterations=200,
+        learning_rate=0.1,
+        depth=5,
+        border_count=254,
+        random_seed=0,
+        thread_count=2,
         one_hot_max_size=16,
         allow_writing_files=False,
         verbose=0,
@@ -53,59 +57,11 @@ def bare_fit(X, y, params) -> float:
     return time.perf_counter() - t
 
 
-def _scope_kind(rows: int) -> str:
-    # Training folds of the published data: 7,680 rows pooled, 1,920 per algorithm, 960 per task x direction.
-    return "pooled" if rows >= 5000 else "algorithm scopes" if rows >= 1500 else "task x direction scopes"
-
-
-class Stages:
-    """Wall seconds and calls per stage, from wrappers put around module attributes."""
-
-    def __init__(self) -> None:
-        self.seconds: dict[str, float] = defaultdict(float)
-        self.calls: dict[str, int] = defaultdict(int)
-
-    def wrap(self, module, name: str, label: str, by_scope: bool = False) -> None:
-        """Time ``module.name``; with ``by_scope`` also apart by the scope kind its first argument's size implies."""
-        original = getattr(module, name)
-
-        @functools.wraps(original)
-        def timed(*args, **kwargs):
-            t = time.perf_counter()
-            try:
-                return original(*args, **kwargs)
-            finally:
-                labels = [label, f"{label}, {_scope_kind(len(args[0]))}"] if by_scope else [label]
-                for key in labels:
-                    self.seconds[key] += time.perf_counter() - t
-                    self.calls[key] += 1
-
-        setattr(module, name, timed)
-
-
-def profile() -> Stages:
-    import shaprl_ray.analysis.pipeline as analysis
-    import shaprl_ray.analysis.selection as selection
-    import shaprl_ray.analysis.surrogate as surrogate
-
-    stages = Stages()
-    stages.wrap(analysis, "load", "load the dataset")
-    stages.wrap(analysis, "cross_validate", "cross-validation (total)")
-    stages.wrap(surrogate, "fit_catboost", "  CV: CatBoost fits", by_scope=True)  # cross_validate's own reference
-    stages.wrap(surrogate, "fit_forest", "  CV: random-forest fits", by_scope=True)
-    stages.wrap(analysis, "fit_catboost", "final CatBoost fit per scope")
-    stages.wrap(analysis, "shap_values", "SHAP values per scope")
-    stages.wrap(analysis, "bootstrap_importance", "bootstrap of the rankings")
-    stages.wrap(analysis, "shap_interactions", "SHAP interaction values")
-    stages.wrap(selection, "select", "selection (random search + SHAP)")
-    return stages
-
-
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA, help="the shap-rlrobo folder (default: %(default)s)")
     parser.add_argument("--fits", type=int, default=3, help="bare fits before and after the analysis")
-    parser.add_argument("--no-profile", action="store_true", help="no timing wrappers, only summary.json's timing")
+    parser.add_argument("--threads", type=int, default=2, help="worker processes of the analysis")
     args = parser.parse_args()
     if not args.data.is_dir():
         sys.exit(
@@ -114,89 +70,93 @@ def main() -> None:
         )
     machine = machine_info()
 
-    from shaprl_ray.analysis.options import AnalysisOptions, SurrogateParams
+    from shaprl_ray.analysis.options import AnalysisOptions
     from shaprl_ray.analysis.pipeline import load, run_analysis
     from shaprl_ray.store.importers import import_shap_rlrobo
     from shaprl_ray.vocab import HYPERPARAMETERS
 
-    options = AnalysisOptions()
-    params = options.surrogate
-    assert params == SurrogateParams()
+    defaults = AnalysisOptions()
+    options = replace(defaults, surrogate=replace(defaults.surrogate, threads=args.threads))
     with tempfile.TemporaryDirectory(prefix="bench-analysis-") as tmp:
         dataset, out = Path(tmp) / "dataset", Path(tmp) / "analysis"
         t = time.perf_counter()
         import_shap_rlrobo(args.data, dataset)
         import_s = time.perf_counter() - t
-        frame, y, _ = load(dataset, options.target)
+        frame, y, _, _ = load(dataset, options.target)
         X = frame[["algorithm", *HYPERPARAMETERS]].copy()
         X[list(HYPERPARAMETERS)] = X[list(HYPERPARAMETERS)].apply(lambda c: c.astype(float))
         y = y.to_numpy(dtype=float)
         print(f"dataset: {len(frame)} usable rows imported in {import_s:.1f} s", flush=True)
 
-        before = [bare_fit(X, y, params) for _ in range(args.fits)]
+        before = [bare_fit(X, y) for _ in range(args.fits)]
         print(f"bare CatBoost fit: {median(before):.2f} s (median of {args.fits})", flush=True)
-        stages = None if args.no_profile else profile()
         t = time.perf_counter()
-        run_analysis(dataset, out, options)
+        summary = run_analysis(dataset, out, options)
         analysis_s = time.perf_counter() - t
         print(f"analysis: {analysis_s:.1f} s", flush=True)
-        after = [bare_fit(X, y, params) for _ in range(args.fits)]
+        after = [bare_fit(X, y) for _ in range(args.fits)]
         timing = json.loads((out / "summary.json").read_text())["timing"]
         artefacts_mib = sum(f.stat().st_size for f in out.rglob("*") if f.is_file()) / 2**20
         n_rows = len(frame)
+        fits = {
+            "cross-validation folds": sum(o.folds * o.repeats for o in [summary.options]) * len(summary.surrogates),
+            "permutation test": options.permutations * options.folds * len(summary.surrogates),
+            "importance nulls": options.null_permutations * sum(len(s.features) for s in summary.surrogates),
+        }
 
     bare = median(before + after)
+    ratio = analysis_s / bare
+    target_ratio = TARGET_S / REFERENCE_FIT_S
     figures = {
         "rows": n_rows,
         "analysis_s": analysis_s,
         "analysis_total_from_summary_s": timing["total"],
         "bare_catboost_fit_s": bare,
         "bare_fits_s": {"before": before, "after": after},
-        "ratio_analysis_to_bare_fit": analysis_s / bare,
+        "ratio_analysis_to_bare_fit": ratio,
         "target_s": TARGET_S,
-        "under_target": analysis_s < TARGET_S,
-        "imports_and_setup_s": analysis_s - timing["total"],
+        "reference_fit_idle_s": REFERENCE_FIT_S,
+        "target_ratio": target_ratio,
+        "projected_idle_s": ratio * REFERENCE_FIT_S,
+        "under_target": ratio <= target_ratio,
         "import_dataset_s": import_s,
         "summary_timing": timing,
+        "catboost_fits": fits,
         "artefacts_mib": artefacts_mib,
-        "stages": (
-            {
-                k: {"s": round(v, 3), "calls": stages.calls[k], "share": round(v / analysis_s, 3)}
-                for k, v in stages.seconds.items()
-            }
-            if stages
-            else None
-        ),
         "options": {
+            "threads": options.surrogate.threads,
             "folds": options.folds,
-            "n_boot": options.n_boot,
+            "repeats": options.repeats,
+            "forest_repeats": options.forest_repeats,
+            "permutations": options.permutations,
+            "null_permutations": options.null_permutations,
             "scopes": list(options.scopes),
             "interaction_rows": options.interaction_rows,
             "n_candidates": options.n_candidates,
-            "surrogate": params.__dict__,
+            "surrogate": options.surrogate.__dict__,
         },
     }
     body = [
-        ["whole analysis (wall, from outside)", f"{analysis_s:.1f}", f"{analysis_s / bare:.0f}", ""],
-        [
-            "  outside run_analysis's clock (imports; the profiler pre-imports them)",
-            f"{analysis_s - timing['total']:.1f}",
-            "",
-            "",
-        ],
-        ["bare CatBoost fit (same params, 9,600 rows)", f"{bare:.2f}", "1", ""],
+        ["whole analysis (wall, from outside)", f"{analysis_s:.1f}", f"{ratio:.0f}", ""],
+        ["bare CatBoost fit (reference settings, 9,600 rows, 2 threads)", f"{bare:.2f}", "1", ""],
+        ["target: 300 s on the idle machine", f"{TARGET_S:.0f}", f"{target_ratio:.0f}", ""],
     ]
-    body += [[f"timing: {k}", f"{v:.1f}", "", f"{v / analysis_s:.0%}"] for k, v in timing.items()]
-    if stages:
-        body += [
-            [f"stage: {k}", f"{v:.1f}", "", f"{v / analysis_s:.0%} ({stages.calls[k]} calls)"]
-            for k, v in sorted(stages.seconds.items(), key=lambda kv: kv[0].startswith("  "))
-        ]
+    for k, v in timing.items():
+        if k.startswith("scope "):
+            continue
+        share = (
+            f"{v / analysis_s:.0%}"
+            if not k.startswith("cpu:")
+            else f"{v / (analysis_s * options.surrogate.threads):.0%} of CPU"
+        )
+        body.append([f"timing: {k}", f"{v:.1f}", f"{v / bare:.0f}", share])
+    body += [[f"CatBoost fits: {k}", f"{n:,}", "", ""] for k, n in fits.items()]
     text = table(["what", "s", "/ bare fit", "share"], body, align="lrrr")
     print()
+    verdict = "met" if ratio <= target_ratio else "NOT met"
     print(
-        f"analysis of {n_rows} rows, default options, report included; target {TARGET_S:.0f} s: "
-        f"{'met' if analysis_s < TARGET_S else 'NOT met'}"
+        f"analysis of {n_rows} rows, default options, report included: {ratio:.0f} bare fits, "
+        f"target {target_ratio:.0f} ({verdict}; {ratio * REFERENCE_FIT_S:.0f} s projected on the idle machine)"
     )
     print(text)
     path = write_result("analysis", {"benchmark": "analysis", "machine": machine, "figures": figures, "table": text})

@@ -17,7 +17,7 @@ FINGERPRINT = "dataset.sha256"
 
 def main_job(study: str = "smoke", out: str | Path = "runs/demo", seed: int = 0) -> Path:
     """Sweep ``study`` into ``out``, analyse it into ``out/analysis``; return the report's path."""
-    from shaprl_ray.analysis.options import AnalysisOptions
+    from shaprl_ray.analysis.options import fast
     from shaprl_ray.analysis.pipeline import run_analysis
     from shaprl_ray.study.study import load_study
     from shaprl_ray.training.sweep import sweep
@@ -33,7 +33,7 @@ def main_job(study: str = "smoke", out: str | Path = "runs/demo", seed: int = 0)
     if report.exists() and stamp.exists() and stamp.read_text() == fingerprint:
         print(f"analysis: up to date with the dataset ({analysis})")
     else:
-        run_analysis(out, analysis, AnalysisOptions(seed=seed))
+        run_analysis(out, analysis, fast(seed=seed))
         stamp.write_text(fingerprint)
         print(f"analysis: written to {analysis}")
     print(f"done in {time.perf_counter() - start:.0f} s; report: {report.resolve()}")

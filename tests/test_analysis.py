@@ -8,6 +8,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 from synthetic_results import synthetic_rows, write_synthetic
@@ -16,7 +17,8 @@ from shaprl_ray.analysis.options import fast
 from shaprl_ray.analysis.pipeline import run_analysis
 from shaprl_ray.cli import main
 from shaprl_ray.errors import DatasetError
-from shaprl_ray.store.results import ResultStore
+from shaprl_ray.store.results import STUDY_FILE, ResultStore
+from shaprl_ray.store.schema import failed_row
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST = fast()
@@ -48,20 +50,31 @@ def test_artefacts_and_summary(analysed) -> None:
             "target",
             "n_rows",
             "cv_r2",
+            "cv_r2_sd",
+            "cv_r2_low",
             "cv_mae",
             "rf_same_cv_r2",
             "paper_rf_cv_r2",
             "context_cv_r2",
+            "hp_gain_r2",
             "constant_cv_r2",
             "r2_ceiling",
+            "ceiling_share",
+            "p_permutation",
         } <= set(x)
-        assert x["target"] == "gap"
+        assert x["target"] == "gap" and x["repeats"] == FAST.repeats
+        assert set(x["comparisons"]) == {"context", "rf_same", "paper_rf"}
+        assert x["hp_gain_r2"] == pytest.approx(x["cv_r2"] - x["context_cv_r2"])
     pooled = s["surrogates"][0]
-    assert pooled["n_rows"] == 4 * 2 * 10 * 2 and pooled["informative"] and pooled["cv_r2"] > pooled["constant_cv_r2"]
+    assert pooled["n_rows"] == 4 * 2 * 10 * 2 and pooled["informative"] and pooled["cv_r2"] > pooled["context_cv_r2"]
+    assert pooled["shap_method"] == "interventional_by_algorithm"
+    assert s["surrogates"][1]["shap_method"] == "path_dependent"
     top = s["rankings"]["pooled"][0]
     assert top["feature"] == "learning_rate" and top["ci_low"] <= top["mean_abs_shap"] <= top["ci_high"]
-    assert {"rank_ci_low", "rank_ci_high"} <= set(top)
+    assert {"rank_ci_low", "rank_ci_high", "null_mean_abs_shap", "p_null", "significant"} <= set(top)
+    assert top["significant"] and top["mean_abs_shap"] > 3 * top["null_mean_abs_shap"]
     assert set(s["interactions"]) == {"PPO", "A2C", "DDPG", "SAC"}
+    assert set(s["methods"]) >= {"cv", "ceiling", "permutation", "intervals", "null", "selection"}
     for f in [
         "shap/pooled.parquet",
         "shap/Hopper-mj2pb.parquet",
@@ -75,6 +88,68 @@ def test_artefacts_and_summary(analysed) -> None:
     shap = pd.read_parquet(out / "shap/pooled.parquet")
     rebuilt = shap["expected_value"] + shap.filter(like="shap:").sum(axis=1)
     assert (rebuilt - shap["prediction"]).abs().max() < 1e-6
+
+
+def test_the_grid_is_log_spaced_and_counts_its_rows(analysed) -> None:
+    _, out = analysed
+    grid = json.loads((out / "summary.json").read_text())["lr_gamma_grid"]["DDPG"]
+    edges = grid["learning_rate_edges"]
+    assert edges[0] == pytest.approx(1e-4) and edges[-1] == pytest.approx(1e-2)
+    assert edges[1] / edges[0] == pytest.approx(edges[-1] / edges[-2])  # geometric, as Table 1 samples
+    assert sum(map(sum, grid["count"])) == 2 * 10 * 2
+
+
+def test_noise_is_not_informative_and_its_importances_are_not_significant(tmp_path: Path) -> None:
+    data = write_synthetic(tmp_path / "d", algorithms=("PPO", "SAC"), configs=12, pure_noise=True)
+    s = run_analysis(data, tmp_path / "a", replace(FAST, report=False, scopes=("pooled", "algorithm")))
+    for score in s.surrogates:
+        assert not score.informative and (score.p_permutation or 0) > 0.05, score.scope
+    for scope, ranking in s.rankings.items():
+        assert not any(r.significant for r in ranking if r.feature not in ("algorithm",)), scope
+
+
+def test_the_null_tells_a_real_hyperparameter_from_a_noise_one(tmp_path: Path) -> None:
+    # Known answer: A2C's gap depends on learning_rate and gamma, not on gae_lambda or vf_coef.
+    data = write_synthetic(tmp_path / "d", algorithms=("A2C",), configs=40, noise=10.0)
+    s = run_analysis(data, tmp_path / "a", replace(FAST, report=False, scopes=("algorithm",), null_permutations=10))
+    ranking = {r.feature: r for r in s.rankings["A2C"]}
+    assert ranking["learning_rate"].significant and ranking["gamma"].significant
+    assert not ranking["gae_lambda"].significant and not ranking["vf_coef"].significant
+    assert (ranking["learning_rate"].p_null or 1) < 1e-3 and (ranking["vf_coef"].p_null or 0) > 0.05
+
+
+def test_failures_and_validation_rows_are_counted_not_dropped_silently(tmp_path: Path) -> None:
+    rows = synthetic_rows(configs=6, algorithms=("PPO", "SAC"))
+    failed = [failed_row(r, "diverged") for r in rows if r["algorithm"] == "SAC" and r["learning_rate"] > 3e-3]
+    ok = [r for r in rows if not (r["algorithm"] == "SAC" and r["learning_rate"] > 3e-3)]
+    validation = [{**r, "trial_id": r["trial_id"] + "-v", "row_kind": "validation"} for r in ok[:8]]
+    ResultStore(tmp_path / "d").write_rows(ok + failed + validation, name="all")
+    options = replace(FAST, report=False, scopes=("pooled",))
+    s = run_analysis(tmp_path / "d", tmp_path / "a", options)
+    assert s.study.n_rows == len(ok)
+    assert any("validation" in x.what and "--include-validation" in x.why for x in s.skipped)
+    by_bin = {(f.algorithm, f.learning_rate_low): f for f in s.failures}
+    assert sum(f.failed for f in s.failures) == len(failed) > 0
+    assert all(f.failed == 0 for f in s.failures if f.algorithm == "PPO" or f.learning_rate_high <= 3e-3)
+    assert sum(f.trials for f in s.failures) == len(ok) + len(failed) and by_bin
+    with_validation = run_analysis(tmp_path / "d", tmp_path / "b", replace(options, include_validation=True))
+    assert with_validation.study.n_rows == len(ok) + len(validation)
+
+
+def test_selection_comes_from_the_studys_effective_space(tmp_path: Path) -> None:
+    data = write_synthetic(tmp_path / "d", algorithms=("PPO",), configs=12)
+    store = ResultStore(data)
+    store.put(store.path(STUDY_FILE), b"[space.PPO]\nlearning_rate = [0.001, 0.01]\nn_steps = [512, 1024]\n")
+    s = run_analysis(data, tmp_path / "a", replace(FAST, report=False, scopes=("algorithm",)))
+    assert s.space_source == "study.toml"
+    assert s.spaces["PPO"]["learning_rate"].low == 0.001 and s.spaces["PPO"]["n_steps"].values == [512, 1024]
+    for sel in s.selections:
+        assert 0.001 <= sel.config["learning_rate"] <= 0.01 and sel.config["n_steps"] in (512, 1024)
+        assert len(sel.fold_predictions) == FAST.repeats * FAST.folds
+        assert sel.predicted == pytest.approx(np.mean([p for p in sel.fold_predictions if p is not None]))
+        assert sel.candidates > 0 and sel.trust_radius is not None
+        assert {r.hyperparameter for r in sel.region} == {"learning_rate", "gamma", "clip_range", "n_steps"}
+        assert sel.j_source is not None and 0 <= (sel.j_source_percentile or -1) <= 1
 
 
 def test_selection_finds_the_known_optimum(analysed) -> None:
@@ -104,6 +179,11 @@ def test_same_data_and_seed_give_the_same_numbers(analysed, tmp_path: Path) -> N
     data, first = analysed
     run_analysis(data, tmp_path / "b", FAST)
     assert _numbers(first) == _numbers(tmp_path / "b")
+    # Two worker processes instead of none: the same numbers (every task seeds itself).
+    workers = replace(FAST, report=False, surrogate=replace(FAST.surrogate, threads=2))
+    run_analysis(data, tmp_path / "c", workers)
+    inline = {**_numbers(first), "figures": [], "options": _numbers(tmp_path / "c")["options"]}
+    assert _numbers(tmp_path / "c") == inline
     for f in ("pooled.parquet", "interactions_SAC.parquet"):
         pd.testing.assert_frame_equal(pd.read_parquet(first / "shap" / f), pd.read_parquet(tmp_path / "b" / "shap" / f))
     for f in ("beeswarm_PPO.png", "interactions.png", "waterfall_pooled_best.png"):

@@ -94,7 +94,7 @@ def test_no_hyperparameter_carries_the_algorithms_effect() -> None:
 
 
 def test_one_feature_importance_equals_the_full_computation(fitted) -> None:
-    _frame_, features, X, model = fitted
+    _, features, X, model = fitted
     full = importance(shap_values(model, X, features))
     for f in ("learning_rate", "tau", "algorithm", "direction"):
         assert feature_importance(model, X, features, f) == pytest.approx(full[features.names.index(f)], abs=1e-9)

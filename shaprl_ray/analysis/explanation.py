@@ -67,9 +67,13 @@ class ShapResult:
 
 def _unique(X: pd.DataFrame) -> tuple[pd.DataFrame, np.ndarray, np.ndarray]:
     """The distinct rows of ``X`` (a configuration's seeds share one), each row's distinct row, and counts."""
-    codes = pd.MultiIndex.from_frame(X.astype(str)).factorize()[0] if len(X) else np.zeros(0, int)
-    _, first, inverse, counts = np.unique(codes, return_index=True, return_inverse=True, return_counts=True)
-    return X.iloc[first].reset_index(drop=True), inverse, counts
+    columns = [
+        pd.factorize(X[c])[0].astype(float) if not pd.api.types.is_numeric_dtype(X[c]) else X[c].to_numpy(float)
+        for c in X.columns
+    ]
+    key = np.nan_to_num(np.column_stack(columns), nan=-np.inf)  # NaN == NaN here: one missing value
+    _, first, inverse, counts = np.unique(key, axis=0, return_index=True, return_inverse=True, return_counts=True)
+    return X.iloc[first].reset_index(drop=True), inverse.reshape(-1), counts
 
 
 def shap_values(
@@ -117,15 +121,20 @@ def feature_importance(model: CatBoostRegressor, X: pd.DataFrame, features: Feat
     if not used.any():
         return 0.0
     trees = every.using(j)
-    leaves = leaf_index(model, pool(rows, features))[:, used]
+    total = counts.sum()
     if shap_method(features) == PATH_DEPENDENT:
-        values, _ = shap_path_dependent(trees, leaves)
-    else:
-        algorithm = rows["algorithm"].to_numpy()
-        values, _ = shap_interventional(
-            trees, leaves, np.repeat(leaves, counts, axis=0), algorithm, np.repeat(algorithm, counts)
-        )
-    return float((np.abs(values[:, j]) * counts).sum() / counts.sum())
+        values, _ = shap_path_dependent(trees, leaf_index(model, pool(rows, features))[:, used])
+        return float((np.abs(values[:, j]) * counts).sum() / total)
+    # Matched: the rows of an algorithm that lacks the feature (missing for them and for their whole
+    # background) give it 0; only the others need computing.
+    present = rows[feature].notna().to_numpy() if feature in features.numeric else np.ones(len(rows), bool)
+    rows, counts = rows[present].reset_index(drop=True), counts[present]
+    leaves = leaf_index(model, pool(rows, features))[:, used]
+    algorithm = rows["algorithm"].to_numpy()
+    values, _ = shap_interventional(
+        trees, leaves, np.repeat(leaves, counts, axis=0), algorithm, np.repeat(algorithm, counts)
+    )
+    return float((np.abs(values[:, j]) * counts).sum() / total)
 
 
 def subsample(n: int, max_rows: int | None, seed: int) -> np.ndarray:

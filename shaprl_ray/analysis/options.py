@@ -41,8 +41,10 @@ class SurrogateParams:
     """Shrinkage per round."""
     depth: int = 5
     """Depth of the symmetric trees."""
-    border_count: int = 254
-    """Split candidates per numeric feature (CatBoost's CPU default)."""
+    # 64 split candidates instead of CatBoost's 254 make a fit ~40% cheaper and move no scope's CV
+    # R^2 on the published data beyond its repeats' spread (benchmarks/bench_surrogate_settings.py).
+    border_count: int = 64
+    """Split candidates per numeric feature."""
     seed: int = 0
     """Random seed (CatBoost and the folds); the analysis sets it to its own ``seed``."""
     threads: int = 2

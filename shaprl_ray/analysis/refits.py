@@ -20,16 +20,19 @@ The tasks:
 
 from __future__ import annotations
 
-import multiprocessing
 import time
 from collections import defaultdict
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import pandas as pd
+
+# loky (scikit-learn's process pool, through joblib) starts fresh interpreters, never a fork of a
+# process holding CatBoost's threads, and unlike multiprocessing's spawn it does not re-run the
+# caller's __main__ script in them: the analysis may be called from any script.
+from joblib.externals.loky import ProcessPoolExecutor
 from threadpoolctl import threadpool_limits
 
 from shaprl_ray.analysis.explanation import (
@@ -170,11 +173,7 @@ class Runner:
     def __enter__(self) -> Runner:
         if self.workers > 1:
             self._pool: ProcessPoolExecutor | None = ProcessPoolExecutor(
-                max_workers=self.workers,
-                # spawn: a fresh interpreter per worker, never a fork of a process holding CatBoost's threads
-                mp_context=multiprocessing.get_context("spawn"),
-                initializer=_install,
-                initargs=(self.data,),
+                max_workers=self.workers, initializer=_install, initargs=(self.data,)
             )
         else:
             self._pool = None
@@ -182,9 +181,9 @@ class Runner:
             _install(self.data)
         return self
 
-    def __exit__(self, *exc: object) -> None:
+    def __exit__(self, kind: object, *exc: object) -> None:
         if self._pool is not None:
-            self._pool.shutdown(cancel_futures=True)
+            self._pool.shutdown(wait=True, kill_workers=kind is not None)
         else:
             self._limits.unregister()
             _DATA.clear()

@@ -356,7 +356,8 @@ def verdict(s: SurrogateScore) -> str:
     if paper:
         relation = {"better": "better than", "worse": "worse than"}.get(paper.verdict, "comparable to")
         versus = f"; {relation} the paper's surrogate ({fmt(s.paper_rf_cv_r2)})"
-    return f"informative: {interval}, permutation p = {fmt(s.p_permutation)}, {fmt(s.ceiling_share)} of the ceiling{versus}"
+    ceiling_share = f"{fmt(s.ceiling_share)} of the ceiling"
+    return f"informative: {interval}, permutation p = {fmt(s.p_permutation)}, {ceiling_share}{versus}"
 
 
 def ceiling(s: SurrogateScore) -> str:

@@ -246,8 +246,8 @@ def shap_interventional(
         if len(ref) == 0:
             raise DatasetError(f"no background rows for group {g!r}")
         # hist[t, q]: share of the background in leaf q of tree t.
-        hist = np.bincount((ref + size * np.arange(n_trees)).ravel(), minlength=n_trees * size)
-        hist = hist.reshape(n_trees, size) / len(ref)
+        counts = np.bincount((ref + size * np.arange(n_trees)).ravel(), minlength=n_trees * size)
+        hist = counts.reshape(n_trees, size) / len(ref)
         by_mr = hist @ to_mr  # (trees, M * size + r): background share with bits r off M
         w = np.add.reduceat(by_mr[:, at_mr] * leaf_values, starts, axis=1)  # (trees, (M, s) pairs)
         values = w[:, where].reshape(n_trees, size, size)  # (trees, M, p)
