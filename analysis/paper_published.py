@@ -113,6 +113,45 @@ def scores_table(summary: Summary, old_ceiling: dict[str, float]) -> list[str]:
     return lines
 
 
+def headline(summary: Summary) -> list[str]:
+    """The findings in words, every number from the summary: ceilings, the paper's surrogates, the nulls."""
+    scores = summary.surrogates
+    by_type = {t: [s for s in scores if s.scope_type == t] for t in ("pooled", "algorithm", "task_direction")}
+    paper = ", ".join(f"{s.scope} {_f(s.paper_rf_cv_r2)}" for s in by_type["algorithm"])
+    pooled = by_type["pooled"][0] if by_type["pooled"] else None
+    verdicts = [s.comparisons["paper_rf"].verdict for s in scores if "paper_rf" in s.comparisons]
+    shares = [s.ceiling_share for s in scores if s.ceiling_share is not None and s.informative]
+    trusted = [s.scope for s in scores if not s.informative]
+    noise = [
+        f"{scope} {r.feature}"
+        for scope, ranking in summary.rankings.items()
+        if "/" not in scope
+        for r in ranking
+        if r.significant is False and r.feature in HYPERPARAMETERS
+    ]
+    ceilings = ", ".join(f"{s.scope} {_f(s.r2_ceiling)}" for s in scores[:5])
+    lines = [
+        f"- **The paper's own surrogates, scored out of sample** on the same grouped folds: its per-algorithm "
+        f"forests (Pattern 1: four hyperparameters, no task or direction) reach a CV R^2 of {paper}"
+        + (f"; its Pattern-4 forest on seed means, {_f(pooled.paper_rf_cv_r2)} pooled" if pooled else "")
+        + f". CatBoost with the task and direction is better in {verdicts.count('better')} of {len(verdicts)} "
+        f"scopes, comparable in {verdicts.count('comparable')}, worse in {verdicts.count('worse')}.",
+        f"- **Seed ceiling** (intraclass correlation): {ceilings}; "
+        + (
+            f"the informative surrogates reach {_f(min(shares), 2)} to {_f(max(shares), 2)} of it."
+            if shares
+            else "no surrogate is informative."
+        ),
+        "- **Not informative** (the permutation test or the interval's lower end): "
+        + (", ".join(trusted) if trusted else "none")
+        + ".",
+        "- **Hyperparameters indistinguishable from their permutation null** (pooled and per algorithm, Holm): "
+        + (", ".join(noise) if noise else "none")
+        + ".",
+    ]
+    return lines
+
+
 def _entry(r: RankingEntry) -> str:
     mark = "" if r.significant else " (n.s.)"
     return (
@@ -332,6 +371,8 @@ def main(argv: list[str] | None = None) -> int:
                 "",
                 f"{summary.study.n_rows} rows, {summary.study.n_configs} configurations; analysis took "
                 f"{wall:.0f} s on this machine ({summary.options.surrogate.threads} worker processes).",
+                "",
+                *headline(summary),
                 "",
                 "### Can the surrogates be trusted?",
                 "",

@@ -255,7 +255,10 @@ def _cells(rows: pd.DataFrame, columns: list[str]) -> np.ndarray:
     """Each row's cell of ``columns`` as one label ('' for no columns)."""
     if not columns:
         return np.full(len(rows), "", dtype=object)
-    return rows[columns].astype(str).agg("/".join, axis=1).to_numpy()
+    label = rows[columns[0]].astype(str)
+    for c in columns[1:]:
+        label = label + "/" + rows[c].astype(str)
+    return label.to_numpy(dtype=object)
 
 
 @dataclass
