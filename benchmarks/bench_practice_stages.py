@@ -86,7 +86,7 @@ def main() -> None:
     from shaprl_ray.analysis.options import SurrogateParams
     from shaprl_ray.analysis.pipeline import load
     from shaprl_ray.analysis.practice import FittedScope, PracticeOptions, assemble, practice_stage
-    from shaprl_ray.analysis.surrogate import design_matrix, feature_set, fit_catboost, folds_of
+    from shaprl_ray.analysis.surrogate import design_matrix, feature_set, fit_catboost, repeated_folds
     from shaprl_ray.analysis.targets import target_values
     from shaprl_ray.store.importers import import_shap_rlrobo
     from shaprl_ray.vocab import ALGORITHMS, HYPERPARAMETERS, TABLE1
@@ -97,7 +97,7 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory(prefix="bench-practice-") as tmp:
         import_shap_rlrobo(args.data, Path(tmp) / "dataset")
-        frame, y_gap, _ = load(Path(tmp) / "dataset", "gap")
+        frame, y_gap, _, _ = load(Path(tmp) / "dataset", "gap")
 
     def bare_fit() -> float:
         X = frame[["algorithm", *HYPERPARAMETERS]].copy()
@@ -130,7 +130,7 @@ def main() -> None:
         t = time.perf_counter()
         oof = np.empty_like(y)
         folds = []
-        for train, test in folds_of(rows["config_id"].to_numpy(), FOLDS, params.seed):
+        for train, test in repeated_folds(rows["config_id"].to_numpy(), FOLDS, 1, params.seed)[0]:
             fold = _predictor(fit_catboost(X.iloc[train], y[train], features, params), features)
             folds.append((fold, test))
             oof[test] = fold(rows.iloc[test])

@@ -123,7 +123,8 @@ def test_sweep_job_trains_every_planned_trial_on_the_cluster(ray_head, write_stu
     # The trial ran on the head's cluster (--address auto), not on a Ray the job started itself.
     assert info.driver_info is not None, "the job's driver never connected to the cluster"
     actors = list_actors(address=ray_head, filters=[("job_id", "=", info.driver_info.id)], limit=100)
-    assert "ImplicitFunc" in {a.class_name for a in actors}  # Tune's trainable actor
+    # Tune's trainable actor; Ray names it by its qualified name on some platforms.
+    assert "ImplicitFunc" in {a.class_name.rsplit(".", 1)[-1] for a in actors}
 
 
 @pytest.mark.slow

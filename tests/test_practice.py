@@ -17,7 +17,7 @@ from shaprl_ray.analysis.practice import (
     practice_stage,
     readme_tables,
 )
-from shaprl_ray.analysis.surrogate import FeatureSet, design_matrix, feature_set, fit_catboost, folds_of
+from shaprl_ray.analysis.surrogate import FeatureSet, design_matrix, feature_set, fit_catboost, repeated_folds
 from shaprl_ray.vocab import HYPERPARAMETERS, TABLE1
 
 PARAMS = SurrogateParams(iterations=60)
@@ -58,7 +58,7 @@ def section() -> PracticeSection:
     X = design_matrix(rows, features)
     oof = np.empty_like(y)
     folds = []
-    for train, test in folds_of(rows["config_id"].to_numpy(), 3, 0):
+    for train, test in repeated_folds(rows["config_id"].to_numpy(), 3, 1, 0)[0]:
         fold = fit_catboost(X.iloc[train], y[train], features, PARAMS)
         folds.append((_predictor(fold, features), test))
         oof[test] = folds[-1][0](rows.iloc[test])
