@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -52,11 +53,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from shaprl_ray.training.sweep import RunOptions, sweep
 
     run = RunOptions(
-        max_concurrent=args.max_concurrent, address=args.address, storage=args.storage, progress=_progress(args)
+        max_concurrent=args.max_concurrent,
+        max_attempts=args.max_attempts,
+        address=args.address,
+        storage=args.storage,
+        progress=_progress(args),
     )
-    summary = sweep(study, args.out, run, retry_failed=args.retry_failed)
+    summary = sweep(study, args.out, run, retry_failed=args.retry_failed, retry_lost=args.retry_lost)
     print(f"shaprl sweep: {args.out}: {summary.line()}")
-    return 0 if summary.missing == 0 else 1
+    return 0 if summary.missing == 0 and summary.lost == 0 else 1
 
 
 def cmd_import(args: argparse.Namespace) -> int:
@@ -157,7 +162,25 @@ def _sweep(p: argparse.ArgumentParser) -> None:
     p.add_argument("--address", default=None, help="Ray cluster address (default: an embedded local Ray)")
     p.add_argument("--storage", default=None, help="Tune storage path or URI (default: OUT/tune)")
     p.add_argument("--retry-failed", action="store_true", help="retrain trials whose row says failed")
+    p.add_argument(
+        "--retry-lost",
+        action="store_true",
+        help="give trials the infrastructure lost (status lost) a fresh allowance of attempts",
+    )
+    p.add_argument(
+        "--max-attempts",
+        type=_positive,
+        default=None,
+        help="starts of one trial over every run on OUT before it stays lost (default: 2 x (retries + 1))",
+    )
     p.add_argument("--progress", choices=PROGRESS, default=None, help="default: bar locally, log on a cluster")
+
+
+def _positive(value: str) -> int:
+    number = int(value)
+    if number < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {number}")
+    return number
 
 
 def _validate(p: argparse.ArgumentParser) -> None:
@@ -224,13 +247,41 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+#: The path arguments of each job command: every one must be absolute or a URI in a Ray job.
+JOB_PATHS = {"sweep": ("out", "storage"), "validate": ("analysis", "out")}
+#: Set by Ray's job supervisor in the environment of every ``ray job submit`` entrypoint (Ray's
+#: ``RAY_JOB_CONFIG_JSON_ENV_VAR``; not imported, to keep Ray out of the command line's start).
+RAY_JOB_ENV = "RAY_JOB_CONFIG_JSON_ENV_VAR"
+
+
+def shareable_path(flag: str, value: str) -> None:
+    """Refuse a relative path in a Ray job: the job's working directory is Ray's unpacked copy of
+    ``--working-dir``, which Ray deletes with the job's runtime environment (and a worker node has
+    another one), so a relative path would put results where nobody finds them again."""
+    if "://" not in value and not value.startswith("/"):
+        raise ShaprlError(
+            f"{flag} {value}: a relative path in a Ray job lands in Ray's temporary copy of the working dir; "
+            "give an absolute path on storage every node sees, or a URI such as s3://bucket/study"
+        )
+
+
 def job_main(command: str, argv: list[str]) -> int:
     """``shaprl COMMAND ARGV`` as a Ray job: attached to the cluster the job was submitted to.
 
     ``--address auto`` is added unless ARGV names an address; under ``ray job submit`` Ray sets
-    ``RAY_ADDRESS`` in the job's environment and ``auto`` resolves to it. Used by ``jobs/*.py``.
+    ``RAY_ADDRESS`` in the job's environment and ``auto`` resolves to it. Under ``ray job submit``
+    path arguments must be absolute or URIs (:func:`shareable_path`). Used by ``jobs/*.py``.
     """
     argv = list(argv)
+    if RAY_JOB_ENV in os.environ:
+        args = build_parser().parse_args([command, *argv])  # a bad argument ends here, as in main()
+        try:
+            for name in JOB_PATHS.get(command, ()):
+                if getattr(args, name, None) is not None:
+                    shareable_path(f"--{name}" if name != "analysis" else name, getattr(args, name))
+        except ShaprlError as exc:
+            print(f"shaprl {command}: error: {exc}", file=sys.stderr)
+            return 2
     if not any(arg == "--address" or arg.startswith("--address=") for arg in argv):
         argv += ["--address", "auto"]
     return main([command, *argv])

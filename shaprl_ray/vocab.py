@@ -11,6 +11,7 @@ Name                        Meaning
 :data:`TABLE1`              algorithm -> {hyperparameter: :class:`Range`} (the paper's Table 1)
 :data:`ROW_KINDS`           the dataset's ``row_kind``: a sampled study trial or a validation one
 :data:`STATUSES`            the dataset's ``status`` of a trial
+:data:`ERROR_KINDS`         why a trial has no measurement: its own failure, or the infrastructure's
 :data:`SCOPE_TYPES`         what one surrogate is fitted on: all rows, one algorithm, one context
 :data:`GOALS`               what a selection looks for: the best or the worst configuration
 :data:`CONTEXT`             the columns that make a context (task x direction)
@@ -53,7 +54,16 @@ HYPERPARAMETERS = (
 #: Hyperparameters drawn from a list; they are integers in SB3 and in the dataset.
 INTEGER_HYPERPARAMETERS = ("n_steps", "buffer_size")
 ROW_KINDS = ("study", "validation")
-STATUSES = ("ok", "failed")
+#: ``ok``: measured; ``failed``: the trial itself failed (an SB3 error, a diverged policy), which is
+#: data; ``lost``: the infrastructure lost it (its worker or node died, its row could not be
+#: written) after every retry, which is not data (a rerun, or ``shaprl sweep --retry-lost``, trains it).
+STATUSES = ("ok", "failed", "lost")
+#: The dataset's ``error_kind``: null for an ``ok`` row, ``trial`` for a ``failed`` one, and for a
+#: ``lost`` one what lost it: ``worker_died`` (its worker process died or was killed), ``node_died``
+#: (its node went away), ``oom`` (Ray's memory monitor killed it), ``preempted`` (its node was
+#: drained for preemption), ``io`` (its row or model could not be written), ``exception`` (any other
+#: error outside the trial's own code), ``attempts`` (it reached the cap on attempts across runs).
+ERROR_KINDS = ("trial", "worker_died", "node_died", "oom", "preempted", "io", "exception", "attempts")
 SCOPE_TYPES = ("pooled", "algorithm", "task_direction")
 GOALS = ("best", "worst")
 CONTEXT = ("task", "direction")

@@ -20,12 +20,15 @@ from __future__ import annotations
 
 import hashlib
 import io
+import json
 import logging
 import os
 import shlex
+import socket
 import time
 import uuid
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +38,16 @@ import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 
 from shaprl_ray.errors import DatasetError, StudyError
-from shaprl_ray.store.schema import PLAN_COLUMNS, PLAN_SCHEMA, RENAMED, check_table, migrate, validate_rows
+from shaprl_ray.store.schema import (
+    PLAN_COLUMNS,
+    PLAN_SCHEMA,
+    RENAMED,
+    SCHEMA,
+    check_table,
+    lost_row,
+    migrate,
+    validate_rows,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -46,6 +58,16 @@ RESULTS_DIR = "results"
 CORRUPT_DIR = ".corrupt"
 MODELS_DIR = "models"
 TUNE_DIR = "tune"
+ATTEMPTS_DIR = "attempts"
+LOCK_FILE = ".lock"
+MARKER_PREFIX = ".storage-"
+#: How long a lease lives without renewal, seconds: a driver that died without releasing its lease
+#: (kill -9, a lost head) blocks its folder this long, unless its death can be seen sooner
+#: (``alive`` in :meth:`ResultStore.acquire_lock`).
+LOCK_TTL_S = 120.0
+#: An object store has no create-only write through pyarrow: a lease is written, then read back
+#: after this long (seconds) to see whose write won.
+LOCK_SETTLE_S = 2.0
 
 
 def is_uri(path: str | os.PathLike) -> bool:
@@ -58,7 +80,9 @@ def filesystem(out: str | os.PathLike) -> tuple[pafs.FileSystem, str]:
     if is_uri(out):
         fs, root = pafs.FileSystem.from_uri(str(out))
         return fs, root.rstrip("/")
-    return pafs.LocalFileSystem(), str(Path(out).resolve())
+    # abspath, not resolve(): a symlink on the driver (/mnt/shared -> /efs/fs-...) must stay the
+    # path every node knows, not become a target that workers may not have.
+    return pafs.LocalFileSystem(), os.path.abspath(out)
 
 
 class ResultStore:
@@ -95,24 +119,51 @@ class ResultStore:
         return self.uri(TUNE_DIR)
 
     # --- atomic writes -------------------------------------------------------------------------
-    def put(self, path: str, data: bytes) -> None:
-        """Write ``data`` to ``path`` so that it appears whole or not at all."""
+    def put(self, path: str, data: bytes, create_only: bool = False) -> bool:
+        """Write ``data`` to ``path`` so that it appears whole or not at all; True if it was written.
+
+        :param create_only: leave a file already at ``path`` alone (return False). On a local or
+            NFS folder this is atomic (a hard link, which fails if the name exists); an object
+            store's check and PUT are two requests, so there the caller must hold the folder's lock.
+        """
         folder, name = path.rsplit("/", 1)
+        if create_only and not self.local and self.exists(path):
+            return False
         self.fs.create_dir(folder, recursive=True)
         target = f"{folder}/.{name}.{uuid.uuid4().hex}.tmp" if self.local else path
         with self.fs.open_output_stream(target) as stream:
             stream.write(data)
-        if self.local:
-            try:
-                _fsync(target)
+        if not self.local:
+            return True
+        try:
+            _fsync(target)
+            if create_only:
+                try:
+                    os.link(target, path)
+                except FileExistsError:
+                    return False
+            else:
                 self.fs.move(target, path)
-                _fsync(folder)
-            finally:
-                if os.path.exists(target):
-                    os.unlink(target)
+            _fsync(folder)
+        finally:
+            if os.path.exists(target):
+                os.unlink(target)
+        return True
 
     def exists(self, path: str) -> bool:
         return self.fs.get_file_info(path).type == pafs.FileType.File
+
+    def read_bytes(self, path: str) -> bytes | None:
+        """The bytes of the file at ``path``, or None if there is none."""
+        try:
+            with self.fs.open_input_stream(path) as stream:
+                return bytes(stream.read())
+        except FileNotFoundError:
+            return None
+        except OSError:
+            if not self.exists(path):  # object stores say "not found" as a plain OSError
+                return None
+            raise
 
     # --- the study and its plan ----------------------------------------------------------------
     def has_plan(self) -> bool:
@@ -125,12 +176,13 @@ class ResultStore:
         corrupt both, so that raises :class:`StudyError` before anything is written.
         """
         table = pa.Table.from_pylist([{k: r[k] for k in PLAN_COLUMNS} for r in rows], schema=PLAN_SCHEMA)
-        if self.has_plan():
+        if self.has_plan() or not self.put(self.path(PLAN_FILE), _parquet_bytes(table), create_only=True):
             if not self.read_plan_table().equals(table):
                 raise StudyError(f"{self.location}: holds the plan of a different study or seed; choose another --out")
             return
+        # The plan first, create-only: of two drivers racing on an empty folder one plan wins, and
+        # the study file always describes the plan that is there.
         self.put(self.path(STUDY_FILE), study_toml.encode())
-        self.put(self.path(PLAN_FILE), _parquet_bytes(table))
 
     def read_plan_table(self) -> pa.Table:
         """The stored plan in today's plan schema (plans of earlier versions migrated)."""
@@ -184,6 +236,18 @@ class ResultStore:
         self.put(path, _parquet_bytes(validate_rows(rows)))
         return path
 
+    def write_lost_row(self, row: Mapping[str, Any], error: str, error_kind: str) -> bool:
+        """Record that the infrastructure lost ``row``'s trial (:func:`~shaprl_ray.store.schema.lost_row`),
+        unless it has a finished row: an ``ok`` or ``failed`` row is never replaced. True if written."""
+        path = self.row_path(row["trial_id"])
+        data = _parquet_bytes(validate_rows([lost_row(row, error, error_kind)]))
+        if self.put(path, data, create_only=True):
+            return True
+        if self.row_status(row["trial_id"]) != "lost":
+            return False
+        self.put(path, data)  # a newer loss of a lost trial: its attempts and error are newer
+        return True
+
     def has_row(self, trial_id: str) -> bool:
         return self.exists(self.row_path(trial_id))
 
@@ -200,24 +264,26 @@ class ResultStore:
         return _parquet_files(self.fs, self.path(RESULTS_DIR))
 
     def statuses(self) -> dict[str, str]:
-        """trial_id -> status of every trial with a row file.
+        """trial_id -> status of every trial with a row file (see :meth:`inventory`)."""
+        table = self.inventory()
+        return dict(zip(table.column("trial_id").to_pylist(), table.column("status").to_pylist(), strict=True))
+
+    def inventory(self) -> pa.Table:
+        """Every usable row, in today's schema (an empty table if there is none).
 
         A row file that cannot be read or breaks the schema (a disk that lied, a file copied in by
         hand) is moved to ``results/.corrupt/``: its trial counts as missing, so the next sweep
         trains it again instead of every later resume failing on it.
         """
         files = self.row_files()
-        if not files:
-            return {}
-        try:
-            table = _read_tables(self.fs, files)
-            check_table(table)
-        except (OSError, pa.ArrowInvalid, pa.ArrowTypeError, DatasetError):
-            files = [f for f in files if not self._quarantine_if_unusable(f)]
-            if not files:
-                return {}
-            table = _read_tables(self.fs, files)
-        return dict(zip(table.column("trial_id").to_pylist(), table.column("status").to_pylist(), strict=True))
+        if files:
+            try:
+                table = _read_tables(self.fs, files)
+                check_table(table)
+                return table
+            except (OSError, pa.ArrowInvalid, pa.ArrowTypeError, DatasetError):
+                files = [f for f in files if not self._quarantine_if_unusable(f)]
+        return _read_tables(self.fs, files) if files else SCHEMA.empty_table()
 
     def fingerprint(self) -> str:
         """SHA-256 of every row file's name and bytes: equal fingerprints, equal datasets."""
@@ -232,6 +298,96 @@ class ResultStore:
         """Delete the row files of ``trial_ids`` (to retrain failed trials)."""
         for trial_id in trial_ids:
             self.fs.delete_file(self.row_path(trial_id))
+
+    # --- attempts ------------------------------------------------------------------------------
+    def begin_attempt(self, trial_id: str, info: Mapping[str, Any]) -> int:
+        """Record that ``trial_id`` starts once more (``info``: where, when); return its attempts so far,
+        this one included."""
+        name = f"{time.strftime('%Y%m%dT%H%M%S')}-{uuid.uuid4().hex[:12]}.json"
+        self.put(self.path(ATTEMPTS_DIR, trial_id, name), json.dumps(dict(info), sort_keys=True).encode())
+        return self.attempts(trial_id)
+
+    def attempts(self, trial_id: str) -> int:
+        """Starts of ``trial_id`` recorded so far, over every run on this folder."""
+        selector = pafs.FileSelector(self.path(ATTEMPTS_DIR, trial_id), allow_not_found=True)
+        return sum(1 for i in self.fs.get_file_info(selector) if i.type == pafs.FileType.File)
+
+    def attempt_counts(self) -> dict[str, int]:
+        """trial_id -> starts recorded so far, for every trial that ever started (one listing)."""
+        selector = pafs.FileSelector(self.path(ATTEMPTS_DIR), allow_not_found=True, recursive=True)
+        counts: dict[str, int] = {}
+        prefix = self.path(ATTEMPTS_DIR) + "/"
+        for info in self.fs.get_file_info(selector):
+            if info.type == pafs.FileType.File and info.path.startswith(prefix):
+                trial_id = info.path[len(prefix) :].split("/", 1)[0]
+                counts[trial_id] = counts.get(trial_id, 0) + 1
+        return counts
+
+    def clear_attempts(self, trial_ids: Iterable[str]) -> None:
+        """Forget the attempts of ``trial_ids`` (``--retry-lost`` gives them a fresh allowance)."""
+        for trial_id in trial_ids:
+            folder = self.path(ATTEMPTS_DIR, trial_id)
+            if self.fs.get_file_info(folder).type == pafs.FileType.Directory:
+                self.fs.delete_dir(folder)
+
+    # --- shared storage ------------------------------------------------------------------------
+    def write_marker(self) -> str:
+        """Write a new storage marker (``.storage-<nonce>``) and return its name: a node sees this
+        folder if and only if it sees the marker (:meth:`sees_marker`)."""
+        name = f"{MARKER_PREFIX}{uuid.uuid4().hex}"
+        self.put(self.path(name), f"{socket.gethostname()} {time.time():.3f}\n".encode())
+        return name
+
+    def sees_marker(self, name: str) -> bool:
+        """Whether this process sees the marker ``name`` (False on a node with a disk of its own)."""
+        return self.exists(self.path(name))
+
+    def remove_marker(self, name: str) -> None:
+        if self.exists(self.path(name)):
+            self.fs.delete_file(self.path(name))
+
+    # --- one driver per folder -----------------------------------------------------------------
+    def read_lock(self) -> dict[str, Any] | None:
+        """The lease in ``.lock`` (its holder and expiry, seconds since the epoch), or None."""
+        data = self.read_bytes(self.path(LOCK_FILE))
+        if data is None:
+            return None
+        try:
+            lease = json.loads(data)
+        except ValueError:
+            return {"token": None, "expires": 0.0}  # unreadable: nobody can renew it
+        return lease if isinstance(lease, dict) else {"token": None, "expires": 0.0}
+
+    def acquire_lock(
+        self,
+        holder: Mapping[str, Any],
+        alive: Callable[[Mapping[str, Any]], bool | None] = lambda lease: None,
+        ttl_s: float = LOCK_TTL_S,
+    ) -> Lease:
+        """Take this folder's lease for ``holder`` (what names the driver: host, pid, job); renew it
+        with :meth:`Lease.renew` well within ``ttl_s`` seconds and end it with :meth:`Lease.release`.
+
+        A lease already there is taken over when it has expired or when ``alive`` says its holder
+        is dead (False; None: cannot tell, so the lease holds until it expires). Otherwise this
+        raises :class:`StudyError` naming the holder.
+        """
+        lease = {**holder, "token": uuid.uuid4().hex, "expires": time.time() + ttl_s}
+        path, data = self.path(LOCK_FILE), json.dumps(lease, sort_keys=True).encode()
+        created = self.put(path, data, create_only=True)
+        if not created:
+            current = self.read_lock() or {"expires": 0.0}
+            if current.get("expires", 0.0) > time.time() and alive(current) is not False:
+                raise StudyError(f"{self.location}: another driver is running this folder ({_describe(current)})")
+            logger.warning("%s: taking over the lease of a driver that is gone (%s)", self.location, _describe(current))
+            self.put(path, data)
+        # A local create-only write is atomic; a takeover, or any write to an object store, may
+        # race with another driver's: wait for a racing write to land, then see whose write won.
+        if not (created and self.local):
+            time.sleep(LOCK_SETTLE_S)
+            won = self.read_lock() or {}
+            if won.get("token") != lease["token"]:
+                raise StudyError(f"{self.location}: another driver is running this folder ({_describe(won)})")
+        return Lease(self, lease, ttl_s)
 
     def read(self) -> pd.DataFrame:
         """Every row, in today's schema, checked against it (:func:`~shaprl_ray.store.schema.check_table`)."""
@@ -257,10 +413,44 @@ class ResultStore:
         """Copy a saved model into ``models/`` (nothing to copy if it was saved there); return its URI."""
         name = Path(local_path).name
         target = self.path(MODELS_DIR, name)
-        if not (self.local and str(Path(local_path).resolve()) == target):
+        if not (self.local and os.path.abspath(local_path) == target):
             self.fs.create_dir(self.path(MODELS_DIR), recursive=True)
             pafs.copy_files(str(local_path), target, destination_filesystem=self.fs)
         return self.uri(MODELS_DIR, name)
+
+
+@dataclass
+class Lease:
+    """A driver's hold on a folder (:meth:`ResultStore.acquire_lock`)."""
+
+    store: ResultStore
+    lease: dict[str, Any]
+    ttl_s: float
+
+    def renew(self) -> None:
+        """Push the expiry ``ttl_s`` seconds ahead; :class:`StudyError` if another driver took the
+        lease over meanwhile (this one was thought dead: it must stop writing)."""
+        current = self.store.read_lock() or {}
+        if current.get("token") != self.lease["token"]:
+            raise StudyError(
+                f"{self.store.location}: this driver's lease was taken over by another ({_describe(current)})"
+            )
+        self.lease["expires"] = time.time() + self.ttl_s
+        self.store.put(self.store.path(LOCK_FILE), json.dumps(self.lease, sort_keys=True).encode())
+
+    def release(self) -> None:
+        """End the lease (if it is still this driver's)."""
+        current = self.store.read_lock() or {}
+        if current.get("token") == self.lease["token"]:
+            self.store.fs.delete_file(self.store.path(LOCK_FILE))
+
+
+def _describe(lease: Mapping[str, Any]) -> str:
+    """A lease's holder in words, for the one-line refusal."""
+    who = ", ".join(f"{k} {lease[k]}" for k in ("host", "pid", "job", "cluster") if lease.get(k))
+    expires = lease.get("expires", 0.0) - time.time()
+    left = f"its lease expires in {expires:.0f} s unless renewed" if expires > 0 else "its lease has expired"
+    return f"{who or 'unknown holder'}; {left}; remove {LOCK_FILE} only if that driver is surely gone"
 
 
 def read_results(path: str | os.PathLike) -> pd.DataFrame:

@@ -6,7 +6,7 @@ before they are written and again when they are read (:mod:`shaprl_ray.store.res
 that breaks the contract never reaches the analysis.
 
 Datasets written by earlier versions are read through :func:`migrate`: renamed columns get their
-new name, and columns added since then read as null.
+new name, and columns added since then read as null (``error_kind`` is derived, see there).
 """
 
 from __future__ import annotations
@@ -15,10 +15,11 @@ from collections.abc import Iterable, Mapping
 from typing import Any
 
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from shaprl_ray.common import to_python
 from shaprl_ray.errors import DatasetError
-from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, HYPERPARAMETERS, ROW_KINDS, STATUSES, TASKS
+from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, ERROR_KINDS, HYPERPARAMETERS, ROW_KINDS, STATUSES, TASKS
 
 # (name, type, nullable, meaning). The README's schema table is generated from this list.
 COLUMNS: tuple[tuple[str, pa.DataType, bool, str], ...] = (
@@ -54,9 +55,19 @@ COLUMNS: tuple[tuple[str, pa.DataType, bool, str], ...] = (
     ("sensitivity_json", pa.string(), True, "partial derivatives and noise of S(theta), JSON (optional)"),
     ("wall_s", pa.float64(), True, "wall time of the trial, seconds"),
     ("steps_per_s", pa.float64(), True, "training environment steps per second"),
-    ("status", pa.string(), False, "ok or failed"),
-    ("error", pa.string(), True, "why a failed trial failed"),
+    ("status", pa.string(), False, "ok, failed (the trial failed: data) or lost (infrastructure lost it: no data)"),
+    ("error", pa.string(), True, "why a failed or lost trial has no measurement"),
+    (
+        "error_kind",
+        pa.string(),
+        True,
+        "null if ok; trial if failed; if lost, what lost it: worker_died, node_died, oom, preempted, io, "
+        "exception or attempts",
+    ),
     ("model_path", pa.string(), True, "saved SB3 model, if the study saves models"),
+    ("attempts", pa.int64(), True, "starts of this trial so far, over every run on the folder"),
+    ("node_id", pa.string(), True, "Ray node id of the node the trial ran on"),
+    ("hostname", pa.string(), True, "host name of that node (an EC2 instance's, a Kubernetes pod's)"),
     ("provenance", pa.string(), False, "who produced the row: shaprl-ray or an importer's source"),
     ("shaprl_version", pa.string(), True, "shaprl-ray version that trained the policy"),
     ("sb3_version", pa.string(), True, "stable-baselines3 version"),
@@ -105,13 +116,27 @@ CATEGORIES = {
     "direction": tuple(DIRECTIONS),
     "status": STATUSES,
     "row_kind": ROW_KINDS,
+    "error_kind": ERROR_KINDS,
 }
+#: The error of a row that shaprl-ray 0.1.0 wrote for a trial whose worker kept dying: the
+#: infrastructure's loss, recorded then as ``failed`` (see :func:`migrate`).
+LEGACY_LOST_PREFIX = "worker failed after"
 
 
 def failed_row(row: Mapping[str, Any], error: str) -> dict[str, Any]:
-    """``row`` as a failed trial's row: ``status = "failed"``, ``error`` (at most 2,000 characters),
-    and every :data:`MEASURED` column null, so no partial measurement reaches the dataset."""
-    return {**row, "status": "failed", "error": error[:2000], **dict.fromkeys(MEASURED)}
+    """``row`` as a failed trial's row: ``status = "failed"``, ``error_kind = "trial"``, ``error`` (at
+    most 2,000 characters), and every :data:`MEASURED` column null, so no partial measurement
+    reaches the dataset."""
+    return {**row, "status": "failed", "error": error[:2000], "error_kind": "trial", **dict.fromkeys(MEASURED)}
+
+
+def lost_row(row: Mapping[str, Any], error: str, error_kind: str) -> dict[str, Any]:
+    """``row`` as the row of a trial the infrastructure lost: ``status = "lost"``, ``error_kind``
+    (one of :data:`~shaprl_ray.vocab.ERROR_KINDS` but ``trial``), ``error`` (at most 2,000
+    characters) and no measurement. The analysis never uses it; a rerun trains the trial again."""
+    if error_kind == "trial" or error_kind not in ERROR_KINDS:
+        raise ValueError(f"not the kind of an infrastructure loss: {error_kind!r}")
+    return {**row, "status": "lost", "error": error[:2000], "error_kind": error_kind, **dict.fromkeys(MEASURED)}
 
 
 def schema_markdown() -> str:
@@ -168,7 +193,7 @@ def check_table(table: pa.Table, schema: pa.Schema = SCHEMA) -> None:
     for name, allowed in CATEGORIES.items():
         if name not in schema.names:
             continue
-        bad = set(table.column(name).to_pylist()) - set(allowed)
+        bad = set(table.column(name).to_pylist()) - set(allowed) - {None}  # nulls: checked above
         if bad:
             raise DatasetError(f"column '{name}': unknown value(s) {sorted(bad)}; expected one of {list(allowed)}")
 
@@ -177,9 +202,14 @@ def migrate(table: pa.Table) -> pa.Table:
     """``table`` in today's schema: renamed columns get their new name, missing nullable ones null.
 
     Columns the schema does not know are dropped; a missing required column is left missing, for
-    :func:`check_table` to name.
+    :func:`check_table` to name. Rows written before ``error_kind`` existed get it from what they
+    say: a failed row is the trial's failure (``trial``), except the rows 0.1.0 wrote for trials
+    whose worker kept dying (their error starts with :data:`LEGACY_LOST_PREFIX`), which were the
+    infrastructure's loss and read as ``status = "lost"``, ``error_kind = "worker_died"``.
     """
     table = table.rename_columns([RENAMED.get(name, name) for name in table.column_names])
+    if "error_kind" not in table.column_names and {"status", "error"} <= set(table.column_names):
+        table = _derive_error_kind(table)
     columns, fields = [], []
     for field in SCHEMA:
         if field.name in table.column_names:
@@ -193,6 +223,16 @@ def migrate(table: pa.Table) -> pa.Table:
         columns.append(column)
         fields.append(pa.field(field.name, column.type, nullable=field.nullable))
     return pa.Table.from_arrays(columns, schema=pa.schema(fields))
+
+
+def _derive_error_kind(table: pa.Table) -> pa.Table:
+    status = table.column("status").cast(pa.string())
+    error = table.column("error").cast(pa.string())
+    failed = pc.equal(status, "failed")
+    lost = pc.and_(failed, pc.fill_null(pc.starts_with(error, LEGACY_LOST_PREFIX), False))
+    kind = pc.if_else(lost, "worker_died", pc.if_else(failed, "trial", pa.scalar(None, pa.string())))
+    table = table.set_column(table.schema.get_field_index("status"), "status", pc.if_else(lost, "lost", status))
+    return table.append_column("error_kind", kind)
 
 
 def _family(t: pa.DataType) -> str:

@@ -24,6 +24,7 @@ A study file names a subset of the paper's grid and the budgets; every key it om
     [resources]                  # per trial; torch gets floor(cpu) threads
     cpu = 1
     gpu = 0                      # fractions share a GPU
+    memory = 0                   # GiB Ray reserves for the trial (0: none); trials wait for room
 
     [space.PPO]                  # optional: narrow Table 1 (never widen it)
     n_steps = [128, 512]
@@ -55,6 +56,9 @@ from shaprl_ray.study import space
 from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, TABLE1, TASKS, Range
 
 PRESETS = ("paper", "small", "smoke")
+#: Study keys that only schedule trials: a rerun on a study folder may change them, while every
+#: other key decides the plan or what a trial computes and must match the stored study.
+SCHEDULING_KEYS = ("retries", "resources")
 #: SB3 arguments the trial sets itself; a study may not override them.
 RESERVED_SB3 = ("policy", "env", "seed", "verbose", "tensorboard_log", "device", "_init_setup_model")
 #: Extra study-level SB3 options the trial turns into SB3 objects, per algorithm.
@@ -69,6 +73,16 @@ class Resources:
     """CPUs per trial; torch gets ``floor(cpu)`` intra-op threads."""
     gpu: float = 0
     """GPUs per trial; fractions share a GPU."""
+    memory: float = 0
+    """GiB of memory Ray reserves for each trial (its logical ``memory`` resource: a node runs only
+    as many trials as fit, and the autoscaler counts it); 0 reserves none."""
+
+    def ray_resources(self) -> dict[str, float]:
+        """The resources as ``tune.with_resources`` takes them (memory in bytes)."""
+        resources = {"cpu": self.cpu, "gpu": self.gpu}
+        if self.memory:
+            resources["memory"] = self.memory * 2**30
+        return resources
 
 
 @dataclass(frozen=True)
