@@ -6,20 +6,33 @@
 #       python jobs/sweep.py --study paper --out s3://BUCKET/paper
 #   ray down cluster.yaml
 #
-# --out must be storage that every node sees (s3://...): each trial writes its dataset row from
-# the worker that ran it, and the autoscaler terminates idle workers with their disks. A local
-# path on a multi-node cluster scatters the rows over machines that then disappear.
+# --out must be storage that every node sees (s3://..., or /mnt/shared/..., the EFS file system
+# every node mounts below): each trial writes its dataset row from the worker that ran it, and
+# the autoscaler terminates idle workers with their disks. The sweep checks this before it trains
+# (a marker every node must read back) and refuses a folder some node cannot see.
 # Resubmitting the same job on the same --out resumes the study (see jobs/sweep.py).
 #
-# Before the first `ray up`: replace 000000000000 below with your AWS account id (twice), and
-# build and push the image (see docker/Dockerfile). Ray's token authentication needs nothing
-# here: `ray up` ships this machine's ~/.ray/auth_token to the nodes and `ray job submit` sends it.
+# Before the first `ray up`: replace 000000000000 below with your AWS account id (twice) and
+# fs-00000000000000000 with your EFS file system (its mount targets admitting NFS, port 2049,
+# from the cluster's nodes), and build and push the images this file names, from the commit of
+# their tag (the image holds the locked dependencies; jobs bring the code with --working-dir):
+#
+#   git checkout e5203ab0a1b1
+#   docker build -f docker/Dockerfile -t ghcr.io/shaprl/shaprl-ray:git-e5203ab0a1b1 .
+#   docker build -f docker/Dockerfile --build-arg TORCH=cu126 -t ghcr.io/shaprl/shaprl-ray:git-e5203ab0a1b1-cu126 .
+#   docker push ghcr.io/shaprl/shaprl-ray:git-e5203ab0a1b1
+#   docker push ghcr.io/shaprl/shaprl-ray:git-e5203ab0a1b1-cu126
+#
+# A new dependency lock means new images: build them from that commit and put its hash here.
+# Ray's token authentication needs nothing here: `ray up` ships this machine's
+# ~/.ray/auth_token to the nodes and `ray job submit` sends it.
 cluster_name: shaprl-ray
 
 # 20 workers x 16 CPUs = 320 trials at once: the paper's 9,600 trials in 30 rounds.
 max_workers: 20
 upscaling_speed: 1.0
-# Workers idle this long are terminated; a sweep keeps them busy until its queue is empty.
+# Workers idle this long are terminated. A sweep runs the paper's 9,600 trials as one Tuner run,
+# longest first, so workers stay busy until the queue is empty and the tail is short trials.
 idle_timeout_minutes: 5
 
 provider:
@@ -39,15 +52,28 @@ auth:
 # Every setup and start command runs inside this container, on every node, so head and workers
 # have the same Python, torch, MuJoCo, PyBullet and Ray as the image's tests.
 docker:
-  # The image that docker/Dockerfile builds (the README documents the same name).
-  image: ghcr.io/shaprl/shaprl-ray:latest
+  # The image that docker/Dockerfile builds, tagged with the commit it was built from: a tag
+  # nobody moves, so a worker launched on the study's last day runs what its first day ran.
+  image: ghcr.io/shaprl/shaprl-ray:git-e5203ab0a1b1
   container_name: shaprl_ray
-  # A moving tag: pull so a `ray up` after a push runs the new image.
-  pull_before_run: true
+  # The tag never moves: a node pulls it once, when it does not have it.
+  pull_before_run: false
   run_options:
     # The image's ENTRYPOINT is `shaprl`; the launcher starts the container as `docker run
     # ... IMAGE bash`, which must run bash, not `shaprl bash`.
     - --entrypoint=""
+    # The shared file system (initialization_commands) at the same path inside the container.
+    - -v /mnt/shared:/mnt/shared
+
+# On every host, before its container starts: the EFS file system at /mnt/shared, writable by the
+# image's user (uid 1000), for study folders, analyses and validations that are not on S3.
+initialization_commands:
+  - >-
+    dpkg -s nfs-common >/dev/null 2>&1 || (sudo apt-get update -qq && sudo apt-get install -y -qq nfs-common)
+  - >-
+    sudo mkdir -p /mnt/shared && (mountpoint -q /mnt/shared || sudo mount -t nfs4
+    -o nfsvers=4.1,rsize=1048576,wsize=1048576,hard,timeo=600,retrans=2,noresvport
+    fs-00000000000000000.efs.us-west-2.amazonaws.com:/ /mnt/shared) && sudo chown 1000:1000 /mnt/shared
 
 available_node_types:
   head:
@@ -64,7 +90,9 @@ available_node_types:
       BlockDeviceMappings:
         - DeviceName: /dev/sda1
           Ebs:
-            VolumeSize: 100  # the image (torch, Ray) and Ray's logs and spilled objects
+            # The default AMI's own snapshot (Ray's Deep Learning AMI) is larger than 100 GB; Ray's
+            # AWS defaults give 256. Room for the images, Ray's logs and spilled objects.
+            VolumeSize: 256
   cpu_worker:
     min_workers: 0  # nothing runs while no job does
     max_workers: 20
@@ -84,7 +112,29 @@ available_node_types:
       BlockDeviceMappings:
         - DeviceName: /dev/sda1
           Ebs:
-            VolumeSize: 100
+            VolumeSize: 256
+  gpu_worker:
+    # For studies with resources.gpu > 0 (the sweep checks up front that torch sees CUDA on one).
+    # For CPU-only trials the autoscaler prefers cpu_worker (Ray's AUTOSCALER_CONSERVE_GPU_NODES)
+    # and launches this type only once cpu_worker is at its max_workers.
+    min_workers: 0
+    max_workers: 4
+    resources: {"CPU": 8, "GPU": 1}
+    node_config:
+      InstanceType: g5.2xlarge  # 8 vCPUs, 32 GiB, one NVIDIA A10G (24 GB)
+      InstanceMarketOptions:
+        MarketType: spot
+      IamInstanceProfile:
+        Arn: arn:aws:iam::000000000000:instance-profile/ray-autoscaler-v1
+      BlockDeviceMappings:
+        - DeviceName: /dev/sda1
+          Ebs:
+            VolumeSize: 256
+    docker:
+      # The same Dockerfile built with CUDA's torch (TORCH=cu126, see the top of this file). The
+      # default AMI has NVIDIA's driver and container toolkit; the launcher then adds
+      # --runtime=nvidia by itself.
+      worker_image: ghcr.io/shaprl/shaprl-ray:git-e5203ab0a1b1-cu126
 
 head_node_type: head
 

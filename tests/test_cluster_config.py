@@ -10,6 +10,7 @@ import copy
 import json
 import re
 import shlex
+import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -77,26 +78,79 @@ def test_a_broken_copy_is_rejected(config, breakage) -> None:
         ray_up_checks(broken)
 
 
-def test_head_and_autoscaling_cpu_workers(config) -> None:
+def test_head_autoscaling_cpu_workers_and_gpu_workers(config) -> None:
     types = config["available_node_types"]
     head = types[config["head_node_type"]]
-    workers = [t for name, t in types.items() if name != config["head_node_type"]]
     assert head["resources"] == {"CPU": 0}  # trials never land on the head
-    assert len(workers) == 1
-    worker = workers[0]
-    assert worker["min_workers"] == 0 and 0 < worker["max_workers"] <= config["max_workers"]
-    assert worker["resources"]["CPU"] > 0 and not worker["resources"].get("GPU")
-    assert re.fullmatch(r"c[67]i\.\d*x?large", worker["node_config"]["InstanceType"])
-    # Workers write their rows to S3 themselves, so they need an instance profile of their own.
-    assert "IamInstanceProfile" in worker["node_config"]
+    assert set(types) == {config["head_node_type"], "cpu_worker", "gpu_worker"}
+    cpu, gpu = types["cpu_worker"], types["gpu_worker"]
+    for worker in (cpu, gpu):
+        assert worker["min_workers"] == 0 and 0 < worker["max_workers"] <= config["max_workers"]
+        # Workers write their rows to S3 themselves, so they need an instance profile of their own.
+        assert "IamInstanceProfile" in worker["node_config"]
+    assert cpu["resources"]["CPU"] > 0 and not cpu["resources"].get("GPU")
+    assert re.fullmatch(r"c[67]i\.\d*x?large", cpu["node_config"]["InstanceType"])
+    assert gpu["resources"]["GPU"] >= 1 and gpu["resources"]["CPU"] > 0
+    assert re.fullmatch(r"g[56]\.\d*x?large", gpu["node_config"]["InstanceType"])  # NVIDIA A10G / L4
 
 
-def test_image_is_the_one_the_readme_documents(config) -> None:
-    image = config["docker"]["image"]
-    documented = set(re.findall(r"ghcr\.io/[\w.\-/]+:[\w.\-]+", (REPO / "README.md").read_text()))
-    assert documented, "README.md names no image; it should document " + image
-    assert documented == {image}
-    assert image in DOCKERFILE.read_text()  # the build command in docker/Dockerfile's header
+def test_volumes_hold_the_default_ami_as_rays_own_defaults_do(config) -> None:
+    # No ImageId: Ray launches its Deep Learning AMI, whose snapshot outgrew 100 GB; a smaller
+    # volume fails the launch (InvalidBlockDeviceMapping). Ray's AWS defaults size it.
+    defaults = yaml.safe_load((Path(ray.autoscaler.__file__).parent / "aws" / "defaults.yaml").read_text())
+    [ray_default] = {
+        m["Ebs"]["VolumeSize"]
+        for t in defaults["available_node_types"].values()
+        for m in t["node_config"].get("BlockDeviceMappings", [])
+    }
+    for name, node_type in config["available_node_types"].items():
+        assert "ImageId" not in node_type["node_config"], name
+        sizes = [m["Ebs"]["VolumeSize"] for m in node_type["node_config"]["BlockDeviceMappings"]]
+        assert sizes and min(sizes) >= ray_default, name
+
+
+IMAGE_TAG = re.compile(r"(?P<repo>ghcr\.io/[\w.\-/]+):git-(?P<sha>[0-9a-f]{12})")
+
+
+def test_images_are_pinned_to_a_commit_and_built_as_documented(config) -> None:
+    image, gpu_image = config["docker"]["image"], config["available_node_types"]["gpu_worker"]["docker"]["worker_image"]
+    match = IMAGE_TAG.fullmatch(image)
+    assert match, f"{image}: not tagged with the commit it was built from (git-<12 hex digits>), a tag nobody moves"
+    assert gpu_image == f"{image}-cu126"  # the same commit's CUDA build
+    assert config["docker"]["pull_before_run"] is False  # nothing to pull again: the tag never moves
+    # The repository is the one the README and the Dockerfile document (they build :latest locally).
+    documented = {m.split(":")[0] for m in re.findall(r"ghcr\.io/[\w.\-/]+:[\w.\-]+", (REPO / "README.md").read_text())}
+    assert documented == {match["repo"]}
+    assert match["repo"] in DOCKERFILE.read_text()
+    # The header documents how to build both from that commit.
+    header = (REPO / "cluster.yaml").read_text()
+    builds = [shlex.split(line.lstrip("# ")) for line in header.splitlines() if "docker build" in line]
+    assert [b[b.index("-t") + 1] for b in builds] == [image, gpu_image]
+    assert f"git checkout {match['sha']}" in header
+    cuda_args = [a.split("=", 1) for a in builds[1][builds[1].index("--build-arg") + 1 :: 2] if "=" in a]
+    assert ["TORCH", "cu126"] in cuda_args
+    shallow = subprocess.run(["git", "rev-parse", "--is-shallow-repository"], cwd=REPO, capture_output=True, text=True)
+    if shallow.returncode != 0 or shallow.stdout.strip() != "false":
+        pytest.skip("no full git history here to find the image's commit in")
+    kind = subprocess.run(["git", "cat-file", "-t", match["sha"]], cwd=REPO, capture_output=True, text=True)
+    assert kind.stdout.strip() == "commit", f"{match['sha']} is no commit of this repository"
+
+
+def test_the_cuda_build_argument_is_the_dockerfiles() -> None:
+    args = {re.split(r"[=\s]", a, maxsplit=1)[0] for op, a in dockerfile_instructions() if op == "ARG"}
+    if "TORCH" not in args:
+        pytest.skip("docker/Dockerfile has no TORCH build argument yet (it comes with the image branch)")
+    builds = [line for line in (REPO / "cluster.yaml").read_text().splitlines() if "--build-arg" in line]
+    assert builds and all(re.findall(r"--build-arg (\w+)=", line)[0] in args for line in builds)
+
+
+def test_every_node_mounts_the_shared_folder_at_the_same_path(config) -> None:
+    # The analysis and validation jobs name /mnt/shared; it must be the same file system on every
+    # host, and inside every container at the same path.
+    mounts = [c for c in config["initialization_commands"] if "mount -t nfs4" in c]
+    assert len(mounts) == 1 and re.search(r"\.efs\.[\w-]+\.amazonaws\.com:/ /mnt/shared\)", mounts[0])
+    assert "-v /mnt/shared:/mnt/shared" in config["docker"]["run_options"]
+    assert "/mnt/shared/" in (REPO / "jobs" / "validate.py").read_text()
 
 
 def test_container_runs_bash_despite_the_images_entrypoint(config) -> None:

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import shutil
+import time
 from pathlib import Path
 
+import pandas as pd
 import pytest
 from synthetic_results import synthetic_rows
 
@@ -132,3 +134,102 @@ def test_each_command_that_ran_on_a_folder_is_recorded(tmp_path: Path) -> None:
     store.record_command(["shaprl", "sweep", "--retry-failed"])
     lines = (tmp_path / "command.txt").read_text().splitlines()
     assert len(lines) == 2 and lines[0].endswith("shaprl sweep --study 'my study.toml'")
+
+
+def test_a_lost_row_never_replaces_a_finished_one(tmp_path: Path) -> None:
+    store = ResultStore(tmp_path)
+    ok, failed, other = (dict(r) for r in _rows(3))
+    store.write_row(ok)
+    store.write_row({**failed, "status": "failed", "error": "ValueError: x", "error_kind": "trial", "gap": None})
+    for row in (ok, failed):
+        assert not store.write_lost_row(row, "its node died", "node_died")
+    assert store.statuses() == {ok["trial_id"]: "ok", failed["trial_id"]: "failed"}
+    # a trial with no row, or only a lost one, gets the newest loss
+    assert store.write_lost_row({**other, "attempts": 1}, "its worker died", "worker_died")
+    assert store.write_lost_row({**other, "attempts": 2}, "its node died", "node_died")
+    frame = read_results(tmp_path).set_index("trial_id")
+    assert frame.loc[other["trial_id"], ["status", "error_kind", "attempts"]].tolist() == ["lost", "node_died", 2]
+    assert pd.isna(frame.loc[other["trial_id"], "gap"])  # no measurement survives into a lost row
+    assert pd.isna(frame.loc[ok["trial_id"], "error_kind"])
+    with pytest.raises(ValueError, match="infrastructure"):
+        store.write_lost_row(other, "x", "trial")  # a trial's own failure is never "lost"
+
+
+def test_create_only_writes_keep_what_is_there(tmp_path: Path) -> None:
+    store = ResultStore(tmp_path)
+    path = store.path("x.bin")
+    assert store.put(path, b"first", create_only=True)
+    assert not store.put(path, b"second", create_only=True)
+    assert (tmp_path / "x.bin").read_bytes() == b"first"
+    assert [p.name for p in tmp_path.iterdir()] == ["x.bin"]  # no temporary left behind
+
+
+def test_attempts_are_counted_over_runs_and_cleared_on_request(tmp_path: Path) -> None:
+    store = ResultStore(tmp_path)
+    assert store.attempts("a") == 0 and store.attempt_counts() == {}
+    assert [store.begin_attempt("a", {"node_id": "n1"}) for _ in range(3)] == [1, 2, 3]
+    assert store.begin_attempt("b", {}) == 1
+    assert ResultStore(tmp_path).attempt_counts() == {"a": 3, "b": 1}  # a later run sees them
+    store.clear_attempts(["a", "never-started"])
+    assert store.attempt_counts() == {"b": 1}
+
+
+def test_one_lease_per_folder(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.setattr(results, "LOCK_SETTLE_S", 0.05)
+    store = ResultStore(tmp_path)
+    first = store.acquire_lock({"host": "h1", "pid": 11})
+    # a live (or unknowable) holder keeps the folder until its lease expires
+    with pytest.raises(StudyError, match=r"another driver is running this folder \(host h1, pid 11; its lease"):
+        store.acquire_lock({"host": "h2", "pid": 22})
+    with pytest.raises(StudyError, match="another driver"):
+        store.acquire_lock({"host": "h2", "pid": 22}, alive=lambda lease: True)
+    first.renew()
+    # a holder seen dead is taken over at once, and the old holder learns it at its next renewal
+    second = store.acquire_lock({"host": "h2", "pid": 22}, alive=lambda lease: lease["pid"] != 11)
+    with pytest.raises(StudyError, match="taken over by another"):
+        first.renew()
+    first.release()  # not its lease any more: leaves the new holder's alone
+    assert (store.read_lock() or {})["pid"] == 22
+    second.release()
+    assert store.read_lock() is None
+    # an expired lease is free for anyone
+    store.acquire_lock({"host": "h3", "pid": 33}, ttl_s=0.0)
+    assert store.acquire_lock({"host": "h4", "pid": 44}).lease["host"] == "h4"
+    # a lease that missed its renewals (its holder elsewhere, silent) is waited out, then taken over
+    ResultStore(tmp_path / "b").acquire_lock({"host": "h5"}, ttl_s=1.0)
+    time.sleep(0.5)  # half its life gone: a renewal (every quarter) is overdue
+    start = time.monotonic()
+    assert ResultStore(tmp_path / "b").acquire_lock({"host": "h6"}).lease["host"] == "h6"
+    assert 0.3 < time.monotonic() - start < 2.0
+
+
+def test_a_storage_marker_is_seen_where_the_folder_is(tmp_path: Path) -> None:
+    store = ResultStore(tmp_path / "shared")
+    name = store.write_marker()
+    assert name.startswith(".storage-") and store.sees_marker(name)
+    elsewhere = ResultStore(tmp_path / "a-disk-of-its-own")  # what a node with its own disk sees
+    assert not elsewhere.sees_marker(name) and not (tmp_path / "a-disk-of-its-own").exists()
+    store.remove_marker(name)
+    assert not store.sees_marker(name)
+
+
+def test_rows_of_the_first_release_get_an_error_kind(tmp_path: Path) -> None:
+    # 0.1.0 wrote "failed" for a trial whose worker kept dying; that was the infrastructure's loss.
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(sorted((LEGACY / RESULTS_DIR).glob("*.parquet"))[0])
+    rows = table.to_pylist()
+    status, error = table.schema.get_field_index("status"), table.schema.get_field_index("error")
+    assert "error_kind" not in table.column_names and rows[0]["status"] == "ok"
+    (tmp_path / RESULTS_DIR).mkdir()
+    for name, (stat, err) in {
+        "worker": ("failed", "worker failed after 3 attempt(s): ActorDiedError"),
+        "trial": ("failed", "ValueError: nan"),
+    }.items():
+        changed = table.set_column(status, "status", pa.array([stat])).set_column(error, "error", pa.array([err]))
+        pq.write_table(changed.set_column(1, "trial_id", pa.array([name])), tmp_path / RESULTS_DIR / f"{name}.parquet")
+    frame = read_results(tmp_path).set_index("trial_id")
+    assert frame.loc["worker", ["status", "error_kind"]].tolist() == ["lost", "worker_died"]
+    assert frame.loc["trial", ["status", "error_kind"]].tolist() == ["failed", "trial"]
+    assert frame[["attempts", "node_id", "hostname"]].isna().all().all()  # not recorded then

@@ -1,8 +1,10 @@
-"""The sweep on a real embedded Ray with real SB3 agents and both engines, at tiny budgets."""
+"""The sweep on a real embedded Ray with real SB3 agents and both engines, at tiny budgets; and the
+sweep's scheduling rules (order, chunks, the stored plan, lost trials) without Ray."""
 
 import contextlib
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -22,9 +24,8 @@ from shaprl_ray.study.study import SensitivityOptions, load_study, parse_study
 from shaprl_ray.training.trial import run_trial
 from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, HYPERPARAMETERS, TASKS, applicable
 
-pytestmark = pytest.mark.slow
 
-
+@pytest.mark.slow
 def test_one_trial_trains_evaluates_both_engines_and_saves_its_model(tmp_path):
     torch.set_num_threads(2)
     row = plan_row(
@@ -51,6 +52,7 @@ def test_one_trial_trains_evaluates_both_engines_and_saves_its_model(tmp_path):
     assert run_trial(row, threads=1)["j_source"] == result["j_source"]  # same seed, same numbers
 
 
+@pytest.mark.slow
 def test_a_trial_with_sensitivity_records_s_theta_at_its_source_physics(tmp_path):
     import json
 
@@ -86,6 +88,7 @@ def smoke(ray_local, tmp_path_factory):
     return out, summary, time.perf_counter() - start
 
 
+@pytest.mark.slow
 def test_smoke_study_gives_one_row_per_planned_trial(smoke):
     out, summary, wall = smoke
     plan = ResultStore(out).read_plan()
@@ -102,6 +105,7 @@ def test_smoke_study_gives_one_row_per_planned_trial(smoke):
     assert (frame.ep_len_source > 0).all() and (frame.wall_s > 0).all() and (frame.steps_per_s > 0).all()
 
 
+@pytest.mark.slow
 def test_smoke_rows_carry_the_plans_hyperparameters_and_nulls_elsewhere(smoke):
     out, _, _ = smoke
     frame = read_results(out).set_index("trial_id")
@@ -119,6 +123,7 @@ def test_smoke_rows_carry_the_plans_hyperparameters_and_nulls_elsewhere(smoke):
     assert pads.dataset(out / "results", format="parquet").schema.equals(SCHEMA)
 
 
+@pytest.mark.slow
 def test_rerun_trains_nothing_and_another_study_is_refused(smoke):
     from shaprl_ray.training.sweep import RunOptions, sweep
 
@@ -138,6 +143,7 @@ class _KillWorker:
         os._exit(3)
 
 
+@pytest.mark.slow
 def test_failures_are_rows_and_the_study_goes_on(ray_local, tmp_path, monkeypatch):
     from ray import cloudpickle
 
@@ -189,7 +195,7 @@ def test_failures_are_rows_and_the_study_goes_on(ray_local, tmp_path, monkeypatc
         "DDPG": {"policy_kwargs": {"activation_fn": _KillWorker}},
     }
     out = f"file://{tmp_path}"  # through pyarrow.fs, as with cloud storage
-    assert run_plan(rows, out, TrialOptions(sb3=sb3), RunOptions(retries=1, progress="off")) == 4
+    assert run_plan(rows, out, TrialOptions(sb3=sb3), RunOptions(retries=1, progress="off")) == 3  # 1 lost
     frame = read_results(tmp_path).set_index("algorithm")
     assert len(frame) == 4
     assert sorted(read_results(out).trial_id) == sorted(frame.trial_id)  # the URI reads back the same rows
@@ -197,11 +203,17 @@ def test_failures_are_rows_and_the_study_goes_on(ray_local, tmp_path, monkeypatc
     assert frame.loc["PPO", "status"] == "failed" and frame.loc["PPO", "error"]  # NaN learning rate
     assert frame.loc["PPO", "gap"] is None or math.isnan(frame.loc["PPO", "gap"])
     assert frame.loc["A2C", "status"] == "failed" and "not callable" in frame.loc["A2C", "error"]
-    assert frame.loc["DDPG", "status"] == "failed"
-    assert frame.loc["DDPG", "error"].startswith("worker failed after 2 attempt(s)")  # Tune retried once
+    assert (frame.loc[["PPO", "A2C"], "error_kind"] == "trial").all()
+    # The worker that died each time is the infrastructure's loss, not the trial's failure.
+    assert frame.loc["DDPG", ["status", "error_kind"]].tolist() == ["lost", "worker_died"]
+    assert frame.loc["DDPG", "error"].startswith("lost after 2 failure(s) of its worker")  # Tune retried once
+    assert frame.loc["DDPG", "attempts"] == 2 and frame.loc["SAC", "attempts"] == 1
+    assert frame.loc["SAC", "node_id"] == ray_local.get_runtime_context().get_node_id()
     assert sorted(p.name.split("-20")[0] for p in (tmp_path / "tune").iterdir()) == ["sweep-part1", "sweep-part2"]
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith((".storage-", ".lock"))]  # released
 
 
+@pytest.mark.slow
 def test_killed_sweep_resumes_without_lost_or_duplicate_trials(tmp_path, write_study):
     study = write_study(
         "kill.toml", preset="smoke", algorithms=["PPO"], tasks=["InvertedPendulum", "Hopper"], configs=2
@@ -236,7 +248,109 @@ def test_killed_sweep_resumes_without_lost_or_duplicate_trials(tmp_path, write_s
     assert 2 <= done < 8
     rerun = subprocess.run(command, capture_output=True, text=True, timeout=300)
     assert rerun.returncode == 0, rerun.stderr[-2000:]
-    assert f"this run trained {8 - done} " in rerun.stdout
+    assert f"this run trained {8 - done} " in rerun.stdout  # the killed driver's lease was taken over
     frame = read_results(out)
     planned = [r["trial_id"] for r in build_plan(load_study(study))]
     assert sorted(frame.trial_id) == sorted(planned) and frame.trial_id.is_unique
+    # Trials cut off by the kill (those running then, at most two) started twice; the rest once.
+    assert set(frame.attempts) <= {1, 2} and (frame.attempts == 2).sum() <= 2
+    assert not re.search(r"^\[[\d :,-]+ I \d+ \d+\]", rerun.stderr, re.M), rerun.stderr  # no Ray start-up lines
+
+
+def test_the_longest_trials_run_first_and_the_paper_runs_as_one_tuner_run() -> None:
+    from shaprl_ray.training.sweep import chunk_size, longest_first
+
+    rows = build_plan(parse_study({"preset": "smoke"}))
+    ordered = longest_first(rows)
+    assert [r["algorithm"] for r in ordered] == ["SAC"] * 8 + ["DDPG"] * 8 + ["PPO"] * 8 + ["A2C"] * 8
+    assert [r["trial_id"] for r in ordered if r["algorithm"] == "PPO"] == [
+        r["trial_id"] for r in rows if r["algorithm"] == "PPO"
+    ]  # the plan's order within an algorithm
+    # cluster.yaml's head has no CPUs, so a run starts with 0 slots: the paper's 9,600 is still one run
+    assert chunk_size(0) >= load_study("paper").n_trials and chunk_size(1000) == 50_000
+
+
+def test_the_stored_plan_is_trained_and_only_scheduling_keys_may_change(tmp_path, caplog) -> None:
+    import pyarrow.parquet as pq
+
+    from shaprl_ray.training.sweep import plan_of
+
+    study = parse_study({"preset": "smoke", "algorithms": ["PPO"], "tasks": ["Hopper"]})
+    store = ResultStore(tmp_path)
+    assert plan_of(study, store) == build_plan(study)  # a new folder: a new plan, written
+    # As if the stored plan had been drawn by another Ray: its draws are kept, not re-derived.
+    table = pq.read_table(tmp_path / PLAN_FILE)
+    column = table.schema.get_field_index("learning_rate")
+    pq.write_table(table.set_column(column, "learning_rate", [[1.5e-4] * len(table)]), tmp_path / PLAN_FILE)
+    rows = plan_of(parse_study({**study.to_dict(), "retries": 5, "resources": {"cpu": 2, "memory": 1.5}}), store)
+    assert [r["learning_rate"] for r in rows] == [1.5e-4] * len(rows)
+    assert [r["trial_id"] for r in rows] == [r["trial_id"] for r in build_plan(study)]
+    assert "would sample a different plan" in caplog.text
+    with pytest.raises(StudyError, match=r"holds a different study \(train_steps is 256 there, 512 here\)"):
+        plan_of(parse_study({**study.to_dict(), "train_steps": 512}), store)
+
+
+def test_new_rows_trained_with_other_libraries_are_reported() -> None:
+    import pyarrow as pa
+
+    from shaprl_ray.store.schema import SCHEMA
+    from shaprl_ray.training.sweep import version_drift
+
+    def table(rows):
+        base = dict.fromkeys(SCHEMA.names)
+        return pa.Table.from_pylist([{**base, **r} for r in rows], schema=SCHEMA.remove_metadata())
+
+    old = [{"trial_id": "a", "status": "ok", **library_versions()}]
+    same = [*old, {"trial_id": "b", "status": "ok", **library_versions()}]
+    other = [*old, {"trial_id": "c", "status": "ok", **{**library_versions(), "torch_version": "9.9"}}]
+    assert version_drift(table(old), table(same)) is None
+    assert version_drift(table([]), table(other)) is None  # nothing to differ from
+    drift = version_drift(table(old), table(other))
+    assert drift is not None and "torch 9.9" in drift and f"torch {torch.__version__}" in drift
+
+
+def test_what_lost_a_trial_is_told_from_rays_error() -> None:
+    from ray import exceptions as rex
+
+    from shaprl_ray.training.sweep import error_kind
+
+    assert error_kind(rex.RayActorError(preempted=True)) == "preempted"
+    assert error_kind(rex.RayActorError(error_msg="The actor died unexpectedly")) == "worker_died"
+    assert error_kind(rex.OutOfMemoryError("Task was killed due to the node running low on memory")) == "oom"
+    assert error_kind(rex.RayTaskError("_train", "Traceback ...", OSError("S3 timeout"))) == "io"
+    assert error_kind(rex.RayTaskError("_train", "Traceback ...", KeyError("x"))) == "exception"
+    assert error_kind(None) == "exception"
+
+
+def test_a_trials_memory_is_a_ray_resource() -> None:
+    from ray.tune.execution.placement_groups import resource_dict_to_pg_factory
+
+    from shaprl_ray.study.study import Resources
+
+    assert Resources().ray_resources() == {"cpu": 1, "gpu": 0}  # no reservation unless asked
+    bundle = resource_dict_to_pg_factory(Resources(cpu=1, memory=1.5).ray_resources()).bundles
+    assert bundle == [{"CPU": 1, "memory": 1.5 * 2**30}]  # what Tune asks Ray for (GPU 0 dropped)
+    with pytest.raises(StudyError, match=r"resources\.memory: expected a non-negative number"):
+        parse_study({"resources": {"memory": -1}})
+
+
+def test_ray_client_mode_with_a_local_out_is_refused(tmp_path) -> None:
+    from shaprl_ray.training.sweep import RunOptions, refuse_client_mode, sweep
+
+    with pytest.raises(StudyError, match="in Ray Client mode Tune runs on the head"):
+        sweep(load_study("smoke"), tmp_path / "out", RunOptions(address="ray://head:10001"))
+    assert not (tmp_path / "out").exists()
+    refuse_client_mode("ray://head:10001", "s3://bucket/study")  # a URI is the same everywhere
+
+
+@pytest.mark.slow
+def test_rays_start_up_lines_stay_off_the_terminal(tmp_path) -> None:
+    # A fresh home: Ray generates its token there and says so on stderr, from C++, before any log
+    # level applies. connect_ray keeps it (and every other native INFO line) off the terminal.
+    code = "from shaprl_ray.training.sweep import connect_ray; import ray; connect_ray(None, True); ray.shutdown()"
+    env = {**os.environ, "HOME": str(tmp_path)}
+    env.pop("RAY_AUTH_MODE", None)  # Ray's default, token authentication, as a user has it
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / ".ray" / "auth_token").is_file()  # so the notice was there to hide
+    assert proc.stderr == "" and proc.stdout == ""

@@ -95,6 +95,9 @@ class ResultStore:
         self.fs, self.root = filesystem(out)
         #: The folder as users and rows name it: an absolute path, or the URI as given.
         self.location = str(out).rstrip("/") if is_uri(out) else self.root
+        # A URI's options (``?endpoint_override=...&region=...``) follow its path, not the folder's.
+        self._base, self._query = self.location.split("?", 1) if "?" in self.location else (self.location, "")
+        self._base = self._base.rstrip("/")
         #: Local files need an fsync to survive a power cut; an object store's PUT is durable.
         self.local = isinstance(self.fs, pafs.LocalFileSystem)
 
@@ -107,8 +110,9 @@ class ResultStore:
         return "/".join([self.root, *parts])
 
     def uri(self, *parts: str) -> str:
-        """A path inside the folder as users name it (what a row records, e.g. ``model_path``)."""
-        return "/".join([self.location, *parts])
+        """A path inside the folder as users name it (what a row records, e.g. ``model_path``); a
+        URI keeps its options at the end."""
+        return "/".join([self._base, *parts]) + (f"?{self._query}" if self._query else "")
 
     def row_path(self, trial_id: str) -> str:
         return self.path(RESULTS_DIR, f"{trial_id}.parquet")
@@ -368,16 +372,24 @@ class ResultStore:
         with :meth:`Lease.renew` well within ``ttl_s`` seconds and end it with :meth:`Lease.release`.
 
         A lease already there is taken over when it has expired or when ``alive`` says its holder
-        is dead (False; None: cannot tell, so the lease holds until it expires). Otherwise this
-        raises :class:`StudyError` naming the holder.
+        is dead (False). A live holder renews its lease every quarter of its ``ttl``, so a lease
+        that has missed a renewal (less than three quarters of it left) is a holder that cannot
+        be told dead (``alive`` None: another host, another cluster) but most likely is: wait for
+        it to expire, then take it over. Otherwise this raises :class:`StudyError` naming the holder.
         """
-        lease = {**holder, "token": uuid.uuid4().hex, "expires": time.time() + ttl_s}
+        lease = {**holder, "token": uuid.uuid4().hex, "ttl": ttl_s, "expires": time.time() + ttl_s}
         path, data = self.path(LOCK_FILE), json.dumps(lease, sort_keys=True).encode()
         created = self.put(path, data, create_only=True)
         if not created:
-            current = self.read_lock() or {"expires": 0.0}
-            if current.get("expires", 0.0) > time.time() and alive(current) is not False:
-                raise StudyError(f"{self.location}: another driver is running this folder ({_describe(current)})")
+            while True:
+                current = self.read_lock() or {"expires": 0.0}
+                left = float(current.get("expires", 0.0)) - time.time()
+                if left <= 0 or alive(current) is False:
+                    break
+                if left >= 0.75 * float(current.get("ttl", LOCK_TTL_S)) or alive(current) is True:
+                    raise StudyError(f"{self.location}: another driver is running this folder ({_describe(current)})")
+                logger.warning("%s: waiting %.0f s for a silent driver's lease to expire", self.location, left)
+                time.sleep(left + 0.1)
             logger.warning("%s: taking over the lease of a driver that is gone (%s)", self.location, _describe(current))
             self.put(path, data)
         # A local create-only write is atomic; a takeover, or any write to an object store, may

@@ -293,7 +293,7 @@ def run_plan(
     if not rows:
         return 0
     store = ResultStore(out)
-    refuse_client_mode(run.address, store)
+    refuse_client_mode(run.address, store.location)
     plan = {row["trial_id"]: row for row in rows}
     started = connect_ray(run.address, quiet=run.progress == "bar")
     # Without the auto loggers Tune finds no result.json per trial and says so for every trial.
@@ -448,7 +448,7 @@ def sweep(
     """
     start = time.perf_counter()
     store = ResultStore(out)
-    refuse_client_mode(run.address, store)
+    refuse_client_mode(run.address, store.location)
     run = replace(run, retries=study.retries, name=study.name)
     cap = run.attempts_cap()
     # On a cluster, connect first: the folder's lock and the storage check come before anything
@@ -572,13 +572,13 @@ def version_drift(before: pa.Table, after: pa.Table) -> str | None:
 # --- the cluster: one driver, shared storage, CUDA --------------------------------------------
 
 
-def refuse_client_mode(address: str | None, store: ResultStore) -> None:
+def refuse_client_mode(address: str | None, location: str) -> None:
     """Ray Client (``ray://``) runs Tune's driver side on the head, not here: its callbacks would
-    write where this process cannot see, so a local ``out`` is refused."""
-    if address and address.startswith("ray://") and not is_uri(store.location):
+    write where this process cannot see, so a local ``out`` (``location``) is refused."""
+    if address and address.startswith("ray://") and not is_uri(location):
         raise StudyError(
             f"--address {address}: in Ray Client mode Tune runs on the head, not here, so a local --out "
-            f"({store.location}) would be read and written in two places; submit a Ray job instead "
+            f"({location}) would be read and written in two places; submit a Ray job instead "
             "(jobs/sweep.py), or give a URI --out"
         )
 
@@ -655,9 +655,10 @@ class FolderLock:
         self._thread.start()
         return self
 
-    def _claim_actor(self, holder: dict[str, Any], patience_s: float = 20.0) -> Any:
-        """Create the folder's named actor; a name still taken after ``patience_s`` (a dead driver's
-        actor is removed a moment after Ray notices the death) means a live driver holds it."""
+    def _claim_actor(self, holder: dict[str, Any], patience_s: float = 30.0) -> Any:
+        """Create the folder's named actor. A name that is taken by an actor that answers means a
+        live driver: refused at once. One that does not answer is a dead driver's, which Ray
+        removes a moment after it notices the death: try again for up to ``patience_s`` seconds."""
         strategy = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
         deadline = time.monotonic() + patience_s
         while True:
@@ -668,16 +669,19 @@ class FolderLock:
                 ray.get(actor.who.remote(), timeout=PROBE_TIMEOUT_S)
                 return actor
             except (ValueError, ray.exceptions.RayActorError):  # the name is taken (or was, a moment ago)
+                pass
+            try:
+                other: Any = ray.get(ray.get_actor(self.name, namespace="shaprl").who.remote(), timeout=5)
+            except Exception:  # gone, or going: its driver died
                 if time.monotonic() > deadline:
-                    try:
-                        other: Any = ray.get(ray.get_actor(self.name, namespace="shaprl").who.remote(), timeout=10)
-                    except Exception:
-                        continue
-                    who = ", ".join(f"{k} {other[k]}" for k in ("host", "pid", "job") if other.get(k))
                     raise StudyError(
-                        f"{self.store.location}: another driver of this cluster is running this folder ({who})"
+                        f"{self.store.location}: the lock actor {self.name} of a dead driver is still registered "
+                        f"after {patience_s:.0f} s; try again in a minute"
                     ) from None
                 time.sleep(1.0)
+                continue
+            who = ", ".join(f"{k} {other[k]}" for k in ("host", "pid", "job") if other.get(k))
+            raise StudyError(f"{self.store.location}: another driver of this cluster is running this folder ({who})")
 
     def _renew(self) -> None:
         while not self._stop.wait(self.ttl_s / 4):
