@@ -5,7 +5,10 @@
 
 Same flags as ``shaprl sweep`` (it is that command, attached to the cluster the job runs on, with
 progress as log lines in the job's logs). ``--out`` must be storage that every node sees: a cloud
-URI or a shared file system; resubmitting the job on the same ``--out`` resumes the study.
+URI or a shared file system (cluster.yaml mounts one at /mnt/shared). The sweep checks that
+before it trains (every node must read back a marker the driver wrote there) and refuses a
+relative path (it would land in Ray's temporary copy of the working dir). Resubmitting the job on
+the same ``--out`` resumes the study; a second job on it while the first runs is refused.
 """
 
 from __future__ import annotations

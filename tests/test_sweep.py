@@ -315,7 +315,13 @@ def test_what_lost_a_trial_is_told_from_rays_error() -> None:
     from shaprl_ray.training.sweep import error_kind
 
     assert error_kind(rex.RayActorError(preempted=True)) == "preempted"
-    assert error_kind(rex.RayActorError(error_msg="The actor died unexpectedly")) == "worker_died"
+    # Ray's messages (2.61): a worker's death names the kernel's OOM killer as one possible cause
+    died = "The actor is dead because its worker process has died. ... (1) the process was killed by the OOM killer"
+    assert error_kind(rex.RayActorError(error_msg=died)) == "worker_died"
+    node = "The actor died because its node has died. Node Id: 5e1f..."
+    assert error_kind(rex.RayActorError(error_msg=node)) == "node_died"
+    monitor = "1 worker(s) were killed due to the node running low on memory. Memory on the node (IP: ...)"
+    assert error_kind(rex.RayActorError(error_msg=monitor)) == "oom"
     assert error_kind(rex.OutOfMemoryError("Task was killed due to the node running low on memory")) == "oom"
     assert error_kind(rex.RayTaskError("_train", "Traceback ...", OSError("S3 timeout"))) == "io"
     assert error_kind(rex.RayTaskError("_train", "Traceback ...", KeyError("x"))) == "exception"
@@ -354,3 +360,28 @@ def test_rays_start_up_lines_stay_off_the_terminal(tmp_path) -> None:
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / ".ray" / "auth_token").is_file()  # so the notice was there to hide
     assert proc.stderr == "" and proc.stdout == ""
+
+
+def test_a_dead_drivers_folder_is_free_at_once_and_a_live_ones_is_not(tmp_path) -> None:
+    import socket
+
+    from shaprl_ray.training.sweep import FolderLock
+
+    code = (
+        "import sys, time; from shaprl_ray.store.results import ResultStore; "
+        "from shaprl_ray.training.sweep import FolderLock; "
+        "FolderLock(ResultStore(sys.argv[1])).acquire(); print('held', flush=True); time.sleep(600)"
+    )
+    holder = subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout is not None and holder.stdout.readline() == "held\n"
+        with pytest.raises(StudyError, match=rf"another driver is running this folder \(host {socket.gethostname()}, "):
+            FolderLock(ResultStore(tmp_path)).acquire()  # alive: refused at once, not after its lease
+    finally:
+        holder.kill()  # kill -9: no release
+        holder.wait()
+    start = time.monotonic()
+    lock = FolderLock(ResultStore(tmp_path)).acquire()  # its process is gone: taken over at once
+    assert time.monotonic() - start < 10  # not the lease's 120 s
+    lock.release()
+    assert not (tmp_path / ".lock").exists()

@@ -22,6 +22,8 @@ class Progress(tune.Callback):
 
     def __init__(self, total: int, done: int = 0, mode: str = "bar", every_s: float = 30.0) -> None:
         self.total, self.done, self.failed, self.lost, self.mode, self.every_s = total, done, 0, 0, mode, every_s
+        #: Trials trained to a row in this run (not those that found their row already written).
+        self.trained = 0
         self._start, self._start_done, self._last_log = time.monotonic(), done, 0.0
         self._bar = (
             tqdm(total=total, initial=done, unit="trial", file=sys.stderr, dynamic_ncols=True)
@@ -33,8 +35,10 @@ class Progress(tune.Callback):
         # A trial reports once, at its end; counting completions (not results) keeps the count right
         # should a trial ever report intermediate results. A trial skipped because it already had
         # a row reports that row's status.
-        status = (trial.last_result or {}).get("status")
+        result = trial.last_result or {}
+        status = result.get("status")
         if status in ("ok", "failed", "lost"):
+            self.trained += status != "lost" and not result.get("skipped")
             self._count(status)
 
     def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:

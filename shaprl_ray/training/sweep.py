@@ -223,10 +223,12 @@ def error_kind(error: BaseException | None) -> str:
     if isinstance(error, rex.RayActorError):
         if error.preempted:
             return "preempted"
-        text = str(error).lower()
-        if "memory" in text and ("oom" in text or "killed" in text):
+        # Ray's own words (its GCS and raylet); a plain worker death's message lists the kernel's
+        # OOM killer among possible causes, so "OOM" alone says nothing.
+        text = str(error)
+        if "running low on memory" in text or "killed due to memory pressure" in text:
             return "oom"
-        return "node_died" if re.search(r"node\b.*\b(died|dead|removed|failed)", text) else "worker_died"
+        return "node_died" if "because its node has died" in text else "worker_died"
     if isinstance(error, rex.NodeDiedError):
         return "node_died"
     if isinstance(error, (rex.WorkerCrashedError, rex.LocalRayletDiedError)):
@@ -288,7 +290,8 @@ def run_plan(
     :param trials: what every trial shares (SB3 overrides, resources, models, S(theta))
     :param run: how the trials are scheduled (retries, concurrency, cluster, storage, progress)
     :param already_done: trials of the same study that had a row before this run (progress bar)
-    :return: the number of trials that finished with a row in this run (ok or failed)
+    :return: the number of trials trained to a row in this run (ok or failed; not those skipped
+        because an earlier attempt had written theirs, nor lost ones)
     """
     if not rows:
         return 0
@@ -302,7 +305,6 @@ def run_plan(
         with hold_folder(store, trials.resources, embedded=started and not run.address) as marker:
             if trials.resources.gpu > 0:
                 check_cuda(trials.resources.gpu, run.gpu_wait_s)
-            before = store.statuses()
             bar = Progress(len(rows) + already_done, done=already_done, mode=run.progress)
             watch = _Watch()
             try:
@@ -324,11 +326,10 @@ def run_plan(
                 bar.close()
             if watch.unshared:
                 raise StudyError(_not_visible(store, watch.unshared, "joined during the run; the run was stopped"))
-            after = store.statuses()
     finally:
         if started:
             ray.shutdown()
-    return sum(1 for t in plan if before.get(t) in (None, "lost") and after.get(t) in ("ok", "failed"))
+    return bar.trained
 
 
 def chunk_size(slots: float) -> int:
@@ -478,7 +479,7 @@ def sweep(
                     lost = {**row, "provenance": PROVENANCE, "attempts": attempts[trial_id]}
                     store.write_lost_row(lost, _cap_message(cap), "attempts")
             done = len(rows) - len(todo)
-            run_plan(longest_first(todo), store.location, TrialOptions.of(study), run, already_done=done)
+            ran = run_plan(longest_first(todo), store.location, TrialOptions.of(study), run, already_done=done)
             after = store.inventory()
     finally:
         if started:
@@ -495,7 +496,7 @@ def sweep(
         failed=statuses.count("failed"),
         lost=statuses.count("lost"),
         missing=statuses.count(None),
-        ran=sum(1 for row in todo if now.get(row["trial_id"]) in ("ok", "failed")),
+        ran=ran,
         wall_s=time.perf_counter() - start,
     )
 
@@ -621,7 +622,8 @@ class FolderLock:
 
     def _holder(self) -> dict[str, Any]:
         pid = os.getpid()
-        holder: dict[str, Any] = {"host": socket.gethostname(), "pid": pid, "started": _start_ticks(pid)}
+        stat = _proc_stat(pid)
+        holder: dict[str, Any] = {"host": socket.gethostname(), "pid": pid, "started": stat[1] if stat else None}
         if ray.is_initialized():
             context = ray.get_runtime_context()
             holder.update(cluster=context.gcs_address, job=context.get_job_id())
@@ -630,14 +632,18 @@ class FolderLock:
     def _alive(self, lease: Mapping[str, Any]) -> bool | None:
         """Whether the holder of ``lease`` is alive: False if it is seen dead, None if it cannot be told."""
         if lease.get("host") == socket.gethostname() and isinstance(lease.get("pid"), int):
+            stat = _proc_stat(lease["pid"])
+            if stat is not None:  # a zombie is dead; the same pid but a later process is not the holder
+                return stat[0] != "Z" and lease.get("started") in (None, stat[1])
+            if Path("/proc/self/stat").exists():
+                return False  # /proc lists every process, and not this one
             try:
                 os.kill(lease["pid"], 0)
             except ProcessLookupError:
                 return False
             except PermissionError:  # another user's process: alive
                 pass
-            # The same pid, but a later process (pids are reused) is not the holder.
-            return lease.get("started") is None or _start_ticks(lease["pid"]) == lease["started"]
+            return True
         if self.actor is not None and lease.get("cluster") == ray.get_runtime_context().gcs_address:
             return False  # this driver holds the cluster's actor, so the lease's holder here is gone
         return None
@@ -711,13 +717,15 @@ class FolderLock:
         self._end_actor()
 
 
-def _start_ticks(pid: int) -> int | None:
-    """When process ``pid`` started, in clock ticks since boot (Linux's /proc); None elsewhere."""
+def _proc_stat(pid: int) -> tuple[str, int] | None:
+    """(state, start time in clock ticks since boot) of process ``pid`` from Linux's /proc; None
+    where there is no such entry (no such process, or no /proc)."""
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()
     except OSError:
         return None
-    return int(stat.rsplit(")", 1)[1].split()[19])  # field 22; the name in parentheses may hold spaces
+    fields = stat.rsplit(")", 1)[1].split()  # after the name in parentheses, which may hold spaces
+    return fields[0], int(fields[19])  # fields 3 and 22 of proc(5)
 
 
 _HELD: dict[str, str | None] = {}
