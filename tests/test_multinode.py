@@ -164,10 +164,13 @@ def test_a_worker_killed_mid_sweep_loses_nothing(make_cluster, write_study, tmp_
     study = write_study("kill.toml", **STUDY, configs=4)  # 8 trials on 2 slots
     out = tmp_path / "out"
     driver = start_sweep(study, out, cluster.address)
-    # A trial running on b, with no row yet: the one the kill cuts off.
-    running = wait_until(
-        lambda: attempts_on(out, b.node_id) - {p.stem for p in rows(out)}, 180, "a trial runs on node b", driver
-    )
+
+    def running_on_b_after_one_done() -> set[str]:
+        started, done = attempts_on(out, b.node_id), {p.stem for p in rows(out)}
+        return started - done if started & done else set()
+
+    # b has finished a trial and runs the next one, which has no row yet: the one the kill cuts off.
+    running = wait_until(running_on_b_after_one_done, 240, "node b finishes a trial and starts another", driver)
     victim = sorted(running)[0]
     # A second driver on the same folder is refused while the first one runs.
     second = run_sweep(study, out, cluster.address, timeout=120)
@@ -229,25 +232,30 @@ def test_a_node_that_cannot_see_out_trains_nothing(make_cluster, write_study, tm
     shared = tmp_path / "shared"
     shared.mkdir()
     out = shared / "out"
-    study = write_study("private.toml", **STUDY, configs=6)  # 12 trials, one at a time
+    # SAC trials, longer than a Ray worker takes to start: Tune (reusing actors) gives a new node a
+    # trial only if its actor is up before a running trial ends and frees its own.
+    sac = {**STUDY, "algorithms": ["SAC"], "tasks": ["InvertedPendulum"], "train_steps": 1024}
+    study = write_study("private.toml", **sac, configs=6)
     before = node_ids(cluster)
     driver = start_sweep(study, out, cluster.address)
-    wait_until(lambda: rows(out), 180, "the first row", driver)
-    private = start_node_with_its_own_disk(cluster.address, shared)
+    wait_until(lambda: list((out / ATTEMPTS_DIR).glob("*/*.json")), 180, "the first trial starts", driver)
+    private = start_node_with_its_own_disk(cluster.address, shared)  # after the up-front check
     try:
         # Joined after the up-front check: its first trial finds no marker, trains nothing, and
         # the run stops, naming the node.
         wait_until(lambda: len(node_ids(cluster)) > len(before), 60, "the private node joins")
         (u,) = node_ids(cluster) - before
-        _, stderr = finish(driver, 180)
+        stdout, stderr = finish(driver, 180)
+        assert driver.returncode == 2, stdout[-3000:] + stderr[-3000:]
         last = stderr.strip().splitlines()[-1]
-        assert driver.returncode == 2, stderr[-3000:]
         assert last.startswith(f"shaprl sweep: error: --out {out} is not visible on node(s) ")
         assert f"(node {u[:12]})" in last and "joined during the run" in last
-        frame = read_results(out)
-        assert set(frame.node_id) == {a.node_id} and (frame.status == "ok").all()  # only node a trained
+        done = ResultStore(out).inventory()  # the run was stopped: maybe no row yet
+        assert done.num_rows < 6 and set(done.column("status").to_pylist()) <= {"ok"}
+        assert set(done.column("node_id").to_pylist()) <= {a.node_id}  # only node a trained
         assert not attempts_on(out, u)  # nothing started there
         kept = {p.name: p.stat().st_mtime_ns for p in rows(out)}
+        started = ResultStore(out).attempt_counts()
         # With the node there up front, the sweep refuses before it trains anything.
         refused = run_sweep(study, out, cluster.address)
         last = refused.stderr.strip().splitlines()[-1]
@@ -255,6 +263,7 @@ def test_a_node_that_cannot_see_out_trains_nothing(make_cluster, write_study, tm
         assert "is not visible on node(s) " in last and f"(node {u[:12]})" in last and a.node_id[:12] not in last
         assert last.endswith("nothing was trained")
         assert {p.name: p.stat().st_mtime_ns for p in rows(out)} == kept
+        assert ResultStore(out).attempt_counts() == started  # not a single trial started
         assert not [p for p in out.iterdir() if p.name.startswith(".storage-")]  # the marker is gone again
     finally:
         stop(private)

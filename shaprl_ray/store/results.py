@@ -481,6 +481,8 @@ def read_results(path: str | os.PathLike) -> pd.DataFrame:
         files = [root]
     elif results.type == pafs.FileType.Directory:
         files = _parquet_files(fs, results.path)
+    elif info.type == pafs.FileType.Directory and fs.get_file_info(f"{root}/{PLAN_FILE}").type == pafs.FileType.File:
+        files = []  # a study folder whose trials have written nothing yet: its plan is no row
     elif info.type == pafs.FileType.Directory:
         files = _parquet_files(fs, root)  # a results/ folder, or any folder of row files
     else:
