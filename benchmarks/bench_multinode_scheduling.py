@@ -16,9 +16,10 @@ progress and lost-trial callbacks, the storage-watch stopper), with two trainabl
   synthetic row: the storage-marker check, the row-status check, the attempt count and record,
   the row write (the sweep's own share on a local folder).
 
-Recorded per run: the steady-state driver time per trial (from ``--early`` finished trials to the
-end), and per trial slot; the median over ``--rounds`` runs; and the ratios 3 nodes / 1 node,
-measured in the same invocation. Usage::
+Both clusters stay up and their runs alternate, round by round, so that the load of a shared
+machine falls on both alike. Recorded per run: the steady-state driver time per trial (from
+``--early`` finished trials to the end), and per trial slot; the median over ``--rounds`` runs;
+and the ratios 3 nodes / 1 node, measured in the same invocation. Usage::
 
     python benchmarks/bench_multinode_scheduling.py [--trials 400] [--early 50] [--rounds 3]
 """
@@ -104,8 +105,6 @@ def start(head_cpus: int, workers: int) -> Any:
     for _ in range(workers):
         cluster.add_node(num_cpus=1, object_store_memory=100 << 20)
     cluster.wait_for_nodes()
-    ray.init(address=cluster.address, logging_level=logging.WARNING, log_to_driver=False)
-    assert ray.cluster_resources().get("CPU") == SLOTS
     return cluster
 
 
@@ -154,17 +153,25 @@ def main() -> None:
     os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
     machine = machine_info()
     rows = [dict(r) for r in build_plan(load_study("paper"))[: args.trials]]
-    runs: dict[str, dict[str, list[dict[str, Any]]]] = {}
-    for topology, shape in TOPOLOGIES.items():
-        cluster = start(shape["head_cpus"], shape["workers"])
-        try:
-            for trainable in (trivial, bookkeeping):
-                for _ in range(args.rounds):
-                    result = run(trainable, rows, args.early)
-                    runs.setdefault(topology, {}).setdefault(trainable.__name__, []).append(result)
-                    print(f"{topology}, {trainable.__name__}: {result['driver_ms_per_trial']:.1f} ms/trial", flush=True)
-        finally:
-            ray.shutdown()
+    runs: dict[str, dict[str, list[dict[str, Any]]]] = {t: {"trivial": [], "bookkeeping": []} for t in TOPOLOGIES}
+    # Both clusters up at once, their runs interleaved round by round: a change in the load of
+    # this shared machine then falls on both alike.
+    clusters = {topology: start(shape["head_cpus"], shape["workers"]) for topology, shape in TOPOLOGIES.items()}
+    try:
+        for _ in range(args.rounds):
+            for topology, cluster in clusters.items():
+                ray.init(address=cluster.address, logging_level=logging.WARNING, log_to_driver=False)
+                try:
+                    assert ray.cluster_resources().get("CPU") == SLOTS
+                    for trainable in (trivial, bookkeeping):
+                        result = run(trainable, rows, args.early)
+                        runs[topology][trainable.__name__].append(result)
+                        ms = result["driver_ms_per_trial"]
+                        print(f"{topology}, {trainable.__name__}: {ms:.1f} ms/trial", flush=True)
+                finally:
+                    ray.shutdown()
+    finally:
+        for cluster in clusters.values():
             cluster.shutdown()
 
     figures: dict[str, Any] = {"trials": args.trials, "early": args.early, "rounds": args.rounds, "slots": SLOTS}
@@ -197,7 +204,7 @@ def main() -> None:
     )
     print()
     print(
-        f"{args.trials} trials, {SLOTS} slots, median of {args.rounds} runs each (driver time per trial, steady state)"
+        f"{args.trials} trials, {SLOTS} slots, median of {args.rounds} interleaved runs each (steady-state driver time)"
     )
     print(text)
     path = write_result(

@@ -11,6 +11,7 @@ import sys
 import time
 
 import numpy as np
+import pandas as pd
 import pyarrow.dataset as pads
 import pytest
 import torch
@@ -385,3 +386,25 @@ def test_a_dead_drivers_folder_is_free_at_once_and_a_live_ones_is_not(tmp_path) 
     assert time.monotonic() - start < 10  # not the lease's 120 s
     lock.release()
     assert not (tmp_path / ".lock").exists()
+
+
+@pytest.mark.slow
+def test_a_trial_out_of_attempts_is_lost_until_retry_lost(tmp_path) -> None:
+    from shaprl_ray.training.sweep import RunOptions, plan_of, sweep
+
+    study = parse_study(
+        {"preset": "smoke", "algorithms": ["PPO"], "tasks": ["InvertedPendulum"], "directions": ["mj2pb"]}
+    )
+    store = ResultStore(tmp_path)
+    (trial,) = [row["trial_id"] for row in plan_of(study, store)]
+    for _ in range(2):  # started twice, cut off twice (its drivers killed): no row
+        store.begin_attempt(trial, {"node_id": "gone"})
+    summary = sweep(study, tmp_path, RunOptions(max_attempts=2, progress="off"))
+    assert (summary.lost, summary.ran, summary.missing) == (1, 0, 0)
+    assert summary.line().startswith("1/1 trials have a row (0 ok, 0 failed, 1 lost, 0 missing)")
+    row = read_results(tmp_path).iloc[0]
+    assert [row.status, row.error_kind, row.attempts] == ["lost", "attempts", 2] and "--retry-lost" in row.error
+    summary = sweep(study, tmp_path, RunOptions(max_attempts=2, progress="off"), retry_lost=True)
+    assert (summary.ok, summary.lost, summary.ran) == (1, 0, 1)
+    row = read_results(tmp_path).iloc[0]
+    assert [row.status, row.attempts] == ["ok", 1] and pd.isna(row.error_kind)  # a fresh allowance
