@@ -25,6 +25,17 @@ Walker2d                      obs = [qpos[1:], clip(qvel, -10, 10)] (17); reward
 ============================  ======================================================================
 
 All tasks are truncated at 1000 steps by gymnasium's ``TimeLimit``.
+
+``info`` carries gymnasium v5's keys, so a user can see which reward term differs between engines:
+
+============================  ======================================================================
+Task                          step info (reset info)
+============================  ======================================================================
+InvertedPendulum              reward_survive (none)
+HalfCheetah                   x_position, x_velocity, reward_forward, reward_ctrl (x_position)
+Hopper, Walker2d              x_position, z_distance_from_origin, x_velocity, reward_forward,
+                              reward_ctrl, reward_survive (x_position, z_distance_from_origin)
+============================  ======================================================================
 """
 
 from __future__ import annotations
@@ -32,19 +43,18 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from shaprl_ray.errors import check_name
+from shaprl_ray.vocab import env_id
+
 
 # --- reward terms ------------------------------------------------------------------------------
-def forward_reward(x_before: float, x_after: float, dt: float, weight: float = 1.0) -> float:
-    """Forward progress of the root along x, m/s, times ``weight``."""
-    return weight * (x_after - x_before) / dt
-
-
 def control_cost(action: np.ndarray, weight: float) -> float:
-    """Quadratic action penalty ``weight * sum(action^2)``."""
-    return weight * float(np.sum(np.square(action)))
+    """Quadratic action penalty ``weight * sum(action^2)``, in gymnasium's arithmetic (float32 for float32 actions)."""
+    return weight * np.sum(np.square(action))
 
 
 # --- observations --------------------------------------------------------------------------------
@@ -100,37 +110,38 @@ def cheetah_noise(rng: np.random.Generator, qpos0: np.ndarray, qvel0: np.ndarray
 
 @dataclass(frozen=True)
 class TaskSpec:
-    """One task's definition, independent of the physics engine.
-
-    Attributes:
-        name: the study's task name.
-        mujoco_id: gymnasium's MuJoCo environment id.
-        xml_file: the MJCF file gymnasium ships (in ``gymnasium/envs/mujoco/assets``).
-        frame_skip: physics steps per environment step.
-        observe: (qpos, qvel) -> observation vector.
-        is_terminated: (qpos, qvel) -> whether the episode ends.
-        forward_weight: weight of the forward-velocity reward (0 for tasks without one).
-        healthy_reward: reward per step while not terminated (InvertedPendulum: 1).
-        ctrl_cost_weight: weight of the quadratic control cost.
-        reset_noise: (rng, qpos0, qvel0, scale) -> initial (qpos, qvel).
-        reset_noise_scale: scale of the reset noise.
-    """
+    """One task's definition, independent of the physics engine."""
 
     name: str
-    mujoco_id: str
+    """The study's task name (one of :data:`~shaprl_ray.vocab.TASKS`)."""
     xml_file: str
+    """The MJCF file gymnasium ships (in ``gymnasium/envs/mujoco/assets``)."""
     frame_skip: int
+    """Physics steps per environment step."""
     observe: Callable[[np.ndarray, np.ndarray], np.ndarray]
+    """(qpos, qvel) -> observation vector."""
     is_terminated: Callable[[np.ndarray, np.ndarray], bool]
+    """(qpos, qvel) -> whether the episode ends."""
     forward_weight: float
+    """Weight of the forward-velocity reward (0 for tasks without one)."""
     healthy_reward: float
+    """Reward per step while not terminated (InvertedPendulum: 1)."""
     ctrl_cost_weight: float
+    """Weight of the quadratic control cost."""
     reset_noise: Callable
+    """(rng, qpos0, qvel0, scale) -> initial (qpos, qvel)."""
     reset_noise_scale: float
+    """Scale of the reset noise."""
+
+    @property
+    def mujoco_id(self) -> str:
+        """Gymnasium's own MuJoCo environment id."""
+        return env_id(self.name, "mujoco")
 
     @property
     def pybullet_id(self) -> str:
-        return f"shaprl/{self.name}PyBullet-v5"
+        """The PyBullet twin's environment id."""
+        return env_id(self.name, "pybullet")
 
     @property
     def xml_path(self) -> Path:
@@ -138,18 +149,43 @@ class TaskSpec:
 
         return Path(gym_mujoco.__file__).parent / "assets" / self.xml_file
 
-    def reward(
-        self, qpos_before: np.ndarray, qpos_after: np.ndarray, qvel_after: np.ndarray, action, dt: float
-    ) -> float:
-        """Reward of one environment step from the root position before and the state after it."""
-        reward = 0.0
-        if self.forward_weight:
-            reward += forward_reward(qpos_before[0], qpos_after[0], dt, self.forward_weight)
-        if self.healthy_reward and not self.is_terminated(qpos_after, qvel_after):
-            reward += self.healthy_reward
-        if self.ctrl_cost_weight:
-            reward -= control_cost(action, self.ctrl_cost_weight)
-        return reward
+    def step_reward(
+        self,
+        qpos_before: np.ndarray,
+        qpos_after: np.ndarray,
+        qvel_after: np.ndarray,
+        action,
+        dt: float,
+        init_qpos: np.ndarray,
+    ) -> tuple[float, dict[str, Any]]:
+        """Reward of one environment step and gymnasium v5's step ``info`` with its terms.
+
+        :param init_qpos: the model's ``qpos0`` (``z_distance_from_origin`` is measured from it).
+        """
+        if not self.forward_weight:  # InvertedPendulum: 1 while the pole stands, as an int
+            survive = int(not self.is_terminated(qpos_after, qvel_after))
+            return survive, {"reward_survive": survive}
+        x_velocity = (qpos_after[0] - qpos_before[0]) / dt
+        info: dict[str, Any] = {"x_position": qpos_after[0]}
+        if self.healthy_reward:
+            info["z_distance_from_origin"] = qpos_after[1] - init_qpos[1]
+        info["x_velocity"] = x_velocity
+        info["reward_forward"] = self.forward_weight * x_velocity
+        info["reward_ctrl"] = -control_cost(action, self.ctrl_cost_weight)
+        reward = info["reward_forward"] + info["reward_ctrl"]
+        if self.healthy_reward:
+            info["reward_survive"] = (not self.is_terminated(qpos_after, qvel_after)) * self.healthy_reward
+            reward = info["reward_forward"] + info["reward_survive"] + info["reward_ctrl"]
+        return reward, info
+
+    def reset_info(self, qpos: np.ndarray, init_qpos: np.ndarray) -> dict[str, Any]:
+        """Gymnasium v5's ``info`` of ``reset()`` at ``qpos`` (``init_qpos``: the model's ``qpos0``)."""
+        if not self.forward_weight:
+            return {}
+        info: dict[str, Any] = {"x_position": qpos[0]}
+        if self.healthy_reward:
+            info["z_distance_from_origin"] = qpos[1] - init_qpos[1]
+        return info
 
 
 TASKS: dict[str, TaskSpec] = {
@@ -157,7 +193,6 @@ TASKS: dict[str, TaskSpec] = {
     for spec in (
         TaskSpec(
             "InvertedPendulum",
-            "InvertedPendulum-v5",
             "inverted_pendulum.xml",
             2,
             full_state_observation,
@@ -170,7 +205,6 @@ TASKS: dict[str, TaskSpec] = {
         ),
         TaskSpec(
             "HalfCheetah",
-            "HalfCheetah-v5",
             "half_cheetah.xml",
             5,
             locomotion_observation,
@@ -183,7 +217,6 @@ TASKS: dict[str, TaskSpec] = {
         ),
         TaskSpec(
             "Hopper",
-            "Hopper-v5",
             "hopper.xml",
             4,
             clipped_locomotion_observation,
@@ -196,7 +229,6 @@ TASKS: dict[str, TaskSpec] = {
         ),
         TaskSpec(
             "Walker2d",
-            "Walker2d-v5",
             "walker2d_v5.xml",
             4,
             clipped_locomotion_observation,
@@ -212,8 +244,5 @@ TASKS: dict[str, TaskSpec] = {
 
 
 def get_task(name: str) -> TaskSpec:
-    """The :class:`TaskSpec` called ``name``; a ValueError listing the valid names otherwise."""
-    try:
-        return TASKS[name]
-    except KeyError:
-        raise ValueError(f"unknown task {name!r}; valid tasks: {', '.join(TASKS)}") from None
+    """The :class:`TaskSpec` called ``name``; an :class:`~shaprl_ray.errors.UnknownNameError` otherwise."""
+    return TASKS[check_name("task", name, TASKS)]

@@ -52,6 +52,10 @@ COLUMNS: tuple[tuple[str, pa.DataType, bool, str], ...] = (
     ("ep_len_target", pa.float64(), True, "mean episode length in the target engine, steps"),
     ("gap", pa.float64(), True, "j_source - j_target (the paper's generalization gap)"),
     ("sensitivity", pa.float64(), True, "S(theta) = ||grad_omega J|| at the source physics (optional)"),
+    ("sensitivity_se", pa.float64(), True, "standard error of S(theta), from the partials' covariance"),
+    ("sensitivity_debiased", pa.float64(), True, "S(theta) with the evaluation noise's inflation removed"),
+    ("sensitivity_j0", pa.float64(), True, "mean return at the unperturbed source physics (S(theta)'s episodes)"),
+    ("sensitivity_curvature", pa.float64(), True, "norm of the second differences (J+ + J- - 2 J0) / delta^2"),
     ("sensitivity_json", pa.string(), True, "partial derivatives and noise of S(theta), JSON (optional)"),
     ("wall_s", pa.float64(), True, "wall time of the trial, seconds"),
     ("steps_per_s", pa.float64(), True, "training environment steps per second"),
@@ -69,6 +73,7 @@ COLUMNS: tuple[tuple[str, pa.DataType, bool, str], ...] = (
     ("node_id", pa.string(), True, "Ray node id of the node the trial ran on"),
     ("hostname", pa.string(), True, "host name of that node (an EC2 instance's, a Kubernetes pod's)"),
     ("provenance", pa.string(), False, "who produced the row: shaprl-ray or an importer's source"),
+    ("twin_version", pa.string(), True, "physics version of the PyBullet twin the row used; null where it used none"),
     ("shaprl_version", pa.string(), True, "shaprl-ray version that trained the policy"),
     ("sb3_version", pa.string(), True, "stable-baselines3 version"),
     ("torch_version", pa.string(), True, "torch version"),
@@ -105,10 +110,17 @@ MEASURED = (
     "ep_len_target",
     "gap",
     "sensitivity",
+    "sensitivity_se",
+    "sensitivity_debiased",
+    "sensitivity_j0",
+    "sensitivity_curvature",
     "sensitivity_json",
 )
 #: Columns renamed since the first release: old name -> new name.
 RENAMED = {"kind": "row_kind"}
+#: Columns added since the first release, as a file written before them reads: the column's value
+#: for a row of shaprl-ray's own (provenance ``shaprl-ray``), and null for an imported row.
+ADDED_WITH_DEFAULT = {"twin_version": "1"}  # 0.1.0 trained in the first twin
 #: The categorical columns and their vocabulary.
 CATEGORIES = {
     "algorithm": ALGORITHMS,
@@ -216,6 +228,11 @@ def migrate(table: pa.Table) -> pa.Table:
             column = table.column(field.name)
             if pa.types.is_null(column.type) or (column.type != field.type and _castable(column.type, field.type)):
                 column = column.cast(field.type)
+        elif field.name in ADDED_WITH_DEFAULT and "provenance" in table.column_names:
+            native = pc.equal(table.column("provenance"), "shaprl-ray")
+            column = pc.if_else(
+                native, pa.scalar(ADDED_WITH_DEFAULT[field.name], field.type), pa.scalar(None, field.type)
+            )
         elif field.nullable:
             column = pa.nulls(len(table), field.type)
         else:
