@@ -17,13 +17,14 @@
 # from the cluster's nodes), and build and push the images this file names, from the commit of
 # their tag (the image holds the locked dependencies; jobs bring the code with --working-dir):
 #
-#   git checkout e5203ab0a1b1
-#   docker build -f docker/Dockerfile -t ghcr.io/shaprl/shaprl-ray:git-e5203ab0a1b1 .
-#   docker build -f docker/Dockerfile --build-arg TORCH=cu126 -t ghcr.io/shaprl/shaprl-ray:git-e5203ab0a1b1-cu126 .
-#   docker push ghcr.io/shaprl/shaprl-ray:git-e5203ab0a1b1
-#   docker push ghcr.io/shaprl/shaprl-ray:git-e5203ab0a1b1-cu126
+#   git checkout 2f0fec8caf73
+#   docker build -f docker/Dockerfile -t ghcr.io/shaprl/shaprl-ray:git-2f0fec8caf73 .
+#   docker build -f docker/Dockerfile --build-arg TORCH=cu126 -t ghcr.io/shaprl/shaprl-ray:git-2f0fec8caf73-cu126 .
+#   docker push ghcr.io/shaprl/shaprl-ray:git-2f0fec8caf73
+#   docker push ghcr.io/shaprl/shaprl-ray:git-2f0fec8caf73-cu126
 #
-# A new dependency lock means new images: build them from that commit and put its hash here.
+# The tag is the last commit that changed the image's inputs (docker/Dockerfile, requirements/):
+# a new lock means new images, built from that commit, and its hash here (a test checks it).
 # Ray's token authentication needs nothing here: `ray up` ships this machine's
 # ~/.ray/auth_token to the nodes and `ray job submit` sends it.
 cluster_name: shaprl-ray
@@ -54,7 +55,7 @@ auth:
 docker:
   # The image that docker/Dockerfile builds, tagged with the commit it was built from: a tag
   # nobody moves, so a worker launched on the study's last day runs what its first day ran.
-  image: ghcr.io/shaprl/shaprl-ray:git-e5203ab0a1b1
+  image: ghcr.io/shaprl/shaprl-ray:git-2f0fec8caf73
   container_name: shaprl_ray
   # The tag never moves: a node pulls it once, when it does not have it.
   pull_before_run: false
@@ -134,7 +135,7 @@ available_node_types:
       # The same Dockerfile built with CUDA's torch (TORCH=cu126, see the top of this file). The
       # default AMI has NVIDIA's driver and container toolkit; the launcher then adds
       # --runtime=nvidia by itself.
-      worker_image: ghcr.io/shaprl/shaprl-ray:git-e5203ab0a1b1-cu126
+      worker_image: ghcr.io/shaprl/shaprl-ray:git-2f0fec8caf73-cu126
 
 head_node_type: head
 
@@ -152,11 +153,15 @@ rsync_exclude:
   - .pytest_cache
 
 # The image has the project installed; this installs it the way the Makefile does when it is
-# missing, e.g. on an image other than the project's.
+# missing, e.g. on an image other than the project's: from the lock, with PyTorch's CPU build
+# first (PyPI's Linux torch is the CUDA build).
 setup_commands:
   - >-
     python -c "import shaprl_ray, ray" 2>/dev/null ||
-    (cd ~/shaprl-ray && python -m pip install -q -c constraints.txt -e '.[dev]')
+    (cd ~/shaprl-ray &&
+    python -m pip install -q -c requirements/lock-dev.txt --extra-index-url https://download.pytorch.org/whl/cpu
+    'torch==2.13.0+cpu' &&
+    python -m pip install -q -c requirements/lock-dev.txt -e '.[dev]')
 # The autoscaler on the head drives EC2 through boto3, which the project does not depend on.
 head_setup_commands:
   - python -m pip install -q 'boto3>=1.26'

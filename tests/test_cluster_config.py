@@ -20,7 +20,7 @@ import ray.autoscaler
 import yaml
 from ray.autoscaler._private.util import prepare_config, validate_config
 from ray.scripts.scripts import start as ray_start
-from test_docker import DOCKERFILE, dockerfile_instructions, makefile_install, pip_install_spec
+from test_docker import DOCKERFILE, dockerfile_instructions, makefile_install, makefile_pip_installs, pip_install_spec
 
 REPO = Path(__file__).resolve().parents[1]
 SCHEMA = json.loads((Path(ray.autoscaler.__file__).parent / "ray-schema.json").read_text())
@@ -134,6 +134,15 @@ def test_images_are_pinned_to_a_commit_and_built_as_documented(config) -> None:
         pytest.skip("no full git history here to find the image's commit in")
     kind = subprocess.run(["git", "cat-file", "-t", match["sha"]], cwd=REPO, capture_output=True, text=True)
     assert kind.stdout.strip() == "commit", f"{match['sha']} is no commit of this repository"
+    # What goes into the image is what this checkout has: a study's last worker runs its first's.
+    inputs = ["docker/Dockerfile", "requirements/lock.txt", "requirements/pip.in"]
+    changed = subprocess.run(
+        ["git", "diff", "--name-only", match["sha"], "--", *inputs], cwd=REPO, capture_output=True, text=True
+    )
+    assert changed.returncode == 0 and not changed.stdout.strip(), (
+        f"the image's inputs changed since {match['sha']} ({changed.stdout.split()}): build and push new images "
+        "from the commit that changed them and put its hash in cluster.yaml and k8s/rayjob-paper.yaml"
+    )
 
 
 def test_the_cuda_build_argument_is_the_dockerfiles() -> None:
@@ -181,7 +190,8 @@ def test_setup_installs_like_the_makefile_into_the_images_checkout(config) -> No
         for part in re.split(r"\|\||&&|\(|\)", cmd)
         if "pip install" in part
     ]
-    assert installs == [makefile_install()]
+    torch_first = [p for p in makefile_pip_installs() if any(r.startswith("torch==") for r in p.requirements)][:1]
+    assert installs == [*torch_first, makefile_install()]
     # The working dir is mounted where the image installed the project (editable).
     workdir = [args for op, args in dockerfile_instructions() if op == "WORKDIR"][-1]
     env = re.search(r"HOME=(\S+)", " ".join(args for op, args in dockerfile_instructions() if op == "ENV"))

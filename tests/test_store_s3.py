@@ -3,13 +3,15 @@ reached through pyarrow's S3FileSystem with an endpoint override, exactly as a s
 ``s3://bucket/study`` is; and a sweep that writes its rows, models and Tune state there and
 resumes from there.
 
-The server runs offline once ``moto[server]`` is installed (``.ci/run`` installs it); without it
-these tests skip.
+The server is moto's ``moto_server``, from ``SHAPRL_MOTO_SERVER`` or the PATH (``.ci/run`` installs
+``moto[server]`` into a venv of its own and names it there); it runs offline. Without it these
+tests skip.
 """
 
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -29,8 +31,10 @@ from shaprl_ray.store.results import ResultStore, read_results
 from shaprl_ray.study.plan import build_plan
 from shaprl_ray.study.study import parse_study
 
-MOTO = Path(sys.executable).parent / "moto_server"
-pytestmark = pytest.mark.skipif(not MOTO.exists(), reason="moto[server] is not installed (.ci/run installs it)")
+MOTO = os.environ.get("SHAPRL_MOTO_SERVER") or shutil.which("moto_server")
+pytestmark = pytest.mark.skipif(
+    not (MOTO and os.access(MOTO, os.X_OK)), reason="no moto_server (SHAPRL_MOTO_SERVER; .ci/run installs one)"
+)
 BUCKET = "shaprl"
 # Dummy credentials for the local server; no instance metadata lookups (there is no EC2 here).
 AWS = {"AWS_ACCESS_KEY_ID": "testing", "AWS_SECRET_ACCESS_KEY": "testing", "AWS_EC2_METADATA_DISABLED": "true"}
