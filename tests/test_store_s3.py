@@ -3,7 +3,7 @@ reached through pyarrow's S3FileSystem with an endpoint override, exactly as a s
 ``s3://bucket/study`` is; and a sweep that writes its rows, models and Tune state there and
 resumes from there.
 
-The server is moto's ``moto_server``, from ``SHAPRL_MOTO_SERVER`` or the PATH (``.ci/run`` installs
+The server is moto's ``moto_server`` that ``SHAPRL_MOTO_SERVER`` names (``.ci/run`` installs
 ``moto[server]`` into a venv of its own and names it there); it runs offline. Without it these
 tests skip.
 """
@@ -11,7 +11,6 @@ tests skip.
 from __future__ import annotations
 
 import os
-import shutil
 import signal
 import socket
 import subprocess
@@ -31,7 +30,8 @@ from shaprl_ray.store.results import ResultStore, read_results
 from shaprl_ray.study.plan import build_plan
 from shaprl_ray.study.study import parse_study
 
-MOTO = os.environ.get("SHAPRL_MOTO_SERVER") or shutil.which("moto_server")
+# Named, not looked up on the PATH: moto before 5.2.7 fails pyarrow's multipart uploads.
+MOTO = os.environ.get("SHAPRL_MOTO_SERVER")
 pytestmark = pytest.mark.skipif(
     not (MOTO and os.access(MOTO, os.X_OK)), reason="no moto_server (SHAPRL_MOTO_SERVER; .ci/run installs one)"
 )
