@@ -2,26 +2,52 @@
 
 from __future__ import annotations
 
+import atexit
 import os
+import secrets
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 import urllib.request
+from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-# Token authentication off for the heads the tests start and their clients alike, as .ci/run does
-# (they must agree, and Ray reads the mode once per process): Ray's default token mode refuses to
-# start a head without ~/.ray/auth_token and answers 401 to plain HTTP probes.
-os.environ.setdefault("RAY_AUTH_MODE", "disabled")
+# Token authentication on, as Ray 2.61 has it by default and a user's `ray start` runs it: the
+# heads the tests start, the embedded Ray and every client share one token. It is the session's
+# own (a fresh file that RAY_AUTH_TOKEN_PATH names) unless the environment names one, as .ci/run
+# does for its head, so the tests never read or write ~/.ray/auth_token. Set at import, before
+# any test imports Ray: Ray reads the mode and the token once per process. The mode is forced, not
+# defaulted: a developer's RAY_AUTH_MODE=disabled would turn the lock's tests into no-ops.
+os.environ["RAY_AUTH_MODE"] = "token"
+if not (os.environ.get("RAY_AUTH_TOKEN") or os.environ.get("RAY_AUTH_TOKEN_PATH")):
+    _token_dir = tempfile.mkdtemp(prefix="shaprl-test-token-")  # mode 0700
+    atexit.register(shutil.rmtree, _token_dir, True)
+    _token_file = Path(_token_dir) / "auth_token"
+    _token_file.write_text(secrets.token_hex(32))  # what `ray get-auth-token --generate` writes
+    _token_file.chmod(0o600)
+    os.environ["RAY_AUTH_TOKEN_PATH"] = str(_token_file)
 
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
+
+
+def session_token() -> str:
+    """The token this session's Ray and clients use, by Ray's precedence (RAY_AUTH_TOKEN, then the
+    file RAY_AUTH_TOKEN_PATH names; Ray strips the file's surrounding whitespace too)."""
+    return os.environ.get("RAY_AUTH_TOKEN") or Path(os.environ["RAY_AUTH_TOKEN_PATH"]).read_text().strip()
+
+
+def bearer(token: str) -> dict[str, str]:
+    """The HTTP header with which Ray's clients send a token."""
+    return {"Authorization": f"Bearer {token}"}
 
 
 def free_port() -> int:
@@ -31,11 +57,38 @@ def free_port() -> int:
 
 
 def dashboard_up(url: str) -> bool:
+    """Whether the dashboard (the job server) at ``url`` answers a request that carries this
+    session's token. Only a token-mode head with the same token does: a head with authentication
+    off refuses (401) every request that carries a token, a token-mode head with another token
+    answers 403."""
+    request = urllib.request.Request(f"{url}/api/version", headers=bearer(session_token()))
     try:
-        with urllib.request.urlopen(f"{url}/api/version", timeout=2) as response:
+        with urllib.request.urlopen(request, timeout=2) as response:
             return response.status == 200
-    except OSError:
+    except OSError:  # refused, not listening yet, or an HTTPError (401, 403)
         return False
+
+
+#: Requests that a Ray door refused for want of the right token, as (door, credential) pairs; the
+#: session's summary counts them (the figure .ci/run's log shows).
+REFUSED = pytest.StashKey[list[tuple[str, str]]]()
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.stash[REFUSED] = []
+
+
+def pytest_terminal_summary(terminalreporter: Any, config: pytest.Config) -> None:
+    refused = config.stash.get(REFUSED, [])
+    if refused:
+        doors = ", ".join(f"{door} {n}" for door, n in sorted(Counter(door for door, _ in refused).items()))
+        terminalreporter.write_line(f"token authentication: {len(refused)} unauthenticated requests refused ({doors})")
+
+
+@pytest.fixture
+def refused(request: pytest.FixtureRequest) -> Callable[[str, str], None]:
+    """``refused(door, credential)``: count one request that a Ray door refused (see :data:`REFUSED`)."""
+    return lambda door, credential: request.config.stash[REFUSED].append((door, credential))
 
 
 #: A folder of this name holds summaries that a test makes broken on purpose.
@@ -91,17 +144,21 @@ def ray_local():
 
 @pytest.fixture(scope="session")
 def ray_head():
-    """Dashboard URL of a real Ray head: RAY_ADDRESS, one at 127.0.0.1:8265, or one started here.
+    """Dashboard URL of a real Ray head with token authentication on: RAY_ADDRESS, one at
+    127.0.0.1:8265, or one started here. A head is used only if it answers this session's token
+    (:func:`dashboard_up`), so never one with authentication off or someone else's token.
 
     A head started here runs under ``ray start --block`` in its own process group, which the
     fixture ends at teardown (``ray stop`` would also stop other Ray instances on the machine).
+    It inherits this session's RAY_AUTH_MODE=token and token, and its start-up chatter goes to a
+    log file, not the terminal.
     """
     env_url = os.environ.get("RAY_ADDRESS", "")
     for url in (env_url, "http://127.0.0.1:8265"):
         if url.startswith("http") and dashboard_up(url):
             yield url
             return
-    port, dashboard_port, agent_port = free_port(), free_port(), free_port()
+    port, dashboard_port, agent_port, client_port = free_port(), free_port(), free_port(), free_port()
     url = f"http://127.0.0.1:{dashboard_port}"
     env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}", "RAY_USAGE_STATS_ENABLED": "0"}
     env.pop("RAY_ADDRESS", None)
@@ -119,6 +176,8 @@ def ray_head():
             "--include-dashboard=true",
             # its own job agent port: another Ray on the machine may hold the default 52365
             f"--dashboard-agent-listen-port={agent_port}",
+            # and its own Ray Client port, for the same reason (the default is 10001)
+            f"--ray-client-server-port={client_port}",
         ],
         env=env,
         stdout=log,

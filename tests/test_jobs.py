@@ -1,5 +1,10 @@
 """jobs/*.py as real Ray jobs: ``ray job submit`` to a Ray head (tests/conftest.py's ``ray_head``).
 
+The head has token authentication on, as a user's ``ray start`` has it; every client here (the
+``ray job submit`` CLI, JobSubmissionClient, the state API) sends the session's token, which Ray
+reads from RAY_AUTH_TOKEN_PATH (set by conftest, or by .ci/run for its head). What happens
+without the token is tests/test_auth.py's.
+
 Each job uploads the repository as its working dir, exactly as the job scripts' docstrings say,
 and writes to an absolute path on this machine (the one node of the test cluster).
 """
