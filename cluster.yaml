@@ -12,9 +12,23 @@
 # Resubmitting the same job on the same --out resumes the study (see jobs/sweep.py).
 #
 # Before the first `ray up`: replace 000000000000 below with your AWS account id (twice), and
-# build and push the image (see docker/Dockerfile). Ray's token authentication needs nothing
-# here: `ray up` ships this machine's ~/.ray/auth_token to the nodes and `ray job submit` sends it.
+# build and push the image (see docker/Dockerfile).
 cluster_name: shaprl-ray
+
+# Who can reach what. A Ray cluster runs any job or driver that reaches it, so it has two locks:
+# - Ray's token: `ray up` ships this machine's token (RAY_AUTH_TOKEN, the file RAY_AUTH_TOKEN_PATH
+#   names, or ~/.ray/auth_token, which it makes if none exists) to ~/.ray/auth_token on the head,
+#   which passes it to every worker, and sets RAY_AUTH_MODE to auth_mode in every node's start
+#   commands. `ray job submit` and the dashboard's login page need the same token (see the README).
+# - The network: the security group `ray up` creates (ray-autoscaler-shaprl-ray; no node type
+#   names SecurityGroupIds) admits TCP 22 (ssh) from 0.0.0.0/0 and all traffic between the
+#   cluster's own nodes, nothing else: the GCS (6379), the dashboard and job server (8265), the
+#   job agents, the Ray Client server (10001) and the object managers (8076) are unreachable from
+#   outside. The dashboard listens on the head's loopback only (head_start_ray_commands), so even
+#   a rule opened later does not expose it; `ray dashboard cluster.yaml` reaches it through ssh.
+#   `ray up` authorizes these rules only on a group it finds without any: an existing group of
+#   that name keeps whatever rules someone gave it.
+auth_mode: token
 
 # 20 workers x 16 CPUs = 320 trials at once: the paper's 9,600 trials in 30 rounds.
 max_workers: 20
@@ -114,16 +128,16 @@ worker_setup_commands: []
 
 # `ray stop` first: a repeated `ray up` must not find a Ray already running in the container.
 # `ulimit -n`: the head's GCS holds a connection per worker process of the whole cluster.
-# The head listens on 6379 for workers; its dashboard (the job server, 8265) listens on every
-# interface so the `ray dashboard` tunnel reaches it, while the security group Ray creates only
-# admits ssh and the cluster's own traffic. The autoscaler reads the bootstrap config that the
-# launcher copied to the head.
+# The head listens on 6379 for workers. Its dashboard (the job server, 8265) listens on loopback
+# only: the `ray dashboard` tunnel forwards to localhost on the head, which the container shares
+# (the launcher runs it with --net=host), and nothing else needs it. The autoscaler reads the
+# bootstrap config that the launcher copied to the head.
 head_start_ray_commands:
   - ray stop
   - >-
     ulimit -n 65536;
     ray start --head --port=6379 --object-manager-port=8076
-    --autoscaling-config=~/ray_bootstrap_config.yaml --dashboard-host=0.0.0.0
+    --autoscaling-config=~/ray_bootstrap_config.yaml --dashboard-host=127.0.0.1
 # Workers join the head at the address the launcher puts in RAY_HEAD_IP, on the head's --port.
 worker_start_ray_commands:
   - ray stop
