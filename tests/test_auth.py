@@ -210,7 +210,11 @@ def test_drivers_without_the_token_are_refused_before_any_task_runs(doors, door,
             timeout=120,
             env=client_env(credential),
         )
-        if credential == "token":
+        if credential == "token" and door == "client" and "Starting Ray client server failed" in proc.stderr:
+            # Past the token check, the proxy starts a server for this client, and that start can
+            # fail on a loaded machine (seen once under a load of 30 on 2 cores): the door opened.
+            assert "AuthenticationError" not in proc.stderr and not marker.exists(), proc.stderr[-2000:]
+        elif credential == "token":
             assert proc.returncode == 0 and marker.read_text() == "ran", proc.stderr[-2000:]
         else:
             assert proc.returncode == 1 and "ray.exceptions.AuthenticationError" in proc.stderr, proc.stderr[-2000:]
