@@ -160,6 +160,11 @@ def ray_head():
             return
     port, dashboard_port, agent_port, client_port = free_port(), free_port(), free_port(), free_port()
     url = f"http://127.0.0.1:{dashboard_port}"
+    # Its own temp dir (short: its sockets' paths must stay under 108 bytes), kept afterwards as
+    # /tmp/ray is. Ray gives a job's driver the cluster named in <temp dir>/ray_current_cluster,
+    # which every `ray start` on the machine overwrites: in the shared /tmp/ray, a Ray started
+    # meanwhile (another session's) would get this head's job drivers, and refuse their token.
+    temp_dir = tempfile.mkdtemp(prefix="shaprl-ray-", dir="/tmp")
     env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}", "RAY_USAGE_STATS_ENABLED": "0"}
     env.pop("RAY_ADDRESS", None)
     # open for the head's whole life (closed in the finally below), not a with-block
@@ -178,6 +183,7 @@ def ray_head():
             f"--dashboard-agent-listen-port={agent_port}",
             # and its own Ray Client port, for the same reason (the default is 10001)
             f"--ray-client-server-port={client_port}",
+            f"--temp-dir={temp_dir}",
         ],
         env=env,
         stdout=log,
