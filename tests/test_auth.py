@@ -210,9 +210,10 @@ def test_drivers_without_the_token_are_refused_before_any_task_runs(doors, door,
             timeout=120,
             env=client_env(credential),
         )
-        if credential == "token" and door == "client" and "Starting Ray client server failed" in proc.stderr:
-            # Past the token check, the proxy starts a server for this client, and that start can
-            # fail on a loaded machine (seen once under a load of 30 on 2 cores): the door opened.
+        if credential == "token" and door == "client" and "Initialization failure from server" in proc.stderr:
+            # Past the token check (a refused client fails at its first call, get_cluster_info), the
+            # proxy starts a server of this client's own, and that start can fail on a loaded machine
+            # (seen twice in 12 runs under a load of 15 to 30 on 2 cores): the door did open.
             assert "AuthenticationError" not in proc.stderr and not marker.exists(), proc.stderr[-2000:]
         elif credential == "token":
             assert proc.returncode == 0 and marker.read_text() == "ran", proc.stderr[-2000:]
