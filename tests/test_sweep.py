@@ -356,7 +356,8 @@ def test_rays_start_up_lines_stay_off_the_terminal(tmp_path) -> None:
     # level applies. connect_ray keeps it (and every other native INFO line) off the terminal.
     code = "from shaprl_ray.training.sweep import connect_ray; import ray; connect_ray(None, True); ray.shutdown()"
     env = {**os.environ, "HOME": str(tmp_path)}
-    env.pop("RAY_AUTH_MODE", None)  # Ray's default, token authentication, as a user has it
+    for name in ("RAY_AUTH_MODE", "RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH"):  # Ray's defaults, as a user has them
+        env.pop(name, None)
     proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / ".ray" / "auth_token").is_file()  # so the notice was there to hide
