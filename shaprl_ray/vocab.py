@@ -7,6 +7,8 @@ Name                        Meaning
 :data:`TASKS`               the four tasks (gymnasium v5 robots)
 :data:`ENGINES`             the physics engines a policy is trained or evaluated in
 :data:`DIRECTIONS`          transfer direction -> (source engine, target engine)
+:data:`TESTBEDS`            which PyBullet environments stand opposite MuJoCo's v5 tasks
+:data:`PROTOCOLS`           how a trial trains and evaluates (fixed budget, or the paper's script)
 :data:`HYPERPARAMETERS`     the nine Table 1 names, in the paper's order
 :data:`TABLE1`              algorithm -> {hyperparameter: :class:`Range`} (the paper's Table 1)
 :data:`ROW_KINDS`           the dataset's ``row_kind``: a sampled study trial or a validation one
@@ -14,7 +16,8 @@ Name                        Meaning
 :data:`SCOPE_TYPES`         what one surrogate is fitted on: all rows, one algorithm, one context
 :data:`GOALS`               what a selection looks for: the best or the worst configuration
 :data:`CONTEXT`             the columns that make a context (task x direction)
-:func:`env_id`              (task, engine) -> gymnasium id (the dataset's source_env/target_env)
+:func:`env_id`              (task, engine, testbed) -> gymnasium id (the dataset's source_env/target_env)
+:func:`testbed_of`          the testbed a pair of gymnasium ids belongs to
 ==========================  ==================================================================
 
 Ray Tune's domains of Table 1 (:mod:`shaprl_ray.study.space`) and every check of a name are built
@@ -39,6 +42,14 @@ ENGINES = ("mujoco", "pybullet")
 DIRECTIONS: Mapping[str, tuple[str, str]] = MappingProxyType(
     {"mj2pb": ("mujoco", "pybullet"), "pb2mj": ("pybullet", "mujoco")}
 )
+#: ``twin``: the project's PyBullet twins of the v5 tasks (same robot, actuation, control period
+#: and task: the gap is the engines'); ``pybullet-gym``: the paper's own PyBullet environments
+#: (pybullet-gym's ``*MuJoCoEnv-v0``, ported: the gap mixes the engines with task differences).
+#: MuJoCo is gymnasium's ``<Task>-v5`` in both.
+TESTBEDS = ("twin", "pybullet-gym")
+#: ``fixed``: train exactly ``train_steps``, evaluate in fresh seeded environments; ``paper``: the
+#: paper script's training and evaluation (:mod:`shaprl_ray.training.trial`).
+PROTOCOLS = ("fixed", "paper")
 HYPERPARAMETERS = (
     "learning_rate",
     "gamma",
@@ -160,14 +171,28 @@ def engines_of(direction: str) -> tuple[str, str]:
     return DIRECTIONS[check_name("direction", direction, DIRECTIONS)]
 
 
-def env_id(task: str, engine: str) -> str:
-    """Gymnasium id of ``task`` in ``engine``: gymnasium's own ``Hopper-v5`` for MuJoCo, the
-    project's twin ``shaprl/HopperPyBullet-v5`` for PyBullet (the dataset's ``source_env`` and
-    ``target_env``)."""
+def env_id(task: str, engine: str, testbed: str = "twin") -> str:
+    """Gymnasium id of ``task`` in ``engine`` within ``testbed`` (the dataset's ``source_env`` and
+    ``target_env``): gymnasium's own ``Hopper-v5`` for MuJoCo in both testbeds; for PyBullet the
+    project's twin ``shaprl/HopperPyBullet-v5`` or the paper's ``shaprl/HopperPyBulletGym-v0``."""
     check_name("task", task, TASKS)
     if check_name("engine", engine, ENGINES) == "mujoco":
         return f"{task}-v5"
-    return f"shaprl/{task}PyBullet-v5"
+    if check_name("testbed", testbed, TESTBEDS) == "twin":
+        return f"shaprl/{task}PyBullet-v5"
+    return f"shaprl/{task}PyBulletGym-v0"
+
+
+def testbed_of(source_env: str, target_env: str) -> str:
+    """The testbed of a trial from its two gymnasium ids (one of them is MuJoCo's, the same in both).
+
+    Raises :class:`~shaprl_ray.errors.StudyError` for an id no testbed makes.
+    """
+    for env in (source_env, target_env):
+        for testbed in TESTBEDS:
+            if any(env == env_id(task, "pybullet", testbed) for task in TASKS):
+                return testbed
+    raise StudyError(f"no testbed has the environments {source_env!r} and {target_env!r}")
 
 
 def applicable(algorithm: str) -> tuple[str, ...]:

@@ -55,6 +55,7 @@ def synthetic_rows(
                             "direction": direction,
                             "source_env": "Hopper-v5",
                             "target_env": "shaprl/HopperPyBullet-v5",
+                            "testbed": "twin",
                             "seed": s,
                             **hp,
                             "train_steps": 1000,

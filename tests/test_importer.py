@@ -68,10 +68,17 @@ def test_import_maps_files_algorithms_and_seeds(published: Path, tmp_path: Path)
     assert len(d) == 18
     hop = d[d["task"] == "Hopper"]
     assert set(hop["direction"]) == {"mj2pb"} and set(hop["algorithm"]) == {"PPO", "SAC"}
-    assert set(hop["source_env"]) == {"Hopper-v5"} and set(hop["target_env"]) == {"shaprl/HopperPyBullet-v5"}
+    # The paper's testbed: pybullet-gym's environments as this project registers them, never the twin.
+    assert set(d["testbed"]) == {"pybullet-gym"}
+    assert set(hop["source_env"]) == {"Hopper-v5"} and set(hop["target_env"]) == {"shaprl/HopperPyBulletGym-v0"}
     walker = d[d["task"] == "Walker2d"]
     assert set(walker["direction"]) == {"pb2mj"} and set(walker["algorithm"]) == {"A2C"}
-    assert set(walker["source_env"]) == {"shaprl/Walker2dPyBullet-v5"}
+    assert set(walker["source_env"]) == {"shaprl/Walker2dPyBulletGym-v0"}
+    import gymnasium as gym
+
+    import shaprl_ray.envs  # noqa: F401  (registers both testbeds' ids)
+
+    assert set(d["source_env"]) | set(d["target_env"]) <= set(gym.registry)
     assert all("combined_Walker2DMuJoCoEnv-v0.csv" in p for p in walker["provenance"])
     # The three seeds of a configuration share its id; configurations and trials are distinct.
     assert d.groupby("config_id").size().eq(3).all() and d["config_id"].nunique() == 6
@@ -81,6 +88,31 @@ def test_import_maps_files_algorithms_and_seeds(published: Path, tmp_path: Path)
     assert ppo["n_steps"].tolist() == [512] * 6
     np.testing.assert_allclose(d["gap"], d["j_source"] - d["j_target"])
     assert set(d["train_steps"]) == {100_000} and set(d["status"]) == {"ok"} and set(d["row_kind"]) == {"study"}
+
+
+def test_a_dataset_imported_before_the_testbed_column_reads_as_the_papers_testbed(
+    published: Path, tmp_path: Path
+) -> None:
+    # What 0.1.0's importer wrote: no testbed column, the twin's ids on the published PyBullet rows.
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    import_shap_rlrobo(published, tmp_path / "new")
+    new = read_results(tmp_path / "new")
+    old = tmp_path / "old" / "results"
+    old.mkdir(parents=True)
+    legacy = new.drop(columns="testbed").replace(
+        {"shaprl/HopperPyBulletGym-v0": "shaprl/HopperPyBullet-v5", "shaprl/Walker2dPyBulletGym-v0": "shaprl/Walker2dPyBullet-v5"}
+    )
+    native = legacy.head(2).assign(provenance="shaprl-ray", study="native", trial_id=["a", "b"])
+    pq.write_table(pa.Table.from_pandas(legacy, preserve_index=False), old / "imported.parquet")
+    pq.write_table(pa.Table.from_pandas(native, preserve_index=False), old / "native.parquet")
+    back = read_results(tmp_path / "old")
+    imported = back[back["study"] != "native"].sort_values("trial_id").reset_index(drop=True)
+    expected = new.sort_values("trial_id").reset_index(drop=True)
+    pd.testing.assert_frame_equal(imported[expected.columns], expected)
+    twin = back[back["study"] == "native"]
+    assert set(twin["testbed"]) == {"twin"} and "shaprl/HopperPyBullet-v5" in set(twin["target_env"])
 
 
 def test_import_through_the_cli(published: Path, tmp_path: Path, capsys) -> None:
@@ -118,6 +150,8 @@ def test_full_published_folder(tmp_path: Path) -> None:
     assert len(d) == 9600
     assert d["config_id"].nunique() == 3200 and d.groupby("config_id").size().eq(3).all()
     assert d.groupby(["task", "direction", "algorithm"]).size().eq(300).all()
+    assert set(d["testbed"]) == {"pybullet-gym"}
+    assert set(d.loc[d["task"] == "Walker2d", "source_env"]) == {"Walker2d-v5", "shaprl/Walker2dPyBulletGym-v0"}
     assert len(d.groupby(["task", "direction"])) == 8
     np.testing.assert_allclose(d["gap"], d["j_source"] - d["j_target"], atol=1e-6)
     assert (d["provenance"].str.startswith("shap-rlrobo@9dd2ef0:exp3/combined_")).all()

@@ -1,13 +1,17 @@
-"""The four twin tasks, in MuJoCo (gymnasium's own v5 environments) and PyBullet (our twins).
+"""The four tasks in MuJoCo (gymnasium's own v5 environments) and PyBullet, in two testbeds.
 
-Importing this package registers the PyBullet twins with gymnasium::
+The PyBullet side is the project's twin of each v5 task (testbed ``twin``) or the paper's own
+pybullet-gym environment (testbed ``pybullet-gym``, :mod:`shaprl_ray.envs.pybullet_gym`).
+Importing this package registers both with gymnasium, so a Ray worker that imports it can make
+any id a plan names::
 
     import gymnasium as gym
     import shaprl_ray.envs
-    env = gym.make("shaprl/HopperPyBullet-v5")
+    env = gym.make("shaprl/HopperPyBullet-v5")      # the twin
+    env = gym.make("shaprl/HopperPyBulletGym-v0")   # the paper's
 
-Use :func:`make_env` to go from the study's names (task, engine) to environments; the names
-themselves, the gymnasium ids (:func:`~shaprl_ray.vocab.env_id`) and a direction's engines
+Use :func:`make_env` to go from the study's names (task, engine, testbed) to environments; the
+names themselves, the gymnasium ids (:func:`~shaprl_ray.vocab.env_id`) and a direction's engines
 (:func:`~shaprl_ray.vocab.engines_of`) are the vocabulary's.
 """
 
@@ -19,24 +23,36 @@ from collections.abc import Mapping
 import gymnasium as gym
 import mujoco
 
+import shaprl_ray.envs.pybullet_gym  # noqa: F401  (registers the paper's environments)
 from shaprl_ray.envs.physics import PHYSICS_PARAMETERS, scale_physics
 from shaprl_ray.envs.task import TASKS, get_task
-from shaprl_ray.vocab import DIRECTIONS, ENGINES, engines_of, env_id
+from shaprl_ray.errors import StudyError
+from shaprl_ray.vocab import DIRECTIONS, ENGINES, TESTBEDS, engines_of, env_id
 
 MAX_EPISODE_STEPS = 1000
 
 
-def make_env(task: str, engine: str, physics: Mapping[str, float] | None = None, **kwargs) -> gym.Env:
-    """Make ``task`` in ``engine`` with the v5 defaults (1000-step time limit included).
+def make_env(
+    task: str, engine: str, physics: Mapping[str, float] | None = None, testbed: str = "twin", **kwargs
+) -> gym.Env:
+    """Make ``task`` in ``engine`` of ``testbed`` with its registered defaults (1000-step time limit).
 
     :param physics: relative scales of named physics parameters (:data:`PHYSICS_PARAMETERS`),
-        e.g. ``{"friction": 0.95}``; None keeps the task's own physics.
+        e.g. ``{"friction": 0.95}``; None keeps the task's own physics. The paper's PyBullet
+        environments have no such scales (:class:`~shaprl_ray.errors.StudyError`).
+    :param testbed: ``"twin"`` or ``"pybullet-gym"`` (:data:`~shaprl_ray.vocab.TESTBEDS`); MuJoCo
+        is the same ``<Task>-v5`` in both
     """
+    gym_id = env_id(task, engine, testbed)
+    if engine == "pybullet" and testbed == "pybullet-gym":
+        if physics:
+            raise StudyError(f"{gym_id} has no physics scales (only the twin has them); cannot apply {dict(physics)}")
+        return gym.make(gym_id, **kwargs)
     if engine == "pybullet" or not physics:
         if physics:
             kwargs["physics"] = dict(physics)
-        return gym.make(env_id(task, engine), **kwargs)
-    env = gym.make(env_id(task, engine), **kwargs)
+        return gym.make(gym_id, **kwargs)
+    env = gym.make(gym_id, **kwargs)
     scale_physics(env.unwrapped.model, physics)
     return env
 
@@ -62,4 +78,14 @@ def _register() -> None:
 mujoco.set_mju_user_warning(_mujoco_warning)
 _register()
 
-__all__ = ["DIRECTIONS", "ENGINES", "PHYSICS_PARAMETERS", "TASKS", "engines_of", "env_id", "get_task", "make_env"]
+__all__ = [
+    "DIRECTIONS",
+    "ENGINES",
+    "PHYSICS_PARAMETERS",
+    "TASKS",
+    "TESTBEDS",
+    "engines_of",
+    "env_id",
+    "get_task",
+    "make_env",
+]

@@ -4,6 +4,9 @@
 one file per training environment, ``combined_<ENV>.csv``; ``<ENV>`` names the source engine's
 environment (``Hopper-v5`` is MuJoCo, so the transfer is mj2pb; ``HopperMuJoCoEnv-v0`` is the
 PyBullet port, so the transfer is pb2mj). The ``_averaged`` files are seed means and are skipped.
+The rows are the paper's testbed (``testbed = "pybullet-gym"``): their PyBullet environment is the
+port of pybullet-gym's that this project registers as ``shaprl/<Task>PyBulletGym-v0``, never the
+twin; the original file name stays in the provenance.
 """
 
 from __future__ import annotations
@@ -19,13 +22,17 @@ import pandas as pd
 
 from shaprl_ray.errors import DatasetError
 from shaprl_ray.store.results import ResultStore
+from shaprl_ray.store.schema import PUBLISHED_PROVENANCE
 from shaprl_ray.vocab import ALGORITHMS, HYPERPARAMETERS, INTEGER_HYPERPARAMETERS, engines_of, env_id
 
 SHAP_RLROBO_COMMIT = "9dd2ef0"
 SHAP_RLROBO_STUDY = "shap-rlrobo-exp3"
-# The published study's fixed budgets (paper, section 4).
+# The published study's budgets (paper, section 4; CrossEnvRLHyperparameter.py): at most 100k
+# steps (its early stop can end training from 35k on: the study protocol "paper"), 10 evaluation
+# episodes per engine.
 SHAP_RLROBO_TRAIN_STEPS = 100_000
 SHAP_RLROBO_EVAL_EPISODES = 10
+SHAP_RLROBO_TESTBED = "pybullet-gym"
 
 # Source-environment name in the file name -> (task, direction).
 SHAP_RLROBO_ENVS: dict[str, tuple[str, str]] = {
@@ -53,10 +60,10 @@ _FILE = re.compile(r"^combined_(?P<env>.+)\.csv$")
 
 
 def _env_ids(task: str, direction: str) -> tuple[str, str]:
-    # Our gymnasium ids, not the published PyBullet port's: rows must name environments this
-    # project can make. The original file name stays in the provenance.
+    # The gymnasium ids of the paper's environments as this project registers them (pybullet-gym's
+    # own ids, e.g. Walker2DMuJoCoEnv-v0, need gym 0.22 and pybulletgym).
     source, target = engines_of(direction)
-    return env_id(task, source), env_id(task, target)
+    return env_id(task, source, SHAP_RLROBO_TESTBED), env_id(task, target, SHAP_RLROBO_TESTBED)
 
 
 def shap_rlrobo_files(folder: str | os.PathLike) -> list[Path]:
@@ -108,7 +115,7 @@ def shap_rlrobo_rows(path: str | os.PathLike) -> list[dict[str, Any]]:
     codes = set(frame["algorithm"].dropna().astype(int)) if len(frame) else set()
     if codes - set(range(len(ALGORITHMS))) or frame["algorithm"].isna().any():
         raise DatasetError(f"{path.name}: algorithm codes must be 0..3 (PPO, A2C, DDPG, SAC), got {sorted(codes)}")
-    provenance = f"shap-rlrobo@{SHAP_RLROBO_COMMIT}:exp3/{path.name}"
+    provenance = f"{PUBLISHED_PROVENANCE}@{SHAP_RLROBO_COMMIT}:exp3/{path.name}"
     rows = []
     for record in frame.to_dict("records"):
         algorithm = ALGORITHMS[int(record["algorithm"])]
@@ -125,6 +132,7 @@ def shap_rlrobo_rows(path: str | os.PathLike) -> list[dict[str, Any]]:
                 "direction": direction,
                 "source_env": source_env,
                 "target_env": target_env,
+                "testbed": SHAP_RLROBO_TESTBED,
                 "seed": int(record["seed_value"]),
                 **hp,
                 "train_steps": SHAP_RLROBO_TRAIN_STEPS,

@@ -6,7 +6,9 @@ before they are written and again when they are read (:mod:`shaprl_ray.store.res
 that breaks the contract never reaches the analysis.
 
 Datasets written by earlier versions are read through :func:`migrate`: renamed columns get their
-new name, and columns added since then read as null.
+new name, columns added since then read as null, and a row without a ``testbed`` gets the one it
+was made in: ``pybullet-gym`` for rows imported from the paper's published results (whose
+PyBullet ids earlier importers wrote as the twin's; they are corrected), ``twin`` for the rest.
 """
 
 from __future__ import annotations
@@ -15,10 +17,11 @@ from collections.abc import Iterable, Mapping
 from typing import Any
 
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from shaprl_ray.common import to_python
 from shaprl_ray.errors import DatasetError
-from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, HYPERPARAMETERS, ROW_KINDS, STATUSES, TASKS
+from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, HYPERPARAMETERS, ROW_KINDS, STATUSES, TASKS, TESTBEDS, testbed_of
 
 # (name, type, nullable, meaning). The README's schema table is generated from this list.
 COLUMNS: tuple[tuple[str, pa.DataType, bool, str], ...] = (
@@ -31,6 +34,12 @@ COLUMNS: tuple[tuple[str, pa.DataType, bool, str], ...] = (
     ("direction", pa.string(), False, "mj2pb (train MuJoCo, test PyBullet) or pb2mj"),
     ("source_env", pa.string(), False, "gymnasium id of the training environment"),
     ("target_env", pa.string(), False, "gymnasium id of the transfer environment"),
+    (
+        "testbed",
+        pa.string(),
+        False,
+        "`twin` (PyBullet twins of the v5 tasks) or `pybullet-gym` (the paper's PyBullet environments)",
+    ),
     ("seed", pa.int64(), False, "training seed"),
     ("learning_rate", pa.float64(), True, "Table 1; null where the algorithm has none"),
     ("gamma", pa.float64(), True, "Table 1 discount factor"),
@@ -105,13 +114,18 @@ CATEGORIES = {
     "direction": tuple(DIRECTIONS),
     "status": STATUSES,
     "row_kind": ROW_KINDS,
+    "testbed": TESTBEDS,
 }
+#: Provenance prefix of rows imported from the paper's published results (made in its testbed).
+PUBLISHED_PROVENANCE = "shap-rlrobo"
 
 
 def failed_row(row: Mapping[str, Any], error: str) -> dict[str, Any]:
     """``row`` as a failed trial's row: ``status = "failed"``, ``error`` (at most 2,000 characters),
-    and every :data:`MEASURED` column null, so no partial measurement reaches the dataset."""
-    return {**row, "status": "failed", "error": error[:2000], **dict.fromkeys(MEASURED)}
+    and every :data:`MEASURED` column null, so no partial measurement reaches the dataset. A plan
+    row's ``testbed`` follows from its environment ids."""
+    testbed = row.get("testbed") or testbed_of(row["source_env"], row["target_env"])
+    return {**row, "testbed": testbed, "status": "failed", "error": error[:2000], **dict.fromkeys(MEASURED)}
 
 
 def schema_markdown() -> str:
@@ -177,9 +191,11 @@ def migrate(table: pa.Table) -> pa.Table:
     """``table`` in today's schema: renamed columns get their new name, missing nullable ones null.
 
     Columns the schema does not know are dropped; a missing required column is left missing, for
-    :func:`check_table` to name.
+    :func:`check_table` to name. A table without ``testbed`` gets it from each row's provenance.
     """
     table = table.rename_columns([RENAMED.get(name, name) for name in table.column_names])
+    if "testbed" not in table.column_names:
+        table = _add_testbed(table)
     columns, fields = [], []
     for field in SCHEMA:
         if field.name in table.column_names:
@@ -193,6 +209,23 @@ def migrate(table: pa.Table) -> pa.Table:
         columns.append(column)
         fields.append(pa.field(field.name, column.type, nullable=field.nullable))
     return pa.Table.from_arrays(columns, schema=pa.schema(fields))
+
+
+def _add_testbed(table: pa.Table) -> pa.Table:
+    """Rows written before the ``testbed`` column: imported published rows are ``pybullet-gym``,
+    with their PyBullet ids (written as the twin's ``shaprl/<Task>PyBullet-v5``) corrected to the
+    paper's environments (``shaprl/<Task>PyBulletGym-v0``); every other row is ``twin``."""
+    if "provenance" in table.column_names:
+        provenance = table.column("provenance").cast(pa.string())
+        published = pc.fill_null(pc.starts_with(provenance, PUBLISHED_PROVENANCE), False)
+    else:
+        published = pa.array([False] * len(table))
+    for name in ("source_env", "target_env"):
+        if name in table.column_names:
+            ids = table.column(name).cast(pa.string())
+            fixed = pc.replace_substring_regex(ids, r"^shaprl/(\w+)PyBullet-v5$", r"shaprl/\1PyBulletGym-v0")
+            table = table.set_column(table.column_names.index(name), name, pc.if_else(published, fixed, ids))
+    return table.append_column("testbed", pc.if_else(published, "pybullet-gym", "twin"))
 
 
 def _family(t: pa.DataType) -> str:

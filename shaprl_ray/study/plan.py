@@ -2,7 +2,9 @@
 
 A plan row is a prefix of a dataset row (same column names, :data:`~shaprl_ray.store.schema.
 PLAN_COLUMNS`): the trial's identity, its Table 1 hyperparameters (None where the algorithm has
-none) and its budgets. Configurations of one (algorithm, task, direction) are drawn with an RNG
+none) and its budgets. Its ``source_env`` and ``target_env`` are the gymnasium ids of the study's
+testbed (:func:`~shaprl_ray.vocab.env_id`), which a trial makes and records as its ``testbed``
+(:func:`~shaprl_ray.vocab.testbed_of`). Configurations of one (algorithm, task, direction) are drawn with an RNG
 seeded from the study's ``seed`` and that triple's name, so the plan is reproducible and adding a
 task does not reshuffle the others. The plan is stored next to the results by
 :class:`~shaprl_ray.store.results.ResultStore`.
@@ -69,6 +71,7 @@ def build_plan(study: Study, row_kind: str = "study") -> list[PlanRow]:
                                 study.train_steps,
                                 study.eval_episodes,
                                 row_kind,
+                                testbed=study.testbed,
                                 config_id=f"{algorithm}-{task}-{direction}-c{c:03d}",
                                 trial_suffix=f"s{s}",
                             )
@@ -86,10 +89,14 @@ def plan_row(
     train_steps: int,
     eval_episodes: int,
     row_kind: str = "study",
+    testbed: str = "twin",
     config_id: str | None = None,
     trial_suffix: str | None = None,
 ) -> PlanRow:
-    """One plan row; checks ``config`` against Table 1 (``shaprl validate`` builds its rows here too)."""
+    """One plan row; checks ``config`` against Table 1 (``shaprl validate`` builds its rows here too).
+
+    :param testbed: whose PyBullet environments the ids name (:data:`~shaprl_ray.vocab.TESTBEDS`)
+    """
     space.validate_config(algorithm, config)
     source, target = engines_of(direction)
     config_id = config_id or f"{algorithm}-{task}-{direction}-{uuid.uuid4().hex[:8]}"
@@ -102,8 +109,8 @@ def plan_row(
         algorithm=algorithm,
         task=task,
         direction=direction,
-        source_env=env_id(task, source),
-        target_env=env_id(task, target),
+        source_env=env_id(task, source, testbed),
+        target_env=env_id(task, target, testbed),
         seed=int(seed),
         train_steps=int(train_steps),
         eval_episodes=int(eval_episodes),

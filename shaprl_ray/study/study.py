@@ -8,6 +8,8 @@ A study file names a subset of the paper's grid and the budgets; every key it om
     algorithms = ["PPO", "SAC"]  # PPO, A2C, DDPG, SAC
     tasks = ["Hopper"]           # InvertedPendulum, HalfCheetah, Hopper, Walker2d
     directions = ["mj2pb", "pb2mj"]
+    testbed = "twin"             # twin, or pybullet-gym: the paper's own PyBullet environments
+    protocol = "fixed"           # fixed budget, or paper: its script's early stop and evaluation
     configs = 100                # sampled configurations per (algorithm, task, direction)
     seeds = 3                    # training seeds per configuration
     train_steps = 100_000        # environment steps of training per trial
@@ -52,9 +54,9 @@ import yaml
 
 from shaprl_ray.errors import StudyError, did_you_mean
 from shaprl_ray.study import space
-from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, TABLE1, TASKS, Range
+from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, PROTOCOLS, TABLE1, TASKS, TESTBEDS, Range
 
-PRESETS = ("paper", "small", "smoke")
+PRESETS = ("paper", "paper-original", "small", "smoke")
 #: SB3 arguments the trial sets itself; a study may not override them.
 RESERVED_SB3 = ("policy", "env", "seed", "verbose", "tensorboard_log", "device", "_init_setup_model")
 #: Extra study-level SB3 options the trial turns into SB3 objects, per algorithm.
@@ -95,6 +97,14 @@ class Study:
     """Tasks: InvertedPendulum, HalfCheetah, Hopper, Walker2d."""
     directions: tuple[str, ...]
     """Transfer directions: mj2pb (train MuJoCo, test PyBullet), pb2mj."""
+    testbed: str
+    """Which PyBullet environments face MuJoCo's v5 tasks: ``twin`` (the project's twins: the gap
+    is the engines') or ``pybullet-gym`` (the paper's own environments: the gap mixes the engines
+    with task differences). :data:`~shaprl_ray.vocab.TESTBEDS`."""
+    protocol: str
+    """How a trial trains and evaluates: ``fixed`` (exactly ``train_steps``, evaluation in fresh
+    seeded environments) or ``paper`` (the paper script's evaluation callback and early stop, the
+    source engine evaluated in the training environment itself). :data:`~shaprl_ray.vocab.PROTOCOLS`."""
     configs: int
     """Sampled configurations per (algorithm, task, direction)."""
     seeds: int
@@ -139,7 +149,8 @@ class Study:
 
 
 def load_study(name_or_path: str | Path) -> Study:
-    """A preset by name (``paper``, ``small``, ``smoke``) or a ``.toml`` / ``.yaml`` study file."""
+    """A preset by name (``paper``, ``paper-original``, ``small``, ``smoke``) or a ``.toml`` / ``.yaml``
+    study file."""
     text = str(name_or_path)
     if text in PRESETS:
         return parse_study(_preset(text), default_name=text)
@@ -181,6 +192,8 @@ def _validate(d: dict[str, Any]) -> Study:
         algorithms=_names("algorithms", d["algorithms"], ALGORITHMS),
         tasks=_names("tasks", d["tasks"], TASKS),
         directions=_names("directions", d["directions"], DIRECTIONS),
+        testbed=_choice("testbed", d["testbed"], TESTBEDS),
+        protocol=_choice("protocol", d["protocol"], PROTOCOLS),
         configs=_integer("configs", d["configs"], 1),
         seeds=_integer("seeds", d["seeds"], 1),
         train_steps=_integer("train_steps", d["train_steps"], 1),
@@ -193,6 +206,11 @@ def _validate(d: dict[str, Any]) -> Study:
         sb3=_per_algorithm("sb3", d["sb3"]),
         sensitivity=_sensitivity(d["sensitivity"]),
     )
+    if study.sensitivity.enabled and study.testbed == "pybullet-gym" and "pb2mj" in study.directions:
+        raise StudyError(
+            "sensitivity.enabled: S(theta) perturbs the source engine's physics, and the paper's PyBullet "
+            "environments (testbed pybullet-gym, direction pb2mj) have no physics scales"
+        )
     for algorithm, narrowed in study.space.items():
         space.restrict(algorithm, narrowed)
     for algorithm, overrides in study.sb3.items():
@@ -230,6 +248,14 @@ def _names(key: str, value: Any, valid: Iterable[str]) -> tuple[str, ...]:
     if len(set(value)) != len(value):
         raise StudyError(f"{key}: names repeat in {value!r}")
     return tuple(value)
+
+
+def _choice(key: str, value: Any, valid: tuple[str, ...]) -> str:
+    if not isinstance(value, str) or value not in valid:
+        raise StudyError(
+            f"{key}: unknown value {value!r}{did_you_mean(str(value), valid)}; expected one of {', '.join(valid)}"
+        )
+    return value
 
 
 def _integer(key: str, value: Any, minimum: int) -> int:

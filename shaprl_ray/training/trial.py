@@ -11,6 +11,21 @@ run alone::
     from shaprl_ray.study.study import load_study
     from shaprl_ray.training.trial import run_trial
     row = run_trial(build_plan(load_study("smoke"))[0])
+
+The environments are those of the plan row's testbed (its ``source_env`` and ``target_env``),
+which the row records as ``testbed``. Two protocols (:data:`~shaprl_ray.vocab.PROTOCOLS`, the
+study's ``protocol``):
+
+- ``fixed``: train exactly ``train_steps`` steps, then evaluate in a fresh environment of each
+  engine seeded with the trial's seed.
+- ``paper``: what the paper's script (engineerkong/SHAP-RLROBO ``CrossEnvRLHyperparameter.py``)
+  did, so its published rows can be reproduced: an ``EvalCallback`` of 5 deterministic episodes
+  every ``max(1000, train_steps // 10)`` steps on the training environment itself (its episodes
+  cut into the training episode), and the script's early stop (every ``max(1000, train_steps //
+  20)`` steps it notes the mean return of the last 5 training episodes; when no note of the last 5
+  rose by more than 0.005 over the one before, 3 checks in a row, training ends: at 35% of the
+  budget at the earliest). The final policy is evaluated in the training environment itself, going
+  on from where training left it, then in a target environment reset once with the seed.
 """
 
 from __future__ import annotations
@@ -18,12 +33,14 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
+import gymnasium as gym
 import numpy as np
 import stable_baselines3
 import torch
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.noise import NormalActionNoise
@@ -34,7 +51,7 @@ from shaprl_ray.envs import make_env
 from shaprl_ray.store.schema import failed_row
 from shaprl_ray.study.study import SensitivityOptions
 from shaprl_ray.training.sensitivity import policy_sensitivity
-from shaprl_ray.vocab import applicable, engines_of
+from shaprl_ray.vocab import PROTOCOLS, applicable, engines_of, testbed_of
 
 PROVENANCE = "shaprl-ray"
 
@@ -46,6 +63,7 @@ def run_trial(
     device: str = "cpu",
     model_dir: str | Path | None = None,
     sensitivity: SensitivityOptions | None = None,
+    protocol: str = "fixed",
 ) -> dict[str, Any]:
     """Train and evaluate the trial of ``plan_row``; return its dataset row.
 
@@ -56,9 +74,19 @@ def run_trial(
     :param model_dir: save the trained model there as ``<trial_id>.zip``; None saves nothing
     :param sensitivity: also record S(theta) at the source physics with these settings
         (:mod:`shaprl_ray.training.sensitivity`); None skips it
+    :param protocol: ``"fixed"`` or ``"paper"`` (see the module docstring)
     """
     start = time.perf_counter()
-    row: dict[str, Any] = {**plan_row, "status": "ok", "error": None, "provenance": PROVENANCE, **library_versions()}
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"unknown protocol {protocol!r}; expected one of {', '.join(PROTOCOLS)}")
+    row: dict[str, Any] = {
+        **plan_row,
+        "testbed": testbed_of(plan_row["source_env"], plan_row["target_env"]),
+        "status": "ok",
+        "error": None,
+        "provenance": PROVENANCE,
+        **library_versions(),
+    }
     envs: list[VecEnv] = []
     try:
         # Ray's OMP_NUM_THREADS handling differs between versions; set torch's pool ourselves.
@@ -66,8 +94,12 @@ def run_trial(
         if torch.get_num_threads() != threads:
             raise RuntimeError(f"torch runs {torch.get_num_threads()} threads, wanted {threads}")
         model = build_agent(row, sb3 or {}, device, envs)
-        train(model, row)
-        evaluate(model, row, envs)
+        if protocol == "paper":
+            train_paper(model, row, envs[0])
+            evaluate_paper(model, row, envs)
+        else:
+            train(model, row)
+            evaluate(model, row, envs)
         if sensitivity is not None:
             measure_sensitivity(model, row, sensitivity)
         if model_dir is not None:
@@ -85,7 +117,7 @@ def build_agent(row: Mapping[str, Any], sb3: Mapping[str, Any], device: str, env
     """Stage 1: MlpPolicy in the source engine, SB3's defaults, Table 1's values, the study's overrides."""
     algorithm, task = row["algorithm"], row["task"]
     source, _ = engines_of(row["direction"])
-    train_env = _vec_env(task, source)
+    train_env = _vec_env(task, source, row["testbed"])
     envs.append(train_env)
     hyperparameters = {name: row[name] for name in applicable(algorithm)}
     kwargs = dict(sb3)
@@ -110,6 +142,10 @@ def train(model: BaseAlgorithm, row: dict[str, Any]) -> None:
     train_start = time.perf_counter()
     model.learn(total_timesteps=int(row["train_steps"]), progress_bar=False)
     row["steps_per_s"] = model.num_timesteps / (time.perf_counter() - train_start)
+    _check_finite(model)
+
+
+def _check_finite(model: BaseAlgorithm) -> None:
     bad = [name for name, p in model.policy.named_parameters() if not torch.isfinite(p).all()]
     if bad:
         raise FloatingPointError(f"diverged: non-finite policy parameters ({bad[0]})")
@@ -119,20 +155,96 @@ def evaluate(model: BaseAlgorithm, row: dict[str, Any], envs: list[VecEnv]) -> N
     """Stage 3: the final deterministic policy's returns in the source and the target engine, and the gap."""
     source, target = engines_of(row["direction"])
     for side, engine in (("source", source), ("target", target)):
-        eval_env = _vec_env(row["task"], engine)
+        eval_env = _vec_env(row["task"], engine, row["testbed"])
         envs.append(eval_env)
         eval_env.seed(int(row["seed"]))
-        returns, lengths = evaluate_policy(
-            model,
-            eval_env,
-            n_eval_episodes=int(row["eval_episodes"]),
-            deterministic=True,
-            return_episode_rewards=True,
-        )
-        if not np.isfinite(returns).all():
-            raise FloatingPointError(f"diverged: non-finite return in the {side} engine")
-        row[f"j_{side}"], row[f"j_{side}_std"] = float(np.mean(returns)), float(np.std(returns))
-        row[f"ep_len_{side}"] = float(np.mean(lengths))
+        _record_returns(model, row, side, eval_env)
+    row["gap"] = row["j_source"] - row["j_target"]
+
+
+def _record_returns(model: BaseAlgorithm, row: dict[str, Any], side: str, env: VecEnv) -> None:
+    """``eval_episodes`` deterministic episodes of ``model`` in ``env``: J, its std and the mean length."""
+    returns, lengths = evaluate_policy(
+        model,
+        env,
+        n_eval_episodes=int(row["eval_episodes"]),
+        deterministic=True,
+        return_episode_rewards=True,
+        warn=False,
+    )
+    if not np.isfinite(returns).all():
+        raise FloatingPointError(f"diverged: non-finite return in the {side} engine")
+    row[f"j_{side}"], row[f"j_{side}_std"] = float(np.mean(returns)), float(np.std(returns))
+    row[f"ep_len_{side}"] = float(np.mean(lengths))
+
+
+class PaperEarlyStop(BaseCallback):
+    """The paper script's ``EarlyStoppingCallback``, as it ran (``window_size=5, min_delta=0.005,
+    patience=3``): every ``check_freq`` steps it notes the mean return of the last 5 training
+    episodes (of all, if fewer) and keeps the last 5 notes; once it has 5, a check where no note rose
+    by more than ``min_delta`` over the one before counts as a plateau, any other resets the count,
+    and ``patience`` plateaus in a row end training.
+
+    :param check_freq: steps between checks (the script: ``max(1000, train_steps // 20)``)
+    """
+
+    def __init__(self, check_freq: int, window: int = 5, min_delta: float = 0.005, patience: int = 3) -> None:
+        super().__init__(verbose=0)
+        self.check_freq, self.window, self.min_delta, self.patience = check_freq, window, min_delta, patience
+        self.notes: list[float] = []
+        self.plateaus = 0
+
+    def _on_step(self) -> bool:
+        if self.n_calls % self.check_freq or not self.model.ep_info_buffer:
+            return True
+        returns = [info["r"] for info in self.model.ep_info_buffer]
+        self.notes = [*self.notes, float(np.mean(returns[-self.window :]))][-self.window :]
+        if len(self.notes) == self.window:
+            rose = any(b - a > self.min_delta for a, b in zip(self.notes, self.notes[1:], strict=False))
+            self.plateaus = 0 if rose else self.plateaus + 1
+            return self.plateaus < self.patience
+        return True
+
+
+def _paper_env(row: Mapping[str, Any], train_env: VecEnv) -> gym.Env:
+    """The training environment as the paper's script handed it to its EvalCallback and final
+    evaluation: the Monitor SB3 trains through (a gymnasium env, mj2pb), or the environment
+    beneath it (pb2mj: SB3 put a gym 0.22 env behind shimmy and a Monitor of its own, which the
+    callback's and the evaluation's own wrappers bypass)."""
+    monitor = cast(Monitor, cast(DummyVecEnv, train_env).envs[0])
+    return monitor if row["direction"] == "mj2pb" else monitor.env
+
+
+def train_paper(model: BaseAlgorithm, row: dict[str, Any], train_env: VecEnv) -> None:
+    """Stage 2 of the ``paper`` protocol: the budget, the evaluation callback on the training
+    environment itself, and the early stop; ``model.num_timesteps`` is where training ended."""
+    steps = int(row["train_steps"])
+    # The script's EvalCallback also saved a best model and logs, which its published numbers never use.
+    evaluation = EvalCallback(
+        _paper_env(row, train_env),
+        n_eval_episodes=5,
+        eval_freq=max(1000, steps // 10),
+        deterministic=True,
+        verbose=0,
+        warn=False,
+    )
+    train_start = time.perf_counter()
+    model.learn(total_timesteps=steps, callback=CallbackList([evaluation, PaperEarlyStop(max(1000, steps // 20))]))
+    row["steps_per_s"] = model.num_timesteps / (time.perf_counter() - train_start)
+    _check_finite(model)
+
+
+def evaluate_paper(model: BaseAlgorithm, row: dict[str, Any], envs: list[VecEnv]) -> None:
+    """Stage 3 of the ``paper`` protocol: the final deterministic policy in the training environment
+    itself (going on from its state after training), then in a target environment reset once with
+    the trial's seed, each evaluated from an unseeded reset as the script's ``evaluate_policy`` did."""
+    _, target = engines_of(row["direction"])
+    _record_returns(model, row, "source", DummyVecEnv([lambda: _paper_env(row, envs[0])]))
+    target_env = Monitor(make_env(row["task"], target, testbed=row["testbed"]))
+    target_env.reset(seed=int(row["seed"]))
+    target_vec = DummyVecEnv([lambda: target_env])
+    envs.append(target_vec)
+    _record_returns(model, row, "target", target_vec)
     row["gap"] = row["j_source"] - row["j_target"]
 
 
@@ -147,11 +259,11 @@ def measure_sensitivity(model: BaseAlgorithm, row: dict[str, Any], options: Sens
     row["sensitivity"], row["sensitivity_json"] = s.norm, s.to_json()
 
 
-def _vec_env(task: str, engine: str) -> DummyVecEnv:
-    """``task`` in ``engine`` as SB3's one-environment vector env, episodes recorded by a Monitor."""
+def _vec_env(task: str, engine: str, testbed: str) -> DummyVecEnv:
+    """``task`` in ``engine`` of ``testbed`` as SB3's one-environment vector env, episodes recorded by a Monitor."""
 
     def make() -> Monitor:
-        return Monitor(make_env(task, engine))
+        return Monitor(make_env(task, engine, testbed=testbed))
 
     return DummyVecEnv([make])
 
