@@ -52,6 +52,8 @@ class TrialOptions:
     """Keep each trained policy under ``<out>/models/``."""
     sensitivity: SensitivityOptions | None = None
     """Record S(theta) of every policy with these settings; None skips it."""
+    protocol: str = "fixed"
+    """How each trial trains and evaluates (the study's ``protocol``)."""
 
     @classmethod
     def of(cls, study: Study) -> TrialOptions:
@@ -61,6 +63,7 @@ class TrialOptions:
             resources=study.resources,
             save_models=study.save_models,
             sensitivity=study.sensitivity if study.sensitivity.enabled else None,
+            protocol=study.protocol,
         )
 
 
@@ -120,6 +123,7 @@ def _train(config: dict[str, Any], plan: Mapping[str, Mapping[str, Any]], out: s
             device="cuda" if options.resources.gpu > 0 else "cpu",
             model_dir=model_dir,
             sensitivity=options.sensitivity,
+            protocol=options.protocol,
         )
         if result.get("model_path"):
             result["model_path"] = store.put_model(result["model_path"])
