@@ -1,8 +1,9 @@
 """Train the reproduction slice again, as real studies, in the paper's testbed and in the twin.
 
     python analysis/reproduction_run.py --out /work/runs/reproduction [--testbeds pybullet-gym,twin]
-        [--seeds pybullet-gym=3,twin=2] [--workers 2] [--train-steps 100000] [--eval-episodes 10]
-        [--per-cell 3] [--cells PPO/Hopper/pb2mj,...] [--slice analysis/reproduction_slice.json]
+        [--seeds pybullet-gym=3,twin=2] [--per-cell pybullet-gym=3,twin=2] [--workers 2]
+        [--train-steps 100000] [--eval-episodes 10] [--cells PPO/Hopper/pb2mj,...]
+        [--slice analysis/reproduction_slice.json]
 
 Each configuration of ``analysis/reproduction_slice.json`` (published configurations of PPO and
 A2C on InvertedPendulum and Hopper, both directions) becomes one study per testbed: its algorithm,
@@ -15,8 +16,11 @@ would. Both testbeds' studies of a configuration share their plan's seed (the co
 index), so their training seeds are the same: an mj2pb trial trains the same MuJoCo policy in both
 testbeds and only its target environment differs.
 
-``--workers`` processes each hold a one-CPU Ray and take the studies in order, one at a time
-(a lock file per study), paper testbed first. Everything resumes: rerun the command and each
+``--per-cell`` takes the first configurations of each (algorithm, task, direction) cell per
+testbed (the paper's testbed all three, the twin two by default). ``--workers`` processes each
+hold a one-CPU Ray and take the studies in order, one at a time (a lock file per study), paper
+testbed first; their trials run at the command's own niceness (run it with ``nice -n 10``), not
+Ray's default of 15 more. Everything resumes: rerun the command and each
 study trains only its trials without a row. When every study is complete the rows are gathered
 into ``<out>/combined`` (one dataset, both testbeds), each with the ``config_id`` the importer
 gives the same published configuration, so the published, reproduced and twin rows of one
@@ -51,19 +55,19 @@ def studies(
     seeds: dict[str, int],
     train_steps: int,
     eval_episodes: int,
-    per_cell: int,
+    per_cell: dict[str, int],
     cells: set[str] | None,
 ) -> list[dict[str, Any]]:
-    """The study tables of the slice, paper testbed first, cells in the slice's order."""
-    chosen, taken = [], dict[str, int]()
-    for index, config in enumerate(slice_["configurations"]):
-        cell = f"{config['algorithm']}/{config['task']}/{config['direction']}"
-        if (cells is not None and cell not in cells) or taken.get(cell, 0) >= per_cell:
-            continue
-        taken[cell] = taken.get(cell, 0) + 1
-        chosen.append((index, config))
+    """The study tables of the slice, in the order of ``testbeds``, cells in the slice's order."""
     out = []
     for testbed in testbeds:
+        chosen, taken = [], dict[str, int]()
+        for index, config in enumerate(slice_["configurations"]):
+            cell = f"{config['algorithm']}/{config['task']}/{config['direction']}"
+            if (cells is not None and cell not in cells) or taken.get(cell, 0) >= per_cell[testbed]:
+                continue
+            taken[cell] = taken.get(cell, 0) + 1
+            chosen.append((index, config))
         for index, config in chosen:
             out.append(
                 {
@@ -110,6 +114,8 @@ def work(out: Path, files: list[Path]) -> int:
     from shaprl_ray.study.study import load_study
     from shaprl_ray.training.sweep import RunOptions, free_port, sweep
 
+    # Ray starts its workers 15 nicer than the raylet; the command's own `nice -n 10` is nice enough.
+    os.environ.setdefault("RAY_worker_niceness", "0")
     ray.init(
         address="local",
         num_cpus=1,
@@ -173,7 +179,11 @@ def main(argv: list[str] | None = None) -> int:
         "--train-steps", type=int, default=100_000, help="the paper's budget (its early stop may end sooner)"
     )
     p.add_argument("--eval-episodes", type=int, default=10, help="the paper's evaluation episodes per engine")
-    p.add_argument("--per-cell", type=int, default=3, help="configurations per (algorithm, task, direction)")
+    p.add_argument(
+        "--per-cell",
+        default="pybullet-gym=3,twin=2",
+        help="configurations per (algorithm, task, direction) and testbed",
+    )
     p.add_argument("--cells", help="only these algorithm/task/direction cells, comma-separated")
     p.add_argument("--workers", type=int, default=2, help="processes, one CPU each")
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
@@ -188,13 +198,14 @@ def main(argv: list[str] | None = None) -> int:
         unknown = [t for t in testbeds if t not in TESTBEDS]
         if unknown or not testbeds:
             p.error(f"--testbeds: expected names from {', '.join(TESTBEDS)}, got {args.testbeds!r}")
-        seeds = _pairs(args.seeds)
-        missing = [t for t in testbeds if t not in seeds]
-        if missing:
-            p.error(f"--seeds: no seed count for {', '.join(missing)}")
+        seeds, per_cell = _pairs(args.seeds), _pairs(args.per_cell)
+        for flag, given in (("--seeds", seeds), ("--per-cell", per_cell)):
+            missing = [t for t in testbeds if t not in given]
+            if missing:
+                p.error(f"{flag}: no count for {', '.join(missing)}")
         cells = {c.strip() for c in args.cells.split(",")} if args.cells else None
         slice_ = json.loads(Path(args.slice).read_text())
-        tables = studies(slice_, testbeds, seeds, args.train_steps, args.eval_episodes, args.per_cell, cells)
+        tables = studies(slice_, testbeds, seeds, args.train_steps, args.eval_episodes, per_cell, cells)
         if not tables:
             p.error("no configuration of the slice matches --cells")
         files = write_studies(out, tables)
