@@ -9,6 +9,7 @@ Name                        Meaning
 :data:`DIRECTIONS`          transfer direction -> (source engine, target engine)
 :data:`TESTBEDS`            which PyBullet environments stand opposite MuJoCo's v5 tasks
 :data:`PROTOCOLS`           how a trial trains and evaluates (fixed budget, or the paper's script)
+:data:`POOL_KEYS`           what rows of one analysis must share unless it is asked to pool them
 :data:`HYPERPARAMETERS`     the nine Table 1 names, in the paper's order
 :data:`TABLE1`              algorithm -> {hyperparameter: :class:`Range`} (the paper's Table 1)
 :data:`ROW_KINDS`           the dataset's ``row_kind``: a sampled study trial or a validation one
@@ -17,7 +18,7 @@ Name                        Meaning
 :data:`GOALS`               what a selection looks for: the best or the worst configuration
 :data:`CONTEXT`             the columns that make a context (task x direction)
 :func:`env_id`              (task, engine, testbed) -> gymnasium id (the dataset's source_env/target_env)
-:func:`testbed_of`          the testbed a pair of gymnasium ids belongs to
+:func:`env_testbed`          the testbed a pair of gymnasium ids belongs to
 ==========================  ==================================================================
 
 Ray Tune's domains of Table 1 (:mod:`shaprl_ray.study.space`) and every check of a name are built
@@ -50,6 +51,10 @@ TESTBEDS = ("twin", "pybullet-gym")
 #: ``fixed``: train exactly ``train_steps``, evaluate in fresh seeded environments; ``paper``: the
 #: paper script's training and evaluation (:mod:`shaprl_ray.training.trial`).
 PROTOCOLS = ("fixed", "paper")
+#: Where a row was made: its testbed, its budget (training steps and evaluation episodes) and, for
+#: a twin row, the twin's physics version. An analysis pools rows that differ in one of these only
+#: when asked, and then as a categorical feature (:mod:`shaprl_ray.analysis.pooling`).
+POOL_KEYS = ("testbed", "budget", "twin_version")
 HYPERPARAMETERS = (
     "learning_rate",
     "gamma",
@@ -183,7 +188,7 @@ def env_id(task: str, engine: str, testbed: str = "twin") -> str:
     return f"shaprl/{task}PyBulletGym-v0"
 
 
-def testbed_of(source_env: str, target_env: str) -> str:
+def env_testbed(source_env: str, target_env: str) -> str:
     """The testbed of a trial from its two gymnasium ids (one of them is MuJoCo's, the same in both).
 
     Raises :class:`~shaprl_ray.errors.StudyError` for an id no testbed makes.

@@ -12,7 +12,7 @@ from typing import Any
 
 from shaprl_ray.analysis.targets import TARGETS
 from shaprl_ray.errors import ShaprlError, check_name
-from shaprl_ray.vocab import SCOPE_TYPES
+from shaprl_ray.vocab import POOL_KEYS, SCOPE_TYPES
 
 
 def _flag(help: str, flag: str | None = None, **argparse_kwargs: Any) -> dict[str, Any]:
@@ -26,6 +26,13 @@ def _scope_types(text: str) -> tuple[str, ...]:
         check_name("scope type", name, SCOPE_TYPES)
     if not names:
         raise argparse.ArgumentTypeError(f"expected comma-separated scope types from {', '.join(SCOPE_TYPES)}")
+    return names
+
+
+def _pool_keys(text: str) -> tuple[str, ...]:
+    names = tuple(name.strip() for name in text.split(",") if name.strip())
+    for name in names:
+        check_name("pool key", name, POOL_KEYS)
     return names
 
 
@@ -66,6 +73,15 @@ class AnalysisOptions:
         metadata=_flag(f"comma-separated scope types to fit, from {','.join(SCOPE_TYPES)}", type=_scope_types),
     )
     """Which scope types get a surrogate (a subset of :data:`~shaprl_ray.vocab.SCOPE_TYPES`)."""
+    pool: tuple[str, ...] = field(
+        default=(),
+        metadata=_flag(
+            f"comma-separated keys the rows may differ in, each then a feature, from {','.join(POOL_KEYS)}",
+            type=_pool_keys,
+        ),
+    )
+    """What the rows may differ in (:data:`~shaprl_ray.vocab.POOL_KEYS`): testbed, budget, twin version;
+    each is then a categorical feature (:mod:`shaprl_ray.analysis.pooling`). Default: none."""
     interaction_rows: int | None = 1000
     """Rows per algorithm whose interaction values are computed (a seeded subsample; None: all)."""
     n_candidates: int = 4000

@@ -36,6 +36,7 @@ from shaprl_ray.analysis.explanation import (
     subsample,
 )
 from shaprl_ray.analysis.options import AnalysisOptions
+from shaprl_ray.analysis.pooling import pool
 from shaprl_ray.analysis.selection import select
 from shaprl_ray.analysis.sensitivity import sensitivity_relation
 from shaprl_ray.analysis.summary import (
@@ -102,7 +103,9 @@ class ScopeResult:
     selections: list[Selection]
 
 
-def load(dataset: str | os.PathLike, target: str) -> tuple[pd.DataFrame, pd.Series, list[Skipped]]:
+def load(
+    dataset: str | os.PathLike, target: str, pool_keys: tuple[str, ...] = ()
+) -> tuple[pd.DataFrame, pd.Series, list[Skipped]]:
     """The usable rows of ``dataset`` and their target, plus the rows left out and why.
 
     Usable: row kind ``study``, status ``ok`` and a finite target. Raises :class:`DatasetError`
@@ -117,7 +120,7 @@ def load(dataset: str | os.PathLike, target: str) -> tuple[pd.DataFrame, pd.Seri
     keep = (frame["row_kind"] == "study") & (frame["status"] == "ok")
     if (~keep).any():
         skipped.append(Skipped(what=f"{int((~keep).sum())} row(s)", why="not row_kind=study with status=ok"))
-    frame = frame[keep].reset_index(drop=True)
+    frame = pool(frame[keep].reset_index(drop=True), pool_keys)  # testbeds, budgets, twin versions
     y = target_values(frame, target) if len(frame) else pd.Series(dtype=float)
     finite = np.isfinite(y.to_numpy(dtype=float))
     if (~finite).any():
@@ -289,7 +292,7 @@ def run_analysis(
     t0 = time.perf_counter()
     timing: dict[str, float] = {}
     target = get_target(options.target)
-    frame, y, skipped = load(dataset, options.target)
+    frame, y, skipped = load(dataset, options.target, options.pool)
     out = Path(out)
     (out / "shap").mkdir(parents=True, exist_ok=True)
     scopes, skipped_scopes = scopes_of(frame, options.scopes)

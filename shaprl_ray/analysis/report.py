@@ -308,6 +308,46 @@ def fig_sensitivity(pairs: pd.DataFrame, by_context: list[ContextCorrelation]) -
     return fig
 
 
+def fig_testbeds(frame: pd.DataFrame, label: str) -> Any:
+    """Per task x direction, each configuration measured in both testbeds: its seed-mean target in
+    the paper's testbed (x) against the twin's (y), from the pooled surrogate's rows."""
+    import matplotlib.pyplot as plt
+
+    hps = [c for c in frame.columns if c.startswith("x:") and c[2:] in HYPERPARAMETERS]
+    key = ["algorithm", "task", "direction", *hps]
+    means = (
+        frame.assign(**{h: frame[h].round(12) for h in hps})  # one configuration, one key
+        .groupby([*key, "x:testbed"], dropna=False)["target"]
+        .mean()
+        .unstack("x:testbed")
+        .dropna(subset=["pybullet-gym", "twin"])
+        .reset_index()
+    )
+    contexts = sorted(set(zip(frame["task"], frame["direction"], strict=True)))
+    cols = min(len(contexts), 4)
+    rows = int(np.ceil(len(contexts) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.3 * cols, 3.2 * rows), squeeze=False)
+    for ax in axes.ravel()[len(contexts) :]:
+        ax.axis("off")
+    for ax, (task, direction) in zip(axes.ravel(), contexts, strict=False):
+        g = means[(means["task"] == task) & (means["direction"] == direction)]
+        for algorithm in [a for a in ALGORITHMS if a in set(g["algorithm"])]:
+            a = g[g["algorithm"] == algorithm]
+            ax.scatter(a["pybullet-gym"], a["twin"], s=22, label=algorithm)
+        values = pd.concat([g["pybullet-gym"], g["twin"], pd.Series([0.0])])
+        lo, hi = float(values.min()), float(values.max())
+        ax.plot([lo, hi], [lo, hi], color="grey", lw=0.8, ls="--")
+        ax.axhline(0, color="grey", lw=0.6)
+        ax.axvline(0, color="grey", lw=0.6)
+        ax.set_title(f"{task} {direction} ({len(g)} configurations)", fontsize=9)
+        ax.set_xlabel(f"{label}, paper's testbed")
+        ax.set_ylabel(f"{label}, twin")
+        if len(g) and ax is axes[0, 0]:
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
 # --- words ------------------------------------------------------------------------------------------
 def fmt(value: Any) -> str:
     """A number to 4 significant digits, a list comma-separated, None as n/a."""
@@ -455,6 +495,18 @@ def _draw(summary: Summary, out: Path) -> _Figures:
             "Bars: how each feature moves the prediction from the base value E[f(X)] to this configuration's "
             "prediction.",
             s.scope,
+        )
+    pooled = _load_shap(out, "pooled") if summary.surrogate("pooled") else None
+    if pooled is not None and "x:testbed" in pooled and pooled["x:testbed"].nunique() > 1:
+        figs.make(
+            "testbeds",
+            lambda: fig_testbeds(pooled, target.name),
+            "scatter of each configuration's target in the paper's testbed against the twin's",
+            "Each dot is one configuration measured in both testbeds (its seed mean in each; configurations "
+            "measured in one testbed only are left out). On the dashed diagonal the testbed changes nothing; a "
+            "dot near the horizontal axis far from the vertical one is a gap of the paper's testbed that the "
+            "twin, which holds the task fixed, does not have: its task port, not the engine.",
+            "pooled",
         )
     if summary.sensitivity is not None and (out / "sensitivity.parquet").exists():
         pairs = pd.read_parquet(out / "sensitivity.parquet")

@@ -25,9 +25,10 @@ from sklearn.model_selection import GroupKFold
 
 from shaprl_ray.analysis.options import SurrogateParams
 from shaprl_ray.errors import DatasetError
-from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, HYPERPARAMETERS, TASKS
+from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, HYPERPARAMETERS, POOL_KEYS, TASKS
 
-CATEGORICAL = ("algorithm", "task", "direction")
+# The setup keys (testbed, budget, twin_version) vary only where the analysis was asked to pool them.
+CATEGORICAL = ("algorithm", "task", "direction", *POOL_KEYS)
 # A surrogate must beat the constant predictor's cross-validated R^2 by this much to be believed.
 MIN_R2_GAIN = 0.05
 
@@ -48,7 +49,7 @@ class FeatureSet:
 
 def feature_set(frame: pd.DataFrame) -> FeatureSet:
     """The features of a surrogate fitted on ``frame``: varying categoricals, present hyperparameters."""
-    categorical = tuple(c for c in CATEGORICAL if frame[c].nunique() > 1)
+    categorical = tuple(c for c in CATEGORICAL if c in frame and frame[c].nunique() > 1)
     numeric = tuple(h for h in HYPERPARAMETERS if frame[h].notna().any())
     if not numeric:
         raise DatasetError("no hyperparameter column holds a value")
@@ -73,7 +74,8 @@ def forest_matrix(X: pd.DataFrame, features: FeatureSet) -> np.ndarray:
     vocab = {"algorithm": ALGORITHMS, "task": TASKS, "direction": DIRECTIONS}
     Z = X.copy()
     for c in features.categorical:
-        Z[c] = Z[c].map({v: i for i, v in enumerate(vocab[c])}).astype(float)
+        levels = vocab.get(c, sorted(set(Z[c])))  # the setup keys: their sorted values
+        Z[c] = Z[c].map({v: i for i, v in enumerate(levels)}).astype(float)
     return Z.to_numpy(dtype=float)
 
 

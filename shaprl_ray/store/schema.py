@@ -21,7 +21,7 @@ import pyarrow.compute as pc
 
 from shaprl_ray.common import to_python
 from shaprl_ray.errors import DatasetError
-from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, HYPERPARAMETERS, ROW_KINDS, STATUSES, TASKS, TESTBEDS, testbed_of
+from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, HYPERPARAMETERS, ROW_KINDS, STATUSES, TASKS, TESTBEDS, env_testbed
 
 # (name, type, nullable, meaning). The README's schema table is generated from this list.
 COLUMNS: tuple[tuple[str, pa.DataType, bool, str], ...] = (
@@ -124,7 +124,7 @@ def failed_row(row: Mapping[str, Any], error: str) -> dict[str, Any]:
     """``row`` as a failed trial's row: ``status = "failed"``, ``error`` (at most 2,000 characters),
     and every :data:`MEASURED` column null, so no partial measurement reaches the dataset. A plan
     row's ``testbed`` follows from its environment ids."""
-    testbed = row.get("testbed") or testbed_of(row["source_env"], row["target_env"])
+    testbed = row.get("testbed") or env_testbed(row["source_env"], row["target_env"])
     return {**row, "testbed": testbed, "status": "failed", "error": error[:2000], **dict.fromkeys(MEASURED)}
 
 

@@ -4,7 +4,7 @@ A plan row is a prefix of a dataset row (same column names, :data:`~shaprl_ray.s
 PLAN_COLUMNS`): the trial's identity, its Table 1 hyperparameters (None where the algorithm has
 none) and its budgets. Its ``source_env`` and ``target_env`` are the gymnasium ids of the study's
 testbed (:func:`~shaprl_ray.vocab.env_id`), which a trial makes and records as its ``testbed``
-(:func:`~shaprl_ray.vocab.testbed_of`). Configurations of one (algorithm, task, direction) are drawn with an RNG
+(:func:`~shaprl_ray.vocab.env_testbed`). Configurations of one (algorithm, task, direction) are drawn with an RNG
 seeded from the study's ``seed`` and that triple's name, so the plan is reproducible and adding a
 task does not reshuffle the others. The plan is stored next to the results by
 :class:`~shaprl_ray.store.results.ResultStore`.

@@ -51,7 +51,7 @@ from shaprl_ray.envs import make_env
 from shaprl_ray.store.schema import failed_row
 from shaprl_ray.study.study import SensitivityOptions
 from shaprl_ray.training.sensitivity import policy_sensitivity
-from shaprl_ray.vocab import PROTOCOLS, applicable, engines_of, testbed_of
+from shaprl_ray.vocab import PROTOCOLS, applicable, engines_of, env_testbed
 
 PROVENANCE = "shaprl-ray"
 
@@ -81,7 +81,7 @@ def run_trial(
         raise ValueError(f"unknown protocol {protocol!r}; expected one of {', '.join(PROTOCOLS)}")
     row: dict[str, Any] = {
         **plan_row,
-        "testbed": testbed_of(plan_row["source_env"], plan_row["target_env"]),
+        "testbed": env_testbed(plan_row["source_env"], plan_row["target_env"]),
         "status": "ok",
         "error": None,
         "provenance": PROVENANCE,
