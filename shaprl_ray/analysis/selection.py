@@ -22,7 +22,7 @@ from shaprl_ray.analysis.explanation import ShapResult, group_absent, shap_value
 from shaprl_ray.analysis.summary import ClosestMeasured, Selection
 from shaprl_ray.analysis.surrogate import FeatureSet, design_matrix
 from shaprl_ray.common import to_python
-from shaprl_ray.vocab import CONTEXT, GOALS, TABLE1, Range, python_config
+from shaprl_ray.vocab import CONTEXT, GOALS, POOL_KEYS, TABLE1, Range, python_config
 
 
 def draw(ranges: Mapping[str, Range], n: int, rng: np.random.Generator) -> pd.DataFrame:
@@ -43,8 +43,10 @@ def draw(ranges: Mapping[str, Range], n: int, rng: np.random.Generator) -> pd.Da
 
 
 def contexts(frame: pd.DataFrame) -> pd.DataFrame:
-    """The distinct (task, direction) pairs of ``frame``, sorted."""
-    return frame[list(CONTEXT)].drop_duplicates().sort_values(list(CONTEXT)).reset_index(drop=True)
+    """The distinct (task, direction) pairs of ``frame``, sorted; with each pooled setup key
+    (testbed, budget, twin version) the rows differ in, so a prediction averages over those too."""
+    columns = [*CONTEXT, *(k for k in POOL_KEYS if k in frame and frame[k].nunique() > 1)]
+    return frame[columns].drop_duplicates().sort_values(columns).reset_index(drop=True)
 
 
 def candidates(algorithm: str, n: int, seed: int) -> pd.DataFrame:
@@ -161,7 +163,7 @@ def select(
         config = python_config(configs.iloc[k].to_dict())
         base, shap_ = explain_config(model, features, config, algorithm, ctx)
         X = _frame_for(_expand(pd.DataFrame([config]), algorithm, ctx), features)
-        by_ctx = np.asarray(model.predict(X))
+        by_ctx = pd.Series(np.asarray(model.predict(X))).groupby([ctx["task"], ctx["direction"]], sort=True).mean()
         out.append(
             Selection(
                 scope=scope,
@@ -169,9 +171,7 @@ def select(
                 algorithm=algorithm,
                 config=config,
                 predicted=float(pred[k]),
-                by_context={
-                    f"{t}/{d}": float(p) for (t, d), p in zip(ctx.itertuples(index=False), by_ctx, strict=True)
-                },
+                by_context={f"{t}/{d}": float(p) for (t, d), p in by_ctx.items()},
                 expected_value=base,
                 shap=shap_,
                 closest=closest_measured(frame, y, algorithm, config),
