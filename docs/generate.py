@@ -151,12 +151,46 @@ def benchmarks() -> str:
     return "\n".join(lines)
 
 
+def pybullet_gym_ids() -> str:
+    """The paper's four PyBullet environments: this project's ids beside pybullet-gym's own."""
+    from shaprl_ray.envs.pybullet_gym import ENVIRONMENTS, PYBULLET_GYM_COMMIT
+
+    lines = [
+        f"| task | gymnasium id (testbed `pybullet-gym`) | pybullet-gym's id (commit {PYBULLET_GYM_COMMIT[:7]}) "
+        "| twin (testbed `twin`) |",
+        "|---|---|---|---|",
+    ]
+    lines += [
+        f"| {task} | `{ours}` | `{theirs}` | `shaprl/{task}PyBullet-v5` |"
+        for task, (ours, theirs, _) in ENVIRONMENTS.items()
+    ]
+    return "\n".join(lines)
+
+
+def pybullet_gym_differences() -> str:
+    """How the paper's PyBullet environments differ from gymnasium v5 (``differences_markdown()``)."""
+    from shaprl_ray.envs.pybullet_gym import differences_markdown
+
+    return differences_markdown()
+
+
+def reproduction() -> str:
+    """``analysis/reproduction.md`` (written by ``analysis/reproduction_compare.py``), its title dropped."""
+    path = ROOT / "analysis" / "reproduction.md"
+    if not path.is_file():
+        return "Not run yet: `python analysis/reproduction_run.py`, then `python analysis/reproduction_compare.py`."
+    return path.read_text().split("\n", 1)[1].strip()
+
+
 REGIONS: dict[str, Callable[[], str]] = {
     "schema": schema,
     "study-example": study_example,
     "paper-results": paper_results,
     "twin-speed": twin_speed,
     "benchmarks": benchmarks,
+    "pybullet-gym-ids": pybullet_gym_ids,
+    "pybullet-gym-differences": pybullet_gym_differences,
+    "reproduction": reproduction,
 }
 
 
