@@ -58,33 +58,34 @@ def studies(
     per_cell: dict[str, int],
     cells: set[str] | None,
 ) -> list[dict[str, Any]]:
-    """The study tables of the slice, in the order of ``testbeds``, cells in the slice's order."""
+    """The study tables of the slice, in rounds: the k-th configuration of every cell, testbed after
+    testbed, then the next; a run cut short leaves every cell with as many configurations."""
+    positions, chosen = dict[str, int](), []
+    for index, config in enumerate(slice_["configurations"]):
+        cell = f"{config['algorithm']}/{config['task']}/{config['direction']}"
+        if cells is None or cell in cells:
+            positions[cell] = positions.get(cell, -1) + 1
+            chosen.append((positions[cell], index, config))
     out = []
-    for testbed in testbeds:
-        chosen, taken = [], dict[str, int]()
-        for index, config in enumerate(slice_["configurations"]):
-            cell = f"{config['algorithm']}/{config['task']}/{config['direction']}"
-            if (cells is not None and cell not in cells) or taken.get(cell, 0) >= per_cell[testbed]:
-                continue
-            taken[cell] = taken.get(cell, 0) + 1
-            chosen.append((index, config))
-        for index, config in chosen:
-            out.append(
-                {
-                    "name": study_name(testbed, config, index),
-                    "algorithms": [config["algorithm"]],
-                    "tasks": [config["task"]],
-                    "directions": [config["direction"]],
-                    "testbed": testbed,
-                    "protocol": "paper",
-                    "configs": 1,
-                    "seeds": seeds[testbed],
-                    "train_steps": train_steps,
-                    "eval_episodes": eval_episodes,
-                    "seed": index,
-                    "space": {config["algorithm"]: dict(config["hyperparameters"])},
-                }
-            )
+    for k in range(max((p for p, _, _ in chosen), default=-1) + 1):
+        for testbed in testbeds:
+            for _, index, config in (c for c in chosen if c[0] == k and k < per_cell[testbed]):
+                out.append(
+                    {
+                        "name": study_name(testbed, config, index),
+                        "algorithms": [config["algorithm"]],
+                        "tasks": [config["task"]],
+                        "directions": [config["direction"]],
+                        "testbed": testbed,
+                        "protocol": "paper",
+                        "configs": 1,
+                        "seeds": seeds[testbed],
+                        "train_steps": train_steps,
+                        "eval_episodes": eval_episodes,
+                        "seed": index,
+                        "space": {config["algorithm"]: dict(config["hyperparameters"])},
+                    }
+                )
     return out
 
 

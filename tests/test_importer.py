@@ -101,9 +101,8 @@ def test_a_dataset_imported_before_the_testbed_column_reads_as_the_papers_testbe
     new = read_results(tmp_path / "new")
     old = tmp_path / "old" / "results"
     old.mkdir(parents=True)
-    legacy = new.drop(columns="testbed").replace(
-        {"shaprl/HopperPyBulletGym-v0": "shaprl/HopperPyBullet-v5", "shaprl/Walker2dPyBulletGym-v0": "shaprl/Walker2dPyBullet-v5"}
-    )
+    twin_ids = {f"shaprl/{t}PyBulletGym-v0": f"shaprl/{t}PyBullet-v5" for t in ("Hopper", "Walker2d")}
+    legacy = new.drop(columns="testbed").replace(twin_ids)
     native = legacy.head(2).assign(provenance="shaprl-ray", study="native", trial_id=["a", "b"])
     pq.write_table(pa.Table.from_pandas(legacy, preserve_index=False), old / "imported.parquet")
     pq.write_table(pa.Table.from_pandas(native, preserve_index=False), old / "native.parquet")

@@ -8,6 +8,7 @@ import sys
 from collections import deque
 from pathlib import Path
 from types import SimpleNamespace
+from typing import Any, cast
 
 import gymnasium as gym
 import pandas as pd
@@ -48,16 +49,16 @@ def test_each_testbed_names_its_own_pybullet_ids_and_shares_mujocos() -> None:
 
 
 def test_make_env_makes_the_testbeds_environment_and_refuses_physics_where_it_has_none() -> None:
-    paper = envs.make_env("Hopper", "pybullet", testbed="pybullet-gym")
-    twin = envs.make_env("Hopper", "pybullet")
+    paper: Any = envs.make_env("Hopper", "pybullet", testbed="pybullet-gym")
+    twin: Any = envs.make_env("Hopper", "pybullet")
     assert paper.spec.id == "shaprl/HopperPyBulletGym-v0" and twin.spec.id == "shaprl/HopperPyBullet-v5"
     assert paper.action_space.high.max() == 1.0 and twin.action_space.high.max() == 1.0
     assert paper.unwrapped.dt == pytest.approx(0.0165) and twin.unwrapped.dt == pytest.approx(0.008)
     with pytest.raises(StudyError, match="no physics scales"):
         envs.make_env("Hopper", "pybullet", physics={"mass": 1.1}, testbed="pybullet-gym")
     # MuJoCo is the same environment in both testbeds, physics scales included.
-    heavy = envs.make_env("Hopper", "mujoco", physics={"mass": 2.0}, testbed="pybullet-gym").unwrapped
-    base = envs.make_env("Hopper", "mujoco").unwrapped
+    heavy: Any = envs.make_env("Hopper", "mujoco", physics={"mass": 2.0}, testbed="pybullet-gym").unwrapped
+    base: Any = envs.make_env("Hopper", "mujoco").unwrapped
     assert heavy.model.body_mass.sum() == pytest.approx(2 * base.model.body_mass.sum())
 
 
@@ -77,7 +78,7 @@ def test_a_study_chooses_testbed_and_protocol_and_its_plan_names_the_environment
     # The same study seed draws the same configurations and seeds in either testbed.
     twin = build_plan(parse_study({"preset": "smoke", "tasks": ["Walker2d"]}))
     keep = ("trial_id", "config_id", "seed", "learning_rate", "gamma")
-    assert [{k: r[k] for k in keep} for r in rows] == [{k: r[k] for k in keep} for r in twin]
+    assert [{k: dict(r)[k] for k in keep} for r in rows] == [{k: dict(r)[k] for k in keep} for r in twin]
 
 
 @pytest.mark.parametrize(
@@ -129,11 +130,12 @@ def test_an_mj2pb_trial_trains_the_same_mujoco_policy_in_both_testbeds() -> None
 def test_the_papers_early_stop_ends_training_after_three_plateaus_of_five_notes() -> None:
     def stop_step(returns) -> int | None:
         callback = PaperEarlyStop(check_freq=1000)
-        callback.model = SimpleNamespace(ep_info_buffer=deque(maxlen=100))  # what the callback reads of SB3
+        episodes: deque = deque(maxlen=100)
+        callback.model = cast(Any, SimpleNamespace(ep_info_buffer=episodes))  # what the callback reads of SB3
         for step in range(1, 100_001):
             callback.n_calls = step
             if step % 500 == 0:
-                callback.model.ep_info_buffer.append({"r": returns(step)})
+                episodes.append({"r": returns(step)})
             if not callback._on_step():
                 return step
         return None
@@ -152,9 +154,11 @@ def test_the_paper_protocol_evaluates_in_the_training_environment_itself(directi
     # Every 1000 steps the EvalCallback runs 5 episodes in the training environment: through the
     # Monitor SB3 trains through for mj2pb (as the script's gymnasium env), beneath it for pb2mj (its
     # gym env behind SB3's own Monitor); the final source evaluation goes on in that same env.
-    row = {**plan_row("t", "PPO", "InvertedPendulum", direction, PPO, 3, 2000, 4, testbed="pybullet-gym")}
+    row: dict[str, Any] = {
+        **plan_row("t", "PPO", "InvertedPendulum", direction, PPO, 3, 2000, 4, testbed="pybullet-gym")
+    }
     row["testbed"] = "pybullet-gym"
-    made: list = []
+    made: list[Any] = []
     model = build_agent(row, {}, "cpu", made)
     monitor = made[0].envs[0]
     train_paper(model, row, made[0])
@@ -240,16 +244,16 @@ def test_a_pooled_analysis_has_the_testbed_as_a_feature_and_the_report_sets_them
     data = _two_testbeds(tmp_path / "data")
     summary = run_analysis(data, tmp_path / "a", fast(pool=("testbed",)))
     pooled = summary.surrogate("pooled")
-    assert pooled is not None and "testbed" in pooled.features and pooled.informative
+    assert pooled is not None and pooled.features is not None and "testbed" in pooled.features and pooled.informative
     # The paper's testbed adds 200 to every gap: the testbed explains a share of it, and ranks near the top.
     ranking = {r.feature: r for r in summary.rankings["pooled"]}
-    assert ranking["testbed"].mean_abs_shap > 25
+    assert (ranking["testbed"].mean_abs_shap or 0) > 25
     for s in summary.selections:  # selections average over the testbeds, their contexts stay task/direction
         assert set(s.by_context) == {"Hopper/mj2pb", "Hopper/pb2mj"}
     page = (tmp_path / "a" / "report.html").read_text()
     assert "Testbeds side by side" in page and (tmp_path / "a" / "figures" / "testbeds.png").stat().st_size > 0
-    one = run_analysis(tmp_path / "data" / "results" / "twin.parquet", tmp_path / "b", fast())
-    assert "testbed" not in one.surrogate("pooled").features
+    alone = run_analysis(tmp_path / "data" / "results" / "twin.parquet", tmp_path / "b", fast()).surrogate("pooled")
+    assert alone is not None and "testbed" not in (alone.features or [])
     assert "Testbeds side by side" not in (tmp_path / "b" / "report.html").read_text()
 
 
@@ -258,12 +262,13 @@ def _script(name: str):
     import importlib.util
 
     spec = importlib.util.spec_from_file_location(name, ROOT / "analysis" / f"{name}.py")
+    assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
 
 
-SLICE = {
+SLICE: dict[str, Any] = {
     "configurations": [
         {
             "algorithm": "PPO",
@@ -293,10 +298,8 @@ def test_the_reproduction_runs_real_studies_in_both_testbeds_and_resumes(tmp_pat
     assert sorted(rows["testbed"]) == ["pybullet-gym", "twin"] and set(rows["status"]) == {"ok"}
     study = load_study(tmp_path / "runs" / "studies" / "repro-pybullet-gym-PPO-InvertedPendulum-mj2pb-0.toml")
     assert (study.testbed, study.protocol, study.configs) == ("pybullet-gym", "paper", 1)
-    hp = {
-        **dict.fromkeys(("gae_lambda", "vf_coef", "tau", "buffer_size", "ent_coef")),
-        **SLICE["configurations"][0]["hyperparameters"],
-    }
+    hp: dict[str, Any] = dict.fromkeys(("gae_lambda", "vf_coef", "tau", "buffer_size", "ent_coef"))
+    hp.update(SLICE["configurations"][0]["hyperparameters"])
     assert set(rows["config_id"]) == {config_id("InvertedPendulum", "mj2pb", "PPO", hp)}  # the importer's id
     assert rows["learning_rate"].tolist() == [0.003, 0.003]
     assert rows["j_source"].nunique() == 1  # one MuJoCo policy, two target environments
