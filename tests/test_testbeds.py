@@ -372,3 +372,23 @@ def test_the_comparison_finds_a_shifted_quantity_and_passes_the_others(tmp_path:
     assert side["engine_share"]["share"] < 0.2  # the twin's gap is noise, the paper testbed's is 200
     text = compare.markdown(result, "python analysis/reproduction_compare.py")
     assert "PPO Hopper pb2mj J_target: reproduced higher by" in text and "| NO |" in text
+
+
+def test_rows_written_before_twin_version_read_as_version_1_only_in_the_twin_testbed(tmp_path: Path) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from shaprl_ray.store.results import read_results
+
+    rows = []
+    for testbed in TESTBEDS:
+        row = plan_row("old", "PPO", "Hopper", "mj2pb", PPO, 1, 100, 1, testbed=testbed)
+        rows.append({**row, "trial_id": testbed, "testbed": testbed, "status": "ok", "provenance": "shaprl-ray"})
+    (tmp_path / "results").mkdir()
+    pq.write_table(pa.Table.from_pylist(rows), tmp_path / "results" / "old.parquet")  # no twin_version column
+    back = read_results(tmp_path).set_index("trial_id")["twin_version"]
+    assert back["twin"] == "1" and back.isna()["pybullet-gym"]
+    assert (
+        run_trial(plan_row("t", "PPO", "Hopper", "mj2pb", PPO, 1, 64, 1, testbed="pybullet-gym"))["twin_version"]
+        is None
+    )

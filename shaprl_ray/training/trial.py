@@ -48,6 +48,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from shaprl_ray.common import library_versions
 from shaprl_ray.envs import make_env
+from shaprl_ray.envs.twin import TWIN_VERSION
 from shaprl_ray.store.schema import failed_row
 from shaprl_ray.study.study import SensitivityOptions
 from shaprl_ray.training.sensitivity import policy_sensitivity
@@ -79,12 +80,15 @@ def run_trial(
     start = time.perf_counter()
     if protocol not in PROTOCOLS:
         raise ValueError(f"unknown protocol {protocol!r}; expected one of {', '.join(PROTOCOLS)}")
+    testbed = env_testbed(plan_row["source_env"], plan_row["target_env"])
     row: dict[str, Any] = {
         **plan_row,
-        "testbed": env_testbed(plan_row["source_env"], plan_row["target_env"]),
+        "testbed": testbed,
         "status": "ok",
         "error": None,
         "provenance": PROVENANCE,
+        # Every direction of the twin testbed trains or evaluates in the twin; the paper's uses none.
+        "twin_version": TWIN_VERSION if testbed == "twin" else None,
         **library_versions(),
     }
     envs: list[VecEnv] = []
