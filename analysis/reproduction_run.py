@@ -24,7 +24,7 @@ Ray's default of 15 more. Everything resumes: rerun the command and each
 study trains only its trials without a row. When every study is complete the rows are gathered
 into ``<out>/combined`` (one dataset, both testbeds), each with the ``config_id`` the importer
 gives the same published configuration, so the published, reproduced and twin rows of one
-configuration share an id.
+configuration share an id; ``--gather`` does only that, with the rows there are (a run under way).
 """
 
 from __future__ import annotations
@@ -152,6 +152,8 @@ def combine(out: Path, files: list[Path]) -> int:
     store = ResultStore(out / "combined")
     n = 0
     for path in files:
+        if not ResultStore(out / path.stem).row_files():
+            continue  # not started yet (--gather of a run under way)
         frame = read_results(out / path.stem)
         rows = frame.astype(object).where(frame.notna(), None).to_dict("records")
         for row in rows:
@@ -187,6 +189,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--cells", help="only these algorithm/task/direction cells, comma-separated")
     p.add_argument("--workers", type=int, default=2, help="processes, one CPU each")
+    p.add_argument("--gather", action="store_true", help="train nothing: gather the rows there are now")
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
 
@@ -215,6 +218,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.worker:
         return work(out, files)
+    if args.gather:
+        print(f"{combine(out, files)} rows in {out / 'combined'}")
+        return 0
 
     start = time.perf_counter()
     (out / "logs").mkdir(exist_ok=True)
