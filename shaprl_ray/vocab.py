@@ -7,6 +7,9 @@ Name                        Meaning
 :data:`TASKS`               the four tasks (gymnasium v5 robots)
 :data:`ENGINES`             the physics engines a policy is trained or evaluated in
 :data:`DIRECTIONS`          transfer direction -> (source engine, target engine)
+:data:`TESTBEDS`            which PyBullet environments stand opposite MuJoCo's v5 tasks
+:data:`PROTOCOLS`           how a trial trains and evaluates (fixed budget, or the paper's script)
+:data:`POOL_KEYS`           what rows of one analysis must share unless it is asked to pool them
 :data:`HYPERPARAMETERS`     the nine Table 1 names, in the paper's order
 :data:`TABLE1`              algorithm -> {hyperparameter: :class:`Range`} (the paper's Table 1)
 :data:`SB3_DEFAULTS`        algorithm -> {hyperparameter: SB3's constructor default} (Table 1's names)
@@ -16,7 +19,8 @@ Name                        Meaning
 :data:`SCOPE_TYPES`         what one surrogate is fitted on: all rows, one algorithm, one context
 :data:`GOALS`               what a selection looks for: the best or the worst configuration
 :data:`CONTEXT`             the columns that make a context (task x direction)
-:func:`env_id`              (task, engine) -> gymnasium id (the dataset's source_env/target_env)
+:func:`env_id`              (task, engine, testbed) -> gymnasium id (the dataset's source_env/target_env)
+:func:`env_testbed`          the testbed a pair of gymnasium ids belongs to
 ==========================  ==================================================================
 
 Ray Tune's domains of Table 1 (:mod:`shaprl_ray.study.space`) and every check of a name are built
@@ -41,6 +45,18 @@ ENGINES = ("mujoco", "pybullet")
 DIRECTIONS: Mapping[str, tuple[str, str]] = MappingProxyType(
     {"mj2pb": ("mujoco", "pybullet"), "pb2mj": ("pybullet", "mujoco")}
 )
+#: ``twin``: the project's PyBullet twins of the v5 tasks (same robot, actuation, control period
+#: and task: the gap is the engines'); ``pybullet-gym``: the paper's own PyBullet environments
+#: (pybullet-gym's ``*MuJoCoEnv-v0``, ported: the gap mixes the engines with task differences).
+#: MuJoCo is gymnasium's ``<Task>-v5`` in both.
+TESTBEDS = ("twin", "pybullet-gym")
+#: ``fixed``: train exactly ``train_steps``, evaluate in fresh seeded environments; ``paper``: the
+#: paper script's training and evaluation (:mod:`shaprl_ray.training.trial`).
+PROTOCOLS = ("fixed", "paper")
+#: Where a row was made: its testbed, its budget (training steps and evaluation episodes) and, for
+#: a twin row, the twin's physics version. An analysis pools rows that differ in one of these only
+#: when asked, and then as a categorical feature (:mod:`shaprl_ray.analysis.pooling`).
+POOL_KEYS = ("testbed", "budget", "twin_version")
 HYPERPARAMETERS = (
     "learning_rate",
     "gamma",
@@ -185,14 +201,28 @@ def engines_of(direction: str) -> tuple[str, str]:
     return DIRECTIONS[check_name("direction", direction, DIRECTIONS)]
 
 
-def env_id(task: str, engine: str) -> str:
-    """Gymnasium id of ``task`` in ``engine``: gymnasium's own ``Hopper-v5`` for MuJoCo, the
-    project's twin ``shaprl/HopperPyBullet-v5`` for PyBullet (the dataset's ``source_env`` and
-    ``target_env``)."""
+def env_id(task: str, engine: str, testbed: str = "twin") -> str:
+    """Gymnasium id of ``task`` in ``engine`` within ``testbed`` (the dataset's ``source_env`` and
+    ``target_env``): gymnasium's own ``Hopper-v5`` for MuJoCo in both testbeds; for PyBullet the
+    project's twin ``shaprl/HopperPyBullet-v5`` or the paper's ``shaprl/HopperPyBulletGym-v0``."""
     check_name("task", task, TASKS)
     if check_name("engine", engine, ENGINES) == "mujoco":
         return f"{task}-v5"
-    return f"shaprl/{task}PyBullet-v5"
+    if check_name("testbed", testbed, TESTBEDS) == "twin":
+        return f"shaprl/{task}PyBullet-v5"
+    return f"shaprl/{task}PyBulletGym-v0"
+
+
+def env_testbed(source_env: str, target_env: str) -> str:
+    """The testbed of a trial from its two gymnasium ids (one of them is MuJoCo's, the same in both).
+
+    Raises :class:`~shaprl_ray.errors.StudyError` for an id no testbed makes.
+    """
+    for env in (source_env, target_env):
+        for testbed in TESTBEDS:
+            if any(env == env_id(task, "pybullet", testbed) for task in TASKS):
+                return testbed
+    raise StudyError(f"no testbed has the environments {source_env!r} and {target_env!r}")
 
 
 def applicable(algorithm: str) -> tuple[str, ...]:

@@ -44,6 +44,7 @@ from shaprl_ray.analysis.explanation import (
     shap_method,
 )
 from shaprl_ray.analysis.options import AnalysisOptions
+from shaprl_ray.analysis.pooling import pool
 from shaprl_ray.analysis.refits import Runner, ScopeData, final_task, fold_task, null_task, permutation_task
 from shaprl_ray.analysis.selection import (
     contexts,
@@ -156,7 +157,7 @@ class ScopeResult:
 
 
 def load(
-    dataset: str | os.PathLike, target: str, include_validation: bool = False
+    dataset: str | os.PathLike, target: str, include_validation: bool = False, pool_keys: tuple[str, ...] = ()
 ) -> tuple[pd.DataFrame, pd.Series, list[Skipped], list[FailureRate]]:
     """The usable rows of ``dataset`` and their target, the rows left out and why, and the failure rates.
 
@@ -181,7 +182,7 @@ def load(
     keep = of_kind & (frame["status"] == "ok")
     if (of_kind & ~keep).any():
         skipped.append(Skipped(what=f"{int((of_kind & ~keep).sum())} row(s)", why="failed trials (see failure rates)"))
-    frame = frame[keep].reset_index(drop=True)
+    frame = pool(frame[keep].reset_index(drop=True), pool_keys)  # testbeds, budgets, twin versions
     y = target_values(frame, target) if len(frame) else pd.Series(dtype=float)
     finite = np.isfinite(y.to_numpy(dtype=float))
     if (~finite).any():
@@ -576,7 +577,7 @@ def run_analysis(
     t0 = time.perf_counter()
     timing: dict[str, float] = {}
     target = get_target(options.target)
-    frame, y, skipped, failures = load(dataset, options.target, options.include_validation)
+    frame, y, skipped, failures = load(dataset, options.target, options.include_validation, options.pool)
     out = Path(out)
     (out / "shap").mkdir(parents=True, exist_ok=True)
     scopes, skipped_scopes = scopes_of(frame, options.scopes)

@@ -35,7 +35,7 @@ from shaprl_ray.analysis.surrogate import FeatureSet, design_matrix, pool
 from shaprl_ray.common import to_python
 from shaprl_ray.errors import DatasetError
 from shaprl_ray.store.results import ResultStore
-from shaprl_ray.vocab import CONTEXT, GOALS, TABLE1, Range, python_config
+from shaprl_ray.vocab import CONTEXT, GOALS, POOL_KEYS, TABLE1, Range, python_config
 
 #: Near-optimal regions narrower than this share of the effective range (unit coordinates) count as constraining.
 CONSTRAINED_WIDTH = 0.5
@@ -146,8 +146,16 @@ def trust_region(candidates: pd.DataFrame, measured: pd.DataFrame, algorithm: st
 
 
 def contexts(frame: pd.DataFrame) -> pd.DataFrame:
-    """The distinct (task, direction) pairs of ``frame``, sorted."""
-    return frame[list(CONTEXT)].drop_duplicates().sort_values(list(CONTEXT)).reset_index(drop=True)
+    """The distinct (task, direction) pairs of ``frame``, sorted; with each pooled setup key
+    (testbed, budget, twin version) the rows differ in, so a prediction averages over those too."""
+    columns = [*CONTEXT, *(k for k in POOL_KEYS if k in frame and frame[k].nunique() > 1)]
+    return frame[columns].drop_duplicates().sort_values(columns).reset_index(drop=True)
+
+
+def by_context(ctx: pd.DataFrame, values: np.ndarray) -> dict[str, float | None]:
+    """``values`` (one per row of ``ctx``) as ``{"task/direction": mean}``, averaged over pooled setups."""
+    means = pd.Series(np.asarray(values, dtype=float)).groupby([ctx["task"], ctx["direction"]], sort=True).mean()
+    return {f"{t}/{d}": float(v) for (t, d), v in means.items()}
 
 
 def expand(configs: pd.DataFrame, algorithm: str, ctx: pd.DataFrame, features: FeatureSet) -> pd.DataFrame:
@@ -273,7 +281,6 @@ def select(
         explained = shap_values(model, Xc, features, background=X)
         measured = measured_configs(frame, y, algorithm)
         j = {name: np.asarray(m.predict(pool(Xc, features))) for name, m in returns.items()}
-        keys = [f"{t}/{d}" for t, d in ctx.itertuples(index=False)]
         out.append(
             Selection(
                 scope=scope,
@@ -285,7 +292,7 @@ def select(
                 pessimistic=float(mean[best_k] + (pessimism if minimise else -pessimism) * sd[best_k]),
                 fold_predictions=preds[:, best_k, :].mean(axis=1).tolist(),
                 full_model_predicted=float(explained.predictions.mean()),
-                by_context=dict(zip(keys, preds[:, best_k, :].mean(axis=0).tolist(), strict=True)),
+                by_context=by_context(ctx, preds[:, best_k, :].mean(axis=0)),
                 expected_value=explained.expected_value,
                 shap={n: float(v) for n, v in zip(explained.features, explained.values.mean(axis=0), strict=True)},
                 candidates=len(configs),
@@ -293,8 +300,8 @@ def select(
                 region=region(configs, order, spaces[algorithm], region_share, algorithm),
                 j_source=float(j["j_source"].mean()) if "j_source" in j else None,
                 j_target=float(j["j_target"].mean()) if "j_target" in j else None,
-                j_source_by_context=dict(zip(keys, j["j_source"].tolist(), strict=True)) if "j_source" in j else {},
-                j_target_by_context=dict(zip(keys, j["j_target"].tolist(), strict=True)) if "j_target" in j else {},
+                j_source_by_context=by_context(ctx, j["j_source"]) if "j_source" in j else {},
+                j_target_by_context=by_context(ctx, j["j_target"]) if "j_target" in j else {},
                 j_source_percentile=_percentile(frame, ctx, j.get("j_source")),
                 closest=closest_measured(measured, algorithm, config),
             )
@@ -308,7 +315,7 @@ def _percentile(frame: pd.DataFrame, ctx: pd.DataFrame, predicted: np.ndarray | 
     if predicted is None:
         return None
     shares = []
-    for (task, direction), p in zip(ctx.itertuples(index=False), predicted, strict=True):
+    for (task, direction), p in zip(ctx[list(CONTEXT)].itertuples(index=False), predicted, strict=True):
         rows = frame[(frame["task"] == task) & (frame["direction"] == direction)]
         means = rows.groupby("config_id")["j_source"].mean().dropna()
         if len(means):

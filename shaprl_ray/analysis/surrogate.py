@@ -29,9 +29,10 @@ from sklearn.model_selection import GroupKFold
 
 from shaprl_ray.analysis.options import SurrogateParams
 from shaprl_ray.errors import DatasetError
-from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, HYPERPARAMETERS, TASKS
+from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, HYPERPARAMETERS, POOL_KEYS, TASKS
 
-CATEGORICAL = ("algorithm", "task", "direction")
+# The setup keys (testbed, budget, twin_version) vary only where the analysis was asked to pool them.
+CATEGORICAL = ("algorithm", "task", "direction", *POOL_KEYS)
 #: Baselines scored on the surrogate's folds, in the order the report shows them.
 BASELINES = ("constant", "context", "rf_same", "paper_rf")
 #: The paper's random forests (SHAP-RLROBO, ``scripts/``), as its code builds them.
@@ -64,7 +65,7 @@ class FeatureSet:
 
 def feature_set(frame: pd.DataFrame) -> FeatureSet:
     """The features of a surrogate fitted on ``frame``: varying categoricals, present hyperparameters."""
-    categorical = tuple(c for c in CATEGORICAL if frame[c].nunique() > 1)
+    categorical = tuple(c for c in CATEGORICAL if c in frame and frame[c].nunique() > 1)
     numeric = tuple(h for h in HYPERPARAMETERS if frame[h].notna().any())
     if not numeric:
         raise DatasetError("no hyperparameter column holds a value")
@@ -82,12 +83,14 @@ def design_matrix(frame: pd.DataFrame, features: FeatureSet) -> pd.DataFrame:
 
 
 def _codes(X: pd.DataFrame, columns: tuple[str, ...] | list[str]) -> pd.DataFrame:
-    """Categories as the paper's integer codes (PPO=0 ... SAC=3), numbers unchanged."""
+    """Categories as the paper's integer codes (PPO=0 ... SAC=3; a pooled setup key's sorted
+    values), numbers unchanged."""
     vocab = {"algorithm": ALGORITHMS, "task": TASKS, "direction": DIRECTIONS}
     Z = X[list(columns)].copy()
     for c in Z.columns:
-        if c in vocab:
-            Z[c] = Z[c].map({v: i for i, v in enumerate(vocab[c])}).astype(float)
+        if c in vocab or c in POOL_KEYS:
+            levels = vocab.get(c) or tuple(sorted(set(Z[c].astype(str))))
+            Z[c] = Z[c].astype(str).map({v: i for i, v in enumerate(levels)}).astype(float)
     return Z
 
 

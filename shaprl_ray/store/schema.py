@@ -6,7 +6,10 @@ before they are written and again when they are read (:mod:`shaprl_ray.store.res
 that breaks the contract never reaches the analysis.
 
 Datasets written by earlier versions are read through :func:`migrate`: renamed columns get their
-new name, and columns added since then read as null (``error_kind`` is derived, see there).
+new name, columns added since then read as null (``error_kind`` is derived, see there), and a row
+without a ``testbed`` gets the one it was made in: ``pybullet-gym`` for rows imported from the paper's
+published results (whose PyBullet ids earlier importers wrote as the twin's; they are corrected),
+``twin`` for the rest.
 """
 
 from __future__ import annotations
@@ -19,7 +22,17 @@ import pyarrow.compute as pc
 
 from shaprl_ray.common import to_python
 from shaprl_ray.errors import DatasetError
-from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, ERROR_KINDS, HYPERPARAMETERS, ROW_KINDS, STATUSES, TASKS
+from shaprl_ray.vocab import (
+    ALGORITHMS,
+    DIRECTIONS,
+    ERROR_KINDS,
+    HYPERPARAMETERS,
+    ROW_KINDS,
+    STATUSES,
+    TASKS,
+    TESTBEDS,
+    env_testbed,
+)
 
 # (name, type, nullable, meaning). The README's schema table is generated from this list.
 COLUMNS: tuple[tuple[str, pa.DataType, bool, str], ...] = (
@@ -32,6 +45,12 @@ COLUMNS: tuple[tuple[str, pa.DataType, bool, str], ...] = (
     ("direction", pa.string(), False, "mj2pb (train MuJoCo, test PyBullet) or pb2mj"),
     ("source_env", pa.string(), False, "gymnasium id of the training environment"),
     ("target_env", pa.string(), False, "gymnasium id of the transfer environment"),
+    (
+        "testbed",
+        pa.string(),
+        False,
+        "`twin` (PyBullet twins of the v5 tasks) or `pybullet-gym` (the paper's PyBullet environments)",
+    ),
     ("seed", pa.int64(), False, "training seed"),
     ("learning_rate", pa.float64(), True, "Table 1; null where the algorithm has none"),
     ("gamma", pa.float64(), True, "Table 1 discount factor"),
@@ -129,7 +148,10 @@ CATEGORIES = {
     "status": STATUSES,
     "row_kind": ROW_KINDS,
     "error_kind": ERROR_KINDS,
+    "testbed": TESTBEDS,
 }
+#: Provenance prefix of rows imported from the paper's published results (made in its testbed).
+PUBLISHED_PROVENANCE = "shap-rlrobo"
 #: The error of a row that shaprl-ray 0.1.0 wrote for a trial whose worker kept dying: the
 #: infrastructure's loss, recorded then as ``failed`` (see :func:`migrate`).
 LEGACY_LOST_PREFIX = "worker failed after"
@@ -148,7 +170,15 @@ def lost_row(row: Mapping[str, Any], error: str, error_kind: str) -> dict[str, A
     characters) and no measurement. The analysis never uses it; a rerun trains the trial again."""
     if error_kind == "trial" or error_kind not in ERROR_KINDS:
         raise ValueError(f"not the kind of an infrastructure loss: {error_kind!r}")
-    return {**row, "status": "lost", "error": error[:2000], "error_kind": error_kind, **dict.fromkeys(MEASURED)}
+    testbed = row.get("testbed") or env_testbed(row["source_env"], row["target_env"])
+    return {
+        **row,
+        "testbed": testbed,
+        "status": "lost",
+        "error": error[:2000],
+        "error_kind": error_kind,
+        **dict.fromkeys(MEASURED),
+    }
 
 
 def schema_markdown() -> str:
@@ -217,11 +247,14 @@ def migrate(table: pa.Table) -> pa.Table:
     :func:`check_table` to name. Rows written before ``error_kind`` existed get it from what they
     say: a failed row is the trial's failure (``trial``), except the rows 0.1.0 wrote for trials
     whose worker kept dying (their error starts with :data:`LEGACY_LOST_PREFIX`), which were the
-    infrastructure's loss and read as ``status = "lost"``, ``error_kind = "worker_died"``.
+    infrastructure's loss and read as ``status = "lost"``, ``error_kind = "worker_died"``. A table
+    without ``testbed`` gets it from each row's provenance.
     """
     table = table.rename_columns([RENAMED.get(name, name) for name in table.column_names])
     if "error_kind" not in table.column_names and {"status", "error"} <= set(table.column_names):
         table = _derive_error_kind(table)
+    if "testbed" not in table.column_names:
+        table = _add_testbed(table)
     columns, fields = [], []
     for field in SCHEMA:
         if field.name in table.column_names:
@@ -230,6 +263,8 @@ def migrate(table: pa.Table) -> pa.Table:
                 column = column.cast(field.type)
         elif field.name in ADDED_WITH_DEFAULT and "provenance" in table.column_names:
             native = pc.equal(table.column("provenance"), "shaprl-ray")
+            if field.name == "twin_version":  # rows of the paper's testbed used no twin
+                native = pc.and_(native, pc.equal(table.column("testbed"), "twin"))
             column = pc.if_else(
                 native, pa.scalar(ADDED_WITH_DEFAULT[field.name], field.type), pa.scalar(None, field.type)
             )
@@ -250,6 +285,23 @@ def _derive_error_kind(table: pa.Table) -> pa.Table:
     kind = pc.if_else(lost, "worker_died", pc.if_else(failed, "trial", pa.scalar(None, pa.string())))
     table = table.set_column(table.schema.get_field_index("status"), "status", pc.if_else(lost, "lost", status))
     return table.append_column("error_kind", kind)
+
+
+def _add_testbed(table: pa.Table) -> pa.Table:
+    """Rows written before the ``testbed`` column: imported published rows are ``pybullet-gym``,
+    with their PyBullet ids (written as the twin's ``shaprl/<Task>PyBullet-v5``) corrected to the
+    paper's environments (``shaprl/<Task>PyBulletGym-v0``); every other row is ``twin``."""
+    if "provenance" in table.column_names:
+        provenance = table.column("provenance").cast(pa.string())
+        published = pc.fill_null(pc.starts_with(provenance, PUBLISHED_PROVENANCE), False)
+    else:
+        published = pa.array([False] * len(table))
+    for name in ("source_env", "target_env"):
+        if name in table.column_names:
+            ids = table.column(name).cast(pa.string())
+            fixed = pc.replace_substring_regex(ids, r"^shaprl/(\w+)PyBullet-v5$", r"shaprl/\1PyBulletGym-v0")
+            table = table.set_column(table.column_names.index(name), name, pc.if_else(published, fixed, ids))
+    return table.append_column("testbed", pc.if_else(published, "pybullet-gym", "twin"))
 
 
 def _family(t: pa.DataType) -> str:

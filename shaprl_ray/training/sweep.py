@@ -87,6 +87,8 @@ class TrialOptions:
     """Keep each trained policy under ``<out>/models/``."""
     sensitivity: SensitivityOptions | None = None
     """Record S(theta) of every policy with these settings; None skips it."""
+    protocol: str = "fixed"
+    """How each trial trains and evaluates (the study's ``protocol``)."""
 
     @classmethod
     def of(cls, study: Study) -> TrialOptions:
@@ -96,6 +98,7 @@ class TrialOptions:
             resources=study.resources,
             save_models=study.save_models,
             sensitivity=study.sensitivity if study.sensitivity.enabled else None,
+            protocol=study.protocol,
         )
 
 
@@ -195,6 +198,7 @@ def _train(
             device="cuda" if options.resources.gpu > 0 else "cpu",
             model_dir=model_dir,
             sensitivity=options.sensitivity,
+            protocol=options.protocol,
         )
         result.update(node, attempts=attempts)
         if result.get("model_path"):
