@@ -149,6 +149,34 @@ def cmd_sensitivity(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_watch(args: argparse.Namespace) -> int:
+    from shaprl_ray import watch  # first: it chooses MuJoCo's offscreen OpenGL before MuJoCo loads
+    from shaprl_ray.training.sensitivity import load_model, study_row_of_model
+
+    task, algorithm = args.task, args.algorithm
+    if args.study_dir is not None:
+        row = study_row_of_model(args.model, args.study_dir)
+        task, algorithm = task or row["task"], algorithm or row["algorithm"]
+    if task is None:
+        raise ShaprlError("--task is needed unless --study-dir names the model's row")
+    engines = list(ENGINES) if args.engine == "both" else [args.engine]
+    out = args.out or f"{Path(args.model).stem}-{args.engine}.mp4"
+    model = load_model(args.model, algorithm, study_dir=args.study_dir, trust=args.trust_model)
+    video = watch.watch(
+        model,
+        task,
+        engines,
+        out,
+        episodes=args.episodes,
+        seed=args.seed,
+        max_steps=args.max_steps,
+        width=args.width,
+        height=args.height,
+    )
+    print(watch.describe(video))
+    return 0
+
+
 def cmd_twins(args: argparse.Namespace) -> int:
     from shaprl_ray.envs import datasheet
 
@@ -235,6 +263,27 @@ def _sensitivity(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="also print the result as JSON")
 
 
+def _watch(p: argparse.ArgumentParser) -> None:
+    p.add_argument("model", help="SB3 model zip (a study with save_models = true writes them under OUT/models/)")
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument("--study-dir", help="the study folder that wrote the model (checked: a zip is a pickle)")
+    source.add_argument("--trust-model", action="store_true", help="load a zip from anywhere (runs its pickles)")
+    p.add_argument("--task", help="task the policy acts in (default: its row's)")
+    p.add_argument("--algorithm", choices=ALGORITHMS, help="default: its row's, or read from the zip")
+    p.add_argument(
+        "--engine",
+        choices=[*ENGINES, "both"],
+        default="both",
+        help="engine to film; both: MuJoCo left, the twin right (default: %(default)s)",
+    )
+    p.add_argument("--out", help="video file, .mp4 or .gif (default: MODEL's stem-ENGINE.mp4 here)")
+    p.add_argument("--episodes", type=int, default=1, help="episodes, one after another (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="reset seed of the first episode (default: %(default)s)")
+    p.add_argument("--max-steps", type=int, default=1000, help="steps per episode at most (default: %(default)s)")
+    p.add_argument("--width", type=int, default=480, help="pixels per engine (default: %(default)s)")
+    p.add_argument("--height", type=int, default=480, help="pixels (default: %(default)s)")
+
+
 Command = tuple[str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]
 
 #: Every subcommand: name -> (one-line help, its arguments, its function), in the order ``--help`` lists them.
@@ -248,6 +297,7 @@ COMMANDS: dict[str, Command] = {
     "validate": ("train an analysis's selected configurations and random controls for real", _validate, cmd_validate),
     "sensitivity": ("S(theta): finite-difference physics sensitivity of a saved model", _sensitivity, cmd_sensitivity),
     "twins": ("measure the PyBullet twins against MuJoCo: the twin's datasheet", _twins, cmd_twins),
+    "watch": ("film a saved policy in MuJoCo, its twin, or both side by side (MP4 or GIF)", _watch, cmd_watch),
 }
 
 

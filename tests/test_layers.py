@@ -28,7 +28,8 @@ ALLOWED = {
     "analysis": BASE | {"store"},
     "closed_loop": BASE | {"envs", "study", "store", "training", "analysis"},
     "demo": BASE | {"envs", "study", "store", "training", "analysis"},
-    "cli": BASE | {"envs", "study", "store", "training", "analysis", "closed_loop", "demo"},
+    "watch": BASE | {"envs", "study", "store", "training"},
+    "cli": BASE | {"envs", "study", "store", "training", "analysis", "closed_loop", "demo", "watch"},
     "__main__": {"cli"},
     "__init__": set(),
 }

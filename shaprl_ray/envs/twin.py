@@ -20,7 +20,12 @@ Parameters             ``task``; ``substeps`` (PyBullet steps per MuJoCo timeste
                        (PyBullet steps per ``stepSimulation`` call, over which damping and
                        springs are held); ``engine_parameters`` (overrides of
                        Bullet's settings); ``physics`` (relative scales, see
-                       :mod:`shaprl_ray.envs.physics`).
+                       :mod:`shaprl_ray.envs.physics`); ``render_mode``, ``width``,
+                       ``height`` (see Rendering).
+Rendering              ``render_mode="rgb_array"``: PyBullet's software TinyRenderer (no
+                       display, no OpenGL) draws the collision shapes in MuJoCo's geom colours
+                       from :func:`default_camera`, which follows the robot as gymnasium's
+                       view of the task would; reading the state only, it changes no physics.
 Version                :data:`TWIN_VERSION`; record it with every result (the environment ids do
                        not change with it).
 =====================  =========================================================================
@@ -72,16 +77,20 @@ Version History
 
 from __future__ import annotations
 
+import importlib
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 import mujoco
 import numpy as np
+import pybullet
 from gymnasium import spaces
 
 from shaprl_ray.envs.bullet import BulletModel
 from shaprl_ray.envs.physics import scale_physics
 from shaprl_ray.envs.task import get_task
+from shaprl_ray.errors import check_name
 
 TWIN_VERSION = "2"
 
@@ -95,6 +104,56 @@ DEFAULTS: dict[str, dict[str, Any]] = {
 }
 
 
+@dataclass(frozen=True)
+class Camera:
+    """A camera that follows a body, in the terms of MuJoCo's free camera (``mujoco.MjvCamera``)."""
+
+    track_body: int
+    """MuJoCo body id whose subtree's centre of mass the camera looks at, every frame."""
+    distance: float
+    """From the camera to that point, m."""
+    azimuth: float
+    """Degrees about the vertical; 90 looks along +y, so the robot runs to the right."""
+    elevation: float
+    """Degrees; negative looks down."""
+    fovy: float
+    """Vertical field of view, degrees."""
+
+    def eye(self, target: np.ndarray) -> np.ndarray:
+        """The camera's position when it looks at ``target`` (MuJoCo's ``lookat - distance x forward``)."""
+        az, el = np.radians(self.azimuth), np.radians(self.elevation)
+        forward = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        return np.asarray(target) - self.distance * forward
+
+
+def default_camera(task: str, model: mujoco.MjModel) -> Camera:
+    """Gymnasium's view of ``task`` (its v5 ``DEFAULT_CAMERA_CONFIG``), made to follow the robot.
+
+    Gymnasium's free camera stays where the episode started; here it follows the subtree of the
+    config's ``trackbodyid`` (the root body where the config names none), at the config's distance
+    and elevation (MuJoCo's ``visual/global`` defaults otherwise), so both engines are filmed alike.
+    """
+    entry_point = gym.spec(get_task(task).mujoco_id).entry_point
+    assert isinstance(entry_point, str)  # gymnasium registers its MuJoCo tasks by "module:Class"
+    config = importlib.import_module(entry_point.split(":")[0]).DEFAULT_CAMERA_CONFIG
+    return Camera(
+        track_body=int(config.get("trackbodyid", 1)),
+        distance=float(config.get("distance", model.stat.extent)),
+        azimuth=float(config.get("azimuth", model.vis.global_.azimuth)),
+        elevation=float(config.get("elevation", model.vis.global_.elevation)),
+        fovy=float(model.vis.global_.fovy),
+    )
+
+
+def subtree(model: mujoco.MjModel, body: int) -> list[int]:
+    """``body`` and every body below it (MuJoCo's ``subtree_com`` averages over these)."""
+    inside = [body]
+    for b in range(body + 1, model.nbody):  # MuJoCo numbers a body after its parent
+        if model.body_parentid[b] in inside and b != 0:
+            inside.append(b)
+    return inside
+
+
 class PyBulletTwinEnv(gym.Env):
     """The PyBullet twin of a v5 MuJoCo task.
 
@@ -104,9 +163,12 @@ class PyBulletTwinEnv(gym.Env):
     :param engine_parameters: overrides of Bullet's settings (:func:`~shaprl_ray.envs.bullet.engine_parameters`
         and the task's :data:`DEFAULTS`), e.g. ``{"numSolverIterations": 50}``.
     :param physics: relative scales of named physics parameters, e.g. ``{"mass": 1.05}``.
+    :param render_mode: ``"rgb_array"`` to render frames, None (default) not to.
+    :param width: width of a rendered frame, pixels.
+    :param height: height of a rendered frame, pixels.
     """
 
-    metadata = {"render_modes": []}  # noqa: RUF012  # gymnasium's Env declares it an instance attribute
+    metadata = {"render_modes": ["rgb_array"]}  # noqa: RUF012  # gymnasium's Env declares it an instance attribute
 
     def __init__(
         self,
@@ -115,7 +177,12 @@ class PyBulletTwinEnv(gym.Env):
         hold: int | None = None,
         engine_parameters: dict[str, float] | None = None,
         physics: dict[str, float] | None = None,
+        render_mode: str | None = None,
+        width: int = 480,
+        height: int = 480,
     ) -> None:
+        if render_mode is not None:
+            check_name("render mode", render_mode, self.metadata["render_modes"])
         self.spec_task = get_task(task)
         self.model = mujoco.MjModel.from_xml_path(str(self.spec_task.xml_path))
         if physics:
@@ -135,6 +202,12 @@ class PyBulletTwinEnv(gym.Env):
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(obs_size,), dtype=np.float64)
         low, high = self.model.actuator_ctrlrange.T.astype(np.float32)
         self.action_space = spaces.Box(low=low, high=high, dtype=np.float32)
+        # Gymnasium's MuJoCo tasks declare their control rate as render_fps; it differs per task here.
+        self.metadata = {**self.metadata, "render_fps": int(np.round(1.0 / self.dt))}
+        self.render_mode, self.width, self.height = render_mode, width, height
+        self.camera = default_camera(task, self.model)
+        if render_mode is not None:
+            self._colour_links()
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
@@ -163,6 +236,40 @@ class PyBulletTwinEnv(gym.Env):
 
     def _observation(self) -> np.ndarray:
         return self.spec_task.observe(self.bullet.qpos, self.bullet.qvel)
+
+    def render(self) -> np.ndarray | None:
+        """The current frame, (height, width, 3) uint8, from :attr:`camera`; None without a render mode."""
+        if self.render_mode is None:
+            return None
+        target = self._tracked_point()
+        cid = self.bullet.client
+        view = pybullet.computeViewMatrix(
+            self.camera.eye(target).tolist(), target.tolist(), [0.0, 0.0, 1.0], physicsClientId=cid
+        )
+        projection = pybullet.computeProjectionMatrixFOV(
+            self.camera.fovy, self.width / self.height, 0.01, 100.0, physicsClientId=cid
+        )
+        _, _, rgba, _, _ = pybullet.getCameraImage(
+            self.width, self.height, view, projection, renderer=pybullet.ER_TINY_RENDERER, physicsClientId=cid
+        )
+        return np.reshape(np.asarray(rgba, dtype=np.uint8), (self.height, self.width, 4))[:, :, :3].copy()
+
+    def _tracked_point(self) -> np.ndarray:
+        """Centre of mass of the camera's body subtree (MuJoCo's ``subtree_com``), world frame."""
+        positions = self.bullet.body_positions()
+        bodies = [b for b in subtree(self.model, self.camera.track_body) if self.model.body(b).name in positions]
+        masses = np.array([self.model.body_mass[b] for b in bodies])
+        points = np.array([positions[self.model.body(b).name] for b in bodies])
+        return np.asarray(masses @ points / masses.sum())
+
+    def _colour_links(self) -> None:
+        """Each link in its MuJoCo body's first geom colour (PyBullet draws every shape white)."""
+        m = self.model
+        for name, link in self.bullet.body_links().items():
+            geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] == m.body(name).id]
+            if geoms:
+                rgba = m.geom_rgba[geoms[0]].tolist()
+                pybullet.changeVisualShape(self.bullet.robot, link, rgbaColor=rgba, physicsClientId=self.bullet.client)
 
     def close(self) -> None:
         self.bullet.close()

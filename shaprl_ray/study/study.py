@@ -54,7 +54,7 @@ from shaprl_ray.errors import StudyError, did_you_mean
 from shaprl_ray.study import space
 from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, TABLE1, TASKS, Range
 
-PRESETS = ("paper", "small", "smoke")
+PRESETS = ("paper", "small", "smoke", "laptop")
 #: SB3 arguments the trial sets itself; a study may not override them.
 RESERVED_SB3 = ("policy", "env", "seed", "verbose", "tensorboard_log", "device", "_init_setup_model")
 #: Extra study-level SB3 options the trial turns into SB3 objects, per algorithm.
