@@ -57,7 +57,7 @@ from shaprl_ray.errors import StudyError, did_you_mean
 from shaprl_ray.study import space
 from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, PROTOCOLS, TABLE1, TASKS, TESTBEDS, Range
 
-PRESETS = ("paper", "paper-original", "small", "smoke")
+PRESETS = ("paper", "paper-original", "small", "smoke", "laptop")
 #: Study keys that only schedule trials: a rerun on a study folder may change them, while every
 #: other key decides the plan or what a trial computes and must match the stored study.
 SCHEDULING_KEYS = ("retries", "resources")
