@@ -13,6 +13,7 @@ import base64
 import io
 import itertools
 import os
+import shlex
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -25,7 +26,18 @@ import matplotlib
 import numpy as np
 import pandas as pd
 
-from shaprl_ray.analysis.summary import ContextCorrelation, Selection, Summary, SurrogateScore, read_summary
+from shaprl_ray.analysis.findings import QUESTIONS, findings, fmt, interval, trust, unit
+from shaprl_ray.analysis.pooling import NOT_A_TWIN, UNKNOWN
+from shaprl_ray.analysis.summary import (
+    ContextCorrelation,
+    Selection,
+    Summary,
+    SurrogateScore,
+    ValidationReport,
+    read_summary,
+    read_validation,
+)
+from shaprl_ray.common import TRACKED_LIBRARIES
 from shaprl_ray.vocab import ALGORITHMS, HYPERPARAMETERS
 
 # Fixed metadata keeps the SVG and PNG bytes free of dates and versions.
@@ -33,6 +45,12 @@ _SVG_META = {"Date": None, "Creator": None}
 _PNG_META = {"Software": None}
 SENSITIVITY_REPORT = "sensitivity/report.html"
 REPORT_FILE = "report.html"
+#: One palette for every figure (Okabe-Ito, safe for colour-blind readers): an algorithm, a
+#: direction, and a feature that beats its null, always in the same colour.
+PALETTE = ["#0072B2", "#E69F00", "#009E73", "#CC79A7", "#D55E00", "#56B4E9", "#F0E442", "#000000"]
+ALGORITHM_COLOURS = dict(zip(ALGORITHMS, PALETTE, strict=False))
+DIRECTION_COLOURS = {"mj2pb": PALETTE[0], "pb2mj": PALETTE[4]}
+SIGNIFICANT, NOT_SIGNIFICANT, NULL_MARK = PALETTE[0], "#c8c8c8", PALETTE[4]
 
 
 def _scope_file(scope: str) -> str:
@@ -47,7 +65,8 @@ def _matplotlib() -> Iterator[Any]:
     backend = matplotlib.get_backend()
     plt.switch_backend("Agg")
     try:
-        with matplotlib.rc_context({"svg.hashsalt": "shaprl"}):
+        style = {"svg.hashsalt": "shaprl", "axes.prop_cycle": matplotlib.cycler(color=PALETTE)}
+        with matplotlib.rc_context(style):
             yield plt
     finally:
         plt.switch_backend(backend)
@@ -136,7 +155,8 @@ def fig_surrogates(summary: Summary) -> Any:
     ax.scatter(x, s["r2_ceiling"].astype(float), marker="_", s=400, color="k", label="seed ceiling", zorder=3)
     ax.axhline(0, color="grey", lw=0.8)
     ax.set_xticks(x, s["scope"], rotation=45, ha="right")
-    ax.set_ylabel("cross-validated R^2")
+    ax.set_xlabel("surrogate (its scope)")
+    ax.set_ylabel("cross-validated R² (1: perfect, 0: the mean)")
     ax.legend(fontsize=8, ncol=3, loc="lower center", bbox_to_anchor=(0.5, 1.0))
     return fig
 
@@ -148,16 +168,16 @@ def fig_rankings(summary: Summary, scopes: list[str]) -> Any:
     for ax, scope in zip(axes[0], scopes, strict=False):
         r = pd.DataFrame([e.model_dump() for e in summary.rankings[scope]]).iloc[::-1]
         err = np.vstack([r["mean_abs_shap"] - r["ci_low"], r["ci_high"] - r["mean_abs_shap"]])
-        colours = ["#4c72b0" if sig else "#c8c8c8" for sig in r["significant"].fillna(False)]
+        colours = [SIGNIFICANT if sig else NOT_SIGNIFICANT for sig in r["significant"].fillna(False)]
         ax.barh(r["feature"], r["mean_abs_shap"], xerr=err, color=colours, capsize=2)
-        ax.scatter(r["null_mean_abs_shap"].astype(float), r["feature"], marker="|", s=120, color="#a00", zorder=3)
+        ax.scatter(r["null_mean_abs_shap"].astype(float), r["feature"], marker="|", s=120, color=NULL_MARK, zorder=3)
         ax.set_title(scope)
-        ax.set_xlabel("mean |SHAP|")
+        ax.set_xlabel(f"mean |SHAP| ({unit(summary)})")
     fig.tight_layout()
     return fig
 
 
-def fig_beeswarm(frame: pd.DataFrame, title: str, xlim: tuple[float, float]) -> Any:
+def fig_beeswarm(frame: pd.DataFrame, title: str, xlim: tuple[float, float], xlabel: str) -> Any:
     import matplotlib.pyplot as plt
     import shap
 
@@ -169,6 +189,7 @@ def fig_beeswarm(frame: pd.DataFrame, title: str, xlim: tuple[float, float]) -> 
     np.random.seed(0)  # the beeswarm shuffles its dots with numpy's global generator
     shap.plots.beeswarm(exp, max_display=len(names), ax=ax, show=False, plot_size=None)
     ax.set_xlim(*xlim)
+    ax.set_xlabel(xlabel)
     ax.set_title(title)
     return fig
 
@@ -200,7 +221,7 @@ def fig_interactions(summary: Summary, algorithms: list[str]) -> Any:
             vmax=lim,
             annot=True,
             fmt=".2f",
-            cbar_kws={"label": "mean SHAP interaction"},
+            cbar_kws={"label": f"mean SHAP interaction ({unit(summary)})"},
         )
         ax.set_title(a)
     fig.tight_layout()
@@ -249,12 +270,14 @@ def dependence_trends(frame: pd.DataFrame, feature: str, degree: int = 2) -> lis
     return np.polyfit(x, v[ok], degree).tolist()
 
 
-def fig_dependence(per_context: Mapping[tuple[str, str], pd.DataFrame], tasks: list[str], directions: list[str]) -> Any:
+def fig_dependence(
+    per_context: Mapping[tuple[str, str], pd.DataFrame], tasks: list[str], directions: list[str], units: str
+) -> Any:
     import matplotlib.pyplot as plt
 
     features = ["learning_rate", "gamma"]
     fig, axes = plt.subplots(len(tasks), 2, figsize=(9, 2.6 * len(tasks)), squeeze=False)
-    colours = dict(zip(directions, ["#1f77b4", "#d62728"], strict=False))
+    colours = {d: DIRECTION_COLOURS.get(d, PALETTE[k]) for k, d in enumerate(directions)}
     for r, task in enumerate(tasks):
         for c, feature in enumerate(features):
             ax = axes[r, c]
@@ -273,7 +296,8 @@ def fig_dependence(per_context: Mapping[tuple[str, str], pd.DataFrame], tasks: l
                 ax.set_xscale("log")
             ax.axhline(0, color="grey", lw=0.6)
             ax.set_title(f"{task}: {feature}", fontsize=9)
-            ax.set_ylabel("SHAP")
+            ax.set_xlabel(f"{feature} (log scale)" if feature == "learning_rate" else f"{feature} (unitless)")
+            ax.set_ylabel(f"SHAP value ({units})")
             if r == 0 and c == 0:
                 ax.legend(fontsize=8)
     fig.tight_layout()
@@ -319,13 +343,15 @@ def fig_sensitivity(pairs: pd.DataFrame, by_context: list[ContextCorrelation]) -
             y="gap",
             hue="algorithm",
             hue_order=[a for a in ALGORITHMS if a in set(pairs["algorithm"])],
+            palette=ALGORITHM_COLOURS,
             ax=ax,
             s=18,
             legend=ax is axes[0, 0],
         )
         c = stats.get((task, direction))
         ax.set_title(f"{task} {direction}\nrho(S,|gap|) = {fmt(c.spearman_abs_gap if c else None)}", fontsize=9)
-        ax.set_xlabel("S(theta)")
+        ax.set_xlabel("S(θ) (return per unit scale)")
+        ax.set_ylabel("gap (return)")
         ax.axhline(0, color="grey", lw=0.6)
     fig.tight_layout()
     return fig
@@ -356,7 +382,7 @@ def fig_testbeds(frame: pd.DataFrame, label: str) -> Any:
         g = means[(means["task"] == task) & (means["direction"] == direction)]
         for algorithm in [a for a in ALGORITHMS if a in set(g["algorithm"])]:
             a = g[g["algorithm"] == algorithm]
-            ax.scatter(a["pybullet-gym"], a["twin"], s=22, label=algorithm)
+            ax.scatter(a["pybullet-gym"], a["twin"], s=22, label=algorithm, color=ALGORITHM_COLOURS[algorithm])
         values = pd.concat([g["pybullet-gym"], g["twin"], pd.Series([0.0])])
         lo, hi = float(values.min()), float(values.max())
         ax.plot([lo, hi], [lo, hi], color="grey", lw=0.8, ls="--")
@@ -372,39 +398,68 @@ def fig_testbeds(frame: pd.DataFrame, label: str) -> Any:
 
 
 # --- words ------------------------------------------------------------------------------------------
-def fmt(value: Any) -> str:
-    """A number to 4 significant digits, a list comma-separated, None as n/a."""
-    if value is None:
-        return "n/a"
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    if isinstance(value, list):
-        return ", ".join(fmt(x) for x in value)
-    return str(value)
+NOT_RECORDED = "not recorded"
 
 
-def verdict(s: SurrogateScore) -> str:
-    """One line on whether to believe a surrogate's SHAP values."""
-    interval = f"CV R^2 {fmt(s.cv_r2)} [{fmt(s.cv_r2_low)}, {fmt(s.cv_r2_high)}]"
-    if not s.informative:
-        return (
-            f"NOT TRUSTED: {interval}, permutation p = {fmt(s.p_permutation)}; the hyperparameters are not shown "
-            "to predict beyond the context; its SHAP values explain noise"
-        )
-    paper = s.comparisons.get("paper_rf")
-    versus = ""
-    if paper:
-        relation = {"better": "better than", "worse": "worse than"}.get(paper.verdict, "comparable to")
-        versus = f"; {relation} the paper's surrogate ({fmt(s.paper_rf_cv_r2)})"
-    ceiling_share = f"{fmt(s.ceiling_share)} of the ceiling"
-    return f"informative: {interval}, permutation p = {fmt(s.p_permutation)}, {ceiling_share}{versus}"
+def _join(values: list[Any]) -> str:
+    return ", ".join(fmt(v) for v in values) if values else NOT_RECORDED
 
 
-def ceiling(s: SurrogateScore) -> str:
-    return "unknown (one seed per configuration)" if s.r2_ceiling is None else f"{s.r2_ceiling:.3f}"
+def testbed_words(summary: Summary) -> tuple[str, str]:
+    """The testbed and the twin's physics version, in words (from the pooled ``twin_version`` labels:
+    ``n/a`` for rows of the paper's testbed, ``unknown`` for twin rows that do not record one)."""
+    labels = summary.study.versions.get("twin_version", [])
+    twins = [v for v in labels if v != NOT_A_TWIN]
+    version = ", ".join(NOT_RECORDED if v == UNKNOWN else v for v in twins) or "none (no twin rows)"
+    if twins and NOT_A_TWIN in labels:
+        return "both, pooled with the testbed as a feature: twin and pybullet-gym", version
+    if twins:
+        return "twin (PyBullet twins of the MuJoCo v5 tasks)", version
+    if labels:
+        return "pybullet-gym (the paper's PyBullet environments)", "none (this testbed uses no twin)"
+    return NOT_RECORDED, NOT_RECORDED
 
 
-# --- the page ---------------------------------------------------------------------------------------
+def provenance_rows(summary: Summary) -> list[tuple[str, str]]:
+    """What was run, how and when, as (item, value) rows in words."""
+    study = summary.study
+    testbed, twin = testbed_words(summary)
+    command = shlex.join(summary.provenance.command) if summary.provenance.command else NOT_RECORDED
+    return [
+        ("Study", _join(study.studies)),
+        ("Dataset", summary.dataset),
+        ("Row provenance", _join(study.provenance)),
+        ("Testbed", testbed),
+        ("Twin physics version", twin),
+        ("Algorithms", _join(study.algorithms)),
+        ("Tasks × directions", f"{_join(study.tasks)} × {_join(study.directions)}"),
+        ("Rows (trained policies)", str(study.n_rows)),
+        ("Configurations", str(study.n_configs)),
+        ("Seeds per configuration (mean)", fmt(study.seeds_per_config)),
+        ("Training budget (environment steps)", _join(study.train_steps)),
+        ("Evaluation episodes per policy", _join(study.eval_episodes)),
+        ("Analysed by shaprl-ray", summary.provenance.shaprl_version or NOT_RECORDED),
+        ("Command", command),
+        ("When", summary.provenance.created),
+    ]
+
+
+def library_rows(summary: Summary) -> list[tuple[str, str]]:
+    """The library versions the rows record, per library (``not recorded`` where none does: imported rows)."""
+    return [(dist, _join(summary.study.versions.get(column, []))) for column, dist in TRACKED_LIBRARIES.items()]
+
+
+def config_words(config: Mapping[str, float | int]) -> str:
+    """A configuration as ``name value`` pairs in the report's digits, Table 1's order."""
+    order = [h for h in HYPERPARAMETERS if h in config] + [h for h in config if h not in HYPERPARAMETERS]
+    return ", ".join(f"{h} {fmt(config[h])}" for h in order)
+
+
+def _mean(values: list[float | None]) -> float | None:
+    known = [v for v in values if v is not None]
+    return sum(known) / len(known) if known else None
+
+
 def _environment() -> jinja2.Environment:
     env = jinja2.Environment(
         loader=jinja2.PackageLoader("shaprl_ray.analysis", "templates"),
@@ -413,39 +468,95 @@ def _environment() -> jinja2.Environment:
         trim_blocks=True,
         lstrip_blocks=True,
     )
-    env.filters.update(fmt=fmt, verdict=verdict, ceiling=ceiling, scope_file=_scope_file)
+    env.filters.update(fmt=fmt, interval=interval, scope_file=_scope_file, config_words=config_words, mean=_mean)
     return env
 
 
-def render_report(summary: Summary, out: str | os.PathLike) -> list[str]:
+# --- the page ---------------------------------------------------------------------------------------
+def sections(
+    summary: Summary, figures: Mapping[str, Figure], has_sensitivity: bool, practice_html: str
+) -> list[tuple[str, str]]:
+    """The page's sections, (id, title), in its order: the table of contents."""
+    out = [
+        ("findings", "Findings"),
+        ("trust", "Can the surrogates be trusted?"),
+        ("main-impacts", "Pattern 1: main impacts"),
+        ("interactions", "Pattern 2: interactions"),
+        ("task-direction", "Pattern 3: task and direction dependence"),
+        ("selection", "Pattern 4: best and worst configuration"),
+    ]
+    if "testbeds" in figures:
+        out.append(("testbeds", "Testbeds side by side"))
+    if has_sensitivity:
+        out.append(("sensitivity", "Physics sensitivity S(θ)"))
+    if practice_html:
+        out.append(("practice", "In practice"))
+    out += [("provenance", "What was run"), ("methods", "Methods"), ("left-out", "Left out")]
+    return out
+
+
+def data_files(out: Path) -> list[str]:
+    """The Parquet files of the analysis folder, relative to it (the page links them)."""
+    found = [*out.glob("*.parquet"), *(out / "shap").glob("*.parquet")]
+    return sorted(p.relative_to(out).as_posix() for p in found)
+
+
+def render_report(
+    summary: Summary,
+    out: str | os.PathLike,
+    *,
+    practice_html: str = "",
+    validation: ValidationReport | None = None,
+) -> list[str]:
     """Draw the figures and write ``<out>/report.html`` from ``summary`` and ``<out>/shap/``.
 
-    Returns the figure names (each saved as ``figures/<name>.png`` and ``.svg``).
+    :param practice_html: an HTML fragment for the practice section (trusted markup; none if empty)
+    :param validation: ``shaprl validate``'s report on the selections, for their measured values
+    :return: the figure names (each saved as ``figures/<name>.png`` and ``.svg``)
     """
     out = Path(out)
     with _matplotlib():
         figures = _draw(summary, out)
+    has_sensitivity = summary.sensitivity is not None and (out / "sensitivity.parquet").exists()
+    alpha = summary.options.alpha
     page = (
         _environment()
         .get_template("report.html.j2")
         .render(
             summary=summary,
             target=summary.target,
+            units=unit(summary),
             figures=figures.made,
+            findings=findings(summary, validation),
+            questions=QUESTIONS,
+            trust={s.scope: trust(s, alpha) for s in summary.surrogates},
+            sensitivity_trust={
+                s.scope: trust(s, alpha) for s in (summary.sensitivity.surrogates if summary.sensitivity else [])
+            },
+            sections=sections(summary, figures.made, has_sensitivity, practice_html),
+            provenance=provenance_rows(summary),
+            libraries=library_rows(summary),
+            data_files=data_files(out),
+            validated=validation is not None,
             rank_scopes=[s for s in ["pooled", *ALGORITHMS] if s in summary.rankings],
             hyperparameters=HYPERPARAMETERS,
             algorithms=list(ALGORITHMS),
             sensitivity_report=SENSITIVITY_REPORT,
-            has_sensitivity=summary.sensitivity is not None and (out / "sensitivity.parquet").exists(),
+            has_sensitivity=has_sensitivity,
+            practice_html=practice_html,
         )
     )
     (out / REPORT_FILE).write_text(page)
     return sorted(figures.made)
 
 
-def rerender(analysis_dir: str | os.PathLike) -> Path:
-    """Render the report of an analysis folder again from its ``summary.json`` (``shaprl report``)."""
-    render_report(read_summary(analysis_dir), analysis_dir)
+def rerender(analysis_dir: str | os.PathLike, validation: str | os.PathLike | None = None) -> Path:
+    """Render the report of an analysis folder again from its ``summary.json`` (``shaprl report``).
+
+    :param validation: a ``shaprl validate`` output folder, for the selections' measured values
+    """
+    report = read_validation(validation) if validation is not None else None
+    render_report(read_summary(analysis_dir), analysis_dir, validation=report)
     return Path(analysis_dir) / REPORT_FILE
 
 
@@ -482,7 +593,7 @@ def _draw(summary: Summary, out: Path) -> _Figures:
         for a, frame in frames.items():
             figs.make(
                 f"beeswarm_{a}",
-                partial(fig_beeswarm, frame, a, (lo - pad, hi + pad)),
+                partial(fig_beeswarm, frame, a, (lo - pad, hi + pad), f"SHAP value ({unit(summary)})"),
                 f"SHAP beeswarm of {a}",
                 f"Each dot is one trained policy of {a}; x: its SHAP value (shared axis across algorithms), colour: "
                 f"the feature's value. {side} means a better {target.name}.",
@@ -514,7 +625,7 @@ def _draw(summary: Summary, out: Path) -> _Figures:
         directions = sorted({d for _, d in per_context})
         figs.make(
             "dependence",
-            lambda: fig_dependence(per_context, tasks, directions),
+            lambda: fig_dependence(per_context, tasks, directions, unit(summary)),
             "SHAP dependence of learning rate and gamma per task and direction",
             f"Dots: SHAP value of learning_rate (left, log axis) and gamma (right) from {source}; lines: quadratic "
             "trend, one colour per direction.",
