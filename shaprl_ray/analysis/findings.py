@@ -33,7 +33,7 @@ from shaprl_ray.analysis.summary import (
     SurrogateScore,
     ValidationReport,
 )
-from shaprl_ray.vocab import ALGORITHMS
+from shaprl_ray.vocab import ALGORITHMS, INTEGER_HYPERPARAMETERS
 
 TrustLabel = Literal["trusted", "weak", "not trusted"]
 #: Below this share of the seed ceiling a surrogate that passes its tests is only ``weak``.
@@ -80,6 +80,13 @@ def fmt(value: Any, digits: int = 3) -> str:
     if isinstance(value, list | tuple):
         return ", ".join(fmt(x, digits) for x in value)
     return str(value)
+
+
+def hp_value(hyperparameter: str, value: float | int | None) -> str:
+    """A hyperparameter's value: an integer one whole (a range's end arrives as a float), any other by :func:`fmt`."""
+    if value is not None and hyperparameter in INTEGER_HYPERPARAMETERS:
+        return str(round(value))
+    return fmt(value)
 
 
 def interval(low: float | None, high: float | None) -> str:
@@ -241,7 +248,9 @@ def region_words(sel: Selection) -> str:
         elif r.values:
             pinned.append(f"{r.hyperparameter} in {{{fmt(list(r.values))}}}")
         else:
-            pinned.append(f"{r.hyperparameter} {fmt(r.low)} to {fmt(r.high)}")
+            pinned.append(
+                f"{r.hyperparameter} {hp_value(r.hyperparameter, r.low)} to {hp_value(r.hyperparameter, r.high)}"
+            )
     if not pinned:
         return "no hyperparameter pinned down by the near-optimal region"
     return ", ".join(pinned) + (f" ({', '.join(free)} free)" if free else "")

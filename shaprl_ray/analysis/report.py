@@ -25,8 +25,9 @@ import jinja2
 import matplotlib
 import numpy as np
 import pandas as pd
+from cycler import cycler
 
-from shaprl_ray.analysis.findings import QUESTIONS, findings, fmt, interval, trust, unit
+from shaprl_ray.analysis.findings import QUESTIONS, findings, fmt, hp_value, interval, trust, unit
 from shaprl_ray.analysis.pooling import NOT_A_TWIN, UNKNOWN
 from shaprl_ray.analysis.summary import (
     ContextCorrelation,
@@ -65,8 +66,7 @@ def _matplotlib() -> Iterator[Any]:
     backend = matplotlib.get_backend()
     plt.switch_backend("Agg")
     try:
-        style = {"svg.hashsalt": "shaprl", "axes.prop_cycle": matplotlib.cycler(color=PALETTE)}
-        with matplotlib.rc_context(style):
+        with matplotlib.rc_context({"svg.hashsalt": "shaprl", "axes.prop_cycle": cycler(color=PALETTE)}):
             yield plt
     finally:
         plt.switch_backend(backend)
@@ -82,6 +82,12 @@ class Figure:
     alt: str
     caption: str
     scores: SurrogateScore | None
+
+    @property
+    def wide(self) -> bool:
+        """Wider than 1.8 times its height (from the PNG header): its reading goes below, not beside it."""
+        width, height = int.from_bytes(self.png[16:20], "big"), int.from_bytes(self.png[20:24], "big")
+        return width > 1.8 * height
 
     @property
     def data_uri(self) -> str:
@@ -304,22 +310,28 @@ def fig_dependence(
     return fig
 
 
-def fig_waterfall(sel: Selection) -> Any:
+def fig_waterfall(sel: Selection, xlabel: str) -> Any:
     import matplotlib.pyplot as plt
     import shap
 
     # The hyperparameters the selected algorithm lacks carry exactly 0: leave them out.
     names = [n for n in sel.shap if n not in HYPERPARAMETERS or n in sel.config]
     data = [sel.config.get(n, np.nan) for n in names]
+    # The labels in the report's digits; the categorical features are averaged over the contexts.
+    shown = [
+        hp_value(n, sel.config[n]) if n in sel.config else sel.algorithm if n == "algorithm" else "mean" for n in names
+    ]
     values = np.array([np.nan if sel.shap[n] is None else sel.shap[n] for n in names], dtype=float)
     exp = shap.Explanation(
         values=values,
         base_values=sel.expected_value,
         data=np.array(data, dtype=float),
+        display_data=np.array(shown, dtype=object),
         feature_names=names,
     )
     shap.plots.waterfall(exp, max_display=len(names), show=False)
     fig = plt.gcf()
+    fig.axes[0].set_xlabel(xlabel)
     fig.suptitle(f"{sel.scope} surrogate, {sel.goal}: {sel.algorithm} (mean over contexts)", fontsize=9)
     return fig
 
@@ -450,9 +462,15 @@ def library_rows(summary: Summary) -> list[tuple[str, str]]:
 
 
 def config_words(config: Mapping[str, float | int]) -> str:
-    """A configuration as ``name value`` pairs in the report's digits, Table 1's order."""
+    """A configuration as ``name value`` pairs in the report's digits, Table 1's order (a no-break
+    space inside a pair: a narrow column wraps between the pairs, never inside one)."""
     order = [h for h in HYPERPARAMETERS if h in config] + [h for h in config if h not in HYPERPARAMETERS]
-    return ", ".join(f"{h} {fmt(config[h])}" for h in order)
+    return ", ".join(f"{h}\u00a0{hp_value(h, config[h])}" for h in order)
+
+
+def rank(value: float | None) -> str:
+    """A rank or a rank interval's end: whole where it is whole."""
+    return fmt(int(value)) if value is not None and float(value).is_integer() else fmt(value)
 
 
 def _mean(values: list[float | None]) -> float | None:
@@ -468,7 +486,15 @@ def _environment() -> jinja2.Environment:
         trim_blocks=True,
         lstrip_blocks=True,
     )
-    env.filters.update(fmt=fmt, interval=interval, scope_file=_scope_file, config_words=config_words, mean=_mean)
+    env.filters.update(
+        fmt=fmt,
+        interval=interval,
+        hp_value=hp_value,
+        rank=rank,
+        scope_file=_scope_file,
+        config_words=config_words,
+        mean=_mean,
+    )
     return env
 
 
@@ -495,6 +521,22 @@ def sections(
     return out
 
 
+def failure_table(summary: Summary) -> tuple[list[str], list[tuple[str, list[str]]]]:
+    """Failed trials as one row per algorithm and one column per learning-rate bin: the bins' names
+    and, per algorithm, ``failed of trials`` per bin."""
+    bins = sorted({(f.learning_rate_low, f.learning_rate_high) for f in summary.failures})
+    cells = {(f.algorithm, f.learning_rate_low, f.learning_rate_high): f for f in summary.failures}
+    algorithms = [a for a in ALGORITHMS if any(f.algorithm == a for f in summary.failures)]
+    rows = []
+    for a in algorithms:
+        row = []
+        for low, high in bins:
+            f = cells.get((a, low, high))
+            row.append(f"{f.failed} of {f.trials}" if f else "")
+        rows.append((a, row))
+    return [f"{fmt(low)} to {fmt(high)}" for low, high in bins], rows
+
+
 def data_files(out: Path) -> list[str]:
     """The Parquet files of the analysis folder, relative to it (the page links them)."""
     found = [*out.glob("*.parquet"), *(out / "shap").glob("*.parquet")]
@@ -519,6 +561,7 @@ def render_report(
         figures = _draw(summary, out)
     has_sensitivity = summary.sensitivity is not None and (out / "sensitivity.parquet").exists()
     alpha = summary.options.alpha
+    failure_bins, failure_rows = failure_table(summary)
     page = (
         _environment()
         .get_template("report.html.j2")
@@ -537,6 +580,8 @@ def render_report(
             provenance=provenance_rows(summary),
             libraries=library_rows(summary),
             data_files=data_files(out),
+            failure_bins=failure_bins,
+            failure_rows=failure_rows,
             validated=validation is not None,
             rank_scopes=[s for s in ["pooled", *ALGORITHMS] if s in summary.rankings],
             hyperparameters=HYPERPARAMETERS,
@@ -578,7 +623,7 @@ def _draw(summary: Summary, out: Path) -> _Figures:
             "rankings",
             lambda: fig_rankings(summary, rank_scopes),
             "mean absolute SHAP per feature with 95% intervals and the permutation null",
-            "Bar length: mean |SHAP| (target units); whiskers: 95% jackknife interval over the cross-validation's "
+            f"Bar length: mean |SHAP| ({unit(summary)}); whiskers: 95% jackknife interval over the cross-validation's "
             "fold models; red tick: the mean of the permutation null. Grey bars are not significant against it "
             "(Holm). 'algorithm' is the algorithm's own effect; a hyperparameter is explained against its own "
             "algorithm's rows.",
@@ -633,7 +678,7 @@ def _draw(summary: Summary, out: Path) -> _Figures:
     for s in summary.selections:
         figs.make(
             f"waterfall_{_scope_file(s.scope)}_{s.goal}",
-            partial(fig_waterfall, s),
+            partial(fig_waterfall, s, f"predicted {target.name} ({unit(summary)})"),
             f"SHAP waterfall of the {s.goal} configuration of the {s.scope} surrogate",
             "Bars: how each feature moves the prediction from the base value E[f(X)] to this configuration's "
             "prediction.",
