@@ -199,7 +199,7 @@ def what_matters(summary: Summary, scope: str) -> Finding:
     text = (
         f"{_scope_words(scope)}, {len(hits)} of {len(ranking)} features {verb} "
         f"(Holm, α = {alpha}): {', '.join(_shap(r, units) for r in hits)}"
-        f"{f'; the other {rest} do not' if rest else ''}."
+        f"{'; the other one does not' if rest == 1 else f'; the other {rest} do not' if rest else ''}."
     )
     if label.label == "not trusted":
         text += " Its surrogate is not trusted, so this is no evidence."
