@@ -205,9 +205,8 @@ def test_what_matters_names_only_the_features_that_beat_their_null() -> None:
     f = what_matters(summary([score("pooled")], {"pooled": ranking}), "pooled")
     assert f.question == "matters" and f.trust.label == "trusted"
     assert "2 of 3 features beat their permutation nulls (Holm, α = 0.05)" in f.text
-    assert "learning_rate (mean |SHAP| 150 [120, 180] return)" in f.text
-    assert "gamma (mean |SHAP| 20.0 [16.0, 24.0] return)" in f.text
-    assert "algorithm (" not in f.text and "the other one does not" in f.text
+    assert "mean |SHAP| (return, 95% interval): learning_rate 150 [120, 180], gamma 20.0 [16.0, 24.0];" in f.text
+    assert "algorithm 60" not in f.text and "the other one does not" in f.text
     assert f.interval == (120.0, 180.0)
 
 

@@ -166,8 +166,8 @@ def _scope_words(scope: str) -> str:
     return f"For {scope}"
 
 
-def _shap(r: RankingEntry, units: str) -> str:
-    return f"{r.feature} (mean |SHAP| {fmt(r.mean_abs_shap)} {interval(r.ci_low, r.ci_high)} {units})"
+def _shap(r: RankingEntry) -> str:
+    return f"{r.feature} {fmt(r.mean_abs_shap)} {interval(r.ci_low, r.ci_high)}"
 
 
 def what_matters(summary: Summary, scope: str) -> Finding:
@@ -181,8 +181,8 @@ def what_matters(summary: Summary, scope: str) -> Finding:
         top = ranking[0]
         return Finding(
             "matters",
-            f"{_scope_words(scope)}, no feature was tested against a null (no null refits ran); the largest is "
-            f"{_shap(top, units)}, which may be noise.",
+            f"{_scope_words(scope)}, no feature was tested against a null (no null refits ran); the largest "
+            f"mean |SHAP| ({units}, 95% interval) is {_shap(top)}, which may be noise.",
             Trust("weak" if label.label == "trusted" else label.label, "no feature was tested against its null"),
             (top.ci_low, top.ci_high),
         )
@@ -198,7 +198,7 @@ def what_matters(summary: Summary, scope: str) -> Finding:
     verb = "beats its permutation null" if len(hits) == 1 else "beat their permutation nulls"
     text = (
         f"{_scope_words(scope)}, {len(hits)} of {len(ranking)} features {verb} "
-        f"(Holm, α = {alpha}): {', '.join(_shap(r, units) for r in hits)}"
+        f"(Holm, α = {alpha}); mean |SHAP| ({units}, 95% interval): {', '.join(_shap(r) for r in hits)}"
         f"{'; the other one does not' if rest == 1 else f'; the other {rest} do not' if rest else ''}."
     )
     if label.label == "not trusted":

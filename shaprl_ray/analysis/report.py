@@ -417,7 +417,7 @@ def _join(values: list[Any]) -> str:
     return ", ".join(fmt(v) for v in values) if values else NOT_RECORDED
 
 
-def testbed_words(summary: Summary) -> tuple[str, str]:
+def describe_testbed(summary: Summary) -> tuple[str, str]:
     """The testbed and the twin's physics version, in words (from the pooled ``twin_version`` labels:
     ``n/a`` for rows of the paper's testbed, ``unknown`` for twin rows that do not record one)."""
     labels = summary.study.versions.get("twin_version", [])
@@ -435,7 +435,7 @@ def testbed_words(summary: Summary) -> tuple[str, str]:
 def provenance_rows(summary: Summary) -> list[tuple[str, str]]:
     """What was run, how and when, as (item, value) rows in words."""
     study = summary.study
-    testbed, twin = testbed_words(summary)
+    testbed, twin = describe_testbed(summary)
     command = shlex.join(summary.provenance.command) if summary.provenance.command else NOT_RECORDED
     return [
         ("Study", _join(study.studies)),
