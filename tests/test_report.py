@@ -12,11 +12,11 @@ from shaprl_ray.analysis.options import fast
 from shaprl_ray.analysis.pipeline import run_analysis
 from shaprl_ray.analysis.report import (
     REPORT_FILE,
+    describe_testbed,
     library_rows,
     provenance_rows,
     render_report,
     rerender,
-    describe_testbed,
 )
 from shaprl_ray.analysis.summary import (
     Summary,
@@ -30,7 +30,7 @@ from shaprl_ray.analysis.summary import (
 @pytest.fixture(scope="module")
 def analysed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Summary, Path]:
     tmp = tmp_path_factory.mktemp("report")
-    data = write_synthetic(tmp / "data", algorithms=("PPO", "SAC"), configs=8)
+    data = write_synthetic(tmp / "data", algorithms=("PPO", "SAC"), configs=6)
     out = tmp / "a"
     return run_analysis(data, out, fast()), out
 
@@ -50,7 +50,6 @@ def test_the_practice_section_is_there_only_when_given(analysed: tuple[Summary, 
     assert '<section id="practice">' in page and '<a href="#practice">In practice</a>' in page
     assert '<p id="practice-fragment">Use <b>PPO</b></p>' in page  # trusted markup, not escaped
     assert page.index('href="#selection"') < page.index('href="#practice"') < page.index('href="#provenance"')
-    render_report(summary, out)
 
 
 def test_tables_are_in_words_with_three_significant_digits(analysed: tuple[Summary, Path]) -> None:
@@ -97,7 +96,6 @@ def test_provenance_of_imported_rows_says_not_recorded(analysed: tuple[Summary, 
     render_report(imported, out)
     page = (out / REPORT_FILE).read_text()
     assert "<td>not recorded</td>" in page and "[]" not in page
-    render_report(summary, out)
     # The rows of this analysis: twin rows without a recorded version, the command that ran it.
     assert describe_testbed(summary)[0].startswith("twin") and dict(provenance_rows(summary))["Command"] != ""
 
@@ -139,9 +137,9 @@ def test_a_validation_adds_what_was_measured(analysed: tuple[Summary, Path], tmp
         warnings=[],
     )
     write_validation(report, tmp_path)
-    assert "Measured by the validation" not in (out / REPORT_FILE).read_text()
+    before = (out / REPORT_FILE).read_text()
+    assert "Measured by the validation" not in before and 'id="not-validated"' in before
     page = rerender(out, validation=tmp_path).read_text()
     assert "Measured by the validation: 12.5 over 1 context(s) (Hopper/mj2pb 12.5 [10.0, 15.0])" in page
-    assert "shaprl report --validation" not in page
-    rerender(out)
-    assert read_summary(out) == summary
+    assert 'id="not-validated"' not in page
+    assert read_summary(out) == summary  # re-rendering leaves the numbers alone

@@ -595,13 +595,16 @@ def render_report(
     return sorted(figures.made)
 
 
-def rerender(analysis_dir: str | os.PathLike, validation: str | os.PathLike | None = None) -> Path:
+def rerender(
+    analysis_dir: str | os.PathLike, validation: str | os.PathLike | None = None, practice_html: str = ""
+) -> Path:
     """Render the report of an analysis folder again from its ``summary.json`` (``shaprl report``).
 
     :param validation: a ``shaprl validate`` output folder, for the selections' measured values
+    :param practice_html: the practice section's HTML fragment (none if empty)
     """
     report = read_validation(validation) if validation is not None else None
-    render_report(read_summary(analysis_dir), analysis_dir, validation=report)
+    render_report(read_summary(analysis_dir), analysis_dir, practice_html=practice_html, validation=report)
     return Path(analysis_dir) / REPORT_FILE
 
 
