@@ -304,6 +304,21 @@ def _p(v: float) -> str:
     return f"{v:.3f}" if v >= 0.001 else f"{v:.1e}"
 
 
+def _power_caveat(rep: Sequence[dict[str, Any]]) -> list[str]:
+    """How much "no difference found" says: the detectable difference against the published value."""
+    ratios = [
+        e["detectable"] / abs(e["published_mean"]) for e in rep if e["published_mean"] and np.isfinite(e["detectable"])
+    ]
+    if not ratios:
+        return []
+    return [
+        f"No difference found is weak evidence here: the detectable difference is a median "
+        f"{np.median(ratios):.2g} times the published value (range {min(ratios):.2g} to {max(ratios):.2g}), "
+        "so only differences about as large as the values themselves would show.",
+        "",
+    ]
+
+
 def markdown(result: dict[str, Any], command: str) -> str:
     facts = result["runs"]
     rep = [e for e in result["reproduction"] if "p" in e]
@@ -324,8 +339,9 @@ def markdown(result: dict[str, Any], command: str) -> str:
         "Difference: reproduced - published, the mean over configurations; detectable: the difference the "
         "test finds with 80% power.",
         "",
+        *_power_caveat(rep),
         "| algorithm | task | direction | quantity | configs | seeds (published / new) | published | reproduced "
-        "| difference [95% CI] | detectable | p | p (Holm) | reproduces |",
+        "| difference [95% CI] | detectable | p | p (Holm) | difference found |",
         "|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for e in rep:
@@ -333,7 +349,7 @@ def markdown(result: dict[str, Any], command: str) -> str:
             f"| {e['algorithm']} | {e['task']} | {e['direction']} | {LABELS[e['quantity']]} | {e['configurations']} "
             f"| {e['published_seeds']} / {e['reproduced_seeds']} | {_n(e['published_mean'])} "
             f"| {_n(e['reproduced_mean'])} | {_n(e['difference'])} [{_n(e['ci_low'])}, {_n(e['ci_high'])}] "
-            f"| {_n(e['detectable'])} | {_p(e['p'])} | {_p(e['p_holm'])} | {'yes' if e['reproduces'] else 'NO'} |"
+            f"| {_n(e['detectable'])} | {_p(e['p'])} | {_p(e['p_holm'])} | {'no' if e['reproduces'] else 'YES'} |"
         )
     if differ:
         lines += ["", "Differs from the published rows (Holm-adjusted p < 0.05):", ""]

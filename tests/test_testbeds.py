@@ -371,7 +371,7 @@ def test_the_comparison_finds_a_shifted_quantity_and_passes_the_others(tmp_path:
     assert side["twin_seeds"] == 6 and side["paper_testbed_seeds"] == 9
     assert side["engine_share"]["share"] < 0.2  # the twin's gap is noise, the paper testbed's is 200
     text = compare.markdown(result, "python analysis/reproduction_compare.py")
-    assert "PPO Hopper pb2mj J_target: reproduced higher by" in text and "| NO |" in text
+    assert "PPO Hopper pb2mj J_target: reproduced higher by" in text and "| YES |" in text
 
 
 def test_rows_written_before_twin_version_read_as_version_1_only_in_the_twin_testbed(tmp_path: Path) -> None:

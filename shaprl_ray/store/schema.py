@@ -160,8 +160,16 @@ LEGACY_LOST_PREFIX = "worker failed after"
 def failed_row(row: Mapping[str, Any], error: str) -> dict[str, Any]:
     """``row`` as a failed trial's row: ``status = "failed"``, ``error_kind = "trial"``, ``error`` (at
     most 2,000 characters), and every :data:`MEASURED` column null, so no partial measurement
-    reaches the dataset."""
-    return {**row, "status": "failed", "error": error[:2000], "error_kind": "trial", **dict.fromkeys(MEASURED)}
+    reaches the dataset. A plan row's ``testbed`` follows from its environment ids."""
+    testbed = row.get("testbed") or env_testbed(row["source_env"], row["target_env"])
+    return {
+        **row,
+        "testbed": testbed,
+        "status": "failed",
+        "error": error[:2000],
+        "error_kind": "trial",
+        **dict.fromkeys(MEASURED),
+    }
 
 
 def lost_row(row: Mapping[str, Any], error: str, error_kind: str) -> dict[str, Any]:
