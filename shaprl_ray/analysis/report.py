@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import jinja2
+import markupsafe
 import matplotlib
 import numpy as np
 import pandas as pd
@@ -473,6 +474,11 @@ def rank(value: float | None) -> str:
     return fmt(int(value)) if value is not None and float(value).is_integer() else fmt(value)
 
 
+def breakable(scope: str) -> markupsafe.Markup:
+    """A scope's name that may wrap after its slash (``InvertedPendulum/mj2pb`` in a narrow column)."""
+    return markupsafe.Markup("/<wbr>").join(scope.split("/"))
+
+
 def _mean(values: list[float | None]) -> float | None:
     known = [v for v in values if v is not None]
     return sum(known) / len(known) if known else None
@@ -493,6 +499,7 @@ def _environment() -> jinja2.Environment:
         rank=rank,
         scope_file=_scope_file,
         config_words=config_words,
+        breakable=breakable,
         mean=_mean,
     )
     return env
