@@ -22,8 +22,8 @@ from shaprl_ray.vocab import ALGORITHMS
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 CONTEXTS = tuple((t, d) for t in ("Hopper", "HalfCheetah") for d in ("mj2pb", "pb2mj"))
-#: A desktop monitor and the most common laptop screen.
-SIZES = {"desktop": (1440, 900), "laptop": (1366, 768)}
+#: A desktop monitor and the two most common laptop screens.
+SIZES = {"desktop": (1440, 900), "laptop": (1366, 768), "small-laptop": (1280, 800)}
 #: The page printed on A4 with 12 mm margins, at 96 px per inch.
 PRINT_WIDTH = round((210 - 2 * 12) / 25.4 * 96)
 
