@@ -1,0 +1,74 @@
+"""The free-motion check against wrong physics: the twin's joint-acceleration error with each mutation.
+
+    python analysis/twin_mutations.py        # -> analysis/twin_mutations.md
+
+Per task: the relative error of the twin's joint accelerations against MuJoCo's ``qacc`` at random
+states above the floor (:func:`shaprl_ray.envs.datasheet.free_motion_error`), for the twin as it
+is and with one part of its physics broken: the gear halved, the joint damping removed, the springs
+halved, the armature removed. ``tests/test_twin_physics.py`` fails at 1e-7; a mutation the check
+could not see would leave the error there.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable
+from pathlib import Path
+
+import mujoco
+
+from shaprl_ray.envs.bullet import BulletModel
+from shaprl_ray.envs.datasheet import free_motion_error
+from shaprl_ray.envs.task import TASKS, get_task
+from shaprl_ray.envs.twin import DEFAULTS, TWIN_VERSION
+
+OUT = Path(__file__).with_suffix(".md")
+MUTATIONS: dict[str, Callable[[BulletModel], object]] = {
+    "halved gear": lambda b: b.gear.__imul__(0.5),
+    "no damping": lambda b: b.damping.__imul__(0.0),
+    "halved springs": lambda b: b.stiffness.__imul__(0.5),
+}
+
+
+def error(task: str, mutation: str | None) -> float | None:
+    """The free-motion error of ``task``'s twin with ``mutation`` (None where the model lacks the part)."""
+    model = mujoco.MjModel.from_xml_path(str(get_task(task).xml_path))
+    model.opt.timestep /= DEFAULTS[task]["substeps"]
+    present = {
+        "halved gear": True,
+        "no damping": bool(model.dof_damping.any()),
+        "halved springs": bool(model.jnt_stiffness.any()),
+        "no armature": bool(model.dof_armature.any()),
+    }
+    if mutation is not None and not present[mutation]:
+        return None
+    twin_model = model
+    if mutation == "no armature":
+        twin_model = copy.copy(model)
+        twin_model.dof_armature[:] = 0.0
+    bullet = BulletModel(twin_model, parameters=DEFAULTS[task]["engine_parameters"])
+    if mutation in MUTATIONS:
+        MUTATIONS[mutation](bullet)
+    return free_motion_error(model, bullet)
+
+
+def main() -> int:
+    columns = [None, *MUTATIONS, "no armature"]
+    lines = [
+        f"Twin version {TWIN_VERSION}. Relative error of the twin's joint accelerations against MuJoCo's `qacc` "
+        "(random states above the floor; the test fails above 1e-7); —: the model has no such part. "
+        "Regenerate: `python analysis/twin_mutations.py`.",
+        "",
+        "| task | as built | " + " | ".join(c for c in columns if c) + " |",
+        "|---|" + "---:|" * len(columns),
+    ]
+    for task in TASKS:
+        cells = [error(task, c) for c in columns]
+        lines.append(f"| {task} | " + " | ".join("—" if e is None else f"{e:.1e}" for e in cells) + " |")
+    OUT.write_text("\n".join(lines) + "\n")
+    print(OUT.read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
