@@ -169,13 +169,15 @@ def test_a_worker_killed_mid_sweep_loses_nothing(make_cluster, write_study, tmp_
         started, done = attempts_on(out, b.node_id), {p.stem for p in rows(out)}
         return started - done if started & done else set()
 
-    # b has finished a trial and runs the next one, which has no row yet: the one the kill cuts off.
-    running = wait_until(running_on_b_after_one_done, 240, "node b finishes a trial and starts another", driver)
-    victim = sorted(running)[0]
-    # A second driver on the same folder is refused while the first one runs.
+    # A second driver on the same folder is refused while the first one runs. (Before the victim is
+    # chosen: on a loaded machine the refusal takes long enough for the victim to finish.)
+    wait_until(lambda: attempts_on(out, b.node_id), 240, "node b starts a trial", driver)
     second = run_sweep(study, out, cluster.address, timeout=120)
     assert second.returncode == 2, second.stderr[-3000:]
     assert "another driver of this cluster is running this folder" in second.stderr.splitlines()[-1]
+    # b has finished a trial and runs the next one, which has no row yet: the one the kill cuts off.
+    running = wait_until(running_on_b_after_one_done, 240, "node b finishes a trial and starts another", driver)
+    victim = sorted(running)[0]
     cluster.remove_node(b, allow_graceful=False)  # SIGKILL its raylet and workers: the instance is gone
     c = cluster.add_node(**WORKER)  # the autoscaler's replacement
     stdout, stderr = finish(driver, 300)

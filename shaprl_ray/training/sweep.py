@@ -212,10 +212,13 @@ def _cap_message(cap: int) -> str:
     return f"started {cap} times over the runs on this folder (the cap); shaprl sweep --retry-lost tries it again"
 
 
-def error_kind(error: BaseException | None) -> str:
+def error_kind(error: BaseException | None, text: str = "") -> str:
     """Why the infrastructure lost a trial (:data:`~shaprl_ray.vocab.ERROR_KINDS`), from the error
-    Tune recorded for its last attempt."""
+    Tune recorded for its last attempt, or from its text where Tune could not unpickle it."""
     from ray import exceptions as rex
+
+    if error is None:
+        return _error_kind_of_text(text)
 
     if isinstance(error, rex.RayTaskError):
         cause = getattr(error, "cause", None)
@@ -242,6 +245,39 @@ def error_kind(error: BaseException | None) -> str:
     return "exception"
 
 
+def _last_error(trial: Any) -> tuple[BaseException | None, str]:
+    """The error of a trial's last attempt and its text. Tune writes both to the trial's local
+    folder first and syncs them to the storage (a URI) later, so the local copies come first."""
+    from ray import cloudpickle
+
+    error: BaseException | None = None
+    text = ""
+    try:
+        if trial.pickled_error_file and os.path.isfile(trial.pickled_error_file):
+            with open(trial.pickled_error_file, "rb") as f:
+                error = cloudpickle.load(f)
+        else:
+            error = trial.get_pickled_error()
+    except Exception:  # an error Ray could not pickle: its text is all there is
+        error = None
+    if trial.error_file and os.path.isfile(trial.error_file):
+        text = Path(trial.error_file).read_text(errors="replace")
+    else:
+        text = str(trial.get_error() or "")
+    return error, text or (str(error) if error else "unknown error")
+
+
+def _error_kind_of_text(text: str) -> str:
+    # Ray's own words (its GCS, raylet and ActorDiedError messages), as error_kind reads them.
+    if "running low on memory" in text or "killed due to memory pressure" in text:
+        return "oom"
+    if "because its node has died" in text:
+        return "node_died"
+    if "ActorDiedError" in text or "worker process has died" in text or "actor died unexpectedly" in text:
+        return "worker_died"
+    return "exception"
+
+
 class _RecordLostTrials(tune.Callback):
     """A trial Tune gave up on (its worker or node kept dying) gets a ``lost`` row, never a
     ``failed`` one, and never in place of a finished row."""
@@ -251,14 +287,10 @@ class _RecordLostTrials(tune.Callback):
 
     def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
         trial_id = trial.config["trial_id"]
-        try:
-            error = trial.get_pickled_error()
-        except Exception:  # an error Ray could not pickle: its text is all there is
-            error = None
-        text = trial.get_error() or (str(error) if error else "unknown error")
-        message = " ".join(str(text).split())[-1500:]
+        error, text = _last_error(trial)
+        message = " ".join(text.split())[-1500:]
         row = {**self.plan[trial_id], "provenance": PROVENANCE, "attempts": self.store.attempts(trial_id)}
-        kind = error_kind(error)
+        kind = error_kind(error, text)
         self.store.write_lost_row(row, f"lost after {trial.num_failures} failure(s) of its worker: {message}", kind)
 
 
