@@ -83,7 +83,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
 def cmd_report(args: argparse.Namespace) -> int:
     from shaprl_ray.analysis.report import rerender
 
-    print(f"report: {rerender(args.dir)}")
+    print(f"report: {rerender(args.dir, validation=args.validation)}")
     return 0
 
 
@@ -223,6 +223,7 @@ def _analyze(p: argparse.ArgumentParser) -> None:
 
 def _report(p: argparse.ArgumentParser) -> None:
     p.add_argument("dir", help="analysis folder written by `shaprl analyze`")
+    p.add_argument("--validation", help="a `shaprl validate --out` folder: the report adds what it measured")
 
 
 def _sweep(p: argparse.ArgumentParser) -> None:
