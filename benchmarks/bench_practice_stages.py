@@ -83,9 +83,9 @@ def main() -> None:
     from catboost import CatBoostRegressor
 
     from shaprl_ray.analysis.explanation import shap_values
-    from shaprl_ray.analysis.options import SurrogateParams
+    from shaprl_ray.analysis.options import PracticeOptions, SurrogateParams
     from shaprl_ray.analysis.pipeline import load
-    from shaprl_ray.analysis.practice import FittedScope, PracticeOptions, assemble, practice_stage
+    from shaprl_ray.analysis.practice import FittedScope, assemble, practice_stage
     from shaprl_ray.analysis.surrogate import design_matrix, feature_set, fit_catboost, repeated_folds
     from shaprl_ray.analysis.targets import target_values
     from shaprl_ray.store.importers import import_shap_rlrobo
@@ -179,7 +179,8 @@ def main() -> None:
 
 def write_markdown(figures: dict[str, Any]) -> str:
     """``practice_stages.md`` from the figures of ``practice_stages.json``; returns its text."""
-    from shaprl_ray.analysis.practice import PracticeSection, readme_tables
+    from shaprl_ray.analysis.practice import readme_tables
+    from shaprl_ray.analysis.summary import PracticeSection
 
     section = PracticeSection.model_validate(figures["practice"])
     seconds = figures["stages_s"]

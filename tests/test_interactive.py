@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 from test_practice import CONTEXTS, section  # noqa: F401  (the fixture)
 
-from shaprl_ray.analysis.interactive import FIGURES, render_practice
-from shaprl_ray.analysis.practice import PracticeSection
+from shaprl_ray.analysis.interactive import FIGURES, render_section
+from shaprl_ray.analysis.summary import PracticeSection
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 ARTIFACTS = Path(__file__).resolve().parents[1] / "runs" / "ci-artifacts"
@@ -24,13 +24,13 @@ def _page(fragment: str) -> str:
 
 
 def test_plotly_is_inlined_once_and_every_section_has_an_id(section: PracticeSection) -> None:  # noqa: F811
-    fragment = render_practice(section, "the gap")
+    fragment = render_section(section, "the gap")
     assert fragment.count("Plotly.newPlot") == len(FIGURES)
     assert fragment.count("plotly.js v") == 1  # the bundle's banner: inlined once
     for name in ("tunability", "importance", "transfer", "targets", "conformal"):
         assert f'<section id="practice-{name}" data-filtered>' in fragment
     assert "projected to 0.99" in fragment
-    without = render_practice(section, "the gap", include_plotly=False)
+    without = render_section(section, "the gap", include_plotly=False)
     assert "plotly.js v" not in without and len(without) < 0.2 * len(fragment)
     assert "<script src" not in without and "cdn." not in without  # nothing fetched: the bundle is inline
 
@@ -48,7 +48,7 @@ def test_figures_render_and_the_filters_choose_the_traces(section: PracticeSecti
     from playwright.sync_api import sync_playwright
 
     path = tmp_path / "practice.html"
-    path.write_text(_page(render_practice(section, "the gap")))
+    path.write_text(_page(render_section(section, "the gap")))
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox", "--disable-gpu"])
         page = browser.new_page(viewport={"width": 1280, "height": 900})

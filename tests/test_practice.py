@@ -8,15 +8,9 @@ import pytest
 from synthetic_results import GAP_LR, synthetic_rows
 
 from shaprl_ray.analysis.explanation import shap_values
-from shaprl_ray.analysis.options import SurrogateParams
-from shaprl_ray.analysis.practice import (
-    FittedScope,
-    PracticeSection,
-    assemble,
-    fast_practice,
-    practice_stage,
-    readme_tables,
-)
+from shaprl_ray.analysis.options import SurrogateParams, fast_practice
+from shaprl_ray.analysis.practice import FittedScope, assemble, practice_stage, readme_tables
+from shaprl_ray.analysis.summary import PracticeSection
 from shaprl_ray.analysis.surrogate import FeatureSet, design_matrix, feature_set, fit_catboost, repeated_folds
 from shaprl_ray.vocab import HYPERPARAMETERS, TABLE1
 

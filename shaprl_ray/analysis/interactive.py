@@ -6,7 +6,7 @@ and one small script wires the section's ``<select>`` filters (algorithm, contex
 traces' ``meta``: a trace is shown when its meta matches every filter of its section. Hover shows
 the numbers with their intervals.
 
-:func:`render_practice` returns the sections as one HTML fragment (template
+:func:`render_section` returns the sections as one HTML fragment (template
 ``templates/practice.html.j2``, one ``<section>`` with an ``id`` each, so they can be moved).
 """
 
@@ -18,7 +18,8 @@ from typing import Any
 import jinja2
 import numpy as np
 
-from shaprl_ray.analysis.practice import PracticeSection, worth_tuning
+from shaprl_ray.analysis.practice import worth_tuning
+from shaprl_ray.analysis.summary import PracticeSection
 from shaprl_ray.analysis.surface import ALL_CONTEXTS
 
 #: Shows a trace when its ``meta`` matches every ``<select data-filter=KEY>`` of its section.
@@ -75,7 +76,7 @@ def _layout(fig: Any, title: str, x: str, y: str, **extra: Any) -> Any:
 
 
 def _error(values: Iterable[Any]) -> tuple[list[float], list[float]]:
-    """Plotly's asymmetric error bars from :class:`~shaprl_ray.analysis.practice.Estimate`\\ s."""
+    """Plotly's asymmetric error bars from :class:`~shaprl_ray.analysis.summary.Estimate`\\ s."""
     plus, minus = [], []
     for e in values:
         plus.append(np.nan if e.high is None else e.high - e.value)
@@ -286,7 +287,7 @@ def _transfer_rows(section: PracticeSection) -> dict[str, dict[str, float | None
     return rows
 
 
-def render_practice(section: PracticeSection, target_label: str, include_plotly: bool = True) -> str:
+def render_section(section: PracticeSection, target_label: str, include_plotly: bool = True) -> str:
     """The practitioner's sections as one HTML fragment, figures and filter script included.
 
     :param include_plotly: inline Plotly's bundle (once per page: pass False if the page has it).

@@ -65,6 +65,48 @@ class SurrogateParams:
 
 
 @dataclass(frozen=True)
+class PracticeOptions:
+    """Knobs of the practitioner's stage (:mod:`~shaprl_ray.analysis.practice`; ``AnalysisOptions.practice``).
+
+    The stage refits nothing the statistics fitted: it reads the algorithm scopes' full-data
+    surrogates and the first repeat's fold models, and fits only the leave-one-task-out,
+    leave-one-direction-out and per-context surrogates (14 fits per algorithm on the published data).
+    """
+
+    enabled: bool = field(
+        default=True,
+        metadata=_flag(
+            "skip the practitioner's stage (tunability, fANOVA, transfer, conformal)",
+            flag="--no-practice",
+            action="store_false",
+        ),
+    )
+    """Run the stage for every algorithm scope."""
+    candidates: int = field(
+        default=1000,
+        metadata=_flag("random-search candidates per coalition of the tunability game", flag="--practice-candidates"),
+    )
+    """Random-search candidates per coalition of the tunability game, and of the target comparison."""
+    grid_points: int = 16
+    """fANOVA grid points per continuous range."""
+    level: float = field(
+        default=0.9, metadata=_flag("coverage level of the conformal prediction intervals", flag="--conformal-level")
+    )
+    """Coverage level of the conformal intervals."""
+    permutations: int = 999
+    """Permutations of Kendall's W and of the cross-context transfer (no refits: cheap)."""
+    importance_repeats: int = 3
+    """Permutations per fold model and hyperparameter of the permutation importance."""
+
+    def __post_init__(self) -> None:
+        for name in ("candidates", "grid_points", "permutations", "importance_repeats"):
+            if getattr(self, name) < (2 if name == "grid_points" else 1):
+                raise ShaprlError(f"practice {name}: {getattr(self, name)} is too small")
+        if not 0 < self.level < 1:
+            raise ShaprlError(f"conformal level: {self.level} is not between 0 and 1")
+
+
+@dataclass(frozen=True)
 class AnalysisOptions:
     """Knobs of one analysis (the fields with a ``flag`` are ``shaprl analyze`` options)."""
 
@@ -125,6 +167,8 @@ class AnalysisOptions:
     """Share of the ranked candidates (at least 10) whose ranges make the near-optimal region."""
     surrogate: SurrogateParams = field(default_factory=SurrogateParams)
     """CatBoost settings."""
+    practice: PracticeOptions = field(default_factory=PracticeOptions)
+    """The practitioner's stage (its fields with a ``flag`` are ``shaprl analyze`` options too)."""
     report: bool = True
     """Render the HTML report and figures."""
 
@@ -143,8 +187,8 @@ class AnalysisOptions:
             raise ShaprlError("permutations and null_permutations: at least 2 each (a null needs a spread)")
 
 
-def _cli_fields() -> list[Any]:
-    return [f for f in fields(AnalysisOptions) if "help" in f.metadata]
+def _cli_fields(cls: type = AnalysisOptions) -> list[Any]:
+    return [f for f in fields(cls) if "help" in f.metadata]
 
 
 def _default(f: Any) -> Any:
@@ -152,8 +196,12 @@ def _default(f: Any) -> Any:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add one flag per command-line field of :class:`AnalysisOptions`, with its default and help."""
-    for f in _cli_fields():
+    """Add one flag per command-line field of :class:`AnalysisOptions` and of its
+    :class:`PracticeOptions`, with its default and help."""
+    for owner, f in [
+        *((AnalysisOptions, f) for f in _cli_fields()),
+        *((PracticeOptions, f) for f in _cli_fields(PracticeOptions)),
+    ]:
         default = _default(f)
         kwargs: dict[str, Any] = dict(f.metadata["argparse"])
         if "action" not in kwargs:
@@ -161,17 +209,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         shown = ",".join(default) if isinstance(default, tuple) else default
         parser.add_argument(
             f.metadata["flag"] or f"--{f.name.replace('_', '-')}",
-            dest=f.name,
+            dest=_dest(owner, f.name),
             default=default,
-            help=f"{f.metadata['help']} (default: {shown})",
+            help=f"{f.metadata['help']}" + ("" if kwargs.get("action") == "store_false" else f" (default: {shown})"),
             **kwargs,
         )
+
+
+def _dest(owner: type, name: str) -> str:
+    return f"practice_{name}" if owner is PracticeOptions else name
 
 
 def from_args(args: argparse.Namespace, **overrides: Any) -> AnalysisOptions:
     """The options a parsed command line asks for (fields :func:`add_arguments` added), plus ``overrides``."""
     values: dict[str, Any] = {f.name: getattr(args, f.name) for f in _cli_fields()}
-    return replace(AnalysisOptions(), **values, **overrides)
+    practice = {f.name: getattr(args, _dest(PracticeOptions, f.name)) for f in _cli_fields(PracticeOptions)}
+    values["practice"] = replace(PracticeOptions(), **practice)
+    return replace(AnalysisOptions(), **{**values, **overrides})
 
 
 def fast(**overrides: Any) -> AnalysisOptions:
@@ -186,5 +240,11 @@ def fast(**overrides: Any) -> AnalysisOptions:
         "n_candidates": 300,
         "interaction_rows": 60,
         "surrogate": SurrogateParams(iterations=80, forest_trees=30, threads=1),
+        "practice": fast_practice(),
     }
     return replace(AnalysisOptions(), **{**quick, **overrides})
+
+
+def fast_practice() -> PracticeOptions:
+    """The practitioner's stage in seconds, not minutes: the tests' and the demo's settings."""
+    return PracticeOptions(candidates=150, grid_points=6, permutations=99, importance_repeats=1)

@@ -11,6 +11,9 @@ test, explains it, tests every feature's importance against a permutation null a
   base value, prediction and target; ``shap/interactions_<algorithm>.parquet`` likewise, long form.
 - ``sensitivity.parquet`` and ``sensitivity/``: where the rows carry S(theta), its relation to the
   measured gap per task x direction, and a whole analysis of S(theta) as the target.
+- ``summary.json``'s ``practice``: per algorithm, what tuning buys from SB3's defaults, variance
+  shares, whether it holds across tasks, which target, and conformal intervals
+  (:mod:`~shaprl_ray.analysis.practice`, on the algorithm scopes' surrogates and fold models).
 - ``report.html`` and ``figures/`` (rendered by :mod:`shaprl_ray.analysis.report` from the summary).
 
 The fits (thousands: R x K folds, the permutation test's and the nulls' refits) run as seeded
@@ -45,7 +48,16 @@ from shaprl_ray.analysis.explanation import (
 )
 from shaprl_ray.analysis.options import AnalysisOptions
 from shaprl_ray.analysis.pooling import pool
-from shaprl_ray.analysis.refits import Runner, ScopeData, final_task, fold_task, null_task, permutation_task
+from shaprl_ray.analysis.practice import StageResult, assemble
+from shaprl_ray.analysis.refits import (
+    Runner,
+    ScopeData,
+    final_task,
+    fold_task,
+    null_task,
+    permutation_task,
+    practice_task,
+)
 from shaprl_ray.analysis.selection import (
     contexts,
     draw,
@@ -63,6 +75,7 @@ from shaprl_ray.analysis.summary import (
     Interactions,
     LrGammaGrid,
     OptionsRecord,
+    PracticeSection,
     Provenance,
     RankingEntry,
     Selection,
@@ -85,11 +98,11 @@ from shaprl_ray.analysis.surrogate import (
     repeated_folds,
     seed_variance,
 )
-from shaprl_ray.analysis.targets import get_target, reference_returns, target_values
+from shaprl_ray.analysis.targets import TARGETS, get_target, reference_returns, target_values
 from shaprl_ray.common import TRACKED_LIBRARIES, seeded_rng
 from shaprl_ray.errors import DatasetError
 from shaprl_ray.store.results import read_results
-from shaprl_ray.vocab import ALGORITHMS, TABLE1, Range
+from shaprl_ray.vocab import ALGORITHMS, CONTEXT, TABLE1, Range
 
 logger = logging.getLogger(__name__)
 
@@ -567,6 +580,55 @@ def _provenance() -> Provenance:
     return Provenance(shaprl_version=version, created=time.strftime("%Y-%m-%dT%H:%M:%S%z"), command=list(sys.argv))
 
 
+#: The targets the practitioner's stage compares with the analysed one (the returns come from the
+#: selections' surrogates of them).
+COMPARED_TARGETS = ("gap", "j_target", "transfer_ratio")
+
+
+def prepare_practice(prepared: list[Prepared], frame: pd.DataFrame, options: AnalysisOptions) -> list[Skipped]:
+    """Mark the algorithm scopes the practitioner's stage runs on, with what its tasks read; the
+    scopes it cannot run on, and why."""
+    if not options.practice.enabled:
+        return []
+    others: dict[str, np.ndarray] = {}
+    for name in COMPARED_TARGETS:
+        if name not in (options.target, "j_target"):
+            try:  # over the whole frame: the transfer ratio's references are every algorithm's returns
+                others[name] = target_values(frame, name).to_numpy(dtype=float)
+            except DatasetError:
+                continue
+    skipped, ran = [], False
+    for p in prepared:
+        if p.scope.scope_type != "algorithm":
+            continue
+        extra = [c for c in p.data.features.categorical if c not in CONTEXT]
+        if extra:
+            why = f"its surrogate has features the games cannot set ({', '.join(extra)}); analyse one setup at a time"
+            skipped.append(Skipped(what=f"practitioner's stage of {p.scope.name}", why=why))
+            continue
+        p.data.practice, p.data.rows, p.data.space = options.practice, p.rows, p.spaces[p.scope.name]
+        p.data.other_targets = {name: values[p.scope.mask] for name, values in others.items()}
+        ran = True
+    if not ran and not skipped:
+        why = "it runs on the algorithm scopes; none was fitted (--scopes)"
+        skipped.append(Skipped(what="practitioner's stage", why=why))
+    return skipped
+
+
+def _practice_inputs(p: Prepared, final: dict[str, Any], folds_out: list[dict[str, Any]]) -> tuple[Any, ...]:
+    """The arguments of :func:`practice_task` beyond the scope's name: the fits that exist already."""
+    d = p.data
+    oof = np.full((len(d.folds), len(d.y)), np.nan)
+    i = 0
+    for r, repeat in enumerate(d.folds):
+        for _, test in repeat:
+            oof[r, test] = folds_out[i]["catboost"]
+            i += 1
+    fold_models = [folds_out[k]["model"] for k in range(len(d.folds[0]))]
+    mean_abs_shap = dict(zip(d.features.names, map(float, final["importance"]), strict=True))
+    return final["model"], fold_models, oof, mean_abs_shap, final["returns"]
+
+
 def run_analysis(
     dataset: str | os.PathLike, out: str | os.PathLike, options: AnalysisOptions = AnalysisOptions()
 ) -> Summary:
@@ -593,6 +655,8 @@ def run_analysis(
             prepared.append(p)
     if not prepared:
         raise DatasetError("no scope has enough configurations to fit and cross-validate a surrogate")
+    skipped += prepare_practice(prepared, frame, options)
+    orientation = {name: get_target(name).lower_is_better for name in TARGETS} | {"j_source": False}
     timing["prepare"] = time.perf_counter() - t0
 
     t = time.perf_counter()
@@ -615,14 +679,23 @@ def run_analysis(
                 ),
             }
         results: list[ScopeResult] = []
+        stages: dict[str, Callable[[], list[StageResult]]] = {}
         for p in prepared:
             name, wait = p.scope.name, pending[p.scope.name]
             draws = wait["nulls"]()
             nulls = {f: draws[i * N : (i + 1) * N] for i, f in enumerate(p.data.features.names)}
-            results.append(
-                finish_scope(p, wait["final"]()[0], wait["folds"](), wait["permutation"](), nulls, options, out)
-            )
+            final, folds_out = wait["final"]()[0], wait["folds"]()
+            if p.data.practice is not None:  # queued behind the fits, on the models they made
+                inputs = _practice_inputs(p, final, folds_out)
+                stages[name] = runner.submit(
+                    "practitioner's stage", practice_task, [(name, options.target, orientation, *inputs)]
+                )
+            results.append(finish_scope(p, final, folds_out, wait["permutation"](), nulls, options, out))
             timing[f"scope {name} done"] = time.perf_counter() - t
+        practice: PracticeSection | None = None
+        if stages:
+            practice = assemble({a: wait_stage()[0] for a, wait_stage in stages.items()}, options.practice)
+            timing["practitioner's stage done"] = time.perf_counter() - t
     timing["fits (wall)"] = time.perf_counter() - t
     timing.update({f"cpu: {kind}": seconds for kind, seconds in runner.cpu.items()})
 
@@ -672,6 +745,7 @@ def run_analysis(
         spaces=space_record(spaces),
         space_source=space_source,
         failures=failures,
+        practice=practice,
     )
     timing["analysis"] = time.perf_counter() - t0
     if options.report:
@@ -696,6 +770,7 @@ def analyse_sensitivity(
         options,
         target="sensitivity",
         scopes=tuple(k for k in options.scopes if k != "task_direction") or ("pooled",),
+        practice=replace(options.practice, enabled=False),  # S(theta) is no target a practitioner tunes for
     )
     try:
         explained = run_analysis(dataset, out / SENSITIVITY_DIR, sub)

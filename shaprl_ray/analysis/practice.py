@@ -4,7 +4,7 @@ One more stage of the analysis (issue 14), run on each algorithm's validated sur
 the pure functions of :mod:`~shaprl_ray.analysis.tunability`, :mod:`~shaprl_ray.analysis.fanova`,
 :mod:`~shaprl_ray.analysis.generalisation`, :mod:`~shaprl_ray.analysis.conformal` and
 :mod:`~shaprl_ray.analysis.target_comparison` into the records of ``summary.json``'s
-``practice`` section (:class:`PracticeSection`, additive to the schema):
+``practice`` section (:class:`~shaprl_ray.analysis.summary.PracticeSection`, additive to the schema):
 
 - ``tunability``: per algorithm and context (and over all contexts), the gain of tuning each
   hyperparameter, each pair and all of them from SB3's defaults, with their Shapley split;
@@ -22,225 +22,50 @@ delete-d jackknife of the fold models, the statistics issue's), so this module f
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any, TypeVar
 
 import numpy as np
 import pandas as pd
-from pydantic import Field
 
 from shaprl_ray.analysis import conformal, fanova, generalisation, target_comparison, tunability
+from shaprl_ray.analysis.explanation import jackknife_intervals
 from shaprl_ray.analysis.generalisation import Fit
+from shaprl_ray.analysis.options import PracticeOptions
 from shaprl_ray.analysis.selection import contexts as contexts_of
-from shaprl_ray.analysis.summary import Number, Record
+from shaprl_ray.analysis.summary import (
+    AblationRecord,
+    AblationStepRecord,
+    ConcordanceRecord,
+    ConformalRecord,
+    CrossContextRecord,
+    DefaultRecord,
+    Estimate,
+    FanovaRecord,
+    ImportanceRecord,
+    PairGain,
+    PairShareRecord,
+    PracticeSection,
+    Record,
+    Summary,
+    TargetBestRecord,
+    TargetComparisonRecord,
+    TransferRecord,
+    TunabilityRecord,
+)
 from shaprl_ray.analysis.surface import ALL_CONTEXTS, Predict
 from shaprl_ray.vocab import CONTEXT, Range
 
+#: The Markdown tables :func:`render_practice` writes beside the report.
+PRACTICE_MARKDOWN = "practice.md"
 #: (point, the same statistic under each fold model) -> (low, high).
 Interval = Callable[[float, Sequence[float]], tuple[float, float]]
 
 
-# --- records of summary.json's ``practice`` section ----------------------------------------------
-class DefaultRecord(Record):
-    """Where the games start for one hyperparameter (:class:`~shaprl_ray.analysis.tunability.Default`)."""
-
-    hyperparameter: str
-    sb3: float | int | str
-    values: list[float]
-    treatment: str
-    note: str = ""
-
-
-class Estimate(Record):
-    """A value of the full-data surrogate with its interval over the fold models."""
-
-    value: Number
-    low: Number = None
-    high: Number = None
-
-
-class PairGain(Record):
-    a: str
-    b: str
-    gain: Estimate
-    """Tuning the pair together, the rest at the defaults."""
-    synergy: Number
-    """``v({a, b}) - v({a}) - v({b})``: what tuning them together adds."""
-
-
-class TunabilityRecord(Record):
-    """The tunability game of one algorithm in one context (``all``: the mean over the contexts)."""
-
-    algorithm: str
-    context: str
-    default_prediction: Number
-    """The surrogate at SB3's defaults (target units)."""
-    incumbent: dict[str, float | int]
-    incumbent_prediction: Number
-    gain: Estimate
-    """What tuning everything buys (target units, positive = better)."""
-    single: dict[str, Estimate]
-    """What tuning each hyperparameter alone buys."""
-    pairs: list[PairGain]
-    shapley: dict[str, Estimate]
-    """The Shapley split of ``gain`` over the hyperparameters (HyperSHAP's tunability game)."""
-    candidates: int
-
-
-class AblationStepRecord(Record):
-    hyperparameter: str
-    value: float | int
-    gain: Number
-    """Cumulative gain after switching it (target units)."""
-
-
-class AblationRecord(Record):
-    algorithm: str
-    context: str
-    incumbent: dict[str, float | int]
-    path: list[AblationStepRecord]
-    shapley: dict[str, Number]
-    """The Shapley split of the incumbent's gain (HyperSHAP's ablation game)."""
-    local_importance: dict[str, Number]
-    """Each hyperparameter's share of the variance around the incumbent (DeepCAVE's LPI)."""
-
-
-class PairShareRecord(Record):
-    a: str
-    b: str
-    share: Number
-
-
-class FanovaRecord(Record):
-    algorithm: str
-    context: str
-    variance: Number
-    main: dict[str, Number]
-    total: dict[str, Number]
-    pairs: list[PairShareRecord]
-    higher_order: Number
-    points: int
-
-
-class ImportanceRecord(Record):
-    """The hyperparameters by fANOVA total share, mean |SHAP| and permutation importance."""
-
-    algorithm: str
-    measures: dict[str, dict[str, Number]]
-    ranks: dict[str, list[int]]
-    features: list[str]
-    spearman: dict[str, Number]
-    top: dict[str, str]
-    disagreements: list[str]
-    agree_on_top: bool
-
-
-class TransferRecord(Record):
-    """A held-out context ranked by a surrogate that never saw its task (or direction)."""
-
-    algorithm: str
-    held_out: str
-    context: str
-    configs: int
-    spearman: Number
-    p: Number
-    reference_spearman: Number
-    top_percentile: Number
-
-
-class ConcordanceRecord(Record):
-    algorithm: str
-    what: str
-    raters: list[str]
-    items: int
-    w: Number
-    mean_spearman: Number
-    p: Number
-    permutations: int
-
-
-class CrossContextRecord(Record):
-    algorithm: str
-    contexts: list[str]
-    spearman: list[list[Number]]
-    mean_spearman: Number
-    p: Number
-    permutations: int
-
-
-class ConformalRecord(Record):
-    """Split-conformal half-widths of a scope's predictions and their held-out coverage."""
-
-    scope: str
-    level: float
-    unit: str
-    half_width: dict[str, Number]
-    """Per cell (``task/direction``), target units; null: too few configurations for the level."""
-    configs: dict[str, int]
-    pooled: Number
-    coverage: Number
-    coverage_by_cell: dict[str, Number]
-    n: int
-    mean_half_width: Number
-
-
-class TargetBestRecord(Record):
-    target: str
-    config: dict[str, float | int]
-    predicted: Number
-    percentile: dict[str, Number]
-
-
-class TargetComparisonRecord(Record):
-    algorithm: str
-    targets: list[str]
-    best: list[TargetBestRecord]
-    importance_ranks: dict[str, list[int]] = Field(default_factory=dict)
-    importance_spearman: dict[str, Number] = Field(default_factory=dict)
-    gap_from_returns_spearman: Number = None
-    candidates: int
-
-
-class PracticeSection(Record):
-    """``summary.json``'s ``practice``: the practitioner's questions (see the module docstring)."""
-
-    defaults: dict[str, list[DefaultRecord]]
-    tunability: list[TunabilityRecord]
-    ablation: list[AblationRecord]
-    fanova: list[FanovaRecord]
-    importance: list[ImportanceRecord]
-    loto: list[TransferRecord]
-    lodo: list[TransferRecord]
-    concordance: list[ConcordanceRecord]
-    cross_context: list[CrossContextRecord]
-    conformal: list[ConformalRecord]
-    targets: list[TargetComparisonRecord]
-    settings: dict[str, float | int]
-
-
 # --- the stage -----------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class PracticeOptions:
-    """Knobs of the practitioner's stage (``AnalysisOptions.practice``)."""
-
-    candidates: int = 1000
-    """Random-search candidates per coalition of the tunability game, and of the target comparison."""
-    grid_points: int = 16
-    """fANOVA grid points per continuous range."""
-    level: float = 0.9
-    """Coverage level of the conformal intervals."""
-    permutations: int = 999
-    """Permutations of Kendall's W and of the cross-context transfer (no refits: cheap)."""
-    importance_repeats: int = 3
-    """Permutations per fold model and hyperparameter of the permutation importance."""
-
-
-def fast_practice() -> PracticeOptions:
-    """Seconds, not minutes: the tests' and the demo's settings."""
-    return PracticeOptions(candidates=150, grid_points=6, permutations=99, importance_repeats=1)
-
-
 @dataclass
 class FittedScope:
     """What the pipeline hands the stage for one algorithm's scope."""
@@ -287,7 +112,7 @@ def practice_stage(
     target: str,
     lower_is_better: Mapping[str, bool],
     interval: Interval,
-    options: PracticeOptions = PracticeOptions(),
+    options: PracticeOptions | None = None,
     seed: int = 0,
 ) -> StageResult:
     """Answer the practitioner's questions for one algorithm (see the module docstring).
@@ -297,6 +122,7 @@ def practice_stage(
     :param lower_is_better: target name -> orientation, for ``target`` and ``s.others``.
     :param interval: turns a statistic of the full-data surrogate and of each fold model into an interval.
     """
+    options = PracticeOptions() if options is None else options
     a, rows, y = s.algorithm, s.rows, np.asarray(s.y, dtype=float)
     lower = lower_is_better[target]
     ctx = contexts_of(rows)
@@ -501,8 +327,33 @@ def assemble(results: Mapping[str, StageResult], options: PracticeOptions) -> Pr
         cross_context=[r.cross_context for r in parts if r.cross_context is not None],
         conformal=[t for r in parts for t in r.conformal],
         targets=[r.targets for r in parts if r.targets is not None],
-        settings={k: v for k, v in options.__dict__.items()},
+        settings={k: v for k, v in asdict(options).items() if k != "enabled"},
     )
+
+
+def jackknife(point: float, replicates: Sequence[float], held_out_share: float) -> tuple[float, float]:
+    """The 95% delete-d jackknife interval of a statistic of the fold models (the rankings' method,
+    :func:`~shaprl_ray.analysis.explanation.jackknife_intervals`), clipped at 0 like theirs: every
+    gain and Shapley value of the monotone games is non-negative.
+
+    :param held_out_share: d / n, the share of configurations a fold model did not see.
+    """
+    table = jackknife_intervals(np.array([point]), np.asarray(replicates, dtype=float)[:, None], held_out_share, 1)
+    return float(table["ci_low"].iloc[0]), float(table["ci_high"].iloc[0])
+
+
+def render_practice(summary: Summary, out: str | os.PathLike) -> str:
+    """The practitioner's sections of ``summary`` as one HTML fragment (Plotly's bundle inlined once),
+    for the report's page; ``""`` where the stage did not run. Writes their headline tables as
+    Markdown to ``<out>/practice.md`` beside it.
+    """
+    if summary.practice is None:
+        return ""
+    from shaprl_ray.analysis.interactive import render_section  # plotly
+
+    Path(out).mkdir(parents=True, exist_ok=True)
+    (Path(out) / PRACTICE_MARKDOWN).write_text("\n".join(readme_tables(summary.practice, summary.target.label)) + "\n")
+    return render_section(summary.practice, summary.target.label)
 
 
 def _g(v: float | None) -> str:

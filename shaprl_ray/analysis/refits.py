@@ -16,10 +16,16 @@ The tasks:
 - :func:`null_task`: one refit with one feature permuted the same way: a draw of its importance's null.
 - :func:`final_task`: the full-data surrogate, its SHAP values, interaction values and the
   surrogates of the source and target returns.
+- :func:`practice_task`: the practitioner's stage of one algorithm scope
+  (:func:`~shaprl_ray.analysis.practice.practice_stage`) on the full-data surrogate and the first
+  repeat's fold models the tasks above fitted (:func:`fold_task` returns those models where the
+  scope has ``practice`` set); it fits only what they did not: the leave-one-task-out,
+  leave-one-direction-out and per-context surrogates and the other targets' full-data surrogates.
 """
 
 from __future__ import annotations
 
+import functools
 import time
 from collections import defaultdict
 from collections.abc import Callable, Sequence
@@ -42,9 +48,13 @@ from shaprl_ray.analysis.explanation import (
     shap_values,
     subsample,
 )
-from shaprl_ray.analysis.options import SurrogateParams
+from shaprl_ray.analysis.options import PracticeOptions, SurrogateParams
+from shaprl_ray.analysis.practice import FittedScope, StageResult, jackknife, practice_stage
+from shaprl_ray.analysis.surface import Predict
 from shaprl_ray.analysis.surrogate import (
     FeatureSet,
+    design_matrix,
+    feature_set,
     fit_catboost,
     fit_forest,
     forest_matrix,
@@ -52,6 +62,7 @@ from shaprl_ray.analysis.surrogate import (
     pool,
 )
 from shaprl_ray.common import seeded_rng
+from shaprl_ray.vocab import Range
 
 
 @dataclass
@@ -79,6 +90,14 @@ class ScopeData:
     """Per algorithm, the candidates' design matrix (candidate x context, context fastest)."""
     returns: dict[str, np.ndarray] = field(default_factory=dict)
     """``j_source`` and ``j_target`` per row, for the selections' return surrogates."""
+    practice: PracticeOptions | None = None
+    """Set where the practitioner's stage runs on this scope (an algorithm's)."""
+    rows: pd.DataFrame | None = None
+    """The scope's rows in the dataset's columns (the practitioner's stage reads them)."""
+    space: dict[str, Range] = field(default_factory=dict)
+    """The algorithm's effective space (the practitioner's games search it)."""
+    other_targets: dict[str, np.ndarray] = field(default_factory=dict)
+    """Per row, the targets other than the analysed one and the returns, for the target comparison."""
 
 
 _DATA: dict[str, ScopeData] = {}
@@ -115,6 +134,8 @@ def fold_task(scope: str, r: int, k: int) -> dict[str, Any]:
         "importance": importance(shap_values(model, X_train, d.features)),
         "candidates": {a: np.asarray(model.predict(pool(c, d.features))) for a, c in d.candidates.items()},
     }
+    if d.practice is not None and r == 0:
+        out["model"] = model  # the practitioner's stage's fold models: one partition of the configurations
     if r < d.forest_repeats:
         forest = fit_forest(X_train, d.y[train], d.features, d.params)
         out["rf_same"] = forest.predict(forest_matrix(d.X.iloc[test], d.features))
@@ -159,6 +180,66 @@ def final_task(scope: str) -> dict[str, Any]:
         if np.isfinite(values).all()
     }
     return out
+
+
+def _predictor(model: Any, features: FeatureSet) -> Predict:
+    """A fitted CatBoost model as a function of rows in the dataset's columns."""
+    return lambda rows: np.asarray(model.predict(pool(design_matrix(rows, features), features)))
+
+
+def _fitter(d: ScopeData, without: str) -> Any:
+    """Fits the scope's surrogate on (rows, target) without the categorical feature ``without``."""
+
+    def fit(rows: pd.DataFrame, y: np.ndarray) -> Predict:
+        found = feature_set(rows)
+        features = FeatureSet(tuple(c for c in found.categorical if c != without), found.numeric)
+        return _predictor(fit_catboost(design_matrix(rows, features), y, features, d.params), features)
+
+    return fit
+
+
+def practice_task(
+    scope: str,
+    target: str,
+    lower_is_better: dict[str, bool],
+    model: Any,
+    fold_models: list[Any],
+    oof: np.ndarray,
+    mean_abs_shap: dict[str, float],
+    returns: dict[str, Any],
+) -> StageResult:
+    """The practitioner's stage of one algorithm scope (see the module docstring).
+
+    :param model: the full-data surrogate (:func:`final_task`'s).
+    :param fold_models: the first repeat's fold models (:func:`fold_task`'s), in the order of its folds.
+    :param oof: (repeats, rows) out-of-fold predictions of every repeat.
+    :param mean_abs_shap: the full-data surrogate's mean |SHAP| per feature (:func:`final_task`'s).
+    :param returns: :func:`final_task`'s surrogates of the returns (reused for the target comparison).
+    """
+    d = _DATA[scope]
+    assert d.practice is not None and d.rows is not None, f"scope {scope} was not prepared for the practice stage"
+    features, (algorithm,) = d.features, d.rows["algorithm"].unique()
+    others = {name: _predictor(m, features) for name, m in returns.items()}
+    for name, values in d.other_targets.items():
+        ok = np.isfinite(values)
+        if ok.sum() >= 2 and name not in others:
+            others[name] = _predictor(fit_catboost(d.X[ok], values[ok], features, d.params), features)
+    first = d.folds[0]
+    n_cfg = len(np.unique(d.groups))
+    held_out = float(np.mean([len(np.unique(d.groups[test])) for _, test in first])) / n_cfg
+    fitted = FittedScope(
+        algorithm=algorithm,
+        rows=d.rows,
+        y=d.y,
+        predict=_predictor(model, features),
+        folds=[(_predictor(m, features), test) for m, (_, test) in zip(fold_models, first, strict=True)],
+        oof=oof,
+        refit=lambda column: _fitter(d, column),
+        mean_abs_shap=mean_abs_shap,
+        others=others,
+    )
+    interval = functools.partial(jackknife, held_out_share=held_out)
+    return practice_stage(fitted, d.space, target, lower_is_better, interval, d.practice, d.seed)
 
 
 @dataclass

@@ -324,6 +324,184 @@ class SensitivitySection(Record):
     rankings: dict[str, list[RankingEntry]] = Field(default_factory=dict)
 
 
+# --- ``practice``: the practitioner's questions (issue 14, :mod:`shaprl_ray.analysis.practice`) -------
+class DefaultRecord(Record):
+    """Where the games start for one hyperparameter (:class:`~shaprl_ray.analysis.tunability.Default`)."""
+
+    hyperparameter: str
+    sb3: float | int | str
+    values: list[float]
+    treatment: str
+    note: str = ""
+
+
+class Estimate(Record):
+    """A value of the full-data surrogate with its interval over the fold models."""
+
+    value: Number
+    low: Number = None
+    high: Number = None
+
+
+class PairGain(Record):
+    a: str
+    b: str
+    gain: Estimate
+    """Tuning the pair together, the rest at the defaults."""
+    synergy: Number
+    """``v({a, b}) - v({a}) - v({b})``: what tuning them together adds."""
+
+
+class TunabilityRecord(Record):
+    """The tunability game of one algorithm in one context (``all``: the mean over the contexts)."""
+
+    algorithm: str
+    context: str
+    default_prediction: Number
+    """The surrogate at SB3's defaults (target units)."""
+    incumbent: dict[str, float | int]
+    incumbent_prediction: Number
+    gain: Estimate
+    """What tuning everything buys (target units, positive = better)."""
+    single: dict[str, Estimate]
+    """What tuning each hyperparameter alone buys."""
+    pairs: list[PairGain]
+    shapley: dict[str, Estimate]
+    """The Shapley split of ``gain`` over the hyperparameters (HyperSHAP's tunability game)."""
+    candidates: int
+
+
+class AblationStepRecord(Record):
+    hyperparameter: str
+    value: float | int
+    gain: Number
+    """Cumulative gain after switching it (target units)."""
+
+
+class AblationRecord(Record):
+    algorithm: str
+    context: str
+    incumbent: dict[str, float | int]
+    path: list[AblationStepRecord]
+    shapley: dict[str, Number]
+    """The Shapley split of the incumbent's gain (HyperSHAP's ablation game)."""
+    local_importance: dict[str, Number]
+    """Each hyperparameter's share of the variance around the incumbent (DeepCAVE's LPI)."""
+
+
+class PairShareRecord(Record):
+    a: str
+    b: str
+    share: Number
+
+
+class FanovaRecord(Record):
+    algorithm: str
+    context: str
+    variance: Number
+    main: dict[str, Number]
+    total: dict[str, Number]
+    pairs: list[PairShareRecord]
+    higher_order: Number
+    points: int
+
+
+class ImportanceRecord(Record):
+    """The hyperparameters by fANOVA total share, mean |SHAP| and permutation importance."""
+
+    algorithm: str
+    measures: dict[str, dict[str, Number]]
+    ranks: dict[str, list[int]]
+    features: list[str]
+    spearman: dict[str, Number]
+    top: dict[str, str]
+    disagreements: list[str]
+    agree_on_top: bool
+
+
+class TransferRecord(Record):
+    """A held-out context ranked by a surrogate that never saw its task (or direction)."""
+
+    algorithm: str
+    held_out: str
+    context: str
+    configs: int
+    spearman: Number
+    p: Number
+    reference_spearman: Number
+    top_percentile: Number
+
+
+class ConcordanceRecord(Record):
+    algorithm: str
+    what: str
+    raters: list[str]
+    items: int
+    w: Number
+    mean_spearman: Number
+    p: Number
+    permutations: int
+
+
+class CrossContextRecord(Record):
+    algorithm: str
+    contexts: list[str]
+    spearman: list[list[Number]]
+    mean_spearman: Number
+    p: Number
+    permutations: int
+
+
+class ConformalRecord(Record):
+    """Split-conformal half-widths of a scope's predictions and their held-out coverage."""
+
+    scope: str
+    level: float
+    unit: str
+    half_width: dict[str, Number]
+    """Per cell (``task/direction``), target units; null: too few configurations for the level."""
+    configs: dict[str, int]
+    pooled: Number
+    coverage: Number
+    coverage_by_cell: dict[str, Number]
+    n: int
+    mean_half_width: Number
+
+
+class TargetBestRecord(Record):
+    target: str
+    config: dict[str, float | int]
+    predicted: Number
+    percentile: dict[str, Number]
+
+
+class TargetComparisonRecord(Record):
+    algorithm: str
+    targets: list[str]
+    best: list[TargetBestRecord]
+    importance_ranks: dict[str, list[int]] = Field(default_factory=dict)
+    importance_spearman: dict[str, Number] = Field(default_factory=dict)
+    gap_from_returns_spearman: Number = None
+    candidates: int
+
+
+class PracticeSection(Record):
+    """``summary.json``'s ``practice``: the practitioner's questions (:mod:`~shaprl_ray.analysis.practice`)."""
+
+    defaults: dict[str, list[DefaultRecord]]
+    tunability: list[TunabilityRecord]
+    ablation: list[AblationRecord]
+    fanova: list[FanovaRecord]
+    importance: list[ImportanceRecord]
+    loto: list[TransferRecord]
+    lodo: list[TransferRecord]
+    concordance: list[ConcordanceRecord]
+    cross_context: list[CrossContextRecord]
+    conformal: list[ConformalRecord]
+    targets: list[TargetComparisonRecord]
+    settings: dict[str, float | int]
+
+
 class SurrogateSettings(Record):
     iterations: int
     learning_rate: float
@@ -386,6 +564,8 @@ class Summary(Record):
     """``study.toml`` (its ``[space.*]`` tables) or ``observed`` (the measured ranges)."""
     failures: list[FailureRate] = Field(default_factory=list)
     figures: list[str] = Field(default_factory=list)
+    practice: PracticeSection | None = None
+    """The practitioner's questions (:mod:`~shaprl_ray.analysis.practice`); None where the stage did not run."""
     timing: dict[str, float] = Field(default_factory=dict)
     """Wall times, seconds (the only part that differs between two runs of the same analysis)."""
 
