@@ -1,17 +1,39 @@
-"""The practitioner's stage end to end: real CatBoost surrogates of a dataset with a known answer."""
+"""The practitioner's stage end to end: real CatBoost surrogates of a dataset with a known answer,
+on their own and inside ``run_analysis`` (fast options)."""
 
 from __future__ import annotations
+
+import argparse
+from dataclasses import asdict, replace
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
-from synthetic_results import GAP_LR, synthetic_rows
+from synthetic_results import GAP_LR, synthetic_rows, write_synthetic
 
 from shaprl_ray.analysis.explanation import shap_values
-from shaprl_ray.analysis.options import SurrogateParams, fast_practice
-from shaprl_ray.analysis.practice import FittedScope, assemble, practice_stage, readme_tables
-from shaprl_ray.analysis.summary import PracticeSection
+from shaprl_ray.analysis.options import (
+    PracticeOptions,
+    SurrogateParams,
+    add_arguments,
+    fast,
+    fast_practice,
+    from_args,
+)
+from shaprl_ray.analysis.pipeline import run_analysis
+from shaprl_ray.analysis.practice import (
+    PRACTICE_MARKDOWN,
+    FittedScope,
+    assemble,
+    practice_stage,
+    readme_tables,
+    render_practice,
+    worth_tuning,
+)
+from shaprl_ray.analysis.summary import PracticeSection, Summary, read_summary
 from shaprl_ray.analysis.surrogate import FeatureSet, design_matrix, feature_set, fit_catboost, repeated_folds
+from shaprl_ray.errors import ShaprlError
 from shaprl_ray.vocab import HYPERPARAMETERS, TABLE1
 
 PARAMS = SurrogateParams(iterations=60)
@@ -125,3 +147,92 @@ def test_readme_tables_name_what_is_worth_tuning(section: PracticeSection) -> No
     assert "| A2C |" in text and "learning_rate" in text
     assert "projected to 0.99" in text
     assert "Kendall's W" in text and "held-out coverage" in text
+
+
+# --- the stage inside run_analysis ---------------------------------------------------------------
+@pytest.fixture(scope="module")
+def analysed(tmp_path_factory) -> tuple[Path, Summary]:
+    """A fast analysis of two algorithms in two tasks x two directions with the known gap."""
+    tmp = tmp_path_factory.mktemp("practice-analysis")
+    data = write_synthetic(tmp / "data", configs=20, seeds=2, algorithms=("A2C", "DDPG"), contexts=CONTEXTS)
+    summary = run_analysis(data, tmp / "a", fast(report=False))
+    return tmp / "a", summary
+
+
+def test_run_analysis_fills_the_practice_section(analysed: tuple[Path, Summary]) -> None:
+    out, summary = analysed
+    practice = summary.practice
+    assert practice is not None
+    assert read_summary(out).practice == practice  # through summary.json and its schema
+    assert list(practice.defaults) == ["A2C", "DDPG"]
+    contexts = [*(f"{t}/{d}" for t, d in CONTEXTS), "all"]
+    assert [(t.algorithm, t.context) for t in practice.tunability] == [
+        (a, c) for a in ("A2C", "DDPG") for c in contexts
+    ]
+    assert practice.settings == {k: v for k, v in asdict(fast().practice).items() if k != "enabled"}
+    # The intervals come from the first repeat's fold models: one per fold, so every estimate has one.
+    for t in practice.tunability:
+        for e in [t.gain, *t.single.values(), *t.shapley.values()]:
+            assert e.low is not None and e.high is not None and e.low <= _n(e.value) <= e.high
+    assert "cpu: practitioner's stage" in summary.timing and not any("practitioner" in s.what for s in summary.skipped)
+    assert [x.held_out for x in practice.loto if x.algorithm == "A2C"] == ["task=Hopper"] * 2 + ["task=Walker2d"] * 2
+    assert {w.algorithm for w in practice.concordance} == {"A2C", "DDPG"}
+    # The other targets' surrogates: the selections' return models and a fitted transfer ratio.
+    assert {t.algorithm: t.targets for t in practice.targets} == {
+        a: ["gap", "j_source", "j_target", "transfer_ratio", "gap_from_returns"] for a in ("A2C", "DDPG")
+    }
+
+
+def test_the_known_effect_is_the_tunable_one_in_the_analysis(analysed: tuple[Path, Summary]) -> None:
+    """The gap rises 300 per decade of learning rate and falls 100 over gamma's range; nothing else moves it."""
+    practice = analysed[1].practice
+    assert practice is not None
+    assert worth_tuning(practice) == {"A2C": "learning_rate", "DDPG": "learning_rate"}
+    for t in (t for t in practice.tunability if t.context == "all"):
+        lr = t.single["learning_rate"]
+        # Its interval lies above every hyperparameter the gap does not depend on.
+        for h in t.single:
+            if h not in ("learning_rate", "gamma"):
+                assert _n(t.single[h].value) < _n(lr.low), (t.algorithm, h)
+        assert t.incumbent["learning_rate"] < 3e-4  # the low end of Table 1's range
+    assert min(_n(x.spearman) for x in practice.loto) > 0.5  # the effect is the same in every task
+
+
+def test_conformal_coverage_is_near_the_level(analysed: tuple[Path, Summary]) -> None:
+    practice = analysed[1].practice
+    assert practice is not None
+    assert [(c.scope, c.unit) for c in practice.conformal] == [
+        (a, u) for a in ("A2C", "DDPG") for u in ("config", "row")
+    ]
+    for c in practice.conformal:
+        assert c.level == 0.9 and c.n == 20 * 4 * (1 if c.unit == "config" else 2)
+        # 80 held-out configurations: a binomial(80, 0.9) stays within 0.8 and 0.98 but by 1 chance in 500.
+        assert 0.8 <= _n(c.coverage) <= 0.98, (c.scope, c.unit, c.coverage)
+        # The noise is 10 per seed: an interval of a mean of two seeds is no narrower than that noise's quantile.
+        assert _n(c.mean_half_width) > 10 * 1.64 / np.sqrt(2)
+
+
+def test_render_practice_gives_the_fragment_and_the_markdown(analysed: tuple[Path, Summary], tmp_path: Path) -> None:
+    _, summary = analysed
+    fragment = render_practice(summary, tmp_path)
+    assert fragment.count("plotly.js v") == 1
+    assert '<section id="practice-tunability" data-filtered>' in fragment and "<html" not in fragment
+    markdown = (tmp_path / PRACTICE_MARKDOWN).read_text()
+    assert "| A2C |" in markdown and "held-out coverage" in markdown
+    assert render_practice(summary.model_copy(update={"practice": None}), tmp_path) == ""
+
+
+def test_the_stage_is_optional_and_its_flags_come_from_its_options(tmp_path: Path) -> None:
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    options = from_args(parser.parse_args(["--practice-candidates", "50", "--conformal-level", "0.8"]))
+    assert options.practice == replace(PracticeOptions(), candidates=50, level=0.8)
+    assert from_args(parser.parse_args(["--no-practice"])).practice.enabled is False
+    with pytest.raises(ShaprlError, match="conformal level"):
+        PracticeOptions(level=1.5)
+    data = write_synthetic(tmp_path / "data", configs=6, algorithms=("A2C",))
+    off = fast(report=False, practice=replace(fast().practice, enabled=False))
+    assert run_analysis(data, tmp_path / "off", off).practice is None
+    only_contexts = run_analysis(data, tmp_path / "contexts", fast(report=False, scopes=("task_direction",)))
+    assert only_contexts.practice is None
+    assert any(s.what == "practitioner's stage" for s in only_contexts.skipped)
