@@ -27,6 +27,7 @@ from scipy import stats
 from shaprl_ray.analysis.options import AnalysisOptions
 from shaprl_ray.analysis.pipeline import load, scope_file
 from shaprl_ray.analysis.pipeline import run_analysis as analyse
+from shaprl_ray.analysis.practice import readme_tables
 from shaprl_ray.analysis.summary import RankingEntry, Summary
 from shaprl_ray.errors import ShaprlError
 from shaprl_ray.store.importers import import_shap_rlrobo
@@ -340,6 +341,36 @@ def patterns(summary: Summary, out: Path) -> list[str]:
     ]
 
 
+def practice_section(summary: Summary) -> list[str]:
+    """The practitioner's questions (issue 14) from the summary's ``practice``: the tunability table per
+    algorithm with its intervals, the leave-one-task-out scores and Kendall's W, the conformal coverage."""
+    practice = summary.practice
+    if practice is None:
+        return ["The practitioner's stage did not run (`--no-practice`, or no algorithm scope)."]
+    settings = practice.settings
+    return [
+        f"From each algorithm's surrogate and its first repeat's {summary.options.folds} fold models (the intervals: "
+        f"their delete-d jackknife); {settings['candidates']} random-search candidates per coalition of the "
+        f"tunability game; conformal intervals at {settings['level']:.0%} from the out-of-fold residuals, their "
+        "coverage on held-out configuration folds; Kendall's W and the cross-context rho against "
+        f"{settings['permutations']} permutations.",
+        "",
+        *readme_tables(practice, summary.target.label),
+    ]
+
+
+def stage_times(summary: Summary) -> str:
+    """The wall time at which each stage of the analysis finished, and its CPU time (from ``timing``)."""
+    done = ", ".join(f"{k.removesuffix(' done')} {v:.0f} s" for k, v in summary.timing.items() if k.endswith(" done"))
+    cpu = ", ".join(f"{k.removeprefix('cpu: ')} {v:.0f} s" for k, v in summary.timing.items() if k.startswith("cpu: "))
+    rest = ", ".join(
+        f"{k} {summary.timing[k]:.0f} s"
+        for k in ("prepare", "fits (wall)", "sensitivity", "report")
+        if k in summary.timing
+    )
+    return f"Wall clock at the end of each scope: {done}. CPU by kind of work: {cpu}. Stages: {rest}."
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     p.add_argument("--data", default=str(DEFAULT_DATA), help="the published data set (holds exp3/)")
@@ -386,10 +417,15 @@ def main(argv: list[str] | None = None) -> int:
                 "",
                 *selections_table(summary),
                 "",
+                "### What tuning buys, whether it holds across tasks, how far off (the practitioner's questions)",
+                "",
+                *practice_section(summary),
+                "",
             ]
             if target == "gap":
                 md += ["### Do the paper's four patterns survive?", "", *patterns(summary, where), ""]
             print(f"{target}: {len(summary.surrogates)} surrogates in {wall:.0f} s -> {where}/report.html")
+            print(f"{target}: {stage_times(summary)}", flush=True)
     except ShaprlError as exc:
         print(f"paper_published.py: error: {exc}", file=sys.stderr)
         return 2
