@@ -70,7 +70,8 @@ class PracticeOptions:
 
     The stage refits nothing the statistics fitted: it reads the algorithm scopes' full-data
     surrogates and the first repeat's fold models, and fits only the leave-one-task-out,
-    leave-one-direction-out and per-context surrogates (14 fits per algorithm on the published data).
+    leave-one-direction-out and per-context surrogates and the one compared target the selections'
+    return surrogates do not cover (15 fits per algorithm on the published data).
     """
 
     enabled: bool = field(
@@ -84,13 +85,18 @@ class PracticeOptions:
     """Run the stage for every algorithm scope."""
     candidates: int = field(
         default=1000,
-        metadata=_flag("random-search candidates per coalition of the tunability game", flag="--practice-candidates"),
+        metadata=_flag(
+            "random-search candidates per coalition of the tunability game", flag="--practice-candidates", metavar="N"
+        ),
     )
     """Random-search candidates per coalition of the tunability game, and of the target comparison."""
     grid_points: int = 16
     """fANOVA grid points per continuous range."""
     level: float = field(
-        default=0.9, metadata=_flag("coverage level of the conformal prediction intervals", flag="--conformal-level")
+        default=0.9,
+        metadata=_flag(
+            "coverage level of the conformal prediction intervals", flag="--conformal-level", metavar="LEVEL"
+        ),
     )
     """Coverage level of the conformal intervals."""
     permutations: int = 999
