@@ -1,8 +1,8 @@
 """The practitioner's stages (issue 14) on the published 9,600 rows: their figures and their cost.
 
-Phase 1 of issue 14, before the stages are wired into ``run_analysis``: for each algorithm's
-surrogate (CatBoost with the pipeline's parameters, task and direction as categorical features,
-5-fold CV grouped by configuration), this script runs
+The stage on its own, outside ``run_analysis`` (which runs it on the statistics' own fold models):
+for each algorithm's surrogate (CatBoost with the pipeline's parameters, task and direction as
+categorical features, 5-fold CV grouped by configuration), this script runs
 
 - the tunability game from SB3's defaults per context and over all contexts, with delete-d
   jackknife intervals over the 5 fold models, and the ablation path to the incumbent;
@@ -27,7 +27,6 @@ import sys
 import tempfile
 import time
 from collections import defaultdict
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -59,15 +58,6 @@ def _fitter(params: Any, without: str = "") -> Any:
     return fit
 
 
-def _jackknife(point: float, replicates: Sequence[float], held_out_share: float) -> tuple[float, float]:
-    # The delete-d jackknife of the statistics issue (explanation.jackknife_intervals, on branch
-    # `stats`), which phase 2 calls instead: (n - d) / d times the replicates' spread. A gain is a
-    # maximum over candidates that include the default, never negative: the interval stops at 0.
-    dev = np.asarray(replicates) - np.mean(replicates)
-    se = float(np.sqrt((1 - held_out_share) / held_out_share * np.mean(dev**2)))
-    return max(point - 1.96 * se, 0.0), point + 1.96 * se
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA, help="the shap-rlrobo folder (default: %(default)s)")
@@ -85,7 +75,7 @@ def main() -> None:
     from shaprl_ray.analysis.explanation import shap_values
     from shaprl_ray.analysis.options import PracticeOptions, SurrogateParams
     from shaprl_ray.analysis.pipeline import load
-    from shaprl_ray.analysis.practice import FittedScope, assemble, practice_stage
+    from shaprl_ray.analysis.practice import FittedScope, assemble, jackknife, practice_stage
     from shaprl_ray.analysis.surrogate import design_matrix, feature_set, fit_catboost, repeated_folds
     from shaprl_ray.analysis.targets import target_values
     from shaprl_ray.store.importers import import_shap_rlrobo
@@ -118,7 +108,7 @@ def main() -> None:
 
     before = [bare_fit() for _ in range(3)]
     options = PracticeOptions(candidates=300, grid_points=8, permutations=199) if args.quick else PracticeOptions()
-    interval = functools.partial(_jackknife, held_out_share=1 / FOLDS)
+    interval = functools.partial(jackknife, held_out_share=1 / FOLDS)
     orient = {"gap": True, "j_target": False, "j_source": False, "transfer_ratio": False}
     results = {}
     for algorithm in ALGORITHMS:
