@@ -350,10 +350,10 @@ def practice_section(summary: Summary) -> list[str]:
     settings = practice.settings
     return [
         f"From each algorithm's surrogate and its first repeat's {summary.options.folds} fold models (the intervals: "
-        f"their delete-d jackknife); {settings['candidates']} random-search candidates per coalition of the "
-        f"tunability game; conformal intervals at {settings['level']:.0%} from the out-of-fold residuals, their "
+        f"their delete-d jackknife); {settings.candidates} random-search candidates per coalition of the "
+        f"tunability game; conformal intervals at {settings.level:.0%} from the out-of-fold residuals, their "
         "coverage on held-out configuration folds; Kendall's W and the cross-context rho against "
-        f"{settings['permutations']} permutations.",
+        f"{settings.permutations} permutations.",
         "",
         *readme_tables(practice, summary.target.label),
     ]

@@ -169,7 +169,7 @@ def test_run_analysis_fills_the_practice_section(analysed: tuple[Path, Summary])
     assert [(t.algorithm, t.context) for t in practice.tunability] == [
         (a, c) for a in ("A2C", "DDPG") for c in contexts
     ]
-    assert practice.settings == {k: v for k, v in asdict(fast().practice).items() if k != "enabled"}
+    assert practice.settings.model_dump() == {k: v for k, v in asdict(fast().practice).items() if k != "enabled"}
     # The intervals come from the first repeat's fold models: one per fold, so every estimate has one.
     for t in practice.tunability:
         for e in [t.gain, *t.single.values(), *t.shapley.values()]:

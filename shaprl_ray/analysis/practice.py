@@ -49,6 +49,7 @@ from shaprl_ray.analysis.summary import (
     PairGain,
     PairShareRecord,
     PracticeSection,
+    PracticeSettings,
     Record,
     Summary,
     TargetBestRecord,
@@ -327,7 +328,7 @@ def assemble(results: Mapping[str, StageResult], options: PracticeOptions) -> Pr
         cross_context=[r.cross_context for r in parts if r.cross_context is not None],
         conformal=[t for r in parts for t in r.conformal],
         targets=[r.targets for r in parts if r.targets is not None],
-        settings={k: v for k, v in asdict(options).items() if k != "enabled"},
+        settings=PracticeSettings(**{k: v for k, v in asdict(options).items() if k != "enabled"}),
     )
 
 

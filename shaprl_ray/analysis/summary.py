@@ -485,6 +485,16 @@ class TargetComparisonRecord(Record):
     candidates: int
 
 
+class PracticeSettings(Record):
+    """The knobs the stage ran with (:class:`~shaprl_ray.analysis.options.PracticeOptions`)."""
+
+    candidates: int
+    grid_points: int
+    level: float
+    permutations: int
+    importance_repeats: int
+
+
 class PracticeSection(Record):
     """``summary.json``'s ``practice``: the practitioner's questions (:mod:`~shaprl_ray.analysis.practice`)."""
 
@@ -499,7 +509,7 @@ class PracticeSection(Record):
     cross_context: list[CrossContextRecord]
     conformal: list[ConformalRecord]
     targets: list[TargetComparisonRecord]
-    settings: dict[str, float | int]
+    settings: PracticeSettings
 
 
 class SurrogateSettings(Record):
