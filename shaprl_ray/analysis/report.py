@@ -30,6 +30,7 @@ from cycler import cycler
 
 from shaprl_ray.analysis.findings import QUESTIONS, findings, fmt, hp_value, interval, trust, unit
 from shaprl_ray.analysis.pooling import NOT_A_TWIN, UNKNOWN
+from shaprl_ray.analysis.practice import render_practice
 from shaprl_ray.analysis.summary import (
     ContextCorrelation,
     Selection,
@@ -554,16 +555,19 @@ def render_report(
     summary: Summary,
     out: str | os.PathLike,
     *,
-    practice_html: str = "",
+    practice_html: str | None = None,
     validation: ValidationReport | None = None,
 ) -> list[str]:
     """Draw the figures and write ``<out>/report.html`` from ``summary`` and ``<out>/shap/``.
 
-    :param practice_html: an HTML fragment for the practice section (trusted markup; none if empty)
+    :param practice_html: an HTML fragment for the practice section (trusted markup; none if empty);
+        by default the one :func:`~shaprl_ray.analysis.practice.render_practice` makes of ``summary``
     :param validation: ``shaprl validate``'s report on the selections, for their measured values
     :return: the figure names (each saved as ``figures/<name>.png`` and ``.svg``)
     """
     out = Path(out)
+    if practice_html is None:
+        practice_html = render_practice(summary, out)  # "" when the analysis ran no practice stage
     with _matplotlib():
         figures = _draw(summary, out)
     has_sensitivity = summary.sensitivity is not None and (out / "sensitivity.parquet").exists()
@@ -603,12 +607,12 @@ def render_report(
 
 
 def rerender(
-    analysis_dir: str | os.PathLike, validation: str | os.PathLike | None = None, practice_html: str = ""
+    analysis_dir: str | os.PathLike, validation: str | os.PathLike | None = None, practice_html: str | None = None
 ) -> Path:
     """Render the report of an analysis folder again from its ``summary.json`` (``shaprl report``).
 
     :param validation: a ``shaprl validate`` output folder, for the selections' measured values
-    :param practice_html: the practice section's HTML fragment (none if empty)
+    :param practice_html: the practice section's HTML fragment (none if empty; default: from the summary)
     """
     report = read_validation(validation) if validation is not None else None
     render_report(read_summary(analysis_dir), analysis_dir, practice_html=practice_html, validation=report)
