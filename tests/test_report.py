@@ -43,6 +43,10 @@ def _cells(page: str, tag: str, attributes: str = "") -> list[str]:
 
 def test_the_practice_section_is_there_only_when_given(analysed: tuple[Summary, Path]) -> None:
     summary, out = analysed
+    assert summary.practice is not None  # fast() runs the practitioner's stage, and the page shows it
+    page = (out / REPORT_FILE).read_text()
+    assert '<section id="practice">' in page and 'href="#practice"' in page
+    render_report(summary, out, practice_html="")
     page = (out / REPORT_FILE).read_text()
     assert 'id="practice"' not in page and 'href="#practice"' not in page
     render_report(summary, out, practice_html='<p id="practice-fragment">Use <b>PPO</b></p>')
@@ -93,7 +97,7 @@ def test_provenance_of_imported_rows_says_not_recorded(analysed: tuple[Summary, 
     )
     rows = dict(provenance_rows(imported))
     assert rows["Command"] == "not recorded" and rows["Training budget (environment steps)"] == "1000"
-    render_report(imported, out)
+    render_report(imported, out, practice_html="")  # Plotly's inlined bundle is full of "[]"
     page = (out / REPORT_FILE).read_text()
     assert "<td>not recorded</td>" in page and "[]" not in page
     # The rows of this analysis: twin rows without a recorded version, the command that ran it.
