@@ -15,7 +15,17 @@ TORCH_REQ = torch==$(shell sed -n 's/^torch==//p' $(LOCK))+$(TORCH)
 
 .PHONY: demo test test-fast lint format bench clean-venv
 
+# Supported: Linux x86_64 with CPython 3.11, the one platform pybullet 3.2.7 (the lock's) has wheels
+# for on PyPI; the project needs 3.11 at least (tomllib). Anywhere else the build stops here with
+# one line, before it makes anything (docker/Dockerfile runs on any machine with Docker).
+PLATFORM_CHECK = import platform, sys; v = sys.version_info[:2]; m = platform.system() + ' ' + platform.machine(); \
+  bad = 'Python %d.%d' % v if v < (3, 11) else (m if m != 'Linux x86_64' else ''); \
+  sys.exit('make: %s is not supported: shaprl-ray needs Linux x86_64 and Python 3.11 (make PYTHON=python3.11; or docker/Dockerfile)' % bad if bad else 0)
+
 $(STAMP): pyproject.toml $(LOCK)
+	@command -v $(PYTHON) >/dev/null || { echo "make: $(PYTHON) not found: shaprl-ray needs Python 3.11 (make PYTHON=/path/to/python3.11)" >&2; exit 1; }
+	@$$(test -x $(PY) && echo $(PY) || echo $(PYTHON)) -c "$(PLATFORM_CHECK)"
+	@$$(test -x $(PY) && echo $(PY) || echo $(PYTHON)) -c "import sys; sys.version_info[:2] > (3, 11) and print('make: note: Python %d.%d has no pybullet 3.2.7 wheel: pip compiles it from source (a C++ compiler, several minutes; untested)' % sys.version_info[:2])"
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q -c $(LOCK) pip
 	$(PY) -m pip install -q -c $(LOCK) '$(TORCH_REQ)' 2>/dev/null \

@@ -227,6 +227,207 @@ def reproduction() -> str:
     return path.read_text().split("\n", 1)[1].strip()
 
 
+def _cell_cpu_s(cell: dict[str, float], train_steps: int, eval_episodes: int) -> float:
+    """CPU seconds of one trial from ``core_hours.json``'s per-cell figures (100k steps, 10 episodes)."""
+    return cell["train_s"] * train_steps / 100_000 + cell["eval_s_at_most"] * eval_episodes / 10
+
+
+def presets() -> str:
+    """Every preset: its grid, budget, trials, and CPU-hours estimated from the measured per-cell rates."""
+    from shaprl_ray.study.study import PRESETS, load_study
+
+    cells = (_results("core_hours") or {}).get("figures", {}).get("estimate_cpu_clock", {}).get("per_cell", {})
+    lines = [
+        "| preset | algorithms | tasks | directions | testbed, protocol | configs x seeds | steps, eval episodes "
+        "| trials | estimated CPU-hours |",
+        "|---|---|---|---|---|---|---|---:|---:|",
+    ]
+    for name in PRESETS:
+        s = load_study(name)
+        keys = [f"{a}/{t}/{d}" for a in s.algorithms for t in s.tasks for d in s.directions]
+        per_trial = [_cell_cpu_s(cells[k], s.train_steps, s.eval_episodes) for k in keys if k in cells]
+        total = sum(per_trial) * s.configs * s.seeds / 3600
+        hours = (
+            (f"{total:,.0f}" if total >= 10 else f"{total:.2g}")
+            + (" (fixed budget's)" if s.protocol == "paper" else "")
+            + (" + S(θ)" if s.sensitivity.enabled else "")
+            if len(per_trial) == len(keys)
+            else "—"
+        )
+        lines.append(
+            f"| `{name}` | {', '.join(s.algorithms)} | {', '.join(s.tasks)} | {', '.join(s.directions)} | "
+            f"{s.testbed}, {s.protocol} | {s.configs} x {s.seeds} | {s.train_steps:,}, {s.eval_episodes} | "
+            f"{s.n_trials:,} | {hours} |"
+        )
+    lines += [
+        "",
+        "CPU-hours: each trial's training steps at its algorithm x task x source engine's measured rate plus its "
+        "evaluation episodes at the 1,000-step limit (`benchmarks/results/core_hours.json`, "
+        "`python benchmarks/bench_core_hours.py`), summed over the plan; one CPU core per trial, Ray's own "
+        "start-up not counted. The `paper` protocol stops early (cheaper) but evaluates 5 episodes every 10,000 "
+        "steps on the training environment (dearer), so its figure is the fixed budget's, not its own.",
+    ]
+    return "\n".join(lines)
+
+
+def cli() -> str:
+    """``shaprl --help`` and every subcommand's ``--help``, from the parsers themselves."""
+    import contextlib
+    import io
+    import os
+
+    from shaprl_ray.cli import build_parser
+
+    os.environ["COLUMNS"] = "100"  # argparse wraps at the terminal's width: fix it, so the page is stable
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))  # noqa: SLF001
+    parts = ["## `shaprl`", "", "```text", parser.format_help().rstrip(), "```"]
+    for name, command in sub.choices.items():
+        out = io.StringIO()
+        with contextlib.redirect_stdout(out):
+            command.print_help()
+        parts += ["", f"## `shaprl {name}`", "", "```text", out.getvalue().rstrip(), "```"]
+    return "\n".join(parts)
+
+
+def _task_rows() -> dict[str, str]:
+    """The rows of :mod:`shaprl_ray.envs.task`'s definition table (reST), joined per task."""
+    import shaprl_ray.envs.task as task
+
+    table = (task.__doc__ or "").split("=\n", 2)[2].split("\n=")[0]
+    rows: dict[str, str] = {}
+    current = ""
+    for line in table.splitlines():
+        name, text = line[:30].strip(), line[30:].strip()
+        if name:
+            current = name
+        rows[current] = f"{rows.get(current, '')} {text}".strip()
+    return rows
+
+
+def twin_cards() -> str:
+    """One card per task, Gymnasium-style: ids, spaces, reward, termination, reset, parameters, from the code."""
+    import gymnasium as gym
+
+    import shaprl_ray.envs  # noqa: F401  (registers the twins)
+    from shaprl_ray.envs.physics import PHYSICS_PARAMETERS
+    from shaprl_ray.envs.task import TASKS
+    from shaprl_ray.envs.twin import DEFAULTS, TWIN_VERSION
+
+    definitions = _task_rows()
+    cards: list[str] = []
+    for name, spec in TASKS.items():
+        mj = gym.make(spec.mujoco_id)
+        pb = gym.make(spec.pybullet_id)
+        dt = mj.unwrapped.dt
+        assert pb.observation_space == mj.observation_space and pb.action_space == mj.action_space, name
+        reward = (
+            "1 per step while the pole stands"
+            if not spec.forward_weight
+            else f"{spec.forward_weight:g} x forward velocity"
+            + (f" + {spec.healthy_reward:g} while healthy" if spec.healthy_reward else "")
+            + f" - {spec.ctrl_cost_weight:g} x sum(action²)"
+        )
+        defaults = DEFAULTS[name]
+        cards += [
+            f"### {name}",
+            "",
+            "| | |",
+            "|---|---|",
+            f'| MuJoCo | `gym.make("{spec.mujoco_id}")` (gymnasium\'s own) |',
+            f'| PyBullet twin | `gym.make("{spec.pybullet_id}")` (after `import shaprl_ray.envs`), twin version '
+            f"{TWIN_VERSION} |",
+            f"| observation space | `{mj.observation_space}` |",
+            f"| action space | `{mj.action_space}` (joint torques, clipped to this range times the gear) |",
+            f"| control period | {dt:g} s ({spec.frame_skip} physics steps of {dt / spec.frame_skip:g} s) |",
+            f"| gymnasium v5's definition | {definitions[name].replace('|', chr(92) + '|')} |",
+            f"| reward | {reward} |",
+            f"| episode end | terminated as above; truncated at {mj.spec.max_episode_steps} steps |",
+            f"| reset noise | `{spec.reset_noise.__name__}`, scale {spec.reset_noise_scale:g} |",
+            f"| twin's `gym.make` arguments | `substeps={defaults['substeps']}`, `hold={defaults['hold']}`, "
+            f"`engine_parameters={defaults['engine_parameters']}`, `physics={{...}}` (relative scales of "
+            f'{", ".join(PHYSICS_PARAMETERS)}), `render_mode="rgb_array"`, `width`, `height` |',
+            "",
+        ]
+        mj.close()
+        pb.close()
+    return "\n".join(cards).rstrip()
+
+
+def cluster_cost() -> str:
+    """The paper study's instance-hours on ``cluster.yaml``'s workers, from ``core_hours.json``: the arithmetic."""
+    import yaml
+
+    data = _results("core_hours")
+    if data is None:
+        return "Not measured yet: `python benchmarks/bench_core_hours.py`."
+    config = yaml.safe_load((ROOT / "cluster.yaml").read_text())
+    worker = config["available_node_types"]["cpu_worker"]
+    head = config["available_node_types"]["head"]["node_config"]["InstanceType"]
+    kind, vcpus, n = worker["node_config"]["InstanceType"], worker["resources"]["CPU"], worker["max_workers"]
+    core_hours = data["figures"]["estimate_cpu_clock"]["core_hours"]
+    best, worst = core_hours / vcpus, core_hours / (vcpus / 2)
+    return "\n".join(
+        [
+            f"- The `paper` study is **{core_hours:,.0f} core-hours** (`benchmarks/results/core_hours.json`, "
+            "measured on a 2-core Xeon without SMT: one trial per physical core).",
+            f"- A `{kind}` worker runs {vcpus} trials at once on {vcpus} vCPUs, which are {vcpus // 2} physical cores "
+            "with two hyperthreads each. If a hyperthread were as fast as a core: "
+            f"{core_hours:,.0f} / {vcpus} = **{best:,.0f} worker-hours**; if two trials on one core ran no faster than "
+            f"one: {core_hours:,.0f} / {vcpus // 2} = **{worst:,.0f} worker-hours**. The truth is in between "
+            "(not measured on EC2).",
+            f"- With all {n} workers up, that is {best / n:,.1f} to {worst / n:,.1f} hours of wall time, plus one "
+            f"`{head}` head for as long (and the first workers' start, minutes).",
+            f"- Cost = worker-hours x the `{kind}` spot price + wall hours x the `{head}` on-demand price + the EBS "
+            f"volumes ({config['available_node_types']['cpu_worker']['node_config']['BlockDeviceMappings'][0]['Ebs']['VolumeSize']}"
+            " GB per node while it runs) + S3 (the dataset is a few MB). Prices change by region and hour: "
+            f"`aws ec2 describe-spot-price-history --instance-types {kind} --product-descriptions Linux/UNIX "
+            "--max-items 5`.",
+        ]
+    )
+
+
+def cluster_image() -> str:
+    """The image build commands of ``cluster.yaml``'s header (``tests/test_cluster_config.py`` checks them)."""
+    header = (ROOT / "cluster.yaml").read_text().split("\ncluster_name:", 1)[0]
+    commands = [
+        line.lstrip("# ").rstrip()
+        for line in header.splitlines()
+        if line.lstrip("# ").startswith(("git checkout", "docker build", "docker push"))
+    ]
+    return "```bash\n" + "\n".join(commands) + "\n```"
+
+
+def laptop_study() -> str:
+    """The ``laptop`` preset's file, as it ships."""
+    text = (ROOT / "shaprl_ray" / "study" / "presets" / "laptop.toml").read_text()
+    return "```toml\n" + text.strip() + "\n```"
+
+
+def install() -> str:
+    """The install's time and size (``benchmarks/results/install.json``, written by ``benchmarks/bench_install.py``)."""
+    data = _results("install")
+    if data is None:
+        return "Not measured yet: `python benchmarks/bench_install.py`."
+    f, m = data["figures"], data["machine"]
+    largest = ", ".join(f"{name} {mb:,.0f} MB" for name, mb in f["largest_mb"].items())
+    return (
+        f"`make .venv/.installed` from nothing took **{f['install_s'] / 60:.1f} min** on a {m['nproc']}-core machine "
+        f"(load average {m['loadavg_at_end'][0]:.0f} at the end) with every wheel already on local disk, and the "
+        f"venv takes **{f['venv_gb']:.1f} GB** ({largest}; torch {f['torch']}). A fresh machine also downloads "
+        "those wheels. Regenerate: `python benchmarks/bench_install.py`."
+    )
+
+
+def laptop_pilot() -> str:
+    """``analysis/laptop_pilot.md`` (written by ``analysis/laptop_pilot.py report``), its title dropped, headings down."""
+    path = ROOT / "analysis" / "laptop_pilot.md"
+    if not path.is_file():
+        return "Not run yet: `python analysis/laptop_pilot.py run --out OUT`, then `... report --out OUT`."
+    body = path.read_text().split("\n", 1)[1].strip()
+    return re.sub(r"^(#+) ", r"#\1 ", body, flags=re.M)
+
+
 REGIONS: dict[str, Callable[[], str]] = {
     "schema": schema,
     "study-example": study_example,
@@ -239,6 +440,14 @@ REGIONS: dict[str, Callable[[], str]] = {
     "pybullet-gym-ids": pybullet_gym_ids,
     "pybullet-gym-differences": pybullet_gym_differences,
     "reproduction": reproduction,
+    "presets": presets,
+    "cli": cli,
+    "twin-cards": twin_cards,
+    "cluster-cost": cluster_cost,
+    "cluster-image": cluster_image,
+    "laptop-study": laptop_study,
+    "install": install,
+    "laptop-pilot": laptop_pilot,
 }
 
 
