@@ -30,12 +30,12 @@ import subprocess
 import sys
 import time
 from datetime import UTC, datetime
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
-from sklearn.metrics import r2_score
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULT = ROOT / "analysis" / "laptop_pilot"
@@ -116,171 +116,186 @@ def run(out: Path, interval: float, stop_at: datetime | None) -> int:
     return 0 if stopped else process.returncode
 
 
-def _context_r2(rows: pd.DataFrame, y: np.ndarray, folds: list[tuple[np.ndarray, np.ndarray]]) -> float:
-    """Out-of-fold R^2 of the context baseline: each test row gets its task x direction cell's training mean."""
-    cells = (rows["task"] + "/" + rows["direction"]).to_numpy()
-    oof = np.empty_like(y)
-    for train, test in folds:
-        means = pd.Series(y[train]).groupby(cells[train]).mean()
-        oof[test] = pd.Series(cells[test]).map(means).fillna(y[train].mean()).to_numpy(dtype=float)
-    return float(r2_score(y, oof))
-
-
-def score_scopes(frame: pd.DataFrame, y: pd.Series, options: Any) -> list[dict[str, Any]]:
-    """Cross-validated R^2 of every scope's CatBoost surrogate, its constant and context baselines, its ceiling.
-
-    The surrogate and its folds are the analysis pipeline's own (``scopes_of``, ``cross_validate``,
-    ``folds_of`` with the analysis seed), so the surrogate's R^2 is the one ``shaprl analyze`` reports.
-    """
-    from dataclasses import replace
-
-    from shaprl_ray.analysis.pipeline import scopes_of
-    from shaprl_ray.analysis.surrogate import cross_validate, design_matrix, feature_set, folds_of, seed_variance
-
-    params = replace(options.surrogate, seed=options.seed)
-    out = []
-    for scope in scopes_of(frame, options.scopes)[0]:
-        rows, ys = frame[scope.mask].reset_index(drop=True), y[scope.mask].to_numpy(dtype=float)
-        groups = rows["config_id"].to_numpy()
-        if len(np.unique(groups)) < options.folds:
-            continue
-        features = feature_set(rows)
-        cv = cross_validate(design_matrix(rows, features), ys, groups, features, params, folds=options.folds)
-        context = _context_r2(rows, ys, folds_of(groups, options.folds, params.seed))
-        out.append(
-            {
-                "scope": scope.name,
-                "rows": cv.n_rows,
-                "configs": cv.n_configs,
-                "cv_r2": cv.cv_r2,
-                "constant_r2": cv.constant_cv_r2,
-                "context_r2": context,
-                "ceiling": seed_variance(ys, groups)["r2_ceiling"],
-                "beats_context": bool(cv.cv_r2 > context + MIN_GAIN),
-            }
-        )
-    return out
-
-
-# A surrogate must beat the context baseline by this much of R^2 to count (the pipeline's margin over the constant).
+# A surrogate worth reading beats the context baseline by at least this much R^2 and is informative.
 MIN_GAIN = 0.05
-TARGETS = ("gap", "j_target", "transfer_ratio")
+TARGETS = ("gap", "transfer_ratio")
 #: Sub-budgets of the pilot: which rows each keeps.
-BUDGETS: dict[str, Any] = {
+BUDGETS: dict[str, Callable[[pd.DataFrame], np.ndarray]] = {
     "the pilot": lambda f: np.ones(len(f), bool),
-    "one seed": lambda f: (f["trial_id"].str.endswith("-s0")).to_numpy(),
+    "one seed": lambda f: f["trial_id"].str.endswith("-s0").to_numpy(),
     "half the configurations": lambda f: (f["config_id"].str[-3:].astype(int) % 2 == 0).to_numpy(),
 }
 
 
+def _measured(runs: list[dict[str, Any]]) -> tuple[float, int]:
+    """CPU seconds and trials of the runs this script measured (a run without counts trained unmeasured trials)."""
+    measured = [r for r in runs if "trials_after" in r]
+    return sum(r["cpu_s"] for r in measured), sum(r["trials_after"] - r["trials_before"] for r in measured)
+
+
+def _model_cpu_s(plan: pd.DataFrame, study: Any) -> pd.Series:
+    """Each planned trial's CPU seconds by ``core_hours.json``'s per-cell rates, scaled to the study's budget."""
+    cells = json.loads((ROOT / "benchmarks" / "results" / "core_hours.json").read_text())["figures"]
+    per_cell = cells["estimate_cpu_clock"]["per_cell"]
+    keys = plan["algorithm"] + "/" + plan["task"] + "/" + plan["direction"]
+    return keys.map(
+        lambda k: per_cell[k]["train_s"] * study.train_steps / 100_000
+        + per_cell[k]["eval_s_at_most"] * study.eval_episodes / 10
+    )
+
+
+def _analyse(rows: pd.DataFrame, workdir: Path, name: str, target: str) -> list[dict[str, Any]]:
+    """``shaprl analyze``'s pipeline (default options) on ``rows`` for ``target``: every scope's trust figures."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from shaprl_ray.analysis.options import AnalysisOptions
+    from shaprl_ray.analysis.pipeline import run_analysis
+    from shaprl_ray.errors import DatasetError
+    from shaprl_ray.store.schema import SCHEMA
+
+    dataset = workdir / f"{name}.parquet"
+    pq.write_table(pa.Table.from_pandas(rows[list(SCHEMA.names)], schema=SCHEMA, preserve_index=False), dataset)
+    try:
+        summary = run_analysis(dataset, workdir / f"{name}-{target}", AnalysisOptions(target=target))
+    except DatasetError:  # too few configurations for any scope's folds
+        return []
+    return [
+        {
+            "scope": s.scope,
+            "rows": s.n_rows,
+            "configs": s.n_configs,
+            "cv_r2": s.cv_r2,
+            "cv_r2_low": s.cv_r2_low,
+            "context_r2": s.context_cv_r2,
+            "ceiling": s.r2_ceiling,
+            "informative": s.informative,
+            "worth_reading": bool(s.informative and (s.hp_gain_r2 or 0.0) >= MIN_GAIN),
+        }
+        for s in summary.surrogates
+    ]
+
+
 def report(out: Path) -> dict[str, Any]:
     """The pilot's cost and the quality of its surrogates, as ``analysis/laptop_pilot.{json,md}``."""
-    from shaprl_ray.analysis.options import AnalysisOptions
-    from shaprl_ray.analysis.pipeline import load, run_analysis
+    import tempfile
+
     from shaprl_ray.store.results import ResultStore, read_results
     from shaprl_ray.study.study import load_study
 
     study = load_study(STUDY)
     rows = read_results(out)
-    planned = len(ResultStore(out).read_plan())
-    cpu = json.loads((out / "cpu.json").read_text())["runs"]
-    trained = len(rows)
-    cpu_s, wall_s = sum(r["cpu_s"] for r in cpu), sum(r["wall_s"] for r in cpu)
+    plan = ResultStore(out).read_plan()
+    runs = json.loads((out / "cpu.json").read_text())["runs"]
+    cpu_s, measured = _measured(runs)
+    if not measured:
+        raise SystemExit(f"laptop_pilot: {out}/cpu.json has no measured run with trials; run `run` first")
+    model = _model_cpu_s(plan, study)
+    trained = plan["trial_id"].isin(rows["trial_id"])
+    per_trial = cpu_s / measured
+    # The measured trials' CPU against the per-cell model's, applied to the whole plan: the cells differ
+    # by less than the model's own spread, and the pilot's trials ran in plan order (see render()).
+    ratio = per_trial / float(model[trained].iloc[-measured:].mean())
     concurrency = json.loads((ROOT / "benchmarks" / "results" / "concurrency.json").read_text())["figures"]
     speedup = float(concurrency["throughput_ratio_trials"])  # 2 trials at once on 2 cores, against 1
-    per_trial = rows.groupby("algorithm")["wall_s"].median().to_dict()
+    plan_cpu_s = float(model.sum()) * ratio
     result: dict[str, Any] = {
         "study": STUDY,
         "command": "python analysis/laptop_pilot.py report --out OUT",
-        "planned_trials": planned,
-        "trained_trials": trained,
+        "planned_trials": len(plan),
+        "trained_trials": len(rows),
+        "measured_trials": measured,
         "failed_trials": int((rows["status"] != "ok").sum()),
+        "cells_trained": rows.groupby(["algorithm", "task"]).size().rename(None).to_dict(),
         "train_steps": study.train_steps,
         "eval_episodes": study.eval_episodes,
         "cpu_s": cpu_s,
-        "wall_s": wall_s,
-        "cpu_s_per_trial": cpu_s / trained,
-        "load_average_at_end": [r["load_average_at_end"][0] for r in cpu],
-        "median_trial_wall_s_loaded": per_trial,
+        "wall_s": sum(r["wall_s"] for r in runs),
+        "nice": [r.get("nice") for r in runs],
+        "load_average_at_end": [r["load_average_at_end"][0] for r in runs],
+        "cpu_s_per_trial": per_trial,
+        "model_cpu_s_per_trial": float(model.mean()),
+        "measured_over_model": ratio,
         "two_core_speedup": speedup,
-        "projected_idle_2_core_hours": planned * cpu_s / trained / speedup / 3600,
-        "j_source": rows.groupby(["algorithm", "task"])["j_source"].median().round(1).to_dict(),
+        "plan_cpu_hours": plan_cpu_s / 3600,
+        "idle_2_core_hours": [plan_cpu_s / 2 / 3600, plan_cpu_s / speedup / 3600],
+        "j_source": {
+            f"{a}/{t}": round(float(v), 1)
+            for (a, t), v in rows.groupby(["algorithm", "task"])["j_source"].median().items()
+        },
         "targets": {},
     }
-    result["j_source"] = {f"{a}/{t}": v for (a, t), v in result["j_source"].items()}
-    options = AnalysisOptions()
-    for target in TARGETS:
-        frame, y, _ = load(out, target)
-        result["targets"][target] = {
-            name: score_scopes(
-                frame[keep(frame)].reset_index(drop=True), y[keep(frame)].reset_index(drop=True), options
-            )
-            for name, keep in BUDGETS.items()
-        }
-    analysis = out / "analysis"
-    t0 = time.perf_counter()
-    summary = run_analysis(out, analysis, options)
-    result["analysis_s"] = time.perf_counter() - t0
-    result["analysis_scopes"] = {s.scope: round(float(s.cv_r2 or np.nan), 3) for s in summary.surrogates}
-    mine = {s["scope"]: round(s["cv_r2"], 3) for s in result["targets"]["gap"]["the pilot"]}
-    assert mine == result["analysis_scopes"], (mine, result["analysis_scopes"])  # the pipeline's own numbers
+    result["cells_trained"] = {f"{a}/{t}": int(n) for (a, t), n in result["cells_trained"].items()}
+    with tempfile.TemporaryDirectory(prefix="laptop-pilot-") as tmp:
+        for target in TARGETS:
+            result["targets"][target] = {}
+            for name, keep in BUDGETS.items():
+                t0 = time.perf_counter()
+                scores = _analyse(rows[keep(rows)].reset_index(drop=True), Path(tmp), name.replace(" ", "-"), target)
+                result["targets"][target][name] = scores
+                if target == "gap" and name == "the pilot":
+                    result["analysis_s"] = time.perf_counter() - t0
     RESULT.with_suffix(".json").write_text(json.dumps(result, indent=2, default=float) + "\n")
     RESULT.with_suffix(".md").write_text(render(result))
     return result
 
 
-def _r2(v: float) -> str:
-    return "—" if not np.isfinite(v) else f"{v:.2f}"
+def _r2(v: float | None) -> str:
+    return "—" if v is None or not np.isfinite(v) else f"{v:.2f}"
 
 
 def render(r: dict[str, Any]) -> str:
     """The first-study page's generated section, from ``analysis/laptop_pilot.json``."""
     done = r["trained_trials"] == r["planned_trials"]
+    cells = ", ".join(f"{k} {n}" for k, n in r["cells_trained"].items())
+    low, high = r["idle_2_core_hours"]
     lines = [
         "# The laptop pilot",
         "",
         f"Generated by `{r['command']}` from a run of the `{r['study']}` preset on this project's shared 2-core "
-        f"development machine: {r['trained_trials']} of its {r['planned_trials']} trials "
-        + (
-            "(the whole study)"
-            if done
-            else "(the run was stopped there; the trials run in plan order, so the last algorithm and task are short)"
-        )
-        + f", {r['failed_trials']} failed.",
+        f"development machine (at nice {max(n or 0 for n in r['nice'])}, beside other work): "
+        f"{r['trained_trials']} of its {r['planned_trials']} trials "
+        + ("(the whole study)" if done else "(stopped there; the trials run in plan order, so the last cells are short)")
+        + f", {r['failed_trials']} failed. Trials per cell: {cells}. The CPU time was measured for the "
+        f"{r['measured_trials']} trials trained under `analysis/laptop_pilot.py run`.",
         "",
         "| cost | measured |",
         "|---|---:|",
-        f"| CPU time, all processes of the sweep (Ray included) | {r['cpu_s'] / 3600:.2f} core-hours |",
-        f"| CPU time per trial ({r['train_steps']:,} steps, {r['eval_episodes']} evaluation episodes per engine) | "
-        f"{r['cpu_s_per_trial']:.0f} s |",
-        f"| wall time on the shared machine (load average about {np.mean(r['load_average_at_end']):.0f}) | "
-        f"{r['wall_s'] / 3600:.1f} h |",
-        f"| **projected wall time of all {r['planned_trials']} trials on an idle 2-core laptop** "
-        f"(2 trials at once run {r['two_core_speedup']:.2f}x one) | **{r['projected_idle_2_core_hours']:.1f} h** |",
-        f"| the analysis (`shaprl analyze`, report included) | {r['analysis_s'] / 60:.1f} min |",
+        f"| CPU time per trial, all processes of the sweep (Ray included; {r['train_steps']:,} steps, "
+        f"{r['eval_episodes']} evaluation episodes per engine) | **{r['cpu_s_per_trial']:.0f} s** |",
+        f"| the same by the per-cell rates of `benchmarks/results/core_hours.json` (training and evaluation only) | "
+        f"{r['model_cpu_s_per_trial']:.0f} s |",
+        f"| the whole study's CPU time (the rates' per-cell mix, scaled by measured / rates = "
+        f"{r['measured_over_model']:.2f}) | {r['plan_cpu_hours']:.2f} core-hours |",
+        f"| **wall time of all {r['planned_trials']} trials on an idle 2-core laptop** (two at once run "
+        f"{r['two_core_speedup']:.2f}x to 2x one) | **{60 * low:.0f} to {60 * high:.0f} min** |",
+        f"| wall time here (shared, low priority: says little) | {r['wall_s'] / 3600:.1f} h |",
+        f"| the analysis (`shaprl analyze`, gap, report included) | {r['analysis_s'] / 60:.1f} min |",
         "",
         "Median source return of the trained policies: "
         + ", ".join(f"{k} {v:g}" for k, v in r["j_source"].items())
         + ".",
         "",
-        "Cross-validated R^2 of each surrogate beside two baselines on the same folds: the constant, and the "
-        "context baseline (the training mean of the row's task x direction: what one knows without a "
-        "configuration). A surrogate is worth reading where it beats the context baseline by "
-        f"{MIN_GAIN} or more; the seed ceiling is the most any model of the configuration can reach.",
+        "What the surrogates can say, per target, for the pilot and for two smaller budgets cut out of it (one "
+        "seed; every other configuration): the cross-validated R^2 (its 95% interval's lower end in brackets), "
+        "the context baseline (each row predicted by its task x direction mean: what one knows without a "
+        "configuration), the seed ceiling (the most any model of the configuration can reach), and whether the "
+        f"scope is worth reading: informative (the report's test) and {MIN_GAIN} or more above the context baseline.",
     ]
     for target, budgets in r["targets"].items():
         lines += ["", f"## Target: {target}", ""]
         lines += [
-            "| rows kept | scope | rows | configurations | CatBoost R^2 | context R^2 | constant R^2 | "
-            "seed ceiling | beats context |",
-            "|---|---|---:|---:|---:|---:|---:|---:|---|",
+            "| rows kept | scope | rows | configurations | CatBoost R^2 | context R^2 | seed ceiling | worth reading |",
+            "|---|---|---:|---:|---:|---:|---:|---|",
         ]
         for budget, scopes in budgets.items():
+            if not scopes:
+                lines.append(f"| {budget} | — | | | too few configurations for the folds | | | no |")
             for s in scopes:
                 lines.append(
-                    f"| {budget} | {s['scope']} | {s['rows']} | {s['configs']} | {_r2(s['cv_r2'])} | "
-                    f"{_r2(s['context_r2'])} | {_r2(s['constant_r2'])} | {_r2(s['ceiling'])} | "
-                    f"{'yes' if s['beats_context'] else 'no'} |"
+                    f"| {budget} | {s['scope']} | {s['rows']} | {s['configs']} | {_r2(s['cv_r2'])} "
+                    f"[{_r2(s['cv_r2_low'])}] | {_r2(s['context_r2'])} | {_r2(s['ceiling'])} | "
+                    f"{'yes' if s['worth_reading'] else 'no'} |"
                 )
     return "\n".join(lines) + "\n"
 

@@ -22,6 +22,7 @@ import tempfile
 import time
 from importlib import metadata
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULT = ROOT / "benchmarks" / "results" / "install.json"
@@ -59,7 +60,7 @@ def main() -> int:
         subprocess.run(["make", ".venv/.installed"], cwd=work, env=env, check=True, capture_output=True)
         wall = time.perf_counter() - start
         venv = work / ".venv"
-        result = {
+        result: dict[str, Any] = {
             "benchmark": "install",
             "machine": {
                 "nproc": os.cpu_count(),

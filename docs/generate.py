@@ -280,7 +280,7 @@ def cli() -> str:
 
     os.environ["COLUMNS"] = "100"  # argparse wraps at the terminal's width: fix it, so the page is stable
     parser = build_parser()
-    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))  # noqa: SLF001
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     parts = ["## `shaprl`", "", "```text", parser.format_help().rstrip(), "```"]
     for name, command in sub.choices.items():
         out = io.StringIO()
@@ -319,7 +319,7 @@ def twin_cards() -> str:
     for name, spec in TASKS.items():
         mj = gym.make(spec.mujoco_id)
         pb = gym.make(spec.pybullet_id)
-        dt = mj.unwrapped.dt
+        dt = float(mj.unwrapped.dt)  # type: ignore[attr-defined]  # MujocoEnv's control period
         assert pb.observation_space == mj.observation_space and pb.action_space == mj.action_space, name
         reward = (
             "1 per step while the pole stands"
@@ -342,7 +342,7 @@ def twin_cards() -> str:
             f"| control period | {dt:g} s ({spec.frame_skip} physics steps of {dt / spec.frame_skip:g} s) |",
             f"| gymnasium v5's definition | {definitions[name].replace('|', chr(92) + '|')} |",
             f"| reward | {reward} |",
-            f"| episode end | terminated as above; truncated at {mj.spec.max_episode_steps} steps |",
+            f"| episode end | terminated as above; truncated at {getattr(mj.spec, 'max_episode_steps', None)} steps |",
             f"| reset noise | `{spec.reset_noise.__name__}`, scale {spec.reset_noise_scale:g} |",
             f"| twin's `gym.make` arguments | `substeps={defaults['substeps']}`, `hold={defaults['hold']}`, "
             f"`engine_parameters={defaults['engine_parameters']}`, `physics={{...}}` (relative scales of "
@@ -365,6 +365,7 @@ def cluster_cost() -> str:
     worker = config["available_node_types"]["cpu_worker"]
     head = config["available_node_types"]["head"]["node_config"]["InstanceType"]
     kind, vcpus, n = worker["node_config"]["InstanceType"], worker["resources"]["CPU"], worker["max_workers"]
+    volume = worker["node_config"]["BlockDeviceMappings"][0]["Ebs"]["VolumeSize"]
     core_hours = data["figures"]["estimate_cpu_clock"]["core_hours"]
     best, worst = core_hours / vcpus, core_hours / (vcpus / 2)
     return "\n".join(
@@ -379,8 +380,8 @@ def cluster_cost() -> str:
             f"- With all {n} workers up, that is {best / n:,.1f} to {worst / n:,.1f} hours of wall time, plus one "
             f"`{head}` head for as long (and the first workers' start, minutes).",
             f"- Cost = worker-hours x the `{kind}` spot price + wall hours x the `{head}` on-demand price + the EBS "
-            f"volumes ({config['available_node_types']['cpu_worker']['node_config']['BlockDeviceMappings'][0]['Ebs']['VolumeSize']}"
-            " GB per node while it runs) + S3 (the dataset is a few MB). Prices change by region and hour: "
+            f"volumes ({volume} GB per node while it runs) + S3 (the dataset is a few MB). "
+            "Prices change by region and hour: "
             f"`aws ec2 describe-spot-price-history --instance-types {kind} --product-descriptions Linux/UNIX "
             "--max-items 5`.",
         ]
@@ -420,7 +421,7 @@ def install() -> str:
 
 
 def laptop_pilot() -> str:
-    """``analysis/laptop_pilot.md`` (written by ``analysis/laptop_pilot.py report``), its title dropped, headings down."""
+    """``analysis/laptop_pilot.md`` (by ``analysis/laptop_pilot.py report``), its title dropped, headings down."""
     path = ROOT / "analysis" / "laptop_pilot.md"
     if not path.is_file():
         return "Not run yet: `python analysis/laptop_pilot.py run --out OUT`, then `... report --out OUT`."
