@@ -141,7 +141,7 @@ def _image(d: dict[str, Any]) -> list[str]:
     return [
         "the image (`docker/Dockerfile`), built and run for real",
         "-",
-        f"{f['size_gb']:.2f} GB; built in {f['build_s'] / 60:.1f} min, the main job in it {f['demo_s'] / 60:.1f} min, "
+        f"{f['size_gb']:.2f} GB; built in {f['build_s'] / 60:.1f} min, the demo in it {f['demo_s'] / 60:.1f} min, "
         f"the smoke study on a 2-container cluster {f['cluster_smoke_s'] / 60:.1f} min",
         "`SHAPRL_IMAGE_RESULTS=1 bash .ci/image` (as root)",
     ]
@@ -157,7 +157,7 @@ def image() -> str:
         f"Measured by CI's image stage on a {m['nproc']}-core machine shared with other work (load "
         f"{m['loadavg_at_start'][0]:.0f}-{m['loadavg_at_end'][0]:.0f}, so upper bounds): the image is "
         f"**{f['size_gb']:.2f} GB** (`podman image inspect`; most of it the venv: torch, CatBoost, Ray, "
-        f"pybullet); the base took {f['base_s']:.0f} s, the build {f['build_s']:.0f} s, the main job in the image "
+        f"pybullet); the base took {f['base_s']:.0f} s, the build {f['build_s']:.0f} s, the demo in the image "
         f"{f['demo_s']:.0f} s, and the smoke study on the two-container cluster {f['cluster_smoke_s']:.0f} s "
         f"(its trials split {f['cluster_train_tasks_by_node'][0]} / {f['cluster_train_tasks_by_node'][1]} "
         "between the nodes)."
