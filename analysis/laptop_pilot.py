@@ -232,6 +232,8 @@ def report(out: Path) -> dict[str, Any]:
         for target in TARGETS:
             result["targets"][target] = {}
             for name, keep in BUDGETS.items():
+                if target != TARGETS[0] and name != "the pilot":
+                    continue  # the smaller budgets for the paper's target only: each analysis takes minutes here
                 t0 = time.perf_counter()
                 scores = _analyse(rows[keep(rows)].reset_index(drop=True), Path(tmp), name.replace(" ", "-"), target)
                 result["targets"][target][name] = scores
@@ -278,8 +280,8 @@ def render(r: dict[str, Any]) -> str:
         + ", ".join(f"{k} {v:g}" for k, v in r["j_source"].items())
         + ".",
         "",
-        "What the surrogates can say, per target, for the pilot and for two smaller budgets cut out of it (one "
-        "seed; every other configuration): the cross-validated R^2 (its 95% interval's lower end in brackets), "
+        "What the surrogates can say, per target, for the pilot and (for the gap) two smaller budgets cut out of "
+        "it (one seed; every other configuration): the cross-validated R^2 (its 95% interval's lower end in brackets), "
         "the context baseline (each row predicted by its task x direction mean: what one knows without a "
         "configuration), the seed ceiling (the most any model of the configuration can reach), and whether the "
         f"scope is worth reading: informative (the report's test) and {MIN_GAIN} or more above the context baseline.",
