@@ -273,7 +273,7 @@ def render(r: dict[str, Any]) -> str:
         f"{r['measured_over_model']:.2f}) | {r['plan_cpu_hours']:.2f} core-hours |",
         f"| **wall time of all {r['planned_trials']} trials on an idle 2-core laptop** (two at once run "
         f"{r['two_core_speedup']:.2f}x to 2x one) | **{60 * low:.0f} to {60 * high:.0f} min** |",
-        f"| wall time here (shared, low priority: says little) | {r['wall_s'] / 3600:.1f} h |",
+        f"| wall time of the measured run(s) here (shared, low priority: says little) | {r['wall_s'] / 3600:.1f} h |",
         f"| the analysis (`shaprl analyze`, gap, report included) | {r['analysis_s'] / 60:.1f} min |",
         "",
         "Median source return of the trained policies: "

@@ -278,15 +278,23 @@ def cli() -> str:
 
     from shaprl_ray.cli import build_parser
 
-    os.environ["COLUMNS"] = "100"  # argparse wraps at the terminal's width: fix it, so the page is stable
-    parser = build_parser()
-    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    parts = ["## `shaprl`", "", "```text", parser.format_help().rstrip(), "```"]
-    for name, command in sub.choices.items():
-        out = io.StringIO()
-        with contextlib.redirect_stdout(out):
-            command.print_help()
-        parts += ["", f"## `shaprl {name}`", "", "```text", out.getvalue().rstrip(), "```"]
+    # argparse wraps at the terminal's width: fix it while rendering, so the page is the same everywhere.
+    columns = os.environ.get("COLUMNS")
+    os.environ["COLUMNS"] = "100"
+    try:
+        parser = build_parser()
+        sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+        parts = ["## `shaprl`", "", "```text", parser.format_help().rstrip(), "```"]
+        for name, command in sub.choices.items():
+            out = io.StringIO()
+            with contextlib.redirect_stdout(out):
+                command.print_help()
+            parts += ["", f"## `shaprl {name}`", "", "```text", out.getvalue().rstrip(), "```"]
+    finally:
+        if columns is None:
+            del os.environ["COLUMNS"]
+        else:
+            os.environ["COLUMNS"] = columns
     return "\n".join(parts)
 
 
