@@ -28,8 +28,6 @@ from shaprl_ray.study.study import PRESETS, load_study, parse_study
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCUMENTS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
-#: Made by another branch of issue 18 (the report's screenshot); linked here before it lands.
-PRODUCED_ELSEWHERE = {ROOT / "docs" / "images" / "report-first-screen.png"}
 #: Tools the docs run that need a cloud, a cluster or a registry: only the repository files they name are checked.
 EXTERNAL = {"ray", "aws", "kubectl", "docker", "git", "mkdir", "tail", "scp"}
 FENCE = re.compile(r"^ {0,3}(```+)(.*)$")
@@ -92,8 +90,7 @@ def link_errors(path: Path, text: str) -> list[str]:
         file_part, _, anchor = target.partition("#")
         resolved = (path.parent / file_part).resolve() if file_part else path
         if not resolved.exists():
-            if resolved not in PRODUCED_ELSEWHERE:
-                errors.append(f"{target}: no such file")
+            errors.append(f"{target}: no such file")
             continue
         if anchor and resolved.suffix == ".md" and anchor not in anchors(resolved):
             errors.append(f"{target}: no heading #{anchor} in {resolved.name}")
