@@ -227,7 +227,7 @@ def _report(p: argparse.ArgumentParser) -> None:
 
 
 def _sweep(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--study", required=True, help="preset (paper, small, smoke) or a .toml/.yaml study file")
+    p.add_argument("--study", required=True, help="a preset (docs/studies.md lists them) or a .toml/.yaml study file")
     p.add_argument("--out", required=True, help="output folder or URI (s3://...); rerun to resume")
     p.add_argument("--max-concurrent", type=int, default=None, help="cap on trials at once (default: all CPUs)")
     p.add_argument("--address", default=None, help="Ray cluster address (default: an embedded local Ray)")
@@ -258,7 +258,7 @@ def _validate(p: argparse.ArgumentParser) -> None:
     p.add_argument("analysis", help="analysis folder (holds summary.json)")
     p.add_argument("--out", required=True, help="output folder for the validation trials and report")
     p.add_argument("--seeds", type=int, default=3, help="seeds K, the same for every configuration of a context")
-    p.add_argument("--random", type=int, default=10, help="random control configurations R per algorithm and context")
+    p.add_argument("--random", type=int, default=10, help="random configurations R per algorithm and context (default: %(default)s)")
     p.add_argument("--train-steps", type=int, help="training budget (default: the analysed study's)")
     p.add_argument("--eval-episodes", type=int, help="evaluation episodes (default: the analysed study's)")
     p.add_argument("--target", choices=list(TARGETS), help="default: the analysis's target")
@@ -312,7 +312,7 @@ Command = tuple[str, Callable[[argparse.ArgumentParser], None], Callable[[argpar
 
 #: Every subcommand: name -> (one-line help, its arguments, its function), in the order ``--help`` lists them.
 COMMANDS: dict[str, Command] = {
-    "demo": ("the main job: sweep a study on a local Ray, analyse it, write the report", _demo, cmd_demo),
+    "demo": ("the demo: sweep a study on a local Ray, analyse it, write the report", _demo, cmd_demo),
     "transfer": ("train PPO in each engine and evaluate it in both", _transfer, cmd_transfer),
     "import": ("translate another study's published results into a dataset", _import, cmd_import),
     "analyze": ("fit, validate and explain surrogates of a dataset; write a report", _analyze, cmd_analyze),

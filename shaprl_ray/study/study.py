@@ -3,7 +3,7 @@
 A study file names a subset of the paper's grid and the budgets; every key it omits takes the
 ``paper`` preset's value, and ``preset = "small"`` starts from another preset instead::
 
-    preset = "small"             # optional: start from a preset (paper, small, smoke)
+    preset = "small"             # optional: start from a preset (docs/studies.md)
     name = "my-study"
     algorithms = ["PPO", "SAC"]  # PPO, A2C, DDPG, SAC
     tasks = ["Hopper"]           # InvertedPendulum, HalfCheetah, Hopper, Walker2d
