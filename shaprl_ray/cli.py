@@ -258,7 +258,9 @@ def _validate(p: argparse.ArgumentParser) -> None:
     p.add_argument("analysis", help="analysis folder (holds summary.json)")
     p.add_argument("--out", required=True, help="output folder for the validation trials and report")
     p.add_argument("--seeds", type=int, default=3, help="seeds K, the same for every configuration of a context")
-    p.add_argument("--random", type=int, default=10, help="random configurations R per context (default: %(default)s)")
+    p.add_argument(
+        "--random", type=int, default=10, help="random configs R per algorithm x context (default: %(default)s)"
+    )
     p.add_argument("--train-steps", type=int, help="training budget (default: the analysed study's)")
     p.add_argument("--eval-episodes", type=int, help="evaluation episodes (default: the analysed study's)")
     p.add_argument("--target", choices=list(TARGETS), help="default: the analysis's target")

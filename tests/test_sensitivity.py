@@ -184,6 +184,7 @@ def _study_with_model(out: Path) -> Path:
         "status": "ok",
         "model_path": store.uri("models", "t-s0.zip"),
         "provenance": "shaprl-ray",
+        "testbed": "twin",
     }
     store.write_rows([row], name="all")
     return path

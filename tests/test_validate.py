@@ -129,6 +129,7 @@ def dataset_rows(context: str, configs: list[dict], gaps: list[list[float | None
                     "gap": gap,
                     "status": "failed" if gap is None else "ok",
                     "provenance": "shaprl-ray",
+                    "testbed": "twin",
                 }
             )
     return rows
