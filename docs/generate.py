@@ -117,9 +117,11 @@ def _analysis(d: dict[str, Any]) -> list[str]:
     f = d["figures"]
     return [
         f"whole analysis of the {f['rows']:,} published rows, report included",
-        f"< {f['target_s']:.0f} s",
-        f"**{f['analysis_s']:.1f} s** ({f['ratio_analysis_to_bare_fit']:.0f}x one bare CatBoost fit of the same "
-        f"data, {f['bare_catboost_fit_s']:.2f} s)",
+        f"< {f['target_s']:.0f} s on the idle machine ({f['target_ratio']:.0f} bare fits)",
+        f"**{f['ratio_analysis_to_bare_fit']:.0f} bare CatBoost fits** of the same data, "
+        f"{f['projected_idle_s']:.0f} s projected on the idle machine"
+        + ("" if f["under_target"] else " (not met)")
+        + f"; {f['analysis_s']:.0f} s measured here under load (a fit {f['bare_catboost_fit_s']:.2f} s)",
         "`python benchmarks/bench_analysis.py`",
     ]
 
