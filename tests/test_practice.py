@@ -215,9 +215,7 @@ def test_conformal_coverage_is_near_the_level(analysed: tuple[Path, Summary]) ->
 def test_render_practice_gives_the_fragment_and_the_markdown(analysed: tuple[Path, Summary], tmp_path: Path) -> None:
     _, summary = analysed
     fragment = render_practice(summary, tmp_path)
-    # Plotly's bundle is a file beside the figures, loaded once, not inlined into the page.
-    assert fragment.count('src="figures/plotly.min.js"') == 1 and "plotly.js v" not in fragment
-    assert (tmp_path / "figures" / "plotly.min.js").read_text().count("plotly.js v") == 1
+    assert fragment.count("plotly.js v") == 1
     assert '<section id="practice-tunability" data-filtered>' in fragment and "<html" not in fragment
     markdown = (tmp_path / PRACTICE_MARKDOWN).read_text()
     assert "| A2C |" in markdown and "held-out coverage" in markdown

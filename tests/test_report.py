@@ -35,6 +35,12 @@ def analysed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Summary, Path]:
     return run_analysis(data, out, fast()), out
 
 
+def _page(out: Path) -> str:
+    """The report's markup as a reader's eye parses it: the scripts (Plotly's inlined bundle, with
+    tables and links of its own inside strings) left out."""
+    return re.sub(r"<script\b[^>]*>.*?</script>", "", (out / REPORT_FILE).read_text(), flags=re.S)
+
+
 def _cells(page: str, tag: str, attributes: str = "") -> list[str]:
     """The text of every ``tag`` element whose attributes start with ``attributes``."""
     found = re.findall(rf"<{tag}{attributes}[^>]*>(.*?)</{tag}>", page, re.S)
@@ -44,13 +50,13 @@ def _cells(page: str, tag: str, attributes: str = "") -> list[str]:
 def test_the_practice_section_is_there_only_when_given(analysed: tuple[Summary, Path]) -> None:
     summary, out = analysed
     assert summary.practice is not None  # fast() runs the practitioner's stage, and the page shows it
-    page = (out / REPORT_FILE).read_text()
+    page = _page(out)
     assert '<section id="practice">' in page and 'href="#practice"' in page
     render_report(summary, out, practice_html="")
-    page = (out / REPORT_FILE).read_text()
+    page = _page(out)
     assert 'id="practice"' not in page and 'href="#practice"' not in page
     render_report(summary, out, practice_html='<p id="practice-fragment">Use <b>PPO</b></p>')
-    page = (out / REPORT_FILE).read_text()
+    page = _page(out)
     assert '<section id="practice">' in page and '<a href="#practice">In practice</a>' in page
     assert '<p id="practice-fragment">Use <b>PPO</b></p>' in page  # trusted markup, not escaped
     assert page.index('href="#selection"') < page.index('href="#practice"') < page.index('href="#provenance"')
@@ -58,7 +64,7 @@ def test_the_practice_section_is_there_only_when_given(analysed: tuple[Summary, 
 
 def test_tables_are_in_words_with_three_significant_digits(analysed: tuple[Summary, Path]) -> None:
     _, out = analysed
-    page = (out / REPORT_FILE).read_text()
+    page = _page(out)
     headers = _cells(page, "th")
     # Column names in words: no summary.json key (J_source and J_target are the paper's symbols).
     assert [h for h in headers if re.search(r"\b[a-z]+_[a-z_0-9]+\b", h)] == []
@@ -74,7 +80,7 @@ def test_tables_are_in_words_with_three_significant_digits(analysed: tuple[Summa
 
 def test_the_machine_readable_detail_is_linked(analysed: tuple[Summary, Path]) -> None:
     _, out = analysed
-    page = (out / REPORT_FILE).read_text()
+    page = _page(out)
     links = set(re.findall(r'href="([^"#]+)"', page))
     assert "summary.json" in links and "shap/pooled.parquet" in links
     assert all((out / link).exists() for link in links), links
@@ -97,8 +103,8 @@ def test_provenance_of_imported_rows_says_not_recorded(analysed: tuple[Summary, 
     )
     rows = dict(provenance_rows(imported))
     assert rows["Command"] == "not recorded" and rows["Training budget (environment steps)"] == "1000"
-    render_report(imported, out, practice_html="")  # Plotly's inlined bundle is full of "[]"
-    page = (out / REPORT_FILE).read_text()
+    render_report(imported, out)
+    page = _page(out)
     assert "<td>not recorded</td>" in page and "[]" not in page
     # The rows of this analysis: twin rows without a recorded version, the command that ran it.
     assert describe_testbed(summary)[0].startswith("twin") and dict(provenance_rows(summary))["Command"] != ""

@@ -287,13 +287,10 @@ def _transfer_rows(section: PracticeSection) -> dict[str, dict[str, float | None
     return rows
 
 
-def render_section(
-    section: PracticeSection, target_label: str, include_plotly: bool = True, plotly_src: str | None = None
-) -> str:
+def render_section(section: PracticeSection, target_label: str, include_plotly: bool = True) -> str:
     """The practitioner's sections as one HTML fragment, figures and filter script included.
 
     :param include_plotly: inline Plotly's bundle (once per page: pass False if the page has it).
-    :param plotly_src: load Plotly's bundle from this (relative) URL instead of inlining it.
     """
     figures = {name: _html(make(section), f"practice-fig-{name}") for name, make in FIGURES.items()}
     algorithms = list(section.defaults)
@@ -310,8 +307,7 @@ def render_section(
             units=list(dict.fromkeys(c.unit for c in section.conformal)),
             worth_tuning=worth_tuning(section),
             transfer=_transfer_rows(section),
-            plotly=plotly_script() if include_plotly and plotly_src is None else "",
-            plotly_src=plotly_src,
+            plotly=plotly_script() if include_plotly else "",
             filter_script=FILTER_SCRIPT,
             all_contexts=ALL_CONTEXTS,
         )

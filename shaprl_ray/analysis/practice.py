@@ -343,24 +343,18 @@ def jackknife(point: float, replicates: Sequence[float], held_out_share: float) 
     return float(table["ci_low"].iloc[0]), float(table["ci_high"].iloc[0])
 
 
-PLOTLY_FILE = "plotly.min.js"
-
-
 def render_practice(summary: Summary, out: str | os.PathLike) -> str:
-    """The practitioner's sections of ``summary`` as one HTML fragment, for the report's page; ``""``
-    where the stage did not run. Writes their headline tables as Markdown to ``<out>/practice.md``
-    and Plotly's bundle to ``<out>/figures/plotly.min.js`` (the page loads it from there: offline,
-    and 4.6 MiB the page itself does not carry).
+    """The practitioner's sections of ``summary`` as one HTML fragment (Plotly's bundle inlined once),
+    for the report's page; ``""`` where the stage did not run. Writes their headline tables as
+    Markdown to ``<out>/practice.md`` beside it.
     """
     if summary.practice is None:
         return ""
-    from shaprl_ray.analysis.interactive import plotly_script, render_section  # plotly
+    from shaprl_ray.analysis.interactive import render_section  # plotly
 
-    figures = Path(out) / "figures"
-    figures.mkdir(parents=True, exist_ok=True)
+    Path(out).mkdir(parents=True, exist_ok=True)
     (Path(out) / PRACTICE_MARKDOWN).write_text("\n".join(readme_tables(summary.practice, summary.target.label)) + "\n")
-    (figures / PLOTLY_FILE).write_text(plotly_script())
-    return render_section(summary.practice, summary.target.label, plotly_src=f"figures/{PLOTLY_FILE}")
+    return render_section(summary.practice, summary.target.label)
 
 
 def _g(v: float | None) -> str:
