@@ -108,6 +108,9 @@ def test_provenance_of_imported_rows_says_not_recorded(analysed: tuple[Summary, 
     assert "<td>not recorded</td>" in page and "[]" not in page
     # The rows of this analysis: twin rows without a recorded version, the command that ran it.
     assert describe_testbed(summary)[0].startswith("twin") and dict(provenance_rows(summary))["Command"] != ""
+    # A twin version points at its datasheet (issue 11); the paper's testbed has none to point at.
+    assert "docs/twins.md" in dict(provenance_rows(summary))["Twin physics version"]
+    assert "docs/twins.md" not in dict(provenance_rows(imported))["Twin physics version"]
 
 
 def test_a_validation_adds_what_was_measured(analysed: tuple[Summary, Path], tmp_path: Path) -> None:

@@ -434,6 +434,10 @@ def describe_testbed(summary: Summary) -> tuple[str, str]:
     return NOT_RECORDED, NOT_RECORDED
 
 
+#: Where a twin version's measured fidelity is: the datasheet page and the command that measures it.
+TWIN_DATASHEET = "its datasheet: docs/twins.md of shaprl-ray, or `shaprl twins` to measure it again"
+
+
 def provenance_rows(summary: Summary) -> list[tuple[str, str]]:
     """What was run, how and when, as (item, value) rows in words."""
     study = summary.study
@@ -444,7 +448,7 @@ def provenance_rows(summary: Summary) -> list[tuple[str, str]]:
         ("Dataset", summary.dataset),
         ("Row provenance", _join(study.provenance)),
         ("Testbed", testbed),
-        ("Twin physics version", twin),
+        ("Twin physics version", twin if twin.startswith("none") else f"{twin} ({TWIN_DATASHEET})"),
         ("Algorithms", _join(study.algorithms)),
         ("Tasks × directions", f"{_join(study.tasks)} × {_join(study.directions)}"),
         ("Rows (trained policies)", str(study.n_rows)),
