@@ -565,6 +565,28 @@ def _verdicts(trials: _Trials, members: Sequence[str], sign: float) -> list[dict
     return out
 
 
+def conformal_half_widths(summary: Summary) -> tuple[dict[tuple[str, str], float], float | None]:
+    """The analysis's conformal half-widths of a seed mean per (scope, ``task/direction``), and
+    their level; empty where it ran no practice stage."""
+    if summary.practice is None:
+        return {}, None
+    widths, level = {}, None
+    for record in summary.practice.conformal:
+        if record.unit != "seed means":
+            continue
+        level = record.level
+        widths.update({(record.scope, cell): float(w) for cell, w in record.half_width.items() if w is not None})
+    return widths, level
+
+
+def _with_conformal(entry: ValidatedSelection, widths: Mapping[tuple[str, str], float]) -> ValidatedSelection:
+    width = widths.get((entry.scope, entry.context))
+    if width is None or entry.predicted is None or entry.measured_mean is None or math.isnan(entry.measured_mean):
+        return entry
+    inside = abs(entry.measured_mean - entry.predicted) <= width
+    return entry.model_copy(update={"conformal_half_width": width, "within_conformal": bool(inside)})
+
+
 def validation_report(
     frame: pd.DataFrame,
     plan: Mapping[str, Any],
@@ -575,11 +597,16 @@ def validation_report(
     dataset: str | None = None,
     space_source: str = "Table 1",
     warnings: Sequence[str] = (),
+    conformal: Mapping[tuple[str, str], float] | None = None,
+    conformal_level: float | None = None,
 ) -> ValidationReport:
     """Judge every selection of ``plan`` on the validation rows in ``frame`` (see the module docstring).
 
     :param plan: :func:`validation_plan`'s plan (seeds per context, arms by config_id).
     :param refs: the transfer ratio's reference returns per (task, engine); default: this frame's.
+    :param conformal: the analysis's conformal half-width of a seed mean per (scope, context)
+        (:func:`conformal_half_widths`), at ``conformal_level``: each selection's measured mean
+        is checked against its predicted one +- that, and the report gives the coverage.
     :return: the report; without verdicts (``complete`` False) where a planned trial has no row.
     """
     t = get_target(target)
@@ -620,9 +647,14 @@ def validation_report(
         sign = -1.0 if t.lower_is_better == (goal == "best") else 1.0
         entries += [_selection_entry(trials, cid, sign) for cid in members]
         verdicts += _verdicts(trials, members, sign)
+    entries = [_with_conformal(e, conformal or {}) for e in entries]
+    checked = [e.within_conformal for e in entries if e.within_conformal is not None]
     adjusted = holm([v["p_value"] for v in verdicts])
     return report.model_copy(
         update={
+            "conformal_level": conformal_level if checked else None,
+            "conformal_coverage": float(np.mean(checked)) if checked else None,
+            "conformal_n": len(checked),
             "failure_rates": {str(k): float(v) for k, v in kinds.groupby("kind")["failed"].mean().items()},
             "arms": [trials.arm_result(cid) for cid in sorted(arms)],
             "selections": entries,
@@ -726,6 +758,7 @@ def run_validation(
         RunOptions(max_concurrent=max_concurrent, address=address, name="validate", progress=progress),
         already_done=len(rows) - len(todo),
     )
+    widths, level = conformal_half_widths(summary)
     report = validation_report(
         read_results(out),
         plan,
@@ -735,6 +768,8 @@ def run_validation(
         dataset=str(dataset),
         space_source=analysed.space_source,
         warnings=warnings,
+        conformal=widths,
+        conformal_level=level,
     )
     write_validation(report, out)
     (out / REPORT_MD).write_text(render_markdown(report))
@@ -813,6 +848,12 @@ def render_markdown(report: ValidationReport) -> str:
             f"{e.n_controls} | {_f(e.rank, '.1f')} | {_f(e.control_mean)} | {_f(e.default_mean)} | "
             f"{_f(e.incumbent_mean)} ({_f(e.incumbent_recorded)}) |"
         )
+    if report.conformal_coverage is not None:
+        lines += [
+            "",
+            f"Conformal intervals of the analysis ({_f(report.conformal_level, '.0%')} nominal): "
+            f"{_f(report.conformal_coverage, '.0%')} of {report.conformal_n} measured selection means lie inside.",
+        ]
     lines += [
         "",
         f"Verdicts: one-sided, Holm-adjusted across the {len(report.verdicts)} verdicts at {ALPHA:g}.",

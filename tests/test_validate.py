@@ -423,3 +423,25 @@ def test_validate_trains_every_arm_with_common_seeds_as_validation_rows(ray_loca
     assert (out / "validation.md").read_text().startswith("# Closed-loop validation")
     run_validation(analysis, out, seeds=2, random_configs=2, progress="off")  # resume: nothing new
     assert len(read_results(out)) == 12
+
+
+def test_conformal_coverage_is_checked_on_the_freshly_trained_selections() -> None:
+    sels = [
+        _selection("PPO", "best", PPO_BEST, dict.fromkeys(CONTEXTS, -1.0)),
+        _selection("PPO", "worst", PPO_WORST, dict.fromkeys(CONTEXTS, 9.0)),
+    ]
+    plan = _plan(sels, seeds=3, random_configs=3)
+
+    def measured(cid: str, arm: dict) -> float:  # best: 19 below its prediction; worst: 1 above
+        return {"best": -20.0, "worst": 10.0}.get(arm.get("goal", ""), 0.0) if arm["arm"] == "selected" else 5.0
+
+    frame = validation_frame(plan, measured, noise=0.01)
+    widths = {("PPO", c): 5.0 for c in CONTEXTS}  # covers the worst's miss of 1, not the best's of 19
+    report = validation_report(frame, plan, "gap", conformal=widths, conformal_level=0.9)
+    inside = {(e.goal, e.context): e.within_conformal for e in report.selections}
+    assert inside == {**{("best", c): False for c in CONTEXTS}, **{("worst", c): True for c in CONTEXTS}}
+    assert report.conformal_coverage == pytest.approx(0.5) and report.conformal_n == 2 * len(CONTEXTS)
+    assert report.conformal_level == 0.9 and all(e.conformal_half_width == 5.0 for e in report.selections)
+    # Without the analysis's intervals nothing is claimed.
+    bare = validation_report(frame, plan, "gap")
+    assert bare.conformal_coverage is None and all(e.within_conformal is None for e in bare.selections)

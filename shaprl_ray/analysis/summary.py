@@ -636,6 +636,11 @@ class ValidatedSelection(Record):
     incumbent_mean: Number = None
     incumbent_recorded: Number = None
     """The incumbent's seed mean in the analysed dataset (its failures counted as the worst value)."""
+    conformal_half_width: Number = None
+    """Half-width of the analysis's conformal interval for a seed mean in this context (target
+    units); None where the analysis ran no practice stage for the scope."""
+    within_conformal: bool | None = None
+    """Whether ``measured_mean`` lies within ``predicted`` +- ``conformal_half_width``."""
 
 
 class ValidationVerdict(Record):
@@ -685,6 +690,13 @@ class ValidationReport(Record):
     selections: list[ValidatedSelection]
     verdicts: list[ValidationVerdict]
     warnings: list[str]
+    conformal_level: Number = None
+    """Nominal coverage of the analysis's conformal intervals (None: it made none)."""
+    conformal_coverage: Number = None
+    """Share of the selections' measured means inside their conformal intervals: the intervals'
+    coverage on freshly trained configurations (to read against ``conformal_level``)."""
+    conformal_n: int = 0
+    """How many selection x context means that coverage counts."""
 
 
 def write_validation(report: ValidationReport, out: str | os.PathLike) -> Path:
