@@ -572,7 +572,7 @@ def conformal_half_widths(summary: Summary) -> tuple[dict[tuple[str, str], float
         return {}, None
     widths, level = {}, None
     for record in summary.practice.conformal:
-        if record.unit != "seed means":
+        if record.unit != "config":  # the seed mean of a configuration, what validate measures
             continue
         level = record.level
         widths.update({(record.scope, cell): float(w) for cell, w in record.half_width.items() if w is not None})

@@ -236,3 +236,14 @@ def test_the_stage_is_optional_and_its_flags_come_from_its_options(tmp_path: Pat
     only_contexts = run_analysis(data, tmp_path / "contexts", fast(report=False, scopes=("task_direction",)))
     assert only_contexts.practice is None
     assert any(s.what == "practitioner's stage" for s in only_contexts.skipped)
+
+
+def test_a_held_out_task_whose_training_target_is_constant_gets_the_constant(tmp_path: Path) -> None:
+    # The demo's shape: one configuration per context, so every within-context rank is 1 and the
+    # leave-one-task-out fits see a constant target, which CatBoost refuses to fit.
+    contexts = (("Hopper", "mj2pb"), ("Hopper", "pb2mj"), ("Walker2d", "mj2pb"), ("Walker2d", "pb2mj"))
+    data = write_synthetic(tmp_path / "d", algorithms=("PPO",), configs=1, contexts=contexts)
+    summary = run_analysis(data, tmp_path / "a", replace(fast(), report=False, scopes=("algorithm",)))
+    assert summary.practice is not None
+    loto = [t for t in summary.practice.loto if t.algorithm == "PPO"]
+    assert loto and all(t.spearman is None or np.isnan(t.spearman) for t in loto)  # a constant ranks nothing

@@ -126,6 +126,10 @@ def held_out_coverage(
 ) -> Coverage:
     """Calibrate on the scores of all configurations but a fold's, count the fold's covered, in turn."""
     scores = conformity_scores(y, oof, groups, cells, unit)
+    folds = min(folds, scores["group"].nunique())  # a small study: one configuration per fold
+    if folds < 2:
+        nan = float("nan")
+        return Coverage(level=level, unit=unit, coverage=nan, by_cell={}, n=0, mean_half_width=nan)
     covered = np.zeros(len(scores), bool)
     width = np.zeros(len(scores))
     splitter = GroupKFold(n_splits=folds, shuffle=True, random_state=seed)

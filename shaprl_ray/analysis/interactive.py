@@ -12,6 +12,7 @@ the numbers with their intervals.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from typing import Any
 
@@ -44,6 +45,11 @@ document.addEventListener("DOMContentLoaded", function () {
   });
 });
 """
+
+
+def _n(value: float | None, spec: str = ".3g") -> str:
+    """``value`` in ``spec``; ``n/a`` where a small study left it undefined (None or NaN)."""
+    return "n/a" if value is None or not math.isfinite(value) else format(value, spec)
 
 
 def plotly_script() -> str:
@@ -93,7 +99,7 @@ def fig_tunability(section: PracticeSection) -> Any:
         names = [*t.single, "all together"]
         estimates = [*t.single.values(), t.gain]
         plus, minus = _error(estimates)
-        text = [f"{e.value:.3g} [{e.low or 0:.3g}, {e.high or 0:.3g}]" for e in estimates]
+        text = [f"{_n(e.value)} [{_n(e.low)}, {_n(e.high)}]" for e in estimates]
         fig.add_bar(
             x=names,
             y=[e.value for e in estimates],
@@ -114,7 +120,7 @@ def fig_ablation(section: PracticeSection) -> Any:
     for a in section.ablation:
         x = ["SB3 defaults", *(f"+ {s.hyperparameter}" for s in a.path)]
         y = [0.0, *(s.gain for s in a.path)]
-        text = ["", *(f"{s.hyperparameter} = {s.value:.3g}" for s in a.path)]
+        text = ["", *(f"{s.hyperparameter} = {_n(s.value)}" for s in a.path)]
         fig.add_scatter(
             x=x,
             y=y,
@@ -179,7 +185,7 @@ def fig_loto(section: PracticeSection) -> Any:
             y=[x.spearman for x in scores],
             name="fitted on the other tasks",
             meta={"algorithm": algorithm},
-            hovertext=[f"p {x.p:.3g}, top pick beats {x.top_percentile:.0%}" for x in scores],
+            hovertext=[f"p {_n(x.p)}, top pick beats {_n(x.top_percentile, '.0%')}" for x in scores],
             hovertemplate="%{x}: rho %{y:.2f} (%{hovertext})<extra></extra>",
         )
         fig.add_bar(

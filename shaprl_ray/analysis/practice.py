@@ -357,6 +357,13 @@ def render_practice(summary: Summary, out: str | os.PathLike) -> str:
     return render_section(summary.practice, summary.target.label)
 
 
+def _with_p(value: float | None, p: float | None) -> str:
+    """``value (p p)``, or ``n/a`` where too few contexts or configurations left it undefined."""
+    if value is None or not np.isfinite(value):
+        return "n/a"
+    return f"{value:.2f}" + ("" if p is None or not np.isfinite(p) else f" (p {p:.3f})")
+
+
 def _g(v: float | None) -> str:
     return "n/a" if v is None else f"{v:.3g}"
 
@@ -414,8 +421,8 @@ def readme_tables(section: PracticeSection, target_label: str) -> list[str]:
                 f"{np.mean(ref):.2f}" if ref else "n/a",
                 f"{np.mean(top):.2f}" if top else "n/a",
                 f"{np.mean(lodo):.2f}" if lodo else "n/a",
-                f"{w.w:.2f} (p {w.p:.3f})",
-                f"{cc.mean_spearman:.2f} (p {cc.p:.3f})",
+                _with_p(w.w, w.p),
+                _with_p(cc.mean_spearman, cc.p),
             ]
         )
     header = ["algorithm", "leave-one-task-out rho", "in-context rho", "top pick percentile"]

@@ -187,13 +187,22 @@ def _predictor(model: Any, features: FeatureSet) -> Predict:
     return lambda rows: np.asarray(model.predict(pool(design_matrix(rows, features), features)))
 
 
+def _fit_predictor(X: pd.DataFrame, y: np.ndarray, features: FeatureSet, params: SurrogateParams) -> Predict:
+    """:func:`_predictor` of a surrogate fitted on (X, y); the mean of y where CatBoost refuses to fit:
+    every y the same, or every feature constant (a small study's context with one configuration)."""
+    if np.ptp(y) == 0 or (X.nunique(dropna=False) <= 1).all():
+        value = float(np.mean(y))
+        return lambda rows: np.full(len(rows), value)
+    return _predictor(fit_catboost(X, y, features, params), features)
+
+
 def _fitter(d: ScopeData, without: str) -> Any:
     """Fits the scope's surrogate on (rows, target) without the categorical feature ``without``."""
 
     def fit(rows: pd.DataFrame, y: np.ndarray) -> Predict:
         found = feature_set(rows)
         features = FeatureSet(tuple(c for c in found.categorical if c != without), found.numeric)
-        return _predictor(fit_catboost(design_matrix(rows, features), y, features, d.params), features)
+        return _fit_predictor(design_matrix(rows, features), y, features, d.params)
 
     return fit
 
@@ -223,7 +232,7 @@ def practice_task(
     for name, values in d.other_targets.items():
         ok = np.isfinite(values)
         if ok.sum() >= 2 and name not in others:
-            others[name] = _predictor(fit_catboost(d.X[ok], values[ok], features, d.params), features)
+            others[name] = _fit_predictor(d.X[ok], values[ok], features, d.params)
     first = d.folds[0]
     n_cfg = len(np.unique(d.groups))
     held_out = float(np.mean([len(np.unique(d.groups[test])) for _, test in first])) / n_cfg
