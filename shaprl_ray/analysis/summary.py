@@ -15,7 +15,7 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, TypeVar
 
 import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError
@@ -699,66 +699,58 @@ class ValidationReport(Record):
     """How many selection x context means that coverage counts."""
 
 
-def write_validation(report: ValidationReport, out: str | os.PathLike) -> Path:
-    """Write ``report`` as ``<out>/validation.json`` (written whole: a temporary file, then renamed)."""
-    path = Path(out) / VALIDATION_FILE
-    tmp = path.with_name(f".{VALIDATION_FILE}.tmp")
-    tmp.write_text(json.dumps(report.model_dump(mode="json"), indent=2, allow_nan=False) + "\n")
+M = TypeVar("M", bound=BaseModel)
+
+
+def _write_model(model: BaseModel, path: Path) -> Path:
+    """Write ``model`` as JSON to ``path`` whole: a temporary file beside it, then renamed."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(model.model_dump(mode="json"), indent=2, allow_nan=False) + "\n")
     tmp.replace(path)
     return path
 
 
-def read_validation(out: str | os.PathLike) -> ValidationReport:
-    """The validated ``validation.json`` of a validation folder; a one-line :class:`ShaprlError` otherwise."""
-    path = Path(out) / VALIDATION_FILE
+def _read_model(model: type[M], path: Path, version: int, what: str, missing: str, stale: str = "") -> M:
+    """The validated ``model`` in ``path``; a one-line :class:`ShaprlError` for a missing file
+    (``missing``), bad JSON, another ``schema_version`` (``what`` names the schema, ``stale`` says
+    what to do) or a field that breaks the schema."""
     if not path.is_file():
-        raise ShaprlError(f"{out}: no {VALIDATION_FILE} (run `shaprl validate` first)")
+        raise ShaprlError(missing)
     try:
         data = json.loads(path.read_text())
     except json.JSONDecodeError as exc:
         raise ShaprlError(f"{path}: not JSON ({exc})") from None
-    version = data.get("schema_version") if isinstance(data, dict) else None
-    if version != VALIDATION_SCHEMA_VERSION:
-        raise ShaprlError(
-            f"{path}: validation schema version {version!r}, this shaprl-ray reads {VALIDATION_SCHEMA_VERSION}"
-        )
+    found = data.get("schema_version") if isinstance(data, dict) else None
+    if found != version:
+        raise ShaprlError(f"{path}: {what} schema version {found!r}, this shaprl-ray reads {version}{stale}")
     try:
-        return ValidationReport.model_validate(data)
+        return model.model_validate(data)
     except ValidationError as exc:
         first = exc.errors()[0]
         raise ShaprlError(f"{path}: {'.'.join(str(p) for p in first['loc'])}: {first['msg']}") from None
 
 
+def write_validation(report: ValidationReport, out: str | os.PathLike) -> Path:
+    """Write ``report`` as ``<out>/validation.json`` (written whole: a temporary file, then renamed)."""
+    return _write_model(report, Path(out) / VALIDATION_FILE)
+
+
+def read_validation(out: str | os.PathLike) -> ValidationReport:
+    """The validated ``validation.json`` of a validation folder; a one-line :class:`ShaprlError` otherwise."""
+    missing = f"{out}: no {VALIDATION_FILE} (run `shaprl validate` first)"
+    return _read_model(ValidationReport, Path(out) / VALIDATION_FILE, VALIDATION_SCHEMA_VERSION, "validation", missing)
+
+
 def write_summary(summary: Summary, out: str | os.PathLike) -> Path:
     """Write ``summary`` as ``<out>/summary.json`` (written whole: a temporary file, then renamed)."""
-    path = Path(out) / SUMMARY_FILE
-    tmp = path.with_name(f".{SUMMARY_FILE}.tmp")
-    tmp.write_text(json.dumps(summary.model_dump(mode="json"), indent=2, allow_nan=False) + "\n")
-    tmp.replace(path)
-    return path
+    return _write_model(summary, Path(out) / SUMMARY_FILE)
 
 
 def read_summary(analysis_dir: str | os.PathLike) -> Summary:
     """The validated summary of an analysis folder; a one-line :class:`ShaprlError` otherwise."""
-    path = Path(analysis_dir) / SUMMARY_FILE
-    if not path.is_file():
-        raise ShaprlError(f"{analysis_dir}: no {SUMMARY_FILE} (run `shaprl analyze` first)")
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ShaprlError(f"{path}: not JSON ({exc})") from None
-    version = data.get("schema_version") if isinstance(data, dict) else None
-    if version != SCHEMA_VERSION:
-        raise ShaprlError(
-            f"{path}: summary schema version {version!r}, this shaprl-ray reads {SCHEMA_VERSION}; "
-            "run `shaprl analyze` again"
-        )
-    try:
-        return Summary.model_validate(data)
-    except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(str(p) for p in first["loc"])
-        raise ShaprlError(f"{path}: {where}: {first['msg']}") from None
+    missing = f"{analysis_dir}: no {SUMMARY_FILE} (run `shaprl analyze` first)"
+    stale = "; run `shaprl analyze` again"
+    return _read_model(Summary, Path(analysis_dir) / SUMMARY_FILE, SCHEMA_VERSION, "summary", missing, stale)
 
 
 def json_schema() -> dict[str, Any]:
