@@ -56,6 +56,7 @@ import numpy.typing as npt
 import pandas as pd
 from scipy import stats
 
+from shaprl_ray.analysis.conformal import coverage
 from shaprl_ray.analysis.sensitivity import holm
 from shaprl_ray.analysis.summary import (
     Summary,
@@ -583,8 +584,9 @@ def _with_conformal(entry: ValidatedSelection, widths: Mapping[tuple[str, str], 
     width = widths.get((entry.scope, entry.context))
     if width is None or entry.predicted is None or entry.measured_mean is None or math.isnan(entry.measured_mean):
         return entry
-    inside = abs(entry.measured_mean - entry.predicted) <= width
-    return entry.model_copy(update={"conformal_half_width": width, "within_conformal": bool(inside)})
+    low, high = entry.predicted - width, entry.predicted + width
+    inside = coverage([entry.measured_mean], [low], [high]) == 1.0
+    return entry.model_copy(update={"conformal_half_width": width, "within_conformal": inside})
 
 
 def validation_report(
