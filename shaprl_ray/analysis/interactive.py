@@ -264,9 +264,9 @@ def _environment() -> jinja2.Environment:
 
 def _g(value: float | None) -> str:
     """3 significant digits; a whole number (n_steps=2048) in full; n/a where not measured."""
-    if value is None:
-        return "n/a"
-    return str(int(value)) if float(value).is_integer() else f"{value:.3g}"
+    if value is not None and math.isfinite(value) and float(value).is_integer():
+        return str(int(value))
+    return _n(value)
 
 
 def _mean(values: Iterable[float | None]) -> float | None:
