@@ -230,12 +230,7 @@ def error_kind(error: BaseException | None, text: str = "") -> str:
     if isinstance(error, rex.RayActorError):
         if error.preempted:
             return "preempted"
-        # Ray's own words (its GCS and raylet); a plain worker death's message lists the kernel's
-        # OOM killer among possible causes, so "OOM" alone says nothing.
-        text = str(error)
-        if "running low on memory" in text or "killed due to memory pressure" in text:
-            return "oom"
-        return "node_died" if "because its node has died" in text else "worker_died"
+        return _death_named(str(error)) or "worker_died"
     if isinstance(error, rex.NodeDiedError):
         return "node_died"
     if isinstance(error, (rex.WorkerCrashedError, rex.LocalRayletDiedError)):
@@ -251,7 +246,6 @@ def _last_error(trial: Any) -> tuple[BaseException | None, str]:
     from ray import cloudpickle
 
     error: BaseException | None = None
-    text = ""
     try:
         if trial.pickled_error_file and os.path.isfile(trial.pickled_error_file):
             with open(trial.pickled_error_file, "rb") as f:
@@ -267,15 +261,19 @@ def _last_error(trial: Any) -> tuple[BaseException | None, str]:
     return error, text or (str(error) if error else "unknown error")
 
 
-def _error_kind_of_text(text: str) -> str:
-    # Ray's own words (its GCS, raylet and ActorDiedError messages), as error_kind reads them.
+def _death_named(text: str) -> str | None:
+    """``oom`` or ``node_died`` where Ray's own words (its GCS and raylet) say so, else None. A plain
+    worker death's message lists the kernel's OOM killer among possible causes, so "OOM" alone
+    says nothing."""
     if "running low on memory" in text or "killed due to memory pressure" in text:
         return "oom"
-    if "because its node has died" in text:
-        return "node_died"
-    if "ActorDiedError" in text or "worker process has died" in text or "actor died unexpectedly" in text:
-        return "worker_died"
-    return "exception"
+    return "node_died" if "because its node has died" in text else None
+
+
+def _error_kind_of_text(text: str) -> str:
+    """:func:`error_kind` from an error's text alone (Tune could not unpickle the error)."""
+    actor_died = "ActorDiedError" in text or "worker process has died" in text or "actor died unexpectedly" in text
+    return _death_named(text) or ("worker_died" if actor_died else "exception")
 
 
 class _RecordLostTrials(tune.Callback):
