@@ -89,14 +89,22 @@ def test_no_hyperparameter_carries_the_algorithms_effect() -> None:
     sac = (frame["algorithm"] == "SAC").to_numpy()
     assert np.abs(r.values[sac, names.index("tau")]).mean() < 10
     # The path-dependent values (the paper's and CatBoost's default) credit tau with the contrast.
-    path, _ = shap_path_dependent(trees_of(model), leaf_index(model, pool(X, features)))
+    path, _ = shap_path_dependent(trees_of(model, pool(X, features)), leaf_index(model, pool(X, features)))
     assert np.abs(path[sac, names.index("tau")]).mean() > 50
 
 
 def test_one_feature_importance_equals_the_full_computation(fitted) -> None:
-    _, features, X, model = fitted
+    frame, features, X, model = fitted
     full = importance(shap_values(model, X, features))
     for f in ("learning_rate", "tau", "algorithm", "direction"):
+        assert feature_importance(model, X, features, f) == pytest.approx(full[features.names.index(f)], abs=1e-9)
+    # One algorithm: the path-dependent values, for every feature.
+    sac = frame[frame["algorithm"] == "SAC"].reset_index(drop=True)
+    features, X, model = _fit(sac)
+    assert shap_method(features) == PATH_DEPENDENT
+    full = importance(shap_values(model, X, features))
+    assert full.min() > 0  # every feature is split on: none is trivially 0 on both sides
+    for f in features.names:
         assert feature_importance(model, X, features, f) == pytest.approx(full[features.names.index(f)], abs=1e-9)
 
 

@@ -20,6 +20,7 @@ import pytest
 from catboost import CatBoostRegressor, Pool
 
 from shaprl_ray.analysis.treeshap import leaf_index, shap_interventional, shap_path_dependent, trees_of
+from shaprl_ray.errors import DatasetError
 
 TOL = 1e-9
 
@@ -99,7 +100,7 @@ def test_path_dependent_values_match_brute_force(model_and_data) -> None:
     )
     pool = Pool(pd.DataFrame(rows, columns=X.columns))
     catboost_values = np.asarray(model.get_feature_importance(pool, type="ShapValues"))[:, :-1]
-    ours, expected = shap_path_dependent(trees_of(model), leaf_index(model, pool))
+    ours, expected = shap_path_dependent(trees_of(model, pool), leaf_index(model, pool))
     np.testing.assert_allclose(catboost_values, brute, atol=TOL, rtol=0)
     np.testing.assert_allclose(ours, brute, atol=TOL, rtol=0)
     np.testing.assert_allclose(expected + ours.sum(axis=1), model.predict(pool), atol=TOL, rtol=0)
@@ -120,7 +121,7 @@ def test_interventional_values_match_brute_force(model_and_data) -> None:
     pool = Pool(pd.DataFrame(rows, columns=X.columns), label=y[:8])
     reference = Pool(pd.DataFrame(background, columns=X.columns), label=y[100:140])
     catboost_values = np.asarray(model.get_feature_importance(pool, type="ShapValues", reference_data=reference))
-    trees = trees_of(model)
+    trees = trees_of(model, pool)
     ours, base = shap_interventional(trees, leaf_index(model, pool), leaf_index(model, reference))
     np.testing.assert_allclose(catboost_values[:, :-1], brute, atol=TOL, rtol=0)
     np.testing.assert_allclose(ours, brute, atol=TOL, rtol=0)
@@ -129,7 +130,7 @@ def test_interventional_values_match_brute_force(model_and_data) -> None:
 
 def test_matched_backgrounds_explain_each_group_against_its_own_rows(model_and_data) -> None:
     model, X, _y, _data = model_and_data
-    trees = trees_of(model)
+    trees = trees_of(model, Pool(X))
     leaves = leaf_index(model, Pool(X))
     groups = (X["d"] > 0.5).to_numpy().astype(int)
     matched, base = shap_interventional(trees, leaves, leaves, groups, groups)
@@ -138,3 +139,74 @@ def test_matched_backgrounds_explain_each_group_against_its_own_rows(model_and_d
         np.testing.assert_allclose(matched[groups == g], alone, atol=TOL, rtol=0)
         np.testing.assert_allclose(base[groups == g], alone_base, atol=TOL, rtol=0)
     np.testing.assert_allclose(base + matched.sum(axis=1), model.predict(X), atol=TOL, rtol=0)
+
+
+def test_a_background_of_distinct_rows_weighted_by_counts_is_the_full_background(model_and_data) -> None:
+    model, X, _y, _data = model_and_data
+    trees = trees_of(model, Pool(X))
+    distinct = leaf_index(model, Pool(X.iloc[:50]))
+    counts = np.random.default_rng(1).integers(1, 4, len(distinct))
+    groups = np.where(np.arange(50) % 3 == 0, "SAC", "PPO")
+    full, full_base = shap_interventional(
+        trees, distinct, np.repeat(distinct, counts, axis=0), groups, np.repeat(groups, counts)
+    )
+    weighted, weighted_base = shap_interventional(trees, distinct, distinct, groups, groups, counts)
+    np.testing.assert_allclose(weighted, full, atol=TOL, rtol=0)
+    np.testing.assert_allclose(weighted_base, full_base, atol=TOL, rtol=0)
+    # Weights matter: unweighted, the same rows give other values.
+    unweighted, _ = shap_interventional(trees, distinct, distinct, groups, groups)
+    assert np.abs(unweighted - full).max() > 1e-3
+
+
+def _categorical_model(one_hot_max_size: int) -> tuple[CatBoostRegressor, Pool]:
+    rng = np.random.default_rng(5)
+    n = 300
+    X = pd.DataFrame({"algorithm": rng.choice(["PPO", "A2C", "SAC"], n), "a": rng.uniform(0, 1, n)})
+    X.loc[X["algorithm"] != "SAC", "a"] = np.nan  # a hyperparameter only one algorithm has
+    y = 2.0 * (X["algorithm"] == "SAC") + X["a"].fillna(0) + rng.normal(0, 0.1, n)
+    data = Pool(X, label=y, cat_features=["algorithm"])
+    model = CatBoostRegressor(
+        iterations=20,
+        depth=3,
+        one_hot_max_size=one_hot_max_size,
+        random_seed=0,
+        thread_count=1,
+        verbose=0,
+        allow_writing_files=False,
+    )
+    return model.fit(data), data
+
+
+def test_trees_are_read_as_catboost_exports_them(tmp_path: Path) -> None:
+    model, data = _categorical_model(one_hot_max_size=16)
+    path = tmp_path / "model.json"
+    model.save_model(str(path), format="json")
+    export = json.loads(path.read_text())
+    flat = {
+        ("FloatFeature", f["feature_index"]): f["flat_feature_index"] for f in export["features_info"]["float_features"]
+    }
+    flat |= {
+        ("OneHotFeature", f["feature_index"]): f["flat_feature_index"]
+        for f in export["features_info"]["categorical_features"]
+    }
+    key = {"FloatFeature": "float_feature_index", "OneHotFeature": "cat_feature_index"}
+    expected = np.array(
+        [[flat[(s["split_type"], s[key[s["split_type"]]])] for s in t["splits"]] for t in export["oblivious_trees"]]
+    )
+    trees = trees_of(model, data)
+    assert set(expected.ravel()) == {0, 1}  # both the one-hot categorical and the float feature are split on
+    np.testing.assert_array_equal(trees.level_feature, expected)
+    scale, bias = export["scale_and_bias"]
+    np.testing.assert_allclose(trees.values, scale * np.array([t["leaf_values"] for t in export["oblivious_trees"]]))
+    np.testing.assert_allclose(trees.weights, np.array([t["leaf_weights"] for t in export["oblivious_trees"]]))
+    assert trees.bias == pytest.approx(bias[0])
+    # The trees reproduce the model: bias plus each row's leaf values is its prediction.
+    leaves = leaf_index(model, data)
+    predicted = trees.bias + trees.values[np.arange(trees.values.shape[0]), leaves].sum(axis=1)
+    np.testing.assert_allclose(predicted, model.predict(data), atol=TOL, rtol=0)
+
+
+def test_a_model_with_ctr_splits_is_refused() -> None:
+    model, data = _categorical_model(one_hot_max_size=1)
+    with pytest.raises(DatasetError, match="one-feature splits"):
+        trees_of(model, data)

@@ -67,12 +67,8 @@ class ShapResult:
 
 def _unique(X: pd.DataFrame) -> tuple[pd.DataFrame, np.ndarray, np.ndarray]:
     """The distinct rows of ``X`` (a configuration's seeds share one), each row's distinct row, and counts."""
-    columns = [
-        pd.factorize(X[c])[0].astype(float) if not pd.api.types.is_numeric_dtype(X[c]) else X[c].to_numpy(float)
-        for c in X.columns
-    ]
-    key = np.nan_to_num(np.column_stack(columns), nan=-np.inf)  # NaN == NaN here: one missing value
-    _, first, inverse, counts = np.unique(key, axis=0, return_index=True, return_inverse=True, return_counts=True)
+    key = X.groupby(list(X.columns), dropna=False, sort=False).ngroup().to_numpy()  # NaN == NaN here
+    _, first, inverse, counts = np.unique(key, return_index=True, return_inverse=True, return_counts=True)
     return X.iloc[first].reset_index(drop=True), inverse.reshape(-1), counts
 
 
@@ -87,17 +83,19 @@ def shap_values(
     """
     background = X if background is None else background
     rows, inverse, _ = _unique(X)
-    ref, _, weight = _unique(background)
-    trees = trees_of(model)
-    leaves = leaf_index(model, pool(rows, features))
-    predictions = np.asarray(model.predict(pool(rows, features)))[inverse]
+    data = pool(rows, features)
+    trees = trees_of(model, data)
+    leaves = leaf_index(model, data)
+    predictions = np.asarray(model.predict(data))[inverse]
     if shap_method(features) == PATH_DEPENDENT:
         values, expected = shap_path_dependent(trees, leaves)
         return ShapResult(features.names, values[inverse], expected, predictions, X)
-    ref_leaves = np.repeat(leaf_index(model, pool(ref, features)), weight, axis=0)
-    ref_algorithm = np.repeat(ref["algorithm"].to_numpy(), weight)
-    values, base = shap_interventional(trees, leaves, ref_leaves, rows["algorithm"].to_numpy(), ref_algorithm)
-    expected = float(np.average(np.asarray(model.predict(pool(ref, features))), weights=weight))
+    ref, _, weight = _unique(background)
+    ref_data = pool(ref, features)
+    values, base = shap_interventional(
+        trees, leaves, leaf_index(model, ref_data), rows["algorithm"].to_numpy(), ref["algorithm"].to_numpy(), weight
+    )
+    expected = float(np.average(np.asarray(model.predict(ref_data)), weights=weight))
     values[:, features.names.index("algorithm")] = base - expected
     return ShapResult(features.names, values[inverse], expected, predictions, X)
 
@@ -112,28 +110,27 @@ def feature_importance(model: CatBoostRegressor, X: pd.DataFrame, features: Feat
     computed from the trees that split on it only (what a null refit needs, at a fraction of the cost)."""
     j = features.names.index(feature)
     rows, inverse, counts = _unique(X)
+    data = pool(rows, features)
     if shap_method(features) == MATCHED and feature == "algorithm":
-        pred = np.asarray(model.predict(pool(rows, features)))[inverse]
+        pred = np.asarray(model.predict(data))[inverse]
         by_algorithm = pd.Series(pred).groupby(X["algorithm"].to_numpy()).transform("mean").to_numpy()
         return float(np.abs(by_algorithm - pred.mean()).mean())
-    every = trees_of(model)
+    every = trees_of(model, data)
     used = (every.level_feature == j).any(axis=1)
     if not used.any():
         return 0.0
     trees = every.using(j)
     total = counts.sum()
+    leaves = leaf_index(model, data)[:, used]
     if shap_method(features) == PATH_DEPENDENT:
-        values, _ = shap_path_dependent(trees, leaf_index(model, pool(rows, features))[:, used])
+        values, _ = shap_path_dependent(trees, leaves, only=j)
         return float((np.abs(values[:, j]) * counts).sum() / total)
     # Matched: the rows of an algorithm that lacks the feature (missing for them and for their whole
-    # background) give it 0; only the others need computing.
+    # background) give it 0; only the others need computing, each against its algorithm's rows.
     present = rows[feature].notna().to_numpy() if feature in features.numeric else np.ones(len(rows), bool)
-    rows, counts = rows[present].reset_index(drop=True), counts[present]
-    leaves = leaf_index(model, pool(rows, features))[:, used]
-    algorithm = rows["algorithm"].to_numpy()
-    values, _ = shap_interventional(
-        trees, leaves, np.repeat(leaves, counts, axis=0), algorithm, np.repeat(algorithm, counts)
-    )
+    leaves, counts = leaves[present], counts[present]
+    algorithm = rows["algorithm"].to_numpy()[present]
+    values, _ = shap_interventional(trees, leaves, leaves, algorithm, algorithm, counts, only=j)
     return float((np.abs(values[:, j]) * counts).sum() / total)
 
 

@@ -636,7 +636,7 @@ def run_analysis(
 
     Returns the summary (the contents of ``summary.json``).
     """
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     timing: dict[str, float] = {}
     target = get_target(options.target)
     frame, y, skipped, failures = load(dataset, options.target, options.include_validation, options.pool)
@@ -755,6 +755,9 @@ def run_analysis(
         summary = summary.model_copy(update={"figures": render_report(summary, out)})
         timing["report"] = time.perf_counter() - t
     timing["total"] = time.perf_counter() - t0
+    # The workers' clocks above leave out this process's own (preparing, each scope's statistics, the
+    # report), which runs beside them.
+    timing["cpu: main process"] = time.process_time() - cpu0
     summary = summary.model_copy(update={"timing": {k: round(v, 3) for k, v in timing.items()}})
     write_summary(summary, out)
     return summary

@@ -26,10 +26,7 @@ A split must read one feature (float borders and one-hot categories, which is al
 
 from __future__ import annotations
 
-import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -66,38 +63,33 @@ class Trees:
         return Trees(self.n_features, self.level_feature[keep], self.values[keep], self.weights[keep], 0.0)
 
 
-def trees_of(model: CatBoostRegressor) -> Trees:
-    """The trees of a fitted CatBoost regressor (read from its JSON export)."""
-    with tempfile.TemporaryDirectory(prefix="shaprl-trees-") as tmp:
-        path = os.path.join(tmp, "model.json")
-        model.save_model(path, format="json")
-        with open(path) as fh:
-            data = json.load(fh)
-    info = data["features_info"]
-    flat = {
-        "FloatFeature": {f["feature_index"]: f["flat_feature_index"] for f in info.get("float_features", [])},
-        "OneHotFeature": {f["feature_index"]: f["flat_feature_index"] for f in info.get("categorical_features", [])},
-    }
-    index_key = {"FloatFeature": "float_feature_index", "OneHotFeature": "cat_feature_index"}
-    n_features = 1 + max(
-        f["flat_feature_index"] for kind in ("float_features", "categorical_features") for f in info.get(kind, [])
-    )
-    trees = data["oblivious_trees"]
-    depth = max(len(t["splits"]) for t in trees)
-    level_feature = np.full((len(trees), depth), -1, dtype=np.int64)
-    values = np.zeros((len(trees), 2**depth))
-    weights = np.zeros((len(trees), 2**depth))
-    for t, tree in enumerate(trees):
-        for level, split in enumerate(tree["splits"]):
-            kind = split["split_type"]
-            if kind not in flat:
-                raise DatasetError(f"tree {t} splits on a {kind}; exact SHAP here needs one-feature splits")
-            level_feature[t, level] = flat[kind][split[index_key[kind]]]
-        leaves = len(tree["leaf_values"])
-        values[t, :leaves] = tree["leaf_values"]
-        weights[t, :leaves] = tree["leaf_weights"]
-    scale, bias = data.get("scale_and_bias", [1.0, [0.0]])
-    return Trees(n_features, level_feature, values * scale, weights, float(bias[0]))
+def trees_of(model: CatBoostRegressor, data: Pool) -> Trees:
+    """The trees of a fitted CatBoost regressor.
+
+    :param data: rows with the model's features (one is enough): CatBoost names a split's feature
+        only with a pool that says which columns are categorical. The splits are read through
+        ``_get_tree_splits``, the call behind CatBoost's own ``plot_tree``, at a tenth of the cost of
+        a JSON export (the analysis reads the trees of every one of its thousands of refits);
+        ``tests/test_treeshap.py`` checks the reading against the JSON export.
+    """
+    names = {name: i for i, name in enumerate(model.feature_names_)}
+    leaf_counts = np.asarray(model.get_tree_leaf_counts(), dtype=np.int64)
+    depth = int(leaf_counts.max()).bit_length() - 1
+    level_feature = np.full((len(leaf_counts), depth), -1, dtype=np.int64)
+    values = np.zeros((len(leaf_counts), 2**depth))
+    weights = np.zeros((len(leaf_counts), 2**depth))
+    ends = np.cumsum(leaf_counts)
+    flat_values, flat_weights = model.get_leaf_values(), model.get_leaf_weights()
+    for t, (leaves, end) in enumerate(zip(leaf_counts, ends, strict=True)):
+        for level, split in enumerate(model._object._get_tree_splits(t, data)):
+            name = split.split(", ")[0]  # "gamma, bin=0.95" or "algorithm, value=SAC"; a CTR: "{algorithm} ..."
+            if name not in names:
+                raise DatasetError(f"tree {t} splits on {name!r}; exact SHAP here needs one-feature splits")
+            level_feature[t, level] = names[name]
+        values[t, :leaves] = flat_values[end - leaves : end]
+        weights[t, :leaves] = flat_weights[end - leaves : end]
+    scale, bias = model.get_scale_and_bias()
+    return Trees(len(names), level_feature, values * scale, weights, float(np.ravel(bias)[0]))
 
 
 def leaf_index(model: CatBoostRegressor, data: Pool) -> np.ndarray:
@@ -105,27 +97,37 @@ def leaf_index(model: CatBoostRegressor, data: Pool) -> np.ndarray:
     return np.asarray(model.calc_leaf_indexes(data, thread_count=1), dtype=np.int64)
 
 
-def _players(trees: Trees) -> tuple[np.ndarray, np.ndarray]:
-    """Each tree's distinct features as players: (trees, depth) flat index (-1: none) and level mask."""
-    n_trees, depth = trees.level_feature.shape
-    feature = np.full((n_trees, depth), -1, dtype=np.int64)
-    mask = np.zeros((n_trees, depth), dtype=np.int64)
-    for t in range(n_trees):
-        for k, f in enumerate(dict.fromkeys(int(f) for f in trees.level_feature[t] if f >= 0)):
-            feature[t, k] = f
-            mask[t, k] = sum(1 << level for level in range(depth) if trees.level_feature[t, level] == f)
+def _players(trees: Trees, first: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Each tree's distinct features as players: (trees, depth) flat index (-1: none) and level mask.
+
+    Players are in the order of their first split, except that feature ``first`` (where a tree
+    splits on it) is player 0, so that :func:`_shapley` can stop after it.
+    """
+    level_feature = trees.level_feature
+    depth = level_feature.shape[1]
+    same = level_feature[:, :, None] == level_feature[:, None, :]  # (trees, level, level)
+    opens = (level_feature >= 0) & ~np.tril(same, -1).any(axis=2)  # the feature's first level
+    level_mask = (same * (1 << np.arange(depth))).sum(axis=2)  # the levels splitting on each level's feature
+    leads = np.zeros_like(opens) if first is None else level_feature == first
+    key = np.where(opens, np.where(leads, 0, 1), 2)
+    order = np.argsort(key, axis=1, kind="stable")
+    is_player = np.take_along_axis(opens, order, axis=1)
+    feature = np.where(is_player, np.take_along_axis(level_feature, order, axis=1), -1)
+    mask = np.where(is_player, np.take_along_axis(level_mask, order, axis=1), 0)
     return feature, mask
 
 
-def _shapley(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Shapley values of every player from ``values[t, M, p]``, a game over level masks ``M``.
+def _shapley(values: np.ndarray, mask: np.ndarray, n_out: int | None = None) -> np.ndarray:
+    """Shapley values of the first ``n_out`` players (default all) from ``values[t, M, p]``, a game
+    over level masks ``M``.
 
     :param values: (trees, 2^depth masks, patterns) value of the coalition whose splits are ``M``.
     :param mask: (trees, players) level mask of each player (0: a null player, whose value is 0 and
         who changes no other player's value).
-    :return: (trees, players, patterns).
+    :return: (trees, n_out players, patterns).
     """
     n_trees, n_players = mask.shape
+    n_out = n_players if n_out is None else n_out
     subsets = np.arange(2**n_players)
     members = (subsets[:, None] >> np.arange(n_players)[None, :]) & 1  # (subsets, players)
     # The level mask of every coalition of players, per tree.
@@ -135,16 +137,20 @@ def _shapley(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
     weight = np.array(
         [math.factorial(s) * math.factorial(n_players - s - 1) / math.factorial(n_players) for s in range(n_players)]
     )
-    out = np.empty((n_trees, n_players, values.shape[2]))
-    for i in range(n_players):
+    out = np.empty((n_trees, n_out, values.shape[2]))
+    for i in range(n_out):
         without = subsets[members[:, i] == 0]
         out[:, i, :] = np.einsum("s,tsp->tp", weight[size[without]], v[:, without | (1 << i), :] - v[:, without, :])
     return out
 
 
 def _gather(phi: np.ndarray, feature: np.ndarray, leaves: np.ndarray, n_features: int) -> np.ndarray:
-    """Per row, the sum over trees of its leaf's player values, by flat feature: (rows, n_features)."""
+    """Per row, the sum over trees of its leaf's player values, by flat feature: (rows, n_features).
+
+    :param phi: (trees, players, patterns) from :func:`_shapley`; ``feature``: (trees, >= players).
+    """
     _, n_players, n_patterns = phi.shape
+    feature = feature[:, :n_players]
     flat = phi.reshape(-1)
     out = np.zeros((leaves.shape[0], n_features))
     for f in np.unique(feature[feature >= 0]):
@@ -160,10 +166,11 @@ def _node_cover(weights: np.ndarray, node: np.ndarray) -> np.ndarray:
     return np.pad(flat, (0, n_trees * size - len(flat))).reshape(n_trees, size)
 
 
-def shap_path_dependent(trees: Trees, leaves: np.ndarray) -> tuple[np.ndarray, float]:
+def shap_path_dependent(trees: Trees, leaves: np.ndarray, only: int | None = None) -> tuple[np.ndarray, float]:
     """Path-dependent TreeSHAP values of the rows whose leaves are ``leaves``.
 
     :param leaves: (rows, trees) from :func:`leaf_index`.
+    :param only: compute the values of this feature only (the other columns stay 0).
     :return: ((rows, n_features) SHAP values, the expected value) with efficiency: a row's values
         plus the expected value are the model's prediction.
     """
@@ -184,8 +191,8 @@ def shap_path_dependent(trees: Trees, leaves: np.ndarray) -> tuple[np.ndarray, f
     # v[t, M, p] = sum over the leaves L that agree with pattern p on the levels of M.
     agree = ((leaf[None, None, :] ^ patterns[None, :, None]) & masks[:, None, None]) == 0  # (M, p, L)
     values = np.einsum("tml,mpl->tmp", weight * trees.values[:, None, :], agree.astype(float))
-    feature, mask = _players(trees)
-    phi = _shapley(values, mask)
+    feature, mask = _players(trees, only)
+    phi = _shapley(values, mask, None if only is None else 1)
     expected = trees.bias + float(values[:, 0, 0].sum())
     return _gather(phi, feature, leaves, trees.n_features), expected
 
@@ -220,6 +227,8 @@ def shap_interventional(
     background: np.ndarray,
     groups: np.ndarray | None = None,
     background_groups: np.ndarray | None = None,
+    background_weights: np.ndarray | None = None,
+    only: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Interventional SHAP values against a background, matched by group when ``groups`` is given.
 
@@ -227,31 +236,41 @@ def shap_interventional(
     :param background: (background rows, trees) leaves of the background rows.
     :param groups: group label of each explained row; a row is explained against the background
         rows with the same label in ``background_groups``. None: one background for all.
+    :param background_weights: how many rows each background row stands for (default 1 each): a
+        configuration's seeds share one design row, so a background of distinct rows weighted by
+        their counts is the full one.
+    :param only: compute the values of this feature only (the other columns stay 0).
     :return: ((rows, n_features) SHAP values, (rows,) base value of each row: the mean prediction
         over its background), with efficiency: values plus base value = prediction.
     """
     n_trees, depth = trees.level_feature.shape
     size = 2**depth
-    feature, mask = _players(trees)
+    feature, mask = _players(trees, only)
     if groups is None or background_groups is None:
         groups = np.zeros(len(leaves), dtype=np.int64)
         background_groups = np.zeros(len(background), dtype=np.int64)
+    weights = np.ones(len(background)) if background_weights is None else np.asarray(background_weights, float)
+    labels, codes = np.unique(np.concatenate([groups, background_groups]), return_inverse=True)
+    codes = codes.reshape(-1)
+    row_group, ref_group = codes[: len(groups)], codes[len(groups) :]
     to_mr, at_mr, leaf_of, starts, where = _interventional_index(depth)
     leaf_values = trees.values[:, leaf_of]  # (trees, triples): the hybrid leaf of each (M, s, r)
     out = np.zeros((len(leaves), trees.n_features))
     base = np.zeros(len(leaves))
-    for g in np.unique(groups):
-        rows = np.flatnonzero(groups == g)
-        ref = background[background_groups == g]
-        if len(ref) == 0:
-            raise DatasetError(f"no background rows for group {g!r}")
+    offset = size * np.arange(n_trees)
+    for g in np.unique(row_group):
+        rows = np.flatnonzero(row_group == g)
+        in_group = ref_group == g
+        if not in_group.any():
+            raise DatasetError(f"no background rows for group {labels[g]!r}")
+        ref, w = background[in_group], weights[in_group]
         # hist[t, q]: share of the background in leaf q of tree t.
-        counts = np.bincount((ref + size * np.arange(n_trees)).ravel(), minlength=n_trees * size)
-        hist = counts.reshape(n_trees, size) / len(ref)
+        counts = np.bincount((ref + offset).ravel(), weights=np.repeat(w, n_trees), minlength=n_trees * size)
+        hist = counts.reshape(n_trees, size) / w.sum()
         by_mr = hist @ to_mr  # (trees, M * size + r): background share with bits r off M
-        w = np.add.reduceat(by_mr[:, at_mr] * leaf_values, starts, axis=1)  # (trees, (M, s) pairs)
-        values = w[:, where].reshape(n_trees, size, size)  # (trees, M, p)
-        phi = _shapley(values, mask)
+        w_ms = np.add.reduceat(by_mr[:, at_mr] * leaf_values, starts, axis=1)  # (trees, (M, s) pairs)
+        values = w_ms[:, where].reshape(n_trees, size, size)  # (trees, M, p)
+        phi = _shapley(values, mask, None if only is None else 1)
         out[rows] = _gather(phi, feature, leaves[rows], trees.n_features)
         base[rows] = trees.bias + float((hist * trees.values).sum())
     return out, base
