@@ -126,6 +126,26 @@ def _analysis(d: dict[str, Any]) -> list[str]:
     ]
 
 
+def analysis_breakdown() -> str:
+    """Where the published analysis's time goes (``benchmarks/results/analysis.json``)."""
+    data = _results("analysis")
+    if data is None:
+        return "Not measured yet: `python benchmarks/bench_analysis.py`."
+    f, m, o = data["figures"], data["machine"], data["figures"]["options"]
+    load = f"{m['loadavg_at_start'][0]:.1f} at the start, {m['loadavg_at_end'][0]:.1f} at the end"
+    verdict = "met" if f["under_target"] else "**not met**"
+    return (
+        f"Measured at commit `{m['git']['commit']}` on {m['nproc']} cores (load average {load}), with the "
+        f"default options: {o['folds']} x {o['repeats']} cross-validation (the forests on {o['forest_repeats']} "
+        f"repeats), {o['permutations']} permutations of the CV score, {o['null_permutations']} null refits per "
+        f"feature, {o['threads']} worker processes. The analysis took **{f['ratio_analysis_to_bare_fit']:.0f} "
+        f"bare CatBoost fits** ({f['analysis_s']:.0f} s here, a fit {f['bare_catboost_fit_s']:.3f} s), against "
+        f"a target of {f['target_ratio']:.0f} (300 s over the idle machine's {f['reference_fit_idle_s']} s fit): "
+        f"{f['projected_idle_s']:.0f} s projected on the idle machine, target {verdict}. CPU seconds are the "
+        "tasks' own clocks summed over the workers.\n\n" + data["table"]
+    )
+
+
 def _core_hours(d: dict[str, Any]) -> list[str]:
     e = d["figures"]["estimate_cpu_clock"]
     per = ", ".join(f"{a} {h:,.0f}" for a, h in e["core_hours_per_algorithm"].items())
@@ -447,6 +467,7 @@ REGIONS: dict[str, Callable[[], str]] = {
     "twin-datasheet": include("benchmarks/results/twins_datasheet.md"),  # shaprl twins
     "twin-versions": include("benchmarks/results/twins_versions.md"),  # benchmarks/bench_twin_versions.py
     "benchmarks": benchmarks,
+    "analysis-breakdown": analysis_breakdown,
     "image": image,
     "pybullet-gym-ids": pybullet_gym_ids,
     "pybullet-gym-differences": pybullet_gym_differences,
