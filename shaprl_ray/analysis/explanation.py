@@ -67,7 +67,10 @@ class ShapResult:
 
 def _unique(X: pd.DataFrame) -> tuple[pd.DataFrame, np.ndarray, np.ndarray]:
     """The distinct rows of ``X`` (a configuration's seeds share one), each row's distinct row, and counts."""
-    key = X.groupby(list(X.columns), dropna=False, sort=False).ngroup().to_numpy()  # NaN == NaN here
+    key = np.zeros(len(X), dtype=np.int64)
+    for c in X.columns:
+        codes, levels = pd.factorize(X[c], use_na_sentinel=False)  # NaN == NaN here: one missing value
+        key = pd.factorize(key * len(levels) + codes)[0]  # renumbered each time: stays below len(X)
     _, first, inverse, counts = np.unique(key, return_index=True, return_inverse=True, return_counts=True)
     return X.iloc[first].reset_index(drop=True), inverse.reshape(-1), counts
 
@@ -81,21 +84,25 @@ def shap_values(
         values use the model's own covers; the matched values explain each row against the rows of
         its algorithm here, and the expected value is the mean prediction over these rows.
     """
-    background = X if background is None else background
-    rows, inverse, _ = _unique(X)
+    rows, inverse, counts = _unique(X)
     data = pool(rows, features)
     trees = trees_of(model, data)
     leaves = leaf_index(model, data)
-    predictions = np.asarray(model.predict(data))[inverse]
+    distinct_predictions = np.asarray(model.predict(data))
+    predictions = distinct_predictions[inverse]
     if shap_method(features) == PATH_DEPENDENT:
         values, expected = shap_path_dependent(trees, leaves)
         return ShapResult(features.names, values[inverse], expected, predictions, X)
-    ref, _, weight = _unique(background)
-    ref_data = pool(ref, features)
+    if background is None:
+        ref, ref_leaves, ref_predictions, weight = rows, leaves, distinct_predictions, counts
+    else:
+        ref, _, weight = _unique(background)
+        ref_data = pool(ref, features)
+        ref_leaves, ref_predictions = leaf_index(model, ref_data), np.asarray(model.predict(ref_data))
     values, base = shap_interventional(
-        trees, leaves, leaf_index(model, ref_data), rows["algorithm"].to_numpy(), ref["algorithm"].to_numpy(), weight
+        trees, leaves, ref_leaves, rows["algorithm"].to_numpy(), ref["algorithm"].to_numpy(), weight
     )
-    expected = float(np.average(np.asarray(model.predict(ref_data)), weights=weight))
+    expected = float(np.average(ref_predictions, weights=weight))
     values[:, features.names.index("algorithm")] = base - expected
     return ShapResult(features.names, values[inverse], expected, predictions, X)
 

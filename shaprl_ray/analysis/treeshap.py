@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+import pandas as pd
 from catboost import CatBoostRegressor, Pool
 
 from shaprl_ray.errors import DatasetError
@@ -117,37 +118,42 @@ def _players(trees: Trees, first: int | None = None) -> tuple[np.ndarray, np.nda
     return feature, mask
 
 
-def _shapley(values: np.ndarray, mask: np.ndarray, n_out: int | None = None) -> np.ndarray:
-    """Shapley values of the first ``n_out`` players (default all) from ``values[t, M, p]``, a game
-    over level masks ``M``.
+def _shapley(mask: np.ndarray, n_out: int | None = None) -> np.ndarray:
+    """The linear map from a game over level masks to the Shapley values of its first ``n_out``
+    players (default all): ``phi[t, i, p] = sum_M C[t, i, M] * v[t, M, p]``.
 
-    :param values: (trees, 2^depth masks, patterns) value of the coalition whose splits are ``M``.
-    :param mask: (trees, players) level mask of each player (0: a null player, whose value is 0 and
-        who changes no other player's value).
-    :return: (trees, n_out players, patterns).
+    With ``w(s) = s! (n - s - 1)! / n!``, player i's value is ``sum_S w(|S| - 1) v(S)`` over the
+    coalitions S that hold it minus ``sum_S w(|S|) v(S)`` over those that do not; a coalition's
+    value is that of the union of its players' level masks, so each coalition's weight lands on its
+    mask (a null player, mask 0, lands on the same mask either way and gets 0).
+
+    :param mask: (trees, players) level mask of each player (0: a null player).
+    :return: C, (trees, n_out, 2^depth masks), for ``np.matmul(C, values)`` with ``values[t, M, p]``.
     """
     n_trees, n_players = mask.shape
     n_out = n_players if n_out is None else n_out
-    subsets = np.arange(2**n_players)
+    n_masks = 1 << n_players  # depth levels: the players' masks cover at most all of them
+    subsets = np.arange(1 << n_players)
     members = (subsets[:, None] >> np.arange(n_players)[None, :]) & 1  # (subsets, players)
     # The level mask of every coalition of players, per tree.
     coalition_mask = np.bitwise_or.reduce(np.where(members[None, :, :] == 1, mask[:, None, :], 0), axis=2)
-    v = np.take_along_axis(values, coalition_mask[:, :, None], axis=1)  # (trees, subsets, patterns)
     size = members.sum(axis=1)
-    weight = np.array(
-        [math.factorial(s) * math.factorial(n_players - s - 1) / math.factorial(n_players) for s in range(n_players)]
-    )
-    out = np.empty((n_trees, n_out, values.shape[2]))
-    for i in range(n_out):
-        without = subsets[members[:, i] == 0]
-        out[:, i, :] = np.einsum("s,tsp->tp", weight[size[without]], v[:, without | (1 << i), :] - v[:, without, :])
-    return out
+    w = np.array([math.factorial(k) * math.factorial(n_players - k - 1) for k in range(n_players)], float)
+    w /= math.factorial(n_players)
+    coef = np.where(
+        members.T[:n_out] == 1, w[np.clip(size - 1, 0, None)], -w[np.clip(size, None, n_players - 1)]
+    )  # (n_out, subsets)
+    index = (np.arange(n_trees)[:, None, None] * n_out + np.arange(n_out)[None, :, None]) * n_masks
+    index = index + coalition_mask[:, None, :]
+    weights = np.broadcast_to(coef[None, :, :], index.shape)
+    flat = np.bincount(index.ravel(), weights=weights.ravel(), minlength=n_trees * n_out * n_masks)
+    return flat.reshape(n_trees, n_out, n_masks)
 
 
 def _gather(phi: np.ndarray, feature: np.ndarray, leaves: np.ndarray, n_features: int) -> np.ndarray:
     """Per row, the sum over trees of its leaf's player values, by flat feature: (rows, n_features).
 
-    :param phi: (trees, players, patterns) from :func:`_shapley`; ``feature``: (trees, >= players).
+    :param phi: (trees, players, patterns) Shapley values of each tree's players per leaf pattern; ``feature``: (trees, >= players).
     """
     _, n_players, n_patterns = phi.shape
     feature = feature[:, :n_players]
@@ -192,7 +198,7 @@ def shap_path_dependent(trees: Trees, leaves: np.ndarray, only: int | None = Non
     agree = ((leaf[None, None, :] ^ patterns[None, :, None]) & masks[:, None, None]) == 0  # (M, p, L)
     values = np.einsum("tml,mpl->tmp", weight * trees.values[:, None, :], agree.astype(float))
     feature, mask = _players(trees, only)
-    phi = _shapley(values, mask, None if only is None else 1)
+    phi = np.matmul(_shapley(mask, None if only is None else 1), values)
     expected = trees.bias + float(values[:, 0, 0].sum())
     return _gather(phi, feature, leaves, trees.n_features), expected
 
@@ -250,14 +256,14 @@ def shap_interventional(
         groups = np.zeros(len(leaves), dtype=np.int64)
         background_groups = np.zeros(len(background), dtype=np.int64)
     weights = np.ones(len(background)) if background_weights is None else np.asarray(background_weights, float)
-    labels, codes = np.unique(np.concatenate([groups, background_groups]), return_inverse=True)
-    codes = codes.reshape(-1)
+    codes, labels = pd.factorize(np.concatenate([groups, background_groups]))
     row_group, ref_group = codes[: len(groups)], codes[len(groups) :]
     to_mr, at_mr, leaf_of, starts, where = _interventional_index(depth)
     leaf_values = trees.values[:, leaf_of]  # (trees, triples): the hybrid leaf of each (M, s, r)
     out = np.zeros((len(leaves), trees.n_features))
     base = np.zeros(len(leaves))
     offset = size * np.arange(n_trees)
+    shapley = _shapley(mask, None if only is None else 1)
     for g in np.unique(row_group):
         rows = np.flatnonzero(row_group == g)
         in_group = ref_group == g
@@ -270,7 +276,7 @@ def shap_interventional(
         by_mr = hist @ to_mr  # (trees, M * size + r): background share with bits r off M
         w_ms = np.add.reduceat(by_mr[:, at_mr] * leaf_values, starts, axis=1)  # (trees, (M, s) pairs)
         values = w_ms[:, where].reshape(n_trees, size, size)  # (trees, M, p)
-        phi = _shapley(values, mask, None if only is None else 1)
+        phi = np.matmul(shapley, values)
         out[rows] = _gather(phi, feature, leaves[rows], trees.n_features)
         base[rows] = trees.bias + float((hist * trees.values).sum())
     return out, base
