@@ -55,6 +55,18 @@ def test_repeated_folds_keep_configurations_together_and_differ_between_repeats(
     assert [t.tolist() for _, t in repeated_folds(groups, 5, 3, seed=0)[2]] == [t.tolist() for _, t in splits[2]]
 
 
+def test_repeated_folds_of_string_ids_are_scikit_learns_grouped_folds() -> None:
+    """The folds come from the ids' ranks; they must be the folds GroupKFold makes of the ids."""
+    from sklearn.model_selection import GroupKFold
+
+    rng = np.random.default_rng(2)
+    groups = np.array([f"srr-{rng.integers(2**40):x}" for _ in range(40)]).repeat(3)
+    ours = repeated_folds(groups, 5, 2, seed=7)
+    for r in range(2):
+        theirs = GroupKFold(n_splits=5, shuffle=True, random_state=7 + r).split(groups, groups=groups)
+        assert [t.tolist() for _, t in ours[r]] == [t.tolist() for _, t in theirs]
+
+
 def test_seed_variance_is_the_unbiased_within_configuration_share() -> None:
     y = np.array([0.0, 2.0, 10.0, 12.0])  # configuration means 1 and 11; each seed 1 away from its mean
     out = seed_variance(y, np.array(["a", "a", "b", "b"]))

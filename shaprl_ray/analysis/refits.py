@@ -98,6 +98,14 @@ class ScopeData:
     """The algorithm's effective space (the practitioner's games search it)."""
     other_targets: dict[str, np.ndarray] = field(default_factory=dict)
     """Per row, the targets other than the analysed one and the returns, for the target comparison."""
+    first_row: np.ndarray = field(init=False)
+    """Each configuration's first row (configurations in the order of their sorted ids)."""
+    configuration: np.ndarray = field(init=False)
+    """Each row's configuration, as a position in ``first_row``."""
+
+    def __post_init__(self) -> None:
+        _, self.first_row, configuration = np.unique(self.groups, return_index=True, return_inverse=True)
+        self.configuration = configuration.reshape(-1)
 
 
 _DATA: dict[str, ScopeData] = {}
@@ -112,7 +120,7 @@ def _install(data: dict[str, ScopeData]) -> None:
 
 def permute(d: ScopeData, columns: list[str], strata: np.ndarray, rng: np.random.Generator) -> pd.DataFrame:
     """``d.X`` with ``columns`` permuted across configurations within ``strata`` (seeds stay together)."""
-    _, first, inverse = np.unique(d.groups, return_index=True, return_inverse=True)
+    first, inverse = d.first_row, d.configuration
     cell = strata[first]
     order = np.arange(len(first))
     for c in np.unique(cell):

@@ -109,10 +109,13 @@ class _Figures:
         import matplotlib.pyplot as plt
 
         fig = draw()
+        # One tight box for both files: 'tight' lays the figure out again for each save. The SVG gets
+        # the PNG's box; Agg's text metrics differ from the SVG renderer's by less than the padding.
+        box = fig.get_tightbbox().padded(plt.rcParams["savefig.pad_inches"])
         buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=100, bbox_inches="tight", metadata=_PNG_META)
+        fig.savefig(buf, format="png", dpi=100, bbox_inches=box, metadata=_PNG_META)
         (self.dir / f"{name}.png").write_bytes(buf.getvalue())
-        fig.savefig(self.dir / f"{name}.svg", format="svg", bbox_inches="tight", metadata=_SVG_META)
+        fig.savefig(self.dir / f"{name}.svg", format="svg", bbox_inches=box, metadata=_SVG_META)
         plt.close(fig)
         scores = self.summary.surrogate(scope) if scope else None
         self.made[name] = Figure(name, buf.getvalue(), alt, caption, scores)

@@ -177,13 +177,15 @@ def repeated_folds(
     groups: np.ndarray, folds: int, repeats: int, seed: int
 ) -> list[list[tuple[np.ndarray, np.ndarray]]]:
     """``repeats`` K-fold splits, each keeping every configuration in one fold: repeat r, fold k."""
-    n_groups = len(np.unique(groups))
-    if n_groups < folds:
-        raise DatasetError(f"{n_groups} configuration(s) cannot fill {folds} cross-validation folds")
+    # Each configuration's rank among the sorted ids: the same folds as the ids themselves give
+    # (GroupKFold shuffles the sorted distinct groups), without its per-fold isin over strings.
+    labels, codes = np.unique(groups, return_inverse=True)
+    if len(labels) < folds:
+        raise DatasetError(f"{len(labels)} configuration(s) cannot fill {folds} cross-validation folds")
     out = []
     for r in range(repeats):
         splitter = GroupKFold(n_splits=folds, shuffle=True, random_state=seed + r)
-        out.append(list(splitter.split(np.zeros(len(groups)), groups=groups)))
+        out.append(list(splitter.split(np.zeros(len(groups)), groups=codes.reshape(-1))))
     return out
 
 

@@ -153,7 +153,8 @@ def _shapley(mask: np.ndarray, n_out: int | None = None) -> np.ndarray:
 def _gather(phi: np.ndarray, feature: np.ndarray, leaves: np.ndarray, n_features: int) -> np.ndarray:
     """Per row, the sum over trees of its leaf's player values, by flat feature: (rows, n_features).
 
-    :param phi: (trees, players, patterns) Shapley values of each tree's players per leaf pattern; ``feature``: (trees, >= players).
+    :param phi: (trees, players, patterns) Shapley values of each tree's players per leaf pattern.
+    :param feature: (trees, >= players) flat feature index of each player.
     """
     _, n_players, n_patterns = phi.shape
     feature = feature[:, :n_players]
