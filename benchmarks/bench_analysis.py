@@ -1,13 +1,13 @@
 """The whole analysis of the published 9,600-row dataset against one bare CatBoost fit, same run.
 
-The dataset is the SHAP-RLROBO study's per-seed results (``../shared/data/shap-rlrobo/``),
-imported with :func:`shaprl_ray.store.importers.import_shap_rlrobo` into a temporary folder. The
-analysis is :func:`shaprl_ray.analysis.pipeline.run_analysis` with its default options (every scope,
-5 x 5 repeated cross-validation with both forests on 2 repeats, 19 permutations of the CV score,
-20 null refits per feature of every scope, interaction values, selections, the HTML report) on
-``threads`` = 2 worker processes, timed from outside, and by its own ``timing`` in
-``summary.json``: wall time of the fits and of the report, and CPU seconds per kind of task
-(summed over the workers).
+The dataset is the SHAP-RLROBO study's per-seed results (``../shared/data/shap-rlrobo/``), imported
+with :func:`shaprl_ray.store.importers.import_shap_rlrobo` into a temporary folder. The analysis is
+:func:`shaprl_ray.analysis.pipeline.run_analysis` with its default options (every scope, 5 x 5
+repeated cross-validation with both forests on 2 repeats, 19 permutations of the CV score, 20 null
+refits per feature of every scope, interaction values, selections, the practitioner's stage of each
+algorithm, the HTML report) on ``threads`` = 2 worker processes, timed from outside, and by its own
+``timing`` in ``summary.json``: wall time of the fits and of the report, and CPU seconds per kind of
+task (summed over the workers).
 
 The unit is one bare CatBoost fit of the reference settings (200 rounds of depth-5 trees, 254
 borders, learning rate 0.1, 2 threads) on the same 9,600 rows, the algorithm as a categorical
@@ -16,7 +16,7 @@ many after the analysis. The target, 5 minutes on 2 cores, is stated in that uni
 reference fit's time on the idle machine (:data:`REFERENCE_FIT_S`, measured there before this
 analysis grew its nulls), so a loaded machine slows both sides alike. Usage::
 
-    python benchmarks/bench_analysis.py [--data ../shared/data/shap-rlrobo] [--fits 3] [--threads 2]
+    python benchmarks/bench_analysis.py [--data ../shared/data/shap-rlrobo] [--fits 5] [--threads 2]
 """
 
 from __future__ import annotations
@@ -60,7 +60,7 @@ def bare_fit(X, y) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA, help="the shap-rlrobo folder (default: %(default)s)")
-    parser.add_argument("--fits", type=int, default=3, help="bare fits before and after the analysis")
+    parser.add_argument("--fits", type=int, default=5, help="bare fits before and after the analysis")
     parser.add_argument("--threads", type=int, default=2, help="worker processes of the analysis")
     args = parser.parse_args()
     if not args.data.is_dir():
