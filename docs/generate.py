@@ -121,7 +121,7 @@ def _analysis(d: dict[str, Any]) -> list[str]:
         f"**{f['ratio_analysis_to_bare_fit']:.0f} bare CatBoost fits** of the same data, "
         f"{f['projected_idle_s']:.0f} s projected on the idle machine"
         + ("" if f["under_target"] else " (not met)")
-        + f"; {f['analysis_s']:.0f} s measured here under load (a fit {f['bare_catboost_fit_s']:.2f} s)",
+        + f"; {f['analysis_s']:.0f} s measured here (a fit {f['bare_catboost_fit_s']:.2f} s)",
         "`python benchmarks/bench_analysis.py`",
     ]
 
