@@ -126,6 +126,21 @@ def _analysis(d: dict[str, Any]) -> list[str]:
     ]
 
 
+def analysis_headline() -> str:
+    """One sentence on the published analysis's time, for the README (``benchmarks/results/analysis.json``)."""
+    data = _results("analysis")
+    if data is None:
+        return "The analysis's time is not measured yet: `python benchmarks/bench_analysis.py`."
+    f = data["figures"]
+    verdict = "within" if f["under_target"] else "**over**"
+    return (
+        f"The full analysis of the paper's {f['rows']:,} published rows, every null and refit at its default, "
+        f"took **{f['analysis_s']:.0f} s on 2 cores** here: {f['ratio_analysis_to_bare_fit']:,.0f} times one "
+        f"CatBoost fit, {verdict} its 5-minute budget of {f['target_ratio']:,.0f} "
+        "([benchmarks](docs/benchmarks.md#4-analysis-bench_analysispy))."
+    )
+
+
 def analysis_breakdown() -> str:
     """Where the published analysis's time goes (``benchmarks/results/analysis.json``)."""
     data = _results("analysis")
@@ -468,6 +483,7 @@ REGIONS: dict[str, Callable[[], str]] = {
     "twin-versions": include("benchmarks/results/twins_versions.md"),  # benchmarks/bench_twin_versions.py
     "benchmarks": benchmarks,
     "analysis-breakdown": analysis_breakdown,
+    "analysis-headline": analysis_headline,
     "image": image,
     "pybullet-gym-ids": pybullet_gym_ids,
     "pybullet-gym-differences": pybullet_gym_differences,
