@@ -5,8 +5,10 @@ interventional mode (``reference_data``) ~0.5 s; the permutation nulls and the f
 of the analysis need thousands of them. An oblivious tree of depth ``d`` sends every row to one of
 ``2^d`` leaves, and the bits of the leaf index are the outcomes of the tree's ``d`` splits, so a
 tree's Shapley values depend on a row only through its leaf. They are computed here once per
-(tree, leaf) by enumerating the coalitions of the tree's (at most ``d``) features, then gathered
-per row: exact, with no sampling or approximation. Two value functions:
+(tree, leaf) by enumerating the coalitions of the tree's (at most ``d``) features, a linear map
+of the coalitions' values the same for every leaf (:func:`_shapley`), then gathered per row: exact,
+with no sampling or approximation. ``only`` computes one feature's values, all a null refit needs
+(it passes only the trees that split on that feature: :meth:`Trees.using`). Two value functions:
 
 - **path-dependent** (:func:`shap_path_dependent`): ``v(S)`` follows the row on the splits of the
   features in ``S`` and weighs both branches by the training cover elsewhere, walking from the
