@@ -242,7 +242,7 @@ def practice_task(
         if ok.sum() >= 2 and name not in others:
             others[name] = _fit_predictor(d.X[ok], values[ok], features, d.params)
     first = d.folds[0]
-    n_cfg = len(np.unique(d.groups))
+    n_cfg = len(d.first_row)
     held_out = float(np.mean([len(np.unique(d.groups[test])) for _, test in first])) / n_cfg
     fitted = FittedScope(
         algorithm=algorithm,

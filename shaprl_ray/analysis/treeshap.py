@@ -120,6 +120,13 @@ def _players(trees: Trees, first: int | None = None) -> tuple[np.ndarray, np.nda
     return feature, mask
 
 
+def _game(trees: Trees, only: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """Each tree's players (:func:`_players`) and the map from its coalition values to their Shapley
+    values (:func:`_shapley`): every player's, or only feature ``only``'s (player 0 where present)."""
+    feature, mask = _players(trees, only)
+    return feature, _shapley(mask, None if only is None else 1)
+
+
 def _shapley(mask: np.ndarray, n_out: int | None = None) -> np.ndarray:
     """The linear map from a game over level masks to the Shapley values of its first ``n_out``
     players (default all): ``phi[t, i, p] = sum_M C[t, i, M] * v[t, M, p]``.
@@ -134,7 +141,9 @@ def _shapley(mask: np.ndarray, n_out: int | None = None) -> np.ndarray:
     """
     n_trees, n_players = mask.shape
     n_out = n_players if n_out is None else n_out
-    n_masks = 1 << n_players  # depth levels: the players' masks cover at most all of them
+    # _players gives every tree ``depth`` player slots, so the 2^players coalitions are as many as
+    # the 2^depth level masks they map onto.
+    n_masks = 1 << n_players
     subsets = np.arange(1 << n_players)
     members = (subsets[:, None] >> np.arange(n_players)[None, :]) & 1  # (subsets, players)
     # The level mask of every coalition of players, per tree.
@@ -200,8 +209,8 @@ def shap_path_dependent(trees: Trees, leaves: np.ndarray, only: int | None = Non
     # v[t, M, p] = sum over the leaves L that agree with pattern p on the levels of M.
     agree = ((leaf[None, None, :] ^ patterns[None, :, None]) & masks[:, None, None]) == 0  # (M, p, L)
     values = np.einsum("tml,mpl->tmp", weight * trees.values[:, None, :], agree.astype(float))
-    feature, mask = _players(trees, only)
-    phi = np.matmul(_shapley(mask, None if only is None else 1), values)
+    feature, shapley = _game(trees, only)
+    phi = np.matmul(shapley, values)
     expected = trees.bias + float(values[:, 0, 0].sum())
     return _gather(phi, feature, leaves, trees.n_features), expected
 
@@ -254,7 +263,7 @@ def shap_interventional(
     """
     n_trees, depth = trees.level_feature.shape
     size = 2**depth
-    feature, mask = _players(trees, only)
+    feature, shapley = _game(trees, only)
     if groups is None or background_groups is None:
         groups = np.zeros(len(leaves), dtype=np.int64)
         background_groups = np.zeros(len(background), dtype=np.int64)
@@ -266,7 +275,6 @@ def shap_interventional(
     out = np.zeros((len(leaves), trees.n_features))
     base = np.zeros(len(leaves))
     offset = size * np.arange(n_trees)
-    shapley = _shapley(mask, None if only is None else 1)
     for g in np.unique(row_group):
         rows = np.flatnonzero(row_group == g)
         in_group = ref_group == g
