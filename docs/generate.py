@@ -136,7 +136,7 @@ def analysis_headline() -> str:
     return (
         f"The full analysis of the paper's {f['rows']:,} published rows, every null and refit at its default, "
         f"took **{f['analysis_s']:.0f} s on 2 cores** here: {f['ratio_analysis_to_bare_fit']:,.0f} times one "
-        f"CatBoost fit, {verdict} its 5-minute budget of {f['target_ratio']:,.0f} "
+        f"CatBoost fit, {verdict} its {f['target_s'] / 60:.0f}-minute budget of {f['target_ratio']:,.0f} "
         "([benchmarks](docs/benchmarks.md#4-analysis-bench_analysispy))."
     )
 
@@ -155,7 +155,8 @@ def analysis_breakdown() -> str:
         f"repeats), {o['permutations']} permutations of the CV score, {o['null_permutations']} null refits per "
         f"feature, {o['threads']} worker processes. The analysis took **{f['ratio_analysis_to_bare_fit']:.0f} "
         f"bare CatBoost fits** ({f['analysis_s']:.0f} s here, a fit {f['bare_catboost_fit_s']:.3f} s), against "
-        f"a target of {f['target_ratio']:.0f} (300 s over the idle machine's {f['reference_fit_idle_s']} s fit): "
+        f"a target of {f['target_ratio']:.0f} ({f['target_s']:.0f} s over the idle machine's "
+        f"{f['reference_fit_idle_s']} s fit): "
         f"{f['projected_idle_s']:.0f} s projected on the idle machine, target {verdict}. CPU seconds are the "
         "tasks' own clocks summed over the workers.\n\n" + data["table"]
     )
