@@ -4,9 +4,10 @@
 
 Prints every value that differs (beyond ``--tolerance``, relative) and every value only one of the
 two has, and exits 1 if a value present in both differs. Wall times (``timing``), the dataset's
-path and the provenance (who ran it, when) are not results and are left out; so are the figure
-names. Summaries written before the summary schema had a version (shaprl-ray 0.1) are read with
-their old names: a surrogate's and a selection's ``kind`` (now ``scope_type`` and ``goal``), and a
+path and the provenance (who ran it, when) are not results and are left out; so are the schema
+version and the figure names (summaries before schema version 3 list the report's figures).
+Summaries written before the summary schema had a version (shaprl-ray 0.1) are read with their old
+names: a surrogate's and a selection's ``kind`` (now ``scope_type`` and ``goal``), and a
 nearest measured configuration's hyperparameters at the top level (now under ``config``).
 """
 
@@ -20,7 +21,7 @@ from typing import Any
 
 from shaprl_ray.vocab import HYPERPARAMETERS
 
-NOT_RESULTS = ("timing", "dataset", "provenance", "figures")
+NOT_RESULTS = ("timing", "dataset", "provenance", "schema_version", "figures")
 
 
 def upgrade(summary: dict[str, Any]) -> dict[str, Any]:

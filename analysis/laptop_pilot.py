@@ -154,6 +154,7 @@ def _analyse(rows: pd.DataFrame, workdir: Path, name: str, target: str) -> list[
     from shaprl_ray.analysis.options import AnalysisOptions
     from shaprl_ray.analysis.pipeline import run_analysis
     from shaprl_ray.errors import DatasetError
+    from shaprl_ray.report.page import render_report
     from shaprl_ray.store.schema import SCHEMA
 
     dataset = workdir / f"{name}.parquet"
@@ -162,6 +163,7 @@ def _analyse(rows: pd.DataFrame, workdir: Path, name: str, target: str) -> list[
         summary = run_analysis(dataset, workdir / f"{name}-{target}", AnalysisOptions(target=target))
     except DatasetError:  # too few configurations for any scope's folds
         return []
+    render_report(summary, workdir / f"{name}-{target}")  # as `shaprl analyze` does: its time is the pilot's
     return [
         {
             "scope": s.scope,

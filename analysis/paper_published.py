@@ -25,11 +25,12 @@ import pandas as pd
 from scipy import stats
 
 from shaprl_ray.analysis.options import AnalysisOptions
-from shaprl_ray.analysis.pipeline import load, scope_file
+from shaprl_ray.analysis.pipeline import load
 from shaprl_ray.analysis.pipeline import run_analysis as analyse
-from shaprl_ray.analysis.practice import readme_tables
-from shaprl_ray.analysis.summary import RankingEntry, Summary
+from shaprl_ray.analysis.summary import RankingEntry, Summary, scope_file
 from shaprl_ray.errors import ShaprlError
+from shaprl_ray.report.markdown import readme_tables
+from shaprl_ray.report.page import render_report
 from shaprl_ray.store.importers import import_shap_rlrobo
 from shaprl_ray.vocab import ALGORITHMS, HYPERPARAMETERS
 
@@ -364,9 +365,7 @@ def stage_times(summary: Summary) -> str:
     done = ", ".join(f"{k.removesuffix(' done')} {v:.0f} s" for k, v in summary.timing.items() if k.endswith(" done"))
     cpu = ", ".join(f"{k.removeprefix('cpu: ')} {v:.0f} s" for k, v in summary.timing.items() if k.startswith("cpu: "))
     rest = ", ".join(
-        f"{k} {summary.timing[k]:.0f} s"
-        for k in ("prepare", "fits (wall)", "sensitivity", "report")
-        if k in summary.timing
+        f"{k} {summary.timing[k]:.0f} s" for k in ("prepare", "fits (wall)", "sensitivity") if k in summary.timing
     )
     return f"Wall clock at the end of each scope: {done}. CPU by kind of work: {cpu}. Stages: {rest}."
 
@@ -396,6 +395,7 @@ def main(argv: list[str] | None = None) -> int:
             start = time.perf_counter()
             where = out / f"analysis-{target}"
             summary = analyse(out / "dataset", where, AnalysisOptions(target=target))
+            render_report(summary, where)
             wall = time.perf_counter() - start
             md += [
                 f"## Target: {summary.target.label}",

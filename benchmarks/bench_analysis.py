@@ -5,9 +5,10 @@ with :func:`shaprl_ray.store.importers.import_shap_rlrobo` into a temporary fold
 :func:`shaprl_ray.analysis.pipeline.run_analysis` with its default options (every scope, 5 x 5
 repeated cross-validation with both forests on 2 repeats, 19 permutations of the CV score, 20 null
 refits per feature of every scope, interaction values, selections, the practitioner's stage of each
-algorithm, the HTML report) on ``threads`` = 2 worker processes, timed from outside, and by its own
-``timing`` in ``summary.json``: wall time of the fits and of the report, and CPU seconds per kind of
-task (summed over the workers).
+algorithm) on ``threads`` = 2 worker processes, then the HTML report
+(:func:`shaprl_ray.report.page.render_report`), as ``shaprl analyze`` runs them; timed from outside,
+and by the analysis's own ``timing`` in ``summary.json``: wall time of the fits, and CPU seconds
+per kind of task (summed over the workers).
 
 The unit is one bare CatBoost fit of the reference settings (200 rounds of depth-5 trees, 254
 borders, learning rate 0.1, 2 threads) on the same 9,600 rows, the algorithm as a categorical
@@ -72,6 +73,7 @@ def main() -> None:
 
     from shaprl_ray.analysis.options import AnalysisOptions
     from shaprl_ray.analysis.pipeline import load, run_analysis
+    from shaprl_ray.report.page import render_report
     from shaprl_ray.store.importers import import_shap_rlrobo
     from shaprl_ray.vocab import HYPERPARAMETERS
 
@@ -92,6 +94,9 @@ def main() -> None:
         print(f"bare CatBoost fit: {median(before):.2f} s (median of {args.fits})", flush=True)
         t = time.perf_counter()
         summary = run_analysis(dataset, out, options)
+        report_start = time.perf_counter()
+        render_report(summary, out)
+        report_s = time.perf_counter() - report_start
         analysis_s = time.perf_counter() - t
         print(f"analysis: {analysis_s:.1f} s", flush=True)
         after = [bare_fit(X, y) for _ in range(args.fits)]
@@ -111,6 +116,7 @@ def main() -> None:
         "rows": n_rows,
         "analysis_s": analysis_s,
         "analysis_total_from_summary_s": timing["total"],
+        "report_s": report_s,
         "bare_catboost_fit_s": bare,
         "bare_fits_s": {"before": before, "after": after},
         "ratio_analysis_to_bare_fit": ratio,
@@ -150,6 +156,9 @@ def main() -> None:
             else f"{v / (analysis_s * options.surrogate.threads):.0%} of CPU"
         )
         body.append([f"timing: {k}", f"{v:.1f}", f"{v / bare:.0f}", share])
+    body.append(
+        ["the report (render_report)", f"{report_s:.1f}", f"{report_s / bare:.0f}", f"{report_s / analysis_s:.0%}"]
+    )
     body += [[f"CatBoost fits: {k}", f"{n:,}", "", ""] for k, n in fits.items()]
     text = table(["what", "s", "/ bare fit", "share"], body, align="lrrr")
     print()

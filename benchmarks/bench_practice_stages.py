@@ -169,8 +169,8 @@ def main() -> None:
 
 def write_markdown(figures: dict[str, Any]) -> str:
     """``practice_stages.md`` from the figures of ``practice_stages.json``; returns its text."""
-    from shaprl_ray.analysis.practice import readme_tables
     from shaprl_ray.analysis.summary import PracticeSection
+    from shaprl_ray.report.markdown import readme_tables
 
     section = PracticeSection.model_validate(figures["practice"])
     seconds = figures["stages_s"]

@@ -5,7 +5,7 @@
 
 The analysis folder is read, never written: its ``summary.json`` and SHAP values are copied to a
 temporary folder, the report is rendered there with this checkout's template
-(:func:`shaprl_ray.analysis.report.rerender`) and opened in headless Chromium (``chromium`` or
+(:func:`shaprl_ray.report.page.rerender`) and opened in headless Chromium (``chromium`` or
 ``chromium-browser`` on PATH; Playwright drives it). The PNG is the browser's viewport: what a
 reader sees before scrolling.
 """
@@ -28,7 +28,7 @@ def screenshot(analysis: Path, out: Path, width: int, height: int) -> Path:
     """Render ``analysis``'s report in a temporary copy and save its first ``width`` x ``height`` pixels to ``out``."""
     from playwright.sync_api import sync_playwright
 
-    from shaprl_ray.analysis.report import rerender
+    from shaprl_ray.report.page import rerender
 
     browser = shutil.which("chromium") or shutil.which("chromium-browser")
     if browser is None:

@@ -44,11 +44,12 @@ def parse(argv: list[str]) -> argparse.Namespace:
 
 
 def analyse(
-    dataset: str, options: analysis_options.AnalysisOptions
+    dataset: str, options: analysis_options.AnalysisOptions, report: bool
 ) -> tuple[dict[str, bytes], dict[str, float | None]]:
-    """The task body: run the analysis in a temporary folder; return its files (path relative to
-    the folder -> bytes) and the scores per scope."""
+    """The task body: run the analysis in a temporary folder and, with ``report``, render its report
+    there; return its files (path relative to the folder -> bytes) and the scores per scope."""
     from shaprl_ray.analysis.pipeline import run_analysis
+    from shaprl_ray.report.page import render_report
 
     if not is_uri(dataset) and not os.path.exists(dataset):
         raise ShaprlError(
@@ -57,6 +58,8 @@ def analyse(
         )
     with tempfile.TemporaryDirectory(prefix="shaprl-analysis-") as tmp:
         summary = run_analysis(dataset, tmp, options)
+        if report:
+            render_report(summary, tmp)
         files = {path.relative_to(tmp).as_posix(): path.read_bytes() for path in Path(tmp).rglob("*") if path.is_file()}
     return files, {s.scope: None if s.cv_r2 is None else round(s.cv_r2, 3) for s in summary.surrogates}
 
@@ -78,9 +81,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"jobs/analyze.py: error: {exc}", file=sys.stderr)
             return 2
     defaults = analysis_options.AnalysisOptions()
-    options = analysis_options.from_args(
-        args, report=not args.no_report, surrogate=replace(defaults.surrogate, threads=args.num_cpus)
-    )
+    options = analysis_options.from_args(args, surrogate=replace(defaults.surrogate, threads=args.num_cpus))
     # Under `ray job submit` the job's RAY_ADDRESS names its cluster; run directly, an embedded local
     # Ray (not whatever /tmp/ray remembers, which may be a head long gone). An http:// RAY_ADDRESS is
     # the Jobs API's (what `ray job submit` reads), not one a driver connects to.
@@ -93,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
         # Retried when its worker or node dies (the analysis starts over in a fresh folder); an
         # exception of the analysis itself is not retried (retry_exceptions is off by default).
         task = ray.remote(num_cpus=args.num_cpus, max_retries=2)(analyse)
-        files, scores = ray.get(task.remote(args.dataset, options))
+        files, scores = ray.get(task.remote(args.dataset, options, not args.no_report))
         write_files(args.out, files)
     except ray.exceptions.RayTaskError as exc:
         cause = exc.as_instanceof_cause()

@@ -9,7 +9,8 @@ own layer or the layers before it (``tests/test_layers.py`` checks it)::
     study                     study files, Table 1 as Ray Tune domains, the plan
     store                     the results schema, a study's output folder, importers
     training                  one trial, the Ray Tune sweep, S(theta)
-    analysis                  targets, surrogates, SHAP, selections, summary.json, the report
+    analysis                  targets, surrogates, SHAP, selections, summary.json
+    report                    report.html and its figures, from an analysis folder
     closed_loop, demo, watch  what joins training and analysis; filming a saved policy
     cli                       the command line
 """

@@ -74,14 +74,15 @@ def cmd_import(args: argparse.Namespace) -> int:
 
 def cmd_analyze(args: argparse.Namespace) -> int:
     from shaprl_ray.analysis.pipeline import run_analysis
+    from shaprl_ray.report.page import render_report
 
     summary = run_analysis(args.dataset, args.out, analysis_options.from_args(args))
-    print(f"{len(summary.surrogates)} surrogate(s); report: {args.out}/report.html")
+    print(f"{len(summary.surrogates)} surrogate(s); report: {render_report(summary, args.out)}")
     return 0
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from shaprl_ray.analysis.report import rerender
+    from shaprl_ray.report.page import rerender
 
     print(f"report: {rerender(args.dir, validation=args.validation)}")
     return 0

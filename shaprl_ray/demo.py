@@ -19,6 +19,7 @@ def main_job(study: str = "smoke", out: str | Path = "runs/demo", seed: int = 0)
     """Sweep ``study`` into ``out``, analyse it into ``out/analysis``; return the report's path."""
     from shaprl_ray.analysis.options import fast
     from shaprl_ray.analysis.pipeline import run_analysis
+    from shaprl_ray.report.page import REPORT_FILE, render_report
     from shaprl_ray.study.study import load_study
     from shaprl_ray.training.sweep import sweep
 
@@ -27,13 +28,13 @@ def main_job(study: str = "smoke", out: str | Path = "runs/demo", seed: int = 0)
     summary = sweep(load_study(study), out)
     print(f"sweep: {summary.line()}")
     analysis = out / ANALYSIS_DIR
-    report = analysis / "report.html"
+    report = analysis / REPORT_FILE
     fingerprint = ResultStore(out).fingerprint()
     stamp = analysis / FINGERPRINT
     if report.exists() and stamp.exists() and stamp.read_text() == fingerprint:
         print(f"analysis: up to date with the dataset ({analysis})")
     else:
-        run_analysis(out, analysis, fast(seed=seed))
+        render_report(run_analysis(out, analysis, fast(seed=seed)), analysis)
         stamp.write_text(fingerprint)
         print(f"analysis: written to {analysis}")
     print(f"done in {time.perf_counter() - start:.0f} s; report: {report.resolve()}")

@@ -17,6 +17,7 @@ from shaprl_ray.analysis.options import fast
 from shaprl_ray.analysis.pipeline import run_analysis
 from shaprl_ray.cli import main
 from shaprl_ray.errors import DatasetError
+from shaprl_ray.report.page import render_report
 from shaprl_ray.store.results import STUDY_FILE, ResultStore
 from shaprl_ray.store.schema import failed_row
 
@@ -35,7 +36,7 @@ def _numbers(out: Path) -> dict:
 def analysed(tmp_path_factory) -> tuple[Path, Path]:
     tmp = tmp_path_factory.mktemp("analysis")
     data = write_synthetic(tmp / "data", configs=10)
-    run_analysis(data, tmp / "a", FAST)
+    render_report(run_analysis(data, tmp / "a", FAST), tmp / "a")
     return data, tmp / "a"
 
 
@@ -101,7 +102,7 @@ def test_the_grid_is_log_spaced_and_counts_its_rows(analysed) -> None:
 
 def test_noise_is_not_informative_and_its_importances_are_not_significant(tmp_path: Path) -> None:
     data = write_synthetic(tmp_path / "d", algorithms=("PPO", "SAC"), configs=12, pure_noise=True)
-    s = run_analysis(data, tmp_path / "a", replace(FAST, report=False, scopes=("pooled", "algorithm")))
+    s = run_analysis(data, tmp_path / "a", replace(FAST, scopes=("pooled", "algorithm")))
     for score in s.surrogates:
         assert not score.informative and (score.p_permutation or 0) > 0.05, score.scope
     # Holm holds each scope's family-wise error at alpha, so one of the three scopes may call a noise
@@ -115,7 +116,7 @@ def test_noise_is_not_informative_and_its_importances_are_not_significant(tmp_pa
 def test_the_null_tells_a_real_hyperparameter_from_a_noise_one(tmp_path: Path) -> None:
     # Known answer: A2C's gap depends on learning_rate and gamma, not on gae_lambda or vf_coef.
     data = write_synthetic(tmp_path / "d", algorithms=("A2C",), configs=40, noise=10.0)
-    s = run_analysis(data, tmp_path / "a", replace(FAST, report=False, scopes=("algorithm",), null_permutations=10))
+    s = run_analysis(data, tmp_path / "a", replace(FAST, scopes=("algorithm",), null_permutations=10))
     ranking = {r.feature: r for r in s.rankings["A2C"]}
     assert ranking["learning_rate"].significant and ranking["gamma"].significant
     assert not ranking["gae_lambda"].significant and not ranking["vf_coef"].significant
@@ -129,7 +130,7 @@ def test_failures_and_validation_rows_are_counted_not_dropped_silently(tmp_path:
     ok = [r for r in rows if not (r["algorithm"] == "SAC" and r["learning_rate"] > 3e-3)]
     validation = [{**r, "trial_id": r["trial_id"] + "-v", "row_kind": "validation"} for r in ok[:8]]
     ResultStore(tmp_path / "d").write_rows(ok + failed + validation, name="all")
-    options = replace(FAST, report=False, scopes=("pooled",))
+    options = replace(FAST, scopes=("pooled",))
     s = run_analysis(tmp_path / "d", tmp_path / "a", options)
     assert s.study.n_rows == len(ok)
     assert any("validation" in x.what and "--include-validation" in x.why for x in s.skipped)
@@ -145,7 +146,7 @@ def test_selection_comes_from_the_studys_effective_space(tmp_path: Path) -> None
     data = write_synthetic(tmp_path / "d", algorithms=("PPO",), configs=12)
     store = ResultStore(data)
     store.put(store.path(STUDY_FILE), b"[space.PPO]\nlearning_rate = [0.001, 0.01]\nn_steps = [512, 1024]\n")
-    s = run_analysis(data, tmp_path / "a", replace(FAST, report=False, scopes=("algorithm",)))
+    s = run_analysis(data, tmp_path / "a", replace(FAST, scopes=("algorithm",)))
     assert s.space_source == "study.toml"
     assert s.spaces["PPO"]["learning_rate"].low == 0.001 and s.spaces["PPO"]["n_steps"].values == [512, 1024]
     for sel in s.selections:
@@ -177,17 +178,17 @@ def test_report_is_self_contained_and_readable(analysed) -> None:
     for needle in ('id="surrogate-scores"', 'id="selections"', "data:image/png;base64,", "Pattern 1", "Pattern 4"):
         assert needle in page
     assert '<img src="http' not in page and 'alt=""' not in page
-    assert page.count("<img") == len(json.loads((out / "summary.json").read_text())["figures"])
+    assert page.count("<img") == len(list((out / "figures").glob("*.png"))) > 5
 
 
 def test_same_data_and_seed_give_the_same_numbers(analysed, tmp_path: Path) -> None:
     data, first = analysed
-    run_analysis(data, tmp_path / "b", FAST)
+    render_report(run_analysis(data, tmp_path / "b", FAST), tmp_path / "b")
     assert _numbers(first) == _numbers(tmp_path / "b")
     # Two worker processes instead of none: the same numbers (every task seeds itself).
-    workers = replace(FAST, report=False, surrogate=replace(FAST.surrogate, threads=2))
+    workers = replace(FAST, surrogate=replace(FAST.surrogate, threads=2))
     run_analysis(data, tmp_path / "c", workers)
-    inline = {**_numbers(first), "figures": [], "options": _numbers(tmp_path / "c")["options"]}
+    inline = {**_numbers(first), "options": _numbers(tmp_path / "c")["options"]}
     assert _numbers(tmp_path / "c") == inline
     for f in ("pooled.parquet", "interactions_SAC.parquet"):
         pd.testing.assert_frame_equal(pd.read_parquet(first / "shap" / f), pd.read_parquet(tmp_path / "b" / "shap" / f))
@@ -208,7 +209,7 @@ def test_report_command_re_renders(analysed, tmp_path: Path) -> None:
 
 def test_one_algorithm_one_context_leaves_out_what_cannot_be_computed(tmp_path: Path) -> None:
     data = write_synthetic(tmp_path / "d", algorithms=("SAC",), contexts=(("Hopper", "mj2pb"),), configs=12)
-    s = run_analysis(data, tmp_path / "a", replace(FAST, report=False))
+    s = run_analysis(data, tmp_path / "a", FAST)
     assert [x.scope for x in s.surrogates] == ["SAC"]
     skipped = " ".join(x.what for x in s.skipped)
     assert "pooled" in skipped and "task x direction" in skipped
@@ -233,7 +234,8 @@ def test_bad_input_is_a_one_line_error(tmp_path: Path, capsys) -> None:
 
 def test_sensitivity_is_related_to_the_gap_and_explained(tmp_path: Path) -> None:
     data = write_synthetic(tmp_path / "d", algorithms=("PPO", "SAC"), configs=8, sensitivity=True)
-    sens = run_analysis(data, tmp_path / "a", FAST).sensitivity
+    summary = run_analysis(data, tmp_path / "a", FAST)
+    sens = summary.sensitivity
     assert sens is not None and sens.settings is not None
     assert (sens.settings.delta, sens.settings.episodes) == (0.05, 5)
     assert sens.pooled.n == 2 * 2 * 8 * 2 and (sens.pooled.spearman_abs_gap or 0) > 0.8
@@ -242,6 +244,9 @@ def test_sensitivity_is_related_to_the_gap_and_explained(tmp_path: Path) -> None
     assert sens.rankings["pooled"][0].feature == "learning_rate"
     sub = json.loads((tmp_path / "a" / "sensitivity" / "summary.json").read_text())
     assert sub["target"]["name"] == "sensitivity" and sub["sensitivity"] is None
+    assert not list((tmp_path / "a").rglob("*.html")), "the analysis renders nothing"
+    render_report(summary, tmp_path / "a")
+    assert "Pattern 1" in (tmp_path / "a" / "sensitivity" / "report.html").read_text()
     page = (tmp_path / "a" / "report.html").read_text()
     assert 'id="sensitivity-gap"' in page and "sensitivity/report.html" in page
     assert (tmp_path / "a" / "figures" / "sensitivity_gap.png").is_file()

@@ -8,17 +8,6 @@ from typing import Any
 import pytest
 from scipy import stats
 
-from shaprl_ray.analysis.findings import (
-    QUESTIONS,
-    findings,
-    fmt,
-    hp_gain,
-    hp_value,
-    recommendation,
-    trust,
-    untrusted,
-    what_matters,
-)
 from shaprl_ray.analysis.options import AnalysisOptions
 from shaprl_ray.analysis.summary import (
     ComparisonRecord,
@@ -36,6 +25,17 @@ from shaprl_ray.analysis.summary import (
     ValidatedSelection,
     ValidationReport,
     ValidationVerdict,
+)
+from shaprl_ray.report.findings import (
+    QUESTIONS,
+    findings,
+    fmt,
+    hp_gain,
+    hp_value,
+    recommendation,
+    trust,
+    untrusted,
+    what_matters,
 )
 
 ALPHA = 0.05

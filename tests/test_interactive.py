@@ -12,8 +12,9 @@ from pathlib import Path
 import pytest
 from test_practice import CONTEXTS, section  # noqa: F401  (the fixture)
 
-from shaprl_ray.analysis.interactive import FIGURES, render_section
 from shaprl_ray.analysis.summary import PracticeSection
+from shaprl_ray.report.interactive import FIGURES
+from shaprl_ray.report.page import render_section
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 ARTIFACTS = Path(__file__).resolve().parents[1] / "runs" / "ci-artifacts"

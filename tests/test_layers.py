@@ -2,12 +2,13 @@
 
 The layers and what each may import (besides itself) are the ones ``shaprl_ray/__init__.py``
 documents; a module importing against the flow fails here, as does the analysis pulling in the
-training side's heavy libraries, or the reverse.
+training side's heavy libraries, or the reverse, and any import cycle between two modules.
 """
 
 from __future__ import annotations
 
 import ast
+import graphlib
 import subprocess
 import sys
 from pathlib import Path
@@ -26,10 +27,11 @@ ALLOWED = {
     "store": BASE,
     "training": BASE | {"envs", "study", "store"},
     "analysis": BASE | {"store"},
+    "report": BASE | {"analysis"},
     "closed_loop": BASE | {"envs", "study", "store", "training", "analysis"},
-    "demo": BASE | {"envs", "study", "store", "training", "analysis"},
+    "demo": BASE | {"envs", "study", "store", "training", "analysis", "report"},
     "watch": BASE | {"envs", "study", "store", "training"},
-    "cli": BASE | {"envs", "study", "store", "training", "analysis", "closed_loop", "demo", "watch"},
+    "cli": BASE | {"envs", "study", "store", "training", "analysis", "report", "closed_loop", "demo", "watch"},
     "__main__": {"cli"},
     "__init__": set(),
 }
@@ -55,6 +57,55 @@ def _imports(path: Path) -> set[str]:
     return layers
 
 
+def _module(path: Path) -> str:
+    """The dotted name of the module at ``path`` (a package's ``__init__.py``: the package)."""
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+MODULES = {_module(path): path for path in PACKAGE.rglob("*.py")}
+
+
+def _packages(module: str) -> set[str]:
+    """The packages above ``module``, which Python runs before it."""
+    parts = module.split(".")
+    return {".".join(parts[:i]) for i in range(1, len(parts))}
+
+
+def _imported_modules(path: Path) -> set[str]:
+    """The package's modules that ``path`` imports anywhere in its code (lazy imports included).
+
+    An import runs the module it names and the packages above it, except the packages that hold
+    ``path`` itself: those are running already (importing a submodule from them is no cycle).
+    """
+    me = _module(path)
+    named = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            named |= {alias.name for alias in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            assert node.level == 0 and node.module, f"{path}: a relative import"
+            # `from P import x` imports the submodule P.x where there is one, else the name x from P
+            named |= {
+                f"{node.module}.{a.name}" if f"{node.module}.{a.name}" in MODULES else node.module for a in node.names
+            }
+    found = set()
+    for name in named:
+        if name.split(".")[0] == PACKAGE.name:
+            found |= {name} | (_packages(name) - _packages(me) - {me})
+    return found & set(MODULES) - {me}
+
+
+def test_no_module_imports_itself_through_others() -> None:
+    graph = {module: _imported_modules(path) for module, path in MODULES.items()}
+    # The graph holds lazy imports: the command line imports the pipeline only inside cmd_analyze.
+    assert "shaprl_ray.analysis.pipeline" in graph["shaprl_ray.cli"]
+    try:
+        graphlib.TopologicalSorter(graph).prepare()
+    except graphlib.CycleError as exc:
+        pytest.fail(f"import cycle: {' -> '.join(exc.args[1])}")
+
+
 @pytest.mark.parametrize("path", sorted(PACKAGE.rglob("*.py")), ids=lambda p: str(p.relative_to(PACKAGE)))
 def test_every_module_imports_only_the_layers_before_it(path: Path) -> None:
     layer = _layer(path)
@@ -72,6 +123,13 @@ def test_the_analysis_does_not_load_the_training_side() -> None:
     loaded = _loaded("shaprl_ray.analysis.pipeline")
     assert {"catboost", "sklearn"} <= loaded  # the check itself works
     assert not loaded & {"torch", "stable_baselines3", "pybullet", "mujoco", "ray"}, loaded
+
+
+def test_the_report_loads_no_fitting_library_and_no_training_side() -> None:
+    # It presents an analysis folder: re-rendering one needs neither CatBoost nor scikit-learn.
+    loaded = _loaded("shaprl_ray.report.page")
+    assert {"jinja2", "matplotlib"} <= loaded  # the check itself works
+    assert not loaded & {"catboost", "sklearn", "torch", "stable_baselines3", "pybullet", "mujoco", "ray"}, loaded
 
 
 def test_the_training_side_does_not_load_the_analysis_libraries() -> None:

@@ -22,18 +22,12 @@ from shaprl_ray.analysis.options import (
     from_args,
 )
 from shaprl_ray.analysis.pipeline import run_analysis
-from shaprl_ray.analysis.practice import (
-    PRACTICE_MARKDOWN,
-    FittedScope,
-    assemble,
-    practice_stage,
-    readme_tables,
-    render_practice,
-    worth_tuning,
-)
+from shaprl_ray.analysis.practice import FittedScope, assemble, practice_stage
 from shaprl_ray.analysis.summary import PracticeSection, Summary, read_summary
 from shaprl_ray.analysis.surrogate import FeatureSet, design_matrix, feature_set, fit_catboost, repeated_folds
 from shaprl_ray.errors import ShaprlError
+from shaprl_ray.report.markdown import PRACTICE_MARKDOWN, readme_tables, worth_tuning
+from shaprl_ray.report.page import render_practice
 from shaprl_ray.vocab import HYPERPARAMETERS, TABLE1
 
 PARAMS = SurrogateParams(iterations=60)
@@ -155,7 +149,7 @@ def analysed(tmp_path_factory) -> tuple[Path, Summary]:
     """A fast analysis of two algorithms in two tasks x two directions with the known gap."""
     tmp = tmp_path_factory.mktemp("practice-analysis")
     data = write_synthetic(tmp / "data", configs=20, seeds=2, algorithms=("A2C", "DDPG"), contexts=CONTEXTS)
-    summary = run_analysis(data, tmp / "a", fast(report=False))
+    summary = run_analysis(data, tmp / "a", fast())
     return tmp / "a", summary
 
 
@@ -231,9 +225,9 @@ def test_the_stage_is_optional_and_its_flags_come_from_its_options(tmp_path: Pat
     with pytest.raises(ShaprlError, match="conformal level"):
         PracticeOptions(level=1.5)
     data = write_synthetic(tmp_path / "data", configs=6, algorithms=("A2C",))
-    off = fast(report=False, practice=replace(fast().practice, enabled=False))
+    off = fast(practice=replace(fast().practice, enabled=False))
     assert run_analysis(data, tmp_path / "off", off).practice is None
-    only_contexts = run_analysis(data, tmp_path / "contexts", fast(report=False, scopes=("task_direction",)))
+    only_contexts = run_analysis(data, tmp_path / "contexts", fast(scopes=("task_direction",)))
     assert only_contexts.practice is None
     assert any(s.what == "practitioner's stage" for s in only_contexts.skipped)
 
@@ -243,7 +237,7 @@ def test_a_held_out_task_whose_training_target_is_constant_gets_the_constant(tmp
     # leave-one-task-out fits see a constant target, which CatBoost refuses to fit.
     contexts = (("Hopper", "mj2pb"), ("Hopper", "pb2mj"), ("Walker2d", "mj2pb"), ("Walker2d", "pb2mj"))
     data = write_synthetic(tmp_path / "d", algorithms=("PPO",), configs=1, contexts=contexts)
-    summary = run_analysis(data, tmp_path / "a", replace(fast(), report=False, scopes=("algorithm",)))
+    summary = run_analysis(data, tmp_path / "a", replace(fast(), scopes=("algorithm",)))
     assert summary.practice is not None
     loto = [t for t in summary.practice.loto if t.algorithm == "PPO"]
     assert loto and all(t.spearman is None or np.isnan(t.spearman) for t in loto)  # a constant ranks nothing

@@ -10,20 +10,20 @@ from synthetic_results import write_synthetic
 
 from shaprl_ray.analysis.options import fast
 from shaprl_ray.analysis.pipeline import run_analysis
-from shaprl_ray.analysis.report import (
-    REPORT_FILE,
-    describe_testbed,
-    library_rows,
-    provenance_rows,
-    render_report,
-    rerender,
-)
 from shaprl_ray.analysis.summary import (
     Summary,
     ValidatedSelection,
     ValidationReport,
     read_summary,
     write_validation,
+)
+from shaprl_ray.report.page import (
+    REPORT_FILE,
+    describe_testbed,
+    library_rows,
+    provenance_rows,
+    render_report,
+    rerender,
 )
 
 
@@ -32,7 +32,9 @@ def analysed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Summary, Path]:
     tmp = tmp_path_factory.mktemp("report")
     data = write_synthetic(tmp / "data", algorithms=("PPO", "SAC"), configs=6)
     out = tmp / "a"
-    return run_analysis(data, out, fast()), out
+    summary = run_analysis(data, out, fast())
+    render_report(summary, out)
+    return summary, out
 
 
 def _page(out: Path) -> str:
@@ -108,7 +110,7 @@ def test_provenance_of_imported_rows_says_not_recorded(analysed: tuple[Summary, 
     assert "<td>not recorded</td>" in page and "[]" not in page
     # The rows of this analysis: twin rows without a recorded version, the command that ran it.
     assert describe_testbed(summary)[0].startswith("twin") and dict(provenance_rows(summary))["Command"] != ""
-    # A twin version points at its datasheet (issue 11); the paper's testbed has none to point at.
+    # A twin version points at its datasheet; the paper's testbed has none to point at.
     assert "docs/twins.md" in dict(provenance_rows(summary))["Twin physics version"]
     assert "docs/twins.md" not in dict(provenance_rows(imported))["Twin physics version"]
 

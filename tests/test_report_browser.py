@@ -16,8 +16,8 @@ from typing import Any
 import pytest
 from synthetic_results import write_synthetic
 
-from shaprl_ray.analysis.findings import findings
 from shaprl_ray.analysis.summary import read_summary
+from shaprl_ray.report.findings import findings
 from shaprl_ray.vocab import ALGORITHMS
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -53,11 +53,12 @@ OVERFLOW = """() => {
 def report(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from shaprl_ray.analysis.options import fast
     from shaprl_ray.analysis.pipeline import run_analysis
+    from shaprl_ray.report.page import render_report
 
     tmp = tmp_path_factory.mktemp("browser")
     write_synthetic(tmp / "data", configs=10, contexts=CONTEXTS, sensitivity=True)
     out = tmp / "analysis"
-    run_analysis(tmp / "data", out, fast())
+    render_report(run_analysis(tmp / "data", out, fast()), out)
     assert (out / "report.html").exists()
     return out
 

@@ -20,7 +20,7 @@ from shaprl_ray.errors import ShaprlError
 def analysed(tmp_path_factory: pytest.TempPathFactory) -> Path:
     tmp = tmp_path_factory.mktemp("summary")
     data = write_synthetic(tmp / "data", algorithms=("PPO", "SAC"), configs=6)
-    run_analysis(data, tmp / "a", fast(report=False))
+    run_analysis(data, tmp / "a", fast())
     return tmp / "a"
 
 
@@ -46,6 +46,14 @@ def test_a_summary_of_another_version_or_shape_is_refused_in_one_line(analysed: 
             read_summary(folder)
         assert "\n" not in str(info.value)
     assert main(["report", str(tmp_path / INVALID / "old")]) == 2
+
+
+def test_a_summary_of_version_2_reads_without_its_figure_names(analysed: Path, tmp_path: Path) -> None:
+    # Version 2 listed the report's figures; an analysis folder written then still renders.
+    data = json.loads((analysed / "summary.json").read_text())
+    (tmp_path / "summary.json").write_text(json.dumps({**data, "schema_version": 2, "figures": ["rankings"]}))
+    assert read_summary(tmp_path) == read_summary(analysed)
+    assert "figures" not in Summary.model_fields
 
 
 def test_the_json_schema_names_every_part() -> None:

@@ -21,6 +21,7 @@ from shaprl_ray.analysis.pipeline import load, run_analysis
 from shaprl_ray.analysis.pooling import pool
 from shaprl_ray.envs import pybullet_gym
 from shaprl_ray.errors import DatasetError, ShaprlError, StudyError
+from shaprl_ray.report.page import render_report
 from shaprl_ray.store.results import ResultStore
 from shaprl_ray.store.schema import failed_row, validate_rows
 from shaprl_ray.study.plan import build_plan, plan_row
@@ -243,6 +244,7 @@ def test_budgets_and_twin_versions_are_refused_too_and_unknown_is_never_a_versio
 def test_a_pooled_analysis_has_the_testbed_as_a_feature_and_the_report_sets_them_side_by_side(tmp_path: Path) -> None:
     data = _two_testbeds(tmp_path / "data")
     summary = run_analysis(data, tmp_path / "a", fast(pool=("testbed",)))
+    render_report(summary, tmp_path / "a")
     pooled = summary.surrogate("pooled")
     assert pooled is not None and pooled.features is not None and "testbed" in pooled.features and pooled.informative
     # The paper's testbed adds 200 to every gap: the testbed explains a share of it, and ranks near the top.
@@ -252,7 +254,9 @@ def test_a_pooled_analysis_has_the_testbed_as_a_feature_and_the_report_sets_them
         assert set(s.by_context) == {"Hopper/mj2pb", "Hopper/pb2mj"}
     page = (tmp_path / "a" / "report.html").read_text()
     assert "Testbeds side by side" in page and (tmp_path / "a" / "figures" / "testbeds.png").stat().st_size > 0
-    alone = run_analysis(tmp_path / "data" / "results" / "twin.parquet", tmp_path / "b", fast()).surrogate("pooled")
+    twin_only = run_analysis(tmp_path / "data" / "results" / "twin.parquet", tmp_path / "b", fast())
+    render_report(twin_only, tmp_path / "b")
+    alone = twin_only.surrogate("pooled")
     assert alone is not None and "testbed" not in (alone.features or [])
     assert "Testbeds side by side" not in (tmp_path / "b" / "report.html").read_text()
 

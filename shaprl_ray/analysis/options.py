@@ -175,8 +175,6 @@ class AnalysisOptions:
     """CatBoost settings."""
     practice: PracticeOptions = field(default_factory=PracticeOptions)
     """The practitioner's stage (its fields with a ``flag`` are ``shaprl analyze`` options too)."""
-    report: bool = True
-    """Render the HTML report and figures."""
 
     def __post_init__(self) -> None:
         check_name("target", self.target, TARGETS)

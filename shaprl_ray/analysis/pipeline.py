@@ -1,4 +1,4 @@
-"""The analysis pipeline: dataset -> surrogates -> validation -> SHAP -> nulls -> selections -> report.
+"""The analysis pipeline: dataset -> surrogates -> validation -> SHAP -> nulls -> selections.
 
 :func:`run_analysis` fits one surrogate per scope (the pooled data, each algorithm, each task x
 direction), scores it by repeated grouped cross-validation against baselines and a permutation
@@ -14,7 +14,9 @@ test, explains it, tests every feature's importance against a permutation null a
 - ``summary.json``'s ``practice``: per algorithm, what tuning buys from SB3's defaults, variance
   shares, whether it holds across tasks, which target, and conformal intervals
   (:mod:`~shaprl_ray.analysis.practice`, on the algorithm scopes' surrogates and fold models).
-- ``report.html`` and ``figures/`` (rendered by :mod:`shaprl_ray.analysis.report` from the summary).
+
+It renders nothing: :func:`shaprl_ray.report.page.render_report` draws ``report.html`` and
+``figures/`` from these files afterwards (``shaprl analyze`` calls both).
 
 The fits (thousands: R x K folds, the permutation test's and the nulls' refits) run as seeded
 tasks of :mod:`shaprl_ray.analysis.refits`, in ``surrogate.threads`` worker processes.
@@ -70,6 +72,7 @@ from shaprl_ray.analysis.selection import (
 )
 from shaprl_ray.analysis.sensitivity import sensitivity_relation
 from shaprl_ray.analysis.summary import (
+    SENSITIVITY_DIR,
     ComparisonRecord,
     FailureRate,
     Interactions,
@@ -86,6 +89,7 @@ from shaprl_ray.analysis.summary import (
     SurrogateScore,
     SurrogateSettings,
     TargetInfo,
+    scope_file,
     write_summary,
 )
 from shaprl_ray.analysis.surrogate import (
@@ -110,7 +114,6 @@ REQUIRED = ("config_id", "trial_id", "algorithm", "task", "direction", "seed", "
 # Bins of the paper's Figure 4 (learning_rate x gamma of DDPG) and of the failure rates, spaced as
 # Table 1 samples them (both log-uniform), so the cells hold comparable counts.
 GRID_BINS = 5
-SENSITIVITY_DIR = "sensitivity"
 
 #: The statistical methods, as summary.json states them.
 METHODS = {
@@ -134,11 +137,6 @@ METHODS = {
     "configuration <= the median nearest-neighbour distance), ranked by the fold models' mean plus "
     "pessimism x their SD on the unfavourable side",
 }
-
-
-def scope_file(scope: str) -> str:
-    """File stem of a scope's artefacts (``Hopper/mj2pb`` -> ``Hopper-mj2pb``)."""
-    return scope.replace("/", "-")
 
 
 def algorithms_in(frame: pd.DataFrame) -> list[str]:
@@ -748,15 +746,9 @@ def run_analysis(
         practice=practice,
     )
     timing["analysis"] = time.perf_counter() - t0
-    if options.report:
-        from shaprl_ray.analysis.report import render_report  # matplotlib, seaborn and shap's plots
-
-        t = time.perf_counter()
-        summary = summary.model_copy(update={"figures": render_report(summary, out)})
-        timing["report"] = time.perf_counter() - t
     timing["total"] = time.perf_counter() - t0
-    # The workers' clocks above leave out this process's own (preparing, each scope's statistics, the
-    # report), which runs beside them.
+    # The workers' clocks above leave out this process's own (preparing, each scope's statistics),
+    # which runs beside them.
     timing["cpu: main process"] = time.process_time() - cpu0
     summary = summary.model_copy(update={"timing": {k: round(v, 3) for k, v in timing.items()}})
     write_summary(summary, out)

@@ -2,9 +2,13 @@
 
 The analysis builds a :class:`Summary` and writes it once; every reader (the report, ``shaprl
 validate``, the Ray jobs, the README generator) reads it back through :func:`read_summary`, which
-validates it, rather than through hand-typed keys. A number that could not be measured (a NaN) is
-``null`` in the file and None here. :data:`SCHEMA_VERSION` changes whenever a field is renamed or
-removed (adding a field keeps it); a summary of another version is refused with one line.
+validates it, rather than through hand-typed keys. It is the only contract between computing and
+presenting: :mod:`shaprl_ray.report` renders from it and the analysis folder's files alone. A
+number that could not be measured (a NaN) is ``null`` in the file and None here.
+:data:`SCHEMA_VERSION` changes whenever a field is renamed or removed (adding a field keeps it); a
+summary of an earlier version reads through its upgrade in :data:`UPGRADES` where it has one, and
+any other version is refused with one line. ``validation.json``, which ``shaprl validate`` writes
+and the report reads beside the summary, has its schema here too (:class:`ValidationReport`).
 
 :func:`json_schema` gives the file's JSON Schema.
 """
@@ -14,6 +18,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Annotated, Any, TypeVar
 
@@ -22,8 +27,15 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 
 from shaprl_ray.errors import ShaprlError
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 SUMMARY_FILE = "summary.json"
+#: The analysis of S(theta) as the target, in this folder of an analysis folder (its own summary.json).
+SENSITIVITY_DIR = "sensitivity"
+
+
+def scope_file(scope: str) -> str:
+    """File stem of a scope's artefacts (``Hopper/mj2pb`` -> ``Hopper-mj2pb``): ``shap/<stem>.parquet``."""
+    return scope.replace("/", "-")
 
 
 def _number(value: Any) -> Any:
@@ -324,7 +336,7 @@ class SensitivitySection(Record):
     rankings: dict[str, list[RankingEntry]] = Field(default_factory=dict)
 
 
-# --- ``practice``: the practitioner's questions (issue 14, :mod:`shaprl_ray.analysis.practice`) -------
+# --- ``practice``: the practitioner's questions (:mod:`shaprl_ray.analysis.practice`) ----------------
 class DefaultRecord(Record):
     """Where the games start for one hyperparameter (:class:`~shaprl_ray.analysis.tunability.Default`)."""
 
@@ -573,7 +585,6 @@ class Summary(Record):
     space_source: str = ""
     """``study.toml`` (its ``[space.*]`` tables) or ``observed`` (the measured ranges)."""
     failures: list[FailureRate] = Field(default_factory=list)
-    figures: list[str] = Field(default_factory=list)
     practice: PracticeSection | None = None
     """The practitioner's questions (:mod:`~shaprl_ray.analysis.practice`); None where the stage did not run."""
     timing: dict[str, float] = Field(default_factory=dict)
@@ -710,10 +721,30 @@ def _write_model(model: BaseModel, path: Path) -> Path:
     return path
 
 
-def _read_model(model: type[M], path: Path, version: int, what: str, missing: str, stale: str = "") -> M:
+Upgrade = Callable[[dict[str, Any]], dict[str, Any]]
+
+
+def _without_figures(data: dict[str, Any]) -> dict[str, Any]:
+    """Version 2 to 3: the report's figure names left the summary (the report keeps its own ``figures/``)."""
+    return {k: v for k, v in data.items() if k != "figures"} | {"schema_version": 3}
+
+
+#: A summary of an earlier version -> the same summary one version on (what was removed or renamed).
+UPGRADES: dict[int, Upgrade] = {2: _without_figures}
+
+
+def _read_model(
+    model: type[M],
+    path: Path,
+    version: int,
+    what: str,
+    missing: str,
+    stale: str = "",
+    upgrades: Mapping[int, Upgrade] | None = None,
+) -> M:
     """The validated ``model`` in ``path``; a one-line :class:`ShaprlError` for a missing file
-    (``missing``), bad JSON, another ``schema_version`` (``what`` names the schema, ``stale`` says
-    what to do) or a field that breaks the schema."""
+    (``missing``), bad JSON, another ``schema_version`` that ``upgrades`` cannot bring to
+    ``version`` (``what`` names the schema, ``stale`` says what to do) or a field that breaks the schema."""
     if not path.is_file():
         raise ShaprlError(missing)
     try:
@@ -721,6 +752,10 @@ def _read_model(model: type[M], path: Path, version: int, what: str, missing: st
     except json.JSONDecodeError as exc:
         raise ShaprlError(f"{path}: not JSON ({exc})") from None
     found = data.get("schema_version") if isinstance(data, dict) else None
+    upgrades = upgrades or {}
+    while isinstance(found, int) and found != version and found in upgrades:
+        data = upgrades[found](data)
+        found = data["schema_version"]
     if found != version:
         raise ShaprlError(f"{path}: {what} schema version {found!r}, this shaprl-ray reads {version}{stale}")
     try:
@@ -750,7 +785,7 @@ def read_summary(analysis_dir: str | os.PathLike) -> Summary:
     """The validated summary of an analysis folder; a one-line :class:`ShaprlError` otherwise."""
     missing = f"{analysis_dir}: no {SUMMARY_FILE} (run `shaprl analyze` first)"
     stale = "; run `shaprl analyze` again"
-    return _read_model(Summary, Path(analysis_dir) / SUMMARY_FILE, SCHEMA_VERSION, "summary", missing, stale)
+    return _read_model(Summary, Path(analysis_dir) / SUMMARY_FILE, SCHEMA_VERSION, "summary", missing, stale, UPGRADES)
 
 
 def json_schema() -> dict[str, Any]:

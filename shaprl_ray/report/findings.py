@@ -14,7 +14,9 @@ Trust labels (:func:`trust`):
   noise allows, or a baseline predicts better, or it does not beat the context mean;
 - ``trusted``: none of these.
 
-:func:`fmt` is the one number format of the report (three significant digits).
+:func:`fmt` is the number format of the report's own sections (three significant digits, trailing
+zeros kept); :func:`g` that of the practitioner's sections and their Markdown tables (Python's
+``.3g``, whole numbers in full).
 """
 
 from __future__ import annotations
@@ -80,6 +82,13 @@ def fmt(value: Any, digits: int = 3) -> str:
     if isinstance(value, list | tuple):
         return ", ".join(fmt(x, digits) for x in value)
     return str(value)
+
+
+def g(value: float | None) -> str:
+    """``value`` in Python's ``.3g``, a whole number in full (n_steps 2048), n/a where not measured (None or NaN)."""
+    if value is None or not math.isfinite(value):
+        return "n/a"
+    return str(int(value)) if float(value).is_integer() else format(value, ".3g")
 
 
 def hp_value(hyperparameter: str, value: float | int | None) -> str:

@@ -1,13 +1,11 @@
-"""Interactive figures of the practitioner's section: Plotly, embedded offline in ``report.html``.
+"""Interactive figures of the practitioner's sections: Plotly, embedded offline in ``report.html``.
 
 The report stays one self-contained file: Plotly's own bundle (shipped inside the ``plotly`` wheel,
-about 4.6 MiB) is inlined once (:func:`plotly_script`), each figure is a ``<div>`` with its data,
-and one small script wires the section's ``<select>`` filters (algorithm, context, ...) to the
-traces' ``meta``: a trace is shown when its meta matches every filter of its section. Hover shows
-the numbers with their intervals.
-
-:func:`render_section` returns the sections as one HTML fragment (template
-``templates/practice.html.j2``, one ``<section>`` with an ``id`` each, so they can be moved).
+about 4.6 MiB) is inlined once (:func:`plotly_script`), each figure is a ``<div>`` with its data
+(:func:`figure_divs`), and one small script (:data:`FILTER_SCRIPT`) wires a section's ``<select>``
+filters (algorithm, context, ...) to the traces' ``meta``: a trace is shown when its meta matches
+every filter of its section. Hover shows the numbers with their intervals.
+:func:`~shaprl_ray.report.page.render_practice` puts them in the page.
 """
 
 from __future__ import annotations
@@ -16,12 +14,9 @@ import math
 from collections.abc import Iterable
 from typing import Any
 
-import jinja2
 import numpy as np
 
-from shaprl_ray.analysis.practice import worth_tuning
 from shaprl_ray.analysis.summary import PracticeSection
-from shaprl_ray.analysis.surface import ALL_CONTEXTS
 
 #: Shows a trace when its ``meta`` matches every ``<select data-filter=KEY>`` of its section.
 FILTER_SCRIPT = """
@@ -250,71 +245,7 @@ FIGURES = {
 }
 
 
-def _environment() -> jinja2.Environment:
-    env = jinja2.Environment(
-        loader=jinja2.PackageLoader("shaprl_ray.analysis", "templates"),
-        autoescape=True,
-        undefined=jinja2.StrictUndefined,
-        trim_blocks=True,
-        lstrip_blocks=True,
-    )
-    env.filters["g"] = _g
-    return env
-
-
-def _g(value: float | None) -> str:
-    """3 significant digits; a whole number (n_steps=2048) in full; n/a where not measured."""
-    if value is not None and math.isfinite(value) and float(value).is_integer():
-        return str(int(value))
-    return _n(value)
-
-
-def _mean(values: Iterable[float | None]) -> float | None:
-    kept = [v for v in values if v is not None]
-    return float(np.mean(kept)) if kept else None
-
-
-def _transfer_rows(section: PracticeSection) -> dict[str, dict[str, float | None]]:
-    """Per algorithm: mean leave-one-out rhos, Kendall's W and the cross-context rho, with p-values."""
-    rows: dict[str, dict[str, float | None]] = {}
-    for algorithm in section.defaults:
-        w = next((c for c in section.concordance if c.algorithm == algorithm), None)
-        cc = next((c for c in section.cross_context if c.algorithm == algorithm), None)
-        loto = [x for x in section.loto if x.algorithm == algorithm]
-        rows[algorithm] = {
-            "loto": _mean(x.spearman for x in loto),
-            "reference": _mean(x.reference_spearman for x in loto),
-            "lodo": _mean(x.spearman for x in section.lodo if x.algorithm == algorithm),
-            "w": w.w if w else None,
-            "w_p": w.p if w else None,
-            "cross": cc.mean_spearman if cc else None,
-            "cross_p": cc.p if cc else None,
-        }
-    return rows
-
-
-def render_section(section: PracticeSection, target_label: str, include_plotly: bool = True) -> str:
-    """The practitioner's sections as one HTML fragment, figures and filter script included.
-
-    :param include_plotly: inline Plotly's bundle (once per page: pass False if the page has it).
-    """
-    figures = {name: _html(make(section), f"practice-fig-{name}") for name, make in FIGURES.items()}
-    algorithms = list(section.defaults)
-    contexts = list(dict.fromkeys(t.context for t in section.tunability))
-    return (
-        _environment()
-        .get_template("practice.html.j2")
-        .render(
-            section=section,
-            target_label=target_label,
-            figures=figures,
-            algorithms=algorithms,
-            contexts=[ALL_CONTEXTS, *(c for c in contexts if c != ALL_CONTEXTS)],
-            units=list(dict.fromkeys(c.unit for c in section.conformal)),
-            worth_tuning=worth_tuning(section),
-            transfer=_transfer_rows(section),
-            plotly=plotly_script() if include_plotly else "",
-            filter_script=FILTER_SCRIPT,
-            all_contexts=ALL_CONTEXTS,
-        )
-    )
+def figure_divs(section: PracticeSection) -> dict[str, str]:
+    """Every figure of :data:`FIGURES` as a ``<div>`` with its data (id ``practice-fig-<name>``),
+    to place in the page that inlines :func:`plotly_script`."""
+    return {name: _html(make(section), f"practice-fig-{name}") for name, make in FIGURES.items()}

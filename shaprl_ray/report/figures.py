@@ -1,10 +1,11 @@
-"""The report: figures (PNG and SVG) and one self-contained ``report.html`` from an analysis.
+"""The report's figures: PNG and SVG files under ``figures/``, drawn from ``summary.json`` and the saved SHAP values.
 
-The page is the Jinja2 template ``templates/report.html.j2``, fed by the typed summary
-(:class:`~shaprl_ray.analysis.summary.Summary`) and the figures drawn here from it and from the
-saved SHAP values (``shap/*.parquet``), so ``shaprl report <dir>`` re-renders without refitting.
-Every figure is embedded as a base64 PNG with alt text, next to the cross-validated scores of the
-surrogate it explains.
+Drawn with matplotlib, seaborn and shap's own plots (the beeswarm and the waterfall exist only
+there), each saved as a PNG, which the page embeds, and an SVG for papers and print. The
+practitioner's sections draw theirs with Plotly instead (:mod:`~shaprl_ray.report.interactive`):
+see :mod:`shaprl_ray.report` for why the report keeps both.
+
+The figures are byte-stable: the same summary and SHAP values give the same PNG and SVG bytes.
 """
 
 from __future__ import annotations
@@ -12,8 +13,6 @@ from __future__ import annotations
 import base64
 import io
 import itertools
-import os
-import shlex
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -21,43 +20,30 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
-import jinja2
-import markupsafe
 import matplotlib
 import numpy as np
 import pandas as pd
 from cycler import cycler
 
-from shaprl_ray.analysis.findings import QUESTIONS, findings, fmt, hp_value, interval, trust, unit
-from shaprl_ray.analysis.pooling import NOT_A_TWIN, UNKNOWN
-from shaprl_ray.analysis.practice import render_practice
 from shaprl_ray.analysis.summary import (
     ContextCorrelation,
     Selection,
     Summary,
     SurrogateScore,
-    ValidationReport,
-    read_summary,
-    read_validation,
+    scope_file,
 )
-from shaprl_ray.common import TRACKED_LIBRARIES
+from shaprl_ray.report.findings import fmt, hp_value, unit
 from shaprl_ray.vocab import ALGORITHMS, HYPERPARAMETERS
 
 # Fixed metadata keeps the SVG and PNG bytes free of dates and versions.
 _SVG_META = {"Date": None, "Creator": None}
 _PNG_META = {"Software": None}
-SENSITIVITY_REPORT = "sensitivity/report.html"
-REPORT_FILE = "report.html"
 #: One palette for every figure (Okabe-Ito, safe for colour-blind readers): an algorithm, a
 #: direction, and a feature that beats its null, always in the same colour.
 PALETTE = ["#0072B2", "#E69F00", "#009E73", "#CC79A7", "#D55E00", "#56B4E9", "#F0E442", "#000000"]
 ALGORITHM_COLOURS = dict(zip(ALGORITHMS, PALETTE, strict=False))
 DIRECTION_COLOURS = {"mj2pb": PALETTE[0], "pb2mj": PALETTE[4]}
 SIGNIFICANT, NOT_SIGNIFICANT, NULL_MARK = PALETTE[0], "#c8c8c8", PALETTE[4]
-
-
-def _scope_file(scope: str) -> str:
-    return scope.replace("/", "-")
 
 
 @contextmanager
@@ -123,7 +109,7 @@ class _Figures:
 
 
 def _load_shap(out: Path, scope: str) -> pd.DataFrame | None:
-    path = out / "shap" / f"{_scope_file(scope)}.parquet"
+    path = out / "shap" / f"{scope_file(scope)}.parquet"
     return pd.read_parquet(path) if path.exists() else None
 
 
@@ -414,216 +400,10 @@ def fig_testbeds(frame: pd.DataFrame, label: str) -> Any:
     return fig
 
 
-# --- words ------------------------------------------------------------------------------------------
-NOT_RECORDED = "not recorded"
-
-
-def _join(values: list[Any]) -> str:
-    return ", ".join(fmt(v) for v in values) if values else NOT_RECORDED
-
-
-def describe_testbed(summary: Summary) -> tuple[str, str]:
-    """The testbed and the twin's physics version, in words (from the pooled ``twin_version`` labels:
-    ``n/a`` for rows of the paper's testbed, ``unknown`` for twin rows that do not record one)."""
-    labels = summary.study.versions.get("twin_version", [])
-    twins = [v for v in labels if v != NOT_A_TWIN]
-    version = ", ".join(NOT_RECORDED if v == UNKNOWN else v for v in twins) or "none (no twin rows)"
-    if twins and NOT_A_TWIN in labels:
-        return "both, pooled with the testbed as a feature: twin and pybullet-gym", version
-    if twins:
-        return "twin (PyBullet twins of the MuJoCo v5 tasks)", version
-    if labels:
-        return "pybullet-gym (the paper's PyBullet environments)", "none (this testbed uses no twin)"
-    return NOT_RECORDED, NOT_RECORDED
-
-
-#: Where a twin version's measured fidelity is: the datasheet page and the command that measures it.
-TWIN_DATASHEET = "its datasheet: docs/twins.md of shaprl-ray, or `shaprl twins` to measure it again"
-
-
-def provenance_rows(summary: Summary) -> list[tuple[str, str]]:
-    """What was run, how and when, as (item, value) rows in words."""
-    study = summary.study
-    testbed, twin = describe_testbed(summary)
-    command = shlex.join(summary.provenance.command) if summary.provenance.command else NOT_RECORDED
-    return [
-        ("Study", _join(study.studies)),
-        ("Dataset", summary.dataset),
-        ("Row provenance", _join(study.provenance)),
-        ("Testbed", testbed),
-        ("Twin physics version", twin if twin.startswith("none") else f"{twin} ({TWIN_DATASHEET})"),
-        ("Algorithms", _join(study.algorithms)),
-        ("Tasks × directions", f"{_join(study.tasks)} × {_join(study.directions)}"),
-        ("Rows (trained policies)", str(study.n_rows)),
-        ("Configurations", str(study.n_configs)),
-        ("Seeds per configuration (mean)", fmt(study.seeds_per_config)),
-        ("Training budget (environment steps)", _join(study.train_steps)),
-        ("Evaluation episodes per policy", _join(study.eval_episodes)),
-        ("Analysed by shaprl-ray", summary.provenance.shaprl_version or NOT_RECORDED),
-        ("Command", command),
-        ("When", summary.provenance.created),
-    ]
-
-
-def library_rows(summary: Summary) -> list[tuple[str, str]]:
-    """The library versions the rows record, per library (``not recorded`` where none does: imported rows)."""
-    return [(dist, _join(summary.study.versions.get(column, []))) for column, dist in TRACKED_LIBRARIES.items()]
-
-
-def config_words(config: Mapping[str, float | int]) -> str:
-    """A configuration as ``name value`` pairs in the report's digits, Table 1's order (a no-break
-    space inside a pair: a narrow column wraps between the pairs, never inside one)."""
-    order = [h for h in HYPERPARAMETERS if h in config] + [h for h in config if h not in HYPERPARAMETERS]
-    return ", ".join(f"{h}\u00a0{hp_value(h, config[h])}" for h in order)
-
-
-def rank(value: float | None) -> str:
-    """A rank or a rank interval's end: whole where it is whole."""
-    return fmt(int(value)) if value is not None and float(value).is_integer() else fmt(value)
-
-
-def breakable(scope: str) -> markupsafe.Markup:
-    """A scope's name that may wrap after its slash (``InvertedPendulum/mj2pb`` in a narrow column)."""
-    return markupsafe.Markup("/<wbr>").join(scope.split("/"))
-
-
-def _mean(values: list[float | None]) -> float | None:
-    known = [v for v in values if v is not None]
-    return sum(known) / len(known) if known else None
-
-
-def _environment() -> jinja2.Environment:
-    env = jinja2.Environment(
-        loader=jinja2.PackageLoader("shaprl_ray.analysis", "templates"),
-        autoescape=True,
-        undefined=jinja2.StrictUndefined,
-        trim_blocks=True,
-        lstrip_blocks=True,
-    )
-    env.filters.update(
-        fmt=fmt,
-        interval=interval,
-        hp_value=hp_value,
-        rank=rank,
-        scope_file=_scope_file,
-        config_words=config_words,
-        breakable=breakable,
-        mean=_mean,
-    )
-    return env
-
-
-# --- the page ---------------------------------------------------------------------------------------
-def sections(
-    summary: Summary, figures: Mapping[str, Figure], has_sensitivity: bool, practice_html: str
-) -> list[tuple[str, str]]:
-    """The page's sections, (id, title), in its order: the table of contents."""
-    out = [
-        ("findings", "Findings"),
-        ("trust", "Can the surrogates be trusted?"),
-        ("main-impacts", "Pattern 1: main impacts"),
-        ("interactions", "Pattern 2: interactions"),
-        ("task-direction", "Pattern 3: task and direction dependence"),
-        ("selection", "Pattern 4: best and worst configuration"),
-    ]
-    if "testbeds" in figures:
-        out.append(("testbeds", "Testbeds side by side"))
-    if has_sensitivity:
-        out.append(("sensitivity", "Physics sensitivity S(θ)"))
-    if practice_html:
-        out.append(("practice", "In practice"))
-    out += [("provenance", "What was run"), ("methods", "Methods"), ("left-out", "Left out")]
-    return out
-
-
-def failure_table(summary: Summary) -> tuple[list[str], list[tuple[str, list[str]]]]:
-    """Failed trials as one row per algorithm and one column per learning-rate bin: the bins' names
-    and, per algorithm, ``failed of trials`` per bin."""
-    bins = sorted({(f.learning_rate_low, f.learning_rate_high) for f in summary.failures})
-    cells = {(f.algorithm, f.learning_rate_low, f.learning_rate_high): f for f in summary.failures}
-    algorithms = [a for a in ALGORITHMS if any(f.algorithm == a for f in summary.failures)]
-    rows = []
-    for a in algorithms:
-        row = []
-        for low, high in bins:
-            f = cells.get((a, low, high))
-            row.append(f"{f.failed} of {f.trials}" if f else "")
-        rows.append((a, row))
-    return [f"{fmt(low)} to {fmt(high)}" for low, high in bins], rows
-
-
-def data_files(out: Path) -> list[str]:
-    """The Parquet files of the analysis folder, relative to it (the page links them)."""
-    found = [*out.glob("*.parquet"), *(out / "shap").glob("*.parquet")]
-    return sorted(p.relative_to(out).as_posix() for p in found)
-
-
-def render_report(
-    summary: Summary,
-    out: str | os.PathLike,
-    *,
-    practice_html: str | None = None,
-    validation: ValidationReport | None = None,
-) -> list[str]:
-    """Draw the figures and write ``<out>/report.html`` from ``summary`` and ``<out>/shap/``.
-
-    :param practice_html: an HTML fragment for the practice section (trusted markup; none if empty);
-        by default the one :func:`~shaprl_ray.analysis.practice.render_practice` makes of ``summary``
-    :param validation: ``shaprl validate``'s report on the selections, for their measured values
-    :return: the figure names (each saved as ``figures/<name>.png`` and ``.svg``)
-    """
-    out = Path(out)
-    if practice_html is None:
-        practice_html = render_practice(summary, out)  # "" when the analysis ran no practice stage
+def draw(summary: Summary, out: Path) -> dict[str, Figure]:
+    """Draw every figure the page shows, in the page's order, into ``<out>/figures/``: name -> figure."""
     with _matplotlib():
-        figures = _draw(summary, out)
-    has_sensitivity = summary.sensitivity is not None and (out / "sensitivity.parquet").exists()
-    alpha = summary.options.alpha
-    failure_bins, failure_rows = failure_table(summary)
-    page = (
-        _environment()
-        .get_template("report.html.j2")
-        .render(
-            summary=summary,
-            target=summary.target,
-            units=unit(summary),
-            figures=figures.made,
-            findings=findings(summary, validation),
-            questions=QUESTIONS,
-            trust={s.scope: trust(s, alpha) for s in summary.surrogates},
-            sensitivity_trust={
-                s.scope: trust(s, alpha) for s in (summary.sensitivity.surrogates if summary.sensitivity else [])
-            },
-            sections=sections(summary, figures.made, has_sensitivity, practice_html),
-            provenance=provenance_rows(summary),
-            libraries=library_rows(summary),
-            data_files=data_files(out),
-            failure_bins=failure_bins,
-            failure_rows=failure_rows,
-            validated=validation is not None,
-            rank_scopes=[s for s in ["pooled", *ALGORITHMS] if s in summary.rankings],
-            hyperparameters=HYPERPARAMETERS,
-            algorithms=list(ALGORITHMS),
-            sensitivity_report=SENSITIVITY_REPORT,
-            has_sensitivity=has_sensitivity,
-            practice_html=practice_html,
-        )
-    )
-    (out / REPORT_FILE).write_text(page)
-    return sorted(figures.made)
-
-
-def rerender(
-    analysis_dir: str | os.PathLike, validation: str | os.PathLike | None = None, practice_html: str | None = None
-) -> Path:
-    """Render the report of an analysis folder again from its ``summary.json`` (``shaprl report``).
-
-    :param validation: a ``shaprl validate`` output folder, for the selections' measured values
-    :param practice_html: the practice section's HTML fragment (none if empty; default: from the summary)
-    """
-    report = read_validation(validation) if validation is not None else None
-    render_report(read_summary(analysis_dir), analysis_dir, practice_html=practice_html, validation=report)
-    return Path(analysis_dir) / REPORT_FILE
+        return _draw(summary, out).made
 
 
 def _draw(summary: Summary, out: Path) -> _Figures:
@@ -698,7 +478,7 @@ def _draw(summary: Summary, out: Path) -> _Figures:
         )
     for s in summary.selections:
         figs.make(
-            f"waterfall_{_scope_file(s.scope)}_{s.goal}",
+            f"waterfall_{scope_file(s.scope)}_{s.goal}",
             partial(fig_waterfall, s, f"predicted {target.name} ({unit(summary)})"),
             f"SHAP waterfall of the {s.goal} configuration of the {s.scope} surrogate",
             "Bars: how each feature moves the prediction from the base value E[f(X)] to this configuration's "
