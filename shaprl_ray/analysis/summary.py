@@ -11,6 +11,9 @@ any other version is refused with one line. ``validation.json``, which ``shaprl 
 and the report reads beside the summary, has its schema here too (:class:`ValidationReport`).
 
 :func:`json_schema` gives the file's JSON Schema.
+
+The module's length is two files' schemas declared record by record, each field with its meaning
+and unit, and the one reader and writer they share; it computes nothing.
 """
 
 from __future__ import annotations

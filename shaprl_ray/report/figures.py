@@ -6,6 +6,8 @@ practitioner's sections draw theirs with Plotly instead (:mod:`~shaprl_ray.repor
 see :mod:`shaprl_ray.report` for why the report keeps both.
 
 The figures are byte-stable: the same summary and SHAP values give the same PNG and SVG bytes.
+The module's length is its ten figures', one function each, and :func:`draw`'s list of them with
+their alt texts and captions: one concept, the page's static figures.
 """
 
 from __future__ import annotations
