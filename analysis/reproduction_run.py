@@ -113,7 +113,8 @@ def work(out: Path, files: list[Path]) -> int:
     import ray
 
     from shaprl_ray.study.study import load_study
-    from shaprl_ray.training.sweep import RunOptions, free_port, sweep
+    from shaprl_ray.training.cluster import free_port
+    from shaprl_ray.training.sweep import RunOptions, sweep
 
     # Ray starts its workers 15 nicer than the raylet; the command's own `nice -n 10` is nice enough.
     os.environ.setdefault("RAY_worker_niceness", "0")

@@ -30,7 +30,8 @@ from ray import tune
 
 from shaprl_ray.store.results import read_results
 from shaprl_ray.study.plan import plan_row
-from shaprl_ray.training.sweep import RunOptions, TrialOptions, build_tuner, connect_ray, run_plan
+from shaprl_ray.training.cluster import connect_ray
+from shaprl_ray.training.sweep import RunOptions, TrialOptions, build_tuner, run_plan
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import CpuSampler, machine_info, median, table, trial_arguments, write_result

@@ -26,7 +26,8 @@ from ray import tune
 
 from shaprl_ray.study.plan import build_plan
 from shaprl_ray.study.study import load_study
-from shaprl_ray.training.sweep import TrialOptions, connect_ray, fit_in_chunks
+from shaprl_ray.training.cluster import connect_ray
+from shaprl_ray.training.sweep import TrialOptions, fit_in_chunks
 
 PAPER_TRIALS = 9600
 

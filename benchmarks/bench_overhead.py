@@ -45,7 +45,8 @@ import shaprl_ray.envs  # noqa: F401  (registers the PyBullet twins; the bare sc
 from shaprl_ray.store.results import read_results
 from shaprl_ray.study import space
 from shaprl_ray.study.plan import plan_row
-from shaprl_ray.training.sweep import RunOptions, TrialOptions, connect_ray, run_plan
+from shaprl_ray.training.cluster import connect_ray
+from shaprl_ray.training.sweep import RunOptions, TrialOptions, run_plan
 from shaprl_ray.vocab import applicable
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

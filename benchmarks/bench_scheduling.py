@@ -38,8 +38,10 @@ from ray import tune
 
 from shaprl_ray.study.plan import build_plan
 from shaprl_ray.study.study import load_study
+from shaprl_ray.training.cluster import connect_ray
+from shaprl_ray.training.failures import _RecordLostTrials
 from shaprl_ray.training.progress import Progress
-from shaprl_ray.training.sweep import TrialOptions, _RecordLostTrials, build_tuner, connect_ray
+from shaprl_ray.training.sweep import TrialOptions, build_tuner
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import CpuSampler, descendants, machine_info, peak_rss_mib, rss_mib, table, write_result

@@ -313,7 +313,7 @@ def test_new_rows_trained_with_other_libraries_are_reported() -> None:
 def test_what_lost_a_trial_is_told_from_rays_error() -> None:
     from ray import exceptions as rex
 
-    from shaprl_ray.training.sweep import error_kind
+    from shaprl_ray.training.failures import error_kind
 
     assert error_kind(rex.RayActorError(preempted=True)) == "preempted"
     # Ray's messages (2.61): a worker's death names the kernel's OOM killer as one possible cause
@@ -342,7 +342,8 @@ def test_a_trials_memory_is_a_ray_resource() -> None:
 
 
 def test_ray_client_mode_with_a_local_out_is_refused(tmp_path) -> None:
-    from shaprl_ray.training.sweep import RunOptions, refuse_client_mode, sweep
+    from shaprl_ray.training.cluster import refuse_client_mode
+    from shaprl_ray.training.sweep import RunOptions, sweep
 
     with pytest.raises(StudyError, match="in Ray Client mode Tune runs on the head"):
         sweep(load_study("smoke"), tmp_path / "out", RunOptions(address="ray://head:10001"))
@@ -354,7 +355,7 @@ def test_ray_client_mode_with_a_local_out_is_refused(tmp_path) -> None:
 def test_rays_start_up_lines_stay_off_the_terminal(tmp_path) -> None:
     # A fresh home: Ray generates its token there and says so on stderr, from C++, before any log
     # level applies. connect_ray keeps it (and every other native INFO line) off the terminal.
-    code = "from shaprl_ray.training.sweep import connect_ray; import ray; connect_ray(None, True); ray.shutdown()"
+    code = "from shaprl_ray.training.cluster import connect_ray; import ray; connect_ray(None, True); ray.shutdown()"
     env = {**os.environ, "HOME": str(tmp_path)}
     for name in ("RAY_AUTH_MODE", "RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH"):  # Ray's defaults, as a user has them
         env.pop(name, None)
@@ -367,11 +368,11 @@ def test_rays_start_up_lines_stay_off_the_terminal(tmp_path) -> None:
 def test_a_dead_drivers_folder_is_free_at_once_and_a_live_ones_is_not(tmp_path) -> None:
     import socket
 
-    from shaprl_ray.training.sweep import FolderLock
+    from shaprl_ray.training.lease import FolderLock
 
     code = (
         "import sys, time; from shaprl_ray.store.results import ResultStore; "
-        "from shaprl_ray.training.sweep import FolderLock; "
+        "from shaprl_ray.training.lease import FolderLock; "
         "FolderLock(ResultStore(sys.argv[1])).acquire(); print('held', flush=True); time.sleep(600)"
     )
     holder = subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], stdout=subprocess.PIPE, text=True)

@@ -9,17 +9,13 @@ plan rows without a finished row. Tune's own experiment state (under ``<out>/tun
 
 What a cluster adds, and how the sweep meets it:
 
-- **Shared storage, checked before training.** Trials write their rows from whichever node runs
-  them. A local ``out`` is used only if every node sees it: the driver writes a marker with a
-  nonce, a zero-CPU probe pinned to each node reads it back, and a node that joins later checks
-  it before its first trial (:func:`check_shared_storage`). Otherwise one line names the nodes,
-  and nothing is trained.
-- **Infrastructure is not the trial's fault.** A trial whose worker or node died is retried by
-  Tune; if it never finishes it gets a ``lost`` row with its ``error_kind``, never a ``failed``
-  one, and a finished row is never replaced. A rerun trains lost trials again, up to a cap on
-  attempts over every run (``--max-attempts``); ``--retry-lost`` lifts the cap.
-- **One driver per folder** (:class:`FolderLock`): a named actor on the cluster and a lease in
-  the folder.
+- **Shared storage, checked before training** (:mod:`~shaprl_ray.training.cluster`): every node
+  that trains must see ``out``; a node that joins later and does not stops the run.
+- **Infrastructure is not the trial's fault** (:mod:`~shaprl_ray.training.failures`): a trial
+  Tune gave up on gets a ``lost`` row, never a ``failed`` one, and is trained again on a rerun
+  while it has attempts left.
+- **One driver per folder** (:mod:`~shaprl_ray.training.lease`): a named actor on the cluster
+  and a lease in the folder.
 - **The stored plan is the source of truth** on resume, and the longest trials (SAC, DDPG) run
   first so the tail of a run is made of short ones.
 
@@ -29,33 +25,30 @@ The same :func:`run_plan` serves an embedded local Ray (``shaprl sweep``), a clu
 
 from __future__ import annotations
 
-import contextlib
-import hashlib
 import logging
 import math
 import os
-import re
 import socket
 import sys
 import tempfile
-import threading
 import time
 import tomllib
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
-from pathlib import Path
 from typing import Any
 
 import pyarrow as pa
 import ray
 from ray import tune
-from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
 from shaprl_ray.common import TRACKED_LIBRARIES
 from shaprl_ray.errors import StudyError
-from shaprl_ray.store.results import LOCK_TTL_S, STUDY_FILE, Lease, ResultStore, is_uri
+from shaprl_ray.store.results import STUDY_FILE, ResultStore
 from shaprl_ray.study.plan import PlanRow, build_plan
 from shaprl_ray.study.study import SCHEDULING_KEYS, Resources, SensitivityOptions, Study, parse_study
+from shaprl_ray.training.cluster import _not_visible, check_cuda, connect_ray, refuse_client_mode
+from shaprl_ray.training.failures import _cap_message, _RecordLostTrials
+from shaprl_ray.training.lease import hold_folder
 from shaprl_ray.training.progress import Progress
 from shaprl_ray.training.trial import PROVENANCE, run_trial
 
@@ -68,11 +61,6 @@ TRIALS_PER_RUN = 20_000
 STEP_COST = {"SAC": 9.9, "DDPG": 8.7, "PPO": 1.0, "A2C": 0.94}
 #: A trial's report when its node cannot see ``out``: it trained nothing, and the run stops.
 UNSHARED = "unshared"
-#: How long the up-front probes wait, seconds: a node's first task starts a Ray worker process.
-PROBE_TIMEOUT_S = 60.0
-#: Ray's native code logs INFO lines (such as its notice that it generated an authentication
-#: token) straight to the driver's stderr while it starts; :func:`connect_ray` keeps them off it.
-_NATIVE_INFO = re.compile(r"^\[\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3} I \d+ \d+\] ")
 
 
 @dataclass(frozen=True)
@@ -206,90 +194,6 @@ def _train(
         store.write_row(result)
     gap = result["gap"] if result["gap"] is not None else math.nan
     tune.report({"status": result["status"], "gap": gap, "wall_s": result["wall_s"]})
-
-
-def _cap_message(cap: int) -> str:
-    return f"started {cap} times over the runs on this folder (the cap); shaprl sweep --retry-lost tries it again"
-
-
-def error_kind(error: BaseException | None, text: str = "") -> str:
-    """Why the infrastructure lost a trial (:data:`~shaprl_ray.vocab.ERROR_KINDS`), from the error
-    Tune recorded for its last attempt, or from its text where Tune could not unpickle it."""
-    from ray import exceptions as rex
-
-    if error is None:
-        return _error_kind_of_text(text)
-
-    if isinstance(error, rex.RayTaskError):
-        cause = getattr(error, "cause", None)
-        if isinstance(cause, BaseException) and not isinstance(cause, rex.RayTaskError):
-            return error_kind(cause)
-        return "exception"
-    if isinstance(error, rex.OutOfMemoryError):
-        return "oom"
-    if isinstance(error, rex.RayActorError):
-        if error.preempted:
-            return "preempted"
-        return _death_named(str(error)) or "worker_died"
-    if isinstance(error, rex.NodeDiedError):
-        return "node_died"
-    if isinstance(error, (rex.WorkerCrashedError, rex.LocalRayletDiedError)):
-        return "worker_died"
-    if isinstance(error, OSError):
-        return "io"
-    return "exception"
-
-
-def _last_error(trial: Any) -> tuple[BaseException | None, str]:
-    """The error of a trial's last attempt and its text. Tune writes both to the trial's local
-    folder first and syncs them to the storage (a URI) later, so the local copies come first."""
-    from ray import cloudpickle
-
-    error: BaseException | None = None
-    try:
-        if trial.pickled_error_file and os.path.isfile(trial.pickled_error_file):
-            with open(trial.pickled_error_file, "rb") as f:
-                error = cloudpickle.load(f)
-        else:
-            error = trial.get_pickled_error()
-    except Exception:  # an error Ray could not pickle: its text is all there is
-        error = None
-    if trial.error_file and os.path.isfile(trial.error_file):
-        text = Path(trial.error_file).read_text(errors="replace")
-    else:
-        text = str(trial.get_error() or "")
-    return error, text or (str(error) if error else "unknown error")
-
-
-def _death_named(text: str) -> str | None:
-    """``oom`` or ``node_died`` where Ray's own words (its GCS and raylet) say so, else None. A plain
-    worker death's message lists the kernel's OOM killer among possible causes, so "OOM" alone
-    says nothing."""
-    if "running low on memory" in text or "killed due to memory pressure" in text:
-        return "oom"
-    return "node_died" if "because its node has died" in text else None
-
-
-def _error_kind_of_text(text: str) -> str:
-    """:func:`error_kind` from an error's text alone (Tune could not unpickle the error)."""
-    actor_died = "ActorDiedError" in text or "worker process has died" in text or "actor died unexpectedly" in text
-    return _death_named(text) or ("worker_died" if actor_died else "exception")
-
-
-class _RecordLostTrials(tune.Callback):
-    """A trial Tune gave up on (its worker or node kept dying) gets a ``lost`` row, never a
-    ``failed`` one, and never in place of a finished row."""
-
-    def __init__(self, plan: Mapping[str, Mapping[str, Any]], out: str) -> None:
-        self.plan, self.store = plan, ResultStore(out)
-
-    def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
-        trial_id = trial.config["trial_id"]
-        error, text = _last_error(trial)
-        message = " ".join(text.split())[-1500:]
-        row = {**self.plan[trial_id], "provenance": PROVENANCE, "attempts": self.store.attempts(trial_id)}
-        kind = error_kind(error, text)
-        self.store.write_lost_row(row, f"lost after {trial.num_failures} failure(s) of its worker: {message}", kind)
 
 
 class _Watch(tune.Stopper):
@@ -602,347 +506,3 @@ def version_drift(before: pa.Table, after: pa.Table) -> str | None:
         f"new rows were trained with other libraries ({'; '.join(sorted(show(v) for v in new))}) than the rows "
         f"already there ({'; '.join(sorted(show(v) for v in old))}): the study mixes versions"
     )
-
-
-# --- the cluster: one driver, shared storage, CUDA --------------------------------------------
-
-
-def refuse_client_mode(address: str | None, location: str) -> None:
-    """Ray Client (``ray://``) runs Tune's driver side on the head, not here: its callbacks would
-    write where this process cannot see, so a local ``out`` (``location``) is refused."""
-    if address and address.startswith("ray://") and not is_uri(location):
-        raise StudyError(
-            f"--address {address}: in Ray Client mode Tune runs on the head, not here, so a local --out "
-            f"({location}) would be read and written in two places; submit a Ray job instead "
-            "(jobs/sweep.py), or give a URI --out"
-        )
-
-
-@ray.remote(num_cpus=0, max_restarts=0)
-class _FolderHolder:
-    """The named actor that says, cluster-wide, which driver runs a folder; it dies with its driver."""
-
-    def __init__(self, holder: dict[str, Any]) -> None:
-        self.holder = holder
-
-    def who(self) -> dict[str, Any]:
-        return self.holder
-
-
-class FolderLock:
-    """One driver per output folder.
-
-    Two holds, because drivers meet in two ways. Drivers of one cluster meet at a named actor
-    (``shaprl-lock-<hash of the folder>`` in namespace ``shaprl``), created by the driver and
-    pinned to its node: a second driver's creation fails while it lives, and Ray ends it with its
-    driver, so a killed driver's folder is free as soon as Ray notices. Drivers of different
-    clusters (a laptop's embedded Ray, another head, a resubmitted RayJob on a fresh cluster) meet
-    at the folder's lease (:meth:`~shaprl_ray.store.results.ResultStore.acquire_lock`), which a
-    thread renews; a lease whose holder is seen dead (its process on this host, or its actor on
-    this cluster, is gone) is taken over at once, any other only once it expires.
-
-    The actor is not detached on purpose: a detached one would outlive a killed driver and hold
-    the folder until someone removed it by hand.
-    """
-
-    def __init__(self, store: ResultStore, ttl_s: float = LOCK_TTL_S) -> None:
-        self.store, self.ttl_s = store, ttl_s
-        self.name = "shaprl-lock-" + hashlib.sha1(store.location.encode()).hexdigest()[:16]
-        self.actor: Any = None
-        self.lease: Lease | None = None
-        self.lost: StudyError | None = None
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-
-    def _holder(self) -> dict[str, Any]:
-        pid = os.getpid()
-        stat = _proc_stat(pid)
-        holder: dict[str, Any] = {"host": socket.gethostname(), "pid": pid, "started": stat[1] if stat else None}
-        if ray.is_initialized():
-            context = ray.get_runtime_context()
-            holder.update(cluster=context.gcs_address, job=context.get_job_id())
-        return holder
-
-    def _alive(self, lease: Mapping[str, Any]) -> bool | None:
-        """Whether the holder of ``lease`` is alive: False if it is seen dead, None if it cannot be told."""
-        if lease.get("host") == socket.gethostname() and isinstance(lease.get("pid"), int):
-            stat = _proc_stat(lease["pid"])
-            if stat is not None:  # a zombie is dead; the same pid but a later process is not the holder
-                return stat[0] != "Z" and lease.get("started") in (None, stat[1])
-            if Path("/proc/self/stat").exists():
-                return False  # /proc lists every process, and not this one
-            try:
-                os.kill(lease["pid"], 0)
-            except ProcessLookupError:
-                return False
-            except PermissionError:  # another user's process: alive
-                pass
-            return True
-        if self.actor is not None and lease.get("cluster") == ray.get_runtime_context().gcs_address:
-            return False  # this driver holds the cluster's actor, so the lease's holder here is gone
-        return None
-
-    def acquire(self) -> FolderLock:
-        holder = self._holder()
-        if ray.is_initialized():
-            self.actor = self._claim_actor(holder)
-        try:
-            self.lease = self.store.acquire_lock(holder, alive=self._alive, ttl_s=self.ttl_s)
-        except BaseException:
-            self._end_actor()
-            raise
-        self._thread = threading.Thread(target=self._renew, name="shaprl-lease", daemon=True)
-        self._thread.start()
-        return self
-
-    def _claim_actor(self, holder: dict[str, Any], patience_s: float = 30.0) -> Any:
-        """Create the folder's named actor. A name that is taken by an actor that answers means a
-        live driver: refused at once. One that does not answer is a dead driver's, which Ray
-        removes a moment after it notices the death: try again for up to ``patience_s`` seconds."""
-        strategy = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
-        deadline = time.monotonic() + patience_s
-        while True:
-            try:
-                actor = _FolderHolder.options(  # type: ignore[attr-defined]
-                    name=self.name, namespace="shaprl", scheduling_strategy=strategy
-                ).remote(holder)
-                ray.get(actor.who.remote(), timeout=PROBE_TIMEOUT_S)
-                return actor
-            except (ValueError, ray.exceptions.RayActorError):  # the name is taken (or was, a moment ago)
-                pass
-            try:
-                other: Any = ray.get(ray.get_actor(self.name, namespace="shaprl").who.remote(), timeout=5)
-            except Exception:  # gone, or going: its driver died
-                if time.monotonic() > deadline:
-                    raise StudyError(
-                        f"{self.store.location}: the lock actor {self.name} of a dead driver is still registered "
-                        f"after {patience_s:.0f} s; try again in a minute"
-                    ) from None
-                time.sleep(1.0)
-                continue
-            who = ", ".join(f"{k} {other[k]}" for k in ("host", "pid", "job") if other.get(k))
-            raise StudyError(f"{self.store.location}: another driver of this cluster is running this folder ({who})")
-
-    def _renew(self) -> None:
-        while not self._stop.wait(self.ttl_s / 4):
-            try:
-                assert self.lease is not None
-                self.lease.renew()
-            except StudyError as exc:
-                self.lost = exc
-                logger.error("%s", exc)
-                return
-            except OSError as exc:  # a storage hiccup: the lease lives on until the next try
-                logger.warning("%s: could not renew the lease: %s", self.store.location, exc)
-
-    def _end_actor(self) -> None:
-        if self.actor is not None and ray.is_initialized():
-            with contextlib.suppress(Exception):
-                ray.kill(self.actor)
-        self.actor = None
-
-    def release(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join()
-        if self.lease is not None:
-            with contextlib.suppress(OSError):
-                self.lease.release()
-        self._end_actor()
-
-
-def _proc_stat(pid: int) -> tuple[str, int] | None:
-    """(state, start time in clock ticks since boot) of process ``pid`` from Linux's /proc; None
-    where there is no such entry (no such process, or no /proc)."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return None
-    fields = stat.rsplit(")", 1)[1].split()  # after the name in parentheses, which may hold spaces
-    return fields[0], int(fields[19])  # fields 3 and 22 of proc(5)
-
-
-_HELD: dict[str, str | None] = {}
-
-
-@contextlib.contextmanager
-def hold_folder(store: ResultStore, resources: Resources, *, embedded: bool) -> Iterator[str | None]:
-    """Hold ``store``'s folder for this driver: its :class:`FolderLock` and, on a cluster, a checked
-    storage marker (:func:`check_shared_storage`), yielded for the trials to check. Re-entrant:
-    :func:`sweep` holds the folder, and its :func:`run_plan` reuses the hold.
-
-    :param embedded: Ray is the single-node Ray this process started: no storage check
-    """
-    if store.location in _HELD:
-        yield _HELD[store.location]
-        return
-    lock = FolderLock(store).acquire()
-    marker = None
-    try:
-        if ray.is_initialized() and not embedded:
-            marker = check_shared_storage(store, resources)
-        _HELD[store.location] = marker
-        try:
-            yield marker
-        finally:
-            del _HELD[store.location]
-        if lock.lost is not None:
-            raise lock.lost
-    finally:
-        if marker is not None:
-            with contextlib.suppress(OSError):
-                store.remove_marker(marker)
-        lock.release()
-
-
-def _sees(location: str, marker: str) -> tuple[bool, str]:
-    """The probe: whether this node sees ``marker`` in ``location``, and the node's host name."""
-    return ResultStore(location).sees_marker(marker), socket.gethostname()
-
-
-def check_shared_storage(store: ResultStore, resources: Resources, timeout_s: float = PROBE_TIMEOUT_S) -> str:
-    """Check that every node that can run a trial sees ``store``'s folder; return the marker's name.
-
-    The driver writes a marker with a nonce; a zero-CPU task pinned to each alive node with room
-    for a trial reads it back. A node with a disk of its own (a
-    local ``out`` without a shared file system) does not see it: :class:`StudyError` names every
-    such node, and the marker is removed. Nodes that join later check the marker before their
-    first trial (:func:`_train`). Object storage (a URI) is checked the same way, which also
-    catches a node without credentials for it.
-    """
-    marker = store.write_marker()
-    # The driver's own node is probed too: on one host with several nodes (or a driver attached
-    # to a node with a mount of its own) the driver's view proves nothing about the node's.
-    nodes = [
-        n
-        for n in ray.nodes()
-        if n["Alive"]
-        and n["Resources"].get("CPU", 0) >= resources.cpu
-        and n["Resources"].get("GPU", 0) >= resources.gpu
-    ]
-    probe = ray.remote(num_cpus=0, max_retries=0)(_sees)
-    refs = {
-        n["NodeID"]: probe.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], soft=False)).remote(
-            store.location, marker
-        )
-        for n in nodes
-    }
-    blind: dict[str, str] = {}
-    for node in nodes:
-        try:
-            seen, host = ray.get(refs[node["NodeID"]], timeout=timeout_s)
-        except Exception as exc:  # a node that cannot even run the probe cannot be trusted with rows
-            seen, host = False, f"{node['NodeManagerHostname']}, unreachable: {type(exc).__name__}"
-        if not seen:
-            blind[node["NodeID"]] = host
-    if blind:
-        store.remove_marker(marker)
-        raise StudyError(_not_visible(store, blind, "nothing was trained"))
-    return marker
-
-
-def _not_visible(store: ResultStore, nodes: Mapping[str, str], then: str) -> str:
-    named = ", ".join(f"{host} (node {node_id[:12]})" for node_id, host in sorted(nodes.items(), key=lambda kv: kv[1]))
-    return (
-        f"--out {store.location} is not visible on node(s) {named}: every node that trains must see it "
-        f"(a shared file system mounted at the same path, or a URI such as s3://bucket/study); {then}"
-    )
-
-
-def _cuda_probe() -> dict[str, Any]:
-    import torch
-
-    return {
-        "cuda": torch.cuda.is_available(),
-        "torch": torch.__version__,
-        "torch_cuda": torch.version.cuda,
-        "devices": torch.cuda.device_count(),
-        "host": socket.gethostname(),
-    }
-
-
-def check_cuda(gpu: float, wait_s: float) -> dict[str, Any]:
-    """Check, before any trial, that torch sees CUDA on a node where a trial holding ``gpu`` GPUs runs.
-
-    A task holding the trial's GPUs asks torch there. It raises :class:`StudyError` when no node
-    with a GPU takes it within ``wait_s`` seconds (the cluster has none and cannot launch one),
-    or when torch there does not see CUDA (a CPU build of torch, as the CPU image has, or no
-    driver). Returns what torch said.
-    """
-    probe = ray.remote(num_cpus=0, num_gpus=gpu, max_retries=0)(_cuda_probe)
-    if not ray.cluster_resources().get("GPU"):
-        logger.warning("no GPU in the cluster yet; waiting up to %.0f s for a node with one", wait_s)
-    ref = probe.remote()
-    try:
-        info = ray.get(ref, timeout=wait_s)
-    except ray.exceptions.GetTimeoutError:
-        ray.cancel(ref, force=True)
-        raise StudyError(
-            f"resources.gpu = {gpu:g}: no node with a GPU took a task within {wait_s:.0f} s; the cluster has "
-            "none and launched none (cluster.yaml's gpu_worker type, or the RayJob's GPU group)"
-        ) from None
-    if not info["cuda"]:
-        build = f"a CPU build of torch ({info['torch']})" if not info["torch_cuda"] else f"torch {info['torch']}"
-        raise StudyError(
-            f"resources.gpu = {gpu:g}: on node {info['host']}, {build} does not see CUDA; run the CUDA "
-            "image there (cluster.yaml's gpu_worker type) or set resources.gpu = 0"
-        )
-    return info
-
-
-def connect_ray(address: str | None, quiet: bool) -> bool:
-    """Connect to Ray; True if this call started it (and should shut it down).
-
-    :param address: a cluster to attach to; None starts an embedded local Ray
-    :param quiet: keep the workers' output off the driver's terminal (a progress bar owns it)
-    """
-    if ray.is_initialized():
-        if address and address != "auto":
-            context = ray.get_runtime_context()
-            if address.removeprefix("ray://").split(":")[0] not in context.gcs_address:
-                logger.warning("Ray is already connected to %s; not to --address %s", context.gcs_address, address)
-        return False
-    with _without_rays_native_info():
-        if address:
-            ray.init(address=address, logging_level=logging.WARNING)
-        else:
-            # "local": never attach to some other Ray that happens to run on this machine.
-            # A free dashboard port leaves 8265 to a `ray start` head (jobs go there, not here).
-            ray.init(
-                address="local",
-                include_dashboard=False,
-                dashboard_port=free_port(),
-                logging_level=logging.WARNING,
-                log_to_driver=not quiet,
-            )
-    return True
-
-
-@contextlib.contextmanager
-def _without_rays_native_info() -> Iterator[None]:
-    """Hold this process's stderr (file descriptor 2) in a file while Ray starts, then pass on all
-    but Ray's native INFO lines: they come from C++ before any log level applies (setting
-    ``RAY_BACKEND_LOG_LEVEL`` only adds a line saying so)."""
-    sys.stderr.flush()
-    saved = os.dup(2)
-    with tempfile.TemporaryFile() as held:
-        os.dup2(held.fileno(), 2)
-        try:
-            yield
-        finally:
-            sys.stderr.flush()
-            os.dup2(saved, 2)
-            os.close(saved)
-            held.seek(0)
-            lines = held.read().decode(errors="replace").splitlines(True)
-            kept = [line for line in lines if not _NATIVE_INFO.match(line)]
-            if kept:
-                sys.stderr.write("".join(kept))
-                sys.stderr.flush()
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on right now."""
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
