@@ -9,7 +9,7 @@ and one selection per context, and K = 3 seeds per configuration. A configuratio
 seed's value its mean plus ``scale x seed_sd x N(0, 1)``. Two tests of "the selection is better
 than random" are compared at 5%:
 
-- ``configuration``: the one ``validate`` makes (:func:`shaprl_ray.closed_loop.stratified_rank_test`
+- ``configuration``: the one ``validate`` makes (:func:`shaprl_ray.validation.statistics.stratified_rank_test`
   on the configuration means: the share of controls beaten per context, exact stratified
   permutation null);
 - ``trial-level MWU``: what ``validate`` did before: a one-sided Mann-Whitney U test of the
@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from shaprl_ray.closed_loop import stratified_rank_test
+from shaprl_ray.validation.statistics import stratified_rank_test
 
 HERE = Path(__file__).resolve().parent
 ALPHA = 0.05

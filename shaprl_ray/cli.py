@@ -88,7 +88,8 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    from shaprl_ray.closed_loop import REPORT_MD, run_validation
+    from shaprl_ray.validation.output import REPORT_MD
+    from shaprl_ray.validation.run import run_validation
 
     report = run_validation(
         args.analysis,

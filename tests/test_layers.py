@@ -26,10 +26,10 @@ ALLOWED = {
     "store": BASE,
     "training": BASE | {"envs", "study", "store"},
     "analysis": BASE | {"store"},
-    "closed_loop": BASE | {"envs", "study", "store", "training", "analysis"},
+    "validation": BASE | {"envs", "study", "store", "training", "analysis"},
     "demo": BASE | {"envs", "study", "store", "training", "analysis"},
     "watch": BASE | {"envs", "study", "store", "training"},
-    "cli": BASE | {"envs", "study", "store", "training", "analysis", "closed_loop", "demo", "watch"},
+    "cli": BASE | {"envs", "study", "store", "training", "analysis", "validation", "demo", "watch"},
     "__main__": {"cli"},
     "__init__": set(),
 }

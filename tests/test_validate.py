@@ -29,20 +29,12 @@ from shaprl_ray.analysis.summary import (
     read_validation,
     write_summary,
 )
-from shaprl_ray.closed_loop import (
-    analysed_study,
-    best_measured,
-    engine_warnings,
-    run_validation,
-    sb3_default,
-    sign_flip_test,
-    stratified_rank_test,
-    validation_plan,
-    validation_report,
-)
 from shaprl_ray.store.results import ResultStore, read_results
 from shaprl_ray.study import space
 from shaprl_ray.study.study import load_study
+from shaprl_ray.validation.plan import analysed_study, best_measured, engine_warnings, sb3_default, validation_plan
+from shaprl_ray.validation.run import run_validation
+from shaprl_ray.validation.statistics import sign_flip_test, stratified_rank_test, validation_report
 from shaprl_ray.vocab import TABLE1, env_id
 
 PPO_BEST = {"learning_rate": 3e-3, "gamma": 0.9, "clip_range": 0.2, "n_steps": 128}

@@ -1,0 +1,184 @@
+"""``shaprl validate``: plan the selections' trials, train them through the sweep, judge them."""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from shaprl_ray.analysis.summary import ValidationReport, write_validation
+from shaprl_ray.analysis.targets import get_target, reference_returns
+from shaprl_ray.errors import ShaprlError
+from shaprl_ray.store.results import ResultStore, is_uri, read_results
+from shaprl_ray.study.plan import PlanRow
+from shaprl_ray.study.study import Resources, SensitivityOptions
+from shaprl_ray.validation.output import REPORT_MD, render_markdown
+from shaprl_ray.validation.plan import (
+    PLAN_FILE,
+    AnalysedStudy,
+    References,
+    analysed_study,
+    best_measured,
+    engine_warnings,
+    load_selections,
+    outside,
+    validation_plan,
+)
+from shaprl_ray.validation.statistics import conformal_half_widths, validation_report
+from shaprl_ray.vocab import HYPERPARAMETERS
+
+logger = logging.getLogger(__name__)
+
+
+def run_validation(
+    analysis_dir: str | Path,
+    out: str | Path,
+    *,
+    dataset: str | Path | None = None,
+    seeds: int = 3,
+    random_configs: int = 10,
+    train_steps: int | None = None,
+    eval_episodes: int | None = None,
+    target: str | None = None,
+    scopes: Iterable[str] | None = None,
+    contexts: Iterable[str] | None = None,
+    seed: int = 0,
+    resources: Resources | None = None,
+    max_concurrent: int | None = None,
+    address: str | None = None,
+    progress: str = "bar",
+) -> ValidationReport:
+    """Train the selections of ``analysis_dir`` and their comparison arms into ``out``; write the report.
+
+    Budgets default to the analysed study's (``summary.json`` ``study``); a rerun on the same
+    ``out`` trains only the trials that have no row yet. ``report.complete`` is False (and there
+    is no verdict) where planned trials have no row.
+
+    :param dataset: the analysed dataset (default: the one ``summary.json`` names): its best
+        measured configurations, its engines and its ``study.toml`` (space, SB3 settings).
+    """
+    if is_uri(out):
+        raise ShaprlError(f"--out {out}: validation writes its report with local file I/O; give a (shared) folder")
+    from shaprl_ray.training.sweep import RunOptions, TrialOptions, run_plan  # torch and Ray: only to train
+
+    selections, summary = load_selections(analysis_dir)
+    if scopes is not None:
+        scopes = set(scopes)
+        selections = [s for s in selections if s["scope"] in scopes]
+        if not selections:
+            raise ShaprlError(f"no selection of scope(s) {sorted(scopes)} in {analysis_dir}")
+    dataset = dataset or summary.dataset
+    try:
+        analysed = analysed_study(dataset)
+    except ShaprlError as exc:
+        raise ShaprlError(f"the analysed dataset: {exc} (pass --dataset)") from None
+    train_steps = train_steps or _single(summary.study.train_steps, "train_steps")
+    if train_steps is None:
+        raise ShaprlError(f"{analysis_dir}: the analysed study records no train_steps; pass --train-steps")
+    eval_episodes = eval_episodes or _single(summary.study.eval_episodes, "eval_episodes") or 10
+    target = target or summary.target.name
+    get_target(target)
+    # The transfer ratio's scale comes from the analysed study's returns, not the validation's few.
+    refs: References | None = None
+    if target == "transfer_ratio":
+        recorded = summary.target.references or {}
+        refs = {(k.split("/")[0], k.split("/")[1]): v for k, v in recorded.items()} or reference_returns(analysed.frame)
+    warnings = []
+    for sel in selections:
+        left = outside(sel["config"], analysed.space(sel["algorithm"]))
+        if left:
+            warnings.append(
+                f"{sel['scope']} {sel['goal']} lies outside the analysed study's space ({', '.join(left)}): "
+                "the surrogate extrapolated there"
+            )
+    covered = [c for s in selections for c in s["by_context"] if contexts is None or c in set(contexts)]
+    warnings += engine_warnings(analysed.frame, covered)
+    for line in warnings:
+        logger.warning("shaprl validate: %s", line)
+    rows, plan = validation_plan(
+        selections,
+        algorithms=summary.study.algorithms,
+        seeds=seeds,
+        random_configs=random_configs,
+        train_steps=train_steps,
+        eval_episodes=eval_episodes,
+        spaces={a: analysed.space(a) for a in {*summary.study.algorithms, *(s["algorithm"] for s in selections)}},
+        incumbents=best_measured(analysed.frame, target, refs),
+        seed=seed,
+        contexts=contexts,
+        study=f"validate-{Path(analysis_dir).name}",
+    )
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    store = ResultStore(out)
+    have = store.statuses()
+    _check_rows_match(store, rows, have)
+    store.put(store.path(PLAN_FILE), json.dumps({"target": target, **plan}, indent=1, sort_keys=True).encode())
+    todo = [row for row in rows if row["trial_id"] not in have]
+    run_plan(
+        todo,
+        out,
+        TrialOptions(sb3=analysed.sb3, resources=resources or Resources(), sensitivity=_sensitivity(target, analysed)),
+        RunOptions(max_concurrent=max_concurrent, address=address, name="validate", progress=progress),
+        already_done=len(rows) - len(todo),
+    )
+    widths, level = conformal_half_widths(summary)
+    report = validation_report(
+        read_results(out),
+        plan,
+        target,
+        refs,
+        analysis=str(analysis_dir),
+        dataset=str(dataset),
+        space_source=analysed.space_source,
+        warnings=warnings,
+        conformal=widths,
+        conformal_level=level,
+    )
+    write_validation(report, out)
+    (out / REPORT_MD).write_text(render_markdown(report))
+    return report
+
+
+def _check_rows_match(store: ResultStore, rows: Sequence[PlanRow], have: Mapping[str, str]) -> None:
+    """Refuse an ``out`` whose rows were trained under another plan (seed, budget or configuration)."""
+    if not any(row["trial_id"] in have for row in rows):
+        return
+    existing = store.read().set_index("trial_id")
+    columns = ["seed", "train_steps", "eval_episodes", *HYPERPARAMETERS]
+    for row in rows:
+        if row["trial_id"] not in existing.index:
+            continue
+        old, planned = existing.loc[row["trial_id"]], dict[str, Any](row)
+        for name in columns:
+            a, b = planned.get(name), old[name]
+            same = (a is None and pd.isna(b)) or (a is not None and not pd.isna(b) and math.isclose(float(a), float(b)))
+            if not same:
+                raise ShaprlError(
+                    f"{store.location}: trial {row['trial_id']} was trained with {name}={b}, the plan says {a}; "
+                    "another --seed, --seeds, budget or analysis wrote there: choose another --out"
+                )
+
+
+def _sensitivity(target: str, analysed: AnalysedStudy) -> SensitivityOptions | None:
+    # Validating a sensitivity selection needs S(theta) of the fresh policies, measured as in the study.
+    if target != "sensitivity":
+        return None
+    if analysed.study is not None:
+        measured = analysed.study.sensitivity
+        return SensitivityOptions(enabled=True, delta=measured.delta, episodes=measured.episodes)
+    return SensitivityOptions(enabled=True)
+
+
+def _single(values: Any, name: str) -> int | None:
+    if values is None:
+        return None
+    values = values if isinstance(values, list) else [values]
+    if len(values) != 1:
+        raise ShaprlError(f"the analysed study has several {name} {values}; pass --{name.replace('_', '-')}")
+    return int(values[0])
