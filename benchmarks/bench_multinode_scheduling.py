@@ -9,10 +9,10 @@ Two clusters made by ``ray.cluster_utils.Cluster`` on this machine, one after th
 Both have 2 trial slots, so the difference is what more nodes cost the scheduler. On each,
 ``--trials`` trials run through the sweep's own Tune setup
 (:func:`shaprl_ray.training.sweep.build_tuner`, the plan through ``with_parameters``, the
-progress and lost-trial callbacks, the storage-watch stopper), with two trainables:
+progress and lost-trial callbacks, the unshared-node stopper), with two trainables:
 
 - ``trivial``: only the report every real trial ends with (Tune's and Ray's share);
-- ``bookkeeping``: what :func:`shaprl_ray.training.sweep._train` does around training, on a
+- ``bookkeeping``: what the sweep's trainable does around training, on a
   synthetic row: the storage-marker check, the row-status check, the attempt count and record,
   the row write (the sweep's own share on a local folder).
 
@@ -42,9 +42,10 @@ from ray import tune
 from shaprl_ray.store.results import ResultStore
 from shaprl_ray.study.plan import build_plan
 from shaprl_ray.study.study import load_study
-from shaprl_ray.training.failures import _RecordLostTrials
+from shaprl_ray.training.cluster import free_port
+from shaprl_ray.training.failures import RecordLostTrials
 from shaprl_ray.training.progress import Progress
-from shaprl_ray.training.sweep import TrialOptions, _Watch, build_tuner
+from shaprl_ray.training.sweep import TrialOptions, UnsharedNodeStopper, build_tuner
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine_info, median, table, write_result
@@ -59,7 +60,7 @@ def trivial(config: dict, plan: dict, out: str, options: TrialOptions, marker: s
 
 
 def bookkeeping(config: dict, plan: dict, out: str, options: TrialOptions, marker: str) -> None:
-    """The sweep's per-trial store calls around training (see ``_train``), on a synthetic row."""
+    """The sweep's per-trial store calls around training (its trainable's), on a synthetic row."""
     row = plan[config["trial_id"]]
     store = ResultStore(out)
     node_id = ray.get_runtime_context().get_node_id()
@@ -81,12 +82,6 @@ class Timeline(tune.Callback):
     def on_trial_result(self, iteration: int, trials: list, trial: Any, result: dict, **info: Any) -> None:
         self.done.append(time.perf_counter() - self.start)
         self.nodes.append(result["node_id"])
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 def start(head_cpus: int, workers: int) -> Any:
@@ -121,8 +116,8 @@ def run(trainable: Any, rows: list[dict], early: int) -> dict[str, Any]:
             {"cpu": 1, "gpu": 0},
             storage_path=f"{out}/tune",
             name="bench-multinode",
-            callbacks=[Progress(len(rows), mode="off"), _RecordLostTrials(plan, out), timeline],
-            stop=_Watch(),
+            callbacks=[Progress(len(rows), mode="off"), RecordLostTrials(plan, out), timeline],
+            stop=UnsharedNodeStopper(),
         )
         t = time.perf_counter()
         grid = tuner.fit()

@@ -39,7 +39,7 @@ from ray import tune
 from shaprl_ray.study.plan import build_plan
 from shaprl_ray.study.study import load_study
 from shaprl_ray.training.cluster import connect_ray
-from shaprl_ray.training.failures import _RecordLostTrials
+from shaprl_ray.training.failures import RecordLostTrials
 from shaprl_ray.training.progress import Progress
 from shaprl_ray.training.sweep import TrialOptions, build_tuner
 
@@ -137,7 +137,7 @@ def main() -> None:
                 {"cpu": 1, "gpu": 0},
                 storage_path=f"{out}/tune",
                 name="bench-scheduling",
-                callbacks=[Progress(len(rows), mode="off"), _RecordLostTrials(plan, out), recorder],
+                callbacks=[Progress(len(rows), mode="off"), RecordLostTrials(plan, out), recorder],
             )
             t = time.perf_counter()
             with PeakRss() as peak, CpuSampler() as cpu:

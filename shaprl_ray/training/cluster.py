@@ -91,11 +91,13 @@ def check_shared_storage(store: ResultStore, resources: Resources, timeout_s: fl
             blind[node["NodeID"]] = host
     if blind:
         store.remove_marker(marker)
-        raise StudyError(_not_visible(store, blind, "nothing was trained"))
+        raise StudyError(not_visible_message(store, blind, "nothing was trained"))
     return marker
 
 
-def _not_visible(store: ResultStore, nodes: Mapping[str, str], then: str) -> str:
+def not_visible_message(store: ResultStore, nodes: Mapping[str, str], then: str) -> str:
+    """The one line naming the ``nodes`` (node id -> host name) that cannot see ``store``'s folder,
+    ending with ``then`` (what became of the run)."""
     named = ", ".join(f"{host} (node {node_id[:12]})" for node_id, host in sorted(nodes.items(), key=lambda kv: kv[1]))
     return (
         f"--out {store.location} is not visible on node(s) {named}: every node that trains must see it "

@@ -19,7 +19,8 @@ from shaprl_ray.store.results import ResultStore
 from shaprl_ray.training.trial import PROVENANCE
 
 
-def _cap_message(cap: int) -> str:
+def attempts_cap_message(cap: int) -> str:
+    """The error of a ``lost`` row whose trial was started ``cap`` times (``error_kind`` ``attempts``)."""
     return f"started {cap} times over the runs on this folder (the cap); shaprl sweep --retry-lost tries it again"
 
 
@@ -87,9 +88,14 @@ def _error_kind_of_text(text: str) -> str:
     return _death_named(text) or ("worker_died" if actor_died else "exception")
 
 
-class _RecordLostTrials(tune.Callback):
-    """A trial Tune gave up on (its worker or node kept dying) gets a ``lost`` row, never a
-    ``failed`` one, and never in place of a finished row."""
+class RecordLostTrials(tune.Callback):
+    """The run's Tune callback for trials Tune gave up on (their worker or node kept dying): each
+    gets a ``lost`` row with its :func:`error_kind`, never a ``failed`` one, and never in place of
+    a finished row.
+
+    :param plan: the run's plan rows by trial id (what a lost row records besides its error)
+    :param out: the output folder (local path or URI) the rows go to
+    """
 
     def __init__(self, plan: Mapping[str, Mapping[str, Any]], out: str) -> None:
         self.plan, self.store = plan, ResultStore(out)

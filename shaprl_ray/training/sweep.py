@@ -46,8 +46,8 @@ from shaprl_ray.errors import StudyError
 from shaprl_ray.store.results import STUDY_FILE, ResultStore
 from shaprl_ray.study.plan import PlanRow, build_plan
 from shaprl_ray.study.study import SCHEDULING_KEYS, Resources, SensitivityOptions, Study, parse_study
-from shaprl_ray.training.cluster import _not_visible, check_cuda, connect_ray, refuse_client_mode
-from shaprl_ray.training.failures import _cap_message, _RecordLostTrials
+from shaprl_ray.training.cluster import check_cuda, connect_ray, not_visible_message, refuse_client_mode
+from shaprl_ray.training.failures import RecordLostTrials, attempts_cap_message
 from shaprl_ray.training.lease import hold_folder
 from shaprl_ray.training.progress import Progress
 from shaprl_ray.training.trial import PROVENANCE, run_trial
@@ -118,7 +118,7 @@ class RunOptions:
 
 
 @dataclass(frozen=True)
-class Summary:
+class SweepOutcome:
     """Counts of a sweep's output folder after a run."""
 
     planned: int
@@ -161,7 +161,7 @@ def _train(
     node = {"node_id": ray.get_runtime_context().get_node_id(), "hostname": socket.gethostname()}
     if guard.marker is not None and not store.sees_marker(guard.marker):
         # A node that joined after the up-front check and writes to a disk of its own: nothing
-        # it wrote would reach the driver. Say so instead of training; the run stops (_Watch).
+        # it wrote would reach the driver. Say so instead of training; UnsharedNodeStopper ends the run.
         tune.report({"status": UNSHARED, **node})
         return
     status = store.row_status(trial_id)
@@ -171,7 +171,7 @@ def _train(
         return
     if guard.max_attempts is not None and store.attempts(trial_id) >= guard.max_attempts:
         lost = {**row, "provenance": PROVENANCE, "attempts": store.attempts(trial_id)}
-        store.write_lost_row(lost, _cap_message(guard.max_attempts), "attempts")
+        store.write_lost_row(lost, attempts_cap_message(guard.max_attempts), "attempts")
         tune.report({"status": "lost"})
         return
     attempts = store.begin_attempt(trial_id, {**node, "pid": os.getpid(), "time": time.time()})
@@ -196,11 +196,13 @@ def _train(
     tune.report({"status": result["status"], "gap": gap, "wall_s": result["wall_s"]})
 
 
-class _Watch(tune.Stopper):
-    """Stops the whole run when a trial reports that its node cannot see ``out``."""
+class UnsharedNodeStopper(tune.Stopper):
+    """The run's Tune stopper: it stops the whole run as soon as a trial reports :data:`UNSHARED`
+    (its node, one that joined after the up-front storage check, cannot see ``out``)."""
 
     def __init__(self) -> None:
         self.unshared: dict[str, str] = {}
+        """Node id -> host name of every node that reported it cannot see ``out``."""
 
     def __call__(self, trial_id: str, result: dict[str, Any]) -> bool:
         if result.get("status") == UNSHARED:
@@ -244,7 +246,7 @@ def run_plan(
             if trials.resources.gpu > 0:
                 check_cuda(trials.resources.gpu, run.gpu_wait_s)
             bar = Progress(len(rows) + already_done, done=already_done, mode=run.progress)
-            watch = _Watch()
+            watch = UnsharedNodeStopper()
             try:
                 size = chunk_size(ray.cluster_resources().get("CPU", 1) / max(trials.resources.cpu, 1e-9))
                 guard = _Guard(marker=marker, max_attempts=run.attempts_cap())
@@ -257,13 +259,15 @@ def run_plan(
                     name=run.name,
                     max_concurrent=run.max_concurrent,
                     retries=run.retries,
-                    callbacks=[bar, _RecordLostTrials(plan, store.location)],
+                    callbacks=[bar, RecordLostTrials(plan, store.location)],
                     stop=watch,
                 )
             finally:
                 bar.close()
             if watch.unshared:
-                raise StudyError(_not_visible(store, watch.unshared, "joined during the run; the run was stopped"))
+                raise StudyError(
+                    not_visible_message(store, watch.unshared, "joined during the run; the run was stopped")
+                )
     finally:
         if started:
             ray.shutdown()
@@ -296,7 +300,7 @@ def fit_in_chunks(
     size: int,
     *,
     name: str = "sweep",
-    stop: _Watch | None = None,
+    stop: UnsharedNodeStopper | None = None,
     **tuner_kwargs: Any,
 ) -> None:
     """Run the trials ``size`` at a time, one :func:`build_tuner` run each (``<name>-part<k>``).
@@ -374,7 +378,7 @@ def sweep(
     *,
     retry_failed: bool = False,
     retry_lost: bool = False,
-) -> Summary:
+) -> SweepOutcome:
     """Run ``study`` into ``out``, training only the planned trials that have no finished row yet.
 
     On a new folder it writes ``study.toml`` and ``plan.parquet`` first (create-only); on a folder
@@ -415,7 +419,7 @@ def sweep(
                     todo.append(row)
                 elif trial_id not in have:  # it kept being cut off (a driver killed each time)
                     lost = {**row, "provenance": PROVENANCE, "attempts": attempts[trial_id]}
-                    store.write_lost_row(lost, _cap_message(cap), "attempts")
+                    store.write_lost_row(lost, attempts_cap_message(cap), "attempts")
             done = len(rows) - len(todo)
             ran = run_plan(longest_first(todo), store.location, TrialOptions.of(study), run, already_done=done)
             after = store.inventory()
@@ -428,7 +432,7 @@ def sweep(
         print(f"shaprl sweep: warning: {drift}", file=sys.stderr)
     now = _statuses(after)
     statuses = [now.get(row["trial_id"]) for row in rows]
-    return Summary(
+    return SweepOutcome(
         planned=len(rows),
         ok=statuses.count("ok"),
         failed=statuses.count("failed"),

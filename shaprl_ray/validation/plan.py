@@ -41,10 +41,13 @@ from shaprl_ray.study.plan import PlanRow, plan_row
 from shaprl_ray.study.study import Study, parse_study
 from shaprl_ray.vocab import TABLE1, Range, applicable, engines_of, env_id, python_config
 
-PLAN_FILE = "validation_plan.json"
+#: A validation folder's plan: its seeds per context and its arms by config id, with the target
+#: (a sweep folder's plan is :data:`~shaprl_ray.store.results.PLAN_FILE`).
+VALIDATION_PLAN_FILE = "validation_plan.json"
 #: The dataset's provenance of a trial trained by this project (``shaprl_ray.training.trial``).
 NATIVE = "shaprl-ray"
 
+#: The transfer ratio's reference returns per (task, engine).
 References = Mapping[tuple[str, str], float]
 
 
@@ -131,7 +134,7 @@ def outside(config: Mapping[str, Any], ranges: Mapping[str, Range]) -> list[str]
     return [f"{name}={value:g}" for name, value in config.items() if not ranges[name].contains(value)]
 
 
-def _values(frame: pd.DataFrame, target: str, refs: References | None) -> pd.Series:
+def row_values(frame: pd.DataFrame, target: str, refs: References | None) -> pd.Series:
     """The target of every row; NaN for failed rows and where it cannot be computed."""
     values = pd.Series(np.nan, index=frame.index)
     ok = frame["status"] == "ok"
@@ -143,7 +146,7 @@ def _values(frame: pd.DataFrame, target: str, refs: References | None) -> pd.Ser
     return values
 
 
-def _scored(values: pd.Series, contexts: pd.Series, lower_is_better: bool) -> pd.Series:
+def scored(values: pd.Series, contexts: pd.Series, lower_is_better: bool) -> pd.Series:
     """``values`` with every missing one replaced by the worst value of its context."""
     worst = values.groupby(contexts).transform("max" if lower_is_better else "min")
     return values.fillna(worst).fillna(0.0)  # a context where everything failed: all equal
@@ -156,7 +159,7 @@ def best_measured(
     over all algorithms (algorithm None): best seed mean, failures counted as the context's worst."""
     t = get_target(target)
     rows = frame.assign(context=frame["task"] + "/" + frame["direction"])
-    rows["value"] = _scored(_values(rows, target, refs), rows["context"], t.lower_is_better)
+    rows["value"] = scored(row_values(rows, target, refs), rows["context"], t.lower_is_better)
     means = rows.groupby(["context", "algorithm", "config_id"])["value"].mean().reset_index()
     means = means.sort_values(["value", "config_id"], ascending=[t.lower_is_better, True])
     first = rows.drop_duplicates("config_id").set_index("config_id")

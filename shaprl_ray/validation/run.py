@@ -19,7 +19,7 @@ from shaprl_ray.study.plan import PlanRow
 from shaprl_ray.study.study import Resources, SensitivityOptions
 from shaprl_ray.validation.output import REPORT_MD, render_markdown
 from shaprl_ray.validation.plan import (
-    PLAN_FILE,
+    VALIDATION_PLAN_FILE,
     AnalysedStudy,
     References,
     analysed_study,
@@ -118,7 +118,9 @@ def run_validation(
     store = ResultStore(out)
     have = store.statuses()
     _check_rows_match(store, rows, have)
-    store.put(store.path(PLAN_FILE), json.dumps({"target": target, **plan}, indent=1, sort_keys=True).encode())
+    store.put(
+        store.path(VALIDATION_PLAN_FILE), json.dumps({"target": target, **plan}, indent=1, sort_keys=True).encode()
+    )
     todo = [row for row in rows if row["trial_id"] not in have]
     run_plan(
         todo,

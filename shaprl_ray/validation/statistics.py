@@ -35,7 +35,7 @@ from shaprl_ray.analysis.summary import (
     ValidationVerdict,
 )
 from shaprl_ray.analysis.targets import get_target
-from shaprl_ray.validation.plan import Arm, References, _scored, _values
+from shaprl_ray.validation.plan import Arm, References, row_values, scored
 
 #: Family-wise error rate of the report's verdicts (Holm).
 ALPHA = 0.05
@@ -108,9 +108,9 @@ class _Trials:
     def __init__(self, trials: pd.DataFrame, arms: Mapping[str, Arm], target: str, refs: References | None) -> None:
         t = get_target(target)
         trials = trials.assign(context=trials["config_id"].map(lambda c: arms[c]["context"]))
-        trials["value"] = _values(trials, target, refs)
+        trials["value"] = row_values(trials, target, refs)
         trials["failed"] = trials["value"].isna()
-        trials["scored"] = _scored(trials["value"], trials["context"], t.lower_is_better)
+        trials["scored"] = scored(trials["value"], trials["context"], t.lower_is_better)
         self.frame, self.arms = trials, arms
         self.by_config = {str(cid): g.sort_values("seed") for cid, g in trials.groupby("config_id")}
         self.scored_mean = {cid: float(g["scored"].mean()) for cid, g in self.by_config.items()}
