@@ -88,7 +88,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    from shaprl_ray.validation.output import REPORT_MD
+    from shaprl_ray.validation.output import write_markdown
     from shaprl_ray.validation.run import run_validation
 
     report = run_validation(
@@ -107,11 +107,12 @@ def cmd_validate(args: argparse.Namespace) -> int:
         address=args.address,
         progress=_progress(args),
     )
-    print((Path(args.out) / REPORT_MD).read_text())
+    page = write_markdown(args.out)
+    print(page.read_text())
     if not report.complete:
         print(f"shaprl validate: {len(report.missing_trials)} planned trial(s) have no row; rerun", file=sys.stderr)
         return 1
-    print(f"shaprl validate: report in {Path(args.out) / REPORT_MD}")
+    print(f"shaprl validate: report in {page}")
     return 0
 
 

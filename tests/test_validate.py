@@ -16,6 +16,7 @@ import pandas as pd
 import pytest
 from scipy import stats
 
+from shaprl_ray import cli
 from shaprl_ray.analysis.options import AnalysisOptions
 from shaprl_ray.analysis.sensitivity import holm
 from shaprl_ray.analysis.summary import (
@@ -28,10 +29,12 @@ from shaprl_ray.analysis.summary import (
     TargetInfo,
     read_validation,
     write_summary,
+    write_validation,
 )
 from shaprl_ray.store.results import ResultStore, read_results
 from shaprl_ray.study import space
 from shaprl_ray.study.study import load_study
+from shaprl_ray.validation.output import write_markdown
 from shaprl_ray.validation.plan import analysed_study, best_measured, engine_warnings, sb3_default, validation_plan
 from shaprl_ray.validation.run import run_validation
 from shaprl_ray.validation.statistics import sign_flip_test, stratified_rank_test, validation_report
@@ -380,11 +383,32 @@ def test_missing_planned_rows_mean_no_verdict() -> None:
     assert not report.complete and report.verdicts == [] and report.missing_trials == [frame["trial_id"].iloc[0]]
 
 
+def test_the_markdown_page_is_made_from_validation_json_alone(tmp_path: Path) -> None:
+    plan = _plan([_selection("PPO", "best", PPO_BEST, {"Hopper/mj2pb": -1.0})], seeds=2, random_configs=3)
+    frame = validation_frame(plan, lambda cid, arm: -20.0 if arm["arm"] == "selected" else 10.0, noise=0.01)
+    write_validation(validation_report(frame, plan, "gap"), tmp_path)  # the folder holds nothing else
+    page = write_markdown(tmp_path)
+    assert page == tmp_path / "validation.md"
+    text = page.read_text()
+    assert text.startswith("# Closed-loop validation (gap, lower is better)")
+    assert "Holm-adjusted across the 2 verdicts at 0.05." in text
+    assert "| PPO | best | random | 1 | 1.000 | " in text  # beats all 3 controls, but 3 cannot show it:
+    assert "| exact | 0.25 | 0.5 | not shown: the selection is better than random ones |" in text
+    # What the page says comes from the file: an edited file gives an edited page.
+    data = json.loads((tmp_path / "validation.json").read_text())
+    data["verdicts"][0]["as_predicted"] = None
+    (tmp_path / "validation.json").write_text(json.dumps(data))
+    assert "| not testable |" in write_markdown(tmp_path).read_text()
+    incomplete = validation_report(frame.iloc[1:], plan, "gap")
+    write_validation(incomplete, tmp_path)
+    assert "**Incomplete**: 1 planned trial(s) have no row; no verdict." in write_markdown(tmp_path).read_text()
+
+
 # --- one tiny real run --------------------------------------------------------------------------
 
 
 @pytest.mark.slow
-def test_validate_trains_every_arm_with_common_seeds_as_validation_rows(ray_local, tmp_path: Path) -> None:
+def test_validate_trains_every_arm_with_common_seeds_as_validation_rows(ray_local, tmp_path: Path, capsys) -> None:
     context = "InvertedPendulum/mj2pb"
     data = tmp_path / "data"
     measured = [dict(PPO_BEST, learning_rate=lr) for lr in (1e-4, 1e-3)]
@@ -412,9 +436,13 @@ def test_validate_trains_every_arm_with_common_seeds_as_validation_rows(ray_loca
     }
     assert read_validation(out) == report
     assert json.loads((out / "validation.json").read_text())["schema_version"] == 1
-    assert (out / "validation.md").read_text().startswith("# Closed-loop validation")
-    run_validation(analysis, out, seeds=2, random_configs=2, progress="off")  # resume: nothing new
+    assert write_markdown(out).read_text().startswith("# Closed-loop validation")
+    # The command resumes (nothing new to train) and prints the page it renders from validation.json.
+    (out / "validation.md").unlink()
+    argv = ["validate", str(analysis), "--out", str(out), "--seeds", "2", "--random", "2", "--progress", "off"]
+    assert cli.main(argv) == 0
     assert len(read_results(out)) == 12
+    assert (out / "validation.md").read_text() in capsys.readouterr().out
 
 
 def test_conformal_coverage_is_checked_on_the_freshly_trained_selections() -> None:

@@ -1,13 +1,26 @@
-"""``validation.md``: the validation report as a Markdown page."""
+"""``validation.md``: the validation report as a Markdown page, rendered from ``validation.json``.
+
+Computing never calls presenting: :func:`~shaprl_ray.validation.run.run_validation` writes
+``validation.json``, and the page is made from that file's contents alone (as ``shaprl report``
+makes the analysis's report from ``summary.json``).
+"""
 
 from __future__ import annotations
 
 import math
+import os
+from pathlib import Path
 
-from shaprl_ray.analysis.summary import ValidationReport
-from shaprl_ray.validation.statistics import ALPHA
+from shaprl_ray.analysis.summary import ValidationReport, read_validation
 
 REPORT_MD = "validation.md"
+
+
+def write_markdown(out: str | os.PathLike) -> Path:
+    """Render ``<out>/validation.json`` as ``<out>/validation.md``; return the page's path."""
+    page = Path(out) / REPORT_MD
+    page.write_text(render_markdown(read_validation(out)))
+    return page
 
 
 def _f(value: float | None, spec: str = ".4g") -> str:
@@ -29,6 +42,7 @@ def render_markdown(report: ValidationReport) -> str:
     if not report.complete:
         lines += ["", f"**Incomplete**: {len(report.missing_trials)} planned trial(s) have no row; no verdict."]
         return "\n".join(lines) + "\n"
+    alpha = report.verdicts[0].alpha if report.verdicts else None  # one level for every verdict
     lines += [
         "",
         "| scope | goal | algorithm | context | predicted | measured mean | 95% CI | ok/failed | "
@@ -51,7 +65,7 @@ def render_markdown(report: ValidationReport) -> str:
         ]
     lines += [
         "",
-        f"Verdicts: one-sided, Holm-adjusted across the {len(report.verdicts)} verdicts at {ALPHA:g}.",
+        f"Verdicts: one-sided, Holm-adjusted across the {len(report.verdicts)} verdicts at {_f(alpha, 'g')}.",
         "",
         "| scope | goal | against | contexts | statistic | test | null | p | p (Holm) | verdict |",
         "|---|---|---|---:|---:|---|---|---:|---:|---|",

@@ -17,7 +17,6 @@ from shaprl_ray.errors import ShaprlError
 from shaprl_ray.store.results import ResultStore, is_uri, read_results
 from shaprl_ray.study.plan import PlanRow
 from shaprl_ray.study.study import Resources, SensitivityOptions
-from shaprl_ray.validation.output import REPORT_MD, render_markdown
 from shaprl_ray.validation.plan import (
     VALIDATION_PLAN_FILE,
     AnalysedStudy,
@@ -53,7 +52,8 @@ def run_validation(
     address: str | None = None,
     progress: str = "bar",
 ) -> ValidationReport:
-    """Train the selections of ``analysis_dir`` and their comparison arms into ``out``; write the report.
+    """Train the selections of ``analysis_dir`` and their comparison arms into ``out``; write the
+    report, ``<out>/validation.json`` (:func:`~shaprl_ray.validation.output.write_markdown` renders it).
 
     Budgets default to the analysed study's (``summary.json`` ``study``); a rerun on the same
     ``out`` trains only the trials that have no row yet. ``report.complete`` is False (and there
@@ -143,7 +143,6 @@ def run_validation(
         conformal_level=level,
     )
     write_validation(report, out)
-    (out / REPORT_MD).write_text(render_markdown(report))
     return report
 
 
