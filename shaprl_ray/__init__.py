@@ -10,7 +10,7 @@ own layer or the layers before it (``tests/test_layers.py`` checks it)::
     store                     the results schema, a study's output folder, importers
     training                  one trial, the Ray Tune sweep, S(theta)
     analysis                  targets, surrogates, SHAP, selections, summary.json, the report
-    closed_loop, demo, watch  what joins training and analysis; filming a saved policy
+    validation, demo, watch   what joins training and analysis; filming a saved policy
     cli                       the command line
 """
 
