@@ -42,10 +42,10 @@ from ray import tune
 from shaprl_ray.store.results import ResultStore
 from shaprl_ray.study.plan import build_plan
 from shaprl_ray.study.study import load_study
-from shaprl_ray.training.cluster import free_port
+from shaprl_ray.training.cluster import UnsharedNodeStopper, free_port
 from shaprl_ray.training.failures import RecordLostTrials
 from shaprl_ray.training.progress import Progress
-from shaprl_ray.training.sweep import TrialOptions, UnsharedNodeStopper, build_tuner
+from shaprl_ray.training.sweep import TrialOptions, build_tuner
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine_info, median, table, write_result

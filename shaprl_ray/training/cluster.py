@@ -3,8 +3,8 @@
 - **Shared storage.** Trials write their rows from whichever node runs them. A local ``out`` is
   used only if every node sees it: the driver writes a marker with a nonce, a zero-CPU probe
   pinned to each node reads it back (:func:`check_shared_storage`), and a node that joins later
-  checks it before its first trial (the sweep's trainable). Otherwise one line names the nodes,
-  and nothing is trained.
+  checks it before its first trial (the sweep's trainable), which then reports :data:`UNSHARED`
+  and :class:`UnsharedNodeStopper` ends the run. Either way one line names the nodes.
 - **CUDA** (:func:`check_cuda`): with ``resources.gpu > 0``, torch must see a GPU where a trial runs.
 - **The connection** (:func:`connect_ray`): an embedded local Ray or a cluster's; Ray Client with
   a local ``out`` is refused (:func:`refuse_client_mode`).
@@ -23,6 +23,7 @@ from collections.abc import Iterator, Mapping
 from typing import Any
 
 import ray
+from ray import tune
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
 from shaprl_ray.errors import StudyError
@@ -36,6 +37,8 @@ PROBE_TIMEOUT_S = 60.0
 #: Ray's native code logs INFO lines (such as its notice that it generated an authentication
 #: token) straight to the driver's stderr while it starts; :func:`connect_ray` keeps them off it.
 _NATIVE_INFO = re.compile(r"^\[\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3} I \d+ \d+\] ")
+#: A trial's report when its node cannot see ``out``: it trained nothing, and the run stops.
+UNSHARED = "unshared"
 
 
 def refuse_client_mode(address: str | None, location: str) -> None:
@@ -61,7 +64,7 @@ def check_shared_storage(store: ResultStore, resources: Resources, timeout_s: fl
     for a trial reads it back. A node with a disk of its own (a
     local ``out`` without a shared file system) does not see it: :class:`StudyError` names every
     such node, and the marker is removed. Nodes that join later check the marker before their
-    first trial (:func:`_train`). Object storage (a URI) is checked the same way, which also
+    first trial (the sweep's trainable). Object storage (a URI) is checked the same way, which also
     catches a node without credentials for it.
     """
     marker = store.write_marker()
@@ -103,6 +106,23 @@ def not_visible_message(store: ResultStore, nodes: Mapping[str, str], then: str)
         f"--out {store.location} is not visible on node(s) {named}: every node that trains must see it "
         f"(a shared file system mounted at the same path, or a URI such as s3://bucket/study); {then}"
     )
+
+
+class UnsharedNodeStopper(tune.Stopper):
+    """The run's Tune stopper: it stops the whole run as soon as a trial reports :data:`UNSHARED`
+    (its node, one that joined after the up-front storage check, cannot see ``out``)."""
+
+    def __init__(self) -> None:
+        self.unshared: dict[str, str] = {}
+        """Node id -> host name of every node that reported it cannot see ``out``."""
+
+    def __call__(self, trial_id: str, result: dict[str, Any]) -> bool:
+        if result.get("status") == UNSHARED:
+            self.unshared[result["node_id"]] = result["hostname"]
+        return False
+
+    def stop_all(self) -> bool:
+        return bool(self.unshared)
 
 
 def _cuda_probe() -> dict[str, Any]:

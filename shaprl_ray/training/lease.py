@@ -174,8 +174,9 @@ _HELD: dict[str, str | None] = {}
 @contextlib.contextmanager
 def hold_folder(store: ResultStore, resources: Resources, *, embedded: bool) -> Iterator[str | None]:
     """Hold ``store``'s folder for this driver: its :class:`FolderLock` and, on a cluster, a checked
-    storage marker (:func:`check_shared_storage`), yielded for the trials to check. Re-entrant:
-    :func:`sweep` holds the folder, and its :func:`run_plan` reuses the hold.
+    storage marker (:func:`~shaprl_ray.training.cluster.check_shared_storage`), yielded for the
+    trials to check. Re-entrant: :func:`~shaprl_ray.training.sweep.sweep` holds the folder, and
+    its :func:`~shaprl_ray.training.sweep.run_plan` reuses the hold.
 
     :param embedded: Ray is the single-node Ray this process started: no storage check
     """

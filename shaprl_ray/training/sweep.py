@@ -9,11 +9,9 @@ plan rows without a finished row. Tune's own experiment state (under ``<out>/tun
 
 What a cluster adds, and how the sweep meets it:
 
-- **Shared storage, checked before training** (:mod:`~shaprl_ray.training.cluster`): every node
-  that trains must see ``out``; a node that joins later and does not stops the run.
+- **Shared storage, checked before training** (:mod:`~shaprl_ray.training.cluster`).
 - **Infrastructure is not the trial's fault** (:mod:`~shaprl_ray.training.failures`): a trial
-  Tune gave up on gets a ``lost`` row, never a ``failed`` one, and is trained again on a rerun
-  while it has attempts left.
+  Tune gave up on gets a ``lost`` row, and is trained again on a rerun while it has attempts left.
 - **One driver per folder** (:mod:`~shaprl_ray.training.lease`): a named actor on the cluster
   and a lease in the folder.
 - **The stored plan is the source of truth** on resume, and the longest trials (SAC, DDPG) run
@@ -46,7 +44,14 @@ from shaprl_ray.errors import StudyError
 from shaprl_ray.store.results import STUDY_FILE, ResultStore
 from shaprl_ray.study.plan import PlanRow, build_plan
 from shaprl_ray.study.study import SCHEDULING_KEYS, Resources, SensitivityOptions, Study, parse_study
-from shaprl_ray.training.cluster import check_cuda, connect_ray, not_visible_message, refuse_client_mode
+from shaprl_ray.training.cluster import (
+    UNSHARED,
+    UnsharedNodeStopper,
+    check_cuda,
+    connect_ray,
+    not_visible_message,
+    refuse_client_mode,
+)
 from shaprl_ray.training.failures import RecordLostTrials, attempts_cap_message
 from shaprl_ray.training.lease import hold_folder
 from shaprl_ray.training.progress import Progress
@@ -59,8 +64,6 @@ TRIALS_PER_RUN = 20_000
 #: CPU time of one training step relative to PPO's (``benchmarks/results/core_hours.json``: SAC
 #: and DDPG trials take about ten times PPO's and A2C's); :func:`longest_first` orders by it.
 STEP_COST = {"SAC": 9.9, "DDPG": 8.7, "PPO": 1.0, "A2C": 0.94}
-#: A trial's report when its node cannot see ``out``: it trained nothing, and the run stops.
-UNSHARED = "unshared"
 
 
 @dataclass(frozen=True)
@@ -196,23 +199,6 @@ def _train(
     tune.report({"status": result["status"], "gap": gap, "wall_s": result["wall_s"]})
 
 
-class UnsharedNodeStopper(tune.Stopper):
-    """The run's Tune stopper: it stops the whole run as soon as a trial reports :data:`UNSHARED`
-    (its node, one that joined after the up-front storage check, cannot see ``out``)."""
-
-    def __init__(self) -> None:
-        self.unshared: dict[str, str] = {}
-        """Node id -> host name of every node that reported it cannot see ``out``."""
-
-    def __call__(self, trial_id: str, result: dict[str, Any]) -> bool:
-        if result.get("status") == UNSHARED:
-            self.unshared[result["node_id"]] = result["hostname"]
-        return False
-
-    def stop_all(self) -> bool:
-        return bool(self.unshared)
-
-
 def run_plan(
     rows: Sequence[Mapping[str, Any]],
     out: str | os.PathLike,
@@ -223,9 +209,10 @@ def run_plan(
 ) -> int:
     """Train ``rows`` (plan rows) as Tune trials; each writes ``<out>/results/<trial_id>.parquet``.
 
-    Before any training: the folder's lock (:class:`FolderLock`), the shared-storage check
-    (:func:`check_shared_storage`) and, with ``resources.gpu > 0``, the CUDA check
-    (:func:`check_cuda`); each raises :class:`StudyError` with one line.
+    Before any training: the folder's lock (:func:`~shaprl_ray.training.lease.hold_folder`), the
+    shared-storage check (:func:`~shaprl_ray.training.cluster.check_shared_storage`) and, with
+    ``resources.gpu > 0``, the CUDA check (:func:`~shaprl_ray.training.cluster.check_cuda`); each
+    raises :class:`StudyError` with one line.
 
     :param trials: what every trial shares (SB3 overrides, resources, models, S(theta))
     :param run: how the trials are scheduled (retries, concurrency, cluster, storage, progress)
