@@ -11,7 +11,7 @@ own layer or the layers before it (``tests/test_layers.py`` checks it)::
     training                  one trial, the Ray Tune sweep, S(theta)
     analysis                  targets, surrogates, SHAP, selections, summary.json
     report                    report.html and its figures, from an analysis folder
-    closed_loop, demo, watch  what joins training and analysis; filming a saved policy
+    validation, demo, watch   what joins training and analysis; filming a saved policy
     cli                       the command line
 """
 

@@ -28,10 +28,10 @@ ALLOWED = {
     "training": BASE | {"envs", "study", "store"},
     "analysis": BASE | {"store"},
     "report": BASE | {"analysis"},
-    "closed_loop": BASE | {"envs", "study", "store", "training", "analysis"},
+    "validation": BASE | {"envs", "study", "store", "training", "analysis"},
     "demo": BASE | {"envs", "study", "store", "training", "analysis", "report"},
     "watch": BASE | {"envs", "study", "store", "training"},
-    "cli": BASE | {"envs", "study", "store", "training", "analysis", "report", "closed_loop", "demo", "watch"},
+    "cli": BASE | {"envs", "study", "store", "training", "analysis", "report", "validation", "demo", "watch"},
     "__main__": {"cli"},
     "__init__": set(),
 }
