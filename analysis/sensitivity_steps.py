@@ -5,7 +5,7 @@
 Trains a small study with saved models (PPO and A2C, InvertedPendulum and Hopper, both
 directions, 2 configurations, 1 seed, ``--train-steps`` steps; resumes where it stopped), then
 measures S(theta) of every saved policy at each step size with the same episodes
-(:func:`shaprl_ray.training.sensitivity.step_sweep`, the models loaded through the study's own
+(:func:`shaprl_ray.training.policy_sensitivity.step_sweep`, the models loaded through the study's own
 guard), and writes ``analysis/sensitivity_steps.json`` and ``.md``: per policy S, its SE, the
 debiased S, J_0 and the curvature at each delta; across policies the ratio of S at each delta to S
 at the middle one and Spearman's rho between them. Returns of terminating tasks (Hopper) can jump
@@ -23,7 +23,7 @@ from scipy import stats
 
 from shaprl_ray.store.results import read_results
 from shaprl_ray.study.study import parse_study
-from shaprl_ray.training.sensitivity import load_model, policy_returns, step_sweep
+from shaprl_ray.training.policy_sensitivity import load_model, policy_returns, step_sweep
 from shaprl_ray.training.sweep import RunOptions, sweep
 from shaprl_ray.vocab import engines_of
 

@@ -122,7 +122,7 @@ def _deltas(text: str) -> list[float]:
 
 
 def cmd_sensitivity(args: argparse.Namespace) -> int:
-    from shaprl_ray.training.sensitivity import load_model, policy_returns, step_sweep, study_row_of_model
+    from shaprl_ray.training.policy_sensitivity import load_model, policy_returns, step_sweep, study_row_of_model
     from shaprl_ray.vocab import engines_of
 
     task, engine, algorithm = args.task, args.engine, args.algorithm
@@ -156,7 +156,7 @@ def cmd_sensitivity(args: argparse.Namespace) -> int:
 
 def cmd_watch(args: argparse.Namespace) -> int:
     from shaprl_ray import watch  # first: it chooses MuJoCo's offscreen OpenGL before MuJoCo loads
-    from shaprl_ray.training.sensitivity import load_model, study_row_of_model
+    from shaprl_ray.training.policy_sensitivity import load_model, study_row_of_model
 
     task, algorithm = args.task, args.algorithm
     if args.study_dir is not None:

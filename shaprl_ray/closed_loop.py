@@ -57,7 +57,7 @@ import pandas as pd
 from scipy import stats
 
 from shaprl_ray.analysis.conformal import coverage
-from shaprl_ray.analysis.sensitivity import holm
+from shaprl_ray.analysis.sensitivity_relation import holm
 from shaprl_ray.analysis.summary import (
     Summary,
     ValidatedSelection,

@@ -13,7 +13,7 @@ the task, following the robot), so a difference between the halves of a frame is
 behaviour in the other physics. The engines step in lockstep and the frames stream to the file,
 about 30 per second of simulated time, as MP4 (H.264 through imageio-ffmpeg) or, for a ``.gif``
 name, as a GIF (Pillow, which holds every frame in memory: keep it small). A model is loaded only through the guard of
-:func:`shaprl_ray.training.sensitivity.load_model`: an SB3 zip is a pickle.
+:func:`shaprl_ray.training.policy_sensitivity.load_model`: an SB3 zip is a pickle.
 """
 
 from __future__ import annotations

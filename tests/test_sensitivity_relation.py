@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from shaprl_ray.analysis.sensitivity import holm, partial_spearman, sensitivity_relation
+from shaprl_ray.analysis.sensitivity_relation import holm, partial_spearman, sensitivity_relation
 
 
 def _n(value: float | None) -> float:

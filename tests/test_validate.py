@@ -17,7 +17,7 @@ import pytest
 from scipy import stats
 
 from shaprl_ray.analysis.options import AnalysisOptions
-from shaprl_ray.analysis.sensitivity import holm
+from shaprl_ray.analysis.sensitivity_relation import holm
 from shaprl_ray.analysis.summary import (
     OptionsRecord,
     Provenance,

@@ -68,7 +68,7 @@ from shaprl_ray.analysis.selection import (
     space_record,
     trust_region,
 )
-from shaprl_ray.analysis.sensitivity import sensitivity_relation
+from shaprl_ray.analysis.sensitivity_relation import sensitivity_relation
 from shaprl_ray.analysis.summary import (
     ComparisonRecord,
     FailureRate,

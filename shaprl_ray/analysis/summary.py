@@ -278,7 +278,7 @@ class Skipped(Record):
 
 
 class Correlation(Record):
-    """S(theta) against the gap in a set of rows (:mod:`shaprl_ray.analysis.sensitivity`)."""
+    """S(theta) against the gap in a set of rows (:mod:`shaprl_ray.analysis.sensitivity_relation`)."""
 
     n: Count
     spearman_gap: Number

@@ -19,7 +19,7 @@ and ``CAP = 2`` (a policy that barely learned but got lucky in the target cannot
 Higher is better; 1 means it kept all of its source performance.
 
 ``sensitivity``: S(theta) = ||grad_omega J||, the physics sensitivity of the policy at its source
-physics (:mod:`shaprl_ray.sensitivity`), recorded when the study enables it; lower is better
+physics (:mod:`shaprl_ray.training.policy_sensitivity`), recorded when the study enables it; lower is better
 (Theorem 1's first-order step relates |gap| to S(theta) times the distance between the engines' physics).
 """
 

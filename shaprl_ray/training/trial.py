@@ -51,7 +51,7 @@ from shaprl_ray.envs import make_env
 from shaprl_ray.envs.twin import TWIN_VERSION
 from shaprl_ray.store.schema import failed_row
 from shaprl_ray.study.study import SensitivityOptions
-from shaprl_ray.training.sensitivity import policy_sensitivity
+from shaprl_ray.training.policy_sensitivity import policy_sensitivity
 from shaprl_ray.vocab import PROTOCOLS, applicable, engines_of, env_testbed
 
 PROVENANCE = "shaprl-ray"
@@ -74,7 +74,7 @@ def run_trial(
     :param device: torch device of the policy (``"cpu"``, ``"cuda"``)
     :param model_dir: save the trained model there as ``<trial_id>.zip``; None saves nothing
     :param sensitivity: also record S(theta) at the source physics with these settings
-        (:mod:`shaprl_ray.training.sensitivity`); None skips it
+        (:mod:`shaprl_ray.training.policy_sensitivity`); None skips it
     :param protocol: ``"fixed"`` or ``"paper"`` (see the module docstring)
     """
     start = time.perf_counter()

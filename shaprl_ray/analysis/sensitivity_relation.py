@@ -1,7 +1,7 @@
 """S(theta) against the measured gap: does the physics sensitivity of a policy go with its transfer gap?
 
 The dataset's rows carry S(theta) when their study enabled ``[sensitivity]``
-(:mod:`shaprl_ray.training.sensitivity` measures it). Theorem 1's Taylor step is a first-order
+(:mod:`shaprl_ray.training.policy_sensitivity` measures it). Theorem 1's Taylor step is a first-order
 approximation, ``|gap| ~ S(theta) ||omega_S - omega_T||`` for a small physics change, not a bound,
 and S is in return units: it grows with the source return J_source, and so does |gap|. So the
 relation is tested per task x direction only (contexts differ tenfold in return scale), in three

@@ -16,7 +16,7 @@ from shaprl_ray.envs import base_env, make_env
 from shaprl_ray.envs.bullet import pybullet
 from shaprl_ray.errors import ShaprlError
 from shaprl_ray.store.results import ResultStore
-from shaprl_ray.training.sensitivity import (
+from shaprl_ray.training.policy_sensitivity import (
     finite_difference,
     load_model,
     policy_returns,
