@@ -40,6 +40,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from shaprl_ray.analysis.multiple_testing import holm_adjusted
+
 HERE = Path(__file__).resolve().parent
 QUANTITIES = ("j_source", "j_target", "gap")
 LABELS = {"j_source": "J_source", "j_target": "J_target", "gap": "gap"}
@@ -118,17 +120,6 @@ def detectable_difference(groups: Sequence[tuple[np.ndarray, np.ndarray]]) -> fl
         return None
     se = math.sqrt(squares / dof * weights) / len(groups)
     return (Z_ALPHA + Z_POWER) * se
-
-
-def holm(p: Sequence[float]) -> list[float]:
-    """Holm's step-down adjustment of ``p`` (family-wise error)."""
-    order = np.argsort(p)
-    adjusted = np.empty(len(p))
-    running = 0.0
-    for rank, i in enumerate(order):
-        running = max(running, min(1.0, (len(p) - rank) * p[i]))
-        adjusted[i] = running
-    return adjusted.tolist()
 
 
 def abs_gap_share(groups: Sequence[tuple[np.ndarray, np.ndarray]], seed: int = 0) -> dict[str, float | None]:
@@ -231,11 +222,11 @@ def compare(published: pd.DataFrame, runs: pd.DataFrame, slice_: dict[str, Any],
         side.append(entry)
     for q in QUANTITIES:
         tested = [e for e in reproduction if e["quantity"] == q and "p" in e]
-        for e, adjusted in zip(tested, holm([e["p"] for e in tested]), strict=True):
+        for e, adjusted in zip(tested, holm_adjusted([e["p"] for e in tested]), strict=True):
             e["p_holm"] = adjusted
-            e["reproduces"] = adjusted >= ALPHA
+            e["reproduces"] = adjusted is None or adjusted >= ALPHA  # no difference found at ALPHA
     tested = [e for e in side if "p" in e]
-    for e, adjusted in zip(tested, holm([e["p"] for e in tested]), strict=True):
+    for e, adjusted in zip(tested, holm_adjusted([e["p"] for e in tested]), strict=True):
         e["p_holm"] = adjusted
     both = [(a, b) for e in side if "p" in e for a, b in _groups(of_cell(paper, e), of_cell(twin, e), "gap")]
     overall = abs_gap_share(both, seed) if both else None

@@ -57,7 +57,7 @@ import pandas as pd
 from scipy import stats
 
 from shaprl_ray.analysis.conformal import coverage
-from shaprl_ray.analysis.sensitivity_relation import holm
+from shaprl_ray.analysis.multiple_testing import holm_adjusted
 from shaprl_ray.analysis.summary import (
     Summary,
     ValidatedSelection,
@@ -651,7 +651,7 @@ def validation_report(
         verdicts += _verdicts(trials, members, sign)
     entries = [_with_conformal(e, conformal or {}) for e in entries]
     checked = [e.within_conformal for e in entries if e.within_conformal is not None]
-    adjusted = holm([v["p_value"] for v in verdicts])
+    adjusted = holm_adjusted([v["p_value"] for v in verdicts])
     return report.model_copy(
         update={
             "conformal_level": conformal_level if checked else None,

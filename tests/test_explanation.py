@@ -11,7 +11,6 @@ from shaprl_ray.analysis.explanation import (
     MATCHED,
     PATH_DEPENDENT,
     feature_importance,
-    holm,
     importance,
     interaction_table,
     jackknife_intervals,
@@ -133,11 +132,9 @@ def test_jackknife_intervals_scale_the_spread_of_subsample_refits() -> None:
     pd.testing.assert_frame_equal(table, again)
 
 
-def test_null_test_and_holm() -> None:
+def test_null_test() -> None:
     rng = np.random.default_rng(0)
     null = rng.lognormal(np.log(10), 0.1, 20)
     assert null_test(30.0, null).p < 1e-4  # far above every draw: small enough for Holm
     inside = null_test(10.0, null)
     assert inside.p > 0.2 and inside.exceed > 0
-    assert holm(np.array([0.001, 0.03, 0.04]), 0.05).tolist() == [True, False, False]  # 0.03 > 0.05 / 2
-    assert holm(np.array([0.001, 0.012, 0.02]), 0.05).tolist() == [True, True, True]

@@ -8,7 +8,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from shaprl_ray.analysis.sensitivity_relation import holm, partial_spearman, sensitivity_relation
+from shaprl_ray.analysis.multiple_testing import holm_adjusted
+from shaprl_ray.analysis.sensitivity_relation import partial_spearman, sensitivity_relation
 
 
 def _n(value: float | None) -> float:
@@ -53,7 +54,7 @@ def test_a_relation_through_j_source_only_is_not_taken_for_one_with_the_gap(tmp_
     assert section.permutations == 999 and section.permutation_seed == 0
     assert by["Hopper"].n_below_2se == 0
     ps = [c.p_partial for c in section.by_context]
-    assert [c.p_partial_holm for c in section.by_context] == pytest.approx(holm(ps))
+    assert [c.p_partial_holm for c in section.by_context] == pytest.approx(holm_adjusted(ps))
     assert (tmp_path / "sensitivity.parquet").is_file()
 
 

@@ -322,7 +322,7 @@ def test_the_stratified_permutation_test_holm_and_power() -> None:
     # Pooled seed variance 1 (each group: values -1, 0, 1): se = sqrt((1/3 + 1/3) * 3) / 3.
     unit = [(np.array([-1.0, 0.0, 1.0]), np.array([-1.0, 0.0, 1.0]))] * 3
     assert compare.detectable_difference(unit) == pytest.approx((1.959964 + 0.841621) * np.sqrt(2) / 3)
-    assert compare.holm([0.01, 0.04, 0.03]) == pytest.approx([0.03, 0.06, 0.06])
+    assert compare.holm_adjusted([0.01, 0.04, 0.03]) == pytest.approx([0.03, 0.06, 0.06])
     share = compare.abs_gap_share([(np.array([100.0, -100.0]), np.array([10.0, -10.0]))] * 2)
     assert share["share"] == pytest.approx(0.1) and share["low"] == share["high"] == pytest.approx(0.1)
 

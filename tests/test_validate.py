@@ -16,8 +16,8 @@ import pandas as pd
 import pytest
 from scipy import stats
 
+from shaprl_ray.analysis.multiple_testing import holm_adjusted
 from shaprl_ray.analysis.options import AnalysisOptions
-from shaprl_ray.analysis.sensitivity_relation import holm
 from shaprl_ray.analysis.summary import (
     OptionsRecord,
     Provenance,
@@ -318,8 +318,8 @@ def test_sign_flip_test_is_exact_when_small_and_seeded_when_not() -> None:
 
 
 def test_holm_adjusts_step_down_and_ignores_untestable() -> None:
-    assert holm([0.01, 0.04, 0.03, None]) == pytest.approx([0.03, 0.06, 0.06, None])
-    assert holm([0.2, 0.9]) == pytest.approx([0.4, 0.9]) and holm([0.5, 0.9]) == [1.0, 1.0]
+    assert holm_adjusted([0.01, 0.04, 0.03, None]) == pytest.approx([0.03, 0.06, 0.06, None])
+    assert holm_adjusted([0.2, 0.9]) == pytest.approx([0.4, 0.9]) and holm_adjusted([0.5, 0.9]) == [1.0, 1.0]
 
 
 # --- the report on synthetic frames with a known answer -----------------------------------------
@@ -347,7 +347,7 @@ def test_a_truly_better_configuration_is_found_and_an_equal_one_is_not() -> None
     assert verdict[("best", "default")].p_value == pytest.approx(2.0**-12)
     entry = next(e for e in report.selections if e.goal == "best")
     assert entry.share_of_random_beaten == 1.0 and entry.rank == 1.0 and entry.n_controls == 9
-    assert [v.p_holm for v in report.verdicts] == pytest.approx(holm([v.p_value for v in report.verdicts]))
+    assert [v.p_holm for v in report.verdicts] == pytest.approx(holm_adjusted([v.p_value for v in report.verdicts]))
 
     def equal(cid: str, arm: dict) -> float:  # the selection sits at the controls' median
         return 40.0 if arm["arm"] in ("selected", "default") else control_mean[cid]

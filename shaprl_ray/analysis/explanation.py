@@ -237,18 +237,6 @@ def null_test(observed: float, draws: np.ndarray) -> NullTest:
     return NullTest(float(draws.mean()), sd, p, int((draws >= observed).sum()))
 
 
-def holm(p: np.ndarray, alpha: float) -> np.ndarray:
-    """Which hypotheses Holm's step-down procedure rejects at family-wise level ``alpha``."""
-    p = np.asarray(p, float)
-    order = np.argsort(p, kind="stable")
-    reject = np.zeros(len(p), bool)
-    for i, k in enumerate(order):
-        if p[k] > alpha / (len(p) - i):
-            break
-        reject[k] = True
-    return reject
-
-
 def interaction_table(features: list[str], inter: np.ndarray) -> pd.DataFrame:
     """Mean signed and mean absolute SHAP interaction of every feature pair (i < j).
 

@@ -39,13 +39,13 @@ from scipy import stats
 from shaprl_ray.analysis.explanation import (
     MATCHED,
     PATH_DEPENDENT,
-    holm,
     interaction_table,
     jackknife_intervals,
     null_test,
     predictive_p,
     shap_method,
 )
+from shaprl_ray.analysis.multiple_testing import holm_rejections
 from shaprl_ray.analysis.options import AnalysisOptions
 from shaprl_ray.analysis.pooling import pool
 from shaprl_ray.analysis.practice import StageResult, assemble
@@ -436,7 +436,7 @@ def _ranking(
     table["null_sd"] = [t.null_sd for t in tests]
     table["p_null"] = [t.p for t in tests]
     table["null_exceed"] = [t.exceed for t in tests]
-    table["significant"] = holm(np.array([t.p for t in tests]), options.alpha)
+    table["significant"] = holm_rejections([t.p for t in tests], options.alpha)
     table = table.sort_values(["rank", "feature"]).reset_index(drop=True)
     return [RankingEntry.model_validate(r) for r in table.to_dict("records")]
 

@@ -24,30 +24,18 @@ target is the pipeline's own (:func:`shaprl_ray.analysis.pipeline.analyse_sensit
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 from scipy import stats
 
+from shaprl_ray.analysis.multiple_testing import holm_adjusted
 from shaprl_ray.analysis.summary import ContextCorrelation, Correlation, SensitivitySection, SensitivitySettings
 from shaprl_ray.analysis.targets import target_values
 
 #: Monte Carlo permutations of the elasticity test's null.
 PERMUTATIONS = 999
-
-
-def holm(p_values: Sequence[float | None]) -> list[float | None]:
-    """Holm's step-down adjustment of ``p_values`` (family-wise error); None and NaN stay None
-    and do not count in the family."""
-    finite = [(p, i) for i, p in enumerate(p_values) if p is not None and np.isfinite(p)]
-    out: list[float | None] = [None] * len(p_values)
-    running, m = 0.0, len(finite)
-    for k, (p, i) in enumerate(sorted(finite)):
-        running = max(running, min(1.0, (m - k) * float(p)))
-        out[i] = running
-    return out
 
 
 def partial_spearman(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> tuple[float, float]:
@@ -134,7 +122,7 @@ def sensitivity_relation(frame: pd.DataFrame, out: Path, seed: int = 0) -> Sensi
         for i, ((t, d), g) in enumerate(rows.groupby(["task", "direction"]))
     ]
     for key in ("p_abs_gap", "p_partial", "p_elasticity"):
-        for entry, p in zip(entries, holm([e[key] for e in entries]), strict=True):
+        for entry, p in zip(entries, holm_adjusted([e[key] for e in entries]), strict=True):
             entry[f"{key}_holm"] = p
 
     settings = None
