@@ -1,7 +1,7 @@
 """The laptop study's pilot: run it, measure its CPU time, and turn it into the first-study page's numbers.
 
-    nice -n 10 python analysis/laptop_pilot.py run --out /work/runs/pilot     # rerun to resume
-    python analysis/laptop_pilot.py report --out /work/runs/pilot             # -> analysis/laptop_pilot.{json,md}
+    nice -n 10 python analysis/laptop_pilot.py run --out /work/runs/pilot   # rerun to resume
+    python analysis/laptop_pilot.py report --out /work/runs/pilot # -> analysis/results/laptop_pilot.{json,md}
 
 ``run`` is ``shaprl sweep --study laptop --out OUT`` plus a clock: every few seconds it reads the CPU
 time (user + system) of the sweep and every process under it (Ray's head processes, the trial
@@ -16,7 +16,7 @@ same folds: the constant (the pipeline's own) and the **context** baseline, the 
 of each test row's task x direction cell (what one knows without any hyperparameter). A surrogate
 is worth reading only where it beats the context baseline. It repeats that on halves of the pilot
 (one seed; half the configurations) to show how the answer grows with the budget, and writes
-``analysis/laptop_pilot.json`` and ``analysis/laptop_pilot.md``, which ``docs/generate.py`` copies
+``analysis/results/laptop_pilot.json`` and ``analysis/results/laptop_pilot.md``, which ``docs/generate.py`` copies
 into ``docs/first-study.md``.
 """
 
@@ -38,7 +38,7 @@ import numpy as np
 import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[1]
-RESULT = ROOT / "analysis" / "laptop_pilot"
+RESULT = ROOT / "analysis" / "results" / "laptop_pilot"
 STUDY = "laptop"
 CLOCK_TICK = os.sysconf("SC_CLK_TCK")
 
@@ -179,7 +179,7 @@ def _analyse(rows: pd.DataFrame, workdir: Path, name: str, target: str) -> list[
 
 
 def report(out: Path) -> dict[str, Any]:
-    """The pilot's cost and the quality of its surrogates, as ``analysis/laptop_pilot.{json,md}``."""
+    """The pilot's cost and the quality of its surrogates, as ``analysis/results/laptop_pilot.{json,md}``."""
     import tempfile
 
     from shaprl_ray.store.results import ResultStore, read_results
@@ -249,7 +249,7 @@ def _r2(v: float | None) -> str:
 
 
 def render(r: dict[str, Any]) -> str:
-    """The first-study page's generated section, from ``analysis/laptop_pilot.json``."""
+    """The first-study page's generated section, from ``analysis/results/laptop_pilot.json``."""
     done = r["trained_trials"] == r["planned_trials"]
     cells = ", ".join(f"{k} {n}" for k, n in r["cells_trained"].items())
     low, high = r["idle_2_core_hours"]
@@ -315,9 +315,9 @@ def main(argv: list[str] | None = None) -> int:
         type=lambda s: datetime.fromisoformat(s).replace(tzinfo=UTC),
         help="stop the sweep at this UTC time (e.g. 2026-12-15T07:25); a rerun resumes",
     )
-    p = sub.add_parser("report", help="turn the pilot into analysis/laptop_pilot.json and .md")
+    p = sub.add_parser("report", help="turn the pilot into analysis/results/laptop_pilot.json and .md")
     p.add_argument("--out", type=Path, required=True, help="the pilot's study folder")
-    p = sub.add_parser("render", help="rewrite analysis/laptop_pilot.md from its .json")
+    p = sub.add_parser("render", help="rewrite analysis/results/laptop_pilot.md from its .json")
     args = parser.parse_args(argv)
     if args.command == "run":
         return run(args.out, args.interval, args.stop_at)

@@ -4,7 +4,7 @@
 
 Reads the SHAP-RLROBO per-seed CSVs (9,600 rows), imports them into our dataset schema, analyses
 them for the paper's target (the gap) and for the transfer ratio with the default options, and
-writes ``analysis/paper_published.md``: whether each surrogate can be trusted (repeated grouped CV
+writes ``analysis/results/paper_published.md``: whether each surrogate can be trusted (repeated grouped CV
 against its baselines, the paper's own surrogates scored out of sample among them, the
 permutation test, the seed ceiling), the rankings against their permutation nulls, the selected
 configurations with their near-optimal regions, and whether the paper's four patterns survive, each
@@ -34,6 +34,7 @@ from shaprl_ray.store.importers import import_shap_rlrobo
 from shaprl_ray.vocab import ALGORITHMS, HYPERPARAMETERS
 
 HERE = Path(__file__).resolve().parent
+RESULTS = HERE / "results"
 DEFAULT_DATA = HERE.parent.parent / "shared" / "data" / "shap-rlrobo"
 TARGETS = ("gap", "transfer_ratio")
 
@@ -375,7 +376,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     p.add_argument("--data", default=str(DEFAULT_DATA), help="the published data set (holds exp3/)")
     p.add_argument("--out", default="runs/paper-published", help="where the dataset and analyses go")
-    p.add_argument("--markdown", default=str(HERE / "paper_published.md"), help="the numbers, as markdown")
+    p.add_argument("--markdown", default=str(RESULTS / "paper_published.md"), help="the numbers, as markdown")
     args = p.parse_args(argv)
     out = Path(args.out)
     options = AnalysisOptions()

@@ -1,7 +1,7 @@
 """Compare the reproduction with the published rows, and the twin with the paper's testbed.
 
     python analysis/reproduction_compare.py [--runs /work/runs/reproduction] [--data DIR]
-        [--slice analysis/reproduction_slice.json] [--out analysis/reproduction]
+        [--slice analysis/results/reproduction_slice.json] [--out analysis/results/reproduction]
 
 Reads the studies that ``analysis/reproduction_run.py`` trained (``<runs>/combined``), the
 published per-seed rows of the same configurations (``exp3/combined_<ENV>.csv`` through the
@@ -43,6 +43,7 @@ import pandas as pd
 from shaprl_ray.analysis.multiple_testing import holm_adjusted
 
 HERE = Path(__file__).resolve().parent
+RESULTS = HERE / "results"
 QUANTITIES = ("j_source", "j_target", "gap")
 LABELS = {"j_source": "J_source", "j_target": "J_target", "gap": "gap"}
 ALPHA = 0.05
@@ -402,8 +403,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--runs", default="/work/runs/reproduction", help="the output folder of reproduction_run.py")
     p.add_argument("--data", help="the published data set (holds exp3/); default: $SHAPRL_SHARED/data/shap-rlrobo")
-    p.add_argument("--slice", default=str(HERE / "reproduction_slice.json"))
-    p.add_argument("--out", default=str(HERE / "reproduction"), help="writes <out>.json and <out>.md")
+    p.add_argument("--slice", default=str(RESULTS / "reproduction_slice.json"))
+    p.add_argument("--out", default=str(RESULTS / "reproduction"), help="writes <out>.json and <out>.md")
     p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap")
     args = p.parse_args(argv)
 

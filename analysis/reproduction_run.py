@@ -3,9 +3,9 @@
     python analysis/reproduction_run.py --out /work/runs/reproduction [--testbeds pybullet-gym,twin]
         [--seeds pybullet-gym=3,twin=2] [--per-cell pybullet-gym=3,twin=2] [--workers 2]
         [--train-steps 100000] [--eval-episodes 10] [--cells PPO/Hopper/pb2mj,...]
-        [--slice analysis/reproduction_slice.json]
+        [--slice analysis/results/reproduction_slice.json]
 
-Each configuration of ``analysis/reproduction_slice.json`` (published configurations of PPO and
+Each configuration of ``analysis/results/reproduction_slice.json`` (published configurations of PPO and
 A2C on InvertedPendulum and Hopper, both directions) becomes one study per testbed: its algorithm,
 task and direction, ``configs = 1`` with Table 1 narrowed to the configuration's values,
 ``protocol = "paper"`` (the paper script's evaluation callback, early stop and evaluation) and
@@ -40,8 +40,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-HERE = Path(__file__).resolve().parent
-SLICE = HERE / "reproduction_slice.json"
+SLICE = Path(__file__).resolve().parent / "results" / "reproduction_slice.json"
 TESTBED_ORDER = ("pybullet-gym", "twin")
 
 

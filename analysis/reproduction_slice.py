@@ -1,6 +1,6 @@
 """A small, reproducible slice of the paper's published configurations, to train again.
 
-    python analysis/reproduction_slice.py [--data DIR] [--out analysis/reproduction_slice.json] [--per-cell 3]
+    python analysis/reproduction_slice.py [--data DIR] [--out analysis/results/reproduction_slice.json] [--per-cell 3]
 
 Reads the SHAP-RLROBO per-seed results (``exp3/combined_<ENV>.csv``; ``--data`` or
 ``$SHAPRL_SHARED/data/shap-rlrobo``, by default ``../shared/data/shap-rlrobo`` beside the
@@ -25,6 +25,7 @@ from pathlib import Path
 import pandas as pd
 
 HERE = Path(__file__).resolve().parent
+RESULTS = HERE / "results"
 ALGORITHMS = {0: "PPO", 1: "A2C"}  # the published files' algorithm codes
 HYPERPARAMETERS = {
     "PPO": ("learning_rate", "gamma", "clip_range", "n_steps"),
@@ -132,7 +133,7 @@ def build(data: Path, per_cell: int) -> dict:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", help="the published data set (holds exp3/); default: $SHAPRL_SHARED/data/shap-rlrobo")
-    p.add_argument("--out", default=str(HERE / "reproduction_slice.json"))
+    p.add_argument("--out", default=str(RESULTS / "reproduction_slice.json"))
     p.add_argument("--per-cell", type=int, default=3, help="configurations per (algorithm, task, direction)")
     args = p.parse_args(argv)
     if args.per_cell < 1:

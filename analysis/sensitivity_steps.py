@@ -6,7 +6,7 @@ Trains a small study with saved models (PPO and A2C, InvertedPendulum and Hopper
 directions, 2 configurations, 1 seed, ``--train-steps`` steps; resumes where it stopped), then
 measures S(theta) of every saved policy at each step size with the same episodes
 (:func:`shaprl_ray.training.policy_sensitivity.step_sweep`, the models loaded through the study's own
-guard), and writes ``analysis/sensitivity_steps.json`` and ``.md``: per policy S, its SE, the
+guard), and writes ``analysis/results/sensitivity_steps.json`` and ``.md``: per policy S, its SE, the
 debiased S, J_0 and the curvature at each delta; across policies the ratio of S at each delta to S
 at the middle one and Spearman's rho between them. Returns of terminating tasks (Hopper) can jump
 where a perturbation flips a fall, which is what this is meant to show or rule out.
@@ -27,7 +27,7 @@ from shaprl_ray.training.policy_sensitivity import load_model, policy_returns, s
 from shaprl_ray.training.sweep import RunOptions, sweep
 from shaprl_ray.vocab import engines_of
 
-HERE = Path(__file__).resolve().parent
+RESULTS = Path(__file__).resolve().parent / "results"
 STUDY = {
     "preset": "small",
     "name": "sensitivity-steps",
@@ -52,9 +52,9 @@ def main() -> None:
     parser.add_argument("--summarise", action="store_true", help="only re-summarise the JSON of an earlier run")
     args = parser.parse_args()
     if args.summarise:
-        record = json.loads((HERE / "sensitivity_steps.json").read_text())
+        record = json.loads((RESULTS / "sensitivity_steps.json").read_text())
         record["agreement"] = agreement(record["policies"], record["deltas"])
-        (HERE / "sensitivity_steps.json").write_text(json.dumps(record, indent=1) + "\n")
+        (RESULTS / "sensitivity_steps.json").write_text(json.dumps(record, indent=1) + "\n")
         write_markdown(record)
         return
     deltas = [float(d) for d in args.deltas.split(",")]
@@ -96,7 +96,7 @@ def main() -> None:
         "policies": policies,
         "agreement": agreement(policies, deltas),
     }
-    (HERE / "sensitivity_steps.json").write_text(json.dumps(record, indent=1) + "\n")
+    (RESULTS / "sensitivity_steps.json").write_text(json.dumps(record, indent=1) + "\n")
     write_markdown(record)
 
 
@@ -165,7 +165,7 @@ def write_markdown(record: dict) -> None:
             f"{a['median_ratio']:.2f} | {a['ratio_min']:.2f} - {a['ratio_max']:.2f} | {a['share_within_2se']:.0%} | "
             f"{a['spearman']:.2f} |"
         )
-    (HERE / "sensitivity_steps.md").write_text("\n".join(lines) + "\n")
+    (RESULTS / "sensitivity_steps.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 

@@ -1,6 +1,6 @@
 """The free-motion check against wrong physics: the twin's joint-acceleration error with each mutation.
 
-    python analysis/twin_mutations.py        # -> analysis/twin_mutations.md
+    python analysis/twin_mutations.py        # -> analysis/results/twin_mutations.md
 
 Per task: the relative error of the twin's joint accelerations against MuJoCo's ``qacc`` at random
 states above the floor (:func:`shaprl_ray.envs.datasheet.free_motion_error`), for the twin as it
@@ -22,7 +22,7 @@ from shaprl_ray.envs.datasheet import free_motion_error
 from shaprl_ray.envs.task import TASKS, get_task
 from shaprl_ray.envs.twin import DEFAULTS, TWIN_VERSION
 
-OUT = Path(__file__).with_suffix(".md")
+OUT = Path(__file__).resolve().parent / "results" / "twin_mutations.md"
 MUTATIONS: dict[str, Callable[[BulletModel], object]] = {
     "halved gear": lambda b: b.gear.__imul__(0.5),
     "no damping": lambda b: b.damping.__imul__(0.0),

@@ -2,7 +2,7 @@
 
     python analysis/validate_calibration.py [--sims 2000] [--seed 0]
 
-Writes ``analysis/validate_calibration.json`` and ``.md``. Each simulated validation has C contexts
+Writes ``analysis/results/validate_calibration.json`` and ``.md``. Each simulated validation has C contexts
 whose return scales differ tenfold (1, 10, 100, 1000, ...), R = 10 random control configurations
 and one selection per context, and K = 3 seeds per configuration. A configuration's true mean is
 ``scale x N(0, 1)`` (the selection's shifted by ``-effect`` configuration SDs: lower is better), a
@@ -29,7 +29,7 @@ from scipy import stats
 
 from shaprl_ray.closed_loop import stratified_rank_test
 
-HERE = Path(__file__).resolve().parent
+RESULTS = Path(__file__).resolve().parent / "results"
 ALPHA = 0.05
 
 
@@ -63,7 +63,7 @@ def main() -> None:
         for c in (1, 2, 4, 8)
     ]
     record = {"sims": args.sims, "seed": args.seed, "alpha": ALPHA, "R": 10, "K": 3, "results": results}
-    (HERE / "validate_calibration.json").write_text(json.dumps(record, indent=1) + "\n")
+    (RESULTS / "validate_calibration.json").write_text(json.dumps(record, indent=1) + "\n")
     se = np.sqrt(ALPHA * (1 - ALPHA) / args.sims)
     lines = [
         "# Size and power of validate's test against random controls",
@@ -86,7 +86,7 @@ def main() -> None:
         "One context can never reach p < 0.05 with R = 10 (the smallest p is 1/11): a verdict needs "
         "several contexts, or a larger R.",
     ]
-    (HERE / "validate_calibration.md").write_text("\n".join(lines) + "\n")
+    (RESULTS / "validate_calibration.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 

@@ -2,7 +2,7 @@
 
 A trial as ``shaprl_ray.trial.run_trial`` runs it (``DummyVecEnv`` + ``Monitor``, ``MlpPolicy``,
 one torch thread), with the hyperparameters of the first configuration that
-``analysis/reproduction_slice.json`` picked for the cell, then 10 deterministic evaluation
+``analysis/results/reproduction_slice.json`` picked for the cell, then 10 deterministic evaluation
 episodes in the source and in the target environment. For each algorithm and task it trains once
 in ``shaprl/<Task>PyBulletGym-v0`` (pb2mj) and once in ``<Task>-v5`` (mj2pb), so the two engines'
 times come from the same run. The paper's script also ran an ``EvalCallback`` (5 episodes every
@@ -31,7 +31,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 import shaprl_ray.envs.pybullet_gym as pybullet_gym
 
-SLICE = REPO / "analysis" / "reproduction_slice.json"
+SLICE = REPO / "analysis" / "results" / "reproduction_slice.json"
 
 
 def hyperparameters(algorithm: str, task: str, direction: str) -> dict:

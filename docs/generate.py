@@ -27,6 +27,7 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
+ANALYSIS_RESULTS = ROOT / "analysis" / "results"
 DOCUMENTS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 MARKER = re.compile(r"(<!-- generated: (?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- end: (?P=name) -->)", re.S)
 
@@ -52,8 +53,8 @@ def study_example() -> str:
 
 
 def paper_results() -> str:
-    """``analysis/paper_published.md`` (written by ``analysis/paper_published.py``), one heading level down."""
-    text = (ROOT / "analysis" / "paper_published.md").read_text()
+    """``analysis/results/paper_published.md`` (written by ``analysis/paper_published.py``), one heading level down."""
+    text = (ANALYSIS_RESULTS / "paper_published.md").read_text()
     body = text.split("\n", 1)[1].strip()  # its title is the README section's own heading
     return re.sub(r"^(#+) ", r"#\1 ", body, flags=re.M)
 
@@ -258,8 +259,8 @@ def pybullet_gym_differences() -> str:
 
 
 def reproduction() -> str:
-    """``analysis/reproduction.md`` (written by ``analysis/reproduction_compare.py``), its title dropped."""
-    path = ROOT / "analysis" / "reproduction.md"
+    """``analysis/results/reproduction.md`` (written by ``analysis/reproduction_compare.py``), its title dropped."""
+    path = ANALYSIS_RESULTS / "reproduction.md"
     if not path.is_file():
         return "Not run yet: `python analysis/reproduction_run.py`, then `python analysis/reproduction_compare.py`."
     return path.read_text().split("\n", 1)[1].strip()
@@ -467,8 +468,8 @@ def install() -> str:
 
 
 def laptop_pilot() -> str:
-    """``analysis/laptop_pilot.md`` (by ``analysis/laptop_pilot.py report``), its title dropped, headings down."""
-    path = ROOT / "analysis" / "laptop_pilot.md"
+    """``analysis/results/laptop_pilot.md`` (by ``analysis/laptop_pilot.py report``), title dropped, headings down."""
+    path = ANALYSIS_RESULTS / "laptop_pilot.md"
     if not path.is_file():
         return "Not run yet: `python analysis/laptop_pilot.py run --out OUT`, then `... report --out OUT`."
     body = path.read_text().split("\n", 1)[1].strip()

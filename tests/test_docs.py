@@ -27,7 +27,7 @@ from shaprl_ray.cli import build_parser
 from shaprl_ray.study.study import PRESETS, load_study, parse_study
 
 ROOT = Path(__file__).resolve().parents[1]
-DOCUMENTS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+DOCUMENTS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), ROOT / "analysis" / "README.md"]
 #: Tools the docs run that need a cloud, a cluster or a registry: only the repository files they name are checked.
 EXTERNAL = {"ray", "aws", "kubectl", "docker", "git", "mkdir", "tail", "scp"}
 FENCE = re.compile(r"^ {0,3}(```+)(.*)$")
@@ -259,6 +259,15 @@ def test_an_unknown_generated_region_is_an_error() -> None:
     generate = runpy.run_path(str(ROOT / "docs" / "generate.py"))
     with pytest.raises(SystemExit, match="unknown generated region 'nonsense'"):
         generate["render"]("<!-- generated: nonsense -->\nold\n<!-- end: nonsense -->\n")
+
+
+def test_the_analysis_folder_says_what_each_script_writes() -> None:
+    # Each script of the root analysis/ folder, and each result it keeps in analysis/results/, is in its README.
+    folder = ROOT / "analysis"
+    readme = (folder / "README.md").read_text()
+    named = [f"`{p.name}`" for p in sorted(folder.glob("*.py"))] + [p.name for p in (folder / "results").iterdir()]
+    assert [n for n in named if n not in readme] == []
+    assert not [p.name for p in folder.iterdir() if p.suffix in (".md", ".json") and p.name != "README.md"]
 
 
 def test_every_page_is_reachable_from_the_readme() -> None:

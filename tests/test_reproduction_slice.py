@@ -84,7 +84,7 @@ def test_slice_of_the_published_data_is_the_committed_one(tmp_path: Path) -> Non
     out = tmp_path / "slice.json"
     assert slice_mod.main(["--data", str(DATA), "--out", str(out)]) == 0
     fresh = json.loads(out.read_text())
-    assert fresh == json.loads((REPO / "analysis" / "reproduction_slice.json").read_text())
+    assert fresh == json.loads((REPO / "analysis" / "results" / "reproduction_slice.json").read_text())
     configs = fresh["configurations"]
     cells = {(c["algorithm"], c["task"], c["direction"]) for c in configs}
     assert len(configs) == 24 and len(cells) == 8
