@@ -20,7 +20,6 @@ import argparse
 import json
 import re
 import sys
-import textwrap
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -45,11 +44,10 @@ def schema() -> str:
 
 
 def study_example() -> str:
-    """The example study file of :mod:`shaprl_ray.study.study`'s docstring (the one place it is written)."""
-    import shaprl_ray.study.study as study
+    """The example study file, every key explained (``shaprl_ray/study/example.toml``)."""
+    from shaprl_ray.study.study import EXAMPLE_STUDY
 
-    example = (study.__doc__ or "").split("::\n\n", 1)[1].split("\n\nTables merge", 1)[0]
-    return "```toml\n" + textwrap.dedent(example).strip("\n") + "\n```"
+    return "```toml\n" + EXAMPLE_STUDY.read_text().strip("\n") + "\n```"
 
 
 def paper_results() -> str:

@@ -2,6 +2,9 @@
 
 import subprocess
 import sys
+import tomllib
+from dataclasses import fields
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -10,7 +13,7 @@ from shaprl_ray import cli
 from shaprl_ray.errors import StudyError
 from shaprl_ray.store.results import PLAN_FILE, STUDY_FILE, ResultStore
 from shaprl_ray.study.plan import build_plan
-from shaprl_ray.study.study import Resources, load_study, parse_study
+from shaprl_ray.study.study import EXAMPLE_STUDY, Resources, Study, load_study, parse_study
 from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, HYPERPARAMETERS, TASKS, applicable
 
 
@@ -147,3 +150,11 @@ def test_plan_is_written_next_to_the_results_and_guards_the_folder(tmp_path):
     other = parse_study({"preset": "smoke", "seed": 7})
     with pytest.raises(StudyError, match="different study"):
         ResultStore(tmp_path).write_plan(other.to_toml(), build_plan(other))
+
+
+def test_the_example_study_is_a_valid_study_with_every_key():
+    # docs/studies.md renders this file; a key a study gains must be shown (and explained) there.
+    study = load_study(Path(str(EXAMPLE_STUDY)))
+    assert study.name == "my-study" and study.algorithms == ("PPO", "SAC") and study.sb3["DDPG"]["batch_size"] == 256
+    written = set(tomllib.loads(EXAMPLE_STUDY.read_text()))
+    assert written == {f.name for f in fields(Study)} | {"preset"}

@@ -1,40 +1,9 @@
 """Study descriptions: which trials to run, read from a TOML or YAML file or a built-in preset.
 
 A study file names a subset of the paper's grid and the budgets; every key it omits takes the
-``paper`` preset's value, and ``preset = "small"`` starts from another preset instead::
-
-    preset = "small"             # optional: start from a preset (docs/studies.md)
-    name = "my-study"
-    algorithms = ["PPO", "SAC"]  # PPO, A2C, DDPG, SAC
-    tasks = ["Hopper"]           # InvertedPendulum, HalfCheetah, Hopper, Walker2d
-    directions = ["mj2pb", "pb2mj"]
-    testbed = "twin"             # twin, or pybullet-gym: the paper's own PyBullet environments
-    protocol = "fixed"           # fixed budget, or paper: its script's early stop and evaluation
-    configs = 100                # sampled configurations per (algorithm, task, direction)
-    seeds = 3                    # training seeds per configuration
-    train_steps = 100_000        # environment steps of training per trial
-    eval_episodes = 10           # evaluation episodes per engine
-    seed = 0                     # seed of the plan (configurations and training seeds)
-    retries = 2                  # Tune retries of a trial whose worker died
-    save_models = false          # keep each trained policy as an SB3 zip under <out>/models/
-
-    [sensitivity]                # optional: record S(theta) of every trained policy (Theorem 1)
-    enabled = false              # costs (1 + 2 x 3 physics parameters) x episodes extra episodes a trial
-    delta = 0.05                 # relative perturbation of each physics scale
-    episodes = 5                 # evaluation episodes per perturbed physics
-
-    [resources]                  # per trial; torch gets floor(cpu) threads
-    cpu = 1
-    gpu = 0                      # fractions share a GPU
-    memory = 0                   # GiB Ray reserves for the trial (0: none); trials wait for room
-
-    [space.PPO]                  # optional: narrow Table 1 (never widen it)
-    n_steps = [128, 512]
-    learning_rate = [1e-4, 1e-3]
-
-    [sb3.DDPG]                   # optional: SB3 constructor arguments other than Table 1's
-    action_noise_std = 0.1       # Gaussian exploration noise, std per action dimension
-    batch_size = 256
+``paper`` preset's value, and ``preset = "small"`` starts from another preset instead.
+``example.toml`` beside this module is a study file with every key, each explained in a comment
+(docs/studies.md shows it; :data:`EXAMPLE_STUDY` is its path).
 
 Tables merge key by key with the preset's; lists and values replace. Any problem raises
 :class:`~shaprl_ray.errors.StudyError` with one line that names the field.
@@ -58,6 +27,8 @@ from shaprl_ray.study import space
 from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, PROTOCOLS, TABLE1, TASKS, TESTBEDS, Range
 
 PRESETS = ("paper", "paper-original", "small", "smoke", "laptop")
+#: A study file with every key, each explained in a comment.
+EXAMPLE_STUDY = resources.files("shaprl_ray.study").joinpath("example.toml")
 #: Study keys that only schedule trials: a rerun on a study folder may change them, while every
 #: other key decides the plan or what a trial computes and must match the stored study.
 SCHEDULING_KEYS = ("retries", "resources")
