@@ -343,7 +343,7 @@ def patterns(summary: Summary, out: Path) -> list[str]:
 
 
 def practice_section(summary: Summary) -> list[str]:
-    """The practitioner's questions (issue 14) from the summary's ``practice``: the tunability table per
+    """The practitioner's questions from the summary's ``practice``: the tunability table per
     algorithm with its intervals, the leave-one-task-out scores and Kendall's W, the conformal coverage."""
     practice = summary.practice
     if practice is None:

@@ -12,8 +12,9 @@ than random" are compared at 5%:
 - ``configuration``: the one ``validate`` makes (:func:`shaprl_ray.closed_loop.stratified_rank_test`
   on the configuration means: the share of controls beaten per context, exact stratified
   permutation null);
-- ``trial-level MWU``: what ``validate`` did before: a one-sided Mann-Whitney U test of the
-  selection's K x C trials against the controls' R x K x C trials, pooled across contexts.
+- ``trial-level MWU``: the test ``validate`` does not make: a one-sided Mann-Whitney U test of the
+  selection's K x C trials against the controls' R x K x C trials, pooled across contexts, which
+  treats the seeds of one configuration as independent.
 
 Under ``effect = 0`` the rejection rate is the test's size (it should be at most 5%); above, its power.
 """
@@ -73,7 +74,7 @@ def main() -> None:
         f"over {args.sims} simulations (Monte Carlo SE at 5%: {se:.3f}). effect: the selection's shift in "
         "configuration SDs (0: it is one more random configuration); seed SD: in configuration SDs.",
         "",
-        "| seed SD | effect | contexts | configuration (validate) | trial-level MWU (before) |",
+        "| seed SD | effect | contexts | configuration (validate) | trial-level MWU (pooled trials) |",
         "|---:|---:|---:|---:|---:|",
     ]
     for row in results:

@@ -13,8 +13,8 @@ The unit is one bare CatBoost fit of the reference settings (200 rounds of depth
 borders, learning rate 0.1, 2 threads) on the same 9,600 rows, the algorithm as a categorical
 feature and the nine hyperparameters (NaN where absent): median of ``--fits`` fits before and as
 many after the analysis. The target, 5 minutes on 2 cores, is stated in that unit: 300 s over the
-reference fit's time on the idle machine (:data:`REFERENCE_FIT_S`, measured there before this
-analysis grew its nulls), so a loaded machine slows both sides alike. Usage::
+reference fit's time on the idle machine (:data:`REFERENCE_FIT_S`, measured there once), so a
+loaded machine slows both sides alike. Usage::
 
     python benchmarks/bench_analysis.py [--data ../shared/data/shap-rlrobo] [--fits 5] [--threads 2]
 """

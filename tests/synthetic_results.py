@@ -3,7 +3,7 @@
 The gap is ``GAP_LR * log10(lr / 1e-4) - GAP_GAMMA * (gamma - 0.8) / 0.2`` plus an algorithm offset and
 seed noise: learning_rate matters most, gamma less, every other hyperparameter not at all; a low
 learning_rate with a high gamma gives the lowest gap. ``effect="algorithm"`` keeps only the
-algorithm offsets (:data:`ALGORITHM_ONLY`, the statistical review's case), ``pure_noise`` none at all.
+algorithm offsets (:data:`ALGORITHM_ONLY`: the algorithm explains everything), ``pure_noise`` none at all.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from shaprl_ray.vocab import ALGORITHMS
 GAP_LR = 300.0
 GAP_GAMMA = 100.0
 OFFSET = {"PPO": 0.0, "A2C": 50.0, "DDPG": 100.0, "SAC": 150.0}
-# Only the algorithm matters: on-policy low, off-policy high (the review's W2 demonstration).
+# Only the algorithm matters: on-policy low, off-policy high (path-dependent SHAP credits tau with the contrast).
 ALGORITHM_ONLY = {"PPO": 0.0, "A2C": 50.0, "DDPG": 400.0, "SAC": 450.0}
 
 

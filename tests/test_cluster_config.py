@@ -178,7 +178,7 @@ def test_head_starts_ray_for_the_autoscaler_and_workers_connect_to_it(config) ->
     head = ray_start.make_context("start", ray_start_args(head_cmds)).params
     worker = ray_start.make_context("start", ray_start_args(worker_cmds)).params
     assert head["head"] and head["autoscaling_config"] == "~/ray_bootstrap_config.yaml"
-    assert head["dashboard_host"] == "127.0.0.1"  # loopback only: `ray dashboard` tunnels to it (issue 17)
+    assert head["dashboard_host"] == "127.0.0.1"  # loopback only: `ray dashboard` tunnels to it
     assert not worker["head"]
     assert worker["address"] == f"$RAY_HEAD_IP:{head['port']}"  # the launcher sets RAY_HEAD_IP
 

@@ -190,7 +190,7 @@ def test_fences_are_balanced(path: Path) -> None:
 
 
 def test_a_stray_fence_fails() -> None:
-    # The README once had one: a bare opening fence turned a heading and its table into code.
+    # A bare opening fence turns the heading and the table after it into code.
     stray = "text\n```\n## The twin tasks\n| a |\n```python\nimport x\n```\n"
     assert fence_errors(stray)[0].startswith("line 2: a fence opens with no language")
     assert fence_errors("```bash\nmake\n")[0] == "line 1: the code block opened here never closes"

@@ -62,7 +62,7 @@ def _correlated(g: np.ndarray, noise: float, episodes: int, rng: np.random.Gener
 
 def test_the_standard_error_of_s_accounts_for_correlated_partials() -> None:
     """Over repeated measurements the reported SE matches the actual spread of S; ignoring the
-    partials' covariance (the old formula) would understate it by a factor sqrt(2) here."""
+    partials' covariance (a diagonal-only formula) would understate it by a factor sqrt(2) here."""
     rng = np.random.default_rng(0)
     g = np.array([100.0, 100.0, 0.0])
     runs = [finite_difference(_correlated(g, 30.0, 10, rng)) for _ in range(400)]

@@ -120,7 +120,7 @@ def test_sweep_and_analysis_write_no_credential_of_their_environment(write_study
         ]
         for run in runs:
             assert run.returncode == 0, run.stderr[-3000:].decode()
-        # What was searched: every artefact kind the issue names, and Ray's own logs.
+        # What was searched: every artefact kind the sweep and the analysis write, and Ray's own logs.
         assert (read_results(out).status == "ok").all() and list((out / "models").glob("*.zip"))
         assert (out / "study.toml").is_file() and (analysis / "summary.json").is_file()
         assert (analysis / "report.html").is_file()
