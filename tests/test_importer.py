@@ -10,8 +10,10 @@ import pytest
 
 from shaprl_ray.cli import main
 from shaprl_ray.errors import DatasetError
-from shaprl_ray.store.importers import SHAP_RLROBO_COLUMNS, import_shap_rlrobo
+from shaprl_ray.store import importers
+from shaprl_ray.store.importers import SHAP_RLROBO_ALGORITHMS, SHAP_RLROBO_COLUMNS, import_shap_rlrobo
 from shaprl_ray.store.results import read_results
+from shaprl_ray.vocab import ALGORITHMS
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "shap-rlrobo"
 
@@ -140,6 +142,24 @@ def test_bad_files_raise_one_line_errors(tmp_path: Path, env: str, rows: list[di
 def test_empty_folder_is_an_error(tmp_path: Path) -> None:
     with pytest.raises(DatasetError, match="no combined"):
         import_shap_rlrobo(tmp_path, tmp_path / "ds")
+
+
+def test_the_published_algorithm_codes_are_the_papers_whatever_the_vocabulary_holds(
+    published: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The data set's README: 0 PPO, 1 A2C, 2 DDPG, 3 SAC. A mapping that followed ALGORITHMS'
+    # positions would change here the day the vocabulary gains or reorders an algorithm.
+    assert dict(SHAP_RLROBO_ALGORITHMS) == {0: "PPO", 1: "A2C", 2: "DDPG", 3: "SAC"}
+    assert set(SHAP_RLROBO_ALGORITHMS.values()) <= set(ALGORITHMS)
+    import_shap_rlrobo(published, tmp_path / "a")
+    before = read_results(tmp_path / "a")
+    grown = ("TD3", "SAC", "A2C", "PPO", "DDPG")
+    monkeypatch.setattr("shaprl_ray.vocab.ALGORITHMS", grown)
+    monkeypatch.setattr(importers, "ALGORITHMS", grown, raising=False)
+    import_shap_rlrobo(published, tmp_path / "b")
+    after = read_results(tmp_path / "b")
+    assert after["algorithm"].tolist() == before["algorithm"].tolist()
+    assert set(after.loc[after["task"] == "Hopper", "algorithm"]) == {"PPO", "SAC"}
 
 
 @pytest.mark.skipif(not SHARED.is_dir(), reason="the published SHAP-RLROBO data (../shared) is not present")

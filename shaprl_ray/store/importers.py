@@ -15,6 +15,7 @@ import hashlib
 import math
 import os
 import re
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +24,7 @@ import pandas as pd
 from shaprl_ray.errors import DatasetError
 from shaprl_ray.store.results import ResultStore
 from shaprl_ray.store.schema import PUBLISHED_PROVENANCE
-from shaprl_ray.vocab import ALGORITHMS, HYPERPARAMETERS, INTEGER_HYPERPARAMETERS, engines_of, env_id
+from shaprl_ray.vocab import HYPERPARAMETERS, INTEGER_HYPERPARAMETERS, engines_of, env_id
 
 SHAP_RLROBO_COMMIT = "9dd2ef0"
 SHAP_RLROBO_STUDY = "shap-rlrobo-exp3"
@@ -45,9 +46,26 @@ SHAP_RLROBO_ENVS: dict[str, tuple[str, str]] = {
     "HopperMuJoCoEnv-v0": ("Hopper", "pb2mj"),
     "Walker2DMuJoCoEnv-v0": ("Walker2d", "pb2mj"),
 }
+#: The published ``algorithm`` column's codes (the data set's README; CrossEnvRLHyperparameter.py's
+#: order). Written out, not read from :data:`~shaprl_ray.vocab.ALGORITHMS`: the published files
+#: never change, whatever the vocabulary gains.
+SHAP_RLROBO_ALGORITHMS: Mapping[int, str] = {0: "PPO", 1: "A2C", 2: "DDPG", 3: "SAC"}
+#: The published hyperparameter columns (Table 1's nine names as the study wrote them): a name the
+#: vocabulary gains later is absent from these rows, not a column the files are asked for.
+SHAP_RLROBO_HYPERPARAMETERS = (
+    "learning_rate",
+    "gamma",
+    "clip_range",
+    "n_steps",
+    "gae_lambda",
+    "vf_coef",
+    "tau",
+    "buffer_size",
+    "ent_coef",
+)
 SHAP_RLROBO_COLUMNS = (
     "algorithm",
-    *HYPERPARAMETERS,
+    *SHAP_RLROBO_HYPERPARAMETERS,
     "train_reward",
     "train_reward_std",
     "test_reward",
@@ -98,7 +116,7 @@ def shap_rlrobo_rows(path: str | os.PathLike) -> list[dict[str, Any]]:
     """Rows of our schema from one ``combined_<ENV>.csv`` file.
 
     Raises :class:`DatasetError` for an unknown environment in the file name, missing columns or
-    an algorithm code outside 0..3.
+    an algorithm code outside :data:`SHAP_RLROBO_ALGORITHMS`.
     """
     path = Path(path)
     match = _FILE.match(path.name)
@@ -113,13 +131,14 @@ def shap_rlrobo_rows(path: str | os.PathLike) -> list[dict[str, Any]]:
     if missing:
         raise DatasetError(f"{path.name}: missing column(s) {missing}")
     codes = set(frame["algorithm"].dropna().astype(int)) if len(frame) else set()
-    if codes - set(range(len(ALGORITHMS))) or frame["algorithm"].isna().any():
-        raise DatasetError(f"{path.name}: algorithm codes must be 0..3 (PPO, A2C, DDPG, SAC), got {sorted(codes)}")
+    if codes - set(SHAP_RLROBO_ALGORITHMS) or frame["algorithm"].isna().any():
+        known = ", ".join(f"{code} {name}" for code, name in SHAP_RLROBO_ALGORITHMS.items())
+        raise DatasetError(f"{path.name}: algorithm codes must be {known}; got {sorted(codes)}")
     provenance = f"{PUBLISHED_PROVENANCE}@{SHAP_RLROBO_COMMIT}:exp3/{path.name}"
     rows = []
     for record in frame.to_dict("records"):
-        algorithm = ALGORITHMS[int(record["algorithm"])]
-        hp = {k: _value(record[k], k in INTEGER_HYPERPARAMETERS) for k in HYPERPARAMETERS}
+        algorithm = SHAP_RLROBO_ALGORITHMS[int(record["algorithm"])]
+        hp = {k: _value(record[k], k in INTEGER_HYPERPARAMETERS) for k in SHAP_RLROBO_HYPERPARAMETERS}
         cid = config_id(task, direction, algorithm, hp)
         rows.append(
             {
