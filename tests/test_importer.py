@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -11,11 +12,25 @@ import pytest
 from shaprl_ray.cli import main
 from shaprl_ray.errors import DatasetError
 from shaprl_ray.store import importers
-from shaprl_ray.store.importers import SHAP_RLROBO_ALGORITHMS, SHAP_RLROBO_COLUMNS, import_shap_rlrobo
+from shaprl_ray.store.importers import SHAP_RLROBO_ALGORITHMS, SHAP_RLROBO_COLUMNS, config_id, import_shap_rlrobo
 from shaprl_ray.store.results import read_results
-from shaprl_ray.vocab import ALGORITHMS
+from shaprl_ray.vocab import ALGORITHMS, HYPERPARAMETERS
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "shap-rlrobo"
+# The published data's 3,200 configuration ids, sorted and joined by newlines: what every import
+# of it has given since the ids were made, and must give for good.
+PUBLISHED_IDS_SHA256 = "376e0d72af99dd6f2676a35ecf9c6522ed4686130f3482139ac3a04af931fbe6"
+PPO_HOPPER = {"learning_rate": 0.001, "gamma": 0.9, "clip_range": 0.2, "n_steps": 512}
+SAC_PENDULUM = {"learning_rate": 0.0003, "gamma": 0.99, "tau": 0.005, "buffer_size": 100000, "ent_coef": 0.1}
+
+
+@pytest.fixture
+def a_new_hyperparameter(monkeypatch: pytest.MonkeyPatch) -> str:
+    """The vocabulary as it would be with one more hyperparameter (SB3's max_grad_norm) appended."""
+    grown = (*HYPERPARAMETERS, "max_grad_norm")
+    monkeypatch.setattr("shaprl_ray.vocab.HYPERPARAMETERS", grown)
+    monkeypatch.setattr(importers, "HYPERPARAMETERS", grown)
+    return "max_grad_norm"
 
 
 def _published_rows(algorithm: int, configs: int = 2, seeds: int = 3) -> list[dict]:
@@ -162,11 +177,42 @@ def test_the_published_algorithm_codes_are_the_papers_whatever_the_vocabulary_ho
     assert set(after.loc[after["task"] == "Hopper", "algorithm"]) == {"PPO", "SAC"}
 
 
+def test_config_ids_are_todays_to_the_byte_and_ignore_a_values_type() -> None:
+    assert config_id("Hopper", "mj2pb", "PPO", PPO_HOPPER) == "srr-1afca3c35c4a"
+    assert config_id("InvertedPendulum", "pb2mj", "SAC", SAC_PENDULUM) == "srr-efc18696fb70"
+    # Absent and None are one thing; 512, 512.0 and numpy's 512 are one value.
+    spelled = {**PPO_HOPPER, "n_steps": np.int64(512), "learning_rate": np.float64(0.001), "tau": None}
+    assert config_id("Hopper", "mj2pb", "PPO", spelled) == "srr-1afca3c35c4a"
+    assert config_id("Hopper", "mj2pb", "PPO", {**PPO_HOPPER, "n_steps": 512.0}) == "srr-1afca3c35c4a"
+    assert config_id("Hopper", "mj2pb", "PPO", {**PPO_HOPPER, "n_steps": 128}) != "srr-1afca3c35c4a"
+    with pytest.raises(DatasetError, match="unknown hyperparameter"):
+        config_id("Hopper", "mj2pb", "PPO", {**PPO_HOPPER, "max_grad_norm": 0.5})
+
+
+def test_a_new_hyperparameter_changes_no_id_made_before_it(published: Path, tmp_path: Path, request) -> None:
+    import_shap_rlrobo(published, tmp_path / "a")
+    before = read_results(tmp_path / "a")
+    new = request.getfixturevalue("a_new_hyperparameter")
+    assert config_id("Hopper", "mj2pb", "PPO", PPO_HOPPER) == "srr-1afca3c35c4a"
+    assert config_id("Hopper", "mj2pb", "PPO", {**PPO_HOPPER, new: None}) == "srr-1afca3c35c4a"
+    # A configuration that sets it is another configuration, and the value decides which.
+    set_once = config_id("Hopper", "mj2pb", "PPO", {**PPO_HOPPER, new: 0.5})
+    assert set_once != "srr-1afca3c35c4a" and set_once != config_id("Hopper", "mj2pb", "PPO", {**PPO_HOPPER, new: 1.0})
+    import_shap_rlrobo(published, tmp_path / "b")  # the published files lack the new column: it stays absent
+    after = read_results(tmp_path / "b")
+    assert after["config_id"].tolist() == before["config_id"].tolist()
+
+
 @pytest.mark.skipif(not SHARED.is_dir(), reason="the published SHAP-RLROBO data (../shared) is not present")
-def test_full_published_folder(tmp_path: Path) -> None:
+def test_full_published_folder(tmp_path: Path, request) -> None:
     import_shap_rlrobo(SHARED, tmp_path / "ds")
     d = read_results(tmp_path / "ds")
     assert len(d) == 9600
+    ids = "\n".join(sorted(set(d["config_id"])))
+    assert hashlib.sha256(ids.encode()).hexdigest() == PUBLISHED_IDS_SHA256
+    request.getfixturevalue("a_new_hyperparameter")
+    import_shap_rlrobo(SHARED, tmp_path / "grown")
+    assert read_results(tmp_path / "grown")["config_id"].tolist() == d["config_id"].tolist()
     assert d["config_id"].nunique() == 3200 and d.groupby("config_id").size().eq(3).all()
     assert d.groupby(["task", "direction", "algorithm"]).size().eq(300).all()
     assert set(d["testbed"]) == {"pybullet-gym"}

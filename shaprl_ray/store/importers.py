@@ -103,13 +103,35 @@ def _value(x: Any, integer: bool = False) -> Any:
     return round(float(x)) if integer else float(x)
 
 
-def config_id(task: str, direction: str, algorithm: str, hyperparameters: dict[str, Any]) -> str:
+#: Version 1 of :func:`config_id`'s key: these names, in this order, each hashed with its value
+#: (None where absent), and which of them are integers. Fixed for good: every id made is made so.
+CONFIG_ID_V1 = SHAP_RLROBO_HYPERPARAMETERS
+CONFIG_ID_V1_INTEGERS = ("n_steps", "buffer_size")
+
+
+def _id_value(name: str, value: Any) -> Any:
+    # A value as config_id hashes it: int or float by the name (version 1's own for its names).
+    integers = CONFIG_ID_V1_INTEGERS if name in CONFIG_ID_V1 else INTEGER_HYPERPARAMETERS
+    return _value(value, name in integers)
+
+
+def config_id(task: str, direction: str, algorithm: str, hyperparameters: Mapping[str, Any]) -> str:
     """A stable id of one configuration: a hash of its context and hyperparameter values.
 
-    The seeds of one configuration carry identical hyperparameters, so they share the id.
+    The seeds of one configuration carry identical hyperparameters, so they share the id. The key
+    is version 1's (:data:`CONFIG_ID_V1`); a hyperparameter the vocabulary gains later joins it
+    only where the configuration sets it (``|name=value``, by name), so adding one to
+    :data:`~shaprl_ray.vocab.HYPERPARAMETERS` changes no id made before, and two configurations
+    that differ in it get two ids. A value's type does not matter: 512, 512.0 and numpy's 512 are
+    one value. Raises :class:`DatasetError` for a name outside the vocabulary.
     """
-    key = "|".join([task, direction, algorithm] + [f"{k}={hyperparameters.get(k)!r}" for k in HYPERPARAMETERS])
-    return "srr-" + hashlib.sha1(key.encode()).hexdigest()[:12]
+    unknown = sorted(set(hyperparameters) - set(HYPERPARAMETERS))
+    if unknown:
+        raise DatasetError(f"config_id: unknown hyperparameter(s) {unknown}")
+    values = {k: _id_value(k, v) for k, v in hyperparameters.items()}
+    key = [task, direction, algorithm] + [f"{k}={values.get(k)!r}" for k in CONFIG_ID_V1]
+    key += [f"{k}={values[k]!r}" for k in sorted(set(values) - set(CONFIG_ID_V1)) if values[k] is not None]
+    return "srr-" + hashlib.sha1("|".join(key).encode()).hexdigest()[:12]
 
 
 def shap_rlrobo_rows(path: str | os.PathLike) -> list[dict[str, Any]]:
