@@ -2,7 +2,7 @@
 
     python analysis/validate_calibration.py [--sims 2000] [--seed 0]
 
-Writes ``analysis/validate_calibration.json`` and ``.md``. Each simulated validation has C contexts
+Writes ``analysis/results/validate_calibration.json`` and ``.md``. Each simulated validation has C contexts
 whose return scales differ tenfold (1, 10, 100, 1000, ...), R = 10 random control configurations
 and one selection per context, and K = 3 seeds per configuration. A configuration's true mean is
 ``scale x N(0, 1)`` (the selection's shifted by ``-effect`` configuration SDs: lower is better), a
@@ -12,8 +12,9 @@ than random" are compared at 5%:
 - ``configuration``: the one ``validate`` makes (:func:`shaprl_ray.validation.statistics.stratified_rank_test`
   on the configuration means: the share of controls beaten per context, exact stratified
   permutation null);
-- ``trial-level MWU``: what ``validate`` did before: a one-sided Mann-Whitney U test of the
-  selection's K x C trials against the controls' R x K x C trials, pooled across contexts.
+- ``trial-level MWU``: the test ``validate`` does not make: a one-sided Mann-Whitney U test of the
+  selection's K x C trials against the controls' R x K x C trials, pooled across contexts, which
+  treats the seeds of one configuration as independent.
 
 Under ``effect = 0`` the rejection rate is the test's size (it should be at most 5%); above, its power.
 """
@@ -29,7 +30,7 @@ from scipy import stats
 
 from shaprl_ray.validation.statistics import stratified_rank_test
 
-HERE = Path(__file__).resolve().parent
+RESULTS = Path(__file__).resolve().parent / "results"
 ALPHA = 0.05
 
 
@@ -63,7 +64,7 @@ def main() -> None:
         for c in (1, 2, 4, 8)
     ]
     record = {"sims": args.sims, "seed": args.seed, "alpha": ALPHA, "R": 10, "K": 3, "results": results}
-    (HERE / "validate_calibration.json").write_text(json.dumps(record, indent=1) + "\n")
+    (RESULTS / "validate_calibration.json").write_text(json.dumps(record, indent=1) + "\n")
     se = np.sqrt(ALPHA * (1 - ALPHA) / args.sims)
     lines = [
         "# Size and power of validate's test against random controls",
@@ -73,7 +74,7 @@ def main() -> None:
         f"over {args.sims} simulations (Monte Carlo SE at 5%: {se:.3f}). effect: the selection's shift in "
         "configuration SDs (0: it is one more random configuration); seed SD: in configuration SDs.",
         "",
-        "| seed SD | effect | contexts | configuration (validate) | trial-level MWU (before) |",
+        "| seed SD | effect | contexts | configuration (validate) | trial-level MWU (pooled trials) |",
         "|---:|---:|---:|---:|---:|",
     ]
     for row in results:
@@ -86,7 +87,7 @@ def main() -> None:
         "One context can never reach p < 0.05 with R = 10 (the smallest p is 1/11): a verdict needs "
         "several contexts, or a larger R.",
     ]
-    (HERE / "validate_calibration.md").write_text("\n".join(lines) + "\n")
+    (RESULTS / "validate_calibration.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 

@@ -45,7 +45,7 @@ from shaprl_ray.analysis.practice import StageResult, assemble
 from shaprl_ray.analysis.refits import Runner, final_task, fold_task, null_task, permutation_task, practice_task
 from shaprl_ray.analysis.scope import Prepared, Scope, ScopeResult, algorithms_in, finish_scope, prepare
 from shaprl_ray.analysis.selection import effective_spaces, space_record
-from shaprl_ray.analysis.sensitivity import sensitivity_relation
+from shaprl_ray.analysis.sensitivity_relation import sensitivity_relation
 from shaprl_ray.analysis.summary import (
     SENSITIVITY_DIR,
     FailureRate,

@@ -16,7 +16,7 @@ from shaprl_ray.envs import base_env, make_env
 from shaprl_ray.envs.bullet import pybullet
 from shaprl_ray.errors import ShaprlError
 from shaprl_ray.store.results import ResultStore
-from shaprl_ray.training.sensitivity import (
+from shaprl_ray.training.policy_sensitivity import (
     finite_difference,
     load_model,
     policy_returns,
@@ -62,7 +62,7 @@ def _correlated(g: np.ndarray, noise: float, episodes: int, rng: np.random.Gener
 
 def test_the_standard_error_of_s_accounts_for_correlated_partials() -> None:
     """Over repeated measurements the reported SE matches the actual spread of S; ignoring the
-    partials' covariance (the old formula) would understate it by a factor sqrt(2) here."""
+    partials' covariance (a diagonal-only formula) would understate it by a factor sqrt(2) here."""
     rng = np.random.default_rng(0)
     g = np.array([100.0, 100.0, 0.0])
     runs = [finite_difference(_correlated(g, 30.0, 10, rng)) for _ in range(400)]
