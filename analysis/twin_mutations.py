@@ -15,12 +15,12 @@ import copy
 from collections.abc import Callable
 from pathlib import Path
 
-import mujoco
-
 from shaprl_ray.envs.bullet import BulletModel
 from shaprl_ray.envs.datasheet import free_motion_error
-from shaprl_ray.envs.task import TASKS, get_task
-from shaprl_ray.envs.twin import DEFAULTS, TWIN_VERSION
+from shaprl_ray.envs.task import mujoco_model
+from shaprl_ray.envs.twin import TWIN_VERSION
+from shaprl_ray.tasks import get_task
+from shaprl_ray.vocab import TASKS
 
 OUT = Path(__file__).with_suffix(".md")
 MUTATIONS: dict[str, Callable[[BulletModel], object]] = {
@@ -32,8 +32,9 @@ MUTATIONS: dict[str, Callable[[BulletModel], object]] = {
 
 def error(task: str, mutation: str | None) -> float | None:
     """The free-motion error of ``task``'s twin with ``mutation`` (None where the model lacks the part)."""
-    model = mujoco.MjModel.from_xml_path(str(get_task(task).xml_path))
-    model.opt.timestep /= DEFAULTS[task]["substeps"]
+    spec = get_task(task)
+    model = mujoco_model(task)
+    model.opt.timestep /= spec.twin.substeps
     present = {
         "halved gear": True,
         "no damping": bool(model.dof_damping.any()),
@@ -46,10 +47,10 @@ def error(task: str, mutation: str | None) -> float | None:
     if mutation == "no armature":
         twin_model = copy.copy(model)
         twin_model.dof_armature[:] = 0.0
-    bullet = BulletModel(twin_model, parameters=DEFAULTS[task]["engine_parameters"])
+    bullet = BulletModel(twin_model, parameters=dict(spec.twin.engine_parameters))
     if mutation in MUTATIONS:
         MUTATIONS[mutation](bullet)
-    return free_motion_error(model, bullet)
+    return free_motion_error(model, bullet, spec.regimes.lift_dof)
 
 
 def main() -> int:

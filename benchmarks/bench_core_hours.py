@@ -36,7 +36,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 import shaprl_ray.envs as envs
-from shaprl_ray.vocab import ALGORITHMS, ENGINES, TASKS
+from shaprl_ray.vocab import ALGORITHMS, ENGINES, PAPER_TASKS
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine_info, table, write_result
@@ -122,7 +122,7 @@ def main() -> None:
     parser.add_argument("--off-steps", type=int, default=700, help="DDPG/SAC training steps per run (100 unmeasured)")
     parser.add_argument("--eval-steps", type=int, default=500)
     parser.add_argument("--algorithms", default=",".join(ALGORITHMS))
-    parser.add_argument("--tasks", default=",".join(TASKS))
+    parser.add_argument("--tasks", default=",".join(PAPER_TASKS))
     args = parser.parse_args()
     machine = machine_info()
     torch.set_num_threads(1)

@@ -20,12 +20,13 @@ import gymnasium as gym
 import numpy as np
 from _common import RESULTS, machine_info, table, write_result
 
-import shaprl_ray.envs.pybullet_gym as pybullet_gym
+import shaprl_ray.envs.pybullet_gym  # noqa: F401  (registers the paper's environments)
+from shaprl_ray.vocab import env_id, tasks_in
 
 
-def episodes(env_id: str, policy: str, n: int) -> dict[str, float]:
+def episodes(gym_id: str, policy: str, n: int) -> dict[str, float]:
     """Mean, min and max episode length (steps) and mean return of ``n`` episodes."""
-    env = gym.make(env_id)
+    env = gym.make(gym_id)
     space: Any = env.action_space
     rng = np.random.default_rng(0)
     lengths, returns = [], []
@@ -61,15 +62,18 @@ def main() -> None:
         parser.error("--episodes must be at least 1")
     machine = machine_info()
     results, rows = [], []
-    for task in pybullet_gym.ENVIRONMENTS:
+    for task in tasks_in("pybullet-gym"):
         for policy in ("zero", "random"):
-            for engine, env_id in (("pybullet-gym", pybullet_gym.env_id(task)), ("mujoco v5", f"{task}-v5")):
+            for engine, gym_id in (
+                ("pybullet-gym", env_id(task, "pybullet", "pybullet-gym")),
+                ("mujoco v5", env_id(task, "mujoco")),
+            ):
                 r = {
                     "task": task,
                     "policy": policy,
                     "engine": engine,
-                    "env_id": env_id,
-                    **episodes(env_id, policy, args.episodes),
+                    "env_id": gym_id,
+                    **episodes(gym_id, policy, args.episodes),
                 }
                 results.append(r)
                 rows.append(

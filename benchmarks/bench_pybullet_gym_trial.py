@@ -29,7 +29,8 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-import shaprl_ray.envs.pybullet_gym as pybullet_gym
+import shaprl_ray.envs.pybullet_gym  # noqa: F401  (registers the paper's environments)
+from shaprl_ray.vocab import env_id, tasks_in
 
 SLICE = REPO / "analysis" / "reproduction_slice.json"
 
@@ -42,7 +43,7 @@ def hyperparameters(algorithm: str, task: str, direction: str) -> dict:
 
 
 def trial(algorithm: str, task: str, direction: str, steps: int, episodes: int) -> dict[str, Any]:
-    ids = {"mujoco": f"{task}-v5", "pybullet-gym": pybullet_gym.env_id(task)}
+    ids = {"mujoco": env_id(task, "mujoco"), "pybullet-gym": env_id(task, "pybullet", "pybullet-gym")}
     source, target = ("mujoco", "pybullet-gym") if direction == "mj2pb" else ("pybullet-gym", "mujoco")
     params = hyperparameters(algorithm, task, direction)
     start = time.perf_counter()
@@ -81,9 +82,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=100_000)
     parser.add_argument("--episodes", type=int, default=10, help="evaluation episodes per engine")
-    parser.add_argument(
-        "--tasks", nargs="+", default=["InvertedPendulum", "Hopper"], choices=list(pybullet_gym.ENVIRONMENTS)
-    )
+    parser.add_argument("--tasks", nargs="+", default=["InvertedPendulum", "Hopper"], choices=tasks_in("pybullet-gym"))
     args = parser.parse_args()
     if args.steps < 1 or args.episodes < 1:
         parser.error("--steps and --episodes must be at least 1")

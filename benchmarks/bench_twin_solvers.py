@@ -36,7 +36,9 @@ import numpy as np
 import shaprl_ray.envs as envs
 from shaprl_ray.envs import datasheet
 from shaprl_ray.envs.bullet import pybullet
-from shaprl_ray.envs.twin import DEFAULTS, TWIN_VERSION
+from shaprl_ray.envs.twin import TWIN_VERSION
+from shaprl_ray.tasks import get_task
+from shaprl_ray.vocab import TASKS
 
 DANTZIG = pybullet.CONSTRAINT_SOLVER_LCP_DANTZIG
 REFERENCE: dict[str, Any] = {"engine_parameters": {"numSolverIterations": 200, "numNonContactInnerIterations": 20}}
@@ -62,9 +64,10 @@ def solver_variants() -> dict[str, dict[str, Any]]:
 def substep_variants(task: str) -> dict[str, dict[str, Any]]:
     """Substeps 1, 2, 4 with the task's hold rule (per MuJoCo step with springs, else per env step),
     and hold 1 (damping and springs every PyBullet step) at the default and at 2 substeps."""
-    substeps, hold = DEFAULTS[task]["substeps"], DEFAULTS[task]["hold"]
+    spec = get_task(task)
+    substeps, hold = spec.twin.substeps, spec.twin.hold
     per_env_step = hold > substeps
-    frame_skip = envs.get_task(task).frame_skip
+    frame_skip = spec.frame_skip
     variants = [(s, s * frame_skip if per_env_step else s) for s in (1, 2, 4)] + [(substeps, 1), (2, 1)]
     out = {}
     for s, h in dict.fromkeys(variants):
@@ -142,7 +145,7 @@ def _table(task: str, result: dict[str, Any], kind: str) -> list[str]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--tasks", nargs="+", default=list(envs.TASKS))
+    parser.add_argument("--tasks", nargs="+", default=list(TASKS))
     parser.add_argument("--states", type=int, default=10, help="start states per regime")
     parser.add_argument("--steps", type=int, default=2000, help="random-action steps for peaks and speed")
     args = parser.parse_args()

@@ -205,7 +205,7 @@ def markdown(result: dict[str, Any]) -> str:
         f"twin / MuJoCo {old} → {new} |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---|---:|",
     ]
-    for task in b:
+    for task in [t for t in b if t in a]:  # a task the older version lacks has nothing to compare
         x, y = a[task], b[task]
         dx, dy = x["divergence"], y["divergence"]
         contact = "contact" in dy

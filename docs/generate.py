@@ -235,8 +235,9 @@ def benchmarks() -> str:
 
 
 def pybullet_gym_ids() -> str:
-    """The paper's four PyBullet environments: this project's ids beside pybullet-gym's own."""
-    from shaprl_ray.envs.pybullet_gym import ENVIRONMENTS, PYBULLET_GYM_COMMIT
+    """The paper's PyBullet environments, from the tasks' declarations: this project's ids beside pybullet-gym's."""
+    from shaprl_ray.envs.pybullet_gym import PYBULLET_GYM_COMMIT
+    from shaprl_ray.tasks import SPECS
 
     lines = [
         f"| task | gymnasium id (testbed `pybullet-gym`) | pybullet-gym's id (commit {PYBULLET_GYM_COMMIT[:7]}) "
@@ -244,8 +245,9 @@ def pybullet_gym_ids() -> str:
         "|---|---|---|---|",
     ]
     lines += [
-        f"| {task} | `{ours}` | `{theirs}` | `shaprl/{task}PyBullet-v5` |"
-        for task, (ours, theirs, _) in ENVIRONMENTS.items()
+        f"| {name} | `{spec.pybullet_gym.id}` | `{spec.pybullet_gym.original_id}` | `{spec.twin.id}` |"
+        for name, spec in SPECS.items()
+        if spec.pybullet_gym is not None
     ]
     return "\n".join(lines)
 
@@ -336,63 +338,69 @@ def cli() -> str:
     return "\n".join(parts)
 
 
-def _task_rows() -> dict[str, str]:
-    """The rows of :mod:`shaprl_ray.envs.task`'s definition table (reST), joined per task."""
-    import shaprl_ray.envs.task as task
+def _cell(text: str) -> str:
+    """``text`` as a Markdown table cell (its pipes escaped)."""
+    return text.replace("|", "\\|")
 
-    table = (task.__doc__ or "").split("=\n", 2)[2].split("\n=")[0]
-    rows: dict[str, str] = {}
-    current = ""
-    for line in table.splitlines():
-        name, text = line[:30].strip(), line[30:].strip()
-        if name:
-            current = name
-        rows[current] = f"{rows.get(current, '')} {text}".strip()
-    return rows
+
+def _keys(info: dict[str, Any]) -> str:
+    return ", ".join(f"`{k}`" for k in info) or "none"
 
 
 def twin_cards() -> str:
-    """One card per task, Gymnasium-style: ids, spaces, reward, termination, reset, parameters, from the code."""
+    """One card per task, Gymnasium-style, from its declaration (``shaprl_ray/tasks/``) and both environments.
+
+    The spaces, control period, time limit and ``info`` keys are read from the environments
+    themselves, and the twin's must equal MuJoCo's.
+    """
     import gymnasium as gym
+    import numpy as np
 
-    import shaprl_ray.envs  # noqa: F401  (registers the twins)
+    import shaprl_ray.envs as envs  # registers the twins
     from shaprl_ray.envs.physics import PHYSICS_PARAMETERS
-    from shaprl_ray.envs.task import TASKS
-    from shaprl_ray.envs.twin import DEFAULTS, TWIN_VERSION
+    from shaprl_ray.envs.twin import TWIN_VERSION
+    from shaprl_ray.tasks import SPECS
 
-    definitions = _task_rows()
     cards: list[str] = []
-    for name, spec in TASKS.items():
-        mj = gym.make(spec.mujoco_id)
-        pb = gym.make(spec.pybullet_id)
+    for name, spec in SPECS.items():
+        mj, pb = gym.make(spec.mujoco_id), gym.make(spec.twin.id)
         dt = float(mj.unwrapped.dt)  # type: ignore[attr-defined]  # MujocoEnv's control period
         assert pb.observation_space == mj.observation_space and pb.action_space == mj.action_space, name
-        reward = (
-            "1 per step while the pole stands"
-            if not spec.forward_weight
-            else f"{spec.forward_weight:g} x forward velocity"
-            + (f" + {spec.healthy_reward:g} while healthy" if spec.healthy_reward else "")
-            + f" - {spec.ctrl_cost_weight:g} x sum(action²)"
+        (_, reset_info), (_, pb_reset_info) = mj.reset(seed=0), pb.reset(seed=0)
+        zero = np.zeros(envs.action_box(mj).shape, np.float32)
+        step_info, pb_step_info = mj.step(zero)[4], pb.step(zero)[4]
+        assert list(reset_info) == list(pb_reset_info) and list(step_info) == list(pb_step_info), name
+        limit = getattr(mj.spec, "max_episode_steps", None)
+        twin = spec.twin
+        port = spec.pybullet_gym
+        paper = (
+            f'`gym.make("{port.id}")`, the port of pybullet-gym\'s `{port.original_id}`'
+            if port is not None
+            else "none: this task is on the twin testbed only"
         )
-        defaults = DEFAULTS[name]
         cards += [
             f"### {name}",
             "",
             "| | |",
             "|---|---|",
             f'| MuJoCo | `gym.make("{spec.mujoco_id}")` (gymnasium\'s own) |',
-            f'| PyBullet twin | `gym.make("{spec.pybullet_id}")` (after `import shaprl_ray.envs`), twin version '
-            f"{TWIN_VERSION} |",
+            f'| PyBullet twin | `gym.make("{twin.id}")` (after `import shaprl_ray.envs`), '
+            f"twin version {TWIN_VERSION} |",
+            f"| the paper's PyBullet (testbed `pybullet-gym`) | {paper} |",
             f"| observation space | `{mj.observation_space}` |",
             f"| action space | `{mj.action_space}` (joint torques, clipped to this range times the gear) |",
             f"| control period | {dt:g} s ({spec.frame_skip} physics steps of {dt / spec.frame_skip:g} s) |",
-            f"| gymnasium v5's definition | {definitions[name].replace('|', chr(92) + '|')} |",
-            f"| reward | {reward} |",
-            f"| episode end | terminated as above; truncated at {getattr(mj.spec, 'max_episode_steps', None)} steps |",
+            f"| gymnasium v5's definition | {_cell(spec.definition)} |",
+            f"| `info` keys | step: {_keys(step_info)}; reset: {_keys(reset_info)} |",
+            f"| episode end | {'terminated as above' if spec.terminates else 'never terminates'}; "
+            f"truncated at {limit} steps |",
             f"| reset noise | `{spec.reset_noise.__name__}`, scale {spec.reset_noise_scale:g} |",
-            f"| twin's `gym.make` arguments | `substeps={defaults['substeps']}`, `hold={defaults['hold']}`, "
-            f"`engine_parameters={defaults['engine_parameters']}`, `physics={{...}}` (relative scales of "
+            f"| return of random actions | {spec.random_return:g} (the mean of 30 episodes, `J_random` of the "
+            "transfer ratio) |",
+            f"| twin's `gym.make` arguments | `substeps={twin.substeps}`, `hold={twin.hold}`, "
+            f"`engine_parameters={dict(twin.engine_parameters)}`, `physics={{...}}` (relative scales of "
             f'{", ".join(PHYSICS_PARAMETERS)}), `render_mode="rgb_array"`, `width`, `height` |',
+            f"| why these settings | {_cell(twin.why)} |",
             "",
         ]
         mj.close()

@@ -5,6 +5,7 @@ selection and report. The package is layered the same way, and a module imports 
 own layer or the layers before it (``tests/test_layers.py`` checks it)::
 
     vocab, errors, common     the vocabulary and helpers every layer shares
+    tasks                     each task's declaration, which the vocabulary and the engines read
     envs                      the tasks in MuJoCo and their PyBullet twins
     study                     study files, Table 1 as Ray Tune domains, the plan
     store                     the results schema, a study's output folder, importers

@@ -189,7 +189,7 @@ def cmd_twins(args: argparse.Namespace) -> int:
 
 
 def _twins(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--tasks", nargs="+", default=list(TASKS), metavar="TASK", help="tasks (default: all four)")
+    p.add_argument("--tasks", nargs="+", default=list(TASKS), metavar="TASK", help="tasks (default: every task)")
     p.add_argument("--out", default="benchmarks/results", help="folder for twins_datasheet.json/.md")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--ppo-steps", type=int, default=None, help="PPO training steps per engine (default: 100,000)")

@@ -4,7 +4,8 @@
 Name                        Meaning
 ==========================  ==================================================================
 :data:`ALGORITHMS`          the four SB3 algorithms of the paper, in the paper's order
-:data:`TASKS`               the four tasks (gymnasium v5 robots)
+:data:`TASKS`               every task (gymnasium v5 robots), from its declaration in :mod:`shaprl_ray.tasks`
+:data:`PAPER_TASKS`         the paper's four tasks, in the paper's order
 :data:`ENGINES`             the physics engines a policy is trained or evaluated in
 :data:`DIRECTIONS`          transfer direction -> (source engine, target engine)
 :data:`TESTBEDS`            which PyBullet environments stand opposite MuJoCo's v5 tasks
@@ -20,7 +21,8 @@ Name                        Meaning
 :data:`GOALS`               what a selection looks for: the best or the worst configuration
 :data:`CONTEXT`             the columns that make a context (task x direction)
 :func:`env_id`              (task, engine, testbed) -> gymnasium id (the dataset's source_env/target_env)
-:func:`env_testbed`          the testbed a pair of gymnasium ids belongs to
+:func:`env_testbed`         the testbed a pair of gymnasium ids belongs to
+:func:`tasks_in`            the tasks a testbed has environments for
 ==========================  ==================================================================
 
 Ray Tune's domains of Table 1 (:mod:`shaprl_ray.study.space`) and every check of a name are built
@@ -38,9 +40,11 @@ from typing import Any, Literal
 import numpy as np
 
 from shaprl_ray.errors import StudyError, check_name
+from shaprl_ray.tasks import SPECS, get_task
 
 ALGORITHMS = ("PPO", "A2C", "DDPG", "SAC")
-TASKS = ("InvertedPendulum", "HalfCheetah", "Hopper", "Walker2d")
+TASKS = tuple(SPECS)
+PAPER_TASKS = tuple(name for name, spec in SPECS.items() if spec.paper)
 ENGINES = ("mujoco", "pybullet")
 DIRECTIONS: Mapping[str, tuple[str, str]] = MappingProxyType(
     {"mj2pb": ("mujoco", "pybullet"), "pb2mj": ("pybullet", "mujoco")}
@@ -203,14 +207,26 @@ def engines_of(direction: str) -> tuple[str, str]:
 
 def env_id(task: str, engine: str, testbed: str = "twin") -> str:
     """Gymnasium id of ``task`` in ``engine`` within ``testbed`` (the dataset's ``source_env`` and
-    ``target_env``): gymnasium's own ``Hopper-v5`` for MuJoCo in both testbeds; for PyBullet the
-    project's twin ``shaprl/HopperPyBullet-v5`` or the paper's ``shaprl/HopperPyBulletGym-v0``."""
-    check_name("task", task, TASKS)
+    ``target_env``), from the task's declaration: gymnasium's own ``Hopper-v5`` for MuJoCo in every
+    testbed; for PyBullet the project's twin ``shaprl/HopperPyBullet-v5`` or the paper's
+    ``shaprl/HopperPyBulletGym-v0``.
+
+    Raises :class:`~shaprl_ray.errors.StudyError` for a task the testbed does not have.
+    """
+    spec = get_task(task)
+    check_name("testbed", testbed, TESTBEDS)
     if check_name("engine", engine, ENGINES) == "mujoco":
-        return f"{task}-v5"
-    if check_name("testbed", testbed, TESTBEDS) == "twin":
-        return f"shaprl/{task}PyBullet-v5"
-    return f"shaprl/{task}PyBulletGym-v0"
+        return spec.mujoco_id
+    ids = spec.pybullet_ids
+    if testbed not in ids:
+        raise StudyError(f"task {task} has no environment in testbed {testbed!r}; it has: {', '.join(ids)}")
+    return ids[testbed]
+
+
+def tasks_in(testbed: str) -> tuple[str, ...]:
+    """The tasks that ``testbed`` has a PyBullet environment for, in :data:`TASKS`'s order."""
+    check_name("testbed", testbed, TESTBEDS)
+    return tuple(name for name, spec in SPECS.items() if testbed in spec.pybullet_ids)
 
 
 def env_testbed(source_env: str, target_env: str) -> str:
@@ -219,9 +235,10 @@ def env_testbed(source_env: str, target_env: str) -> str:
     Raises :class:`~shaprl_ray.errors.StudyError` for an id no testbed makes.
     """
     for env in (source_env, target_env):
-        for testbed in TESTBEDS:
-            if any(env == env_id(task, "pybullet", testbed) for task in TASKS):
-                return testbed
+        for spec in SPECS.values():
+            for testbed, pybullet_id in spec.pybullet_ids.items():
+                if env == pybullet_id:
+                    return testbed
     raise StudyError(f"no testbed has the environments {source_env!r} and {target_env!r}")
 
 

@@ -223,21 +223,19 @@ def watch(
 
     :param engines: ``["mujoco"]``, ``["pybullet"]`` or both (drawn left to right).
     :param seed: reset seed of the first episode; episode i starts from ``seed + i`` in every engine.
-    :param max_steps: cap on the steps of an episode (the tasks' time limit is 1000).
+    :param max_steps: cap on the steps of an episode (the task's own time limit may end it first).
     :param width: width of one engine's frame, pixels.
     :param height: height of a frame, pixels.
     """
-    from shaprl_ray.envs import get_task
+    from shaprl_ray.envs.task import mujoco_model
+    from shaprl_ray.tasks import get_task
 
     path = Path(out)
     if path.suffix not in VIDEO_SUFFIXES:
         raise ShaprlError(f"{path}: a video name ends in {' or '.join(VIDEO_SUFFIXES)}")
     if episodes < 1 or max_steps < 1 or width < 16 or height < 16:
         raise ShaprlError("--episodes and --max-steps must be at least 1, --width and --height at least 16 pixels")
-    spec = get_task(task)
-    import mujoco
-
-    control_fps = 1.0 / (mujoco.MjModel.from_xml_path(str(spec.xml_path)).opt.timestep * spec.frame_skip)
+    control_fps = 1.0 / (mujoco_model(task).opt.timestep * get_task(task).frame_skip)
     fps = control_fps / frame_stride(control_fps)
     played: list[Episode] = []
     frames = film(model, task, engines, [seed + i for i in range(episodes)], max_steps, width, height, played)

@@ -9,8 +9,9 @@ import pytest
 
 import shaprl_ray.envs as envs
 from shaprl_ray.envs.bullet import pybullet
-from shaprl_ray.envs.task import TASKS, get_task
-from shaprl_ray.vocab import ENGINES, engines_of
+from shaprl_ray.envs.task import mujoco_model, mujoco_state
+from shaprl_ray.tasks import get_task
+from shaprl_ray.vocab import ENGINES, TASKS, engines_of
 
 TASK_NAMES = list(TASKS)
 
@@ -27,23 +28,23 @@ def test_task_definitions_reproduce_gymnasium(task: str) -> None:
     env = gym.make(spec.mujoco_id)
     data, init_qpos = envs.base_env(env).data, envs.base_env(env).init_qpos
     obs, info = env.reset(seed=1)
-    np.testing.assert_allclose(spec.observe(data.qpos, data.qvel), obs, atol=1e-6)
-    assert spec.reset_info(data.qpos, init_qpos) == info
+    np.testing.assert_allclose(spec.observe(mujoco_state(spec, data)), obs, atol=1e-6)
+    assert spec.reset_info(mujoco_state(spec, data), init_qpos) == info
     terminations = 0
     for i, action in enumerate(_random_actions(envs.action_box(env), 1000, seed=2)):
-        qpos_before = data.qpos.copy()
+        before = mujoco_state(spec, data)
         obs, reward, terminated, truncated, info = env.step(action)
-        np.testing.assert_allclose(spec.observe(data.qpos, data.qvel), obs, atol=1e-6)
-        ours, our_info = spec.step_reward(qpos_before, data.qpos, data.qvel, action, envs.base_env(env).dt, init_qpos)
+        after = mujoco_state(spec, data)
+        np.testing.assert_allclose(spec.observe(after), obs, atol=1e-6)
+        ours, our_info = spec.step_reward(before, after, action, envs.base_env(env).dt, init_qpos)
         assert ours == pytest.approx(reward, abs=1e-9)
         assert our_info == info  # same keys, same values (to the last bit: the same arithmetic)
-        assert spec.is_terminated(data.qpos, data.qvel) == terminated
+        assert spec.is_terminated(after) == terminated
         terminations += terminated
         if terminated or truncated:
             obs, info = env.reset(seed=100 + i)
-            assert spec.reset_info(data.qpos, init_qpos) == info
-    if task != "HalfCheetah":
-        assert terminations > 0  # the termination rule was exercised, not only its negative
+            assert spec.reset_info(mujoco_state(spec, data), init_qpos) == info
+    assert (terminations > 0) == spec.terminates  # the termination rule was exercised, not only its negative
 
 
 @pytest.mark.parametrize("task", TASK_NAMES)
@@ -74,7 +75,7 @@ def test_spaces_and_control_period_match(task: str) -> None:
     assert pb.action_space == envs.action_box(mj)
     assert envs.base_env(pb).dt == pytest.approx(envs.base_env(mj).dt)
     assert pb.spec is not None and mj.spec is not None
-    assert pb.spec.max_episode_steps == mj.spec.max_episode_steps == 1000
+    assert pb.spec.max_episode_steps == mj.spec.max_episode_steps
 
 
 @pytest.mark.parametrize("task", TASK_NAMES)
@@ -94,7 +95,7 @@ def test_same_state_same_observation_bodies_and_inertia(task: str) -> None:
     armature of their dofs, so M + A is what the gear constraints make the joints feel.
     """
     spec = get_task(task)
-    model = mujoco.MjModel.from_xml_path(str(spec.xml_path))
+    model = mujoco_model(task)
     data = mujoco.MjData(model)
     pb = envs.base_env(envs.make_env(task, "pybullet"))
     bullet, cid = pb.bullet, pb.bullet.client
@@ -105,7 +106,7 @@ def test_same_state_same_observation_bodies_and_inertia(task: str) -> None:
         data.qpos[:], data.qvel[:] = qpos, qvel
         mujoco.mj_forward(model, data)
         pb.set_state(qpos, qvel)
-        np.testing.assert_allclose(pb._observation(), spec.observe(data.qpos, data.qvel), atol=1e-9)
+        np.testing.assert_allclose(pb._observation(), spec.observe(mujoco_state(spec, data)), atol=1e-9)
         com = bullet.body_positions()
         for b in range(1, model.nbody):
             np.testing.assert_allclose(com[model.body(b).name], data.xipos[b], atol=1e-9)

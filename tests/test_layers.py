@@ -15,11 +15,12 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "shaprl_ray"
-BASE = {"vocab", "errors", "common"}
+BASE = {"vocab", "errors", "common", "tasks"}
 # layer -> the layers its modules may import
 ALLOWED = {
-    "vocab": {"errors"},
+    "vocab": {"errors", "tasks"},
     "errors": set(),
+    "tasks": {"errors"},
     "common": set(),
     "envs": BASE,
     "study": BASE,

@@ -24,18 +24,23 @@ from gymnasium.utils.env_checker import check_env
 
 import shaprl_ray.envs.pybullet_gym as pybullet_gym
 from shaprl_ray.envs.pybullet_gym import env as pg_env
-from shaprl_ray.envs.pybullet_gym.differences import DIFFERENCES, TASK_ORDER, differences
+from shaprl_ray.envs.pybullet_gym.differences import ALL, DIFFERENCES, differences
+from shaprl_ray.vocab import env_id, tasks_in
 
-TASKS = list(pybullet_gym.ENVIRONMENTS)
+PORTED = list(tasks_in("pybullet-gym"))  # the tasks with a port: the paper's four
 WALKERS = ["HalfCheetah", "Hopper", "Walker2d"]
 REFERENCE = Path(__file__).with_name("reference") / "pybullet_gym_v0.json.gz"
 # Observation, action sizes of gymnasium's v5 tasks: a policy must move between the engines.
 V5_SHAPES = {"InvertedPendulum": (4, 1), "HalfCheetah": (17, 6), "Hopper": (11, 3), "Walker2d": (17, 6)}
 
 
+def port_id(task: str) -> str:
+    return env_id(task, "pybullet", "pybullet-gym")
+
+
 def make(task: str) -> Any:
     """The unwrapped environment (its task's class: the tests read its engine and attributes)."""
-    return gym.make(pybullet_gym.env_id(task)).unwrapped
+    return gym.make(port_id(task)).unwrapped
 
 
 def _random_actions(n: int, size: int, seed: int, bound: float = 1.0) -> np.ndarray:
@@ -56,8 +61,9 @@ def test_assets_are_pybullet_gyms_files() -> None:
 
 def test_import_is_quiet_and_needs_neither_the_twin_nor_old_gym() -> None:
     code = (
-        "import sys, gymnasium as gym, shaprl_ray.envs.pybullet_gym as p\n"
-        "env = gym.make(p.env_id('Hopper')); env.reset(seed=0); env.step(env.action_space.sample()); env.close()\n"
+        "import sys, gymnasium as gym, shaprl_ray.envs.pybullet_gym\n"
+        "env = gym.make('shaprl/HopperPyBulletGym-v0'); env.reset(seed=0); env.step(env.action_space.sample())\n"
+        "env.close()\n"
         "print(sorted(m for m in ('shaprl_ray.envs.twin', 'gym', 'pybulletgym') if m in sys.modules))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
@@ -65,9 +71,9 @@ def test_import_is_quiet_and_needs_neither_the_twin_nor_old_gym() -> None:
     assert "pybullet build time" not in out.stderr and "argv" not in out.stderr
 
 
-@pytest.mark.parametrize("task", TASKS)
+@pytest.mark.parametrize("task", PORTED)
 def test_spaces_dtypes_and_registration(task: str) -> None:
-    env = gym.make(pybullet_gym.env_id(task))
+    env = gym.make(port_id(task))
     obs_size, act_size = V5_SHAPES[task]
     assert env.spec is not None and env.spec.max_episode_steps == 1000
     assert env.observation_space == gym.spaces.Box(-np.inf, np.inf, (obs_size,), np.float32)
@@ -80,7 +86,7 @@ def test_spaces_dtypes_and_registration(task: str) -> None:
     env.close()
 
 
-@pytest.mark.parametrize("task", TASKS)
+@pytest.mark.parametrize("task", PORTED)
 def test_gymnasium_check_env_passes(task: str) -> None:
     env = make(task)
     with warnings.catch_warnings(record=True) as caught:
@@ -90,7 +96,7 @@ def test_gymnasium_check_env_passes(task: str) -> None:
     assert [str(w.message) for w in caught if "infinity" not in str(w.message)] == []
 
 
-@pytest.mark.parametrize("task", TASKS)
+@pytest.mark.parametrize("task", PORTED)
 def test_same_seed_same_first_steps(task: str) -> None:
     a, b = make(task), make(task)
     actions = _random_actions(30, a.action_space.shape[0], seed=5)
@@ -105,7 +111,7 @@ def test_same_seed_same_first_steps(task: str) -> None:
     assert not np.array_equal(a.reset(seed=0)[0], a.reset(seed=1)[0])
 
 
-@pytest.mark.parametrize("task", TASKS)
+@pytest.mark.parametrize("task", PORTED)
 def test_replays_the_original_to_the_bit(task: str) -> None:
     """Actions recorded from pybullet-gym's own environment give its observations, rewards, ends."""
     ref = json.loads(gzip.decompress(REFERENCE.read_bytes()))
@@ -137,7 +143,7 @@ def test_replays_the_original_to_the_bit(task: str) -> None:
     assert terminations == (0 if task == "HalfCheetah" else len(recorded["episodes"]))
 
 
-@pytest.mark.parametrize("task", TASKS)
+@pytest.mark.parametrize("task", PORTED)
 def test_world_settings_as_set_in_the_engine(task: str) -> None:
     env = make(task)
     env.reset(seed=0)
@@ -189,7 +195,7 @@ def test_floor_restitution_is_void_against_the_robots() -> None:
     assert p.getDynamicsInfo(env.floor, -1)[5] == 0.5  # left as the environment sets it
 
 
-@pytest.mark.parametrize("task", TASKS)
+@pytest.mark.parametrize("task", PORTED)
 def test_actuator_torques_in_the_engine(task: str) -> None:
     """Torques inferred from the motion (M dqd / dt, robot in the air) are power x power_coef x action."""
     env = make(task)
@@ -225,7 +231,7 @@ def test_actuator_torques_in_the_engine(task: str) -> None:
     np.testing.assert_allclose(expected, want[task])
 
 
-@pytest.mark.parametrize("task", TASKS)
+@pytest.mark.parametrize("task", PORTED)
 def test_actions_clip_for_the_torque_not_for_the_cost(task: str) -> None:
     outs = []
     for bound in (1.0, 1.5):
@@ -349,7 +355,7 @@ def test_contact_cache_survives_reset_as_in_the_original() -> None:
     np.testing.assert_array_equal(fresh.step(action)[0], first)
 
 
-@pytest.mark.parametrize("task", TASKS)
+@pytest.mark.parametrize("task", PORTED)
 def test_starting_state_noise(task: str) -> None:
     """U(-0.1, 0.1) on the observed joints (root x, z and pitch included), zero velocity."""
     env = make(task)
@@ -367,10 +373,10 @@ def test_starting_state_noise(task: str) -> None:
     assert np.abs(positions).max() <= 0.1 and np.abs(positions).max() > 0.09
 
 
-@pytest.mark.parametrize("task", TASKS)
+@pytest.mark.parametrize("task", PORTED)
 def test_zero_action_episode_lengths(task: str) -> None:
     """Measured by benchmarks/bench_pybullet_gym_episodes.py: the walkers fall within tens of steps."""
-    env = gym.make(pybullet_gym.env_id(task))
+    env = gym.make(port_id(task))
     bounds = {"InvertedPendulum": (10, 100), "HalfCheetah": (1000, 1000), "Hopper": (3, 100), "Walker2d": (5, 100)}
     for seed in range(3):
         env.reset(seed=seed)
@@ -394,7 +400,7 @@ def test_ppo_trains_and_evaluates_across_engines(direction: str) -> None:
     from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.monitor import Monitor
 
-    pybullet = Monitor(gym.make(pybullet_gym.env_id("InvertedPendulum")))
+    pybullet = Monitor(gym.make(port_id("InvertedPendulum")))
     mujoco = Monitor(gym.make("InvertedPendulum-v5"))
     source, target = (pybullet, mujoco) if direction == "pb2mj" else (mujoco, pybullet)
     model = PPO("MlpPolicy", source, n_steps=128, batch_size=64, n_epochs=2, seed=0, device="cpu")
@@ -409,18 +415,18 @@ def test_ppo_trains_and_evaluates_across_engines(direction: str) -> None:
 
 
 def test_env_ids_and_unknown_task() -> None:
-    assert pybullet_gym.env_id("Walker2d") == "shaprl/Walker2dPyBulletGym-v0"
+    assert PORTED == ["InvertedPendulum", "HalfCheetah", "Hopper", "Walker2d"]  # the paper's, in its order
+    assert port_id("Walker2d") == "shaprl/Walker2dPyBulletGym-v0"
     assert pybullet_gym.original_id("Walker2d") == "Walker2DMuJoCoEnv-v0"
     with pytest.raises(ValueError, match="valid: InvertedPendulum, HalfCheetah, Hopper, Walker2d"):
-        pybullet_gym.env_id("Ant")
+        pybullet_gym.original_id("Ant")
     pybullet_gym.register()  # idempotent
-    assert all(pybullet_gym.env_id(t) in gym.registry for t in TASKS)
+    assert all(port_id(t) in gym.registry for t in PORTED)
 
 
-def test_difference_table_is_the_docstrings_and_well_formed() -> None:
-    assert pybullet_gym.differences_markdown() in pybullet_gym.__doc__
+def test_difference_table_is_well_formed() -> None:
     keys = [(row.task, row.property) for row in DIFFERENCES]
-    assert len(keys) == len(set(keys)) and {row.task for row in DIFFERENCES} <= set(TASK_ORDER)
+    assert len(keys) == len(set(keys)) and {row.task for row in DIFFERENCES} == {ALL, *PORTED}
     assert all(row.pybullet_gym and row.gymnasium_v5 and "|" not in "".join(row) for row in DIFFERENCES)
     assert pybullet_gym.differences_markdown("Hopper").count("\n") == 2 + len(differences("Hopper"))
     with pytest.raises(ValueError, match="unknown task"):
@@ -432,7 +438,7 @@ def _row(task: str, prop: str):
     return row
 
 
-@pytest.mark.parametrize("task", TASKS)
+@pytest.mark.parametrize("task", PORTED)
 def test_difference_table_numbers_match_both_engines(task: str) -> None:
     """The control period, actuator, dtype and gravity rows, read from pybullet-gym's port and from v5."""
     v5: Any = gym.make(f"{task}-v5").unwrapped

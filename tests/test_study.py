@@ -11,12 +11,12 @@ from shaprl_ray.errors import StudyError
 from shaprl_ray.store.results import PLAN_FILE, STUDY_FILE, ResultStore
 from shaprl_ray.study.plan import build_plan
 from shaprl_ray.study.study import Resources, load_study, parse_study
-from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, HYPERPARAMETERS, TASKS, applicable
+from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, HYPERPARAMETERS, PAPER_TASKS, applicable
 
 
 def test_paper_preset_is_the_papers_study():
     paper = load_study("paper")
-    assert (paper.algorithms, paper.tasks, paper.directions) == (ALGORITHMS, TASKS, tuple(DIRECTIONS))
+    assert (paper.algorithms, paper.tasks, paper.directions) == (ALGORITHMS, PAPER_TASKS, tuple(DIRECTIONS))
     assert (paper.configs, paper.seeds, paper.train_steps, paper.eval_episodes) == (100, 3, 100_000, 10)
     assert paper.n_trials == 9600 and paper.space == {} and paper.sb3 == {}
     assert paper.resources == Resources(cpu=1, gpu=0)
@@ -25,7 +25,7 @@ def test_paper_preset_is_the_papers_study():
 @pytest.mark.parametrize("preset", ["small", "smoke"])
 def test_small_presets_cover_the_whole_grid(preset):
     study = load_study(preset)
-    assert (study.algorithms, study.tasks, study.directions) == (ALGORITHMS, TASKS, tuple(DIRECTIONS))
+    assert (study.algorithms, study.tasks, study.directions) == (ALGORITHMS, PAPER_TASKS, tuple(DIRECTIONS))
     assert study.train_steps < 100_000 and study.name == preset
     if preset == "smoke":
         assert study.n_trials == 32 and study.train_steps <= 500

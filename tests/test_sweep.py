@@ -23,7 +23,7 @@ from shaprl_ray.store.schema import SCHEMA
 from shaprl_ray.study.plan import build_plan, plan_row
 from shaprl_ray.study.study import SensitivityOptions, load_study, parse_study
 from shaprl_ray.training.trial import run_trial
-from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, HYPERPARAMETERS, TASKS, applicable
+from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, HYPERPARAMETERS, PAPER_TASKS, applicable
 
 
 @pytest.mark.slow
@@ -99,7 +99,7 @@ def test_smoke_study_gives_one_row_per_planned_trial(smoke):
     assert summary.planned == summary.ok == summary.ran == len(plan) == 32 and summary.missing == 0
     assert sorted(frame.trial_id) == sorted(plan.trial_id)  # none lost, none twice
     assert (frame.status == "ok").all(), frame.loc[frame.status != "ok", "error"].tolist()
-    assert set(frame.algorithm) == set(ALGORITHMS) and set(frame.task) == set(TASKS)
+    assert set(frame.algorithm) == set(ALGORITHMS) and set(frame.task) == set(PAPER_TASKS)
     assert set(frame.direction) == set(DIRECTIONS)
     assert len(frame.groupby(["algorithm", "task", "direction"])) == 32
     assert np.allclose(frame.gap, frame.j_source - frame.j_target)

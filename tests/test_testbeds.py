@@ -19,14 +19,13 @@ import shaprl_ray.envs as envs
 from shaprl_ray.analysis.options import fast
 from shaprl_ray.analysis.pipeline import load, run_analysis
 from shaprl_ray.analysis.pooling import pool
-from shaprl_ray.envs import pybullet_gym
 from shaprl_ray.errors import DatasetError, ShaprlError, StudyError
 from shaprl_ray.store.results import ResultStore
 from shaprl_ray.store.schema import failed_row, validate_rows
 from shaprl_ray.study.plan import build_plan, plan_row
 from shaprl_ray.study.study import load_study, parse_study
 from shaprl_ray.training.trial import PaperEarlyStop, build_agent, evaluate_paper, run_trial, train_paper
-from shaprl_ray.vocab import TASKS, TESTBEDS, env_id, env_testbed
+from shaprl_ray.vocab import PAPER_TASKS, TASKS, TESTBEDS, env_id, env_testbed, tasks_in
 
 ROOT = Path(__file__).resolve().parents[1]
 PPO = {"learning_rate": 3e-4, "gamma": 0.99, "clip_range": 0.2, "n_steps": 128}
@@ -34,11 +33,16 @@ PPO = {"learning_rate": 3e-4, "gamma": 0.99, "clip_range": 0.2, "n_steps": 128}
 
 # --- ids and environments ----------------------------------------------------------------------------
 def test_each_testbed_names_its_own_pybullet_ids_and_shares_mujocos() -> None:
+    assert tasks_in("twin") == TASKS and tasks_in("pybullet-gym") == PAPER_TASKS
+    assert env_id("Hopper", "pybullet", "pybullet-gym") == "shaprl/HopperPyBulletGym-v0"
     for task in TASKS:
         assert env_id(task, "mujoco") == env_id(task, "mujoco", "pybullet-gym") == f"{task}-v5"
         assert env_id(task, "pybullet") == f"shaprl/{task}PyBullet-v5"  # two arguments: the twin, as before
-        assert env_id(task, "pybullet", "pybullet-gym") == pybullet_gym.env_id(task)
         for testbed in TESTBEDS:
+            if task not in tasks_in(testbed):
+                with pytest.raises(StudyError, match=f"task {task} has no environment in testbed '{testbed}'"):
+                    env_id(task, "pybullet", testbed)
+                continue
             pb = env_id(task, "pybullet", testbed)
             assert pb in gym.registry  # importing shaprl_ray.envs registers both testbeds
             assert env_testbed(f"{task}-v5", pb) == env_testbed(pb, f"{task}-v5") == testbed

@@ -19,9 +19,10 @@ import shaprl_ray.envs as envs
 from shaprl_ray.envs import datasheet, twin
 from shaprl_ray.envs.bullet import BulletModel, pybullet
 from shaprl_ray.envs.physics import scale_physics
-from shaprl_ray.envs.task import TASKS, get_task
-from shaprl_ray.envs.twin import DEFAULTS, TWIN_VERSION, PyBulletTwinEnv
-from shaprl_ray.vocab import ENGINES
+from shaprl_ray.envs.task import mujoco_model
+from shaprl_ray.envs.twin import TWIN_VERSION, PyBulletTwinEnv
+from shaprl_ray.tasks import get_task
+from shaprl_ray.vocab import ENGINES, TASKS
 
 TASK_NAMES = list(TASKS)
 FREE_MOTION_TOLERANCE = 1e-7  # measured: 1e-8 (HalfCheetah) down to 1e-15
@@ -44,13 +45,18 @@ def _bullet_at_its_step(
     task: str, armature: bool = True, parameters: dict | None = None
 ) -> tuple[mujoco.MjModel, BulletModel]:
     """MuJoCo's model at one PyBullet step of the twin and a BulletModel of it (optionally without armature)."""
-    model = mujoco.MjModel.from_xml_path(str(get_task(task).xml_path))
-    model.opt.timestep /= DEFAULTS[task]["substeps"]
+    twin = get_task(task).twin
+    model = mujoco_model(task)
+    model.opt.timestep /= twin.substeps
     twin_model = model
     if not armature:
         twin_model = copy.copy(model)
         twin_model.dof_armature[:] = 0.0
-    return model, BulletModel(twin_model, parameters=DEFAULTS[task]["engine_parameters"] | (parameters or {}))
+    return model, BulletModel(twin_model, parameters=dict(twin.engine_parameters) | (parameters or {}))
+
+
+def _lift(task: str) -> int | None:
+    return get_task(task).regimes.lift_dof
 
 
 @pytest.mark.parametrize("task", TASK_NAMES)
@@ -63,7 +69,7 @@ def test_free_motion_matches_mujoco_qacc(task: str) -> None:
     model, bullet = _bullet_at_its_step(task)
     scaled_model = copy.copy(model)
     scale_physics(scaled_model, {"mass": 1.05})
-    assert datasheet.free_motion_error(scaled_model, bullet) > 1e-3
+    assert datasheet.free_motion_error(scaled_model, bullet, _lift(task)) > 1e-3
 
 
 MUTATIONS = {
@@ -76,17 +82,17 @@ MUTATIONS = {
 @pytest.mark.parametrize("task", TASK_NAMES)
 def test_free_motion_check_catches_wrong_physics(task: str) -> None:
     """Each mutation of the twin's physics fails the free-motion check (where the task has the feature)."""
-    model = mujoco.MjModel.from_xml_path(str(get_task(task).xml_path))
+    model = mujoco_model(task)
     has = {"halved gear": True, "no damping": model.dof_damping.any(), "halved springs": model.jnt_stiffness.any()}
     for name, mutate in MUTATIONS.items():
         if not has[name]:
             continue
         model, bullet = _bullet_at_its_step(task)
         mutate(bullet)
-        assert datasheet.free_motion_error(model, bullet) > 100 * FREE_MOTION_TOLERANCE, name
+        assert datasheet.free_motion_error(model, bullet, _lift(task)) > 100 * FREE_MOTION_TOLERANCE, name
     if model.dof_armature.any():
         model, bullet = _bullet_at_its_step(task, armature=False)
-        assert datasheet.free_motion_error(model, bullet) > 100 * FREE_MOTION_TOLERANCE, "no armature"
+        assert datasheet.free_motion_error(model, bullet, _lift(task)) > 100 * FREE_MOTION_TOLERANCE, "no armature"
 
 
 def _lowest_points_mujoco(model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, float]:
@@ -113,18 +119,25 @@ def _lowest_points_mujoco(model: mujoco.MjModel, data: mujoco.MjData) -> dict[st
 
 @pytest.mark.parametrize("task", TASK_NAMES)
 def test_lowest_point_of_every_body_matches_mujoco(task: str) -> None:
-    """Collision geometry: at random poses, each body's lowest point is where MuJoCo has it."""
-    model = mujoco.MjModel.from_xml_path(str(get_task(task).xml_path))
+    """Collision geometry: at random poses, each body's lowest point is where MuJoCo has it (and a
+    model whose geoms collide with nothing gets no collision shape)."""
+    model = mujoco_model(task)
     data = mujoco.MjData(model)
     bullet = BulletModel(model)
     cid = bullet.client
+    shapes = [
+        pybullet.getCollisionShapeData(bullet.robot, link, physicsClientId=cid) for link in bullet.body_links().values()
+    ]
+    if not _lowest_points_mujoco(model, data):
+        assert not any(shapes)
+        return
     # A plane far below, queried with getClosestPoints: the distance to it is a body's lowest point.
     plane = pybullet.createMultiBody(
         baseCollisionShapeIndex=pybullet.createCollisionShape(pybullet.GEOM_PLANE, physicsClientId=cid),
         basePosition=[0, 0, -20],
         physicsClientId=cid,
     )
-    for qpos, qvel, _ in datasheet.free_states(model, 5, seed=1):
+    for qpos, qvel, _ in datasheet.free_states(model, _lift(task), 5, seed=1):
         data.qpos[:] = qpos
         mujoco.mj_forward(model, data)
         bullet.set_state(qpos, qvel)
@@ -167,7 +180,7 @@ def test_joint_limits_sit_at_mujocos_range_and_recover_with_its_time_constant(ta
     assert datasheet.limit_response_error(task, engine_parameters=CONVERGED) < 1e-3
     assert datasheet.limit_response_error(task) < 0.02
     # A limit moved by 0.01 rad would be caught:
-    model = mujoco.MjModel.from_xml_path(str(get_task(task).xml_path))
+    model = mujoco_model(task)
     if model.jnt_limited.any():
         assert datasheet.limit_response_error(task, engine_parameters={**CONVERGED, "erp": 0.05}) > 0.1
 
@@ -176,7 +189,7 @@ def test_joint_limits_sit_at_mujocos_range_and_recover_with_its_time_constant(ta
 def test_no_joint_velocity_clamp(task: str) -> None:
     """150 m/s on the first dof (rootx, or the pendulum's cart) survives a short step: Bullet's
     default clamp of 100 is gone, as MuJoCo has none."""
-    model = mujoco.MjModel.from_xml_path(str(get_task(task).xml_path))
+    model = mujoco_model(task)
     model.opt.timestep = 1e-4
     bullet = BulletModel(model)
     qpos, qvel = model.qpos0.copy(), np.zeros(model.nv)
@@ -197,7 +210,7 @@ def test_check_env_passes(task: str) -> None:
 def test_reset_forgets_everything(task: str) -> None:
     """After an episode with floor contacts, reset(seed) caches no contact point and replays a fresh
     env's episode to the last bit."""
-    nu = mujoco.MjModel.from_xml_path(str(get_task(task).xml_path)).nu
+    nu = mujoco_model(task).nu
     actions = np.random.default_rng(0).uniform(-1, 1, (200, nu)).astype(np.float32)
     fresh = envs.make_env(task, "pybullet")
     fresh.reset(seed=7)
@@ -238,7 +251,7 @@ def test_bad_settings_are_refused_in_one_line() -> None:
         env = envs.make_env("Hopper", "pybullet", hold=8)
         env.reset(seed=0)
         env.step(envs.action_box(env).sample())
-    model = mujoco.MjModel.from_xml_path(str(get_task("Hopper").xml_path))
+    model = mujoco_model("Hopper")
     model.opt.timestep = 0.0013  # 7 x 0.0013 s does not split into 7 equal doubles
     with pytest.raises(ValueError, match="do not split exactly"):
         BulletModel(model, hold=7)

@@ -32,11 +32,12 @@ import numpy as np
 import pandas as pd
 
 from shaprl_ray.errors import DatasetError, check_name
+from shaprl_ray.tasks import SPECS
 from shaprl_ray.vocab import DIRECTIONS
 
-# Mean return of uniform random actions over 30 episodes (seeds 0..29) in gymnasium's v5 MuJoCo
-# environments; the PyBullet twins restate the same rewards, so one value serves both engines.
-RANDOM_RETURNS = {"InvertedPendulum": 5.1, "HalfCheetah": -273.6, "Hopper": 20.0, "Walker2d": 1.3}
+#: Task -> mean return of uniform random actions (each task's declared
+#: :attr:`~shaprl_ray.tasks.spec.TaskSpec.random_return`; one value serves both engines).
+RANDOM_RETURNS = {name: spec.random_return for name, spec in SPECS.items()}
 REFERENCE_QUANTILE = 0.95
 FLOOR = 0.1
 CAP = 2.0

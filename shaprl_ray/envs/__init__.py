@@ -1,7 +1,8 @@
-"""The four tasks in MuJoCo (gymnasium's own v5 environments) and PyBullet, in two testbeds.
+"""The tasks in MuJoCo (gymnasium's own v5 environments) and PyBullet, in two testbeds.
 
-The PyBullet side is the project's twin of each v5 task (testbed ``twin``) or the paper's own
-pybullet-gym environment (testbed ``pybullet-gym``, :mod:`shaprl_ray.envs.pybullet_gym`).
+The PyBullet side is the project's twin of each v5 task (testbed ``twin``) or, for the paper's
+tasks, the paper's own pybullet-gym environment (testbed ``pybullet-gym``,
+:mod:`shaprl_ray.envs.pybullet_gym`). Each task is declared once, in :mod:`shaprl_ray.tasks`.
 Importing this package registers both with gymnasium, so a Ray worker that imports it can make
 any id a plan names::
 
@@ -29,11 +30,9 @@ from gymnasium import spaces
 
 import shaprl_ray.envs.pybullet_gym  # noqa: F401  (registers the paper's environments)
 from shaprl_ray.envs.physics import PHYSICS_PARAMETERS, scale_physics
-from shaprl_ray.envs.task import TASKS, get_task
 from shaprl_ray.errors import StudyError
-from shaprl_ray.vocab import env_id
-
-MAX_EPISODE_STEPS = 1000
+from shaprl_ray.tasks import SPECS, get_task
+from shaprl_ray.vocab import TASKS, env_id
 
 
 def base_env(env: gym.Env) -> Any:
@@ -56,7 +55,7 @@ def action_box(env: gym.Env) -> spaces.Box:
 def make_env(
     task: str, engine: str, physics: Mapping[str, float] | None = None, testbed: str = "twin", **kwargs
 ) -> gym.Env:
-    """Make ``task`` in ``engine`` of ``testbed`` with its registered defaults (1000-step time limit).
+    """Make ``task`` in ``engine`` of ``testbed`` with its registered defaults (the v5 task's time limit).
 
     :param physics: relative scales of named physics parameters (:data:`PHYSICS_PARAMETERS`),
         e.g. ``{"friction": 0.95}``; None keeps the task's own physics. The paper's PyBullet
@@ -86,12 +85,12 @@ def _mujoco_warning(message: str) -> None:
 
 
 def _register() -> None:
-    for spec in TASKS.values():
-        if spec.pybullet_id not in gym.registry:
+    for spec in SPECS.values():
+        if spec.twin.id not in gym.registry:
             gym.register(
-                id=spec.pybullet_id,
+                id=spec.twin.id,
                 entry_point="shaprl_ray.envs.twin:PyBulletTwinEnv",
-                max_episode_steps=MAX_EPISODE_STEPS,
+                max_episode_steps=gym.spec(spec.mujoco_id).max_episode_steps,  # the v5 task's time limit
                 kwargs={"task": spec.name},
             )
 

@@ -62,7 +62,7 @@ setting                             value           why
                                                     MuJoCo; 10 is further, 50 no closer to MuJoCo.
 ``numNonContactInnerIterations``    1 (per task)    [1] sweeps over the non-contact rows (the
                                                     rotors' gears, the joint limits) per iteration;
-                                                    each task sets its own (``twin.DEFAULTS``): the
+                                                    each task sets its own (its ``twin``): the
                                                     fewest that bring a limit's push-back within 2%
                                                     of the converged solve (HalfCheetah 7, Hopper
                                                     5: a heavy armature behind a light link passes

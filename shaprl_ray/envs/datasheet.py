@@ -39,13 +39,13 @@ import numpy as np
 import shaprl_ray.envs as envs
 from shaprl_ray.envs.bullet import BulletModel, pybullet
 from shaprl_ray.envs.physics import scale_physics
-from shaprl_ray.envs.task import get_task
-from shaprl_ray.envs.twin import DEFAULTS, TWIN_VERSION
+from shaprl_ray.envs.task import mujoco_model
+from shaprl_ray.envs.twin import TWIN_VERSION
 from shaprl_ray.errors import ShaprlError, check_name
-from shaprl_ray.vocab import ENGINES
+from shaprl_ray.tasks import get_task
+from shaprl_ray.vocab import ENGINES, TASKS
 
 HORIZONS = (1, 20)
-_PLANAR_ROOT = 3  # rootx, rootz, rooty: not joints of the robot's body
 
 
 @dataclass(frozen=True)
@@ -92,13 +92,16 @@ def _actions(space: gym.spaces.Box, n: int, rng: np.random.Generator) -> np.ndar
 
 
 def _joints(task: str, qvel: np.ndarray) -> np.ndarray:
-    return qvel[..., 0 if task == "InvertedPendulum" else _PLANAR_ROOT :]
+    """The velocities of the robot's own joints (the task's :attr:`~shaprl_ray.tasks.spec.Regimes.joint_dofs`)."""
+    return qvel[..., list(get_task(task).regimes.joint_dofs)]
 
 
-def free_states(model: mujoco.MjModel, n: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """``n`` random (qpos, qvel, ctrl) with every joint inside the middle 80% of its range, the planar
-    root 3 m above the floor (so nothing touches anything) and ctrl up to 1.5x its range (so that the
-    clip is exercised)."""
+def free_states(
+    model: mujoco.MjModel, lift_dof: int | None, n: int, seed: int = 0
+) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """``n`` random (qpos, qvel, ctrl) with every joint inside the middle 80% of its range, the robot
+    3 m up along ``lift_dof`` (a planar root's z, so nothing touches anything; None for a fixed base)
+    and ctrl up to 1.5x its range (so that the clip is exercised)."""
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(n):
@@ -110,14 +113,16 @@ def free_states(model: mujoco.MjModel, n: int, seed: int = 0) -> list[tuple[np.n
                 qpos[a] = rng.uniform(lo + 0.1 * (hi - lo), hi - 0.1 * (hi - lo))
             else:
                 qpos[a] += rng.uniform(-0.3, 0.3)
-        if model.nq > 2:  # the planar tasks' rootz
-            qpos[1] += 3.0
+        if lift_dof is not None:
+            qpos[lift_dof] += 3.0
         ctrl = 1.5 * rng.uniform(model.actuator_ctrlrange[:, 0], model.actuator_ctrlrange[:, 1])
         out.append((qpos, rng.uniform(-1.0, 1.0, model.nv), ctrl))
     return out
 
 
-def free_motion_error(model: mujoco.MjModel, bullet: BulletModel, n: int = 5, seed: int = 0) -> float:
+def free_motion_error(
+    model: mujoco.MjModel, bullet: BulletModel, lift_dof: int | None, n: int = 5, seed: int = 0
+) -> float:
     """Largest relative error of the twin's joint accelerations against MuJoCo's ``qacc`` in free motion.
 
     From :func:`free_states`, one PyBullet step of ``bullet`` (built with ``substeps=1, hold=1`` on a
@@ -129,7 +134,7 @@ def free_motion_error(model: mujoco.MjModel, bullet: BulletModel, n: int = 5, se
     """
     data = mujoco.MjData(model)
     worst = 0.0
-    for qpos, qvel, ctrl in free_states(model, n, seed):
+    for qpos, qvel, ctrl in free_states(model, lift_dof, n, seed):
         data.qpos[:], data.qvel[:], data.ctrl[:] = qpos, qvel, ctrl
         mujoco.mj_forward(model, data)
         bullet.set_state(qpos, qvel)
@@ -150,16 +155,16 @@ def twin_free_motion_error(
 
     :param physics: relative scales applied to both engines' model.
     """
-    model = mujoco.MjModel.from_xml_path(str(get_task(task).xml_path))
+    spec = get_task(task)
+    model = mujoco_model(task)
     if physics:
         scale_physics(model, physics)
-    default = DEFAULTS[task]
-    model.opt.timestep /= substeps or default["substeps"]
+    model.opt.timestep /= substeps or spec.twin.substeps
     bullet = BulletModel(
-        model, substeps=1, hold=1, parameters=default["engine_parameters"] | dict(engine_parameters or {})
+        model, substeps=1, hold=1, parameters=dict(spec.twin.engine_parameters) | dict(engine_parameters or {})
     )
     try:
-        return free_motion_error(model, bullet)
+        return free_motion_error(model, bullet, spec.regimes.lift_dof)
     finally:
         bullet.close()
 
@@ -177,10 +182,10 @@ def limit_response_error(
 
     :return: max over limits of |qvel - target| / |target| (0 for a task without limits).
     """
-    model = mujoco.MjModel.from_xml_path(str(get_task(task).xml_path))
-    default = DEFAULTS[task]
-    model.opt.timestep /= substeps or default["substeps"]
-    bullet = BulletModel(model, parameters=default["engine_parameters"] | dict(engine_parameters or {}))
+    spec = get_task(task)
+    model = mujoco_model(task)
+    model.opt.timestep /= substeps or spec.twin.substeps
+    bullet = BulletModel(model, parameters=dict(spec.twin.engine_parameters) | dict(engine_parameters or {}))
     bullet.stiffness[:] = 0.0
     cid = bullet.client
     pybullet.setGravity(0, 0, 0, physicsClientId=cid)
@@ -188,7 +193,7 @@ def limit_response_error(
     for a in links:
         for b in links:
             pybullet.setCollisionFilterPair(bullet.robot, bullet.robot, a, b, 0, physicsClientId=cid)
-    ((qpos, _qvel, _ctrl),) = free_states(model, 1, seed=2)
+    ((qpos, _qvel, _ctrl),) = free_states(model, spec.regimes.lift_dof, 1, seed=2)
     worst = 0.0
     for j in np.flatnonzero(model.jnt_limited):
         for end, sign in ((1, 1.0), (0, -1.0)):
@@ -202,12 +207,14 @@ def limit_response_error(
 
 
 def start_states(task: str, n: int, seed: int = 0) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
-    """``n`` start states per regime (``"contact"``, ``"air"``) from MuJoCo's random-action episodes."""
+    """``n`` start states per regime (``"contact"``, ``"air"``) from MuJoCo's random-action episodes
+    (only ``"air"`` for a task whose robot never touches the floor: the episodes' own states)."""
     env = _mujoco(task)
     rng = np.random.default_rng(seed)
     env.reset(seed=seed)
     contact: list[tuple[np.ndarray, np.ndarray]] = []
-    floor = task != "InvertedPendulum"
+    regimes = get_task(task).regimes
+    floor = regimes.contact
     t = 0
     while len(contact) < n:
         _, _, terminated, _, _ = env.step(_actions(envs.action_box(env), 1, rng)[0])
@@ -220,7 +227,7 @@ def start_states(task: str, n: int, seed: int = 0) -> dict[str, list[tuple[np.nd
         return {"air": contact}
     # Lifted so that a free fall over the longest horizon stays 1 m above the floor.
     lift = 1.0 + 0.5 * 9.81 * (max(HORIZONS) * env.dt) ** 2
-    air = [(qpos + lift * (np.arange(len(qpos)) == 1), qvel) for qpos, qvel in contact]
+    air = [(qpos + lift * (np.arange(len(qpos)) == regimes.lift_dof), qvel) for qpos, qvel in contact]
     return {"air": air, "contact": contact}
 
 
@@ -282,7 +289,7 @@ def divergence(
 
 def fall_times(task: str, engine: str, seeds: int, **twin: Any) -> list[int] | None:
     """Zero-action episode lengths for reset seeds 0..seeds-1; None for a task that never ends."""
-    if not get_task(task).healthy_reward:
+    if not get_task(task).terminates:
         return None
     env = envs.make_env(task, engine, **twin)
     lengths = []
@@ -466,7 +473,7 @@ def run(args: argparse.Namespace) -> int:
     """Measure the datasheet and write it; bad input raises :class:`~shaprl_ray.errors.ShaprlError`
     before anything runs or is written."""
     for task in args.tasks:
-        check_name("task", task, envs.TASKS)
+        check_name("task", task, TASKS)
     if args.ppo_steps is None:
         args.ppo_steps = FULL.ppo_steps
     if args.ppo_steps < 1:

@@ -6,7 +6,7 @@ A study file names a subset of the paper's grid and the budgets; every key it om
     preset = "small"             # optional: start from a preset (docs/studies.md)
     name = "my-study"
     algorithms = ["PPO", "SAC"]  # PPO, A2C, DDPG, SAC
-    tasks = ["Hopper"]           # InvertedPendulum, HalfCheetah, Hopper, Walker2d
+    tasks = ["Hopper"]           # any task of docs/twins.md; pybullet-gym has the paper's four
     directions = ["mj2pb", "pb2mj"]
     testbed = "twin"             # twin, or pybullet-gym: the paper's own PyBullet environments
     protocol = "fixed"           # fixed budget, or paper: its script's early stop and evaluation
@@ -55,7 +55,7 @@ import yaml
 
 from shaprl_ray.errors import StudyError, did_you_mean
 from shaprl_ray.study import space
-from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, PROTOCOLS, TABLE1, TASKS, TESTBEDS, Range
+from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, PROTOCOLS, TABLE1, TASKS, TESTBEDS, Range, tasks_in
 
 PRESETS = ("paper", "paper-original", "small", "smoke", "laptop")
 #: Study keys that only schedule trials: a rerun on a study folder may change them, while every
@@ -223,6 +223,12 @@ def _validate(d: dict[str, Any]) -> Study:
         sb3=_per_algorithm("sb3", d["sb3"]),
         sensitivity=_sensitivity(d["sensitivity"]),
     )
+    absent = [task for task in study.tasks if task not in tasks_in(study.testbed)]
+    if absent:
+        raise StudyError(
+            f"tasks: testbed {study.testbed} has no environment for {', '.join(absent)}; "
+            f"its tasks are {', '.join(tasks_in(study.testbed))}"
+        )
     if study.sensitivity.enabled and study.testbed == "pybullet-gym" and "pb2mj" in study.directions:
         raise StudyError(
             "sensitivity.enabled: S(theta) perturbs the source engine's physics, and the paper's PyBullet "

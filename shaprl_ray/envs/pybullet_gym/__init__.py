@@ -14,12 +14,8 @@ project's twins (``shaprl/<Task>PyBullet-v5``)::
 
     env = gym.make("shaprl/HopperPyBulletGym-v0")
 
-| task | id | original |
-|---|---|---|
-| InvertedPendulum | `shaprl/InvertedPendulumPyBulletGym-v0` | `InvertedPendulumMuJoCoEnv-v0` |
-| HalfCheetah | `shaprl/HalfCheetahPyBulletGym-v0` | `HalfCheetahMuJoCoEnv-v0` |
-| Hopper | `shaprl/HopperPyBulletGym-v0` | `HopperMuJoCoEnv-v0` |
-| Walker2d | `shaprl/Walker2dPyBulletGym-v0` | `Walker2DMuJoCoEnv-v0` |
+Each task's declaration names its port (:attr:`shaprl_ray.tasks.spec.TaskSpec.pybullet_gym`: the
+id here, pybullet-gym's own id, the class); ``docs/reproducing-the-paper.md`` lists them.
 
 Each environment makes the PyBullet calls pybullet-gym makes (commit bc68201), in its order, with
 its MJCF files (``assets/``, MIT licence). Replaying actions recorded from the original code (with its
@@ -96,52 +92,12 @@ start.
 
 ## Differences from gymnasium v5
 
-| task | property | pybullet-gym `*MuJoCoEnv-v0` | gymnasium `*-v5` |
-|---|---|---|---|
-| all | gravity | 9.8 m/s² | 9.81 m/s² |
-| all | contact solver | Bullet's sequential impulses, 5 iterations, contact ERP 0.9 (impacts rebound through the penetration recovery) | MuJoCo's soft contacts, Newton solver, 100 iterations |
-| all | order of colliding pairs | sorted (`deterministicOverlappingPairs=1`); the original leaves PyBullet's default, which orders them by memory address, so its runs differ from process to process | deterministic |
-| all | episode start | depends on the episode before: PyBullet's contact points of its last step survive `restoreState` and shape the first step | the seed and the reset noise alone |
-| all | observation dtype | float32 | float64 |
-| all | actions outside the space | clipped to [-1, 1] for the torque; the control cost takes the unclipped action | clipped to ctrlrange by MuJoCo; the control cost takes the unclipped action |
-| all | body inertias | PyBullet's own estimate from the collision shapes (Hopper torso: 0.113 kg m² about the pitch axis) | MuJoCo's from the geoms (Hopper torso: 0.069 kg m²) |
-| all | joint damping, armature, springs | none (`loadMJCF` ignores them) | from the MJCF (e.g. Hopper: damping 1, armature 1) |
-| InvertedPendulum | control period | 0.0165 s (one PyBullet step) | 0.04 s (0.02 s x 2, RK4) |
-| InvertedPendulum | action space | Box(-1, 1, (1,)) | Box(-3, 3, (1,)) |
-| InvertedPendulum | actuator | 100 N per unit action (at most 100 N) | gear 100 (at most 300 N) |
-| InvertedPendulum | reward | 1 on every step, the terminal one included | 1 while not terminated, 0 on the terminal step |
-| InvertedPendulum | starting state | hinge U(-0.1, 0.1) rad, slider 0, velocities 0 | U(-0.01, 0.01) on qpos and qvel |
-| HalfCheetah | control period | 0.0165 s (4 PyBullet substeps of 4.125 ms) | 0.05 s (0.01 s x 5, Euler) |
-| HalfCheetah | actuators (N m per unit action) | bthigh 120, bshin 90, bfoot 60, fthigh 140, fshin 60, ffoot 30 | gears 120, 90, 60, 120, 60, 30 |
-| HalfCheetah | mass | 38.2 kg: each foot 10 kg (`<inertial mass="10"/>`), `settotalmass` ignored | 14 kg (`settotalmass`) |
-| HalfCheetah | centres of mass | at each body's origin, up to 0.16 m from MuJoCo's | at the centroid of the body's geoms |
-| HalfCheetah | joint ranges | fthigh [-1.5, 0.8], fshin [-1.2, 1.1], ffoot [-3.1, -0.3] (ffoot starts outside its range) | fthigh [-1, 0.7], fshin [-1.2, 0.87], ffoot [-0.5, 0.5] |
-| HalfCheetah | friction | 0.8 on links and floor, multiplied by Bullet: 0.64 per contact; the floor also has rolling and spinning friction 0.1 | 0.4 (the pair's maximum), sliding only |
-| HalfCheetah | restitution | floor 0.5, links 0; Bullet multiplies, so 0 per contact | none |
-| HalfCheetah | starting state | U(-0.1, 0.1) on every joint (root x, z and pitch included), velocities 0 | U(-0.1, 0.1) on qpos, N(0, 0.1²) on qvel |
-| Hopper | control period | 0.0165 s (4 PyBullet substeps of 4.125 ms) | 0.008 s (0.002 s x 4, RK4) |
-| Hopper | actuators (N m per unit action) | 75 on each joint (power 0.75 x 100) | gear 200 on each joint |
-| Hopper | friction | 0.8 on links and floor, multiplied by Bullet: 0.64 per contact | the pair's maximum: foot 2.0, other geoms 1.0 |
-| Hopper | restitution | floor 0.5, links 0; Bullet multiplies, so 0 per contact | none |
-| Hopper | observation[0] (root z) | z of the pitch joint, which the file puts 1.25 m below the torso centre: z_torso - 1.25 cos(pitch), 0 at the start | z of the torso centre, 1.25 at the start |
-| Hopper | root x, z velocities in the observation | of the pitch joint, 1.25 m below the torso centre | of the torso centre |
-| Hopper | termination | obs[0] > -0.3, abs(pitch) < 0.2, abs(obs[2:]) < 100 (with the clipped velocities) | z > 0.7, abs(pitch) < 0.2, abs(qpos[2:], qvel) < 100 (unclipped) |
-| Hopper | survival reward | 1 on every step, the terminal one included | 1 while healthy |
-| Hopper | starting state | U(-0.1, 0.1) on every joint (root x, z and pitch included), velocities 0 | U(-0.005, 0.005) on qpos and qvel |
-| Walker2d | control period | 0.0165 s (4 PyBullet substeps of 4.125 ms) | 0.008 s (0.002 s x 4, RK4) |
-| Walker2d | actuators (N m per unit action) | 40 on hips and knees, 12 on the feet (power 0.4 x 100 and x 30) | gear 100 on each joint |
-| Walker2d | friction | 0.8 on links and floor, multiplied by Bullet: 0.64 per contact | the pair's maximum: feet 1.9, other geoms 0.9 |
-| Walker2d | restitution | floor 0.5, links 0; Bullet multiplies, so 0 per contact | none |
-| Walker2d | observation[0] (root z) | z of the pitch joint, which the file puts 1.25 m below the torso centre: z_torso - 1.25 cos(pitch), 0 at the start | z of the torso centre, 1.25 at the start |
-| Walker2d | root x, z velocities in the observation | of the pitch joint, 1.25 m below the torso centre | of the torso centre |
-| Walker2d | termination | -0.2 < obs[0] < 1.0, -1 < pitch < 1, abs(obs[2:]) < 100 | 0.8 < z < 2.0, -1 < pitch < 1 |
-| Walker2d | survival reward | 1 on every step, the terminal one included | 1 while healthy |
-| Walker2d | starting state | U(-0.1, 0.1) on every joint (root x, z and pitch included), velocities 0 | U(-0.005, 0.005) on qpos and qvel |
-
-Bullet multiplies the two bodies' friction and restitution at a contact (MuJoCo takes the larger
-friction of the pair), so the floor's restitution of 0.5 does nothing against the robot's 0.
-Impacts still rebound, through the contact ERP of 0.9 at 4.125 ms substeps: a 1 kg ball dropped
-onto this floor from 1 m leaves it at 2.5 m/s with restitution 0.
+:func:`differences_markdown` tables them (``docs/reproducing-the-paper.md`` shows the table): the
+rows every port shares are in :mod:`~shaprl_ray.envs.pybullet_gym.differences`, each task's own in
+its declaration. Bullet multiplies the two bodies' friction and restitution at a contact (MuJoCo
+takes the larger friction of the pair), so the floor's restitution of 0.5 does nothing against the
+robot's 0. Impacts still rebound, through the contact ERP of 0.9 at 4.125 ms substeps: a 1 kg ball
+dropped onto this floor from 1 m leaves it at 2.5 m/s with restitution 0.
 
 ## How the paper's script ran them
 
@@ -177,50 +133,40 @@ Stable-Baselines3 2.x with shimmy >= 2.0), on ``cuda:0`` by default:
   (``deterministicOverlappingPairs=1``): the original's default orders them by memory address, so
   the same seed gave different contact-rich trajectories in different processes; sorted pairs are
   one of those orders, the same in every run.
-"""  # noqa: E501  (the difference table's rows)
+"""
 
 from __future__ import annotations
 
 import gymnasium as gym
 
-from shaprl_ray.envs.pybullet_gym.differences import DIFFERENCES, Difference, differences, differences_markdown
+from shaprl_ray.envs.pybullet_gym.differences import DIFFERENCES, Row, differences, differences_markdown
 from shaprl_ray.envs.pybullet_gym.env import MAX_EPISODE_STEPS
-from shaprl_ray.errors import check_name
+from shaprl_ray.errors import StudyError
+from shaprl_ray.tasks import SPECS, get_task
 
 PYBULLET_GYM_COMMIT = "bc68201c8101c4e30dde95f425647a0709ee2f29"
-# task -> (gymnasium id here, pybullet-gym's id, environment class)
-ENVIRONMENTS: dict[str, tuple[str, str, str]] = {
-    "InvertedPendulum": (
-        "shaprl/InvertedPendulumPyBulletGym-v0",
-        "InvertedPendulumMuJoCoEnv-v0",
-        "InvertedPendulumPyBulletGymEnv",
-    ),
-    "HalfCheetah": ("shaprl/HalfCheetahPyBulletGym-v0", "HalfCheetahMuJoCoEnv-v0", "HalfCheetahPyBulletGymEnv"),
-    "Hopper": ("shaprl/HopperPyBulletGym-v0", "HopperMuJoCoEnv-v0", "HopperPyBulletGymEnv"),
-    "Walker2d": ("shaprl/Walker2dPyBulletGym-v0", "Walker2DMuJoCoEnv-v0", "Walker2dPyBulletGymEnv"),
-}
-
-
-def env_id(task: str) -> str:
-    """Gymnasium id of the paper's PyBullet environment for ``task`` (e.g. ``"Hopper"``)."""
-    return ENVIRONMENTS[check_name("task", task, ENVIRONMENTS)][0]
 
 
 def original_id(task: str) -> str:
     """pybullet-gym's own id of ``task``'s environment (as in the paper's published file names)."""
-    env_id(task)
-    return ENVIRONMENTS[task][1]
+    port = get_task(task).pybullet_gym
+    if port is None:
+        raise StudyError(f"task {task} has no pybullet-gym environment")
+    return port.original_id
 
 
 def register() -> None:
-    """Register the four ids with gymnasium (1000-step time limit, as pybullet-gym registered them).
+    """Register every declared port with gymnasium (1000-step time limit, as pybullet-gym registered them).
 
     Idempotent; importing this package calls it.
     """
-    for gym_id, _, cls in ENVIRONMENTS.values():
-        if gym_id not in gym.registry:
+    for spec in SPECS.values():
+        port = spec.pybullet_gym
+        if port is not None and port.id not in gym.registry:
             gym.register(
-                id=gym_id, entry_point=f"shaprl_ray.envs.pybullet_gym.env:{cls}", max_episode_steps=MAX_EPISODE_STEPS
+                id=port.id,
+                entry_point=f"shaprl_ray.envs.pybullet_gym.env:{port.environment}",
+                max_episode_steps=MAX_EPISODE_STEPS,
             )
 
 
@@ -228,12 +174,10 @@ register()
 
 __all__ = [
     "DIFFERENCES",
-    "ENVIRONMENTS",
     "PYBULLET_GYM_COMMIT",
-    "Difference",
+    "Row",
     "differences",
     "differences_markdown",
-    "env_id",
     "original_id",
     "register",
 ]
