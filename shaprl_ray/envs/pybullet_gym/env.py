@@ -16,9 +16,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from shaprl_ray.envs.bullet import _quiet_c_output
+from shaprl_ray.envs.multibody import quiet_c_output
 
-with _quiet_c_output():
+with quiet_c_output():
     import pybullet
     from pybullet_utils import bullet_client
 
@@ -46,7 +46,7 @@ class PyBulletGymEnv(gym.Env[np.ndarray, np.ndarray]):
     dt = CONTROL_PERIOD
 
     def __init__(self) -> None:
-        with _quiet_c_output():
+        with quiet_c_output():
             self._p = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
         p = self._p
         p.setGravity(0, 0, -GRAVITY)
@@ -61,7 +61,7 @@ class PyBulletGymEnv(gym.Env[np.ndarray, np.ndarray]):
             deterministicOverlappingPairs=1,
         )
         self.floor = self._load_floor()
-        with _quiet_c_output():
+        with quiet_c_output():
             bodies = p.loadMJCF(str(ASSETS / self.xml_file), flags=_LOAD_FLAGS)
         self.robot = bodies[-1]  # the articulated body (the pendulum's rail is a static body before it)
         self.joints = {p.getJointInfo(self.robot, j)[1].decode(): j for j in range(p.getNumJoints(self.robot))}
@@ -194,7 +194,7 @@ class _WalkerEnv(PyBulletGymEnv):
     sets_floor_dynamics: ClassVar[bool] = False
 
     def _load_floor(self) -> int | None:
-        with _quiet_c_output():
+        with quiet_c_output():
             floor = self._p.loadSDF(str(ASSETS / "plane_stadium.sdf"))[0]
         self._p.changeDynamics(floor, -1, lateralFriction=FLOOR_FRICTION, restitution=FLOOR_RESTITUTION)
         return floor
