@@ -18,7 +18,7 @@ from pathlib import Path
 from shaprl_ray.envs.bullet import BulletModel
 from shaprl_ray.envs.datasheet import free_motion_error
 from shaprl_ray.envs.task import mujoco_model
-from shaprl_ray.envs.twin import TWIN_VERSION
+from shaprl_ray.envs.twin import TWIN_VERSION, twin_engine
 from shaprl_ray.tasks import get_task
 from shaprl_ray.vocab import TASKS
 
@@ -47,7 +47,7 @@ def error(task: str, mutation: str | None) -> float | None:
     if mutation == "no armature":
         twin_model = copy.copy(model)
         twin_model.dof_armature[:] = 0.0
-    bullet = BulletModel(twin_model, parameters=dict(spec.twin.engine_parameters))
+    bullet = twin_engine(task, twin_model, substeps=1, hold=1)
     if mutation in MUTATIONS:
         MUTATIONS[mutation](bullet)
     return free_motion_error(model, bullet, spec.regimes.lift_dof)

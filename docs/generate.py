@@ -398,7 +398,8 @@ def twin_cards() -> str:
             f"| return of random actions | {spec.random_return:g} (the mean of 30 episodes, `J_random` of the "
             "transfer ratio) |",
             f"| twin's `gym.make` arguments | `substeps={twin.substeps}`, `hold={twin.hold}`, "
-            f"`engine_parameters={dict(twin.engine_parameters)}`, `physics={{...}}` (relative scales of "
+            f"`engine_parameters={dict(twin.engine_parameters)}`, `rotor_limits={twin.rotor_limits}`, "
+            "`physics={...}` (relative scales of "
             f'{", ".join(PHYSICS_PARAMETERS)}), `render_mode="rgb_array"`, `width`, `height` |',
             f"| why these settings | {_cell(twin.why)} |",
             "",

@@ -20,7 +20,7 @@ from shaprl_ray.envs import datasheet, twin
 from shaprl_ray.envs.bullet import BulletModel, pybullet
 from shaprl_ray.envs.physics import scale_physics
 from shaprl_ray.envs.task import mujoco_model
-from shaprl_ray.envs.twin import TWIN_VERSION, PyBulletTwinEnv
+from shaprl_ray.envs.twin import TWIN_VERSION, PyBulletTwinEnv, twin_engine
 from shaprl_ray.tasks import get_task
 from shaprl_ray.vocab import ENGINES, TASKS
 
@@ -45,14 +45,13 @@ def _bullet_at_its_step(
     task: str, armature: bool = True, parameters: dict | None = None
 ) -> tuple[mujoco.MjModel, BulletModel]:
     """MuJoCo's model at one PyBullet step of the twin and a BulletModel of it (optionally without armature)."""
-    twin = get_task(task).twin
     model = mujoco_model(task)
-    model.opt.timestep /= twin.substeps
+    model.opt.timestep /= get_task(task).twin.substeps
     twin_model = model
     if not armature:
         twin_model = copy.copy(model)
         twin_model.dof_armature[:] = 0.0
-    return model, BulletModel(twin_model, parameters=dict(twin.engine_parameters) | (parameters or {}))
+    return model, twin_engine(task, twin_model, substeps=1, hold=1, engine_parameters=parameters)
 
 
 def _lift(task: str) -> int | None:
@@ -183,6 +182,34 @@ def test_joint_limits_sit_at_mujocos_range_and_recover_with_its_time_constant(ta
     model = mujoco_model(task)
     if model.jnt_limited.any():
         assert datasheet.limit_response_error(task, engine_parameters={**CONVERGED, "erp": 0.05}) > 0.1
+
+
+def test_a_limit_converges_on_the_heavier_side_of_its_gear() -> None:
+    """Hopper's armature (1) outweighs its links: with its limits on the rotors two sweeps push back
+    exactly, on the links they fall a quarter short. Walker2d's (0.01) is the lighter side: there the
+    links must carry the limits."""
+    two = {"numNonContactInnerIterations": 2}
+    assert datasheet.limit_response_error("Hopper", engine_parameters=two, rotor_limits=True) < 1e-9
+    assert datasheet.limit_response_error("Hopper", engine_parameters=two) > 0.1
+    assert datasheet.limit_response_error("Walker2d", engine_parameters=two, rotor_limits=True) > 0.1
+    assert datasheet.limit_response_error("Walker2d", engine_parameters=two) < 1e-9
+
+
+def test_rotors_turn_with_their_joints() -> None:
+    """A reset sets each rotor to its joint's angle, and the gears keep them together (a rotor that
+    carries a limit must be where its joint is)."""
+    model = mujoco_model("Hopper")
+    bullet = twin_engine("Hopper", model, hold=1, rotor_limits=True)
+    qpos, qvel, _ = datasheet.free_states(model, _lift("Hopper"), 1)[0]
+    rng = np.random.default_rng(0)
+    bullet.set_state(qpos, qvel)
+    for t in range(201):
+        rotors = pybullet.getJointStates(
+            bullet.rotors, list(range(len(bullet.rotor_dofs))), physicsClientId=bullet.client
+        )
+        joints = (bullet.qpos - model.qpos0)[bullet.rotor_dofs]  # Hopper: one qpos per dof
+        np.testing.assert_allclose([r[0] for r in rotors], joints, atol=0 if t == 0 else 1e-9)
+        bullet.step(rng.uniform(-1, 1, model.nu), 1)
 
 
 @pytest.mark.parametrize("task", TASK_NAMES)

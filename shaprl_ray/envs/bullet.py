@@ -137,10 +137,17 @@ class BulletModel:
         PyBullet steps of every :meth:`step`.
     :param parameters: overrides of :func:`engine_parameters`, e.g. ``{"numSolverIterations": 50}``
         (the time step follows from ``substeps`` and ``hold``).
+    :param rotor_limits: put the limit of a joint with armature on its rotor
+        (:func:`~shaprl_ray.envs.multibody.build`).
     """
 
     def __init__(
-        self, model: mujoco.MjModel, substeps: int = 1, hold: int = 1, parameters: Mapping[str, float] | None = None
+        self,
+        model: mujoco.MjModel,
+        substeps: int = 1,
+        hold: int = 1,
+        parameters: Mapping[str, float] | None = None,
+        rotor_limits: bool = False,
     ) -> None:
         if substeps < 1 or hold < 1:
             raise ValueError(f"substeps ({substeps}) and hold ({hold}) must be positive")
@@ -161,7 +168,7 @@ class BulletModel:
         call_dt = _exact_call_time(self.dt, hold)
         with quiet_c_output():  # PyBullet prints on connecting and on a solver change
             self.client = pybullet.connect(pybullet.DIRECT)
-            self.bodies = build(model, self.client)
+            self.bodies = build(model, self.client, rotor_limits)
             pybullet.setGravity(*model.opt.gravity, physicsClientId=self.client)
             pybullet.setPhysicsEngineParameter(
                 fixedTimeStep=call_dt,
@@ -173,6 +180,7 @@ class BulletModel:
         self.rotor_dofs = list(self.bodies.rotor_dofs)
         self._dof_links = list(self.bodies.dof_links)
         self._rotor_links = list(range(len(self.rotor_dofs)))
+        self._rotor_qpos = [int(model.jnt_qposadr[model.dof_jntid[d]]) for d in self.rotor_dofs]
         self.qpos, self.qvel = self.qpos0.copy(), np.zeros(model.nv)
 
     # --- state ----------------------------------------------------------------------------------
@@ -196,7 +204,7 @@ class BulletModel:
             pybullet.resetJointStatesMultiDof(
                 self.rotors,
                 self._rotor_links,
-                [[0.0]] * len(self.rotor_dofs),
+                [[qpos[a] - self.qpos0[a]] for a in self._rotor_qpos],
                 [[qvel[d]] for d in self.rotor_dofs],
                 physicsClientId=cid,
             )

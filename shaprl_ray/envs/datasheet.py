@@ -40,7 +40,7 @@ import shaprl_ray.envs as envs
 from shaprl_ray.envs.bullet import BulletModel, pybullet
 from shaprl_ray.envs.physics import scale_physics
 from shaprl_ray.envs.task import mujoco_model
-from shaprl_ray.envs.twin import TWIN_VERSION
+from shaprl_ray.envs.twin import TWIN_VERSION, twin_engine
 from shaprl_ray.errors import ShaprlError, check_name
 from shaprl_ray.tasks import get_task
 from shaprl_ray.vocab import ENGINES, TASKS
@@ -160,9 +160,7 @@ def twin_free_motion_error(
     if physics:
         scale_physics(model, physics)
     model.opt.timestep /= substeps or spec.twin.substeps
-    bullet = BulletModel(
-        model, substeps=1, hold=1, parameters=dict(spec.twin.engine_parameters) | dict(engine_parameters or {})
-    )
+    bullet = twin_engine(task, model, substeps=1, hold=1, engine_parameters=engine_parameters)
     try:
         return free_motion_error(model, bullet, spec.regimes.lift_dof)
     finally:
@@ -170,7 +168,11 @@ def twin_free_motion_error(
 
 
 def limit_response_error(
-    task: str, substeps: int | None = None, engine_parameters: Mapping[str, float] | None = None, **_: Any
+    task: str,
+    substeps: int | None = None,
+    engine_parameters: Mapping[str, float] | None = None,
+    rotor_limits: bool | None = None,
+    **_: Any,
 ) -> float:
     """Worst relative error of the twin's push-back from a joint limit in the step after it is crossed.
 
@@ -185,7 +187,7 @@ def limit_response_error(
     spec = get_task(task)
     model = mujoco_model(task)
     model.opt.timestep /= substeps or spec.twin.substeps
-    bullet = BulletModel(model, parameters=dict(spec.twin.engine_parameters) | dict(engine_parameters or {}))
+    bullet = twin_engine(task, model, 1, 1, engine_parameters, rotor_limits)
     bullet.stiffness[:] = 0.0
     cid = bullet.client
     pybullet.setGravity(0, 0, 0, physicsClientId=cid)

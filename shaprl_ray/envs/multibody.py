@@ -29,11 +29,19 @@ motors, damping     PyBullet's default velocity motors and its link and joint da
 armature            a *rotor* per dof with armature A, in a fixed-base multibody of its own:
                     inertia A about its axis (mass A for a slide), no collision shape, tied to
                     its dof by a gear constraint (``JOINT_GEAR``, ratio -1, no position
-                    correction) so that it turns with the joint's velocity. Its kinetic energy
+                    correction) so that it turns with the joint (set to its angle at a reset,
+                    then tied by velocity). Its kinetic energy
                     is MuJoCo's armature term 1/2 A qdot^2, and Bullet's constraint solver sees
                     the joint-space inertia M + A in the same solve as the contacts and joint
                     limits: exact under constraints too, not only in free motion.
-joint limits        PyBullet's hard joint limits at MuJoCo's ``range``.
+joint limits        PyBullet's hard joint limits at MuJoCo's ``range``, on the heavier side of a
+                    geared joint: on the joint, or with ``rotor_limits`` on its rotor. Sequential
+                    impulse passes an impulse across a gear a fraction (the inertia ratio) per
+                    sweep, so a limit on the light side barely reaches the heavy one: on the link
+                    of Reacher's elbow (4e-5 kg m² against an armature of 1) a limit pushes back
+                    2.5% of what it must within a step (20 x 8 sweeps), on its rotor all of it;
+                    Hopper's (armature 1) is exact in 2 sweeps on its rotors, 26% short on its
+                    links; Walker2d's rotors (0.01) are the light side.
 ==================  ===========================================================================
 
 :class:`~shaprl_ray.envs.bullet.BulletModel` simulates what :func:`build` makes.
@@ -123,14 +131,18 @@ class Multibodies:
     """A (robot link, enabled) collision filter with the floor: setting it again drops cached contacts."""
 
 
-def build(model: mujoco.MjModel, client: int) -> Multibodies:
-    """Rebuild ``model`` in the PyBullet world ``client`` (see the module docstring)."""
-    return _Builder(model, client).build()
+def build(model: mujoco.MjModel, client: int, rotor_limits: bool = False) -> Multibodies:
+    """Rebuild ``model`` in the PyBullet world ``client`` (see the module docstring).
+
+    :param rotor_limits: whether the limit of a joint with armature sits on its rotor instead of on
+        the joint (see "joint limits" in the module docstring).
+    """
+    return _Builder(model, client, rotor_limits).build()
 
 
 class _Builder:
-    def __init__(self, model: mujoco.MjModel, client: int) -> None:
-        self.model, self.client = model, client
+    def __init__(self, model: mujoco.MjModel, client: int, rotor_limits: bool) -> None:
+        self.model, self.client, self.rotor_limits = model, client, rotor_limits
         self.qpos0 = model.qpos0.copy()
         self.rotor_dofs = [d for d in range(model.nv) if model.dof_armature[d] > 0]
 
@@ -322,12 +334,14 @@ class _Builder:
                 # MuJoCo's principal inertia; PyBullet would otherwise derive one from the shapes.
                 kwargs["localInertiaDiagonal"] = m.body_inertia[link.body].tolist()
             pybullet.changeDynamics(self.robot, i, **kwargs, physicsClientId=cid)
+        rotor_of = {int(m.dof_jntid[d]): i for i, d in enumerate(self.rotor_dofs)}
         for j in range(m.njnt):
             if m.jnt_limited[j]:
                 lo, hi = m.jnt_range[j] - self.qpos0[m.jnt_qposadr[j]]
+                on_rotor = self.rotor_limits and j in rotor_of
                 pybullet.changeDynamics(
-                    self.robot,
-                    self._joint_link[j],
+                    self.rotors if on_rotor else self.robot,
+                    rotor_of[j] if on_rotor else self._joint_link[j],
                     jointLowerLimit=float(lo),
                     jointUpperLimit=float(hi),
                     physicsClientId=cid,

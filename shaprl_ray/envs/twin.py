@@ -20,7 +20,8 @@ Physics                :class:`shaprl_ray.envs.bullet.BulletModel` built from Mu
 Parameters             ``task``; ``substeps`` (PyBullet steps per MuJoCo timestep); ``hold``
                        (PyBullet steps per ``stepSimulation`` call, over which damping and
                        springs are held); ``engine_parameters`` (overrides of
-                       Bullet's settings); ``physics`` (relative scales, see
+                       Bullet's settings); ``rotor_limits`` (limits of geared joints on their
+                       rotors, :mod:`shaprl_ray.envs.multibody`); ``physics`` (relative scales, see
                        :mod:`shaprl_ray.envs.physics`); ``render_mode``, ``width``,
                        ``height`` (see Rendering).
 Rendering              ``render_mode="rgb_array"``: PyBullet's software TinyRenderer (no
@@ -61,6 +62,7 @@ Version History
 from __future__ import annotations
 
 import importlib
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -102,6 +104,26 @@ class Camera:
         return np.asarray(target) - self.distance * forward
 
 
+def twin_engine(
+    task: str,
+    model: mujoco.MjModel,
+    substeps: int | None = None,
+    hold: int | None = None,
+    engine_parameters: Mapping[str, float] | None = None,
+    rotor_limits: bool | None = None,
+) -> BulletModel:
+    """The PyBullet engine of ``task``'s twin on ``model``: the task's settings
+    (:class:`~shaprl_ray.tasks.spec.Twin`), with those given here overriding them."""
+    twin = get_task(task).twin
+    return BulletModel(
+        model,
+        substeps or twin.substeps,
+        hold or twin.hold,
+        dict(twin.engine_parameters) | dict(engine_parameters or {}),
+        twin.rotor_limits if rotor_limits is None else rotor_limits,
+    )
+
+
 def default_camera(task: str, model: mujoco.MjModel) -> Camera:
     """Gymnasium's view of ``task`` (its v5 ``DEFAULT_CAMERA_CONFIG``), made to follow the robot.
 
@@ -138,6 +160,7 @@ class PyBulletTwinEnv(gym.Env):
     :param hold: PyBullet steps per ``stepSimulation`` call (default: the task's).
     :param engine_parameters: overrides of Bullet's settings (:func:`~shaprl_ray.envs.bullet.engine_parameters`
         and the task's), e.g. ``{"numSolverIterations": 50}``.
+    :param rotor_limits: whether geared joints have their limits on their rotors (default: the task's).
     :param physics: relative scales of named physics parameters, e.g. ``{"mass": 1.05}``.
     :param render_mode: ``"rgb_array"`` to render frames, None (default) not to.
     :param width: width of a rendered frame, pixels.
@@ -152,6 +175,7 @@ class PyBulletTwinEnv(gym.Env):
         substeps: int | None = None,
         hold: int | None = None,
         engine_parameters: dict[str, float] | None = None,
+        rotor_limits: bool | None = None,
         physics: dict[str, float] | None = None,
         render_mode: str | None = None,
         width: int = 480,
@@ -163,13 +187,7 @@ class PyBulletTwinEnv(gym.Env):
         self.model = mujoco_model(task)
         if physics:
             scale_physics(self.model, physics)
-        default = self.spec_task.twin
-        self.bullet = BulletModel(
-            self.model,
-            substeps or default.substeps,
-            hold or default.hold,
-            dict(default.engine_parameters) | dict(engine_parameters or {}),
-        )
+        self.bullet = twin_engine(task, self.model, substeps, hold, engine_parameters, rotor_limits)
         self.kinematics = Kinematics(self.spec_task, self.model)
         self.frame_skip = self.spec_task.frame_skip
         self.dt = float(self.model.opt.timestep) * self.frame_skip

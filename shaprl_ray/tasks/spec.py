@@ -51,6 +51,9 @@ class Twin:
     """PyBullet steps per ``stepSimulation`` call, over which damping and springs are held."""
     engine_parameters: Mapping[str, float]
     """Overrides of Bullet's settings (:func:`shaprl_ray.envs.bullet.engine_parameters`)."""
+    rotor_limits: bool = False
+    """Whether a joint with armature has its limit on its rotor (:mod:`shaprl_ray.envs.multibody`):
+    for joints whose armature outweighs their link by orders of magnitude."""
     why: str
     """Why these settings, as measured (``benchmarks/bench_twin_solvers.py``)."""
 
