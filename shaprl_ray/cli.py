@@ -183,9 +183,9 @@ def cmd_watch(args: argparse.Namespace) -> int:
 
 
 def cmd_twins(args: argparse.Namespace) -> int:
-    from shaprl_ray.envs import datasheet
+    from shaprl_ray.envs import twins_report
 
-    return datasheet.run(args)
+    return twins_report.run(args)
 
 
 def _twins(p: argparse.ArgumentParser) -> None:
@@ -194,6 +194,7 @@ def _twins(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--ppo-steps", type=int, default=None, help="PPO training steps per engine (default: 100,000)")
     p.add_argument("--fast", action="store_true", help="a smoke test: a few hundred steps of everything")
+    p.add_argument("--merge", action="store_true", help="keep the other tasks of the sheet in --out (measured alike)")
 
 
 def _demo(p: argparse.ArgumentParser) -> None:

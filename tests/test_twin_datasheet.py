@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from shaprl_ray import cli
-from shaprl_ray.envs import datasheet
+from shaprl_ray.envs import datasheet, twins_report
 from shaprl_ray.envs.twin import TWIN_VERSION
 from shaprl_ray.errors import ShaprlError
 
@@ -24,7 +24,7 @@ def _args(*argv: str) -> argparse.Namespace:
 
 @pytest.mark.slow
 def test_fast_datasheet_writes_both_files(tmp_path: Path) -> None:
-    assert datasheet.run(_args("--fast", "--tasks", "InvertedPendulum", "Hopper", "--out", str(tmp_path))) == 0
+    assert twins_report.run(_args("--fast", "--tasks", "InvertedPendulum", "Hopper", "--out", str(tmp_path))) == 0
     sheet = json.loads((tmp_path / "twins_datasheet.json").read_text())
     assert sheet["twin_version"] == TWIN_VERSION
     hopper = sheet["tasks"]["Hopper"]
@@ -43,9 +43,9 @@ def test_bad_input_is_a_user_error_and_writes_nothing(tmp_path: Path) -> None:
     with pytest.raises(
         ShaprlError, match=r"unknown task 'hopper' \(did you mean 'Hopper'\?\); valid: InvertedPendulum"
     ):
-        datasheet.run(_args("--tasks", "hopper", "--out", str(tmp_path)))
+        twins_report.run(_args("--tasks", "hopper", "--out", str(tmp_path)))
     with pytest.raises(ShaprlError, match="--ppo-steps must be positive, not 0"):
-        datasheet.run(_args("--ppo-steps", "0", "--out", str(tmp_path)))
+        twins_report.run(_args("--ppo-steps", "0", "--out", str(tmp_path)))
     assert not list(tmp_path.iterdir())
     # Through the command line: one line on stderr, exit status 2, no traceback.
     argv = [sys.executable, "-m", "shaprl_ray", "twins", "--tasks", "Ant", "--out", str(tmp_path)]
@@ -53,6 +53,30 @@ def test_bad_input_is_a_user_error_and_writes_nothing(tmp_path: Path) -> None:
     assert done.returncode == 2, done.stderr
     assert done.stderr.strip().startswith("shaprl twins: error: unknown task 'Ant'") and "Traceback" not in done.stderr
     assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.slow
+def test_merge_measures_the_tasks_asked_and_keeps_the_others(tmp_path: Path) -> None:
+    out = str(tmp_path)
+    assert twins_report.run(_args("--fast", "--tasks", "InvertedPendulum", "--out", out)) == 0
+    first = json.loads((tmp_path / "twins_datasheet.json").read_text())
+    assert twins_report.run(_args("--fast", "--merge", "--tasks", "Hopper", "--out", out)) == 0
+    merged = json.loads((tmp_path / "twins_datasheet.json").read_text())
+    assert list(merged["tasks"]) == ["InvertedPendulum", "Hopper"]  # in the vocabulary's order
+    assert merged["tasks"]["InvertedPendulum"] == first["tasks"]["InvertedPendulum"]  # kept, not measured again
+    assert merged["seconds"] == pytest.approx(sum(t["seconds"] for t in merged["tasks"].values()), abs=0.2)
+    assert "| Hopper |" in (tmp_path / "twins_datasheet.md").read_text()
+
+
+def test_merge_refuses_a_sheet_measured_otherwise_before_measuring(tmp_path: Path) -> None:
+    with pytest.raises(ShaprlError, match=r"--merge: .* is missing or measured another"):
+        twins_report.run(_args("--fast", "--merge", "--out", str(tmp_path)))
+    sheet = {"twin_version": TWIN_VERSION, "budget": datasheet.FAST.__dict__, "seed": 0, "versions": {}, "tasks": {}}
+    (tmp_path / "twins_datasheet.json").write_text(json.dumps(sheet))
+    for argv in (["--ppo-steps", "1000"], ["--fast", "--seed", "1"]):  # another budget, another seed
+        with pytest.raises(ShaprlError, match="measured another twin version, budget, seed or libraries"):
+            twins_report.run(_args(*argv, "--merge", "--out", str(tmp_path)))
+    assert [p.name for p in tmp_path.iterdir()] == ["twins_datasheet.json"]
 
 
 def test_divergence_is_zero_between_identical_engines_and_not_otherwise() -> None:
