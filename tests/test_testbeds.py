@@ -37,7 +37,7 @@ def test_each_testbed_names_its_own_pybullet_ids_and_shares_mujocos() -> None:
     assert env_id("Hopper", "pybullet", "pybullet-gym") == "shaprl/HopperPyBulletGym-v0"
     for task in TASKS:
         assert env_id(task, "mujoco") == env_id(task, "mujoco", "pybullet-gym") == f"{task}-v5"
-        assert env_id(task, "pybullet") == f"shaprl/{task}PyBullet-v5"  # two arguments: the twin, as before
+        assert env_id(task, "pybullet") == f"shaprl/{task}PyBullet-v5"  # two arguments: the twin
         for testbed in TESTBEDS:
             if task not in tasks_in(testbed):
                 with pytest.raises(StudyError, match=f"task {task} has no environment in testbed '{testbed}'"):

@@ -258,7 +258,7 @@ def test_reset_forgets_everything(task: str) -> None:
 
 def test_halfcheetah_peak_joint_speed_stays_near_mujocos() -> None:
     """Under random actions the cheetah's joints, slammed into their limits all the time, peak where
-    MuJoCo's do (v1's lagged armature: 58 rad/s on the front foot against MuJoCo's 17)."""
+    MuJoCo's do (an armature that lags the constraints drives the front foot to 58 rad/s, MuJoCo's 17)."""
     peaks = {e: datasheet.peak_velocities("HalfCheetah", e, 1000) for e in ENGINES}
     mj, pb = peaks["mujoco"], peaks["pybullet"]
     assert pb["max"] < 1.3 * mj["max"], peaks
