@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import shaprl_ray.envs as envs
+from shaprl_ray.envs import datasheet
 from shaprl_ray.envs.bullet import pybullet
 from shaprl_ray.envs.task import mujoco_model, mujoco_state
 from shaprl_ray.tasks import get_task
@@ -197,6 +198,38 @@ def test_fixed_actions_move_the_torso_the_same_way(task: str) -> None:
     significant = np.abs(moves["mujoco"]) > 1e-3
     assert significant.any()
     np.testing.assert_array_equal(np.sign(moves["mujoco"][significant]), np.sign(moves["pybullet"][significant]))
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_reacher_elbow_stops_at_its_limit_as_in_mujoco(sign: float) -> None:
+    """Full torque folds Reacher's elbow into an end of its range (3 rad): both engines overshoot a
+    little (MuJoCo's soft limit 0.21-0.27 rad, the twin's hard one 0.02-0.1) and come to rest at it
+    (MuJoCo 4 mrad past it). The elbow's link is 25,000 times lighter than its armature: with its
+    limit on the link instead of the rotor the twin's elbow sails through (2.5% of the push-back a step)."""
+    rests, overshoots = {}, {}
+    for engine in ENGINES:
+        env = envs.make_env("Reacher", engine)
+        env.reset(seed=0)
+        elbow = []
+        for _ in range(40):
+            env.step(np.array([0.0, sign], np.float32))
+            elbow.append(_qpos(env)[1])
+        rests[engine], overshoots[engine] = elbow[-1] - 3.0 * sign, max(sign * np.array(elbow)) - 3.0
+    assert abs(rests["mujoco"]) < 0.01 and abs(rests["pybullet"]) < 0.01, rests
+    assert 0.0 < overshoots["pybullet"] <= overshoots["mujoco"] < 0.3, overshoots
+
+
+def test_reacher_twin_steps_as_close_to_mujoco_as_mujocos_own_euler() -> None:
+    """From MuJoCo's own states under the same random actions, the twin's first step is closer to
+    MuJoCo's RK4 than MuJoCo's Euler is (its 2 substeps), and 20 steps later it has not run away."""
+    states = datasheet.start_states("Reacher", 5)["air"]
+    twin = datasheet.divergence("Reacher", states)
+    euler = datasheet.compare(
+        datasheet.rollouts("Reacher", states, "mujoco"),
+        datasheet.rollouts("Reacher", states, "mujoco", integrator=datasheet.other_integrator("Reacher")),
+    )
+    assert twin["1"]["qpos"] < euler["1"]["qpos"] and twin["1"]["qvel"] < euler["1"]["qvel"], (twin, euler)
+    assert twin["20"]["qpos"] < 3 * euler["20"]["qpos"] < 0.5, (twin, euler)
 
 
 def test_floor_contacts_happen_in_both_engines() -> None:

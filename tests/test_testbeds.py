@@ -85,6 +85,20 @@ def test_a_study_chooses_testbed_and_protocol_and_its_plan_names_the_environment
     assert [{k: dict(r)[k] for k in keep} for r in rows] == [{k: dict(r)[k] for k in keep} for r in twin]
 
 
+def test_a_task_its_testbed_lacks_is_refused_in_one_line_before_anything_trains(tmp_path: Path) -> None:
+    """Reacher has a twin and no pybullet-gym port: a study asking for it there ends at the study file."""
+    with pytest.raises(StudyError, match=r"tasks: testbed pybullet-gym has no environment for Reacher; its tasks are"):
+        parse_study({"preset": "smoke", "tasks": ["Hopper", "Reacher"], "testbed": "pybullet-gym"})
+    rows = build_plan(parse_study({"preset": "smoke", "tasks": ["Reacher"], "directions": ["pb2mj"]}))
+    assert {(r["source_env"], r["target_env"]) for r in rows} == {("shaprl/ReacherPyBullet-v5", "Reacher-v5")}
+    study = tmp_path / "reacher.toml"
+    study.write_text('preset = "smoke"\nname = "reacher"\ntasks = ["Reacher"]\ntestbed = "pybullet-gym"\n')
+    argv = [sys.executable, "-m", "shaprl_ray", "sweep", "--study", str(study), "--out", str(tmp_path / "out")]
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
+    assert "has no environment for Reacher" in done.stderr and not (tmp_path / "out").exists()
+
+
 @pytest.mark.parametrize(
     "keys, message",
     [

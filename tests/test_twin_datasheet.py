@@ -79,6 +79,14 @@ def test_merge_refuses_a_sheet_measured_otherwise_before_measuring(tmp_path: Pat
     assert [p.name for p in tmp_path.iterdir()] == ["twins_datasheet.json"]
 
 
+def test_a_task_without_a_floor_or_an_end_is_measured_in_its_own_regimes() -> None:
+    """Reacher never touches anything and never ends: "air" states only, no fall time, its two arm joints."""
+    sheet = datasheet.task_datasheet("Reacher", datasheet.FAST, ppo=False)
+    assert set(sheet["divergence"]) == {"air"} and sheet["fall_time"] == {"mujoco": None, "pybullet": None}
+    assert sheet["free_motion_error"] < 1e-7 and len(sheet["peak_velocity"]["pybullet"]["per_joint_max"]) == 2
+    assert 0.0 < sheet["divergence"]["air"]["1"]["qpos"] < sheet["mujoco_other_integrator"]["air"]["1"]["qpos"]
+
+
 def test_divergence_is_zero_between_identical_engines_and_not_otherwise() -> None:
     states = datasheet.start_states("Hopper", 2)
     twin = {regime: datasheet.rollouts("Hopper", s) for regime, s in states.items()}

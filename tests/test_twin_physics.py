@@ -64,11 +64,12 @@ def test_free_motion_matches_mujoco_qacc(task: str) -> None:
     assert datasheet.twin_free_motion_error(task) < FREE_MOTION_TOLERANCE
     scaled = {"mass": 1.05, "gear": 0.9, "friction": 1.1}
     assert datasheet.twin_free_motion_error(task, physics=scaled) < FREE_MOTION_TOLERANCE
-    # The check is not vacuous: a twin of the unscaled model fails against the scaled MuJoCo.
+    # The check is not vacuous: a twin of the unscaled model fails against the scaled MuJoCo (by as
+    # much as a mutation must; Reacher's armature, 25,000 times its links, dilutes 5% more mass to 6e-5).
     model, bullet = _bullet_at_its_step(task)
     scaled_model = copy.copy(model)
     scale_physics(scaled_model, {"mass": 1.05})
-    assert datasheet.free_motion_error(scaled_model, bullet, _lift(task)) > 1e-3
+    assert datasheet.free_motion_error(scaled_model, bullet, _lift(task)) > 100 * FREE_MOTION_TOLERANCE
 
 
 MUTATIONS = {
