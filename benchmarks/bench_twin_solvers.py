@@ -1,6 +1,6 @@
 """Bullet's solver choice and the substep count of the twins: fidelity against speed, in one run.
 
-For each task and each variant of the twin (all else at the defaults of ``shaprl_ray.envs.twin``):
+For each task and each variant of the twin (all else at the task's twin settings, in its declaration):
 
 * free-motion error: the relative error of the joint accelerations against MuJoCo's ``qacc``
   (``datasheet.free_motion_error``); exact M + A gives ~1e-13;
@@ -14,12 +14,15 @@ For each task and each variant of the twin (all else at the defaults of ``shaprl
 * peak joint speed: 99th percentile and max |qvel| under random actions;
 * speed: CPU microseconds per environment step under random actions (``time.process_time``, so
   that other processes on a shared machine stay out of it), and MuJoCo's in the same run;
+* the limit placement: each task's default, and its limits on the other side of its gears
+  (``rotor_limits``);
 * limit error is measured against the default's target (ERP = h / 0.02 s): for "Bullet's default
   ERP" it shows how much slower that recovers, not a solver error.
 
-Writes ``benchmarks/results/twins_solvers.json`` and ``.md``. Usage::
+Writes ``benchmarks/results/twins_solvers.json`` and ``.md`` (with ``--merge``, the tasks measured
+replace theirs in the results already there, which must have the same settings). Usage::
 
-    nice -n 10 python benchmarks/bench_twin_solvers.py [--states 10] [--steps 2000] [--tasks ...]
+    nice -n 10 python benchmarks/bench_twin_solvers.py [--states 10] [--steps 2000] [--tasks ...] [--merge]
 """
 
 from __future__ import annotations
@@ -45,10 +48,12 @@ REFERENCE: dict[str, Any] = {"engine_parameters": {"numSolverIterations": 200, "
 BULLET_DEFAULT_ERP = {"erp": 0.2, "contactERP": 0.08, "frictionERP": 0.2}
 
 
-def solver_variants() -> dict[str, dict[str, Any]]:
-    """The default (SI, 20 iterations; inner iterations per task) and single changes to it."""
+def solver_variants(task: str) -> dict[str, dict[str, Any]]:
+    """The default (SI, 20 iterations; inner iterations and limit placement per task) and single changes to it."""
+    on_rotors = get_task(task).twin.rotor_limits
     return {
         "default": {},
+        f"limits on the {'links' if on_rotors else 'rotors'}": {"rotor_limits": not on_rotors},
         **{f"{k} inner": {"engine_parameters": {"numNonContactInnerIterations": k}} for k in (1, 2, 4, 8)},
         "1 inner, residual 1e-7 (PyBullet's)": {
             "engine_parameters": {"numNonContactInnerIterations": 1, "solverResidualThreshold": 1e-7}
@@ -148,6 +153,7 @@ def main() -> None:
     parser.add_argument("--tasks", nargs="+", default=list(TASKS))
     parser.add_argument("--states", type=int, default=10, help="start states per regime")
     parser.add_argument("--steps", type=int, default=2000, help="random-action steps for peaks and speed")
+    parser.add_argument("--merge", action="store_true", help="keep the other tasks of the results measured alike")
     args = parser.parse_args()
     start = time.perf_counter()
     results: dict[str, Any] = {
@@ -157,6 +163,8 @@ def main() -> None:
         "steps": args.steps,
         "tasks": {},
     }
+    out = Path(__file__).parent / "results"
+    earlier = _earlier(out / "twins_solvers.json", results) if args.merge else None
     for task in args.tasks:
         states = datasheet.start_states(task, args.states)
         mujoco = {regime: datasheet.rollouts(task, s, "mujoco") for regime, s in states.items()}
@@ -168,7 +176,7 @@ def main() -> None:
             "solvers": {},
             "substeps": {},
         }
-        for kind, variants in (("solvers", solver_variants()), ("substeps", substep_variants(task))):
+        for kind, variants in (("solvers", solver_variants(task)), ("substeps", substep_variants(task))):
             for label, twin in variants.items():
                 result[kind][label] = measure(task, twin, states, mujoco, args.steps, references)
                 print(
@@ -180,12 +188,20 @@ def main() -> None:
                 )
         results["tasks"][task] = result
     results["seconds"] = round(time.perf_counter() - start, 1)
-    out = Path(__file__).parent / "results"
+    if earlier is not None:
+        kept = earlier["tasks"]
+        results["tasks"] = {t: results["tasks"].get(t) or kept[t] for t in TASKS if t in results["tasks"] or t in kept}
+        results["kept"] = {"tasks": [t for t in kept if t not in args.tasks], "seconds": earlier["seconds"]}
     (out / "twins_solvers.json").write_text(json.dumps(results, indent=1) + "\n")
     lines = [
         f"Twin version {TWIN_VERSION}; {args.states} start states per regime, {args.steps} random steps; "
-        f"reference: SI with 200 iterations, 20 inner; {results['seconds']:.0f} s. "
-        "Regenerate: `nice -n 10 python benchmarks/bench_twin_solvers.py`.",
+        f"reference: SI with 200 iterations, 20 inner; {results['seconds']:.0f} s"
+        + (
+            f" ({', '.join(results['kept']['tasks'])} kept from a run of {results['kept']['seconds']:.0f} s)"
+            if "kept" in results
+            else ""
+        )
+        + ". Regenerate: `nice -n 10 python benchmarks/bench_twin_solvers.py`.",
         "",
     ]
     for task, result in results["tasks"].items():
@@ -199,6 +215,15 @@ def main() -> None:
             lines += [*_table(task, result, kind), ""]
     (out / "twins_solvers.md").write_text("\n".join(lines))
     print("\n".join(lines))
+
+
+def _earlier(path: Path, results: dict[str, Any]) -> dict[str, Any]:
+    """The results at ``path`` that ``--merge`` adds to; exits unless they were measured alike."""
+    settings = ("twin_version", "reference", "states", "steps")
+    old = json.loads(path.read_text()) if path.is_file() else {}
+    if not old or any(old[k] != results[k] for k in settings):
+        raise SystemExit(f"--merge: {path} is missing or was measured with another {', '.join(settings)}")
+    return old
 
 
 if __name__ == "__main__":
