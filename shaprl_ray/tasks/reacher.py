@@ -80,11 +80,12 @@ TASK = TaskSpec(
         engine_parameters={"numNonContactInnerIterations": 6},
         rotor_limits=True,
         why=(
-            "MuJoCo's RK4 at 0.01 s: after 20 steps 1 substep is 0.086 rad from MuJoCo, 2 are 0.043, 4 are 0.029 at "
-            "1.8x the time (MuJoCo's own Euler: 0.059); damping held over the env step would quadruple the first "
-            "step's velocity error (0.025 against 0.006). The arm's links (4e-5 kg m²) are 25,000 times lighter than "
-            "their armature (1): 6 sweeps bring the gears to a converged free motion (4: 2e-7), and the elbow's "
-            "limit sits on its rotor (on the link it pushes back 2.5% of what it must within a step)."
+            "MuJoCo's RK4 at 0.01 s: 2 substeps halve the first step's velocity error of 1 substep, or of damping "
+            "held over a MuJoCo step (0.005 against 0.009, benchmarks/results/twins_solvers.md), at 1.7x the time; "
+            "20 steps on, the twin is 0.043 rad from MuJoCo where MuJoCo's own Euler is 0.059 (the datasheet). The "
+            "arm's links (4e-5 kg m²) are 25,000 times lighter than their armature (1): 6 sweeps over the gears give "
+            "a converged free motion (4: 2e-7), and the elbow's limit sits on its rotor (on its link it falls 98% "
+            "short of its push-back within a step, and the twin ends 0.24 rad from MuJoCo after 20 steps, not 0.08)."
         ),
     ),
     regimes=Regimes(contact=False, lift_dof=None, joint_dofs=(0, 1)),
