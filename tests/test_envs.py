@@ -8,9 +8,11 @@ import numpy as np
 import pytest
 
 import shaprl_ray.envs as envs
+from shaprl_ray.envs import datasheet
 from shaprl_ray.envs.bullet import pybullet
-from shaprl_ray.envs.task import TASKS, get_task
-from shaprl_ray.vocab import ENGINES, engines_of
+from shaprl_ray.envs.task import mujoco_model, mujoco_state
+from shaprl_ray.tasks import get_task
+from shaprl_ray.vocab import ENGINES, TASKS, engines_of
 
 TASK_NAMES = list(TASKS)
 
@@ -27,23 +29,23 @@ def test_task_definitions_reproduce_gymnasium(task: str) -> None:
     env = gym.make(spec.mujoco_id)
     data, init_qpos = envs.base_env(env).data, envs.base_env(env).init_qpos
     obs, info = env.reset(seed=1)
-    np.testing.assert_allclose(spec.observe(data.qpos, data.qvel), obs, atol=1e-6)
-    assert spec.reset_info(data.qpos, init_qpos) == info
+    np.testing.assert_allclose(spec.observe(mujoco_state(spec, data)), obs, atol=1e-6)
+    assert spec.reset_info(mujoco_state(spec, data), init_qpos) == info
     terminations = 0
     for i, action in enumerate(_random_actions(envs.action_box(env), 1000, seed=2)):
-        qpos_before = data.qpos.copy()
+        before = mujoco_state(spec, data)
         obs, reward, terminated, truncated, info = env.step(action)
-        np.testing.assert_allclose(spec.observe(data.qpos, data.qvel), obs, atol=1e-6)
-        ours, our_info = spec.step_reward(qpos_before, data.qpos, data.qvel, action, envs.base_env(env).dt, init_qpos)
+        after = mujoco_state(spec, data)
+        np.testing.assert_allclose(spec.observe(after), obs, atol=1e-6)
+        ours, our_info = spec.step_reward(before, after, action, envs.base_env(env).dt, init_qpos)
         assert ours == pytest.approx(reward, abs=1e-9)
         assert our_info == info  # same keys, same values (to the last bit: the same arithmetic)
-        assert spec.is_terminated(data.qpos, data.qvel) == terminated
+        assert spec.is_terminated(after) == terminated
         terminations += terminated
         if terminated or truncated:
             obs, info = env.reset(seed=100 + i)
-            assert spec.reset_info(data.qpos, init_qpos) == info
-    if task != "HalfCheetah":
-        assert terminations > 0  # the termination rule was exercised, not only its negative
+            assert spec.reset_info(mujoco_state(spec, data), init_qpos) == info
+    assert (terminations > 0) == spec.terminates  # the termination rule was exercised, not only its negative
 
 
 @pytest.mark.parametrize("task", TASK_NAMES)
@@ -74,7 +76,7 @@ def test_spaces_and_control_period_match(task: str) -> None:
     assert pb.action_space == envs.action_box(mj)
     assert envs.base_env(pb).dt == pytest.approx(envs.base_env(mj).dt)
     assert pb.spec is not None and mj.spec is not None
-    assert pb.spec.max_episode_steps == mj.spec.max_episode_steps == 1000
+    assert pb.spec.max_episode_steps == mj.spec.max_episode_steps
 
 
 @pytest.mark.parametrize("task", TASK_NAMES)
@@ -94,7 +96,7 @@ def test_same_state_same_observation_bodies_and_inertia(task: str) -> None:
     armature of their dofs, so M + A is what the gear constraints make the joints feel.
     """
     spec = get_task(task)
-    model = mujoco.MjModel.from_xml_path(str(spec.xml_path))
+    model = mujoco_model(task)
     data = mujoco.MjData(model)
     pb = envs.base_env(envs.make_env(task, "pybullet"))
     bullet, cid = pb.bullet, pb.bullet.client
@@ -105,7 +107,7 @@ def test_same_state_same_observation_bodies_and_inertia(task: str) -> None:
         data.qpos[:], data.qvel[:] = qpos, qvel
         mujoco.mj_forward(model, data)
         pb.set_state(qpos, qvel)
-        np.testing.assert_allclose(pb._observation(), spec.observe(data.qpos, data.qvel), atol=1e-9)
+        np.testing.assert_allclose(pb._observation(), spec.observe(mujoco_state(spec, data)), atol=1e-9)
         com = bullet.body_positions()
         for b in range(1, model.nbody):
             np.testing.assert_allclose(com[model.body(b).name], data.xipos[b], atol=1e-9)
@@ -196,6 +198,38 @@ def test_fixed_actions_move_the_torso_the_same_way(task: str) -> None:
     significant = np.abs(moves["mujoco"]) > 1e-3
     assert significant.any()
     np.testing.assert_array_equal(np.sign(moves["mujoco"][significant]), np.sign(moves["pybullet"][significant]))
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_reacher_elbow_stops_at_its_limit_as_in_mujoco(sign: float) -> None:
+    """Full torque folds Reacher's elbow into an end of its range (3 rad): both engines overshoot a
+    little (MuJoCo's soft limit 0.21-0.27 rad, the twin's hard one 0.02-0.1) and come to rest at it
+    (MuJoCo 4 mrad past it). The elbow's link is 25,000 times lighter than its armature: with its
+    limit on the link instead of the rotor the twin's elbow sails through (2.5% of the push-back a step)."""
+    rests, overshoots = {}, {}
+    for engine in ENGINES:
+        env = envs.make_env("Reacher", engine)
+        env.reset(seed=0)
+        elbow = []
+        for _ in range(40):
+            env.step(np.array([0.0, sign], np.float32))
+            elbow.append(_qpos(env)[1])
+        rests[engine], overshoots[engine] = elbow[-1] - 3.0 * sign, max(sign * np.array(elbow)) - 3.0
+    assert abs(rests["mujoco"]) < 0.01 and abs(rests["pybullet"]) < 0.01, rests
+    assert 0.0 < overshoots["pybullet"] <= overshoots["mujoco"] < 0.3, overshoots
+
+
+def test_reacher_twin_steps_as_close_to_mujoco_as_mujocos_own_euler() -> None:
+    """From MuJoCo's own states under the same random actions, the twin's first step is closer to
+    MuJoCo's RK4 than MuJoCo's Euler is (its 2 substeps), and 20 steps later it has not run away."""
+    states = datasheet.start_states("Reacher", 5)["air"]
+    twin = datasheet.divergence("Reacher", states)
+    euler = datasheet.compare(
+        datasheet.rollouts("Reacher", states, "mujoco"),
+        datasheet.rollouts("Reacher", states, "mujoco", integrator=datasheet.other_integrator("Reacher")),
+    )
+    assert twin["1"]["qpos"] < euler["1"]["qpos"] and twin["1"]["qvel"] < euler["1"]["qvel"], (twin, euler)
+    assert twin["20"]["qpos"] < 3 * euler["20"]["qpos"] < 0.5, (twin, euler)
 
 
 def test_floor_contacts_happen_in_both_engines() -> None:

@@ -19,7 +19,6 @@ import shaprl_ray.envs as envs
 from shaprl_ray.analysis.options import fast
 from shaprl_ray.analysis.pipeline import load, run_analysis
 from shaprl_ray.analysis.pooling import pool
-from shaprl_ray.envs import pybullet_gym
 from shaprl_ray.errors import DatasetError, ShaprlError, StudyError
 from shaprl_ray.report.page import render_report
 from shaprl_ray.store.results import ResultStore
@@ -27,7 +26,7 @@ from shaprl_ray.store.schema import failed_row, validate_rows
 from shaprl_ray.study.plan import build_plan, plan_row
 from shaprl_ray.study.study import load_study, parse_study
 from shaprl_ray.training.trial import PaperEarlyStop, build_agent, evaluate_paper, run_trial, train_paper
-from shaprl_ray.vocab import TASKS, TESTBEDS, env_id, env_testbed
+from shaprl_ray.vocab import PAPER_TASKS, TASKS, TESTBEDS, env_id, env_testbed, tasks_in
 
 ROOT = Path(__file__).resolve().parents[1]
 PPO = {"learning_rate": 3e-4, "gamma": 0.99, "clip_range": 0.2, "n_steps": 128}
@@ -35,11 +34,16 @@ PPO = {"learning_rate": 3e-4, "gamma": 0.99, "clip_range": 0.2, "n_steps": 128}
 
 # --- ids and environments ----------------------------------------------------------------------------
 def test_each_testbed_names_its_own_pybullet_ids_and_shares_mujocos() -> None:
+    assert tasks_in("twin") == TASKS and tasks_in("pybullet-gym") == PAPER_TASKS
+    assert env_id("Hopper", "pybullet", "pybullet-gym") == "shaprl/HopperPyBulletGym-v0"
     for task in TASKS:
         assert env_id(task, "mujoco") == env_id(task, "mujoco", "pybullet-gym") == f"{task}-v5"
-        assert env_id(task, "pybullet") == f"shaprl/{task}PyBullet-v5"  # two arguments: the twin, as before
-        assert env_id(task, "pybullet", "pybullet-gym") == pybullet_gym.env_id(task)
+        assert env_id(task, "pybullet") == f"shaprl/{task}PyBullet-v5"  # two arguments: the twin
         for testbed in TESTBEDS:
+            if task not in tasks_in(testbed):
+                with pytest.raises(StudyError, match=f"task {task} has no environment in testbed '{testbed}'"):
+                    env_id(task, "pybullet", testbed)
+                continue
             pb = env_id(task, "pybullet", testbed)
             assert pb in gym.registry  # importing shaprl_ray.envs registers both testbeds
             assert env_testbed(f"{task}-v5", pb) == env_testbed(pb, f"{task}-v5") == testbed
@@ -80,6 +84,20 @@ def test_a_study_chooses_testbed_and_protocol_and_its_plan_names_the_environment
     twin = build_plan(parse_study({"preset": "smoke", "tasks": ["Walker2d"]}))
     keep = ("trial_id", "config_id", "seed", "learning_rate", "gamma")
     assert [{k: dict(r)[k] for k in keep} for r in rows] == [{k: dict(r)[k] for k in keep} for r in twin]
+
+
+def test_a_task_its_testbed_lacks_is_refused_in_one_line_before_anything_trains(tmp_path: Path) -> None:
+    """Reacher has a twin and no pybullet-gym port: a study asking for it there ends at the study file."""
+    with pytest.raises(StudyError, match=r"tasks: testbed pybullet-gym has no environment for Reacher; its tasks are"):
+        parse_study({"preset": "smoke", "tasks": ["Hopper", "Reacher"], "testbed": "pybullet-gym"})
+    rows = build_plan(parse_study({"preset": "smoke", "tasks": ["Reacher"], "directions": ["pb2mj"]}))
+    assert {(r["source_env"], r["target_env"]) for r in rows} == {("shaprl/ReacherPyBullet-v5", "Reacher-v5")}
+    study = tmp_path / "reacher.toml"
+    study.write_text('preset = "smoke"\nname = "reacher"\ntasks = ["Reacher"]\ntestbed = "pybullet-gym"\n')
+    argv = [sys.executable, "-m", "shaprl_ray", "sweep", "--study", str(study), "--out", str(tmp_path / "out")]
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
+    assert "has no environment for Reacher" in done.stderr and not (tmp_path / "out").exists()
 
 
 @pytest.mark.parametrize(

@@ -19,9 +19,10 @@ import shaprl_ray.envs as envs
 from shaprl_ray.envs import datasheet, twin
 from shaprl_ray.envs.bullet import BulletModel, pybullet
 from shaprl_ray.envs.physics import scale_physics
-from shaprl_ray.envs.task import TASKS, get_task
-from shaprl_ray.envs.twin import DEFAULTS, TWIN_VERSION, PyBulletTwinEnv
-from shaprl_ray.vocab import ENGINES
+from shaprl_ray.envs.task import mujoco_model
+from shaprl_ray.envs.twin import TWIN_VERSION, PyBulletTwinEnv, twin_engine
+from shaprl_ray.tasks import get_task
+from shaprl_ray.vocab import ENGINES, TASKS
 
 TASK_NAMES = list(TASKS)
 FREE_MOTION_TOLERANCE = 1e-7  # measured: 1e-8 (HalfCheetah) down to 1e-15
@@ -44,13 +45,17 @@ def _bullet_at_its_step(
     task: str, armature: bool = True, parameters: dict | None = None
 ) -> tuple[mujoco.MjModel, BulletModel]:
     """MuJoCo's model at one PyBullet step of the twin and a BulletModel of it (optionally without armature)."""
-    model = mujoco.MjModel.from_xml_path(str(get_task(task).xml_path))
-    model.opt.timestep /= DEFAULTS[task]["substeps"]
+    model = mujoco_model(task)
+    model.opt.timestep /= get_task(task).twin.substeps
     twin_model = model
     if not armature:
         twin_model = copy.copy(model)
         twin_model.dof_armature[:] = 0.0
-    return model, BulletModel(twin_model, parameters=DEFAULTS[task]["engine_parameters"] | (parameters or {}))
+    return model, twin_engine(task, twin_model, substeps=1, hold=1, engine_parameters=parameters)
+
+
+def _lift(task: str) -> int | None:
+    return get_task(task).regimes.lift_dof
 
 
 @pytest.mark.parametrize("task", TASK_NAMES)
@@ -59,11 +64,12 @@ def test_free_motion_matches_mujoco_qacc(task: str) -> None:
     assert datasheet.twin_free_motion_error(task) < FREE_MOTION_TOLERANCE
     scaled = {"mass": 1.05, "gear": 0.9, "friction": 1.1}
     assert datasheet.twin_free_motion_error(task, physics=scaled) < FREE_MOTION_TOLERANCE
-    # The check is not vacuous: a twin of the unscaled model fails against the scaled MuJoCo.
+    # The check is not vacuous: a twin of the unscaled model fails against the scaled MuJoCo (by as
+    # much as a mutation must; Reacher's armature, 25,000 times its links, dilutes 5% more mass to 6e-5).
     model, bullet = _bullet_at_its_step(task)
     scaled_model = copy.copy(model)
     scale_physics(scaled_model, {"mass": 1.05})
-    assert datasheet.free_motion_error(scaled_model, bullet) > 1e-3
+    assert datasheet.free_motion_error(scaled_model, bullet, _lift(task)) > 100 * FREE_MOTION_TOLERANCE
 
 
 MUTATIONS = {
@@ -76,17 +82,17 @@ MUTATIONS = {
 @pytest.mark.parametrize("task", TASK_NAMES)
 def test_free_motion_check_catches_wrong_physics(task: str) -> None:
     """Each mutation of the twin's physics fails the free-motion check (where the task has the feature)."""
-    model = mujoco.MjModel.from_xml_path(str(get_task(task).xml_path))
+    model = mujoco_model(task)
     has = {"halved gear": True, "no damping": model.dof_damping.any(), "halved springs": model.jnt_stiffness.any()}
     for name, mutate in MUTATIONS.items():
         if not has[name]:
             continue
         model, bullet = _bullet_at_its_step(task)
         mutate(bullet)
-        assert datasheet.free_motion_error(model, bullet) > 100 * FREE_MOTION_TOLERANCE, name
+        assert datasheet.free_motion_error(model, bullet, _lift(task)) > 100 * FREE_MOTION_TOLERANCE, name
     if model.dof_armature.any():
         model, bullet = _bullet_at_its_step(task, armature=False)
-        assert datasheet.free_motion_error(model, bullet) > 100 * FREE_MOTION_TOLERANCE, "no armature"
+        assert datasheet.free_motion_error(model, bullet, _lift(task)) > 100 * FREE_MOTION_TOLERANCE, "no armature"
 
 
 def _lowest_points_mujoco(model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, float]:
@@ -113,18 +119,25 @@ def _lowest_points_mujoco(model: mujoco.MjModel, data: mujoco.MjData) -> dict[st
 
 @pytest.mark.parametrize("task", TASK_NAMES)
 def test_lowest_point_of_every_body_matches_mujoco(task: str) -> None:
-    """Collision geometry: at random poses, each body's lowest point is where MuJoCo has it."""
-    model = mujoco.MjModel.from_xml_path(str(get_task(task).xml_path))
+    """Collision geometry: at random poses, each body's lowest point is where MuJoCo has it (and a
+    model whose geoms collide with nothing gets no collision shape)."""
+    model = mujoco_model(task)
     data = mujoco.MjData(model)
     bullet = BulletModel(model)
     cid = bullet.client
+    shapes = [
+        pybullet.getCollisionShapeData(bullet.robot, link, physicsClientId=cid) for link in bullet.body_links().values()
+    ]
+    if not _lowest_points_mujoco(model, data):
+        assert not any(shapes)
+        return
     # A plane far below, queried with getClosestPoints: the distance to it is a body's lowest point.
     plane = pybullet.createMultiBody(
         baseCollisionShapeIndex=pybullet.createCollisionShape(pybullet.GEOM_PLANE, physicsClientId=cid),
         basePosition=[0, 0, -20],
         physicsClientId=cid,
     )
-    for qpos, qvel, _ in datasheet.free_states(model, 5, seed=1):
+    for qpos, qvel, _ in datasheet.free_states(model, _lift(task), 5, seed=1):
         data.qpos[:] = qpos
         mujoco.mj_forward(model, data)
         bullet.set_state(qpos, qvel)
@@ -167,16 +180,44 @@ def test_joint_limits_sit_at_mujocos_range_and_recover_with_its_time_constant(ta
     assert datasheet.limit_response_error(task, engine_parameters=CONVERGED) < 1e-3
     assert datasheet.limit_response_error(task) < 0.02
     # A limit moved by 0.01 rad would be caught:
-    model = mujoco.MjModel.from_xml_path(str(get_task(task).xml_path))
+    model = mujoco_model(task)
     if model.jnt_limited.any():
         assert datasheet.limit_response_error(task, engine_parameters={**CONVERGED, "erp": 0.05}) > 0.1
+
+
+def test_a_limit_converges_on_the_heavier_side_of_its_gear() -> None:
+    """Hopper's armature (1) outweighs its links: with its limits on the rotors two sweeps push back
+    exactly, on the links they fall a quarter short. Walker2d's (0.01) is the lighter side: there the
+    links must carry the limits."""
+    two = {"numNonContactInnerIterations": 2}
+    assert datasheet.limit_response_error("Hopper", engine_parameters=two, rotor_limits=True) < 1e-9
+    assert datasheet.limit_response_error("Hopper", engine_parameters=two) > 0.1
+    assert datasheet.limit_response_error("Walker2d", engine_parameters=two, rotor_limits=True) > 0.1
+    assert datasheet.limit_response_error("Walker2d", engine_parameters=two) < 1e-9
+
+
+def test_rotors_turn_with_their_joints() -> None:
+    """A reset sets each rotor to its joint's angle, and the gears keep them together (a rotor that
+    carries a limit must be where its joint is)."""
+    model = mujoco_model("Hopper")
+    bullet = twin_engine("Hopper", model, hold=1, rotor_limits=True)
+    qpos, qvel, _ = datasheet.free_states(model, _lift("Hopper"), 1)[0]
+    rng = np.random.default_rng(0)
+    bullet.set_state(qpos, qvel)
+    for t in range(201):
+        rotors = pybullet.getJointStates(
+            bullet.rotors, list(range(len(bullet.rotor_dofs))), physicsClientId=bullet.client
+        )
+        joints = (bullet.qpos - model.qpos0)[bullet.rotor_dofs]  # Hopper: one qpos per dof
+        np.testing.assert_allclose([r[0] for r in rotors], joints, atol=0 if t == 0 else 1e-9)
+        bullet.step(rng.uniform(-1, 1, model.nu), 1)
 
 
 @pytest.mark.parametrize("task", TASK_NAMES)
 def test_no_joint_velocity_clamp(task: str) -> None:
     """150 m/s on the first dof (rootx, or the pendulum's cart) survives a short step: Bullet's
     default clamp of 100 is gone, as MuJoCo has none."""
-    model = mujoco.MjModel.from_xml_path(str(get_task(task).xml_path))
+    model = mujoco_model(task)
     model.opt.timestep = 1e-4
     bullet = BulletModel(model)
     qpos, qvel = model.qpos0.copy(), np.zeros(model.nv)
@@ -197,7 +238,7 @@ def test_check_env_passes(task: str) -> None:
 def test_reset_forgets_everything(task: str) -> None:
     """After an episode with floor contacts, reset(seed) caches no contact point and replays a fresh
     env's episode to the last bit."""
-    nu = mujoco.MjModel.from_xml_path(str(get_task(task).xml_path)).nu
+    nu = mujoco_model(task).nu
     actions = np.random.default_rng(0).uniform(-1, 1, (200, nu)).astype(np.float32)
     fresh = envs.make_env(task, "pybullet")
     fresh.reset(seed=7)
@@ -218,7 +259,7 @@ def test_reset_forgets_everything(task: str) -> None:
 
 def test_halfcheetah_peak_joint_speed_stays_near_mujocos() -> None:
     """Under random actions the cheetah's joints, slammed into their limits all the time, peak where
-    MuJoCo's do (v1's lagged armature: 58 rad/s on the front foot against MuJoCo's 17)."""
+    MuJoCo's do (an armature that lags the constraints drives the front foot to 58 rad/s, MuJoCo's 17)."""
     peaks = {e: datasheet.peak_velocities("HalfCheetah", e, 1000) for e in ENGINES}
     mj, pb = peaks["mujoco"], peaks["pybullet"]
     assert pb["max"] < 1.3 * mj["max"], peaks
@@ -238,7 +279,7 @@ def test_bad_settings_are_refused_in_one_line() -> None:
         env = envs.make_env("Hopper", "pybullet", hold=8)
         env.reset(seed=0)
         env.step(envs.action_box(env).sample())
-    model = mujoco.MjModel.from_xml_path(str(get_task("Hopper").xml_path))
+    model = mujoco_model("Hopper")
     model.opt.timestep = 0.0013  # 7 x 0.0013 s does not split into 7 equal doubles
     with pytest.raises(ValueError, match="do not split exactly"):
         BulletModel(model, hold=7)

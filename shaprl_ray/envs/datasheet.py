@@ -17,19 +17,15 @@ Per task, for the twin of version :data:`~shaprl_ray.envs.twin.TWIN_VERSION`:
 * **transfer**: the mean return of a PPO policy (Stable-Baselines3 defaults) trained in each engine,
   evaluated deterministically in both.
 
-``shaprl twins`` (its arguments are the CLI's; :func:`run`) writes ``twins_datasheet.json`` and
-``twins_datasheet.md``; ``--fast`` uses a few hundred steps for a smoke test.
+:func:`datasheet` measures them all; ``shaprl twins`` (:mod:`shaprl_ray.envs.twins_report`) writes
+them as ``twins_datasheet.json`` and ``twins_datasheet.md``.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -39,13 +35,12 @@ import numpy as np
 import shaprl_ray.envs as envs
 from shaprl_ray.envs.bullet import BulletModel, pybullet
 from shaprl_ray.envs.physics import scale_physics
-from shaprl_ray.envs.task import get_task
-from shaprl_ray.envs.twin import DEFAULTS, TWIN_VERSION
-from shaprl_ray.errors import ShaprlError, check_name
+from shaprl_ray.envs.task import mujoco_model
+from shaprl_ray.envs.twin import TWIN_VERSION, twin_engine
+from shaprl_ray.tasks import get_task
 from shaprl_ray.vocab import ENGINES
 
 HORIZONS = (1, 20)
-_PLANAR_ROOT = 3  # rootx, rootz, rooty: not joints of the robot's body
 
 
 @dataclass(frozen=True)
@@ -92,13 +87,16 @@ def _actions(space: gym.spaces.Box, n: int, rng: np.random.Generator) -> np.ndar
 
 
 def _joints(task: str, qvel: np.ndarray) -> np.ndarray:
-    return qvel[..., 0 if task == "InvertedPendulum" else _PLANAR_ROOT :]
+    """The velocities of the robot's own joints (the task's :attr:`~shaprl_ray.tasks.spec.Regimes.joint_dofs`)."""
+    return qvel[..., list(get_task(task).regimes.joint_dofs)]
 
 
-def free_states(model: mujoco.MjModel, n: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """``n`` random (qpos, qvel, ctrl) with every joint inside the middle 80% of its range, the planar
-    root 3 m above the floor (so nothing touches anything) and ctrl up to 1.5x its range (so that the
-    clip is exercised)."""
+def free_states(
+    model: mujoco.MjModel, lift_dof: int | None, n: int, seed: int = 0
+) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """``n`` random (qpos, qvel, ctrl) with every joint inside the middle 80% of its range, the robot
+    3 m up along ``lift_dof`` (a planar root's z, so nothing touches anything; None for a fixed base)
+    and ctrl up to 1.5x its range (so that the clip is exercised)."""
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(n):
@@ -110,14 +108,16 @@ def free_states(model: mujoco.MjModel, n: int, seed: int = 0) -> list[tuple[np.n
                 qpos[a] = rng.uniform(lo + 0.1 * (hi - lo), hi - 0.1 * (hi - lo))
             else:
                 qpos[a] += rng.uniform(-0.3, 0.3)
-        if model.nq > 2:  # the planar tasks' rootz
-            qpos[1] += 3.0
+        if lift_dof is not None:
+            qpos[lift_dof] += 3.0
         ctrl = 1.5 * rng.uniform(model.actuator_ctrlrange[:, 0], model.actuator_ctrlrange[:, 1])
         out.append((qpos, rng.uniform(-1.0, 1.0, model.nv), ctrl))
     return out
 
 
-def free_motion_error(model: mujoco.MjModel, bullet: BulletModel, n: int = 5, seed: int = 0) -> float:
+def free_motion_error(
+    model: mujoco.MjModel, bullet: BulletModel, lift_dof: int | None, n: int = 5, seed: int = 0
+) -> float:
     """Largest relative error of the twin's joint accelerations against MuJoCo's ``qacc`` in free motion.
 
     From :func:`free_states`, one PyBullet step of ``bullet`` (built with ``substeps=1, hold=1`` on a
@@ -129,7 +129,7 @@ def free_motion_error(model: mujoco.MjModel, bullet: BulletModel, n: int = 5, se
     """
     data = mujoco.MjData(model)
     worst = 0.0
-    for qpos, qvel, ctrl in free_states(model, n, seed):
+    for qpos, qvel, ctrl in free_states(model, lift_dof, n, seed):
         data.qpos[:], data.qvel[:], data.ctrl[:] = qpos, qvel, ctrl
         mujoco.mj_forward(model, data)
         bullet.set_state(qpos, qvel)
@@ -150,22 +150,24 @@ def twin_free_motion_error(
 
     :param physics: relative scales applied to both engines' model.
     """
-    model = mujoco.MjModel.from_xml_path(str(get_task(task).xml_path))
+    spec = get_task(task)
+    model = mujoco_model(task)
     if physics:
         scale_physics(model, physics)
-    default = DEFAULTS[task]
-    model.opt.timestep /= substeps or default["substeps"]
-    bullet = BulletModel(
-        model, substeps=1, hold=1, parameters=default["engine_parameters"] | dict(engine_parameters or {})
-    )
+    model.opt.timestep /= substeps or spec.twin.substeps
+    bullet = twin_engine(task, model, substeps=1, hold=1, engine_parameters=engine_parameters)
     try:
-        return free_motion_error(model, bullet)
+        return free_motion_error(model, bullet, spec.regimes.lift_dof)
     finally:
         bullet.close()
 
 
 def limit_response_error(
-    task: str, substeps: int | None = None, engine_parameters: Mapping[str, float] | None = None, **_: Any
+    task: str,
+    substeps: int | None = None,
+    engine_parameters: Mapping[str, float] | None = None,
+    rotor_limits: bool | None = None,
+    **_: Any,
 ) -> float:
     """Worst relative error of the twin's push-back from a joint limit in the step after it is crossed.
 
@@ -177,10 +179,10 @@ def limit_response_error(
 
     :return: max over limits of |qvel - target| / |target| (0 for a task without limits).
     """
-    model = mujoco.MjModel.from_xml_path(str(get_task(task).xml_path))
-    default = DEFAULTS[task]
-    model.opt.timestep /= substeps or default["substeps"]
-    bullet = BulletModel(model, parameters=default["engine_parameters"] | dict(engine_parameters or {}))
+    spec = get_task(task)
+    model = mujoco_model(task)
+    model.opt.timestep /= substeps or spec.twin.substeps
+    bullet = twin_engine(task, model, 1, 1, engine_parameters, rotor_limits)
     bullet.stiffness[:] = 0.0
     cid = bullet.client
     pybullet.setGravity(0, 0, 0, physicsClientId=cid)
@@ -188,7 +190,7 @@ def limit_response_error(
     for a in links:
         for b in links:
             pybullet.setCollisionFilterPair(bullet.robot, bullet.robot, a, b, 0, physicsClientId=cid)
-    ((qpos, _qvel, _ctrl),) = free_states(model, 1, seed=2)
+    ((qpos, _qvel, _ctrl),) = free_states(model, spec.regimes.lift_dof, 1, seed=2)
     worst = 0.0
     for j in np.flatnonzero(model.jnt_limited):
         for end, sign in ((1, 1.0), (0, -1.0)):
@@ -202,12 +204,14 @@ def limit_response_error(
 
 
 def start_states(task: str, n: int, seed: int = 0) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
-    """``n`` start states per regime (``"contact"``, ``"air"``) from MuJoCo's random-action episodes."""
+    """``n`` start states per regime (``"contact"``, ``"air"``) from MuJoCo's random-action episodes
+    (only ``"air"`` for a task whose robot never touches the floor: the episodes' own states)."""
     env = _mujoco(task)
     rng = np.random.default_rng(seed)
     env.reset(seed=seed)
     contact: list[tuple[np.ndarray, np.ndarray]] = []
-    floor = task != "InvertedPendulum"
+    regimes = get_task(task).regimes
+    floor = regimes.contact
     t = 0
     while len(contact) < n:
         _, _, terminated, _, _ = env.step(_actions(envs.action_box(env), 1, rng)[0])
@@ -220,7 +224,7 @@ def start_states(task: str, n: int, seed: int = 0) -> dict[str, list[tuple[np.nd
         return {"air": contact}
     # Lifted so that a free fall over the longest horizon stays 1 m above the floor.
     lift = 1.0 + 0.5 * 9.81 * (max(HORIZONS) * env.dt) ** 2
-    air = [(qpos + lift * (np.arange(len(qpos)) == 1), qvel) for qpos, qvel in contact]
+    air = [(qpos + lift * (np.arange(len(qpos)) == regimes.lift_dof), qvel) for qpos, qvel in contact]
     return {"air": air, "contact": contact}
 
 
@@ -282,7 +286,7 @@ def divergence(
 
 def fall_times(task: str, engine: str, seeds: int, **twin: Any) -> list[int] | None:
     """Zero-action episode lengths for reset seeds 0..seeds-1; None for a task that never ends."""
-    if not get_task(task).healthy_reward:
+    if not get_task(task).terminates:
         return None
     env = envs.make_env(task, engine, **twin)
     lengths = []
@@ -380,71 +384,6 @@ def task_datasheet(task: str, budget: Budget, seed: int = 0, ppo: bool = True, *
     return sheet
 
 
-def _fmt(x: float | None, digits: int = 3) -> str:
-    return "—" if x is None else f"{x:.{digits}g}"
-
-
-def markdown(sheet: dict[str, Any]) -> str:
-    """The datasheet's tables in Markdown."""
-    b = sheet["budget"]
-    lines = [
-        f"Twin version {sheet['twin_version']}; {b['start_states']} start states per regime, "
-        f"{b['fall_seeds']} fall seeds, {b['peak_steps']:,} random steps for peaks, PPO {b['ppo_steps']:,} steps per "
-        f"engine, {b['episodes']} evaluation episodes; {sheet['seconds']:.0f} s. Regenerate: `{sheet['command']}`.",
-        "",
-        "Divergence from MuJoCo from the same states under the same random actions, median over start states of the "
-        "largest difference of any coordinate (qpos: m or rad; qvel: m/s or rad/s) after 1 and 20 steps. Free-motion: "
-        "relative error of the joint accelerations against MuJoCo's. For scale, the last column is MuJoCo against "
-        "itself with its other integrator (RK4 for Euler and back).",
-        "",
-        "| task | free-motion | air Δqvel @1 | air Δqpos @20 | contact Δqvel @1 | contact Δqpos @20 | "
-        "MuJoCo other integrator Δqpos @20 |",
-        "|---|---:|---:|---:|---:|---:|---:|",
-    ]
-    for task, t in sheet["tasks"].items():
-        d, other = t["divergence"], t["mujoco_other_integrator"]
-        contact = d.get("contact")
-        regime = "contact" if contact else "air"
-        lines.append(
-            f"| {task} | {t['free_motion_error']:.0e} | {_fmt(d['air']['1']['qvel'])} | "
-            f"{_fmt(d['air']['20']['qpos'])} | "
-            f"{_fmt(contact and contact['1']['qvel'])} | {_fmt(contact and contact['20']['qpos'])} | "
-            f"{_fmt(other[regime]['20']['qpos'])} ({regime}) |"
-        )
-    lines += [
-        "",
-        "Zero-action episode length (steps, mean over seeds) and peak joint speed under random actions "
-        "(rad/s, max / 99th percentile over the robot's joints):",
-        "",
-        "| task | fall MuJoCo | fall twin | peak MuJoCo | peak twin |",
-        "|---|---:|---:|---:|---:|",
-    ]
-    for task, t in sheet["tasks"].items():
-        f, pk = t["fall_time"], t["peak_velocity"]
-        fall = {e: None if f[e] is None else float(np.mean(f[e])) for e in ENGINES}
-        lines.append(
-            f"| {task} | {_fmt(fall['mujoco'], 4)} | {_fmt(fall['pybullet'], 4)} | "
-            f"{pk['mujoco']['max']:.1f} / {pk['mujoco']['p99']:.1f} | "
-            f"{pk['pybullet']['max']:.1f} / {pk['pybullet']['p99']:.1f} |"
-        )
-    if all("transfer" in t for t in sheet["tasks"].values()):
-        lines += [
-            "",
-            f"Mean return of PPO (Stable-Baselines3 defaults, seed {sheet['seed']}) trained {b['ppo_steps']:,} steps "
-            "in one engine, evaluated deterministically in each:",
-            "",
-            "| task | MuJoCo → MuJoCo | MuJoCo → twin | twin → twin | twin → MuJoCo |",
-            "|---|---:|---:|---:|---:|",
-        ]
-        for task, t in sheet["tasks"].items():
-            r = t["transfer"]
-            lines.append(
-                f"| {task} | {r['mujoco']['mujoco']:.1f} | {r['mujoco']['pybullet']:.1f} | "
-                f"{r['pybullet']['pybullet']:.1f} | {r['pybullet']['mujoco']:.1f} |"
-            )
-    return "\n".join(lines) + "\n"
-
-
 def datasheet(tasks: list[str], budget: Budget, seed: int = 0, command: str = "shaprl twins") -> dict[str, Any]:
     """The datasheet of ``tasks`` as a JSON-ready dict."""
     from shaprl_ray.common import library_versions
@@ -460,33 +399,3 @@ def datasheet(tasks: list[str], budget: Budget, seed: int = 0, command: str = "s
     }
     sheet["seconds"] = round(time.perf_counter() - start, 1)
     return sheet
-
-
-def run(args: argparse.Namespace) -> int:
-    """Measure the datasheet and write it; bad input raises :class:`~shaprl_ray.errors.ShaprlError`
-    before anything runs or is written."""
-    for task in args.tasks:
-        check_name("task", task, envs.TASKS)
-    if args.ppo_steps is None:
-        args.ppo_steps = FULL.ppo_steps
-    if args.ppo_steps < 1:
-        raise ShaprlError(f"--ppo-steps must be positive, not {args.ppo_steps}")
-    budget = FAST if args.fast else Budget(ppo_steps=args.ppo_steps)
-    out = Path(args.out)
-    command = (
-        "shaprl twins"
-        + (" --fast" if args.fast else "")
-        + (f" --ppo-steps {args.ppo_steps}" if args.ppo_steps != FULL.ppo_steps and not args.fast else "")
-    )
-    sheet = datasheet(list(args.tasks), budget, args.seed, command)
-    out.mkdir(parents=True, exist_ok=True)
-    for name, text in (
-        ("twins_datasheet.json", json.dumps(sheet, indent=1) + "\n"),
-        ("twins_datasheet.md", markdown(sheet)),
-    ):
-        tmp = out / f".{name}.tmp"
-        tmp.write_text(text)
-        os.replace(tmp, out / name)  # a reader never sees half a file
-    print(markdown(sheet))
-    print(f"written to {out / 'twins_datasheet.json'} and {out / 'twins_datasheet.md'}")
-    return 0

@@ -24,7 +24,7 @@ import yaml
 
 from shaprl_ray.errors import StudyError, did_you_mean
 from shaprl_ray.study import space
-from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, PROTOCOLS, TABLE1, TASKS, TESTBEDS, Range
+from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, PROTOCOLS, TABLE1, TASKS, TESTBEDS, Range, tasks_in
 
 PRESETS = ("paper", "paper-original", "small", "smoke", "laptop")
 #: A study file with every key, each explained in a comment.
@@ -194,6 +194,12 @@ def _validate(d: dict[str, Any]) -> Study:
         sb3=_per_algorithm("sb3", d["sb3"]),
         sensitivity=_sensitivity(d["sensitivity"]),
     )
+    absent = [task for task in study.tasks if task not in tasks_in(study.testbed)]
+    if absent:
+        raise StudyError(
+            f"tasks: testbed {study.testbed} has no environment for {', '.join(absent)}; "
+            f"its tasks are {', '.join(tasks_in(study.testbed))}"
+        )
     if study.sensitivity.enabled and study.testbed == "pybullet-gym" and "pb2mj" in study.directions:
         raise StudyError(
             "sensitivity.enabled: S(theta) perturbs the source engine's physics, and the paper's PyBullet "
