@@ -39,7 +39,7 @@ def test_one_trial_trains_evaluates_both_engines_and_saves_its_model(tmp_path):
         train_steps=128,
         eval_episodes=3,
     )
-    result = run_trial(row, threads=1, model_dir=tmp_path)
+    result = run_trial(row, threads=1, model_dir=tmp_path)[-1]
     assert result["status"] == "ok", result["error"]
     assert torch.get_num_threads() == 1  # the trial pins torch to the CPUs it holds
     assert result["gap"] == pytest.approx(result["j_source"] - result["j_target"])
@@ -50,7 +50,7 @@ def test_one_trial_trains_evaluates_both_engines_and_saves_its_model(tmp_path):
 
     model = PPO.load(result["model_path"])
     assert model.n_steps == 128 and model.gamma == 0.99
-    assert run_trial(row, threads=1)["j_source"] == result["j_source"]  # same seed, same numbers
+    assert run_trial(row, threads=1)[-1]["j_source"] == result["j_source"]  # same seed, same numbers
 
 
 @pytest.mark.slow
@@ -67,9 +67,9 @@ def test_a_trial_with_sensitivity_records_s_theta_at_its_source_physics(tmp_path
         train_steps=128,
         eval_episodes=2,
     )
-    plain = run_trial(row)
+    plain = run_trial(row)[-1]
     assert plain.get("sensitivity") is None  # off unless asked for
-    result = run_trial(row, sensitivity=SensitivityOptions(enabled=True, delta=0.1, episodes=3))
+    result = run_trial(row, sensitivity=SensitivityOptions(enabled=True, delta=0.1, episodes=3))[-1]
     assert result["status"] == "ok", result["error"]
     detail = json.loads(result["sensitivity_json"])
     assert (
@@ -278,12 +278,12 @@ def test_the_stored_plan_is_trained_and_only_scheduling_keys_may_change(tmp_path
 
     study = parse_study({"preset": "smoke", "algorithms": ["PPO"], "tasks": ["Hopper"]})
     store = ResultStore(tmp_path)
-    assert plan_of(study, store) == build_plan(study)  # a new folder: a new plan, written
+    assert plan_of(study, store) == (study, build_plan(study))  # a new folder: a new plan, written
     # As if the stored plan had been drawn by another Ray: its draws are kept, not re-derived.
     table = pq.read_table(tmp_path / PLAN_FILE)
     column = table.schema.get_field_index("learning_rate")
     pq.write_table(table.set_column(column, "learning_rate", [[1.5e-4] * len(table)]), tmp_path / PLAN_FILE)
-    rows = plan_of(parse_study({**study.to_dict(), "retries": 5, "resources": {"cpu": 2, "memory": 1.5}}), store)
+    _, rows = plan_of(parse_study({**study.to_dict(), "retries": 5, "resources": {"cpu": 2, "memory": 1.5}}), store)
     assert [r["learning_rate"] for r in rows] == [1.5e-4] * len(rows)
     assert [r["trial_id"] for r in rows] == [r["trial_id"] for r in build_plan(study)]
     assert "would sample a different plan" in caplog.text
@@ -398,7 +398,7 @@ def test_a_trial_out_of_attempts_is_lost_until_retry_lost(tmp_path) -> None:
         {"preset": "smoke", "algorithms": ["PPO"], "tasks": ["InvertedPendulum"], "directions": ["mj2pb"]}
     )
     store = ResultStore(tmp_path)
-    (trial,) = [row["trial_id"] for row in plan_of(study, store)]
+    (trial,) = [row["trial_id"] for row in plan_of(study, store)[1]]
     for _ in range(2):  # started twice, cut off twice (its drivers killed): no row
         store.begin_attempt(trial, {"node_id": "gone"})
     summary = sweep(study, tmp_path, RunOptions(max_attempts=2, progress="off"))

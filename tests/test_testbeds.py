@@ -136,7 +136,7 @@ def test_a_failed_row_of_a_plan_row_records_its_testbed() -> None:
 # --- trials --------------------------------------------------------------------------------------------
 def test_an_mj2pb_trial_trains_the_same_mujoco_policy_in_both_testbeds() -> None:
     rows = {
-        testbed: run_trial(plan_row("t", "PPO", "InvertedPendulum", "mj2pb", PPO, 5, 256, 3, testbed=testbed))
+        testbed: run_trial(plan_row("t", "PPO", "InvertedPendulum", "mj2pb", PPO, 5, 256, 3, testbed=testbed))[-1]
         for testbed in TESTBEDS
     }
     assert [r["status"] for r in rows.values()] == ["ok", "ok"], [r["error"] for r in rows.values()]
@@ -411,6 +411,6 @@ def test_rows_written_before_twin_version_read_as_version_1_only_in_the_twin_tes
     back = read_results(tmp_path).set_index("trial_id")["twin_version"]
     assert back["twin"] == "1" and back.isna()["pybullet-gym"]
     assert (
-        run_trial(plan_row("t", "PPO", "Hopper", "mj2pb", PPO, 1, 64, 1, testbed="pybullet-gym"))["twin_version"]
+        run_trial(plan_row("t", "PPO", "Hopper", "mj2pb", PPO, 1, 64, 1, testbed="pybullet-gym"))[-1]["twin_version"]
         is None
     )

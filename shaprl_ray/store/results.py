@@ -6,7 +6,8 @@ both go through the same ``pyarrow.fs`` code::
     <out>/study.toml           the resolved study (written once, with the plan)
     <out>/plan.parquet         the plan, one row per planned trial (the plan's schema)
     <out>/command.txt          the command lines that ran on this folder, one per line, with a time
-    <out>/results/             one Parquet file per finished trial, <trial_id>.parquet
+    <out>/results/             one Parquet file per finished trial, <trial_id>.parquet: a row per
+                               checkpoint (its ``budget``), the final row last
     <out>/results/.corrupt/    row files that could not be read, moved aside (their trials rerun)
     <out>/models/              trained SB3 models, if the study saves them
     <out>/tune/                Ray Tune's experiment state (the default storage path)
@@ -30,10 +31,11 @@ import uuid
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import pandas as pd
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 
@@ -50,6 +52,10 @@ from shaprl_ray.store.schema import (
 )
 
 logger = logging.getLogger(__name__)
+
+#: Which rows of a dataset to read: each trial's ``"final"`` row, ``"all"`` of them, or those at a
+#: number of training steps.
+Budget = Literal["final", "all"] | int
 
 STUDY_FILE = "study.toml"
 PLAN_FILE = "plan.parquet"
@@ -229,9 +235,18 @@ class ResultStore:
 
     # --- result rows ---------------------------------------------------------------------------
     def write_row(self, row: Mapping[str, Any]) -> str:
-        """Validate one trial's row and write it as ``results/<trial_id>.parquet``; return its path."""
-        path = self.row_path(row["trial_id"])
-        self.put(path, _parquet_bytes(validate_rows([row])))
+        """Validate a trial's only row and write it as ``results/<trial_id>.parquet``; return its path."""
+        return self.write_trial([row])
+
+    def write_trial(self, rows: Sequence[Mapping[str, Any]]) -> str:
+        """Validate one trial's rows (one per checkpoint, the final row last) and write them as
+        ``results/<trial_id>.parquet`` in one atomic write; return its path."""
+        if not rows or len({r["trial_id"] for r in rows}) != 1:
+            raise ValueError("write_trial takes the rows of one trial")
+        if rows[-1]["budget"] != rows[-1]["train_steps"]:
+            raise ValueError(f"{rows[-1]['trial_id']}: the last row must be the final one (budget = train_steps)")
+        path = self.row_path(rows[0]["trial_id"])
+        self.put(path, _parquet_bytes(validate_rows(rows)))
         return path
 
     def write_rows(self, rows: Iterable[Mapping[str, Any]], name: str) -> str:
@@ -256,12 +271,13 @@ class ResultStore:
         return self.exists(self.row_path(trial_id))
 
     def row_status(self, trial_id: str) -> str | None:
-        """The status in ``trial_id``'s row file, or None if it has none (or it is unreadable)."""
+        """The status of ``trial_id``'s final row (its file's last), or None if it has none (or it is
+        unreadable)."""
         try:
             table = pq.read_table(self.row_path(trial_id), filesystem=self.fs, columns=["status"])
         except (OSError, pa.ArrowInvalid):
             return None
-        return table.column("status")[0].as_py() if len(table) else None
+        return table.column("status")[-1].as_py() if len(table) else None
 
     def row_files(self) -> list[str]:
         """The row files under ``results/``, sorted; hidden temporaries and the corrupt folder skipped."""
@@ -273,7 +289,7 @@ class ResultStore:
         return dict(zip(table.column("trial_id").to_pylist(), table.column("status").to_pylist(), strict=True))
 
     def inventory(self) -> pa.Table:
-        """Every usable row, in today's schema (an empty table if there is none).
+        """Every trial's final row, in today's schema (an empty table if there is none).
 
         A row file that cannot be read or breaks the schema (a disk that lied, a file copied in by
         hand) is moved to ``results/.corrupt/``: its trial counts as missing, so the next sweep
@@ -284,10 +300,10 @@ class ResultStore:
             try:
                 table = _read_tables(self.fs, files)
                 check_table(table)
-                return table
+                return at_budget(table, "final")
             except (OSError, pa.ArrowInvalid, pa.ArrowTypeError, DatasetError):
                 files = [f for f in files if not self._quarantine_if_unusable(f)]
-        return _read_tables(self.fs, files) if files else SCHEMA.empty_table()
+        return at_budget(_read_tables(self.fs, files), "final") if files else SCHEMA.empty_table()
 
     def fingerprint(self) -> str:
         """SHA-256 of every row file's name and bytes: equal fingerprints, equal datasets."""
@@ -401,9 +417,10 @@ class ResultStore:
                 raise StudyError(f"{self.location}: another driver is running this folder ({_describe(won)})")
         return Lease(self, lease, ttl_s)
 
-    def read(self) -> pd.DataFrame:
-        """Every row, in today's schema, checked against it (:func:`~shaprl_ray.store.schema.check_table`)."""
-        return _read_dataset(self.fs, self.row_files(), self.location)
+    def read(self, budget: Budget = "final") -> pd.DataFrame:
+        """The rows at ``budget`` (see :func:`read_results`), in today's schema, checked against it
+        (:func:`~shaprl_ray.store.schema.check_table`)."""
+        return _read_dataset(self.fs, self.row_files(), self.location, budget)
 
     def _quarantine_if_unusable(self, path: str) -> bool:
         problem = _problem(self.fs, path)
@@ -465,11 +482,15 @@ def _describe(lease: Mapping[str, Any]) -> str:
     return f"{who or 'unknown holder'}; {left}; remove {LOCK_FILE} only if that driver is surely gone"
 
 
-def read_results(path: str | os.PathLike) -> pd.DataFrame:
+def read_results(path: str | os.PathLike, budget: Budget = "final") -> pd.DataFrame:
     """Read a dataset (a study folder, its ``results/`` folder, one Parquet file, or a URI of either).
 
     Rows of datasets written by earlier versions are migrated to today's schema; every row is
     checked against it, and an unreadable file is named in the :class:`DatasetError`.
+
+    :param budget: which rows: ``"final"`` (each trial's final row, the dataset as the analysis
+        reads it by default), ``"all"`` (every checkpoint's too), or a number of training steps
+        (the rows measured at that budget; :class:`DatasetError` naming the budgets present if none)
     """
     try:
         fs, root = filesystem(path)
@@ -487,7 +508,23 @@ def read_results(path: str | os.PathLike) -> pd.DataFrame:
         files = _parquet_files(fs, root)  # a results/ folder, or any folder of row files
     else:
         raise DatasetError(f"no dataset at {path}")
-    return _read_dataset(fs, files, str(path))
+    return _read_dataset(fs, files, str(path), budget)
+
+
+def at_budget(table: pa.Table, budget: Budget) -> pa.Table:
+    """The rows of ``table`` at ``budget`` (see :func:`read_results`)."""
+    if budget == "all":
+        return table
+    if budget == "final":
+        return table.filter(pc.equal(table.column("budget"), table.column("train_steps")))
+    if isinstance(budget, bool) or not isinstance(budget, int):
+        raise ValueError(f"budget: expected 'final', 'all' or a number of steps, got {budget!r}")
+    return table.filter(pc.equal(table.column("budget"), budget))
+
+
+def budgets_of(table: pa.Table) -> list[int]:
+    """The budgets (training steps) at which ``table`` has rows, increasing."""
+    return sorted(set(table.column("budget").to_pylist()))
 
 
 def _parquet_files(fs: pafs.FileSystem, folder: str) -> list[str]:
@@ -504,17 +541,21 @@ def _read_tables(fs: pafs.FileSystem, files: list[str]) -> pa.Table:
     return pa.concat_tables([migrate(pq.read_table(f, filesystem=fs)) for f in files], promote_options="permissive")
 
 
-def _read_dataset(fs: pafs.FileSystem, files: list[str], where: str) -> pd.DataFrame:
+def _read_dataset(fs: pafs.FileSystem, files: list[str], where: str, budget: Budget = "final") -> pd.DataFrame:
     if not files:
         raise DatasetError(f"no dataset at {where}")
     try:
-        table = _read_tables(fs, files)
-        check_table(table)
+        whole = _read_tables(fs, files)
+        check_table(whole)
     except (OSError, pa.ArrowInvalid, pa.ArrowTypeError, DatasetError) as exc:
         problems = ((f, _problem(fs, f)) for f in files)
         bad = next(((f, p) for f, p in problems if p), None)
         reason = f"{bad[0] if len(files) > 1 else 'its file'}: {bad[1]}" if bad else str(exc)
         raise DatasetError(f"cannot read dataset {where}: {reason}") from None
+    table = at_budget(whole, budget)
+    if not len(table) and len(whole):
+        present = ", ".join(f"{b:,}" for b in budgets_of(whole))
+        raise DatasetError(f"dataset {where} has no row at budget {budget}; its rows' budgets (steps): {present}")
     return table.to_pandas()
 
 

@@ -6,8 +6,9 @@ before they are written and again when they are read (:mod:`shaprl_ray.store.res
 that breaks the contract never reaches the analysis.
 
 Datasets written by earlier versions are read through :func:`migrate`: renamed columns get their
-new name, columns added since then read as null (``error_kind`` is derived, see there), and a row
-without a ``testbed`` gets the one it was made in: ``pybullet-gym`` for rows imported from the paper's
+new name, columns added since then read as null (``error_kind`` is derived, see there; ``budget``
+is ``train_steps``: such a dataset holds each trial's final row only), and a row without a
+``testbed`` gets the one it was made in: ``pybullet-gym`` for rows imported from the paper's
 published results (whose PyBullet ids earlier importers wrote as the twin's; they are corrected),
 ``twin`` for the rest.
 """
@@ -62,6 +63,13 @@ COLUMNS: tuple[tuple[str, pa.DataType, bool, str], ...] = (
     ("buffer_size", pa.int64(), True, "Table 1, DDPG only (replay buffer size, transitions)"),
     ("ent_coef", pa.float64(), True, "Table 1, SAC only (fixed entropy coefficient)"),
     ("train_steps", pa.int64(), False, "environment steps of training"),
+    (
+        "budget",
+        pa.int64(),
+        False,
+        "training steps of the policy this row measured: train_steps in a trial's final row, fewer in a "
+        "checkpoint's (one row per trial and checkpoint)",
+    ),
     ("eval_episodes", pa.int64(), True, "evaluation episodes per engine"),
     ("j_source", pa.float64(), True, "mean episode return of the final policy in the source engine"),
     ("j_source_std", pa.float64(), True, "std of those returns"),
@@ -76,7 +84,8 @@ COLUMNS: tuple[tuple[str, pa.DataType, bool, str], ...] = (
     ("sensitivity_j0", pa.float64(), True, "mean return at the unperturbed source physics (S(theta)'s episodes)"),
     ("sensitivity_curvature", pa.float64(), True, "norm of the second differences (J+ + J- - 2 J0) / delta^2"),
     ("sensitivity_json", pa.string(), True, "partial derivatives and noise of S(theta), JSON (optional)"),
-    ("wall_s", pa.float64(), True, "wall time of the trial, seconds"),
+    ("wall_s", pa.float64(), True, "wall time of the trial up to this row's measurement, seconds"),
+    ("cpu_s", pa.float64(), True, "CPU time of the trial's process up to this row's measurement, seconds"),
     ("steps_per_s", pa.float64(), True, "training environment steps per second"),
     ("status", pa.string(), False, "ok, failed (the trial failed: data) or lost (infrastructure lost it: no data)"),
     ("error", pa.string(), True, "why a failed or lost trial has no measurement"),
@@ -158,12 +167,13 @@ LEGACY_LOST_PREFIX = "worker failed after"
 
 
 def failed_row(row: Mapping[str, Any], error: str) -> dict[str, Any]:
-    """``row`` as a failed trial's row: ``status = "failed"``, ``error_kind = "trial"``, ``error`` (at
-    most 2,000 characters), and every :data:`MEASURED` column null, so no partial measurement
-    reaches the dataset. A plan row's ``testbed`` follows from its environment ids."""
+    """``row`` as a failed trial's final row: ``status = "failed"``, ``error_kind = "trial"``,
+    ``error`` (at most 2,000 characters), and every :data:`MEASURED` column null, so no partial
+    measurement reaches the dataset. A plan row's ``testbed`` follows from its environment ids."""
     testbed = row.get("testbed") or env_testbed(row["source_env"], row["target_env"])
     return {
         **row,
+        "budget": row["train_steps"],
         "testbed": testbed,
         "status": "failed",
         "error": error[:2000],
@@ -181,6 +191,7 @@ def lost_row(row: Mapping[str, Any], error: str, error_kind: str) -> dict[str, A
     testbed = row.get("testbed") or env_testbed(row["source_env"], row["target_env"])
     return {
         **row,
+        "budget": row["train_steps"],
         "testbed": testbed,
         "status": "lost",
         "error": error[:2000],
@@ -263,6 +274,8 @@ def migrate(table: pa.Table) -> pa.Table:
         table = _derive_error_kind(table)
     if "testbed" not in table.column_names:
         table = _add_testbed(table)
+    if "budget" not in table.column_names and "train_steps" in table.column_names:
+        table = table.append_column("budget", table.column("train_steps"))  # a row per trial: the final
     columns, fields = [], []
     for field in SCHEMA:
         if field.name in table.column_names:

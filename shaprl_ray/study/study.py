@@ -12,12 +12,14 @@ Tables merge key by key with the preset's; lists and values replace. Any problem
 from __future__ import annotations
 
 import inspect
+import itertools
 import math
 import tomllib
 from collections.abc import Iterable, Mapping
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 import yaml
@@ -32,6 +34,9 @@ EXAMPLE_STUDY = resources.files("shaprl_ray.study").joinpath("example.toml")
 #: Study keys that only schedule trials: a rerun on a study folder may change them, while every
 #: other key decides the plan or what a trial computes and must match the stored study.
 SCHEDULING_KEYS = ("retries", "resources")
+#: Study keys added since the first release, with the value a study folder written before them
+#: implies: such a folder resumes as it was made (its trials recorded the final budget only).
+LEGACY_VALUES: Mapping[str, Any] = MappingProxyType({"checkpoints": [1.0]})
 #: SB3 arguments the trial sets itself; a study may not override them.
 RESERVED_SB3 = ("policy", "env", "seed", "verbose", "tensorboard_log", "device", "_init_setup_model")
 #: Extra study-level SB3 options the trial turns into SB3 objects, per algorithm.
@@ -98,6 +103,10 @@ class Study:
     """Environment steps of training per trial."""
     eval_episodes: int
     """Evaluation episodes per engine."""
+    checkpoints: tuple[int | float, ...]
+    """When each trial evaluates its policy in both engines, with the final evaluation's episodes and
+    seeds: fractions of ``train_steps`` (floats in (0, 1]) or step counts (integers in [1,
+    train_steps]), increasing. The final budget is always evaluated; :attr:`budgets` resolves them."""
     seed: int
     """Seed of the plan (configurations and training seeds)."""
     retries: int
@@ -114,6 +123,11 @@ class Study:
     """Physics sensitivity S(theta) of every policy (``[sensitivity]``)."""
 
     @property
+    def budgets(self) -> tuple[int, ...]:
+        """The training steps at which each trial is evaluated (a dataset row each), the last ``train_steps``."""
+        return resolve_checkpoints(self.checkpoints, self.train_steps)
+
+    @property
     def n_trials(self) -> int:
         """Planned trials: algorithms x tasks x directions x configs x seeds."""
         return len(self.algorithms) * len(self.tasks) * len(self.directions) * self.configs * self.seeds
@@ -124,7 +138,7 @@ class Study:
 
     def to_dict(self) -> dict[str, Any]:
         data = asdict(self)
-        for key in ("algorithms", "tasks", "directions"):
+        for key in ("algorithms", "tasks", "directions", "checkpoints"):
             data[key] = list(data[key])
         return data
 
@@ -167,6 +181,30 @@ def parse_study(data: Mapping[str, Any], default_name: str = "study", source: st
         raise StudyError(f"{source}: {exc}") from None
 
 
+def resumed_study(stored_text: str, study: Study, where: str) -> Study:
+    """The study a run on a folder that stores ``stored_text`` (its ``study.toml``) trains: ``study``,
+    with the keys the folder predates at their :data:`LEGACY_VALUES` (its trials were made so).
+
+    Raises :class:`StudyError` naming the first other key, scheduling keys aside
+    (:data:`SCHEDULING_KEYS`), whose value differs: the folder holds a different study.
+    """
+    try:
+        data = tomllib.loads(stored_text)
+    except tomllib.TOMLDecodeError as exc:
+        raise StudyError(f"{where}/study.toml: cannot parse: {' '.join(str(exc).split())}") from None
+    predated = {k: v for k, v in LEGACY_VALUES.items() if k not in data}
+    stored = parse_study({**predated, **data}, source=f"{where}/study.toml")
+    if predated:
+        study = replace(study, **{k: getattr(stored, k) for k in predated})
+    for f in fields(Study):
+        if f.name not in SCHEDULING_KEYS and getattr(stored, f.name) != getattr(study, f.name):
+            raise StudyError(
+                f"{where}: holds a different study ({f.name} is {getattr(stored, f.name)!r} there, "
+                f"{getattr(study, f.name)!r} here); choose another --out"
+            )
+    return study
+
+
 def _validate(d: dict[str, Any]) -> Study:
     known = {f.name for f in fields(Study)}
     unknown = sorted(set(d) - known)
@@ -186,6 +224,7 @@ def _validate(d: dict[str, Any]) -> Study:
         seeds=_integer("seeds", d["seeds"], 1),
         train_steps=_integer("train_steps", d["train_steps"], 1),
         eval_episodes=_integer("eval_episodes", d["eval_episodes"], 1),
+        checkpoints=_checkpoints(d["checkpoints"], d["train_steps"]),
         seed=_integer("seed", d["seed"], 0),
         retries=_integer("retries", d["retries"], 0),
         save_models=_boolean("save_models", d["save_models"]),
@@ -204,6 +243,11 @@ def _validate(d: dict[str, Any]) -> Study:
         raise StudyError(
             "sensitivity.enabled: S(theta) perturbs the source engine's physics, and the paper's PyBullet "
             "environments (testbed pybullet-gym, direction pb2mj) have no physics scales"
+        )
+    if study.protocol == "paper" and study.budgets != (study.train_steps,):
+        raise StudyError(
+            "checkpoints: the paper protocol evaluates on its own schedule and may stop early; "
+            f"set checkpoints = [1.0] (got {list(study.checkpoints)})"
         )
     for algorithm, narrowed in study.space.items():
         space.restrict(algorithm, narrowed)
@@ -230,6 +274,31 @@ def _sensitivity(value: Any) -> SensitivityOptions:
         raise StudyError(f"sensitivity.delta: expected a relative perturbation in (0, 1), got {delta!r}")
     episodes = _integer("sensitivity.episodes", value["episodes"], 2)
     return SensitivityOptions(enabled=enabled, delta=float(delta), episodes=episodes)
+
+
+def resolve_checkpoints(checkpoints: Iterable[int | float], train_steps: int) -> tuple[int, ...]:
+    """Checkpoints as training steps (a fraction ``f`` is ``round(f * train_steps)``, at least 1),
+    with ``train_steps`` itself last whether or not it is listed."""
+    steps = [max(1, round(c * train_steps)) if isinstance(c, float) else int(c) for c in checkpoints]
+    return tuple(sorted(set(steps) | {train_steps}))
+
+
+def _checkpoints(value: Any, train_steps: Any) -> tuple[int | float, ...]:
+    expected = "a non-empty list of fractions of train_steps in (0, 1] or step counts in [1, train_steps]"
+    if not isinstance(value, list) or not value:
+        raise StudyError(f"checkpoints: expected {expected}, got {value!r}")
+    for c in value:
+        if isinstance(c, bool) or not isinstance(c, (int, float)):
+            raise StudyError(f"checkpoints: expected {expected}, got {c!r}")
+        if isinstance(c, float) and not (0 < c <= 1):
+            raise StudyError(f"checkpoints: a fraction must lie in (0, 1], got {c!r} (step counts are integers)")
+        if isinstance(c, int) and isinstance(train_steps, int) and not (1 <= c <= train_steps):
+            raise StudyError(f"checkpoints: {c} steps lies outside [1, train_steps = {train_steps}]")
+    if isinstance(train_steps, int) and train_steps >= 1:
+        steps = [max(1, round(c * train_steps)) if isinstance(c, float) else c for c in value]
+        if any(b <= a for a, b in itertools.pairwise(steps)):
+            raise StudyError(f"checkpoints: must increase, got {value!r} ({steps} steps of {train_steps})")
+    return tuple(value)
 
 
 def _names(key: str, value: Any, valid: Iterable[str]) -> tuple[str, ...]:

@@ -30,9 +30,8 @@ import socket
 import sys
 import tempfile
 import time
-import tomllib
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import pyarrow as pa
@@ -41,9 +40,9 @@ from ray import tune
 
 from shaprl_ray.common import TRACKED_LIBRARIES
 from shaprl_ray.errors import StudyError
-from shaprl_ray.store.results import STUDY_FILE, ResultStore
+from shaprl_ray.store.results import ResultStore
 from shaprl_ray.study.plan import PlanRow, build_plan
-from shaprl_ray.study.study import SCHEDULING_KEYS, Resources, SensitivityOptions, Study, parse_study
+from shaprl_ray.study.study import Resources, SensitivityOptions, Study, resumed_study
 from shaprl_ray.training.cluster import (
     UNSHARED,
     UnsharedNodeStopper,
@@ -80,6 +79,8 @@ class TrialOptions:
     """Record S(theta) of every policy with these settings; None skips it."""
     protocol: str = "fixed"
     """How each trial trains and evaluates (the study's ``protocol``)."""
+    checkpoints: tuple[int, ...] = ()
+    """Training steps before the end at which each trial also evaluates its policy (a row each)."""
 
     @classmethod
     def of(cls, study: Study) -> TrialOptions:
@@ -90,6 +91,7 @@ class TrialOptions:
             save_models=study.save_models,
             sensitivity=study.sensitivity if study.sensitivity.enabled else None,
             protocol=study.protocol,
+            checkpoints=study.budgets[:-1],
         )
 
 
@@ -182,7 +184,7 @@ def _train(
         model_dir = None
         if options.save_models:
             model_dir = store.local_models_dir() or tmp
-        result = run_trial(
+        rows = run_trial(
             row,
             sb3=options.sb3.get(row["algorithm"]),
             threads=max(1, math.floor(options.resources.cpu)),
@@ -190,11 +192,14 @@ def _train(
             model_dir=model_dir,
             sensitivity=options.sensitivity,
             protocol=options.protocol,
+            checkpoints=options.checkpoints,
         )
-        result.update(node, attempts=attempts)
+        for r in rows:
+            r.update(node, attempts=attempts)
+        result = rows[-1]
         if result.get("model_path"):
             result["model_path"] = store.put_model(result["model_path"])
-        store.write_row(result)
+        store.write_trial(rows)
     gap = result["gap"] if result["gap"] is not None else math.nan
     tune.report({"status": result["status"], "gap": gap, "wall_s": result["wall_s"]})
 
@@ -386,7 +391,7 @@ def sweep(
     started = connect_ray(run.address, quiet=run.progress == "bar") if run.address else False
     try:
         with hold_folder(store, study.resources, embedded=False):
-            rows = plan_of(study, store)
+            study, rows = plan_of(study, store)
             store.record_command(sys.argv)
             before = store.inventory()
             have = _statuses(before)
@@ -434,30 +439,25 @@ def _statuses(table: pa.Table) -> dict[str, str]:
     return dict(zip(table.column("trial_id").to_pylist(), table.column("status").to_pylist(), strict=True))
 
 
-def plan_of(study: Study, store: ResultStore) -> list[PlanRow]:
-    """The plan to train into ``store``: the stored one on a folder that has one, else a new one,
-    written (create-only) with the study.
+def plan_of(study: Study, store: ResultStore) -> tuple[Study, list[PlanRow]]:
+    """The study and the plan to train into ``store``: the stored plan on a folder that has one,
+    else a new one, written (create-only) with the study.
 
     The stored plan is the source of truth: re-deriving it through Ray Tune's sampling on a
     machine with another Ray or numpy could draw other configurations. ``study`` must be the
-    stored study but for its :data:`~shaprl_ray.study.study.SCHEDULING_KEYS`.
+    stored study but for its :data:`~shaprl_ray.study.study.SCHEDULING_KEYS`; keys the folder
+    predates take the values it was made with (:func:`~shaprl_ray.study.study.resumed_study`).
     """
     if not store.has_plan():
         rows = build_plan(study)
         store.write_plan(study.to_toml(), rows)  # create-only: a plan that won a race is checked
-        return rows
+        return study, rows
     text = store.read_study_file()
     if text is None:  # a folder without its study (an import): the plan alone must match
         rows = build_plan(study)
         store.write_plan(study.to_toml(), rows)
-        return rows
-    stored = parse_study(tomllib.loads(text), source=f"{store.location}/{STUDY_FILE}")
-    for f in fields(Study):
-        if f.name not in SCHEDULING_KEYS and getattr(stored, f.name) != getattr(study, f.name):
-            raise StudyError(
-                f"{store.location}: holds a different study ({f.name} is {getattr(stored, f.name)!r} there, "
-                f"{getattr(study, f.name)!r} here); choose another --out"
-            )
+        return study, rows
+    study = resumed_study(text, study, store.location)
     rows = [PlanRow(**row) for row in store.read_plan_table().to_pylist()]  # type: ignore[typeddict-item]
     if build_plan(study) != rows:
         logger.warning(
@@ -465,7 +465,7 @@ def plan_of(study: Study, store: ResultStore) -> list[PlanRow]:
             "the stored plan is trained",
             store.location,
         )
-    return rows
+    return study, rows
 
 
 def version_drift(before: pa.Table, after: pa.Table) -> str | None:

@@ -1,16 +1,20 @@
 """One trial, top to bottom: train an SB3 agent in the source engine, evaluate it in both engines.
 
-:func:`run_trial` turns a plan row into a dataset row, in four stages: build the agent, train it,
+:func:`run_trial` turns a plan row into dataset rows, in four stages: build the agent, train it,
 evaluate its final deterministic policy in the source and the target engine, and optionally
-measure its physics sensitivity S(theta). It never raises for a problem of the trial itself (an
-SB3 error, a diverged policy): the row then says ``status = "failed"`` and ``error`` says why, and
-the study goes on. It knows nothing about Ray; the sweep runs it inside Tune trials, and it can be
-run alone::
+measure its physics sensitivity S(theta). With ``checkpoints`` it also evaluates the policy as it
+is at those training steps, in the same way (the same episodes and evaluation seeds as the final
+evaluation), from a callback inside training: one row per checkpoint, with its ``budget``, before
+the final row. Deterministic evaluation draws no random numbers, so the final row is the same with
+or without checkpoints. It never raises for a problem of the trial itself (an SB3 error, a diverged
+policy): the final row then says ``status = "failed"`` and ``error`` says why (the checkpoints it
+had passed keep their rows), and the study goes on. It knows nothing about Ray; the sweep runs it
+inside Tune trials, and it can be run alone::
 
     from shaprl_ray.study.plan import build_plan
     from shaprl_ray.study.study import load_study
     from shaprl_ray.training.trial import run_trial
-    row = run_trial(build_plan(load_study("smoke"))[0])
+    *curve, final = run_trial(build_plan(load_study("smoke"))[0], checkpoints=(64, 128, 192))
 
 The environments are those of the plan row's testbed (its ``source_env`` and ``target_env``),
 which the row records as ``testbed``. Two protocols (:data:`~shaprl_ray.vocab.PROTOCOLS`, the
@@ -31,7 +35,8 @@ study's ``protocol``):
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
 
@@ -65,8 +70,9 @@ def run_trial(
     model_dir: str | Path | None = None,
     sensitivity: SensitivityOptions | None = None,
     protocol: str = "fixed",
-) -> dict[str, Any]:
-    """Train and evaluate the trial of ``plan_row``; return its dataset row.
+    checkpoints: Sequence[int] = (),
+) -> list[dict[str, Any]]:
+    """Train and evaluate the trial of ``plan_row``; return its dataset rows, the final one last.
 
     :param plan_row: a row of :func:`shaprl_ray.study.plan.build_plan` (identity, Table 1 values, budgets)
     :param sb3: extra SB3 constructor arguments for this algorithm (the study's ``[sb3.<ALGO>]``)
@@ -76,13 +82,19 @@ def run_trial(
     :param sensitivity: also record S(theta) at the source physics with these settings
         (:mod:`shaprl_ray.training.policy_sensitivity`); None skips it
     :param protocol: ``"fixed"`` or ``"paper"`` (see the module docstring)
+    :param checkpoints: training steps, below ``train_steps``, at which the policy is also evaluated
+        (``fixed`` protocol only): a row each, before the final row
     """
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     if protocol not in PROTOCOLS:
         raise ValueError(f"unknown protocol {protocol!r}; expected one of {', '.join(PROTOCOLS)}")
+    early = sorted(c for c in checkpoints if c < int(plan_row["train_steps"]))
+    if early and protocol != "fixed":
+        raise ValueError(f"checkpoints need the fixed protocol, not {protocol!r}")
     testbed = env_testbed(plan_row["source_env"], plan_row["target_env"])
     row: dict[str, Any] = {
         **plan_row,
+        "budget": int(plan_row["train_steps"]),
         "testbed": testbed,
         "status": "ok",
         "error": None,
@@ -91,6 +103,7 @@ def run_trial(
         "twin_version": TWIN_VERSION if testbed == "twin" else None,
         **library_versions(),
     }
+    curve: list[dict[str, Any]] = []
     envs: list[VecEnv] = []
     try:
         # Ray's OMP_NUM_THREADS handling differs between versions; set torch's pool ourselves.
@@ -102,8 +115,9 @@ def run_trial(
             train_paper(model, row, envs[0])
             evaluate_paper(model, row, envs)
         else:
-            train(model, row)
-            evaluate(model, row, envs)
+            clock = Clock(start, cpu_start)
+            train(model, row, CheckpointEvaluation(early, row, curve, clock))
+            evaluate(model, row)
         if sensitivity is not None:
             measure_sensitivity(model, row, sensitivity)
         if model_dir is not None:
@@ -113,8 +127,57 @@ def run_trial(
     finally:
         for env in envs:
             env.close()
-    row["wall_s"] = time.perf_counter() - start
-    return row
+    row["wall_s"], row["cpu_s"] = time.perf_counter() - start, time.process_time() - cpu_start
+    return [*curve, row]
+
+
+@dataclass(frozen=True)
+class Clock:
+    """When the trial started: wall (``time.perf_counter``) and this process's CPU (``time.process_time``)."""
+
+    wall: float
+    cpu: float
+
+    def since(self) -> tuple[float, float]:
+        """(wall, CPU) seconds since the start."""
+        return time.perf_counter() - self.wall, time.process_time() - self.cpu
+
+
+class CheckpointEvaluation(BaseCallback):
+    """Evaluates the policy at each checkpoint during training, as :func:`evaluate` does at the end.
+
+    A row per checkpoint goes to ``rows``: the trial's row with ``budget`` = the steps trained so
+    far, its measurements, and its wall and CPU time so far; ``steps_per_s`` leaves the evaluations
+    out. A checkpoint's evaluation failing (a diverged policy) ends training with that error.
+
+    :param checkpoints: training steps at which to evaluate, increasing
+    :param row: the trial's row so far (identity, hyperparameters, versions)
+    :param rows: where the checkpoints' rows are appended
+    :param clock: the trial's start
+    """
+
+    def __init__(self, checkpoints: Sequence[int], row: Mapping[str, Any], rows: list[dict[str, Any]], clock: Clock):
+        super().__init__(verbose=0)
+        self.pending, self.row, self.rows, self.clock = list(checkpoints), row, rows, clock
+        self.evaluating_s = 0.0
+        """Wall seconds spent in checkpoint evaluations so far (not training)."""
+        self.train_start = 0.0
+
+    def _on_training_start(self) -> None:
+        self.train_start = time.perf_counter()
+
+    def _on_step(self) -> bool:
+        while self.pending and self.num_timesteps >= self.pending[0]:
+            budget = self.pending.pop(0)
+            began = time.perf_counter()
+            training_s = began - self.train_start - self.evaluating_s
+            row = {**self.row, "budget": budget, "steps_per_s": self.num_timesteps / max(training_s, 1e-9)}
+            _check_finite(self.model)
+            evaluate(self.model, row)
+            self.evaluating_s += time.perf_counter() - began
+            row["wall_s"], row["cpu_s"] = self.clock.since()
+            self.rows.append(row)
+        return True
 
 
 def build_agent(row: Mapping[str, Any], sb3: Mapping[str, Any], device: str, envs: list[VecEnv]) -> BaseAlgorithm:
@@ -141,11 +204,13 @@ def build_agent(row: Mapping[str, Any], sb3: Mapping[str, Any], device: str, env
     )
 
 
-def train(model: BaseAlgorithm, row: dict[str, Any]) -> None:
-    """Stage 2: train for the budget; a policy with non-finite parameters has diverged."""
+def train(model: BaseAlgorithm, row: dict[str, Any], checkpoints: CheckpointEvaluation | None = None) -> None:
+    """Stage 2: train for the budget (evaluating at the checkpoints on the way); a policy with
+    non-finite parameters has diverged. ``steps_per_s`` leaves the checkpoints' evaluations out."""
     train_start = time.perf_counter()
-    model.learn(total_timesteps=int(row["train_steps"]), progress_bar=False)
-    row["steps_per_s"] = model.num_timesteps / (time.perf_counter() - train_start)
+    model.learn(total_timesteps=int(row["train_steps"]), progress_bar=False, callback=checkpoints)
+    evaluating = checkpoints.evaluating_s if checkpoints is not None else 0.0
+    row["steps_per_s"] = model.num_timesteps / (time.perf_counter() - train_start - evaluating)
     _check_finite(model)
 
 
@@ -155,14 +220,17 @@ def _check_finite(model: BaseAlgorithm) -> None:
         raise FloatingPointError(f"diverged: non-finite policy parameters ({bad[0]})")
 
 
-def evaluate(model: BaseAlgorithm, row: dict[str, Any], envs: list[VecEnv]) -> None:
-    """Stage 3: the final deterministic policy's returns in the source and the target engine, and the gap."""
+def evaluate(model: BaseAlgorithm, row: dict[str, Any]) -> None:
+    """Stage 3: the deterministic policy's returns in fresh source and target environments seeded
+    with the trial's seed, and the gap (at the end of training, and at each checkpoint)."""
     source, target = engines_of(row["direction"])
     for side, engine in (("source", source), ("target", target)):
         eval_env = _vec_env(row["task"], engine, row["testbed"])
-        envs.append(eval_env)
-        eval_env.seed(int(row["seed"]))
-        _record_returns(model, row, side, eval_env)
+        try:
+            eval_env.seed(int(row["seed"]))
+            _record_returns(model, row, side, eval_env)
+        finally:
+            eval_env.close()
     row["gap"] = row["j_source"] - row["j_target"]
 
 
