@@ -266,45 +266,34 @@ def reproduction() -> str:
     return path.read_text().split("\n", 1)[1].strip()
 
 
-def _cell_cpu_s(cell: dict[str, float], train_steps: int, eval_episodes: int) -> float:
-    """CPU seconds of one trial from ``core_hours.json``'s per-cell figures (100k steps, 10 episodes)."""
-    return cell["train_s"] * train_steps / 100_000 + cell["eval_s_at_most"] * eval_episodes / 10
-
-
 def presets() -> str:
-    """Every preset: its grid, budget, trials, and CPU-hours estimated from the measured per-cell rates."""
+    """Every preset: its grid, budget, trials, and what it costs by the cost model (``shaprl plan``)."""
+    from shaprl_ray.study.cost import _duration, _hours, estimate
     from shaprl_ray.study.study import PRESETS, load_study
 
-    cells = (_results("core_hours") or {}).get("figures", {}).get("estimate_cpu_clock", {}).get("per_cell", {})
     lines = [
         "| preset | algorithms | tasks | directions | testbed, protocol | configs x seeds | steps, eval episodes "
-        "| trials | estimated CPU-hours |",
-        "|---|---|---|---|---|---|---|---:|---:|",
+        "| trials | core-hours | wall on 2 cores | wall on 64 cores |",
+        "|---|---|---|---|---|---|---|---:|---:|---:|---:|",
     ]
     for name in PRESETS:
         s = load_study(name)
-        keys = [f"{a}/{t}/{d}" for a in s.algorithms for t in s.tasks for d in s.directions]
-        per_trial = [_cell_cpu_s(cells[k], s.train_steps, s.eval_episodes) for k in keys if k in cells]
-        total = sum(per_trial) * s.configs * s.seeds / 3600
-        hours = (
-            (f"{total:,.0f}" if total >= 10 else f"{total:.2g}")
-            + (" (fixed budget's)" if s.protocol == "paper" else "")
-            + (" + S(θ)" if s.sensitivity.enabled else "")
-            if len(per_trial) == len(keys)
-            else "—"
-        )
+        two, many = estimate(s, cores=2), estimate(s, cores=64)
+        hours = ("—" if two.unpriced else _hours(two.cpu_h)) + (" (fixed budget's)" if s.protocol == "paper" else "")
         lines.append(
             f"| `{name}` | {', '.join(s.algorithms)} | {', '.join(s.tasks)} | {', '.join(s.directions)} | "
             f"{s.testbed}, {s.protocol} | {s.configs} x {s.seeds} | {s.train_steps:,}, {s.eval_episodes} | "
-            f"{s.n_trials:,} | {hours} |"
+            f"{s.n_trials:,} | {hours} | {_duration(two.wall_s)} | {_duration(many.wall_s)} |"
         )
     lines += [
         "",
-        "CPU-hours: each trial's training steps at its algorithm x task x source engine's measured rate plus its "
-        "evaluation episodes at the 1,000-step limit (`benchmarks/results/core_hours.json`, "
-        "`python benchmarks/bench_core_hours.py`), summed over the plan; one CPU core per trial, Ray's own "
-        "start-up not counted. The `paper` protocol stops early (cheaper) but evaluates 5 episodes every 10,000 "
-        "steps on the training environment (dearer), so its figure is the fixed budget's, not its own.",
+        "From `shaprl plan PRESET` (`shaprl_ray/study/cost.py`): each trial's training steps at its algorithm x task x "
+        "source engine's measured rate, plus an evaluation of `eval_episodes` episodes in each engine at every budget "
+        "(the checkpoints and the final one), each episode at the 1,000-step limit unless the rates hold measured "
+        "lengths; one core per trial, two trials on this 2-core machine at their measured speed beside each other. The "
+        "`paper` protocol stops early (cheaper) but evaluates 5 episodes every 10,000 steps on the training "
+        "environment (dearer), so its figure is the fixed budget's. Rates: `shaprl_ray/study/rates.json`, "
+        "`python benchmarks/rates.py`.",
     ]
     return "\n".join(lines)
 

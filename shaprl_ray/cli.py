@@ -46,6 +46,15 @@ def cmd_transfer(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_plan(args: argparse.Namespace) -> int:
+    from shaprl_ray.study.cost import estimate, plan_table
+    from shaprl_ray.study.study import load_study
+
+    study = load_study(args.study)
+    print(plan_table(study, estimate(study), estimate(study, cores=args.cores) if args.cores else None))
+    return 0
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     from shaprl_ray.study.study import load_study
 
@@ -230,6 +239,13 @@ def _report(p: argparse.ArgumentParser) -> None:
     p.add_argument("--validation", help="a `shaprl validate --out` folder: the report adds what it measured")
 
 
+def _plan(p: argparse.ArgumentParser) -> None:
+    p.add_argument("study", help="a preset (docs/studies.md lists them) or a .toml/.yaml study file")
+    p.add_argument(
+        "--cores", type=_positive, default=None, help="also the wall time on this many cores (default: this machine's)"
+    )
+
+
 def _sweep(p: argparse.ArgumentParser) -> None:
     p.add_argument("--study", required=True, help="a preset (docs/studies.md lists them) or a .toml/.yaml study file")
     p.add_argument("--out", required=True, help="output folder or URI (s3://...); rerun to resume")
@@ -323,6 +339,7 @@ COMMANDS: dict[str, Command] = {
     "import": ("translate another study's published results into a dataset", _import, cmd_import),
     "analyze": ("fit, validate and explain surrogates of a dataset; write a report", _analyze, cmd_analyze),
     "report": ("re-render report.html and figures of an analysis folder", _report, cmd_report),
+    "plan": ("what a study will cost before it runs: trials, core-hours, wall time, disk, memory", _plan, cmd_plan),
     "sweep": ("train a study's policies with Ray Tune (resumes where it stopped)", _sweep, cmd_sweep),
     "validate": ("train an analysis's selected configurations and random controls for real", _validate, cmd_validate),
     "sensitivity": ("S(theta): finite-difference physics sensitivity of a saved model", _sensitivity, cmd_sensitivity),

@@ -116,6 +116,8 @@ def test_a_sweep_folder_of_an_earlier_version_resumes(ray_local, tmp_path: Path)
     assert frame.drop(index=missing.stem)["shaprl_version"].isna().all()  # the old rows were not retrained
     assert frame.loc[missing.stem, "twin_version"] == TWIN_VERSION != "1"  # the analysis must not pool them
     assert (folder / "command.txt").read_text().count("\n") == 1
+    # The folder predates checkpoints: its resumed trial records the final budget only, as the others did.
+    assert len(read_results(folder, budget="all")) == 4 and (frame["budget"] == frame["train_steps"]).all()
 
 
 def test_a_uri_store_goes_through_the_same_code(tmp_path: Path) -> None:

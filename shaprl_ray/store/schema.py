@@ -86,6 +86,7 @@ COLUMNS: tuple[tuple[str, pa.DataType, bool, str], ...] = (
     ("sensitivity_json", pa.string(), True, "partial derivatives and noise of S(theta), JSON (optional)"),
     ("wall_s", pa.float64(), True, "wall time of the trial up to this row's measurement, seconds"),
     ("cpu_s", pa.float64(), True, "CPU time of the trial's process up to this row's measurement, seconds"),
+    ("eval_cpu_s", pa.float64(), True, "CPU time of this row's evaluation in both engines, seconds"),
     ("steps_per_s", pa.float64(), True, "training environment steps per second"),
     ("status", pa.string(), False, "ok, failed (the trial failed: data) or lost (infrastructure lost it: no data)"),
     ("error", pa.string(), True, "why a failed or lost trial has no measurement"),

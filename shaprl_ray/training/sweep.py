@@ -41,6 +41,7 @@ from ray import tune
 from shaprl_ray.common import TRACKED_LIBRARIES
 from shaprl_ray.errors import StudyError
 from shaprl_ray.store.results import ResultStore
+from shaprl_ray.study.cost import estimate
 from shaprl_ray.study.plan import PlanRow, build_plan
 from shaprl_ray.study.study import Resources, SensitivityOptions, Study, resumed_study
 from shaprl_ray.training.cluster import (
@@ -133,12 +134,21 @@ class SweepOutcome:
     ran: int
     wall_s: float
     lost: int = 0
+    cpu_h: float = 0.0
+    """CPU core-hours of the trials this run trained, measured (their rows' ``cpu_s``)."""
+    estimated_cpu_h: float | None = None
+    """What the cost model estimated for them before the run (:mod:`shaprl_ray.study.cost`)."""
 
     def line(self) -> str:
         lost = f"{self.lost} lost, " if self.lost else ""
+        cost = ""
+        if self.ran:
+            cost = f"; {self.cpu_h:.3g} core-hours measured"
+            if self.estimated_cpu_h:
+                cost += f" against {self.estimated_cpu_h:.3g} estimated ({self.cpu_h / self.estimated_cpu_h:.2f}x)"
         return (
             f"{self.ok + self.failed + self.lost}/{self.planned} trials have a row ({self.ok} ok, {self.failed} "
-            f"failed, {lost}{self.missing} missing); this run trained {self.ran} in {self.wall_s / 60:.1f} min"
+            f"failed, {lost}{self.missing} missing); this run trained {self.ran} in {self.wall_s / 60:.1f} min{cost}"
         )
 
 
@@ -413,6 +423,9 @@ def sweep(
                     lost = {**row, "provenance": PROVENANCE, "attempts": attempts[trial_id]}
                     store.write_lost_row(lost, attempts_cap_message(cap), "attempts")
             done = len(rows) - len(todo)
+            forecast = estimate(study, trials=todo) if todo else None
+            if forecast is not None:
+                print(f"shaprl sweep: estimate: {forecast.line()}", flush=True)
             ran = run_plan(longest_first(todo), store.location, TrialOptions.of(study), run, already_done=done)
             after = store.inventory()
     finally:
@@ -432,6 +445,23 @@ def sweep(
         missing=statuses.count(None),
         ran=ran,
         wall_s=time.perf_counter() - start,
+        cpu_h=_trained_cpu_s(before, after) / 3600,
+        estimated_cpu_h=forecast.cpu_h if forecast is not None and not forecast.unpriced else None,
+    )
+
+
+def _trained_cpu_s(before: pa.Table, after: pa.Table) -> float:
+    """CPU seconds of the trials that got a finished row between ``before`` and ``after``."""
+    old = set(zip(before.column("trial_id").to_pylist(), before.column("status").to_pylist(), strict=True))
+    return sum(
+        cpu or 0.0
+        for trial_id, status, cpu in zip(
+            after.column("trial_id").to_pylist(),
+            after.column("status").to_pylist(),
+            after.column("cpu_s").to_pylist(),
+            strict=True,
+        )
+        if status in ("ok", "failed") and (trial_id, status) not in old
     )
 
 

@@ -223,6 +223,7 @@ def _check_finite(model: BaseAlgorithm) -> None:
 def evaluate(model: BaseAlgorithm, row: dict[str, Any]) -> None:
     """Stage 3: the deterministic policy's returns in fresh source and target environments seeded
     with the trial's seed, and the gap (at the end of training, and at each checkpoint)."""
+    cpu = time.process_time()
     source, target = engines_of(row["direction"])
     for side, engine in (("source", source), ("target", target)):
         eval_env = _vec_env(row["task"], engine, row["testbed"])
@@ -232,6 +233,7 @@ def evaluate(model: BaseAlgorithm, row: dict[str, Any]) -> None:
         finally:
             eval_env.close()
     row["gap"] = row["j_source"] - row["j_target"]
+    row["eval_cpu_s"] = time.process_time() - cpu
 
 
 def _record_returns(model: BaseAlgorithm, row: dict[str, Any], side: str, env: VecEnv) -> None:

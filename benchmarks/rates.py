@@ -1,0 +1,164 @@
+"""Fold the benchmarks' measurements into the cost model's rates, ``shaprl_ray/study/rates.json``.
+
+``shaprl plan`` and ``shaprl sweep``'s estimate (:mod:`shaprl_ray.study.cost`) read that file, which
+ships with the package; this script writes it from the results files that the benchmarks wrote:
+
+==========================  ===========================================================================
+rates.json key              from
+==========================  ===========================================================================
+train_steps_per_cpu_s.sb3   ``core_hours.json``: training steps per CPU second, per algorithm/task/engine
+train_steps_per_cpu_s.sbx   SB3's rate times SBX's measured speed-up in the same run (``backends.json``)
+eval_steps_per_cpu_s        ``core_hours.json``: deterministic predict + step per CPU second
+episode_steps               mean evaluation episode lengths per task/engine in this project's committed
+                            studies (:data:`EPISODE_SOURCES`); the 1,000-step limit where none
+footprint                   ``footprint.json``: peak memory, model and row bytes, build and env CPU
+parallel                    ``concurrency.json``: 2 trials on 2 cores, each one's speed and CPU
+run_overhead_s              ``overhead.json``: Ray's start and shutdown
+worker_start_cpu_s          ``concurrency.json``: a trial actor's first imports
+trial_overhead_cpu_s        ``overhead.json``: the sweep's own work per trial
+==========================  ===========================================================================
+
+Usage::
+
+    python benchmarks/rates.py           # rewrite shaprl_ray/study/rates.json
+    python benchmarks/rates.py --check   # exit 1 if it differs from what the results files give
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[1]
+RESULTS = REPO / "benchmarks" / "results"
+RATES = REPO / "shaprl_ray" / "study" / "rates.json"
+#: Committed study rows whose evaluation episode lengths stand for "a study's" (relative to the repo).
+EPISODE_SOURCES: tuple[str, ...] = ()
+EPISODE_LIMIT = 1000
+
+
+def _load(name: str) -> dict[str, Any] | None:
+    path = RESULTS / f"{name}.json"
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def _origin(data: dict[str, Any] | None, name: str) -> dict[str, Any]:
+    if data is None:
+        return {"file": f"benchmarks/results/{name}.json", "missing": True}
+    machine = data.get("machine", {})
+    return {
+        "file": f"benchmarks/results/{name}.json",
+        "started": machine.get("started"),
+        "commit": (machine.get("git") or {}).get("commit"),
+        "cpu_model": machine.get("cpu_model"),
+        "nproc": machine.get("nproc"),
+    }
+
+
+def episode_steps() -> dict[str, float]:
+    """Mean evaluation episode length per ``task/engine`` over :data:`EPISODE_SOURCES`' rows."""
+    if not EPISODE_SOURCES:
+        return {}
+    import pandas as pd
+
+    from shaprl_ray.store.results import read_results
+    from shaprl_ray.vocab import engines_of
+
+    frame = pd.concat([read_results(REPO / s, budget="all") for s in EPISODE_SOURCES], ignore_index=True)
+    frame = frame[frame["status"] == "ok"]
+    lengths: dict[str, list[float]] = {}
+    for row in frame.itertuples():
+        source, target = engines_of(row.direction)
+        lengths.setdefault(f"{row.task}/{source}", []).append(row.ep_len_source)
+        lengths.setdefault(f"{row.task}/{target}", []).append(row.ep_len_target)
+    return {k: round(sum(v) / len(v), 1) for k, v in sorted(lengths.items())}
+
+
+def compose() -> dict[str, Any]:
+    """rates.json's content from the results files."""
+    core, footprint = _load("core_hours"), _load("footprint")
+    concurrency, overhead, backends = _load("concurrency"), _load("overhead"), _load("backends")
+    if core is None or footprint is None or concurrency is None or overhead is None:
+        raise SystemExit("rates: core_hours, footprint, concurrency and overhead results are all needed")
+    sb3 = {k: round(v["train_steps_per_cpu_s"], 2) for k, v in core["rates"].items()}
+    train = {"sb3": sb3}
+    if backends is not None:
+        ratios = backends["figures"]["ratio"]
+        train["sbx"] = {
+            k: round(v * ratios[k.rsplit("/", 1)[0]], 2) for k, v in sb3.items() if k.rsplit("/", 1)[0] in ratios
+        }
+    evaluation = {
+        f"{cell.rsplit('/', 1)[0]}/{engine}": round(r["cpu"], 2)
+        for cell, v in core["rates"].items()
+        for engine, r in v["eval_steps_per_s"].items()
+        if cell.endswith("/mujoco")  # the policy's evaluation rate in each engine, measured once per cell
+    }
+    cells = footprint["cells"]
+    env_cpu: dict[str, float] = {}
+    for key, c in cells.items():
+        task = key.split("/", 1)[1]
+        for engine, seconds in c["env_cpu_s"].items():
+            env_cpu.setdefault(f"{task}/{engine}", round(seconds, 4))
+    figures = concurrency["figures"]
+    steady = figures["worker_cpu_s_per_trial_steady"]
+    return {
+        "about": "measured rates of the cost model (shaprl_ray/study/cost.py); written by benchmarks/rates.py",
+        "sources": {
+            name: _origin(data, name)
+            for name, data in (
+                ("core_hours", core),
+                ("footprint", footprint),
+                ("concurrency", concurrency),
+                ("overhead", overhead),
+                ("backends", backends),
+            )
+        },
+        "train_steps_per_cpu_s": train,
+        "eval_steps_per_cpu_s": evaluation,
+        "episode_limit": EPISODE_LIMIT,
+        "episode_steps": episode_steps(),
+        "episode_sources": list(EPISODE_SOURCES),
+        "env_cpu_s": env_cpu,
+        "footprint": {
+            k: {
+                "peak_rss_mib": round(c["peak_rss_mib"], 1),
+                "model_bytes": c["model_bytes"],
+                "row_file_bytes": c["row_file_bytes"],
+                "row_bytes_per_checkpoint": round(c["row_bytes_per_checkpoint"], 1),
+                "transition_bytes": c["transition_bytes"],
+                "default_buffer_size": c["default_buffer_size"],
+                "build_cpu_s": round(c["build_cpu_s"], 4),
+            }
+            for k, c in cells.items()
+        },
+        "parallel": {
+            "slots": 2,
+            "per_trial_speed": round(figures["per_trial_speed_ratio"], 4),
+            "cpu_per_trial": round(steady["2"] / steady["1"], 4),
+        },
+        "run_overhead_s": round(overhead["figures"]["ray_startup_and_shutdown_s"], 2),
+        "worker_start_cpu_s": round(figures["actor_startup_cpu_s"]["1"], 2),
+        "trial_overhead_cpu_s": round(overhead["figures"]["per_trial_overhead_amortised_s"], 4),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    parser.add_argument("--check", action="store_true", help="exit 1 if rates.json is stale")
+    args = parser.parse_args(argv)
+    text = json.dumps(compose(), indent=1, sort_keys=True) + "\n"
+    if args.check:
+        if not RATES.is_file() or RATES.read_text() != text:
+            print(f"{RATES.relative_to(REPO)} is stale: python benchmarks/rates.py", file=sys.stderr)
+            return 1
+        return 0
+    RATES.write_text(text)
+    print(f"wrote {RATES.relative_to(REPO)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,116 @@
+"""The cost before the run: ``shaprl plan`` and the estimate ``shaprl sweep`` prints first."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from shaprl_ray.study.cost import estimate, load_rates, schedule
+from shaprl_ray.study.plan import build_plan
+from shaprl_ray.study.study import load_study, parse_study
+from shaprl_ray.vocab import engines_of
+
+
+def test_a_trial_is_its_training_plus_an_evaluation_per_budget_at_the_measured_rates() -> None:
+    rates = load_rates()
+    study = load_study("paper")
+    cost = estimate(study, cores=1)
+    assert cost.trials == 9600 and not cost.unpriced and cost.slots == 1
+    for cell in cost.cells:
+        source, target = engines_of(cell.direction)
+        train = study.train_steps / rates["train_steps_per_cpu_s"]["sb3"][f"{cell.algorithm}/{cell.task}/{source}"]
+        assert cell.train_cpu_s == pytest.approx(train)
+        episode = {e: rates["episode_steps"].get(f"{cell.task}/{e}", 1000) for e in (source, target)}
+        per_budget = sum(
+            study.eval_episodes * episode[e] / rates["eval_steps_per_cpu_s"][f"{cell.algorithm}/{cell.task}/{e}"]
+            for e in (source, target)
+        )
+        assert cell.eval_cpu_s == pytest.approx(4 * per_budget, rel=0.01)  # 4 budgets; + making the envs
+        assert cell.trial_cpu_s > cell.train_cpu_s + cell.eval_cpu_s
+    assert cost.cpu_h == pytest.approx(sum(c.trials * c.trial_cpu_s for c in cost.cells) / 3600)
+
+
+def test_checkpoints_cost_their_evaluations_and_nothing_else() -> None:
+    final_only = estimate(parse_study({"preset": "smoke", "checkpoints": [1.0]}), cores=1)
+    quarters = estimate(load_study("smoke"), cores=1)
+    for a, b in zip(final_only.cells, quarters.cells, strict=True):
+        assert b.train_cpu_s == a.train_cpu_s and b.eval_cpu_s == pytest.approx(4 * a.eval_cpu_s)
+
+
+def test_the_wall_time_is_a_longest_first_schedule_on_the_slots() -> None:
+    assert schedule([3, 3, 2, 2, 2], 2) == 7  # LPT: 3+2+2 and 3+2
+    assert schedule([5, 1, 1, 1], 3) == 5 and schedule([], 4) == 0
+    study = load_study("laptop")
+    one, eight = estimate(study, cores=1), estimate(study, cores=8)
+    assert eight.slots == 8 and one.cpu_h == pytest.approx(eight.cpu_h)  # a core of its own per trial
+    assert eight.wall_s < one.wall_s / 4
+
+
+def test_a_cell_without_a_measured_rate_is_named_not_guessed() -> None:
+    rates = dict(load_rates())
+    rates["train_steps_per_cpu_s"] = {
+        "sb3": {k: v for k, v in rates["train_steps_per_cpu_s"]["sb3"].items() if not k.startswith("SAC/Hopper/")}
+    }
+    study = parse_study({"preset": "smoke", "algorithms": ["PPO", "SAC"], "tasks": ["Hopper"]})
+    cost = estimate(study, cores=1, rates=rates)
+    assert sorted(cost.unpriced) == ["sb3 SAC/Hopper/mujoco", "sb3 SAC/Hopper/pybullet"]
+    assert {c.algorithm for c in cost.cells} == {"PPO"} and cost.trials == 2
+
+
+def test_memory_counts_the_replay_buffer_a_trial_fills() -> None:
+    rates = load_rates()
+    study = parse_study(
+        {
+            "preset": "smoke",
+            "algorithms": ["DDPG", "PPO"],
+            "tasks": ["Hopper"],
+            "train_steps": 5000,
+            "space": {"PPO": {"n_steps": [128]}},
+        }
+    )
+    cells = {c.algorithm: c for c in estimate(study, cores=1).cells}
+    ddpg, ppo = rates["footprint"]["DDPG/Hopper"], rates["footprint"]["PPO/Hopper"]
+    # DDPG's Table 1 buffer reaches 1e6 transitions, but 5,000 steps fill 5,000 of them.
+    assert cells["DDPG"].peak_mib == pytest.approx(ddpg["peak_rss_mib"] + 5000 * ddpg["transition_bytes"] / 2**20)
+    assert cells["PPO"].peak_mib == pytest.approx(ppo["peak_rss_mib"])
+
+
+def test_a_resumed_run_is_priced_for_the_trials_it_has_left() -> None:
+    study = load_study("laptop")
+    rows = build_plan(study)
+    left = estimate(study, cores=2, trials=rows[:10])
+    assert left.trials == 10 and left.cpu_h < estimate(study, cores=2).cpu_h / 5
+
+
+def _plan(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "shaprl_ray", "plan", *args], capture_output=True, text=True)
+
+
+@pytest.mark.parametrize("preset", ["paper", "laptop"])
+def test_shaprl_plan_prints_the_presets_trials_and_core_hours(preset) -> None:
+    out = _plan(preset, "--cores", "64")
+    assert out.returncode == 0, out.stderr
+    study = load_study(preset)
+    cost = estimate(study)
+    assert f"{study.n_trials:,} trials" in out.stdout
+    hours = (
+        f"{cost.cpu_h:,.0f}" if cost.cpu_h >= 100 else f"{cost.cpu_h:,.1f}" if cost.cpu_h >= 1 else f"{cost.cpu_h:.2f}"
+    )
+    assert f"CPU: {hours} core-hours" in out.stdout
+    assert "on 64 core(s)" in out.stdout and "memory:" in out.stdout and "disk:" in out.stdout
+
+
+def test_shaprl_plan_refuses_a_bad_study_as_sweep_does(tmp_path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text('algorithms = ["PPO", "TD4"]\n')
+    plan = _plan(str(bad))
+    sweep = subprocess.run(
+        [sys.executable, "-m", "shaprl_ray", "sweep", "--study", str(bad), "--out", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+    )
+    assert plan.returncode == sweep.returncode == 2
+    assert plan.stderr.replace("shaprl plan", "shaprl sweep") == sweep.stderr
+    assert len(plan.stderr.strip().splitlines()) == 1 and not (tmp_path / "o").exists()
