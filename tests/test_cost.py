@@ -114,3 +114,9 @@ def test_shaprl_plan_refuses_a_bad_study_as_sweep_does(tmp_path) -> None:
     assert plan.returncode == sweep.returncode == 2
     assert plan.stderr.replace("shaprl plan", "shaprl sweep") == sweep.stderr
     assert len(plan.stderr.strip().splitlines()) == 1 and not (tmp_path / "o").exists()
+
+
+def test_the_shipped_rates_are_the_benchmarks_results() -> None:
+    # rates.json is written from benchmarks/results/*.json by benchmarks/rates.py, never by hand.
+    check = subprocess.run([sys.executable, "benchmarks/rates.py", "--check"], capture_output=True, text=True)
+    assert check.returncode == 0, check.stderr
