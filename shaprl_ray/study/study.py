@@ -181,6 +181,18 @@ def parse_study(data: Mapping[str, Any], default_name: str = "study", source: st
         raise StudyError(f"{source}: {exc}") from None
 
 
+def stored_study(stored_text: str, where: str) -> Study:
+    """The study a folder stores (its ``study.toml``, at ``where``), keys it predates at their
+    :data:`LEGACY_VALUES` (its trials were made so)."""
+    try:
+        data = tomllib.loads(stored_text)
+    except tomllib.TOMLDecodeError as exc:
+        raise StudyError(f"{where}/study.toml: cannot parse: {' '.join(str(exc).split())}") from None
+    return parse_study(
+        {**{k: v for k, v in LEGACY_VALUES.items() if k not in data}, **data}, source=f"{where}/study.toml"
+    )
+
+
 def resumed_study(stored_text: str, study: Study, where: str) -> Study:
     """The study a run on a folder that stores ``stored_text`` (its ``study.toml``) trains: ``study``,
     with the keys the folder predates at their :data:`LEGACY_VALUES` (its trials were made so).
@@ -188,12 +200,8 @@ def resumed_study(stored_text: str, study: Study, where: str) -> Study:
     Raises :class:`StudyError` naming the first other key, scheduling keys aside
     (:data:`SCHEDULING_KEYS`), whose value differs: the folder holds a different study.
     """
-    try:
-        data = tomllib.loads(stored_text)
-    except tomllib.TOMLDecodeError as exc:
-        raise StudyError(f"{where}/study.toml: cannot parse: {' '.join(str(exc).split())}") from None
-    predated = {k: v for k, v in LEGACY_VALUES.items() if k not in data}
-    stored = parse_study({**predated, **data}, source=f"{where}/study.toml")
+    stored = stored_study(stored_text, where)
+    predated = [k for k in LEGACY_VALUES if k not in tomllib.loads(stored_text)]
     if predated:
         study = replace(study, **{k: getattr(stored, k) for k in predated})
     for f in fields(Study):
