@@ -57,10 +57,11 @@ TESTBEDS = ("twin", "pybullet-gym")
 #: ``fixed``: train exactly ``train_steps``, evaluate in fresh seeded environments; ``paper``: the
 #: paper script's training and evaluation (:mod:`shaprl_ray.training.trial`).
 PROTOCOLS = ("fixed", "paper")
-#: Where a row was made: its testbed, its budget (training steps and evaluation episodes) and, for
-#: a twin row, the twin's physics version. An analysis pools rows that differ in one of these only
-#: when asked, and then as a categorical feature (:mod:`shaprl_ray.analysis.pooling`).
-POOL_KEYS = ("testbed", "budget", "twin_version")
+#: Where a row was made: its testbed, its trial's training budget (``train_budget``: training steps
+#: and evaluation episodes; not the ``budget`` column, a checkpoint's steps) and, for a twin row, the
+#: twin's physics version. An analysis pools rows that differ in one of these only when asked, and
+#: then as a categorical feature (:mod:`shaprl_ray.analysis.pooling`).
+POOL_KEYS = ("testbed", "train_budget", "twin_version")
 HYPERPARAMETERS = (
     "learning_rate",
     "gamma",

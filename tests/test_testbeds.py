@@ -252,9 +252,9 @@ def test_budgets_and_twin_versions_are_refused_too_and_unknown_is_never_a_versio
     same = rows.assign(twin_version=["2", "2", None])
     assert set(pool(same, ("testbed",))["twin_version"]) == {"2", "n/a"}
     budgets = rows.iloc[:2].assign(train_steps=[100_000, 5_000], twin_version="2")
-    with pytest.raises(DatasetError, match=r"different budgets: 100,000 steps x 10 episodes \(1 rows\), 5,000"):
+    with pytest.raises(DatasetError, match=r"different train_budgets: 100,000 steps x 10 episodes \(1 rows\), 5,000"):
         pool(budgets)
-    assert pool(budgets, ("budget",))["budget"].nunique() == 2
+    assert pool(budgets, ("train_budget",))["train_budget"].nunique() == 2
     with pytest.raises(DatasetError, match="cannot pool"):
         pool(rows, ("seed",))
 

@@ -153,6 +153,24 @@ class AnalysisOptions:
     include_validation: bool = field(
         default=False, metadata=_flag("analyse the rows of `shaprl validate` too", action="store_true")
     )
+    budget: int | None = field(
+        default=None,
+        metadata=_flag(
+            "analyse the rows measured at this many training steps (a checkpoint) (default: each trial's final row)",
+            metavar="STEPS",
+            type=int,
+        ),
+    )
+    """The budget (training steps) of the rows the surrogates are fitted on; None: each trial's final row."""
+    learning: bool = field(
+        default=True,
+        metadata=_flag(
+            "skip the algorithm scopes at the dataset's other budgets (the importance's learning curve)",
+            flag="--no-learning",
+            action="store_false",
+        ),
+    )
+    """Where the rows have several budgets: also fit each algorithm scope at every other budget."""
     """Whether rows of kind ``validation`` enter the analysis beside the study's rows."""
     pool: tuple[str, ...] = field(
         default=(),
@@ -187,6 +205,8 @@ class AnalysisOptions:
                 raise ShaprlError(f"{name}: {getattr(self, name)} is too small")
         if not 1 <= self.forest_repeats <= self.repeats:
             raise ShaprlError(f"forest_repeats: {self.forest_repeats} is not between 1 and repeats ({self.repeats})")
+        if self.budget is not None and self.budget < 1:
+            raise ShaprlError(f"budget: {self.budget} training steps; a budget is at least 1")
         if self.permutations < 2 or self.null_permutations < 2:
             raise ShaprlError("permutations and null_permutations: at least 2 each (a null needs a spread)")
 
@@ -215,7 +235,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             f.metadata["flag"] or f"--{f.name.replace('_', '-')}",
             dest=_dest(owner, f.name),
             default=default,
-            help=f"{f.metadata['help']}" + ("" if kwargs.get("action") == "store_false" else f" (default: {shown})"),
+            help=f"{f.metadata['help']}"
+            + ("" if kwargs.get("action") == "store_false" or default is None else f" (default: {shown})"),
             **kwargs,
         )
 

@@ -30,7 +30,7 @@ import os
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import asdict, replace
+from dataclasses import asdict, dataclass, replace
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -39,6 +39,7 @@ import numpy as np
 import pandas as pd
 
 from shaprl_ray.analysis.explanation import MATCHED, PATH_DEPENDENT
+from shaprl_ray.analysis.learning import learning_curves, rank_agreement
 from shaprl_ray.analysis.options import AnalysisOptions
 from shaprl_ray.analysis.pooling import pool
 from shaprl_ray.analysis.practice import StageResult, assemble
@@ -48,7 +49,9 @@ from shaprl_ray.analysis.selection import effective_spaces, space_record
 from shaprl_ray.analysis.sensitivity_relation import sensitivity_relation
 from shaprl_ray.analysis.summary import (
     SENSITIVITY_DIR,
+    BudgetRanking,
     FailureRate,
+    LearningSection,
     LrGammaGrid,
     OptionsRecord,
     PracticeSection,
@@ -65,7 +68,7 @@ from shaprl_ray.analysis.targets import TARGETS, get_target, reference_returns, 
 from shaprl_ray.common import TRACKED_LIBRARIES
 from shaprl_ray.errors import DatasetError
 from shaprl_ray.store.results import read_results
-from shaprl_ray.vocab import CONTEXT, TABLE1, Range
+from shaprl_ray.vocab import CONTEXT, TABLE1, Range, applicable
 
 logger = logging.getLogger(__name__)
 
@@ -99,16 +102,21 @@ METHODS = {
 
 
 def load(
-    dataset: str | os.PathLike, target: str, include_validation: bool = False, pool_keys: tuple[str, ...] = ()
+    dataset: str | os.PathLike,
+    target: str,
+    include_validation: bool = False,
+    pool_keys: tuple[str, ...] = (),
+    budget: int | None = None,
 ) -> tuple[pd.DataFrame, pd.Series, list[Skipped], list[FailureRate]]:
     """The usable rows of ``dataset`` and their target, the rows left out and why, and the failure rates.
 
     Usable: row kind ``study`` (and ``validation`` with ``include_validation``), status ``ok`` and
-    a finite target. Raises :class:`DatasetError` when a required column is empty or nothing
-    usable is left.
+    a finite target, at ``budget`` training steps (None: each trial's final row). Raises
+    :class:`DatasetError` when a required column is empty, no row has that budget (naming the
+    budgets there are), or nothing usable is left.
     """
     get_target(target)
-    frame = read_results(dataset)
+    frame = read_results(dataset, budget="final" if budget is None else budget)
     missing = [c for c in REQUIRED if c not in frame.columns or (len(frame) and frame[c].isna().all())]
     if missing:
         raise DatasetError(f"dataset {dataset} lacks column(s) {missing}")
@@ -289,6 +297,131 @@ def _practice_inputs(p: Prepared, final: dict[str, Any], folds_out: list[dict[st
     return final["model"], fold_models, oof, mean_abs_shap, final["returns"]
 
 
+@dataclass(frozen=True)
+class Fitted:
+    """An algorithm scope's fits, kept for comparing budgets: its full-data and fold models' mean |SHAP|."""
+
+    prepared: Prepared
+    importance: np.ndarray
+    fold_importance: list[np.ndarray]
+    result: ScopeResult
+
+
+#: How an algorithm scope fitted at another budget is named among the scopes (``PPO@25000``).
+AT_BUDGET = "{scope}@{budget}"
+
+
+def prepare_budgets(
+    dataset: str | os.PathLike,
+    frame: pd.DataFrame,
+    options: AnalysisOptions,
+    spaces: dict[str, dict[str, Range]],
+    skipped: list[Skipped],
+) -> tuple[list[int], list[Prepared]]:
+    """The budgets the dataset's trials were measured at, and (with ``options.learning``) each
+    algorithm scope prepared at every budget but the analysed one: no selections, interactions or
+    practitioner's stage there, only the scores and the ranking with its intervals and nulls.
+
+    Rows of trials with different ``train_steps`` have no common final budget: then nothing is
+    prepared, and ``skipped`` says why.
+    """
+    steps = sorted(set(frame["train_steps"]))
+    budgets = sorted(set(read_results(dataset, budget="all")["budget"])) if len(steps) == 1 else []
+    if len(steps) > 1:
+        skipped.append(Skipped(what="learning curves", why=f"the trials' budgets differ ({steps})"))
+    analysed = options.budget if options.budget is not None else (steps[0] if steps else None)
+    prepared: list[Prepared] = []
+    if len(budgets) < 2 or not options.learning:
+        return budgets if len(budgets) > 1 else [], prepared
+    lean = replace(options, interaction_rows=0)
+    for budget in budgets:
+        if budget == analysed:
+            continue
+        rows, y, _, _ = load(dataset, options.target, options.include_validation, options.pool, budget)
+        for scope in scopes_of(rows, ("algorithm",))[0]:
+            name = AT_BUDGET.format(scope=scope.name, budget=budget)
+            p = prepare(replace(scope, name=name), rows, y, lean, spaces)
+            if isinstance(p, Skipped):
+                skipped.append(p)
+                continue
+            p.candidates.clear()
+            p.data.candidates.clear()
+            p.data.returns.clear()
+            p.data.interactions = False
+            prepared.append(p)
+    return budgets, prepared
+
+
+def learning_section(
+    dataset: str | os.PathLike,
+    frame: pd.DataFrame,
+    budgets: list[int],
+    fitted: dict[str, Fitted],
+    options: AnalysisOptions,
+) -> LearningSection | None:
+    """Learning curves over ``budgets`` and, per algorithm, its ranking at each budget against the
+    final one's (:mod:`~shaprl_ray.analysis.learning`); None with fewer than two budgets."""
+    if len(budgets) < 2:
+        return None
+    final_budget, analysed = budgets[-1], options.budget if options.budget is not None else budgets[-1]
+    every = pd.concat(
+        [load(dataset, options.target, options.include_validation, options.pool, b)[0] for b in budgets],
+        ignore_index=True,
+    )
+    rankings, agreement = [], []
+    for algorithm in algorithms_in(frame):
+        at = {
+            b: fitted.get(algorithm if b == analysed else AT_BUDGET.format(scope=algorithm, budget=b)) for b in budgets
+        }
+        for b, fit in at.items():
+            if fit is not None:
+                score = fit.result.score
+                rankings.append(
+                    BudgetRanking(
+                        scope=algorithm,
+                        budget=b,
+                        n_configs=score.n_configs,
+                        cv_r2=score.cv_r2,
+                        cv_r2_low=score.cv_r2_low,
+                        cv_r2_high=score.cv_r2_high,
+                        p_permutation=score.p_permutation,
+                        informative=score.informative,
+                        ranking=fit.result.ranking,
+                    )
+                )
+        final = at[final_budget]
+        if final is None:
+            continue
+        names = list(final.prepared.data.features.names)
+        hyper = [names.index(h) for h in applicable(algorithm) if h in names]
+        for b, fit in at.items():
+            if fit is None or b == final_budget or len(fit.fold_importance) != len(final.fold_importance):
+                continue
+            d = fit.prepared.data
+            held_out = float(np.mean([len(np.unique(d.groups[test])) for r in d.folds for _, test in r])) / len(
+                np.unique(d.groups)
+            )
+            agreement.append(
+                rank_agreement(
+                    algorithm,
+                    b,
+                    final_budget,
+                    [names[i] for i in hyper],
+                    (fit.importance[hyper], np.stack(fit.fold_importance)[:, hyper]),
+                    (final.importance[hyper], np.stack(final.fold_importance)[:, hyper]),
+                    held_out,
+                    alpha=options.alpha,
+                )
+            )
+    return LearningSection(
+        budgets=budgets,
+        analysed_budget=analysed,
+        curves=learning_curves(every, options.target),
+        rankings=rankings,
+        agreement=agreement,
+    )
+
+
 def run_analysis(
     dataset: str | os.PathLike, out: str | os.PathLike, options: AnalysisOptions = AnalysisOptions()
 ) -> Summary:
@@ -299,7 +432,9 @@ def run_analysis(
     t0, cpu0 = time.perf_counter(), time.process_time()
     timing: dict[str, float] = {}
     target = get_target(options.target)
-    frame, y, skipped, failures = load(dataset, options.target, options.include_validation, options.pool)
+    frame, y, skipped, failures = load(
+        dataset, options.target, options.include_validation, options.pool, options.budget
+    )
     out = Path(out)
     (out / "shap").mkdir(parents=True, exist_ok=True)
     scopes, skipped_scopes = scopes_of(frame, options.scopes)
@@ -316,15 +451,18 @@ def run_analysis(
     if not prepared:
         raise DatasetError("no scope has enough configurations to fit and cross-validate a surrogate")
     skipped += prepare_practice(prepared, frame, options)
+    budgets, at_budgets = prepare_budgets(dataset, frame, options, spaces, skipped)
     orientation = {name: get_target(name).lower_is_better for name in TARGETS} | {"j_source": False}
     timing["prepare"] = time.perf_counter() - t0
 
     t = time.perf_counter()
     B, N = options.permutations, options.null_permutations
-    with Runner({p.scope.name: p.data for p in prepared}, options.surrogate.threads) as runner:
-        # Queue everything before waiting for anything: the biggest scope's tasks first.
+    everything = [*prepared, *at_budgets]
+    with Runner({p.scope.name: p.data for p in everything}, options.surrogate.threads) as runner:
+        # Queue everything before waiting for anything: the biggest scope's tasks first, the other
+        # budgets' last.
         pending: dict[str, dict[str, Callable[[], list[Any]]]] = {}
-        for p in prepared:
+        for p in everything:
             name, d = p.scope.name, p.data
             pending[name] = {
                 "final": runner.submit("final fits", final_task, [(name,)]),
@@ -340,7 +478,9 @@ def run_analysis(
             }
         results: list[ScopeResult] = []
         stages: dict[str, Callable[[], list[StageResult]]] = {}
-        for p in prepared:
+        fitted: dict[str, Fitted] = {}
+        analysed = {p.scope.name for p in prepared}
+        for p in everything:
             name, wait = p.scope.name, pending[p.scope.name]
             draws = wait["nulls"]()
             nulls = {f: draws[i * N : (i + 1) * N] for i, f in enumerate(p.data.features.names)}
@@ -350,7 +490,11 @@ def run_analysis(
                 stages[name] = runner.submit(
                     "practitioner's stage", practice_task, [(name, options.target, orientation, *inputs)]
                 )
-            results.append(finish_scope(p, final, folds_out, wait["permutation"](), nulls, options, out))
+            result = finish_scope(p, final, folds_out, wait["permutation"](), nulls, options, out)
+            if p.scope.scope_type == "algorithm":
+                fitted[name] = Fitted(p, final["importance"], [f["importance"] for f in folds_out], result)
+            if name in analysed:
+                results.append(result)
             timing[f"scope {name} done"] = time.perf_counter() - t
         practice: PracticeSection | None = None
         if stages:
@@ -390,6 +534,7 @@ def run_analysis(
             include_validation=options.include_validation,
             pessimism=options.pessimism,
             region_share=options.region_share,
+            budget=options.budget,
         ),
         surrogates=[r.score for r in results],
         rankings={r.score.scope: r.ranking for r in results},
@@ -406,6 +551,7 @@ def run_analysis(
         space_source=space_source,
         failures=failures,
         practice=practice,
+        learning=learning_section(dataset, frame, budgets, fitted, options),
     )
     timing["analysis"] = time.perf_counter() - t0
     timing["total"] = time.perf_counter() - t0

@@ -5,7 +5,8 @@ difference between the setups as if it were the hyperparameters'.
 :func:`pool` labels every row with the keys of :data:`~shaprl_ray.vocab.POOL_KEYS`:
 
 - ``testbed``: ``twin`` or ``pybullet-gym`` (the row's own column);
-- ``budget``: ``"<train_steps> steps x <eval_episodes> episodes"``;
+- ``train_budget``: ``"<train_steps> steps x <eval_episodes> episodes"`` (the trial's; a checkpoint's
+  ``budget`` column is another thing: an analysis reads one budget's rows);
 - ``twin_version``: a twin row's physics version from its ``twin_version`` column where the
   dataset has one, ``"unknown"`` where it is null or absent (never taken for a known version),
   ``"n/a"`` for rows of the other testbed, whose PyBullet side is no twin.
@@ -36,7 +37,7 @@ def labels(frame: pd.DataFrame) -> pd.DataFrame:
     def count(v: Any) -> str:
         return "?" if pd.isna(v) else f"{int(v):,}"
 
-    budget = [
+    train_budget = [
         f"{count(s)} steps x {count(e)} episodes"
         for s, e in zip(frame["train_steps"], frame["eval_episodes"], strict=True)
     ]
@@ -48,7 +49,7 @@ def labels(frame: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(
         {
             "testbed": frame["testbed"].astype(str),
-            "budget": pd.Series(budget, index=frame.index, dtype=object),
+            "train_budget": pd.Series(train_budget, index=frame.index, dtype=object),
             "twin_version": version.where(twin, NOT_A_TWIN),
         },
         index=frame.index,

@@ -86,6 +86,8 @@ class ScopeData:
     forest_repeats: int
     seed: int
     interaction_rows: int | None = None
+    interactions: bool = True
+    """Whether an algorithm scope's full-data fit explains interactions too (not at the other budgets)."""
     candidates: dict[str, pd.DataFrame] = field(default_factory=dict)
     """Per algorithm, the candidates' design matrix (candidate x context, context fastest)."""
     returns: dict[str, np.ndarray] = field(default_factory=dict)
@@ -178,7 +180,7 @@ def final_task(scope: str) -> dict[str, Any]:
     model = fit_catboost(d.X, d.y, d.features, d.params)
     result = shap_values(model, d.X, d.features)
     out: dict[str, Any] = {"model": model, "shap": result, "importance": importance(result)}
-    if d.scope_type == "algorithm":
+    if d.scope_type == "algorithm" and d.interactions:
         idx = subsample(len(d.X), d.interaction_rows, d.seed)
         out["interaction_rows"] = idx
         out["interactions"] = shap_interactions(model, d.X.iloc[idx].reset_index(drop=True), d.features)

@@ -555,6 +555,77 @@ class OptionsRecord(Record):
     include_validation: bool = False
     pessimism: float = 0.0
     region_share: float = 0.0
+    budget: int | None = None
+    """The budget (training steps) of the analysed rows; None: each trial's final row."""
+
+
+class CurvePoint(Record):
+    """One point of a learning curve: a quantity over the configurations of one algorithm x context
+    at one budget (each configuration its seeds' mean)."""
+
+    algorithm: str
+    context: str
+    """``task/direction``."""
+    budget: Count
+    """Training steps."""
+    quantity: str
+    """``j_source``, ``j_target``, ``gap`` or the analysis's target."""
+    n_configs: Count
+    median: Number
+    q25: Number
+    q75: Number
+
+
+class BudgetRanking(Record):
+    """One algorithm scope fitted at one budget: its score and its hyperparameters' ranking."""
+
+    scope: str
+    """The algorithm."""
+    budget: Count
+    n_configs: Count
+    cv_r2: Number
+    cv_r2_low: Number = None
+    cv_r2_high: Number = None
+    p_permutation: Number = None
+    informative: bool
+    ranking: list[RankingEntry]
+
+
+class RankAgreement(Record):
+    """Whether an algorithm's hyperparameter ranking at a budget agrees with the final budget's.
+
+    ``tau`` is Kendall's tau between the two budgets' mean |SHAP| of the algorithm's hyperparameters
+    (full-data surrogates); its interval is the delete-d jackknife over the paired fold models (the
+    same held-out configurations at both budgets); ``p_null`` is the exact probability of a tau at
+    least this large between two unrelated rankings of as many hyperparameters.
+    """
+
+    scope: str
+    budget: Count
+    final_budget: Count
+    features: list[str]
+    tau: Number
+    tau_low: Number
+    tau_high: Number
+    p_null: Number
+    top_same: bool
+    """The top hyperparameter is the same at both budgets."""
+    agrees: bool
+    """``p_null <= alpha`` and the same top hyperparameter: the budget is a cheap pilot of the final one."""
+
+
+class LearningSection(Record):
+    """What changes over training, where the dataset has rows at several budgets (checkpoints)."""
+
+    budgets: list[int]
+    """The budgets (training steps) the rows were measured at."""
+    analysed_budget: Count
+    """The budget the rest of the summary is at."""
+    curves: list[CurvePoint]
+    rankings: list[BudgetRanking] = Field(default_factory=list)
+    """Each algorithm scope at each budget (empty with ``--no-learning``)."""
+    agreement: list[RankAgreement] = Field(default_factory=list)
+    """Each budget's ranking against the final budget's, per algorithm."""
 
 
 class Provenance(Record):
@@ -590,6 +661,9 @@ class Summary(Record):
     failures: list[FailureRate] = Field(default_factory=list)
     practice: PracticeSection | None = None
     """The practitioner's questions (:mod:`~shaprl_ray.analysis.practice`); None where the stage did not run."""
+    learning: LearningSection | None = None
+    """Learning curves and the importance at every budget (:mod:`~shaprl_ray.analysis.learning`);
+    None where the rows have one budget."""
     timing: dict[str, float] = Field(default_factory=dict)
     """Wall times, seconds (the only part that differs between two runs of the same analysis)."""
 

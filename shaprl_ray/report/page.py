@@ -37,6 +37,7 @@ from shaprl_ray.common import TRACKED_LIBRARIES
 from shaprl_ray.report.figures import Figure, draw
 from shaprl_ray.report.findings import QUESTIONS, findings, fmt, g, hp_value, interval, trust, unit
 from shaprl_ray.report.interactive import FILTER_SCRIPT, figure_divs, plotly_script
+from shaprl_ray.report.learning import draw_learning
 from shaprl_ray.report.markdown import PRACTICE_MARKDOWN, readme_tables, worth_tuning
 from shaprl_ray.vocab import ALGORITHMS, HYPERPARAMETERS
 
@@ -217,6 +218,8 @@ def sections(
     ]
     if "testbeds" in figures:
         out.append(("testbeds", "Testbeds side by side"))
+    if "learning_curves" in figures:
+        out.append(("learning", "Over training"))
     if has_sensitivity:
         out.append(("sensitivity", "Physics sensitivity S(θ)"))
     if practice_html:
@@ -267,7 +270,7 @@ def render_report(
         render_report(read_summary(out / SENSITIVITY_DIR), out / SENSITIVITY_DIR)
     if practice_html is None:
         practice_html = render_practice(summary, out)  # "" when the analysis ran no practice stage
-    figures = draw(summary, out)
+    figures = {**draw(summary, out), **draw_learning(summary, out)}
     has_sensitivity = summary.sensitivity is not None and (out / "sensitivity.parquet").exists()
     alpha = summary.options.alpha
     failure_bins, failure_rows = failure_table(summary)

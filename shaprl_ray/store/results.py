@@ -243,10 +243,12 @@ class ResultStore:
         ``results/<trial_id>.parquet`` in one atomic write; return its path."""
         if not rows or len({r["trial_id"] for r in rows}) != 1:
             raise ValueError("write_trial takes the rows of one trial")
-        if rows[-1]["budget"] != rows[-1]["train_steps"]:
+        table = validate_rows(rows)
+        budget, steps = table.column("budget")[-1].as_py(), table.column("train_steps")[-1].as_py()
+        if budget != steps:
             raise ValueError(f"{rows[-1]['trial_id']}: the last row must be the final one (budget = train_steps)")
         path = self.row_path(rows[0]["trial_id"])
-        self.put(path, _parquet_bytes(validate_rows(rows)))
+        self.put(path, _parquet_bytes(table))
         return path
 
     def write_rows(self, rows: Iterable[Mapping[str, Any]], name: str) -> str:

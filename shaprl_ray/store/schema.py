@@ -150,6 +150,9 @@ RENAMED = {"kind": "row_kind"}
 #: Columns added since the first release, as a file written before them reads: the column's value
 #: for a row of shaprl-ray's own (provenance ``shaprl-ray``), and null for an imported row.
 ADDED_WITH_DEFAULT = {"twin_version": "1"}  # 0.1.0 trained in the first twin
+#: Columns that, where a row lacks them, take another column's value: a row without a ``budget``
+#: is its trial's final row (written before checkpoints, or by a writer that has none).
+DEFAULT_FROM = {"budget": "train_steps"}
 #: The categorical columns and their vocabulary.
 CATEGORIES = {
     "algorithm": ALGORITHMS,
@@ -224,7 +227,10 @@ def validate_rows(rows: Iterable[Mapping[str, Any]]) -> pa.Table:
         if extra:
             raise DatasetError(f"row {i}: unknown column(s) {sorted(extra)}")
         for name in COLUMN_NAMES:
-            columns[name].append(to_python(row.get(name)))
+            value = row.get(name)
+            if value is None and name in DEFAULT_FROM:
+                value = row.get(DEFAULT_FROM[name])
+            columns[name].append(to_python(value))
     for field in SCHEMA:
         if not field.nullable and any(v is None for v in columns[field.name]):
             raise DatasetError(f"column '{field.name}' must not be null")
@@ -275,8 +281,9 @@ def migrate(table: pa.Table) -> pa.Table:
         table = _derive_error_kind(table)
     if "testbed" not in table.column_names:
         table = _add_testbed(table)
-    if "budget" not in table.column_names and "train_steps" in table.column_names:
-        table = table.append_column("budget", table.column("train_steps"))  # a row per trial: the final
+    for name, source in DEFAULT_FROM.items():
+        if name not in table.column_names and source in table.column_names:
+            table = table.append_column(name, table.column(source))
     columns, fields = [], []
     for field in SCHEMA:
         if field.name in table.column_names:
