@@ -48,6 +48,8 @@ def test_checkpoints_outside_the_budget_or_out_of_order_are_refused(checkpoints,
 def test_the_paper_protocol_keeps_its_own_evaluation_schedule() -> None:
     with pytest.raises(StudyError, match="checkpoints: the paper protocol"):
         parse_study({"preset": "paper-original", "checkpoints": [0.5, 1.0]})
+    # The fixed protocol's default checkpoints are not the paper protocol's: a study that names none gets none.
+    assert parse_study({"protocol": "paper", "testbed": "pybullet-gym"}).budgets == (100_000,)
 
 
 def test_checkpoints_round_trip_through_the_stored_study() -> None:

@@ -175,6 +175,14 @@ def parse_study(data: Mapping[str, Any], default_name: str = "study", source: st
         base = _merge(base, _preset(preset))
     base["name"] = default_name  # a study is named after its file unless it says otherwise
     merged = _merge(base, data)
+    if (
+        merged.get("protocol") == "paper"
+        and "checkpoints" not in data
+        and "checkpoints" not in _preset(preset or "paper")
+    ):
+        # The paper's script evaluates on its own schedule: the fixed protocol's default checkpoints
+        # do not apply to it unless the study names some (which is then refused).
+        merged["checkpoints"] = [1.0]
     try:
         return _validate(merged)
     except StudyError as exc:
