@@ -175,11 +175,8 @@ def parse_study(data: Mapping[str, Any], default_name: str = "study", source: st
         base = _merge(base, _preset(preset))
     base["name"] = default_name  # a study is named after its file unless it says otherwise
     merged = _merge(base, data)
-    if (
-        merged.get("protocol") == "paper"
-        and "checkpoints" not in data
-        and "checkpoints" not in _preset(preset or "paper")
-    ):
+    named = "checkpoints" in data or (preset is not None and "checkpoints" in _preset(preset))
+    if merged.get("protocol") == "paper" and not named:
         # The paper's script evaluates on its own schedule: the fixed protocol's default checkpoints
         # do not apply to it unless the study names some (which is then refused).
         merged["checkpoints"] = [1.0]
