@@ -1,7 +1,8 @@
 """How good is ``shaprl plan``'s estimate? Measured core-hours and wall time of whole studies against it.
 
 For each preset named (default ``smoke`` and ``laptop``) the script prints the cost model's estimate
-on this machine's cores, runs the study with ``shaprl sweep``'s own code into a fresh folder, and
+on this machine's cores, runs the study with ``shaprl sweep``'s own code into a fresh folder
+(kept under ``--runs``), and
 compares: the measured CPU core-hours (the rows' ``cpu_s``: what the trials' processes used) and
 wall time against the estimate's. Studies already run elsewhere can be added without re-running
 them (``--folder DIR``: a finished study folder; its rows' CPU is compared with the estimate of its
@@ -17,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -36,17 +36,18 @@ def _measured_cpu_h(folder: str | Path) -> tuple[float, int]:
     return float(done["cpu_s"].sum()) / 3600, len(done)
 
 
-def run_preset(name: str) -> dict[str, Any]:
+def run_preset(name: str, runs: Path) -> dict[str, Any]:
+    """Run preset ``name`` into a fresh folder under ``runs`` (kept: ``--folder`` compares it again)."""
     from shaprl_ray.training.sweep import RunOptions, sweep
 
     study = load_study(name)
     forecast = estimate(study)
-    with tempfile.TemporaryDirectory(prefix=f"bench-plan-{name}-") as out:
-        start = time.perf_counter()
-        summary = sweep(study, out, RunOptions(progress="off"))
-        wall = time.perf_counter() - start
-        cpu_h, trials = _measured_cpu_h(out)
-    return _compare(name, study, forecast, cpu_h, trials, wall, summary.ok, summary.failed)
+    out = runs / f"{name}-{time.strftime('%Y%m%dT%H%M%S')}"
+    start = time.perf_counter()
+    summary = sweep(study, out, RunOptions(progress="off"))
+    wall = time.perf_counter() - start
+    cpu_h, trials = _measured_cpu_h(out)
+    return {**_compare(name, study, forecast, cpu_h, trials, wall, summary.ok, summary.failed), "folder": str(out)}
 
 
 def from_folder(folder: str) -> dict[str, Any]:
@@ -94,9 +95,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--presets", default="smoke,laptop", help="presets to run (comma-separated; '' for none)")
     parser.add_argument("--folder", action="append", default=[], help="a finished study folder to compare too")
+    parser.add_argument("--runs", default="runs/bench-plan", help="where the presets' study folders go (kept)")
     args = parser.parse_args()
     machine = machine_info()
-    results = [run_preset(name) for name in args.presets.split(",") if name]
+    results = [run_preset(name, Path(args.runs)) for name in args.presets.split(",") if name]
     results += [from_folder(folder) for folder in args.folder]
     print(
         table(

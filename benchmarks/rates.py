@@ -9,8 +9,10 @@ rates.json key              from
 train_steps_per_cpu_s.sb3   ``core_hours.json``: training steps per CPU second, per algorithm/task/engine
 train_steps_per_cpu_s.sbx   SB3's rate times SBX's measured speed-up in the same run (``backends.json``)
 eval_steps_per_cpu_s        ``core_hours.json``: deterministic predict + step per CPU second
-episode_steps               mean evaluation episode lengths per task/engine in this project's committed
-                            studies (:data:`EPISODE_SOURCES`); the 1,000-step limit where none
+episode_steps               mean evaluation episode lengths: per algorithm/task/engine in this project's
+                            committed studies (:data:`EPISODE_SOURCES`); else per task/engine the
+                            zero-action episode of ``twins_datasheet.json`` (a policy that has learned
+                            nothing; a task that never ends, such as HalfCheetah, has none: the limit)
 footprint                   ``footprint.json``: peak memory, model and row bytes, build and env CPU
 parallel                    ``concurrency.json``: 2 trials on 2 cores, each one's speed and CPU
 run_overhead_s              ``overhead.json``: Ray's start and shutdown
@@ -58,10 +60,16 @@ def _origin(data: dict[str, Any] | None, name: str) -> dict[str, Any]:
     }
 
 
-def episode_steps() -> dict[str, float]:
-    """Mean evaluation episode length per ``task/engine`` over :data:`EPISODE_SOURCES`' rows."""
+def episode_steps(datasheet: dict[str, Any] | None) -> dict[str, float]:
+    """Mean evaluation episode length per ``algorithm/task/engine`` over :data:`EPISODE_SOURCES`'
+    rows, and per ``task/engine`` the datasheet's zero-action episode."""
+    lengths: dict[str, float] = {}
+    for task, sheet in (datasheet or {}).get("tasks", {}).items():
+        for engine, falls in (sheet.get("fall_time") or {}).items():
+            if falls:
+                lengths[f"{task}/{engine}"] = round(sum(falls) / len(falls), 1)
     if not EPISODE_SOURCES:
-        return {}
+        return lengths
     import pandas as pd
 
     from shaprl_ray.store.results import read_results
@@ -69,12 +77,12 @@ def episode_steps() -> dict[str, float]:
 
     frame = pd.concat([read_results(REPO / s, budget="all") for s in EPISODE_SOURCES], ignore_index=True)
     frame = frame[frame["status"] == "ok"]
-    lengths: dict[str, list[float]] = {}
+    measured: dict[str, list[float]] = {}
     for row in frame.itertuples():
         source, target = engines_of(row.direction)
-        lengths.setdefault(f"{row.task}/{source}", []).append(row.ep_len_source)
-        lengths.setdefault(f"{row.task}/{target}", []).append(row.ep_len_target)
-    return {k: round(sum(v) / len(v), 1) for k, v in sorted(lengths.items())}
+        measured.setdefault(f"{row.algorithm}/{row.task}/{source}", []).append(row.ep_len_source)
+        measured.setdefault(f"{row.algorithm}/{row.task}/{target}", []).append(row.ep_len_target)
+    return {**lengths, **{k: round(sum(v) / len(v), 1) for k, v in sorted(measured.items())}}
 
 
 def compose() -> dict[str, Any]:
@@ -114,12 +122,13 @@ def compose() -> dict[str, Any]:
                 ("concurrency", concurrency),
                 ("overhead", overhead),
                 ("backends", backends),
+                ("twins_datasheet", _load("twins_datasheet")),
             )
         },
         "train_steps_per_cpu_s": train,
         "eval_steps_per_cpu_s": evaluation,
         "episode_limit": EPISODE_LIMIT,
-        "episode_steps": episode_steps(),
+        "episode_steps": episode_steps(_load("twins_datasheet")),
         "episode_sources": list(EPISODE_SOURCES),
         "env_cpu_s": env_cpu,
         "footprint": {

@@ -10,10 +10,12 @@ Part                How it is priced (per trial of algorithm A, task T, source e
 training            ``train_steps`` / (A's training steps per CPU second in T on S, for the
                     study's backend): gradient updates and the source engine together
 evaluation          every budget (the checkpoints and the final one) x ``eval_episodes`` episodes in
-                    each engine E, each ``episode_steps[T/E]`` long, at A's evaluation steps per CPU
-                    second there (deterministic ``predict`` + ``step``); plus making the two
-                    environments. ``episode_steps`` is the 1,000-step time limit unless rates.json
-                    holds lengths measured in this project's studies: the evaluation is then at most
+                    each engine E, at A's evaluation steps per CPU second there (deterministic
+                    ``predict`` + ``step``), plus making the two environments. An episode is as long
+                    as A's were in T and E in this project's committed studies, else as long as a
+                    policy that has learned nothing stands (the twins' datasheet's zero-action
+                    episode), else the 1,000-step time limit; :attr:`Estimate.cpu_h_at_most` puts
+                    every episode at the limit
 S(theta)            with ``[sensitivity]`` on: (1 + 2 x 3) x its episodes more, in S
 overhead            building the agent and its environment, once per trial
 wall time           the trials in the sweep's order (longest first) on ``slots`` = cores / CPUs per
@@ -143,9 +145,9 @@ def _per_step(rates: Mapping[str, float], key: str) -> float | None:
 
 
 def episode_steps(rates: Mapping[str, Any], algorithm: str, task: str, engine: str, at_limit: bool = False) -> float:
-    """The length of an evaluation episode: measured in this project's studies for the algorithm
-    (else for any algorithm) in ``task`` and ``engine``, or the time limit (``at_limit``, or where
-    nothing was measured)."""
+    """The length of an evaluation episode: measured in this project's studies for the algorithm in
+    ``task`` and ``engine``, else the zero-action episode there, else (and with ``at_limit``) the
+    time limit."""
     measured = {} if at_limit else rates.get("episode_steps", {})
     return float(measured.get(f"{algorithm}/{task}/{engine}", measured.get(f"{task}/{engine}", rates["episode_limit"])))
 
@@ -316,8 +318,8 @@ def plan_table(study: Study, here: Estimate, there: Estimate | None = None) -> s
     rows, models = here.disk_bytes
     if here.cpu_h_at_most > here.cpu_h * 1.005:
         episodes = (
-            f"episodes as long as measured in this project's studies; at most {_hours(here.cpu_h_at_most)} "
-            "with every episode at the 1,000-step limit"
+            "episodes as long as measured in this project's studies, or as a policy that learned nothing "
+            f"stands; at most {_hours(here.cpu_h_at_most)} with every episode at the 1,000-step limit"
         )
     else:
         episodes = "episodes at the 1,000-step limit: at most"
