@@ -22,14 +22,30 @@ def test_a_trial_is_its_training_plus_an_evaluation_per_budget_at_the_measured_r
         source, target = engines_of(cell.direction)
         train = study.train_steps / rates["train_steps_per_cpu_s"]["sb3"][f"{cell.algorithm}/{cell.task}/{source}"]
         assert cell.train_cpu_s == pytest.approx(train)
-        episode = {e: rates["episode_steps"].get(f"{cell.task}/{e}", 1000) for e in (source, target)}
+        lengths = rates["episode_steps"]  # the algorithm's measured length, else the task's, else the limit
+        episode = {
+            e: lengths.get(f"{cell.algorithm}/{cell.task}/{e}", lengths.get(f"{cell.task}/{e}", 1000))
+            for e in (source, target)
+        }
         per_budget = sum(
             study.eval_episodes * episode[e] / rates["eval_steps_per_cpu_s"][f"{cell.algorithm}/{cell.task}/{e}"]
+            + rates["env_cpu_s"][f"{cell.task}/{e}"]  # each evaluation makes its environment
             for e in (source, target)
         )
-        assert cell.eval_cpu_s == pytest.approx(4 * per_budget, rel=0.01)  # 4 budgets; + making the envs
+        assert cell.eval_cpu_s == pytest.approx(4 * per_budget)  # 4 budgets
         assert cell.trial_cpu_s > cell.train_cpu_s + cell.eval_cpu_s
     assert cost.cpu_h == pytest.approx(sum(c.trials * c.trial_cpu_s for c in cost.cells) / 3600)
+
+
+def test_an_episode_is_as_long_as_measured_else_as_a_policy_that_learned_nothing_stands() -> None:
+    rates = load_rates()
+    study = parse_study({"preset": "smoke", "algorithms": ["PPO"], "tasks": ["Hopper", "HalfCheetah"]})
+    cost, limit = estimate(study, cores=1), estimate(study, cores=1, rates={**rates, "episode_steps": {}})
+    assert limit.cpu_h == pytest.approx(cost.cpu_h_at_most)  # no measured lengths: every episode at the limit
+    by_task = {c.task: c for c in cost.cells}
+    at_limit = {c.task: c for c in limit.cells}
+    assert by_task["Hopper"].eval_cpu_s < at_limit["Hopper"].eval_cpu_s  # a hopper that learned nothing falls
+    assert by_task["HalfCheetah"].eval_cpu_s == pytest.approx(at_limit["HalfCheetah"].eval_cpu_s)  # never ends
 
 
 def test_checkpoints_cost_their_evaluations_and_nothing_else() -> None:

@@ -28,7 +28,7 @@ from shaprl_ray.errors import StudyError, did_you_mean
 from shaprl_ray.study import space
 from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, PROTOCOLS, TABLE1, TASKS, TESTBEDS, Range, tasks_in
 
-PRESETS = ("paper", "paper-original", "small", "smoke", "laptop")
+PRESETS = ("paper", "paper-original", "small", "smoke", "laptop", "twin-pilot")
 #: A study file with every key, each explained in a comment.
 EXAMPLE_STUDY = resources.files("shaprl_ray.study").joinpath("example.toml")
 #: Study keys that only schedule trials: a rerun on a study folder may change them, while every
