@@ -280,7 +280,7 @@ def test_ray_job_script(tmp_path: Path) -> None:
         ],
         capture_output=True,
         text=True,
-        timeout=180,
+        timeout=600,  # a hang guard, not a timing: a loaded CI machine took 150 s
         cwd=ROOT,
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
