@@ -1,6 +1,7 @@
 # Two commands do everything on a fresh machine: `make demo` and `make test`.
 # Each makes the virtual environment on first use, from the lock (requirements/lock-dev.txt:
-# every package at one version; requirements/compile.sh regenerates it).
+# every package at one version; requirements/compile.sh regenerates it), with the [jax] extra so
+# the JAX learners (`backend = "sbx"`) and their tests run.
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
@@ -31,7 +32,7 @@ $(STAMP): pyproject.toml $(LOCK)
 	$(PY) -m pip install -q -c $(LOCK) '$(TORCH_REQ)' 2>/dev/null \
 	  || { echo "$(TORCH_REQ): not on pip's indexes, taking PyTorch's"; \
 	       $(PY) -m pip install -q -c $(LOCK) --extra-index-url https://download.pytorch.org/whl/$(TORCH) '$(TORCH_REQ)'; }
-	$(PY) -m pip install -q -c $(LOCK) -e '.[dev]'
+	$(PY) -m pip install -q -c $(LOCK) -e '.[dev,jax]'
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -62,6 +63,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_driver_memory.py
 	$(PY) benchmarks/bench_analysis.py
 	$(PY) benchmarks/bench_core_hours.py
+	$(PY) benchmarks/bench_backends.py
 
 clean-venv:
 	rm -rf $(VENV)

@@ -11,6 +11,10 @@
 #   BASE_IMAGE   a Debian image with Python 3.11 (python3 and its venv module)
 #   TORCH        torch's build: cpu, or a CUDA build such as cu126 (its CUDA libraries unlocked)
 #   TORCH_INDEX  PyTorch's index of that build; empty: pip's own indexes and docker/wheels/ only
+#   JAX_CUDA     empty (the lock's CPU jaxlib only), or JAX's CUDA plugin for the SBX learners of
+#                `backend = "sbx"` on GPU trials: cuda12 or cuda13 (jax[cuda12] at the lock's jax
+#                release; its CUDA libraries unlocked, like torch's). The CUDA image variant:
+#                --build-arg TORCH=cu126 --build-arg JAX_CUDA=cuda12
 # docker/image.py builds it with neither (a Debian base made by debootstrap, the CPU wheel
 # through docker/wheels/), with podman where no Docker engine runs; as root there:
 #
@@ -40,6 +44,7 @@ ENV HOME=/home/shaprl \
 FROM base AS build
 ARG TORCH=cpu
 ARG TORCH_INDEX=https://download.pytorch.org/whl/${TORCH}
+ARG JAX_CUDA=
 USER shaprl
 WORKDIR /home/shaprl/shaprl-ray
 COPY requirements/lock.txt requirements/lock.txt
@@ -52,6 +57,8 @@ RUN python3 -m venv "$VIRTUAL_ENV" \
     && python -m pip install --no-cache-dir -q -c requirements/lock.txt --find-links /tmp/wheels \
        ${TORCH_INDEX:+--extra-index-url "$TORCH_INDEX"} "torch==$(sed -n 's/^torch==//p' requirements/lock.txt)+${TORCH}" \
     && python -m pip install --no-cache-dir -q -r requirements/lock.txt \
+    && if [ -n "$JAX_CUDA" ]; then python -m pip install --no-cache-dir -q -c requirements/lock.txt \
+         "jax[$JAX_CUDA]==$(sed -n 's/^jax==//p' requirements/lock.txt)"; fi \
     && python -m pip check
 
 FROM base AS runtime

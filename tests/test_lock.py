@@ -1,9 +1,9 @@
 """requirements/lock.txt and lock-dev.txt: inside pyproject.toml's ranges, closed, and installed.
 
-The locks are pip-compile's resolution of pyproject.toml (requirements/compile.sh). These tests
-fail when pyproject.toml moves and the locks do not (run requirements/compile.sh), when a lock
-misses a package that another locked package needs, and when the venv the tests run in (CI's,
-made by the Makefile) is not exactly the dev lock.
+The locks are pip-compile's resolution of pyproject.toml with its [jax] extra, the dev lock with
+[dev] too (requirements/compile.sh). These tests fail when pyproject.toml moves and the locks do
+not (run requirements/compile.sh), when a lock misses a package that another locked package needs,
+and when the venv the tests run in (CI's, made by the Makefile) is not exactly the dev lock.
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ def release(version: str) -> str:
     return version.split("+", 1)[0]
 
 
-@pytest.mark.parametrize("lock, extras", [(LOCK, ()), (LOCK_DEV, ("dev",))], ids=["runtime", "dev"])
+@pytest.mark.parametrize("lock, extras", [(LOCK, ("jax",)), (LOCK_DEV, ("jax", "dev"))], ids=["runtime", "dev"])
 def test_lock_pins_every_direct_requirement_inside_its_range(lock: Path, extras: tuple[str, ...]) -> None:
     pins = lock_pins(lock)
     for requirement in direct_requirements(extras):
@@ -86,6 +86,7 @@ def test_dev_lock_is_the_runtime_lock_plus_the_dev_tools() -> None:
     assert {name: dev.get(name) for name in runtime} == runtime  # same versions where they share
     assert {"pytest", "playwright"} <= set(dev) - set(runtime)
     assert not {"pytest", "playwright", "pytest-timeout"} & set(runtime)
+    assert {"sbx-rl", "jax", "jaxlib"} <= set(runtime)  # the image can train backend = "sbx" studies
 
 
 def _installed() -> dict[str, metadata.Distribution]:
@@ -98,7 +99,7 @@ def _installed() -> dict[str, metadata.Distribution]:
     return dists
 
 
-@pytest.mark.parametrize("lock, extras", [(LOCK, ()), (LOCK_DEV, ("dev",))], ids=["runtime", "dev"])
+@pytest.mark.parametrize("lock, extras", [(LOCK, ("jax",)), (LOCK_DEV, ("jax", "dev"))], ids=["runtime", "dev"])
 def test_lock_is_closed_under_what_its_packages_require(lock: Path, extras: tuple[str, ...]) -> None:
     # Walk the requirements from pyproject.toml down through the installed packages' own metadata
     # (this venv is the dev lock, checked below): every package reached is locked, in range, and
