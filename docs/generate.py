@@ -174,6 +174,78 @@ def _core_hours(d: dict[str, Any]) -> list[str]:
     ]
 
 
+def _backends(d: dict[str, Any]) -> list[str]:
+    g = d["figures"]["goals"]
+    ratios = ", ".join(f"{a} {v['ratio_min']:.2f}-{v['ratio_max']:.2f}x" for a, v in g.items())
+    hours = d["figures"]["paper_core_hours"]
+    return [
+        "SBX's train steps per CPU second / SB3's (`backend = \"sbx\"`)",
+        ">= 2.0x SAC, DDPG; >= 1.2x PPO, A2C (or why not)",
+        f"{ratios}; the `paper` study {hours['sb3']:,.0f} -> {hours['sbx']:,.0f} core-hours",
+        "`python benchmarks/bench_backends.py`",
+    ]
+
+
+def backends() -> str:
+    """SB3 against SBX (``benchmarks/results/backends.json``, written by ``benchmarks/bench_backends.py``)."""
+    data = _results("backends")
+    if data is None:
+        return "Not measured yet (`python benchmarks/bench_backends.py`)."
+    f, m = data["figures"], data["machine"]
+    lines = [
+        f"Measured on one pinned core of a {m['nproc']}-core machine shared with other work (load "
+        f"{m['loadavg_at_start'][0]:.0f}-{m['loadavg_at_end'][0]:.0f}: CPU seconds, not wall time), SB3 "
+        f"{m['versions']['sb3_version']} against SBX {data['setup']['sbx_version']} "
+        f"(jax {data['setup']['jax_version']}):",
+        "",
+        data["table"],
+        "",
+    ]
+    limit = f["compute_limit"]
+    for task, lim in limit.items():
+        if task == "matmul_gflops":
+            continue
+        lines.append(
+            f"- SAC on {task}: one update at SB3's sizes is {lim['sac_update_gflop']:.2f} GFLOP; this core's "
+            f"single-thread matrix product ran at {limit['matmul_gflops']['1024']:.0f} GFLOP/s (1024 x 1024; "
+            f"{limit['matmul_gflops']['256']:.0f} at 256 x 256), a limit of "
+            f"{lim['limit_updates_per_s']:.0f} updates/s: "
+            f"SB3 reaches {lim['sb3_fraction']:.0%} of it, SBX {lim['sbx_fraction']:.0%} (goal: 60%)."
+        )
+    hours = f["paper_core_hours"]
+    per = f["paper_core_hours_per_algorithm"]
+    lines += [
+        "",
+        f"Projected `paper` study (core_hours.json's SB3 rates, each cell's ratio, SBX's compilation per trial): "
+        f"**{hours['sb3']:,.0f} core-hours with SB3, {hours['sbx']:,.0f} with SBX** ("
+        + ", ".join(f"{a} {v['sb3']:,.0f} -> {v['sbx']:,.0f}" for a, v in per.items())
+        + ").",
+    ]
+    return "\n".join(lines)
+
+
+def backend_defaults() -> str:
+    """Every constructor argument's default, SB3's class against the SBX one a study builds (their signatures)."""
+    import inspect
+
+    import stable_baselines3
+
+    from shaprl_ray.training.sbx_agents import AGENTS
+
+    def defaults(cls: Any) -> dict[str, Any]:
+        skip = ("self", "policy", "env", "_init_setup_model", "verbose", "seed", "device", "tensorboard_log")
+        return {k: p.default for k, p in inspect.signature(cls.__init__).parameters.items() if k not in skip}
+
+    lines = ["| algorithm | argument | SB3 | SBX (as built) |", "|---|---|---|---|"]
+    for algorithm, agent in AGENTS.items():
+        ours, theirs = defaults(agent), defaults(getattr(stable_baselines3, algorithm))
+        for name in [*theirs, *(k for k in ours if k not in theirs)]:
+            a = f"`{theirs[name]!r}`" if name in theirs else "(none)"
+            b = f"`{ours[name]!r}`" if name in ours else "(none: SB3's behaviour)"
+            lines.append(f"| {algorithm} | `{name}` | {a} | {b} |")
+    return "\n".join(lines)
+
+
 def _image(d: dict[str, Any]) -> list[str]:
     f = d["figures"]
     return [
@@ -219,6 +291,7 @@ BENCHMARKS: dict[str, Callable[[dict[str, Any]], list[str]]] = {
     "driver_memory": _driver_memory,
     "analysis": _analysis,
     "core_hours": _core_hours,
+    "backends": _backends,
     "twins": _twins,
     "image": _image,
 }
@@ -475,6 +548,14 @@ def laptop_pilot() -> str:
     return re.sub(r"^(#+) ", r"#\1 ", body, flags=re.M)
 
 
+def backend_equivalence() -> str:
+    """``analysis/backend_equivalence.md`` (by ``analysis/backend_equivalence.py report``), its title dropped."""
+    path = ROOT / "analysis" / "backend_equivalence.md"
+    if not path.is_file():
+        return "Not measured yet (`python analysis/backend_equivalence.py run`, then `collect` and `report`)."
+    return path.read_text().split("\n", 1)[1].strip()
+
+
 REGIONS: dict[str, Callable[[], str]] = {
     "schema": schema,
     "study-example": study_example,
@@ -497,6 +578,9 @@ REGIONS: dict[str, Callable[[], str]] = {
     "laptop-study": laptop_study,
     "install": install,
     "laptop-pilot": laptop_pilot,
+    "backends": backends,
+    "backend-defaults": backend_defaults,
+    "backend-equivalence": backend_equivalence,
 }
 
 

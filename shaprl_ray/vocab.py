@@ -9,6 +9,7 @@ Name                        Meaning
 :data:`DIRECTIONS`          transfer direction -> (source engine, target engine)
 :data:`TESTBEDS`            which PyBullet environments stand opposite MuJoCo's v5 tasks
 :data:`PROTOCOLS`           how a trial trains and evaluates (fixed budget, or the paper's script)
+:data:`BACKENDS`            which library's learners train the agents (SB3 on PyTorch, SBX on JAX)
 :data:`POOL_KEYS`           what rows of one analysis must share unless it is asked to pool them
 :data:`HYPERPARAMETERS`     the nine Table 1 names, in the paper's order
 :data:`TABLE1`              algorithm -> {hyperparameter: :class:`Range`} (the paper's Table 1)
@@ -53,10 +54,14 @@ TESTBEDS = ("twin", "pybullet-gym")
 #: ``fixed``: train exactly ``train_steps``, evaluate in fresh seeded environments; ``paper``: the
 #: paper script's training and evaluation (:mod:`shaprl_ray.training.trial`).
 PROTOCOLS = ("fixed", "paper")
-#: Where a row was made: its testbed, its budget (training steps and evaluation episodes) and, for
-#: a twin row, the twin's physics version. An analysis pools rows that differ in one of these only
-#: when asked, and then as a categorical feature (:mod:`shaprl_ray.analysis.pooling`).
-POOL_KEYS = ("testbed", "budget", "twin_version")
+#: ``sb3``: Stable-Baselines3's learners (PyTorch); ``sbx``: SBX's (Stable Baselines Jax, the
+#: ``[jax]`` extra), built with SB3's defaults (:mod:`shaprl_ray.training.sbx_agents`).
+BACKENDS = ("sb3", "sbx")
+#: Where a row was made: its testbed, its budget (training steps and evaluation episodes), for a
+#: twin row the twin's physics version, and the backend whose learner trained it. An analysis pools
+#: rows that differ in one of these only when asked, and then as a categorical feature
+#: (:mod:`shaprl_ray.analysis.pooling`).
+POOL_KEYS = ("testbed", "budget", "twin_version", "backend")
 HYPERPARAMETERS = (
     "learning_rate",
     "gamma",

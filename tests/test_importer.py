@@ -70,6 +70,7 @@ def test_import_maps_files_algorithms_and_seeds(published: Path, tmp_path: Path)
     assert set(hop["direction"]) == {"mj2pb"} and set(hop["algorithm"]) == {"PPO", "SAC"}
     # The paper's testbed: pybullet-gym's environments as this project registers them, never the twin.
     assert set(d["testbed"]) == {"pybullet-gym"}
+    assert set(d["backend"]) == {"sb3"}  # the paper's script trained with Stable-Baselines3
     assert set(hop["source_env"]) == {"Hopper-v5"} and set(hop["target_env"]) == {"shaprl/HopperPyBulletGym-v0"}
     walker = d[d["task"] == "Walker2d"]
     assert set(walker["direction"]) == {"pb2mj"} and set(walker["algorithm"]) == {"A2C"}

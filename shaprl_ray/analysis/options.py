@@ -161,7 +161,7 @@ class AnalysisOptions:
             type=_pool_keys,
         ),
     )
-    """What the rows may differ in (:data:`~shaprl_ray.vocab.POOL_KEYS`): testbed, budget, twin version;
+    """What the rows may differ in (:data:`~shaprl_ray.vocab.POOL_KEYS`): testbed, budget, twin version, backend;
     each is then a categorical feature (:mod:`shaprl_ray.analysis.pooling`). Default: none."""
     interaction_rows: int | None = 1000
     """Rows per algorithm whose interaction values are computed (a seeded subsample; None: all)."""

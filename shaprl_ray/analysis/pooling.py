@@ -1,6 +1,6 @@
-"""Which rows one analysis may pool: rows made in different testbeds, at different budgets or in
-different twin versions measure different things, and pooling them silently would explain the
-difference between the setups as if it were the hyperparameters'.
+"""Which rows one analysis may pool: rows made in different testbeds, at different budgets, in
+different twin versions or by different backends' learners measure different things, and pooling
+them silently would explain the difference between the setups as if it were the hyperparameters'.
 
 :func:`pool` labels every row with the keys of :data:`~shaprl_ray.vocab.POOL_KEYS`:
 
@@ -8,7 +8,9 @@ difference between the setups as if it were the hyperparameters'.
 - ``budget``: ``"<train_steps> steps x <eval_episodes> episodes"``;
 - ``twin_version``: a twin row's physics version from its ``twin_version`` column where the
   dataset has one, ``"unknown"`` where it is null or absent (never taken for a known version),
-  ``"n/a"`` for rows of the other testbed, whose PyBullet side is no twin.
+  ``"n/a"`` for rows of the other testbed, whose PyBullet side is no twin;
+- ``backend``: ``sb3`` or ``sbx`` (the row's own column; ``sb3`` where a dataset has none, as
+  :func:`~shaprl_ray.store.schema.migrate` reads every row from before it).
 
 A key on which the rows differ raises :class:`~shaprl_ray.errors.DatasetError` naming the groups,
 unless the analysis was asked to pool it (``shaprl analyze --pool testbed``); then it is a
@@ -45,11 +47,13 @@ def labels(frame: pd.DataFrame) -> pd.DataFrame:
         version = pd.Series([UNKNOWN if pd.isna(v) else str(v) for v in frame["twin_version"]], index=frame.index)
     else:
         version = pd.Series(UNKNOWN, index=frame.index)
+    backend = frame["backend"].fillna("sb3").astype(str) if "backend" in frame else pd.Series("sb3", index=frame.index)
     return pd.DataFrame(
         {
             "testbed": frame["testbed"].astype(str),
             "budget": pd.Series(budget, index=frame.index, dtype=object),
             "twin_version": version.where(twin, NOT_A_TWIN),
+            "backend": backend,
         },
         index=frame.index,
     )

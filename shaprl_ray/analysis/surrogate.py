@@ -31,7 +31,7 @@ from shaprl_ray.analysis.options import SurrogateParams
 from shaprl_ray.errors import DatasetError
 from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, HYPERPARAMETERS, POOL_KEYS, TASKS
 
-# The setup keys (testbed, budget, twin_version) vary only where the analysis was asked to pool them.
+# The setup keys (testbed, budget, twin_version, backend) vary only where the analysis was asked to pool them.
 CATEGORICAL = ("algorithm", "task", "direction", *POOL_KEYS)
 #: Baselines scored on the surrogate's folds, in the order the report shows them.
 BASELINES = ("constant", "context", "rf_same", "paper_rf")

@@ -133,6 +133,7 @@ def shap_rlrobo_rows(path: str | os.PathLike) -> list[dict[str, Any]]:
                 "source_env": source_env,
                 "target_env": target_env,
                 "testbed": SHAP_RLROBO_TESTBED,
+                "backend": "sb3",  # the paper's script trained with Stable-Baselines3
                 "seed": int(record["seed_value"]),
                 **hp,
                 "train_steps": SHAP_RLROBO_TRAIN_STEPS,

@@ -9,7 +9,7 @@ Datasets written by earlier versions are read through :func:`migrate`: renamed c
 new name, columns added since then read as null (``error_kind`` is derived, see there), and a row
 without a ``testbed`` gets the one it was made in: ``pybullet-gym`` for rows imported from the paper's
 published results (whose PyBullet ids earlier importers wrote as the twin's; they are corrected),
-``twin`` for the rest.
+``twin`` for the rest; a row without a ``backend`` was trained by Stable-Baselines3 (``sb3``).
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from shaprl_ray.common import to_python
 from shaprl_ray.errors import DatasetError
 from shaprl_ray.vocab import (
     ALGORITHMS,
+    BACKENDS,
     DIRECTIONS,
     ERROR_KINDS,
     HYPERPARAMETERS,
@@ -50,6 +51,13 @@ COLUMNS: tuple[tuple[str, pa.DataType, bool, str], ...] = (
         pa.string(),
         False,
         "`twin` (PyBullet twins of the v5 tasks) or `pybullet-gym` (the paper's PyBullet environments)",
+    ),
+    (
+        "backend",
+        pa.string(),
+        True,
+        "whose learner trained the policy: `sb3` (Stable-Baselines3, PyTorch) or `sbx` (SBX, JAX); "
+        "null in a lost trial's row",
     ),
     ("seed", pa.int64(), False, "training seed"),
     ("learning_rate", pa.float64(), True, "Table 1; null where the algorithm has none"),
@@ -95,6 +103,8 @@ COLUMNS: tuple[tuple[str, pa.DataType, bool, str], ...] = (
     ("twin_version", pa.string(), True, "physics version of the PyBullet twin the row used; null where it used none"),
     ("shaprl_version", pa.string(), True, "shaprl-ray version that trained the policy"),
     ("sb3_version", pa.string(), True, "stable-baselines3 version"),
+    ("backend_version", pa.string(), True, "version of the backend's library: stable-baselines3's or sbx-rl's"),
+    ("jax_version", pa.string(), True, "jax version of an `sbx` row; null for `sb3`"),
     ("torch_version", pa.string(), True, "torch version"),
     ("gymnasium_version", pa.string(), True, "gymnasium version"),
     ("mujoco_version", pa.string(), True, "mujoco version"),
@@ -149,6 +159,7 @@ CATEGORIES = {
     "row_kind": ROW_KINDS,
     "error_kind": ERROR_KINDS,
     "testbed": TESTBEDS,
+    "backend": BACKENDS,
 }
 #: Provenance prefix of rows imported from the paper's published results (made in its testbed).
 PUBLISHED_PROVENANCE = "shap-rlrobo"
@@ -256,13 +267,15 @@ def migrate(table: pa.Table) -> pa.Table:
     say: a failed row is the trial's failure (``trial``), except the rows 0.1.0 wrote for trials
     whose worker kept dying (their error starts with :data:`LEGACY_LOST_PREFIX`), which were the
     infrastructure's loss and read as ``status = "lost"``, ``error_kind = "worker_died"``. A table
-    without ``testbed`` gets it from each row's provenance.
+    without ``testbed`` gets it from each row's provenance; one without ``backend`` is ``sb3``.
     """
     table = table.rename_columns([RENAMED.get(name, name) for name in table.column_names])
     if "error_kind" not in table.column_names and {"status", "error"} <= set(table.column_names):
         table = _derive_error_kind(table)
     if "testbed" not in table.column_names:
         table = _add_testbed(table)
+    if "backend" not in table.column_names:
+        table = _add_backend(table)
     columns, fields = [], []
     for field in SCHEMA:
         if field.name in table.column_names:
@@ -310,6 +323,15 @@ def _add_testbed(table: pa.Table) -> pa.Table:
             fixed = pc.replace_substring_regex(ids, r"^shaprl/(\w+)PyBullet-v5$", r"shaprl/\1PyBulletGym-v0")
             table = table.set_column(table.column_names.index(name), name, pc.if_else(published, fixed, ids))
     return table.append_column("testbed", pc.if_else(published, "pybullet-gym", "twin"))
+
+
+def _add_backend(table: pa.Table) -> pa.Table:
+    """Rows written before the ``backend`` column, the published rows among them, were all trained
+    by Stable-Baselines3: ``sb3``, at the version their ``sb3_version`` says."""
+    table = table.append_column("backend", pa.array(["sb3"] * len(table), pa.string()))
+    if "sb3_version" in table.column_names and "backend_version" not in table.column_names:
+        table = table.append_column("backend_version", table.column("sb3_version"))
+    return table
 
 
 def _family(t: pa.DataType) -> str:

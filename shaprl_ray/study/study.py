@@ -10,6 +10,7 @@ A study file names a subset of the paper's grid and the budgets; every key it om
     directions = ["mj2pb", "pb2mj"]
     testbed = "twin"             # twin, or pybullet-gym: the paper's own PyBullet environments
     protocol = "fixed"           # fixed budget, or paper: its script's early stop and evaluation
+    backend = "sb3"              # sb3 (PyTorch), or sbx: SBX's JAX learners at SB3's defaults (the [jax] extra)
     configs = 100                # sampled configurations per (algorithm, task, direction)
     seeds = 3                    # training seeds per configuration
     train_steps = 100_000        # environment steps of training per trial
@@ -55,7 +56,7 @@ import yaml
 
 from shaprl_ray.errors import StudyError, did_you_mean
 from shaprl_ray.study import space
-from shaprl_ray.vocab import ALGORITHMS, DIRECTIONS, PROTOCOLS, TABLE1, TASKS, TESTBEDS, Range
+from shaprl_ray.vocab import ALGORITHMS, BACKENDS, DIRECTIONS, PROTOCOLS, TABLE1, TASKS, TESTBEDS, Range
 
 PRESETS = ("paper", "paper-original", "small", "smoke", "laptop")
 #: Study keys that only schedule trials: a rerun on a study folder may change them, while every
@@ -65,6 +66,8 @@ SCHEDULING_KEYS = ("retries", "resources")
 RESERVED_SB3 = ("policy", "env", "seed", "verbose", "tensorboard_log", "device", "_init_setup_model")
 #: Extra study-level SB3 options the trial turns into SB3 objects, per algorithm.
 EXTRA_SB3 = {"DDPG": ("action_noise_std",), "SAC": ("action_noise_std",)}
+#: What a study may write for a backend by the name of its library or framework: the backend meant.
+BACKEND_ALIASES = {"stable-baselines3": "sb3", "torch": "sb3", "pytorch": "sb3", "sbx-rl": "sbx", "jax": "sbx"}
 
 
 @dataclass(frozen=True)
@@ -119,6 +122,9 @@ class Study:
     """How a trial trains and evaluates: ``fixed`` (exactly ``train_steps``, evaluation in fresh
     seeded environments) or ``paper`` (the paper script's evaluation callback and early stop, the
     source engine evaluated in the training environment itself). :data:`~shaprl_ray.vocab.PROTOCOLS`."""
+    backend: str
+    """Which library's learners train the agents: ``sb3`` (Stable-Baselines3 on PyTorch) or ``sbx``
+    (SBX on JAX, the ``[jax]`` extra), each with SB3's defaults. :data:`~shaprl_ray.vocab.BACKENDS`."""
     configs: int
     """Sampled configurations per (algorithm, task, direction)."""
     seeds: int
@@ -211,6 +217,7 @@ def _validate(d: dict[str, Any]) -> Study:
         directions=_names("directions", d["directions"], DIRECTIONS),
         testbed=_choice("testbed", d["testbed"], TESTBEDS),
         protocol=_choice("protocol", d["protocol"], PROTOCOLS),
+        backend=_backend(d["backend"]),
         configs=_integer("configs", d["configs"], 1),
         seeds=_integer("seeds", d["seeds"], 1),
         train_steps=_integer("train_steps", d["train_steps"], 1),
@@ -273,6 +280,14 @@ def _choice(key: str, value: Any, valid: tuple[str, ...]) -> str:
             f"{key}: unknown value {value!r}{did_you_mean(str(value), valid)}; expected one of {', '.join(valid)}"
         )
     return value
+
+
+def _backend(value: Any) -> str:
+    alias = BACKEND_ALIASES.get(str(value).lower())
+    if isinstance(value, str) and alias is not None:
+        expected = ", ".join(BACKENDS)
+        raise StudyError(f"backend: unknown value {value!r} (did you mean {alias!r}?); expected one of {expected}")
+    return _choice("backend", value, BACKENDS)
 
 
 def _integer(key: str, value: Any, minimum: int) -> int:

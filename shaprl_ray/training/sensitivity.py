@@ -215,23 +215,33 @@ def load_model(
     ``study_dir`` wrote (:func:`study_row_of_model`), unless ``trust`` is set, which loads any file
     and logs a warning.
     """
-    import stable_baselines3 as sb3
+    from shaprl_ray.training.backends import agent_class
 
+    row = None
     if trust:
         logger.warning("loading %s unchecked: an SB3 zip holds pickles, which run code when loaded", path)
     elif study_dir is None:
         raise ShaprlError(f"{path}: name the study that wrote it (--study-dir OUT), or pass --trust-model")
     else:
-        study_row_of_model(path, study_dir)
+        row = study_row_of_model(path, study_dir)
+    backend = "sbx" if _policy_module(path).startswith("shaprl_ray.training.sbx_agents") else "sb3"
     if algorithm is None:
-        algorithm = _algorithm_of(path)
-    return getattr(sb3, algorithm).load(path, device="cpu")
+        algorithm = str(row["algorithm"]) if row is not None else _algorithm_of(path)
+    return agent_class(backend, algorithm).load(path, device="cpu")
+
+
+def _policy_module(path: str | Path) -> str:
+    """The module of the policy class a zip was saved with (SB3's, or an SBX agent's of this package)."""
+    with zipfile.ZipFile(path) as archive:
+        return json.loads(archive.read("data")).get("policy_class", {}).get("__module__", "")
 
 
 def _algorithm_of(path: str | Path) -> str:
     with zipfile.ZipFile(path) as archive:
         data = json.loads(archive.read("data"))
     module = data.get("policy_class", {}).get("__module__", "")
+    if module.startswith("shaprl_ray.training.sbx_agents"):
+        raise ShaprlError(f"{path}: an SBX agent's zip; pass --algorithm or --study-dir")
     if ".sac." in module:
         return "SAC"
     if ".td3." in module:  # SB3's DDPG is TD3 without delay and target smoothing

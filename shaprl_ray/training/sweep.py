@@ -56,6 +56,7 @@ from shaprl_ray.errors import StudyError
 from shaprl_ray.store.results import LOCK_TTL_S, STUDY_FILE, Lease, ResultStore, is_uri
 from shaprl_ray.study.plan import PlanRow, build_plan
 from shaprl_ray.study.study import SCHEDULING_KEYS, Resources, SensitivityOptions, Study, parse_study
+from shaprl_ray.training.backends import check_backend
 from shaprl_ray.training.progress import Progress
 from shaprl_ray.training.trial import PROVENANCE, run_trial
 
@@ -89,6 +90,8 @@ class TrialOptions:
     """Record S(theta) of every policy with these settings; None skips it."""
     protocol: str = "fixed"
     """How each trial trains and evaluates (the study's ``protocol``)."""
+    backend: str = "sb3"
+    """Whose learners train (the study's ``backend``)."""
 
     @classmethod
     def of(cls, study: Study) -> TrialOptions:
@@ -99,6 +102,7 @@ class TrialOptions:
             save_models=study.save_models,
             sensitivity=study.sensitivity if study.sensitivity.enabled else None,
             protocol=study.protocol,
+            backend=study.backend,
         )
 
 
@@ -199,6 +203,7 @@ def _train(
             model_dir=model_dir,
             sensitivity=options.sensitivity,
             protocol=options.protocol,
+            backend=options.backend,
         )
         result.update(node, attempts=attempts)
         if result.get("model_path"):
@@ -317,7 +322,8 @@ def run_plan(
 ) -> int:
     """Train ``rows`` (plan rows) as Tune trials; each writes ``<out>/results/<trial_id>.parquet``.
 
-    Before any training: the folder's lock (:class:`FolderLock`), the shared-storage check
+    Before any training: the backend's check (:func:`~shaprl_ray.training.backends.check_backend`),
+    the folder's lock (:class:`FolderLock`), the shared-storage check
     (:func:`check_shared_storage`) and, with ``resources.gpu > 0``, the CUDA check
     (:func:`check_cuda`); each raises :class:`StudyError` with one line.
 
@@ -329,6 +335,7 @@ def run_plan(
     """
     if not rows:
         return 0
+    check_backend(trials.backend, trials.sb3)
     store = ResultStore(out)
     refuse_client_mode(run.address, store.location)
     plan = {row["trial_id"]: row for row in rows}
@@ -482,6 +489,7 @@ def sweep(
     :param retry_lost: give the lost trials a fresh allowance of attempts (after they reached the cap)
     """
     start = time.perf_counter()
+    check_backend(study.backend, study.sb3)
     store = ResultStore(out)
     refuse_client_mode(run.address, store.location)
     run = replace(run, retries=study.retries, name=study.name)

@@ -1,5 +1,8 @@
 """One trial, top to bottom: train an SB3 agent in the source engine, evaluate it in both engines.
 
+The agent is Stable-Baselines3's, or with ``backend = "sbx"`` SBX's JAX learner built with SB3's
+defaults (:mod:`shaprl_ray.training.backends`); the row records which (``backend``).
+
 :func:`run_trial` turns a plan row into a dataset row, in four stages: build the agent, train it,
 evaluate its final deterministic policy in the source and the target engine, and optionally
 measure its physics sensitivity S(theta). It never raises for a problem of the trial itself (an
@@ -37,7 +40,6 @@ from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
-import stable_baselines3
 import torch
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalCallback
@@ -51,8 +53,9 @@ from shaprl_ray.envs import make_env
 from shaprl_ray.envs.twin import TWIN_VERSION
 from shaprl_ray.store.schema import failed_row
 from shaprl_ray.study.study import SensitivityOptions
+from shaprl_ray.training.backends import agent_class, backend_versions, configure_jax, nonfinite_parameter
 from shaprl_ray.training.sensitivity import policy_sensitivity
-from shaprl_ray.vocab import PROTOCOLS, applicable, engines_of, env_testbed
+from shaprl_ray.vocab import BACKENDS, PROTOCOLS, applicable, engines_of, env_testbed
 
 PROVENANCE = "shaprl-ray"
 
@@ -65,6 +68,7 @@ def run_trial(
     model_dir: str | Path | None = None,
     sensitivity: SensitivityOptions | None = None,
     protocol: str = "fixed",
+    backend: str = "sb3",
 ) -> dict[str, Any]:
     """Train and evaluate the trial of ``plan_row``; return its dataset row.
 
@@ -76,10 +80,14 @@ def run_trial(
     :param sensitivity: also record S(theta) at the source physics with these settings
         (:mod:`shaprl_ray.training.sensitivity`); None skips it
     :param protocol: ``"fixed"`` or ``"paper"`` (see the module docstring)
+    :param backend: whose learners train: ``"sb3"`` or ``"sbx"`` (:data:`~shaprl_ray.vocab.BACKENDS`);
+        SBX's get ``threads`` XLA threads and ``device``, their JIT compilation inside the trial's time
     """
     start = time.perf_counter()
     if protocol not in PROTOCOLS:
         raise ValueError(f"unknown protocol {protocol!r}; expected one of {', '.join(PROTOCOLS)}")
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; expected one of {', '.join(BACKENDS)}")
     testbed = env_testbed(plan_row["source_env"], plan_row["target_env"])
     row: dict[str, Any] = {
         **plan_row,
@@ -90,6 +98,7 @@ def run_trial(
         # Every direction of the twin testbed trains or evaluates in the twin; the paper's uses none.
         "twin_version": TWIN_VERSION if testbed == "twin" else None,
         **library_versions(),
+        **backend_versions(backend),
     }
     envs: list[VecEnv] = []
     try:
@@ -97,6 +106,8 @@ def run_trial(
         torch.set_num_threads(threads)
         if torch.get_num_threads() != threads:
             raise RuntimeError(f"torch runs {torch.get_num_threads()} threads, wanted {threads}")
+        if backend == "sbx":
+            configure_jax(threads, device)
         model = build_agent(row, sb3 or {}, device, envs)
         if protocol == "paper":
             train_paper(model, row, envs[0])
@@ -118,18 +129,20 @@ def run_trial(
 
 
 def build_agent(row: Mapping[str, Any], sb3: Mapping[str, Any], device: str, envs: list[VecEnv]) -> BaseAlgorithm:
-    """Stage 1: MlpPolicy in the source engine, SB3's defaults, Table 1's values, the study's overrides."""
+    """Stage 1: MlpPolicy in the source engine, SB3's defaults, Table 1's values, the study's overrides,
+    from the row's backend's library."""
     algorithm, task = row["algorithm"], row["task"]
     source, _ = engines_of(row["direction"])
     train_env = _vec_env(task, source, row["testbed"])
     envs.append(train_env)
-    hyperparameters = {name: row[name] for name in applicable(algorithm)}
+    # A null Table 1 value leaves the library's default: SAC's ent_coef "auto" has no number.
+    hyperparameters = {name: row[name] for name in applicable(algorithm) if row.get(name) is not None}
     kwargs = dict(sb3)
     noise_std = kwargs.pop("action_noise_std", None)
     if noise_std:
         n = int(np.prod(train_env.action_space.shape or (1,)))
         kwargs["action_noise"] = NormalActionNoise(np.zeros(n), noise_std * np.ones(n))
-    return getattr(stable_baselines3, algorithm)(
+    return agent_class(row.get("backend", "sb3"), algorithm)(
         "MlpPolicy",
         train_env,
         seed=int(row["seed"]),
@@ -150,9 +163,9 @@ def train(model: BaseAlgorithm, row: dict[str, Any]) -> None:
 
 
 def _check_finite(model: BaseAlgorithm) -> None:
-    bad = [name for name, p in model.policy.named_parameters() if not torch.isfinite(p).all()]
+    bad = nonfinite_parameter(model)
     if bad:
-        raise FloatingPointError(f"diverged: non-finite policy parameters ({bad[0]})")
+        raise FloatingPointError(f"diverged: non-finite policy parameters ({bad})")
 
 
 def evaluate(model: BaseAlgorithm, row: dict[str, Any], envs: list[VecEnv]) -> None:
