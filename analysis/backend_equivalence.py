@@ -1,0 +1,317 @@
+"""Do SB3's and SBX's learners train the same policies? Measured, per algorithm, task and configuration.
+
+    nohup nice -n 5 python analysis/backend_equivalence.py run --out runs/equivalence --workers 2 &
+    python analysis/backend_equivalence.py collect --out runs/equivalence   # -> analysis/backend_equivalence.parquet
+    python analysis/backend_equivalence.py report     # -> analysis/backend_equivalence.{json,md}
+
+``run`` trains every trial of the design below with :func:`shaprl_ray.training.trial.run_trial`
+(the sweep's own trial) and writes each row as it finishes into ``OUT/<backend>/results/`` (one
+folder per backend, as a study folder holds one); a rerun trains only the trials without a row, so
+a stop loses at most the trials in flight. The trials run seed by seed (every cell's seed 0 first,
+both backends side by side), so a run cut short still covers every cell, with fewer seeds.
+``collect`` gathers the rows into ``analysis/backend_equivalence.parquet`` (rows, no models), the
+file ``report`` reads.
+
+The design: every algorithm, on Hopper and InvertedPendulum, direction mj2pb (trained in MuJoCo,
+evaluated in MuJoCo and in the PyBullet twin), at three configurations (SB3's defaults and two
+corners of Table 1, :data:`CONFIGS`), 5 seeds, in both backends: 240 trials. The budget keeps it
+near 3 core-hours on this machine: 20,000 steps for PPO and A2C (10 to 156 rollouts), 5,000 for
+DDPG and SAC (4,900 gradient steps each; they cost ~12x PPO's per step), 5 evaluation episodes per
+engine.
+
+``report`` compares, per cell (algorithm x task x configuration) and for J_source, J_target and
+the gap: each backend's mean over seeds, and the difference SBX - SB3 with its 95% Welch interval
+(seeds are not paired: the same seed draws other random numbers in torch and JAX). Per algorithm
+it pools the six cells as standardised differences (each cell's difference over its pooled seed
+standard deviation, a fixed-effect mean with Hedges' variances) and runs TOST at a margin of
+**0.5 seed standard deviations**: less than the standard error of the 3-seed mean the paper study
+puts on each configuration (1/sqrt(3) = 0.58 of one), so a backend inside it moves a result less
+than reseeding already does. With 5 seeds per cell a single cell can only show equivalence at
+~1.2 standard deviations, so the per-cell rows give the interval and no verdict.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from scipy import stats
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULT = ROOT / "analysis" / "backend_equivalence"
+STUDY = "backend-equivalence"
+TASKS = ("Hopper", "InvertedPendulum")
+SEEDS = 5
+BACKENDS = ("sb3", "sbx")
+TRAIN_STEPS = {"PPO": 20_000, "A2C": 20_000, "DDPG": 5_000, "SAC": 5_000}
+EVAL_EPISODES = 5
+MARGIN_SD = 0.5
+METRICS = ("j_source", "j_target", "gap")
+#: SB3's defaults (``vocab.SB3_DEFAULTS``; SAC's ``ent_coef`` is "auto", written as null so the trial
+#: passes none) and two corners of Table 1, every hyperparameter moved from the default.
+CONFIGS: dict[str, dict[str, dict[str, Any]]] = {
+    "PPO": {
+        "default": {"learning_rate": 3e-4, "gamma": 0.99, "clip_range": 0.2, "n_steps": 2048},
+        "fast": {"learning_rate": 1e-3, "gamma": 0.95, "clip_range": 0.1, "n_steps": 512},
+        "slow": {"learning_rate": 1e-4, "gamma": 0.999, "clip_range": 0.3, "n_steps": 1024},
+    },
+    "A2C": {
+        "default": {"learning_rate": 7e-4, "gamma": 0.99, "gae_lambda": 1.0, "vf_coef": 0.5},
+        "fast": {"learning_rate": 1e-3, "gamma": 0.95, "gae_lambda": 0.9, "vf_coef": 0.25},
+        "slow": {"learning_rate": 1e-4, "gamma": 0.999, "gae_lambda": 0.99, "vf_coef": 1.0},
+    },
+    "DDPG": {
+        "default": {"learning_rate": 1e-3, "gamma": 0.99, "tau": 0.005, "buffer_size": 1_000_000},
+        "fast": {"learning_rate": 3e-3, "gamma": 0.95, "tau": 0.01, "buffer_size": 100_000},
+        "slow": {"learning_rate": 3e-4, "gamma": 0.999, "tau": 0.001, "buffer_size": 10_000},
+    },
+    "SAC": {
+        "default": {"learning_rate": 3e-4, "gamma": 0.99, "tau": 0.005, "ent_coef": None},
+        "fast": {"learning_rate": 1e-3, "gamma": 0.95, "tau": 0.01, "ent_coef": 0.05},
+        "slow": {"learning_rate": 1e-4, "gamma": 0.999, "tau": 0.001, "ent_coef": 0.2},
+    },
+}
+
+
+def design() -> list[tuple[str, dict[str, Any]]]:
+    """(backend, plan row) of every trial, seed by seed, the two backends of a cell side by side."""
+    from shaprl_ray.study.plan import plan_row
+    from shaprl_ray.vocab import HYPERPARAMETERS
+
+    trials = []
+    for seed in range(SEEDS):
+        for algorithm, configs in CONFIGS.items():
+            for task in TASKS:
+                for name, config in configs.items():
+                    for backend in BACKENDS:
+                        # plan_row checks a config against Table 1; SB3's defaults lie outside it in
+                        # two places (A2C's gae_lambda 1.0, SAC's "auto"), so they are set after.
+                        row = dict(
+                            plan_row(
+                                f"{STUDY}-{backend}",
+                                algorithm,
+                                task,
+                                "mj2pb",
+                                configs["fast"],
+                                seed,
+                                TRAIN_STEPS[algorithm],
+                                EVAL_EPISODES,
+                                config_id=f"{algorithm}-{task}-{name}",
+                            )
+                        )
+                        row.update({k: config.get(k, row[k]) for k in HYPERPARAMETERS if k in config})
+                        trials.append((backend, row))
+    return trials
+
+
+def run(out: Path, workers: int, worker: int | None) -> int:
+    """Train the trials without a row; with ``workers`` > 1, as that many processes (this one waits)."""
+    if worker is None and workers > 1:
+        import subprocess
+
+        command = [sys.executable, __file__, "run", "--out", str(out), "--workers", str(workers), "--worker"]
+        procs = [subprocess.Popen([*command, str(k)]) for k in range(workers)]
+        return max(p.wait() for p in procs)
+    from shaprl_ray.store.results import ResultStore
+    from shaprl_ray.training.trial import run_trial
+
+    # A cell's two backends go to the same worker, so both advance seed by seed at the same pace.
+    mine = [t for i, t in enumerate(design()) if workers == 1 or (i // len(BACKENDS)) % workers == worker]
+    stores = {b: ResultStore(out / b) for b in BACKENDS}
+    for backend, row in mine:
+        store = stores[backend]
+        if store.row_status(row["trial_id"]) in ("ok", "failed"):
+            continue
+        start = time.process_time()
+        result = run_trial(row, threads=1, backend=backend)
+        store.write_row(result)
+        cpu = time.process_time() - start
+        print(
+            f"{backend} {row['trial_id']}: {result['status']} J_source {result.get('j_source')} "
+            f"J_target {result.get('j_target')} ({result['wall_s']:.0f} s wall, {cpu:.0f} s CPU)",
+            flush=True,
+        )
+    return 0
+
+
+def collect(out: Path) -> Path:
+    """The rows of ``out``'s two backend folders as one parquet file beside this script."""
+    from shaprl_ray.store.results import read_results
+
+    frames = [read_results(out / b) for b in BACKENDS if (out / b / "results").is_dir()]
+    frame = pd.concat(frames, ignore_index=True).sort_values("trial_id")
+    path = RESULT.with_suffix(".parquet")
+    frame.to_parquet(path, index=False)
+    print(f"{len(frame)} rows -> {path.relative_to(ROOT)}")
+    return path
+
+
+def _cell(a: np.ndarray, b: np.ndarray) -> dict[str, Any]:
+    """Means, the difference b - a with its 95% Welch interval, and the standardised difference."""
+    n1, n2 = len(a), len(b)
+    m1, m2 = float(np.mean(a)), float(np.mean(b))
+    v1, v2 = (float(np.var(x, ddof=1)) if len(x) > 1 else math.nan for x in (a, b))
+    se = math.sqrt(v1 / n1 + v2 / n2)
+    if se > 0:
+        df = (v1 / n1 + v2 / n2) ** 2 / ((v1 / n1) ** 2 / (n1 - 1) + (v2 / n2) ** 2 / (n2 - 1))
+        half = float(stats.t.ppf(0.975, df)) * se
+    else:
+        half = 0.0
+    # Pooled seed standard deviation, floored at one return unit (a cell whose seeds all agree).
+    sd = max(math.sqrt(((n1 - 1) * v1 + (n2 - 1) * v2) / (n1 + n2 - 2)), 1.0)
+    g = (m2 - m1) / sd
+    return {
+        "n_sb3": n1,
+        "n_sbx": n2,
+        "sb3": m1,
+        "sbx": m2,
+        "sb3_sd": math.sqrt(v1),
+        "sbx_sd": math.sqrt(v2),
+        "diff": m2 - m1,
+        "ci95": [m2 - m1 - half, m2 - m1 + half],
+        "std_diff": g,
+        "std_diff_var": 1 / n1 + 1 / n2 + g**2 / (2 * (n1 + n2)),
+    }
+
+
+def _tost(cells: list[dict[str, Any]]) -> dict[str, Any]:
+    """Fixed-effect mean of the cells' standardised differences, its 95% interval, and TOST at the margin."""
+    g = float(np.mean([c["std_diff"] for c in cells]))
+    se = math.sqrt(sum(c["std_diff_var"] for c in cells)) / len(cells)
+    p = max(stats.norm.sf((g + MARGIN_SD) / se), stats.norm.cdf((g - MARGIN_SD) / se))
+    return {
+        "cells": len(cells),
+        "std_diff": g,
+        "ci95": [g - 1.96 * se, g + 1.96 * se],
+        "tost_p": float(p),
+        "equivalent": bool(p < 0.05),
+    }
+
+
+def report() -> dict[str, Any]:
+    """The comparison of the committed rows: ``analysis/backend_equivalence.{json,md}``."""
+    frame = pd.read_parquet(RESULT.with_suffix(".parquet"))
+    ok = frame[frame["status"] == "ok"]
+    cells: dict[str, dict[str, Any]] = {}
+    for algorithm, configs in CONFIGS.items():
+        for task in TASKS:
+            for name in configs:
+                rows = ok[ok["config_id"] == f"{algorithm}-{task}-{name}"]
+                a, b = (rows[rows["backend"] == backend] for backend in BACKENDS)
+                if len(a) < 2 or len(b) < 2:
+                    continue
+                cells[f"{algorithm}/{task}/{name}"] = {m: _cell(a[m].to_numpy(), b[m].to_numpy()) for m in METRICS}
+    verdicts = {
+        algorithm: {m: _tost([c[m] for key, c in cells.items() if key.startswith(f"{algorithm}/")]) for m in METRICS}
+        for algorithm in CONFIGS
+        if any(key.startswith(f"{algorithm}/") for key in cells)
+    }
+    counts = frame.groupby("backend")["status"].value_counts().unstack(fill_value=0).to_dict("index")
+    data = {
+        "design": {
+            "tasks": list(TASKS),
+            "direction": "mj2pb",
+            "seeds": SEEDS,
+            "train_steps": TRAIN_STEPS,
+            "eval_episodes": EVAL_EPISODES,
+            "configs": CONFIGS,
+            "margin_sd": MARGIN_SD,
+            "planned_trials": len(design()),
+        },
+        "rows": {b: {k: int(v) for k, v in c.items()} for b, c in counts.items()},
+        "versions": {
+            c: sorted(frame[c].dropna().unique().tolist()) for c in ("backend_version", "jax_version", "torch_version")
+        },
+        "cells": cells,
+        "verdicts": verdicts,
+    }
+    RESULT.with_suffix(".json").write_text(json.dumps(data, indent=1) + "\n")
+    RESULT.with_suffix(".md").write_text(markdown(data))
+    return data
+
+
+def _f(x: float) -> str:
+    return f"{x:,.0f}" if abs(x) >= 100 else f"{x:,.1f}"
+
+
+def markdown(data: dict[str, Any]) -> str:
+    d = data["design"]
+    done = sum(sum(c.values()) for c in data["rows"].values())
+    steps = ", ".join(f"{a} {s:,}" for a, s in d["train_steps"].items())
+    rows = ", ".join(f"{b}: {sum(c.values())}" for b, c in data["rows"].items())
+    lines = [
+        "# SB3 and SBX: the same policies?",
+        "",
+        f"{done} of {d['planned_trials']} planned trials have a row ({rows}); tasks {', '.join(d['tasks'])}, "
+        f"{d['direction']}, up to {d['seeds']} seeds per backend and cell, "
+        f"training steps {steps}, {d['eval_episodes']} evaluation episodes per engine "
+        f"(`python analysis/backend_equivalence.py report`).",
+        "",
+        "Per algorithm, the six cells (2 tasks x 3 configurations) pooled as standardised differences SBX - SB3 "
+        "(in seed standard deviations), with the 95% interval and TOST at a margin of "
+        f"+-{d['margin_sd']} seed standard deviations (equivalent: p < 0.05):",
+        "",
+        "| algorithm | cells | J_source | J_target | gap |",
+        "|---|---:|---|---|---|",
+    ]
+    for algorithm, v in data["verdicts"].items():
+
+        def verdict(t: dict[str, Any]) -> str:
+            word = "**equivalent**" if t["equivalent"] else "not shown equivalent"
+            interval = f"[{t['ci95'][0]:+.2f}, {t['ci95'][1]:+.2f}]"
+            return f"{t['std_diff']:+.2f} {interval}, TOST p = {t['tost_p']:.3f}: {word}"
+
+        lines.append(f"| {algorithm} | {v['j_source']['cells']} | " + " | ".join(verdict(v[m]) for m in METRICS) + " |")
+    lines += [
+        "",
+        "Per cell, each backend's mean over its seeds and the difference SBX - SB3 with its 95% Welch interval "
+        "(no verdict: five seeds a side can show equivalence only at ~1.2 seed standard deviations):",
+        "",
+        "| algorithm | task | config | seeds sb3/sbx | J_source sb3 / sbx | diff [95% CI] | J_target sb3 / sbx "
+        "| diff [95% CI] | gap sb3 / sbx | diff [95% CI] |",
+        "|---|---|---|---|---:|---|---:|---|---:|---|",
+    ]
+    for key, cell in data["cells"].items():
+        algorithm, task, name = key.split("/")
+        parts = [algorithm, task, name, f"{cell['j_source']['n_sb3']}/{cell['j_source']['n_sbx']}"]
+        for m in METRICS:
+            c = cell[m]
+            interval = f"[{c['ci95'][0]:+,.0f}, {c['ci95'][1]:+,.0f}]"
+            parts += [f"{_f(c['sb3'])} / {_f(c['sbx'])}", f"{c['diff']:+,.0f} {interval}"]
+        lines.append("| " + " | ".join(parts) + " |")
+    versions = "; ".join(f"{k.removesuffix('_version')} {', '.join(v)}" for k, v in data["versions"].items() if v)
+    lines += ["", f"Versions: {versions}.", ""]
+    return "\n".join(lines)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("run")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--worker", type=int, default=None, help=argparse.SUPPRESS)
+    p = sub.add_parser("collect")
+    p.add_argument("--out", type=Path, required=True)
+    sub.add_parser("report")
+    args = parser.parse_args()
+    os.environ.setdefault("PYTHONUNBUFFERED", "1")
+    if args.command == "run":
+        return run(args.out, args.workers, args.worker)
+    if args.command == "collect":
+        collect(args.out)
+        return 0
+    print(markdown(report()))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
