@@ -212,6 +212,24 @@ def backends() -> str:
             f"{lim['limit_updates_per_s']:.0f} updates/s: "
             f"SB3 reaches {lim['sb3_fraction']:.0%} of it, SBX {lim['sbx_fraction']:.0%} (goal: 60%)."
         )
+    for algorithm, goal in f["goals"].items():
+        cells = [c for key, c in data["cells"].items() if key.startswith(f"{algorithm}/")]
+
+        def per_step(backend: str, part: str, cells: list[dict[str, Any]] = cells) -> float:
+            """Mean CPU microseconds a training step spends in the updates (``update``) or elsewhere."""
+            shares = [c[backend]["update_share"] for c in cells]
+            steps = [1e6 / c[backend]["train_steps_per_cpu_s"] for c in cells]
+            parts = [t * (u if part == "update" else 1 - u) for t, u in zip(steps, shares, strict=True)]
+            return sum(parts) / len(parts)
+
+        met = "met" if goal["met"] else "**not met**"
+        lines.append(
+            f"- {algorithm}: {goal['ratio_min']:.2f}-{goal['ratio_max']:.2f}x against the goal's {goal['goal']:.1f}x, "
+            f"{met}. Per training step (CPU microseconds, mean over the tasks): the updates "
+            f"{per_step('sb3', 'update'):,.0f} with SB3, {per_step('sbx', 'update'):,.0f} with SBX; everything else "
+            f"(the environment, the policy's call per step, the buffers) {per_step('sb3', 'rest'):,.0f} and "
+            f"{per_step('sbx', 'rest'):,.0f}."
+        )
     hours = f["paper_core_hours"]
     per = f["paper_core_hours_per_algorithm"]
     lines += [
