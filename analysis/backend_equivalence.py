@@ -158,7 +158,9 @@ def _cell(a: np.ndarray, b: np.ndarray) -> dict[str, Any]:
     """Means, the difference b - a with its 95% Welch interval, and the standardised difference."""
     n1, n2 = len(a), len(b)
     m1, m2 = float(np.mean(a)), float(np.mean(b))
-    v1, v2 = (float(np.var(x, ddof=1)) if len(x) > 1 else math.nan for x in (a, b))
+    if min(n1, n2) < 2:  # one seed a side: the means, and no interval
+        return {"n_sb3": n1, "n_sbx": n2, "sb3": m1, "sbx": m2, "diff": m2 - m1, "ci95": None, "std_diff": None}
+    v1, v2 = (float(np.var(x, ddof=1)) for x in (a, b))
     se = math.sqrt(v1 / n1 + v2 / n2)
     if se > 0:
         df = (v1 / n1 + v2 / n2) ** 2 / ((v1 / n1) ** 2 / (n1 - 1) + (v2 / n2) ** 2 / (n2 - 1))
@@ -182,8 +184,12 @@ def _cell(a: np.ndarray, b: np.ndarray) -> dict[str, Any]:
     }
 
 
-def _tost(cells: list[dict[str, Any]]) -> dict[str, Any]:
-    """Fixed-effect mean of the cells' standardised differences, its 95% interval, and TOST at the margin."""
+def _tost(cells: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """Fixed-effect mean of the cells' standardised differences, its 95% interval, and TOST at the
+    margin, over the cells with two seeds a side at least; None without such a cell."""
+    cells = [c for c in cells if c["std_diff"] is not None]
+    if not cells:
+        return None
     g = float(np.mean([c["std_diff"] for c in cells]))
     se = math.sqrt(sum(c["std_diff_var"] for c in cells)) / len(cells)
     p = max(stats.norm.sf((g + MARGIN_SD) / se), stats.norm.cdf((g - MARGIN_SD) / se))
@@ -206,7 +212,7 @@ def report() -> dict[str, Any]:
             for name in configs:
                 rows = ok[ok["config_id"] == f"{algorithm}-{task}-{name}"]
                 a, b = (rows[rows["backend"] == backend] for backend in BACKENDS)
-                if len(a) < 2 or len(b) < 2:
+                if a.empty or b.empty:
                     continue
                 cells[f"{algorithm}/{task}/{name}"] = {m: _cell(a[m].to_numpy(), b[m].to_numpy()) for m in METRICS}
     verdicts = {
@@ -264,12 +270,15 @@ def markdown(data: dict[str, Any]) -> str:
     ]
     for algorithm, v in data["verdicts"].items():
 
-        def verdict(t: dict[str, Any]) -> str:
+        def verdict(t: dict[str, Any] | None) -> str:
+            if t is None:
+                return "- (no cell with 2 seeds a side yet)"
             word = "**equivalent**" if t["equivalent"] else "not shown equivalent"
             interval = f"[{t['ci95'][0]:+.2f}, {t['ci95'][1]:+.2f}]"
             return f"{t['std_diff']:+.2f} {interval}, TOST p = {t['tost_p']:.3f}: {word}"
 
-        lines.append(f"| {algorithm} | {v['j_source']['cells']} | " + " | ".join(verdict(v[m]) for m in METRICS) + " |")
+        n = v["j_source"]["cells"] if v["j_source"] else 0
+        lines.append(f"| {algorithm} | {n} | " + " | ".join(verdict(v[m]) for m in METRICS) + " |")
     lines += [
         "",
         "Per cell, each backend's mean over its seeds and the difference SBX - SB3 with its 95% Welch interval "
@@ -284,7 +293,7 @@ def markdown(data: dict[str, Any]) -> str:
         parts = [algorithm, task, name, f"{cell['j_source']['n_sb3']}/{cell['j_source']['n_sbx']}"]
         for m in METRICS:
             c = cell[m]
-            interval = f"[{c['ci95'][0]:+,.0f}, {c['ci95'][1]:+,.0f}]"
+            interval = f"[{c['ci95'][0]:+,.0f}, {c['ci95'][1]:+,.0f}]" if c["ci95"] else "(one seed)"
             parts += [f"{_f(c['sb3'])} / {_f(c['sbx'])}", f"{c['diff']:+,.0f} {interval}"]
         lines.append("| " + " | ".join(parts) + " |")
     versions = "; ".join(f"{k.removesuffix('_version')} {', '.join(v)}" for k, v in data["versions"].items() if v)
