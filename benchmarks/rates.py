@@ -7,8 +7,11 @@ ships with the package; this script writes it from the results files that the be
 rates.json key              from
 ==========================  ===========================================================================
 train_steps_per_cpu_s.sb3   ``core_hours.json``: training steps per CPU second, per algorithm/task/engine
-train_steps_per_cpu_s.sbx   SB3's rate times SBX's measured speed-up in the same run (``backends.json``)
-eval_steps_per_cpu_s        ``core_hours.json``: deterministic predict + step per CPU second
+train_steps_per_cpu_s.sbx   SB3's rate times SBX's measured speed-up in the same run (``backends.json``:
+                            its MuJoCo ratio for a MuJoCo source, its PyBullet ratio for a PyBullet one)
+eval_steps_per_cpu_s        ``core_hours.json``: deterministic predict + step per CPU second (SBX's:
+                            times its measured evaluation speed-up)
+jit_cpu_s.sbx               ``backends.json``: SBX's JIT compilation, CPU seconds a trial
 episode_steps               mean evaluation episode lengths: per algorithm/task/engine in this project's
                             committed studies (:data:`EPISODE_SOURCES`); else per task/engine the
                             zero-action episode of ``twins_datasheet.json`` (a policy that has learned
@@ -92,18 +95,29 @@ def compose() -> dict[str, Any]:
     if core is None or footprint is None or concurrency is None or overhead is None:
         raise SystemExit("rates: core_hours, footprint, concurrency and overhead results are all needed")
     sb3 = {k: round(v["train_steps_per_cpu_s"], 2) for k, v in core["rates"].items()}
-    train = {"sb3": sb3}
-    if backends is not None:
-        ratios = backends["figures"]["ratio"]
-        train["sbx"] = {
-            k: round(v * ratios[k.rsplit("/", 1)[0]], 2) for k, v in sb3.items() if k.rsplit("/", 1)[0] in ratios
-        }
-    evaluation = {
+    sb3_eval = {
         f"{cell.rsplit('/', 1)[0]}/{engine}": round(r["cpu"], 2)
         for cell, v in core["rates"].items()
         for engine, r in v["eval_steps_per_s"].items()
         if cell.endswith("/mujoco")  # the policy's evaluation rate in each engine, measured once per cell
     }
+    train, evaluation, jit = {"sb3": sb3}, {"sb3": sb3_eval}, {}
+    if backends is not None:
+        cells = backends["cells"]
+
+        def ratio(key: str, name: str) -> float | None:
+            cell, engine = key.rsplit("/", 1)
+            if cell not in cells:
+                return None
+            return cells[cell][
+                "ratio_pybullet"
+                if name == "train" and engine == "pybullet"
+                else ("ratio" if name == "train" else "eval_ratio")
+            ]
+
+        train["sbx"] = {k: round(v * r, 2) for k, v in sb3.items() if (r := ratio(k, "train")) is not None}
+        evaluation["sbx"] = {k: round(v * r, 2) for k, v in sb3_eval.items() if (r := ratio(k, "eval")) is not None}
+        jit["sbx"] = {cell: round(c["sbx"]["jit_cpu_s"], 2) for cell, c in cells.items()}
     cells = footprint["cells"]
     env_cpu: dict[str, float] = {}
     for key, c in cells.items():
@@ -127,6 +141,7 @@ def compose() -> dict[str, Any]:
         },
         "train_steps_per_cpu_s": train,
         "eval_steps_per_cpu_s": evaluation,
+        "jit_cpu_s": jit,
         "episode_limit": EPISODE_LIMIT,
         "episode_steps": episode_steps(_load("twins_datasheet")),
         "episode_sources": list(EPISODE_SOURCES),

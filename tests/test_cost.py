@@ -28,7 +28,7 @@ def test_a_trial_is_its_training_plus_an_evaluation_per_budget_at_the_measured_r
             for e in (source, target)
         }
         per_budget = sum(
-            study.eval_episodes * episode[e] / rates["eval_steps_per_cpu_s"][f"{cell.algorithm}/{cell.task}/{e}"]
+            study.eval_episodes * episode[e] / rates["eval_steps_per_cpu_s"]["sb3"][f"{cell.algorithm}/{cell.task}/{e}"]
             + rates["env_cpu_s"][f"{cell.task}/{e}"]  # each evaluation makes its environment
             for e in (source, target)
         )

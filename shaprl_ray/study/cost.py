@@ -17,7 +17,7 @@ evaluation          every budget (the checkpoints and the final one) x ``eval_ep
                     episode), else the 1,000-step time limit; :attr:`Estimate.cpu_h_at_most` puts
                     every episode at the limit
 S(theta)            with ``[sensitivity]`` on: (1 + 2 x 3) x its episodes more, in S
-overhead            building the agent and its environment, once per trial
+overhead            building the agent and its environment, once per trial; SBX's JIT compilation
 wall time           the trials in the sweep's order (longest first) on ``slots`` = cores / CPUs per
                     trial, each on the next slot that frees (LPT list scheduling), plus Ray's start
                     and each worker's first imports. Where ``slots`` is the number the rates'
@@ -160,14 +160,15 @@ def trial_cost(
     :param at_limit: every evaluation episode at the time limit (the evaluation's upper bound)
     """
     source, target = engines_of(direction)
-    backend = getattr(study, "backend", "sb3")
+    backend = study.backend
     train = rates["train_steps_per_cpu_s"].get(backend, {})
     train_step = _per_step(train, f"{algorithm}/{task}/{source}")
     if train_step is None:
         return f"{backend} {algorithm}/{task}/{source}"
     evaluation = 0.0
+    eval_rates = rates["eval_steps_per_cpu_s"].get(backend, {})
     for engine in (source, target):
-        eval_step = _per_step(rates["eval_steps_per_cpu_s"], f"{algorithm}/{task}/{engine}")
+        eval_step = _per_step(eval_rates, f"{algorithm}/{task}/{engine}")
         if eval_step is None:
             return f"evaluation {algorithm}/{task}/{engine}"
         episode = episode_steps(rates, algorithm, task, engine, at_limit)
@@ -175,12 +176,14 @@ def trial_cost(
         evaluation += len(study.budgets) * (study.eval_episodes * episode * eval_step + make)
     sensitivity = 0.0
     if study.sensitivity.enabled:
-        eval_step = _per_step(rates["eval_steps_per_cpu_s"], f"{algorithm}/{task}/{source}") or 0.0
+        eval_step = _per_step(eval_rates, f"{algorithm}/{task}/{source}") or 0.0
         episode = episode_steps(rates, algorithm, task, source, at_limit)
         sensitivity = SENSITIVITY_PHYSICS * study.sensitivity.episodes * episode * eval_step
     footprint = rates["footprint"].get(f"{algorithm}/{task}", {})
     training = study.train_steps * train_step
-    cpu = training + evaluation + sensitivity + footprint.get("build_cpu_s", 0.0) + rates["trial_overhead_cpu_s"]
+    jit = rates.get("jit_cpu_s", {}).get(backend, {}).get(f"{algorithm}/{task}", 0.0)
+    overhead = footprint.get("build_cpu_s", 0.0) + rates["trial_overhead_cpu_s"] + jit
+    cpu = training + evaluation + sensitivity + overhead
     transitions = min(replay_buffer(study, algorithm, footprint.get("default_buffer_size")), study.train_steps)
     buffer = transitions * footprint.get("transition_bytes", 0)
     rows = footprint.get("row_file_bytes", 0) + (len(study.budgets) - 1) * footprint.get("row_bytes_per_checkpoint", 0)
@@ -304,7 +307,7 @@ def plan_table(study: Study, here: Estimate, there: Estimate | None = None) -> s
     lines = [
         f"study {study.name}: {study.n_trials:,} trials of {study.train_steps:,} steps, {study.configs} "
         f"configuration(s) x {study.seeds} seed(s) per cell, evaluated at {budgets} steps with "
-        f"{study.eval_episodes} episode(s) per engine ({study.testbed} testbed, {getattr(study, 'backend', 'sb3')})",
+        f"{study.eval_episodes} episode(s) per engine ({study.testbed} testbed, {study.backend})",
         "",
         f"{'algorithm':9s}  {'task':16s}  {'direction':9s}  {'trials':>7s}  {'CPU s a trial':>13s}  "
         f"{'of which eval':>13s}  {'core-hours':>10s}",

@@ -44,6 +44,7 @@ from shaprl_ray.store.results import ResultStore
 from shaprl_ray.study.cost import estimate
 from shaprl_ray.study.plan import PlanRow, build_plan
 from shaprl_ray.study.study import Resources, SensitivityOptions, Study, resumed_study
+from shaprl_ray.training.backends import check_backend
 from shaprl_ray.training.cluster import (
     UNSHARED,
     UnsharedNodeStopper,
@@ -82,6 +83,8 @@ class TrialOptions:
     """How each trial trains and evaluates (the study's ``protocol``)."""
     checkpoints: tuple[int, ...] = ()
     """Training steps before the end at which each trial also evaluates its policy (a row each)."""
+    backend: str = "sb3"
+    """Whose learners train (the study's ``backend``)."""
 
     @classmethod
     def of(cls, study: Study) -> TrialOptions:
@@ -93,6 +96,7 @@ class TrialOptions:
             sensitivity=study.sensitivity if study.sensitivity.enabled else None,
             protocol=study.protocol,
             checkpoints=study.budgets[:-1],
+            backend=study.backend,
         )
 
 
@@ -203,6 +207,7 @@ def _train(
             sensitivity=options.sensitivity,
             protocol=options.protocol,
             checkpoints=options.checkpoints,
+            backend=options.backend,
         )
         for r in rows:
             r.update(node, attempts=attempts)
@@ -224,10 +229,11 @@ def run_plan(
 ) -> int:
     """Train ``rows`` (plan rows) as Tune trials; each writes ``<out>/results/<trial_id>.parquet``.
 
-    Before any training: the folder's lock (:func:`~shaprl_ray.training.lease.hold_folder`), the
-    shared-storage check (:func:`~shaprl_ray.training.cluster.check_shared_storage`) and, with
-    ``resources.gpu > 0``, the CUDA check (:func:`~shaprl_ray.training.cluster.check_cuda`); each
-    raises :class:`StudyError` with one line.
+    Before any training: the backend's check (:func:`~shaprl_ray.training.backends.check_backend`),
+    the folder's lock (:func:`~shaprl_ray.training.lease.hold_folder`), the shared-storage check
+    (:func:`~shaprl_ray.training.cluster.check_shared_storage`) and, with ``resources.gpu > 0``,
+    the CUDA check (:func:`~shaprl_ray.training.cluster.check_cuda`); each raises
+    :class:`StudyError` with one line.
 
     :param trials: what every trial shares (SB3 overrides, resources, models, S(theta))
     :param run: how the trials are scheduled (retries, concurrency, cluster, storage, progress)
@@ -237,6 +243,7 @@ def run_plan(
     """
     if not rows:
         return 0
+    check_backend(trials.backend, trials.sb3)
     store = ResultStore(out)
     refuse_client_mode(run.address, store.location)
     plan = {row["trial_id"]: row for row in rows}
@@ -392,6 +399,7 @@ def sweep(
     :param retry_lost: give the lost trials a fresh allowance of attempts (after they reached the cap)
     """
     start = time.perf_counter()
+    check_backend(study.backend, study.sb3)
     store = ResultStore(out)
     refuse_client_mode(run.address, store.location)
     run = replace(run, retries=study.retries, name=study.name)

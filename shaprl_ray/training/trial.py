@@ -1,5 +1,8 @@
 """One trial, top to bottom: train an SB3 agent in the source engine, evaluate it in both engines.
 
+The agent is Stable-Baselines3's, or with ``backend = "sbx"`` SBX's JAX learner built with SB3's
+defaults (:mod:`shaprl_ray.training.backends`); the row records which (``backend``).
+
 :func:`run_trial` turns a plan row into dataset rows, in four stages: build the agent, train it,
 evaluate its final deterministic policy in the source and the target engine, and optionally
 measure its physics sensitivity S(theta). With ``checkpoints`` it also evaluates the policy as it
@@ -42,7 +45,6 @@ from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
-import stable_baselines3
 import torch
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalCallback
@@ -56,8 +58,9 @@ from shaprl_ray.envs import make_env
 from shaprl_ray.envs.twin import TWIN_VERSION
 from shaprl_ray.store.schema import failed_row
 from shaprl_ray.study.study import SensitivityOptions
+from shaprl_ray.training.backends import agent_class, backend_versions, configure_jax, nonfinite_parameter
 from shaprl_ray.training.policy_sensitivity import policy_sensitivity
-from shaprl_ray.vocab import PROTOCOLS, applicable, engines_of, env_testbed
+from shaprl_ray.vocab import BACKENDS, PROTOCOLS, applicable, engines_of, env_testbed
 
 PROVENANCE = "shaprl-ray"
 
@@ -71,6 +74,7 @@ def run_trial(
     sensitivity: SensitivityOptions | None = None,
     protocol: str = "fixed",
     checkpoints: Sequence[int] = (),
+    backend: str = "sb3",
 ) -> list[dict[str, Any]]:
     """Train and evaluate the trial of ``plan_row``; return its dataset rows, the final one last.
 
@@ -84,6 +88,8 @@ def run_trial(
     :param protocol: ``"fixed"`` or ``"paper"`` (see the module docstring)
     :param checkpoints: training steps, below ``train_steps``, at which the policy is also evaluated
         (``fixed`` protocol only): a row each, before the final row
+    :param backend: whose learners train: ``"sb3"`` or ``"sbx"`` (:data:`~shaprl_ray.vocab.BACKENDS`);
+        SBX's get ``threads`` XLA threads and ``device``, their JIT compilation inside the trial's time
     """
     start, cpu_start = time.perf_counter(), time.process_time()
     if protocol not in PROTOCOLS:
@@ -91,6 +97,8 @@ def run_trial(
     early = sorted(c for c in checkpoints if c < int(plan_row["train_steps"]))
     if early and protocol != "fixed":
         raise ValueError(f"checkpoints need the fixed protocol, not {protocol!r}")
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; expected one of {', '.join(BACKENDS)}")
     testbed = env_testbed(plan_row["source_env"], plan_row["target_env"])
     row: dict[str, Any] = {
         **plan_row,
@@ -102,6 +110,7 @@ def run_trial(
         # Every direction of the twin testbed trains or evaluates in the twin; the paper's uses none.
         "twin_version": TWIN_VERSION if testbed == "twin" else None,
         **library_versions(),
+        **backend_versions(backend),
     }
     curve: list[dict[str, Any]] = []
     envs: list[VecEnv] = []
@@ -110,6 +119,8 @@ def run_trial(
         torch.set_num_threads(threads)
         if torch.get_num_threads() != threads:
             raise RuntimeError(f"torch runs {torch.get_num_threads()} threads, wanted {threads}")
+        if backend == "sbx":
+            configure_jax(threads, device)
         model = build_agent(row, sb3 or {}, device, envs)
         if protocol == "paper":
             train_paper(model, row, envs[0])
@@ -181,18 +192,20 @@ class CheckpointEvaluation(BaseCallback):
 
 
 def build_agent(row: Mapping[str, Any], sb3: Mapping[str, Any], device: str, envs: list[VecEnv]) -> BaseAlgorithm:
-    """Stage 1: MlpPolicy in the source engine, SB3's defaults, Table 1's values, the study's overrides."""
+    """Stage 1: MlpPolicy in the source engine, SB3's defaults, Table 1's values, the study's overrides,
+    from the row's backend's library."""
     algorithm, task = row["algorithm"], row["task"]
     source, _ = engines_of(row["direction"])
     train_env = _vec_env(task, source, row["testbed"])
     envs.append(train_env)
-    hyperparameters = {name: row[name] for name in applicable(algorithm)}
+    # A null Table 1 value leaves the library's default: SAC's ent_coef "auto" has no number.
+    hyperparameters = {name: row[name] for name in applicable(algorithm) if row.get(name) is not None}
     kwargs = dict(sb3)
     noise_std = kwargs.pop("action_noise_std", None)
     if noise_std:
         n = int(np.prod(train_env.action_space.shape or (1,)))
         kwargs["action_noise"] = NormalActionNoise(np.zeros(n), noise_std * np.ones(n))
-    return getattr(stable_baselines3, algorithm)(
+    return agent_class(row.get("backend", "sb3"), algorithm)(
         "MlpPolicy",
         train_env,
         seed=int(row["seed"]),
@@ -215,9 +228,9 @@ def train(model: BaseAlgorithm, row: dict[str, Any], checkpoints: CheckpointEval
 
 
 def _check_finite(model: BaseAlgorithm) -> None:
-    bad = [name for name, p in model.policy.named_parameters() if not torch.isfinite(p).all()]
+    bad = nonfinite_parameter(model)
     if bad:
-        raise FloatingPointError(f"diverged: non-finite policy parameters ({bad[0]})")
+        raise FloatingPointError(f"diverged: non-finite policy parameters ({bad})")
 
 
 def evaluate(model: BaseAlgorithm, row: dict[str, Any]) -> None:
