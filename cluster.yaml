@@ -17,11 +17,11 @@
 # from the cluster's nodes), and build and push the images this file names, from the commit of
 # their tag (the image holds the locked dependencies; jobs bring the code with --working-dir):
 #
-#   git checkout 034bb8b09ee2
-#   docker build -f docker/Dockerfile -t ghcr.io/shaprl/shaprl-ray:git-034bb8b09ee2 .
-#   docker build -f docker/Dockerfile --build-arg TORCH=cu126 -t ghcr.io/shaprl/shaprl-ray:git-034bb8b09ee2-cu126 .
-#   docker push ghcr.io/shaprl/shaprl-ray:git-034bb8b09ee2
-#   docker push ghcr.io/shaprl/shaprl-ray:git-034bb8b09ee2-cu126
+#   git checkout 4e97a7f2e24c
+#   docker build -f docker/Dockerfile -t ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c .
+#   docker build -f docker/Dockerfile --build-arg TORCH=cu126 -t ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c-cu126 .
+#   docker push ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c
+#   docker push ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c-cu126
 #
 # The tag is the last commit that changed the image's inputs (docker/Dockerfile, requirements/):
 # a new lock means new images, built from that commit, and its hash here (a test checks it).
@@ -69,7 +69,7 @@ auth:
 docker:
   # The image that docker/Dockerfile builds, tagged with the commit it was built from: a tag
   # nobody moves, so a worker launched on the study's last day runs what its first day ran.
-  image: ghcr.io/shaprl/shaprl-ray:git-034bb8b09ee2
+  image: ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c
   container_name: shaprl_ray
   # The tag never moves: a node pulls it once, when it does not have it.
   pull_before_run: false
@@ -149,7 +149,7 @@ available_node_types:
       # The same Dockerfile built with CUDA's torch (TORCH=cu126, see the top of this file). The
       # default AMI has NVIDIA's driver and container toolkit; the launcher then adds
       # --runtime=nvidia by itself.
-      worker_image: ghcr.io/shaprl/shaprl-ray:git-034bb8b09ee2-cu126
+      worker_image: ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c-cu126
 
 head_node_type: head
 

@@ -41,7 +41,7 @@ spec:
           serviceAccountName: shaprl-s3
           containers:
             - name: ray-head
-              image: ghcr.io/shaprl/shaprl-ray:git-034bb8b09ee2
+              image: ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c
               resources:
                 requests: {cpu: "8", memory: 32Gi}
                 limits: {cpu: "8", memory: 32Gi}
@@ -61,7 +61,7 @@ spec:
             terminationGracePeriodSeconds: 120
             containers:
               - name: ray-worker
-                image: ghcr.io/shaprl/shaprl-ray:git-034bb8b09ee2
+                image: ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c
                 resources:
                   requests: {cpu: "16", memory: 32Gi}
                   limits: {cpu: "16", memory: 32Gi}
@@ -76,7 +76,7 @@ spec:
             terminationGracePeriodSeconds: 120
             containers:
               - name: ray-worker
-                image: ghcr.io/shaprl/shaprl-ray:git-034bb8b09ee2-cu126
+                image: ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c-cu126
                 resources:
                   requests: {cpu: "8", memory: 32Gi, nvidia.com/gpu: "1"}
                   limits: {cpu: "8", memory: 32Gi, nvidia.com/gpu: "1"}
