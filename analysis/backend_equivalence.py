@@ -1,15 +1,15 @@
 """Do SB3's and SBX's learners train the same policies? Measured, per algorithm, task and configuration.
 
     nohup nice -n 5 python analysis/backend_equivalence.py run --out runs/equivalence --workers 2 &
-    python analysis/backend_equivalence.py collect --out runs/equivalence   # -> analysis/backend_equivalence.parquet
-    python analysis/backend_equivalence.py report     # -> analysis/backend_equivalence.{json,md}
+    python analysis/backend_equivalence.py collect --out runs/equivalence   # -> analysis/results/*.parquet
+    python analysis/backend_equivalence.py report     # -> analysis/results/*.{json,md}
 
 ``run`` trains every trial of the design below with :func:`shaprl_ray.training.trial.run_trial`
 (the sweep's own trial) and writes each row as it finishes into ``OUT/<backend>/results/`` (one
 folder per backend, as a study folder holds one); a rerun trains only the trials without a row, so
 a stop loses at most the trials in flight. The trials run seed by seed (every cell's seed 0 first,
 both backends side by side), so a run cut short still covers every cell, with fewer seeds.
-``collect`` gathers the rows into ``analysis/backend_equivalence.parquet`` (rows, no models), the
+``collect`` gathers the rows into ``analysis/results/backend_equivalence.parquet`` (rows, no models), the
 file ``report`` reads.
 
 The design: every algorithm, on Hopper and InvertedPendulum, direction mj2pb (trained in MuJoCo,
@@ -45,7 +45,7 @@ import pandas as pd
 from scipy import stats
 
 ROOT = Path(__file__).resolve().parents[1]
-RESULT = ROOT / "analysis" / "backend_equivalence"
+RESULT = ROOT / "analysis" / "results" / "backend_equivalence"
 STUDY = "backend-equivalence"
 TASKS = ("Hopper", "InvertedPendulum")
 SEEDS = 5
@@ -200,7 +200,7 @@ def _tost(cells: list[dict[str, Any]]) -> dict[str, Any] | None:
 
 
 def report() -> dict[str, Any]:
-    """The comparison of the committed rows: ``analysis/backend_equivalence.{json,md}``."""
+    """The comparison of the committed rows: ``analysis/results/backend_equivalence.{json,md}``."""
     frame = pd.read_parquet(RESULT.with_suffix(".parquet"))
     ok = frame[frame["status"] == "ok"]
     cells: dict[str, dict[str, Any]] = {}

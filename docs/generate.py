@@ -564,8 +564,8 @@ def laptop_pilot() -> str:
 
 
 def backend_equivalence() -> str:
-    """``analysis/backend_equivalence.md`` (by ``analysis/backend_equivalence.py report``), its title dropped."""
-    path = ROOT / "analysis" / "backend_equivalence.md"
+    """``analysis/results/backend_equivalence.md`` (``analysis/backend_equivalence.py report``), untitled."""
+    path = ROOT / "analysis" / "results" / "backend_equivalence.md"
     if not path.is_file():
         return "Not measured yet (`python analysis/backend_equivalence.py run`, then `collect` and `report`)."
     return path.read_text().split("\n", 1)[1].strip()

@@ -29,6 +29,7 @@ import pytest
 from packaging.utils import canonicalize_name
 
 from shaprl_ray.cli import build_parser
+from shaprl_ray.store.results import read_results
 
 REPO = Path(__file__).resolve().parents[1]
 DOCKERFILE = REPO / "docker" / "Dockerfile"
@@ -504,9 +505,10 @@ def test_demo_writes_its_report_to_the_host_as_the_images_user(image: str, tmp_p
     assert f"report: {IN_IMAGE_RUNS}/demo/analysis/report.html" in demo.stdout, demo.stdout[-2000:]
     assert report.is_file() and "<html" in report.read_text()[:2000].lower()
     assert report.stat().st_uid == owner and (runs / "demo" / "results").stat().st_uid == owner
-    rows = pd.read_parquet(runs / "demo" / "results")
+    rows = read_results(runs / "demo" / "results")  # one final row per trial; checkpoints aside
     plan = pd.read_parquet(runs / "demo" / "plan.parquet")
     assert sorted(rows.trial_id) == sorted(plan.trial_id) and (rows.status == "ok").all()
+    assert read_results(runs / "demo" / "results", budget="all").budget.nunique() > 1, "no learning curves"
 
 
 def _exec(container: str, *argv: str, timeout: float = 120, check: bool = True) -> subprocess.CompletedProcess[str]:
@@ -643,7 +645,7 @@ def test_two_container_ray_cluster_runs_the_smoke_study(image: str, tmp_path: Pa
         _figures["cluster_smoke_s"] = round(time.monotonic() - start, 1)
         status = _exec(head, "python", "-c", JOB_STATUS, f"smoke-{suffix}").stdout.strip()
         assert status == "SUCCEEDED", job.stdout[-3000:] + status
-        rows = pd.read_parquet(runs / "cluster-smoke" / "results")
+        rows = read_results(runs / "cluster-smoke" / "results")
         plan = pd.read_parquet(runs / "cluster-smoke" / "plan.parquet")
         assert sorted(rows.trial_id) == sorted(plan.trial_id) and rows.trial_id.is_unique
         assert (rows.status == "ok").all(), rows.error.dropna().tolist()
