@@ -154,9 +154,13 @@ def fold_task(scope: str, r: int, k: int) -> dict[str, Any]:
 
 
 def permutation_task(scope: str, b: int) -> np.ndarray:
+    """:func:`permuted_oof` of an installed scope."""
+    return permuted_oof(_DATA[scope], b)
+
+
+def permuted_oof(d: ScopeData, b: int) -> np.ndarray:
     """Out-of-fold predictions of the first repeat with the hyperparameters permuted (draw ``b``)."""
-    d = _DATA[scope]
-    rng = seeded_rng(d.seed, "permutation", scope, str(b))
+    rng = seeded_rng(d.seed, "permutation", d.name, str(b))
     X = permute(d, list(d.features.numeric), d.cells, rng)
     oof = np.empty_like(d.y)
     for train, test in d.folds[0]:

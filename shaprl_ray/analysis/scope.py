@@ -18,15 +18,14 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from scipy import stats
 
 from shaprl_ray.analysis.explanation import (
     interaction_table,
     jackknife_intervals,
     null_test,
-    predictive_p,
     shap_method,
 )
+from shaprl_ray.analysis.informative import cv_test
 from shaprl_ray.analysis.multiple_testing import holm_rejections
 from shaprl_ray.analysis.options import AnalysisOptions
 from shaprl_ray.analysis.refits import ScopeData
@@ -43,7 +42,6 @@ from shaprl_ray.analysis.summary import (
 from shaprl_ray.analysis.surrogate import (
     cell_means,
     compare,
-    corrected_se,
     design_matrix,
     feature_set,
     r2,
@@ -161,20 +159,16 @@ def _scores(p: Prepared, folds_out: list[dict[str, Any]], permuted: list[np.ndar
     d = p.data
     y = d.y
     cells = d.cells
-    per_fold: dict[str, list[float]] = {"catboost": [], "constant": [], "context": [], "rf_same": [], "paper_rf": []}
+    cv = cv_test(y, d.folds, [out["catboost"] for out in folds_out], permuted, options.alpha)
+    per_fold: dict[str, list[float]] = {"constant": [], "context": [], "rf_same": [], "paper_rf": []}
     by_repeat: dict[str, list[float]] = {k: [] for k in per_fold}
-    mae: list[float] = []
-    shares = []
-    first = np.full(len(y), np.nan)
     i = 0
     for r, repeat in enumerate(d.folds):
         oof = {k: np.full(len(y), np.nan) for k in per_fold}
         for train, test in repeat:
             out = folds_out[i]
             i += 1
-            shares.append(len(test) / len(train))
             preds = {
-                "catboost": out["catboost"],
                 "constant": np.full(len(test), y[train].mean()),
                 "context": cell_means(cells, y, train, test),
             }
@@ -186,45 +180,35 @@ def _scores(p: Prepared, folds_out: list[dict[str, Any]], permuted: list[np.ndar
         for k in per_fold:
             if r < d.forest_repeats or k not in ("rf_same", "paper_rf"):
                 by_repeat[k].append(r2(y, oof[k]))
-        mae.append(float(np.abs(y - oof["catboost"]).mean()))
-        if r == 0:
-            first = oof["catboost"]
-    share = float(np.mean(shares))
-    cat = np.array(per_fold["catboost"])
+    share, cat = cv.test_share, cv.per_fold
     n_forest = d.forest_repeats * len(d.folds[0])
-    se = corrected_se(cat, share)
-    half = stats.t.ppf(0.975, df=len(cat) - 1) * se
-    cv_r2 = float(np.mean(by_repeat["catboost"]))
     comparisons = {
         "context": compare("context", cat, np.array(per_fold["context"]), share, options.alpha),
         "rf_same": compare("rf_same", cat[:n_forest], np.array(per_fold["rf_same"]), share, options.alpha),
         "paper_rf": compare("paper_rf", cat[:n_forest], np.array(per_fold["paper_rf"]), share, options.alpha),
     }
-    observed = r2(y, first)
-    null = np.array([r2(y, oof) for oof in permuted])
-    p_perm = predictive_p(observed, null) if len(null) > 1 else None
     context = float(np.mean(by_repeat["context"]))
     return {
         "repeats": len(d.folds),
-        "cv_r2": cv_r2,
-        "cv_r2_sd": float(np.std(by_repeat["catboost"], ddof=1)) if len(d.folds) > 1 else None,
-        "cv_r2_low": cv_r2 - half,
-        "cv_r2_high": cv_r2 + half,
-        "cv_mae": float(np.mean(mae)),
+        "cv_r2": cv.cv_r2,
+        "cv_r2_sd": cv.cv_r2_sd,
+        "cv_r2_low": cv.cv_r2_low,
+        "cv_r2_high": cv.cv_r2_high,
+        "cv_mae": float(np.mean(np.abs(y - cv.oof).mean(axis=1))),
         "constant_cv_r2": float(np.mean(by_repeat["constant"])),
         "context_cv_r2": context,
-        "hp_gain_r2": cv_r2 - context,
+        "hp_gain_r2": cv.cv_r2 - context,
         "rf_same_cv_r2": float(np.mean(by_repeat["rf_same"])),
         "paper_rf_cv_r2": float(np.mean(by_repeat["paper_rf"])),
         "comparisons": {
             k: ComparisonRecord(**{f: getattr(c, f) for f in ("diff", "se", "p", "verdict", "folds")})
             for k, c in comparisons.items()
         },
-        "p_permutation": p_perm,
-        "permutation_null_mean": float(null.mean()) if len(null) else None,
-        "permutation_exceed": int((null >= observed).sum()),
-        "permutations": len(null),
-        "informative": bool(p_perm is not None and p_perm <= options.alpha and cv_r2 - half > 0),
+        "p_permutation": cv.p_permutation,
+        "permutation_null_mean": float(cv.null.mean()) if len(cv.null) else None,
+        "permutation_exceed": cv.exceed,
+        "permutations": len(cv.null),
+        "informative": cv.informative,
     }
 
 
