@@ -15,6 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from shaprl_ray.analysis import options as analysis_options
+from shaprl_ray.analysis import sizing_options
 from shaprl_ray.analysis.targets import TARGETS
 from shaprl_ray.errors import ShaprlError
 from shaprl_ray.vocab import ALGORITHMS, ENGINES, TASKS
@@ -94,6 +95,15 @@ def cmd_report(args: argparse.Namespace) -> int:
     from shaprl_ray.report.page import rerender
 
     print(f"report: {rerender(args.dir, validation=args.validation)}")
+    return 0
+
+
+def cmd_size(args: argparse.Namespace) -> int:
+    from shaprl_ray.analysis.sizing import describe, size_dataset, write_record
+
+    record = size_dataset(args.dataset, sizing_options.from_args(args))
+    print(describe(record))
+    print(f"written to {write_record(record, args.out)}")
     return 0
 
 
@@ -246,6 +256,11 @@ def _plan(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _size(p: argparse.ArgumentParser) -> None:
+    p.add_argument("dataset", help="dataset folder (a pilot, a study, imported rows), one Parquet file, or a URI")
+    sizing_options.add_arguments(p)
+
+
 def _sweep(p: argparse.ArgumentParser) -> None:
     p.add_argument("--study", required=True, help="a preset (docs/studies.md lists them) or a .toml/.yaml study file")
     p.add_argument("--out", required=True, help="output folder or URI (s3://...); rerun to resume")
@@ -340,6 +355,7 @@ COMMANDS: dict[str, Command] = {
     "analyze": ("fit, validate and explain surrogates of a dataset; write a report", _analyze, cmd_analyze),
     "report": ("re-render report.html and figures of an analysis folder", _report, cmd_report),
     "plan": ("what a study will cost before it runs: trials, core-hours, wall time, disk, memory", _plan, cmd_plan),
+    "size": ("how many configurations and seeds a question needs, from a dataset", _size, cmd_size),
     "sweep": ("train a study's policies with Ray Tune (resumes where it stopped)", _sweep, cmd_sweep),
     "validate": ("train an analysis's selected configurations and random controls for real", _validate, cmd_validate),
     "sensitivity": ("S(theta): finite-difference physics sensitivity of a saved model", _sensitivity, cmd_sensitivity),

@@ -120,6 +120,11 @@ def _install(data: dict[str, ScopeData]) -> None:
     threadpool_limits(1)
 
 
+def installed(scope: str) -> ScopeData:
+    """The data of ``scope`` that :class:`Runner` installed in this process (for tasks of other modules)."""
+    return _DATA[scope]
+
+
 def permute(d: ScopeData, columns: list[str], strata: np.ndarray, rng: np.random.Generator) -> pd.DataFrame:
     """``d.X`` with ``columns`` permuted across configurations within ``strata`` (seeds stay together)."""
     first, inverse = d.first_row, d.configuration

@@ -1,0 +1,748 @@
+"""Sizing a study from data: how many configurations and seeds a question needs (``shaprl size``).
+
+**Method.** The dataset (a pilot, or any study) is subsampled: ``n`` configurations of every
+algorithm x task x direction cell and ``s`` seeds of each, over a grid of sizes up to the
+dataset's own (N configurations per cell, S seeds), each size ``replicates`` times, seeded. Each
+subsample gets only the fits its estimates need, with the analysis's own functions and settings:
+
+- per scope (the pooled one, each algorithm's, each task x direction's), one surrogate
+  (:func:`~shaprl_ray.analysis.surrogate.fit_catboost`) and its mean |SHAP| per hyperparameter
+  (:func:`~shaprl_ray.analysis.explanation.shap_values`, as the analysis's final fit): the ranking;
+- at every other size, on the first ``informative_replicates`` subsamples: the repeated
+  cross-validation and the permutation test, and whether the scope is informative
+  (:func:`~shaprl_ray.analysis.informative.cv_test`, the analysis's definition; where the CV
+  interval's lower end is not above 0 the verdict is no without the permutations).
+
+**Estimates**, per scope, as curves over (configurations per cell, seeds per configuration):
+
+- ``tau``: Kendall's tau of a study's hyperparameter ranking against the true one, the ranking an
+  unlimited study finds; ``top1``: the probability that its top hyperparameter is the true top.
+  Both come from the importance model (:mod:`~shaprl_ray.analysis.sizing_model`), which the
+  subsamples' rankings fit: it separates the configuration effect from the seed noise and from the
+  floor that noise gives every hyperparameter's importance. Beside them, at the subsampled sizes,
+  ``measured``: the subsamples' agreement with the full dataset's own ranking, and ``fitted``: the
+  model's value of that same figure (its check). The measured figure is not the estimate because
+  a subsample shares configurations with the dataset: it reaches 1 at the full size whatever the
+  data, so a pure-noise dataset would seem to reach any target there.
+- ``informative``: the probability that a study of that size is informative, from the probit model
+  of the subsamples' verdicts; ``measured``: their share at each size tested.
+
+Every estimate carries a 95% interval (bootstrap over the subsamples, the truth's uncertainty
+included; the probit's Laplace approximation). Past the dataset's size (more configurations, up to
+``extrapolate`` times N, or more seeds) the curves are the models' extrapolation, marked so.
+
+**The answer**: the cheapest size (fewest trials: configurations x seeds x cells) at which every
+scope named by the targets reaches them on the estimates (default: tau >= 0.8 and top-1 >= 0.8 in
+each algorithm's scope), the scopes that decide it, and each scope's own cheapest size; or that no
+size up to the extrapolation's limit does, and which scopes stop it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from shaprl_ray.analysis import sizing_model
+from shaprl_ray.analysis.explanation import importance, shap_values
+from shaprl_ray.analysis.informative import cv_interval, cv_test
+from shaprl_ray.analysis.pipeline import Prepared, Scope, load, prepare, scopes_of
+from shaprl_ray.analysis.refits import Runner, ScopeData, installed, null_task, permuted_oof
+from shaprl_ray.analysis.selection import effective_spaces
+from shaprl_ray.analysis.sizing_model import Size
+from shaprl_ray.analysis.sizing_options import SizingOptions
+from shaprl_ray.analysis.surrogate import fit_catboost, pool, repeated_folds
+from shaprl_ray.common import seeded_rng
+from shaprl_ray.errors import DatasetError, ShaprlError
+from shaprl_ray.vocab import SCOPE_TYPES
+
+SIZE_FILE = "size.json"
+#: What the dataset must hold: seeds to tell seed noise from configurations, configurations to subsample.
+MIN_SEEDS = 2
+MIN_CONFIGS = 10
+#: The smallest subsample, in configurations per cell.
+SMALLEST = 5
+CELL = ("algorithm", "task", "direction")
+METRICS = ("tau", "top1", "informative")
+
+MODEL = (
+    "tau and top1: importance model. A study of n configurations per cell and s seeds estimates the "
+    "hyperparameters' mean |SHAP| as Normal(mu + gamma * sd(n, s), (C + E/s)/n): C the configuration "
+    "component, E the seed component, gamma the floor that noise gives every importance (in units of its SD), "
+    "mu the importances of an unlimited study, whose ranking is the truth. Fitted to the subsamples' covariance "
+    "(C (1/n - 1/N) + E (1/(ns) - 1/(NS)), finite-population) and mean offset (gamma (sd(n, s) - sd(N, S))). "
+    "Assumes importances linear in configuration means and Gaussian, C, E and gamma independent of size, the same "
+    "space and contexts. informative: probit Phi(b0 + b1 log n + b2 log s) of the subsamples' verdicts, weakly "
+    "informative priors. Intervals: 95%, bootstrap over the subsamples with the dataset redrawn (tau, top1), "
+    "Laplace (informative). Beyond the dataset's N configurations or S seeds: extrapolated."
+)
+
+
+@dataclass
+class Point:
+    """One size of one curve."""
+
+    configs: int
+    seeds: int
+    trials: int
+    """Configurations x seeds x cells."""
+    estimate: float | None
+    low: float | None
+    high: float | None
+    """The estimate's 95% interval."""
+    extrapolated: bool
+    """Beyond the dataset's configurations per cell or seeds."""
+    measured: float | None = None
+    """At a subsampled size: the subsamples' figure (tau, top-1 against the full dataset's own
+    ranking; the share that were informative)."""
+    measured_low: float | None = None
+    measured_high: float | None = None
+    fitted: float | None = None
+    """At a subsampled size (tau, top1): the model's value of the measured figure."""
+    subsamples: int = 0
+
+
+@dataclass
+class ScopeSizing:
+    """One scope's curves and its own cheapest size."""
+
+    scope: str
+    scope_type: str
+    hyperparameters: list[str]
+    importance: list[float]
+    """The full dataset's mean |SHAP| per hyperparameter."""
+    floor: list[float]
+    """Their permutation nulls' mean: what the surrogate gives a hyperparameter without effect."""
+    truth: list[float]
+    """The model's ``mu``: an unlimited study's importances, whose ranking is the truth."""
+    floor_power: float
+    """The model's ``p``: the floor falls as the noise SD to this power."""
+    configuration_sd: list[float]
+    """sqrt of the diagonal of C: one configuration's spread of each importance."""
+    seed_sd: list[float]
+    """sqrt of the diagonal of E: one seed's."""
+    informative: bool | None
+    """The full dataset's own verdict (None: not tested)."""
+    curves: dict[str, list[Point]]
+    """``tau``, ``top1``, ``informative``."""
+    cheapest: dict[str, int] | None
+    """This scope's own cheapest size reaching the targets (configs, seeds, trials), or None."""
+
+
+@dataclass
+class Recommendation:
+    reached: bool
+    configs: int | None
+    seeds: int | None
+    trials: int | None
+    """Configurations x seeds x cells."""
+    cells: int
+    """Algorithm x task x direction cells of the dataset (the trials' third factor)."""
+    extrapolated: bool
+    decided_by: list[str]
+    """The target scopes that need that size (or, not reached, that reach no size)."""
+    estimates: dict[str, dict[str, list[float | None]]]
+    """Per target scope and metric: [estimate, low, high] at the recommended size."""
+    why: str
+
+
+@dataclass
+class SizeRecord:
+    """The answer of ``shaprl size`` (written as ``size.json``)."""
+
+    dataset: str
+    target: str
+    data: dict[str, Any]
+    """configs (N per cell), seeds (S), cells, contexts, algorithms, rows."""
+    targets: dict[str, Any]
+    options: dict[str, Any]
+    recommendation: Recommendation
+    scopes: list[ScopeSizing]
+    model: str = MODEL
+    timing: dict[str, float] = field(default_factory=dict)
+
+
+# --- subsampling ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where each cell's configurations and each configuration's seeds are in the frame."""
+
+    cells: list[list[np.ndarray]]
+    """Per cell, per configuration, its rows (positions in the frame)."""
+    configs: int
+    """N: the fewest configurations of a cell."""
+    seeds: int
+    """S: the most common number of seeds of a configuration."""
+
+
+def layout(frame: pd.DataFrame) -> Layout:
+    """The dataset's cells; :class:`DatasetError` where it is too small to size from (one line)."""
+    positions = pd.Series(np.arange(len(frame)))
+    cells, per_cell, seeds = [], {}, []
+    for key, rows in frame.groupby(list(CELL), sort=True):
+        configs = [positions[idx].to_numpy() for _, idx in rows.groupby("config_id", sort=True).groups.items()]
+        cells.append(configs)
+        per_cell["/".join(map(str, key))] = len(configs)
+        seeds += [len(c) for c in configs]
+    most = max(seeds)
+    if most < MIN_SEEDS:
+        raise DatasetError(
+            f"sizing needs at least {MIN_SEEDS} seeds of a configuration to tell seed noise from the "
+            f"configuration's effect; this dataset has {most} per configuration"
+        )
+    small = min(per_cell, key=lambda k: per_cell[k])
+    if per_cell[small] < MIN_CONFIGS:
+        raise DatasetError(
+            f"sizing needs at least {MIN_CONFIGS} configurations per context (algorithm x task x direction) "
+            f"to subsample; {small} has {per_cell[small]}"
+        )
+    common = int(pd.Series(seeds).mode().max())
+    return Layout(cells, per_cell[small], max(common, MIN_SEEDS))
+
+
+def subsample(shape: Layout, size: Size, rng: np.random.Generator) -> np.ndarray:
+    """Sorted frame positions of ``n`` configurations of every cell and ``s`` seeds of each."""
+    n, s = size
+    chosen = []
+    for configs in shape.cells:
+        for c in rng.choice(len(configs), size=min(n, len(configs)), replace=False):
+            rows = configs[c]
+            chosen.append(rows if len(rows) <= s else rng.choice(rows, size=s, replace=False))
+    return np.sort(np.concatenate(chosen))
+
+
+def config_grid(configs: int) -> list[int]:
+    """N, N/sqrt 2, N/2, ... down to :data:`SMALLEST` configurations per cell, ascending."""
+    values = {configs}
+    j = 1
+    while round(configs / 2 ** (j / 2)) >= SMALLEST:
+        values.add(round(configs / 2 ** (j / 2)))
+        j += 1
+    return sorted(values)
+
+
+# --- the tasks (run in the analysis's worker processes) ------------------------------------------
+
+
+def _subset(d: ScopeData, rows: np.ndarray, folds: int, repeats: int) -> ScopeData:
+    """The scope's data on ``rows`` only (positions in its own rows), as :func:`prepare` makes it
+    for a dataset of those rows: the same features, cells and seed, its own folds."""
+    groups = d.groups[rows]
+    return replace(
+        d,
+        X=d.X.iloc[rows].reset_index(drop=True),
+        y=d.y[rows],
+        groups=groups,
+        cells=d.cells[rows],
+        strata={k: v[rows] for k, v in d.strata.items()},
+        folds=repeated_folds(groups, folds, repeats, d.seed) if repeats else [],
+    )
+
+
+def ranking_task(scope: str, rows: np.ndarray) -> np.ndarray:
+    """Mean |SHAP| per feature of the scope's surrogate fitted on ``rows`` (the analysis's final fit)."""
+    d = _subset(installed(scope), rows, 0, 0)
+    model = fit_catboost(d.X, d.y, d.features, d.params)
+    return importance(shap_values(model, d.X, d.features))
+
+
+def informative_task(
+    scope: str, rows: np.ndarray, folds: int, repeats: int, permutations: int, alpha: float
+) -> tuple[bool, float]:
+    """Whether the scope's surrogate on ``rows`` is informative (the analysis's test), and its CV R^2."""
+    d = _subset(installed(scope), rows, folds, repeats)
+    predictions = []
+    for repeat in d.folds:
+        for train, test in repeat:
+            model = fit_catboost(d.X.iloc[train].reset_index(drop=True), d.y[train], d.features, d.params)
+            predictions.append(np.asarray(model.predict(pool(d.X.iloc[test], d.features))))
+    score = cv_interval(d.y, d.folds, predictions)
+    if score.cv_r2_low <= 0:  # not informative whatever the permutation test finds
+        return False, score.cv_r2
+    verdict = cv_test(d.y, d.folds, predictions, [permuted_oof(d, b) for b in range(permutations)], alpha)
+    return verdict.informative, verdict.cv_r2
+
+
+# --- the sizing ----------------------------------------------------------------------------------
+
+
+def _targeted(scopes: Sequence[Scope], names: Sequence[str]) -> list[str]:
+    valid = [s.name for s in scopes]
+    for name in names:
+        if name not in SCOPE_TYPES and name not in valid:
+            raise ShaprlError(
+                f"target scope {name!r} is neither a scope type ({', '.join(SCOPE_TYPES)}) nor a scope "
+                f"of this dataset ({', '.join(valid)})"
+            )
+    picked = [s.name for s in scopes if s.name in names or s.scope_type in names]
+    if not picked:
+        raise ShaprlError(f"no scope of this dataset is of the target scopes {', '.join(names)}")
+    return picked
+
+
+def _number(value: float) -> float | None:
+    return None if value is None or not math.isfinite(value) else float(value)
+
+
+def _jeffreys(k: int, n: int) -> tuple[float, float]:
+    from scipy import stats
+
+    return float(stats.beta.ppf(0.025, k + 0.5, n - k + 0.5)), float(stats.beta.ppf(0.975, k + 0.5, n - k + 0.5))
+
+
+@dataclass
+class ScopeMeasurements:
+    """What the fits of one scope measured."""
+
+    name: str
+    scope_type: str
+    hyperparameters: list[str]
+    reference: np.ndarray
+    """(k,) the full dataset's mean |SHAP| per hyperparameter."""
+    floor: np.ndarray
+    """(k,) their permutation nulls' mean (the analysis's null refits) on the full dataset."""
+    floor_se: np.ndarray
+    """(k,) its standard error."""
+    samples: dict[Size, np.ndarray]
+    """Per subsampled size, (replicates, k) importances."""
+    verdicts: list[tuple[Size, bool]]
+    """Informative or not, per tested subsample, and the full dataset's (at its own size)."""
+
+
+@dataclass
+class Measurements:
+    """Everything the fits of a sizing measured (:func:`measure`); :func:`size_from` models it."""
+
+    dataset: str
+    target: str
+    configs: int
+    """N: configurations per cell."""
+    seeds: int
+    """S: seeds per configuration."""
+    cells: int
+    contexts: int
+    algorithms: list[str]
+    rows: int
+    grid: list[int]
+    """The configurations per cell subsampled."""
+    scopes: list[ScopeMeasurements]
+    timing: dict[str, float] = field(default_factory=dict)
+
+
+def _scopes(dataset: str | os.PathLike, frame: pd.DataFrame, y: pd.Series, options: SizingOptions):
+    """Each fittable scope's data, as the analysis prepares it (without the selections' candidates),
+    and where each frame row is among its scope's rows (-1: not in it)."""
+    a = options.analysis
+    spaces, _ = effective_spaces(dataset, frame)
+    scopes, _ = scopes_of(frame, a.scopes)
+    _targeted(scopes, options.targets.scopes)  # a bad target scope fails before any fit
+    data: dict[str, ScopeData] = {}
+    local: dict[str, np.ndarray] = {}
+    for scope in scopes:
+        prepared = prepare(scope, frame, y, a, spaces)
+        if not isinstance(prepared, Prepared):
+            continue  # too few configurations for the folds: the analysis skips it too
+        data[scope.name] = replace(prepared.data, candidates={}, returns={})
+        position = np.full(len(frame), -1)
+        position[scope.mask] = np.arange(int(scope.mask.sum()))
+        local[scope.name] = position
+    if not data:
+        raise DatasetError("no scope has enough configurations to fit a surrogate")
+    return data, local
+
+
+def measure(dataset: str | os.PathLike, options: SizingOptions | None = None) -> Measurements:
+    """Subsample ``dataset`` and fit what each estimate needs (the module docstring's method)."""
+    t0 = time.perf_counter()
+    options = options or SizingOptions()
+    a = options.analysis
+    frame, y, _, _ = load(dataset, a.target, a.include_validation, a.pool)
+    shape = layout(frame)
+    N, S = shape.configs, shape.seeds
+    data, local = _scopes(dataset, frame, y, options)
+    grid = sorted(options.configs) or config_grid(N)
+    if max(grid) > N or min(grid) < 2:
+        raise ShaprlError(f"configurations to subsample: between 2 and the dataset's {N} per cell")
+    sizes = [(n, s) for n in grid for s in range(1, S + 1) if (n, s) != (N, S)]
+    tested_n = set(grid[::-2])
+    tested = [g for g in sizes if g[0] in tested_n and g[1] in (1, S)]
+    plan = {
+        (g, r): subsample(shape, g, seeded_rng(a.seed, "size", f"{g[0]}x{g[1]}", str(r)))
+        for g in sizes
+        for r in range(options.replicates)
+    }
+    inform_keys = [(g, r) for g in tested for r in range(options.informative_replicates)]
+    everything = np.arange(len(frame))
+    timing = {"prepare": time.perf_counter() - t0}
+
+    def rows_of(name: str, rows: np.ndarray) -> np.ndarray:
+        p = local[name][rows]
+        return p[p >= 0]
+
+    t = time.perf_counter()
+    test = a.folds, a.repeats, a.permutations, a.alpha
+    names = list(data)
+    with Runner(data, a.surrogate.threads) as runner:
+        # everything queued before anything is awaited; the informative tests, the dearest, last
+        wait_rankings = {
+            n: runner.submit("rankings", ranking_task, [(n, rows_of(n, rows)) for rows in plan.values()]) for n in names
+        }
+        wait_references = runner.submit("rankings", ranking_task, [(n, rows_of(n, everything)) for n in names])
+        wait_nulls = {
+            n: runner.submit(
+                "floors (null refits)",
+                null_task,
+                [(n, h, b) for h in data[n].features.numeric for b in range(options.null_permutations)],
+            )
+            for n in names
+        }
+        wait_tests = {
+            n: runner.submit(
+                "informative tests",
+                informative_task,
+                [(n, rows_of(n, plan[key]), *test) for key in inform_keys]
+                + ([(n, rows_of(n, everything), *test)] if options.informative_replicates else []),
+            )
+            for n in names
+        }
+        rankings = {n: wait() for n, wait in wait_rankings.items()}
+        references = dict(zip(names, wait_references(), strict=True))
+        nulls = {n: wait() for n, wait in wait_nulls.items()}
+        tests = {n: wait() for n, wait in wait_tests.items()}
+    timing["fits (wall)"] = time.perf_counter() - t
+    timing.update({f"cpu: {kind}": seconds for kind, seconds in runner.cpu.items()})
+
+    scopes = []
+    for n in names:
+        d = data[n]
+        hp = [d.features.names.index(h) for h in d.features.numeric]
+        samples: dict[Size, list[np.ndarray]] = {}
+        for (g, _), vector in zip(plan, rankings[n], strict=True):
+            samples.setdefault(g, []).append(vector[hp])
+        draws = np.array(nulls[n], float).reshape(len(hp), options.null_permutations)
+        verdicts = [(g, bool(v[0])) for (g, _), v in zip(inform_keys, tests[n], strict=False)]
+        if options.informative_replicates:
+            verdicts.append(((N, S), bool(tests[n][-1][0])))
+        scopes.append(
+            ScopeMeasurements(
+                name=n,
+                scope_type=d.scope_type,
+                hyperparameters=list(d.features.numeric),
+                reference=references[n][hp],
+                floor=draws.mean(axis=1),
+                floor_se=draws.std(axis=1, ddof=1) / np.sqrt(draws.shape[1]),
+                samples={g: np.array(v) for g, v in samples.items()},
+                verdicts=verdicts,
+            )
+        )
+    timing["measure"] = time.perf_counter() - t0
+    return Measurements(
+        dataset=str(dataset),
+        target=a.target,
+        configs=N,
+        seeds=S,
+        cells=len(shape.cells),
+        contexts=int(frame[["task", "direction"]].drop_duplicates().shape[0]),
+        algorithms=sorted(frame["algorithm"].unique().tolist()),
+        rows=len(frame),
+        grid=grid,
+        scopes=scopes,
+        timing=timing,
+    )
+
+
+def size_dataset(dataset: str | os.PathLike, options: SizingOptions | None = None) -> SizeRecord:
+    """Size a study from ``dataset`` (the module docstring): :func:`measure`, then :func:`size_from`."""
+    options = options or SizingOptions()
+    return size_from(measure(dataset, options), options)
+
+
+def size_from(m: Measurements, options: SizingOptions) -> SizeRecord:
+    """The models, curves and answer from what :func:`measure` measured."""
+    t0 = time.perf_counter()
+    N, S = m.configs, m.seeds
+    seed = options.analysis.seed
+    targeted = [s.name for s in m.scopes if s.name in options.targets.scopes or s.scope_type in options.targets.scopes]
+    if not targeted:
+        raise ShaprlError(f"no fitted scope is of the target scopes {', '.join(options.targets.scopes)}")
+    max_seeds = options.max_seeds or 2 * S
+    largest = max(N, math.ceil(options.extrapolate * N))
+    extra = [round(N * 2 ** (j / 2)) for j in range(1, 40) if round(N * 2 ** (j / 2)) <= largest]
+    display_n = sorted(set(m.grid) | set(extra) | {largest})
+    display = [(n, s) for n in display_n for s in range(1, max_seeds + 1)]
+    dense_n = sorted({int(n) for n in np.round(np.geomspace(min(m.grid), largest, 60))} | set(display_n))
+    dense = [(n, s) for n in dense_n for s in range(1, max_seeds + 1)]
+    results: list[ScopeSizing] = []
+    passes: dict[str, np.ndarray] = {}
+    models: dict[str, Fitted] = {}
+    for sm in m.scopes:
+        model = sizing_model.fit(sm.reference, sm.floor, sm.samples, N, S)
+        draws = sizing_model.bootstrap(sm.reference, sm.floor, sm.floor_se, sm.samples, N, S, options.draws, seed)
+        normals = sizing_model.normals(seeded_rng(seed, "size-studies", sm.name), options.studies, len(sm.reference))
+        probit = sizing_model.fit_probit(*zip(*sm.verdicts, strict=True)) if sm.verdicts else None
+        fitted = Fitted(model, draws, probit, normals)
+        tau, top = sizing_model.study_agreement(model, dense, normals)
+        ok = (tau >= options.targets.tau) & (top >= options.targets.top1)
+        if options.targets.informative is not None:
+            ok &= probit.predict(dense, seed=seed)[:, 0] >= options.targets.informative if probit else False
+        passes[sm.name], models[sm.name] = ok, fitted
+        results.append(_scope_sizing(sm, fitted, display, (N, S), m.cells, _cheapest(dense, ok, m.cells), seed))
+    recommendation = _recommend(dense, passes, targeted, models, (N, S), m.cells, seed)
+    timing = {**m.timing, "models": time.perf_counter() - t0}
+    timing["total"] = timing["measure"] + timing["models"]
+    return SizeRecord(
+        dataset=m.dataset,
+        target=m.target,
+        data={
+            "configs": N,
+            "seeds": S,
+            "cells": m.cells,
+            "contexts": m.contexts,
+            "algorithms": m.algorithms,
+            "rows": m.rows,
+        },
+        targets=asdict(options.targets),
+        options={
+            "seed": seed,
+            "replicates": options.replicates,
+            "informative_replicates": options.informative_replicates,
+            "null_permutations": options.null_permutations,
+            "configs": m.grid,
+            "extrapolate": options.extrapolate,
+            "max_seeds": max_seeds,
+            "draws": options.draws,
+            "studies": options.studies,
+            "folds": options.analysis.folds,
+            "repeats": options.analysis.repeats,
+            "permutations": options.analysis.permutations,
+            "alpha": options.analysis.alpha,
+            "threads": options.analysis.surrogate.threads,
+        },
+        recommendation=recommendation,
+        scopes=results,
+        timing={k: round(v, 3) for k, v in timing.items()},
+    )
+
+
+@dataclass(frozen=True)
+class Fitted:
+    """A scope's models: the importance model, its bootstrap draws, the probit, and the Monte Carlo normals."""
+
+    model: sizing_model.ImportanceModel
+    draws: list[sizing_model.Draw]
+    probit: sizing_model.Probit | None
+    normals: np.ndarray
+
+
+def _cheapest(sizes: Sequence[Size], ok: np.ndarray, cells: int) -> dict[str, int] | None:
+    """The size with the fewest trials where ``ok`` (fewer seeds first among equals), or None."""
+    picks = [(n * s, s, n) for (n, s), good in zip(sizes, ok, strict=True) if good]
+    if not picks:
+        return None
+    trials, s, n = min(picks)
+    return {"configs": int(n), "seeds": int(s), "trials": int(trials * cells)}
+
+
+def _interval(values: np.ndarray) -> tuple[float, float]:
+    low, high = np.percentile(values, [2.5, 97.5])
+    return float(low), float(high)
+
+
+def _scope_sizing(
+    sm: ScopeMeasurements,
+    fitted: Fitted,
+    display: list[Size],
+    dataset: Size,
+    cells: int,
+    cheapest: dict[str, int] | None,
+    seed: int,
+) -> ScopeSizing:
+    N, S = dataset
+    model, normals = fitted.model, fitted.normals
+    tau, top = sizing_model.study_agreement(model, display, normals)
+    per_draw = [sizing_model.study_agreement(w.model, display, normals) for w in fitted.draws]
+    tau_draws = np.array([p[0] for p in per_draw])
+    top_draws = np.array([p[1] for p in per_draw])
+    sizes_measured = sorted(sm.samples)
+    fitted_tau, fitted_top = sizing_model.subsample_agreement(model, model.reference, sizes_measured, normals)
+    measured: dict[str, dict[Size, tuple[float, float, float, int]]] = {"tau": {}, "top1": {}}
+    for i, g in enumerate(sizes_measured):
+        x = sm.samples[g]
+        for metric, values, fit in (
+            ("tau", sizing_model.kendall(x, model.reference), fitted_tau[i]),
+            ("top1", sizing_model.top_match(x, model.reference).astype(float), fitted_top[i]),
+        ):
+            se = float(values.std(ddof=1) / np.sqrt(len(values)))
+            measured[metric][g] = (float(values.mean()), se, float(fit), len(values))
+    counts: dict[Size, list[bool]] = {}
+    for g, verdict in sm.verdicts:
+        counts.setdefault(g, []).append(verdict)
+    informative = fitted.probit.predict(display, seed=seed) if fitted.probit else None
+    curves: dict[str, list[Point]] = {metric: [] for metric in METRICS}
+    for i, (n, s) in enumerate(display):
+        where = {"configs": n, "seeds": s, "trials": n * s * cells}
+        beyond = n > N or s > S
+        for metric, point, spread in (("tau", tau[i], tau_draws[:, i]), ("top1", top[i], top_draws[:, i])):
+            low, high = _interval(spread)
+            p = Point(estimate=_number(point), low=low, high=high, extrapolated=beyond, **where)
+            if (n, s) in measured[metric]:
+                mean, se, fit, k = measured[metric][(n, s)]
+                p.measured, p.measured_low, p.measured_high = mean, mean - 1.96 * se, mean + 1.96 * se
+                p.fitted, p.subsamples = fit, k
+            curves[metric].append(p)
+        if informative is not None:
+            est, low, high = informative[i]
+            p = Point(estimate=float(est), low=float(low), high=float(high), extrapolated=beyond, **where)
+            if (n, s) in counts:
+                k, total = sum(counts[(n, s)]), len(counts[(n, s)])
+                p.measured, (p.measured_low, p.measured_high) = k / total, _jeffreys(k, total)
+                p.subsamples = total
+            curves["informative"].append(p)
+    full = counts.get(dataset)
+    return ScopeSizing(
+        scope=sm.name,
+        scope_type=sm.scope_type,
+        hyperparameters=sm.hyperparameters,
+        importance=model.reference.tolist(),
+        floor=model.floor.tolist(),
+        truth=model.mu.tolist(),
+        floor_power=model.power,
+        configuration_sd=np.sqrt(np.clip(np.diag(model.C), 0, None)).tolist(),
+        seed_sd=np.sqrt(np.clip(np.diag(model.E), 0, None)).tolist(),
+        informative=None if not full else full[-1],
+        curves=curves,
+        cheapest=cheapest,
+    )
+
+
+def _recommend(
+    sizes: list[Size],
+    passes: dict[str, np.ndarray],
+    targeted: list[str],
+    models: dict[str, Fitted],
+    dataset: Size,
+    cells: int,
+    seed: int,
+) -> Recommendation:
+    N, S = dataset
+    joint = np.logical_and.reduce([passes[name] for name in targeted])
+    best = _cheapest(sizes, joint, cells)
+    own = {name: _cheapest(sizes, passes[name], cells) for name in targeted}
+    if best is None:
+        blocking = [name for name in targeted if own[name] is None] or targeted
+        largest = max(n for n, _ in sizes)
+        most = max(s for _, s in sizes)
+        return Recommendation(
+            reached=False,
+            configs=None,
+            seeds=None,
+            trials=None,
+            cells=cells,
+            extrapolated=False,
+            decided_by=blocking,
+            estimates={},
+            why=f"no size up to {largest} configurations per cell and {most} seeds reaches the targets in "
+            f"{', '.join(blocking)}",
+        )
+    needs = {name: v["trials"] for name, v in own.items() if v is not None}
+    decided = [name for name, trials in needs.items() if trials == max(needs.values())]
+    size = (best["configs"], best["seeds"])
+    estimates: dict[str, dict[str, list[float | None]]] = {}
+    for name in targeted:
+        fitted = models[name]
+        probit = fitted.probit
+        tau, top = sizing_model.study_agreement(fitted.model, [size], fitted.normals)
+        spread = [sizing_model.study_agreement(w.model, [size], fitted.normals) for w in fitted.draws]
+        estimates[name] = {
+            "tau": [float(tau[0]), *_interval(np.array([p[0][0] for p in spread]))],
+            "top1": [float(top[0]), *_interval(np.array([p[1][0] for p in spread]))],
+        }
+        if probit is not None:
+            estimates[name]["informative"] = [float(v) for v in probit.predict([size], seed=seed)[0]]
+    return Recommendation(
+        reached=True,
+        configs=size[0],
+        seeds=size[1],
+        trials=best["trials"],
+        cells=cells,
+        extrapolated=size[0] > N or size[1] > S,
+        decided_by=decided,
+        estimates=estimates,
+        why=f"the cheapest size at which {', '.join(targeted)} reach the targets; {', '.join(decided)} need it",
+    )
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def record_dict(record: SizeRecord) -> dict[str, Any]:
+    """The record as plain JSON values (NaN as None)."""
+    return _plain(asdict(record))
+
+
+def write_record(record: SizeRecord, path: str | os.PathLike) -> Path:
+    """Write ``record`` as JSON to ``path`` (a file, or a folder that gets :data:`SIZE_FILE`)."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / SIZE_FILE
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(record_dict(record), indent=1, allow_nan=False) + "\n")
+    return path
+
+
+def _triple(values: list[float | None] | None) -> str:
+    if not values or values[0] is None:
+        return "-"
+    estimate, low, high = values
+    return f"{estimate:.2f} [{low:.2f}, {high:.2f}]"
+
+
+def describe(record: SizeRecord) -> str:
+    """The record in a few lines: the data, the targets, the cheapest size and each scope's own."""
+    d, t, r = record.data, record.targets, record.recommendation
+    goal = f"tau >= {t['tau']:g}, top-1 >= {t['top1']:g}"
+    if t["informative"] is not None:
+        goal += f", P(informative) >= {t['informative']:g}"
+    lines = [
+        f"{record.dataset}: {d['rows']:,} rows, {d['cells']} algorithm x task x direction cells of "
+        f"{d['configs']} configurations x {d['seeds']} seeds",
+        f"targets ({record.target}): {goal} in {', '.join(t['scopes'])}",
+    ]
+    if r.reached:
+        lines.append(
+            f"cheapest: {r.configs} configurations x {r.seeds} seed(s) per cell = {r.trials:,} trials"
+            + (" (extrapolated past the dataset)" if r.extrapolated else "")
+            + f"; decided by {', '.join(r.decided_by)}"
+        )
+        lines.append(f"  {'scope':<24} {'tau [95%]':<20} {'top-1 [95%]':<20} {'P(informative) [95%]'}")
+        for scope, e in r.estimates.items():
+            lines.append(
+                f"  {scope:<24} {_triple(e['tau']):<20} {_triple(e['top1']):<20} {_triple(e.get('informative'))}"
+            )
+    else:
+        lines.append(f"not reached: {r.why}")
+    own = [
+        f"{s.scope} {s.cheapest['configs']}x{s.cheapest['seeds']}" if s.cheapest else f"{s.scope} none"
+        for s in record.scopes
+    ]
+    lines.append(f"each scope's own cheapest (configurations x seeds): {', '.join(own)}")
+    return "\n".join(lines)
