@@ -371,11 +371,12 @@ def measure(dataset: str | os.PathLike, options: SizingOptions | None = None) ->
     N, S = shape.configs, shape.seeds
     data, local = _scopes(dataset, frame, y, options)
     grid = sorted(options.configs) or config_grid(N)
-    if max(grid) > N or min(grid) < 2:
-        raise ShaprlError(f"configurations to subsample: between 2 and the dataset's {N} per cell")
-    sizes = [(n, s) for n in grid for s in range(1, S + 1) if (n, s) != (N, S)]
+    seeds = sorted(options.seeds) or list(range(1, S + 1))
+    if max(grid) > N or min(grid) < 2 or max(seeds) > S or min(seeds) < 1:
+        raise ShaprlError(f"subsample sizes: 2 to the dataset's {N} configurations per cell, 1 to its {S} seeds")
+    sizes = [(n, s) for n in grid for s in seeds if (n, s) != (N, S)]
     tested_n = set(grid[::-2])
-    tested = [g for g in sizes if g[0] in tested_n and g[1] in (1, S)]
+    tested = [g for g in sizes if g[0] in tested_n and g[1] in (seeds[0], seeds[-1])]
     plan = {
         (g, r): subsample(shape, g, seeded_rng(a.seed, "size", f"{g[0]}x{g[1]}", str(r)))
         for g in sizes
@@ -486,15 +487,12 @@ def size_from(m: Measurements, options: SizingOptions) -> SizeRecord:
     passes: dict[str, np.ndarray] = {}
     models: dict[str, Fitted] = {}
     for sm in m.scopes:
-        model = sizing_model.fit(sm.reference, sm.floor, sm.samples, N, S)
-        draws = sizing_model.bootstrap(sm.reference, sm.floor, sm.floor_se, sm.samples, N, S, options.draws, seed)
-        normals = sizing_model.normals(seeded_rng(seed, "size-studies", sm.name), options.studies, len(sm.reference))
-        probit = sizing_model.fit_probit(*zip(*sm.verdicts, strict=True)) if sm.verdicts else None
-        fitted = Fitted(model, draws, probit, normals)
-        tau, top = sizing_model.study_agreement(model, dense, normals)
+        fitted = fit_scope(sm, m, options)
+        tau, top = sizing_model.study_agreement(fitted.model, dense, fitted.normals)
         ok = (tau >= options.targets.tau) & (top >= options.targets.top1)
         if options.targets.informative is not None:
-            ok &= probit.predict(dense, seed=seed)[:, 0] >= options.targets.informative if probit else False
+            p = fitted.probit.predict(dense, seed=seed)[:, 0] if fitted.probit else np.zeros(len(dense))
+            ok &= p >= options.targets.informative
         passes[sm.name], models[sm.name] = ok, fitted
         results.append(_scope_sizing(sm, fitted, display, (N, S), m.cells, _cheapest(dense, ok, m.cells), seed))
     recommendation = _recommend(dense, passes, targeted, models, (N, S), m.cells, seed)
@@ -542,6 +540,17 @@ class Fitted:
     draws: list[sizing_model.Draw]
     probit: sizing_model.Probit | None
     normals: np.ndarray
+
+
+def fit_scope(sm: ScopeMeasurements, m: Measurements, options: SizingOptions) -> Fitted:
+    """The models of one measured scope."""
+    seed = options.analysis.seed
+    N, S = m.configs, m.seeds
+    model = sizing_model.fit(sm.reference, sm.floor, sm.samples, N, S)
+    draws = sizing_model.bootstrap(sm.reference, sm.floor, sm.floor_se, sm.samples, N, S, options.draws, seed)
+    normals = sizing_model.normals(seeded_rng(seed, "size-studies", sm.name), options.studies, len(sm.reference))
+    probit = sizing_model.fit_probit(*zip(*sm.verdicts, strict=True)) if sm.verdicts else None
+    return Fitted(model, draws, probit, normals)
 
 
 def _cheapest(sizes: Sequence[Size], ok: np.ndarray, cells: int) -> dict[str, int] | None:

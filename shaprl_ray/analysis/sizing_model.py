@@ -53,7 +53,8 @@ is small beside it (common random numbers across sizes).
 informative, ``Phi(b0 + b1 log n + b2 log s)``, fitted to the subsamples' verdicts by its
 posterior mode under weakly informative normal priors (sd 2 on the intercept, 1.5 per SD of each
 predictor: finite where every verdict is the same), intervals from the Laplace approximation.
-It assumes the probability is monotone and probit-linear in the logarithm of the size.
+It assumes the probability is probit-linear in the logarithm of the size and does not fall with
+it (a slope the data would put below 0 is held at 0, and so are its draws).
 """
 
 from __future__ import annotations
@@ -103,12 +104,22 @@ class ImportanceModel:
         return (self.C + self.E / s) / n
 
     def sd(self, n: float, s: float) -> np.ndarray:
-        return np.sqrt(np.clip(np.diag(self.sigma(n, s)), 0.0, None))
+        return self.sds([(n, s)])[0]
+
+    def sds(self, sizes: Sequence[Size]) -> np.ndarray:
+        """(sizes, k) noise SD of each importance in a study of each size."""
+        n, s = np.asarray(sizes, float).T
+        c, e = np.clip(np.diag(self.C), 0.0, None), np.clip(np.diag(self.E), 0.0, None)
+        return np.sqrt((c[None] + e[None] / s[:, None]) / n[:, None])
 
     def mean(self, n: float, s: float) -> np.ndarray:
         """Expected importances of a study of (n, s): the truth and the floor, in quadrature."""
+        return self.means([(n, s)])[0]
+
+    def means(self, sizes: Sequence[Size]) -> np.ndarray:
+        """(sizes, k) :meth:`mean` of each size."""
         at = self.sd(self.configs, self.seeds)
-        ratio = np.divide(self.sd(n, s), at, out=np.ones(len(at)), where=at > 0)
+        ratio = np.divide(self.sds(sizes), at, out=np.ones((len(sizes), len(at))), where=at > 0)
         return np.sqrt(self.mu**2 + (self.floor * ratio**self.power) ** 2)
 
 
@@ -168,12 +179,13 @@ def fit(
         ]
     )
 
-    def misfit(power: float) -> float:
-        m = replace(model, power=power)
-        predicted = np.stack([m.mean(*g) - m.mean(configs, seeds) for g in used])
-        return float((precision * (offsets - predicted) ** 2).sum())
-
-    return replace(model, power=float(min(POWERS, key=misfit)))
+    # every power at once: (powers, sizes, k) predicted offsets against the observed ones
+    at = model.sd(configs, seeds)
+    ratio = np.divide(model.sds(used), at, out=np.ones((len(used), k)), where=at > 0)
+    floors = model.floor * ratio[None] ** POWERS[:, None, None]
+    predicted = np.sqrt(model.mu**2 + floors**2) - np.sqrt(model.mu**2 + model.floor**2)
+    misfit = (precision * (offsets - predicted) ** 2).sum(axis=(1, 2))
+    return replace(model, power=float(POWERS[np.argmin(misfit)]))
 
 
 @dataclass(frozen=True)
@@ -218,12 +230,16 @@ def _pairs(k: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def kendall(estimates: np.ndarray, truth: np.ndarray) -> np.ndarray:
-    """Kendall's tau of each row of ``estimates`` (..., k) against the ranking ``truth`` (..., k).
+    """Kendall's tau of each row of ``estimates`` (..., k) against the ranking ``truth`` (k,).
 
-    Over all k(k-1)/2 pairs (tau-a; equal to tau-b without ties, which continuous importances have not).
+    Over all k(k-1)/2 pairs (tau-a: a pair tied on either side counts 0; continuous importances
+    tie only where a truth is shrunk to a tie). One hyperparameter: 1.
     """
     i, j = _pairs(estimates.shape[-1])
-    return (np.sign(estimates[..., i] - estimates[..., j]) * np.sign(truth[..., i] - truth[..., j])).mean(axis=-1)
+    if not len(i):
+        return np.ones(estimates.shape[:-1])
+    signs = np.sign(truth[i] - truth[j]).astype(np.float32)
+    return np.sign(estimates[..., i] - estimates[..., j]).astype(np.float32) @ signs / len(i)
 
 
 def top_match(estimates: np.ndarray, truth: np.ndarray) -> np.ndarray:
@@ -241,10 +257,11 @@ def normals(rng: np.random.Generator, studies: int, k: int) -> np.ndarray:
     return rng.standard_normal((studies, 2, k))
 
 
-def _noise(model: ImportanceModel, z: np.ndarray, configuration: float, seed: float) -> np.ndarray:
-    """Draws of ``configuration * C + seed * E`` from ``z`` (:func:`normals`): the same ``z`` at every
-    size gives the same studies scaled, so curves over sizes are smooth (common random numbers)."""
-    return np.sqrt(configuration) * z[:, 0] @ _factor(model.C).T + np.sqrt(seed) * z[:, 1] @ _factor(model.E).T
+def _parts(model: ImportanceModel, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Draws of the configuration part (covariance ``C``) and the seed part (``E``) from ``z``
+    (:func:`normals`): scaled by each size's coefficients, the same ``z`` gives the same studies at
+    every size, so curves over sizes are smooth (common random numbers)."""
+    return z[:, 0] @ _factor(model.C).T, z[:, 1] @ _factor(model.E).T
 
 
 def study_agreement(model: ImportanceModel, sizes: Sequence[Size], z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -253,12 +270,14 @@ def study_agreement(model: ImportanceModel, sizes: Sequence[Size], z: np.ndarray
     :param z: :func:`normals` (the same for every size and model).
     :return: (tau, top1), one entry per size.
     """
-    tau, top = np.empty(len(sizes)), np.empty(len(sizes))
-    for i, (n, s) in enumerate(sizes):
-        studies = model.mean(n, s) + _noise(model, z, 1 / n, 1 / (n * s))
-        tau[i] = kendall(studies, model.mu).mean()
-        top[i] = top_match(studies, model.mu).mean()
-    return tau, top
+    configuration, seed = _parts(model, z)
+    n, s = np.asarray(sizes, float).T
+    studies = (
+        model.means(sizes)[:, None]
+        + configuration[None] / np.sqrt(n)[:, None, None]
+        + seed[None] / np.sqrt(n * s)[:, None, None]
+    )
+    return kendall(studies, model.mu).mean(axis=1), top_match(studies, model.mu).mean(axis=1)
 
 
 def subsample_agreement(
@@ -266,15 +285,16 @@ def subsample_agreement(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Expected tau and top-1 agreement of subsamples of each size of a dataset of the model's
     (configs, seeds) whose importances are ``reference``, with that dataset's ranking."""
-    N, S = model.configs, model.seeds
-    tau, top = np.empty(len(sizes)), np.empty(len(sizes))
-    for i, (n, s) in enumerate(sizes):
-        a, b = _coefficients((n, s), N, S)
-        offset = model.mean(n, s) - model.mean(N, S)
-        studies = reference + offset + _noise(model, z, a, b)
-        tau[i] = kendall(studies, reference).mean()
-        top[i] = top_match(studies, reference).mean()
-    return tau, top
+    configuration, seed = _parts(model, z)
+    a, b = np.array([_coefficients(g, model.configs, model.seeds) for g in sizes]).T
+    offsets = model.means(sizes) - model.mean(model.configs, model.seeds)
+    studies = (
+        reference
+        + offsets[:, None]
+        + np.sqrt(a)[:, None, None] * configuration[None]
+        + np.sqrt(b)[:, None, None] * seed[None]
+    )
+    return kendall(studies, reference).mean(axis=1), top_match(studies, reference).mean(axis=1)
 
 
 def _subsample_of(
@@ -282,7 +302,8 @@ def _subsample_of(
 ) -> tuple[float, float]:
     """:func:`subsample_agreement` for a dataset of another size than the model's own."""
     a, b = _coefficients(size, *dataset)
-    studies = reference + model.mean(*size) - model.mean(*dataset) + _noise(model, z, a, b)
+    configuration, seed = _parts(model, z)
+    studies = reference + model.mean(*size) - model.mean(*dataset) + np.sqrt(a) * configuration + np.sqrt(b) * seed
     return float(kendall(studies, reference).mean()), float(top_match(studies, reference).mean())
 
 
@@ -328,12 +349,14 @@ class Probit:
         """(sizes, 3): the probability's mode estimate and its 95% interval at each size."""
         X = self._design(sizes)
         beta = np.random.default_rng(seed).multivariate_normal(self.coef, self.cov, size=draws, method="eigh")
+        beta[:, 1:] = np.clip(beta[:, 1:], 0.0, None)  # as the fit: no slope below 0
         p = special.ndtr(beta @ X.T)
         return np.column_stack([special.ndtr(X @ self.coef), *np.percentile(p, [2.5, 97.5], axis=0)])
 
 
 def fit_probit(sizes: Sequence[Size], outcomes: Sequence[bool]) -> Probit:
-    """The informative model's posterior mode and Laplace covariance (Newton's method)."""
+    """The informative model's posterior mode and Laplace covariance (Newton's method), its slopes
+    held at 0 or above: a larger study is no less likely to be informative."""
     x = np.log(np.asarray(sizes, float))
     y = np.asarray(outcomes, float)
     centre, sd = x.mean(axis=0), x.std(axis=0)
@@ -341,7 +364,23 @@ def fit_probit(sizes: Sequence[Size], outcomes: Sequence[bool]) -> Probit:
     model = Probit(np.zeros(3), np.eye(3), centre, np.where(varies, sd, 1.0), len(y), int(y.sum()), varies)
     X = model._design([tuple(row) for row in np.asarray(sizes)])
     prior = np.array([1 / 2.0**2, 1 / 1.5**2, 1 / 1.5**2])
-    beta = np.zeros(3)
+    free = np.ones(3, bool)
+    while True:
+        beta, hessian = _mode(X[:, free], y, prior[free])
+        if np.all(beta[1:] >= 0) or not free[1:].any():
+            break
+        free[1 + np.flatnonzero(free[1:])[np.argmin(beta[1:])]] = False  # the most negative slope held at 0
+    model.coef = np.zeros(3)
+    model.coef[free] = beta
+    model.cov = np.zeros((3, 3))
+    model.cov[np.ix_(free, free)] = np.linalg.inv(hessian)
+    return model
+
+
+def _mode(X: np.ndarray, y: np.ndarray, prior: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Posterior mode of a probit with independent normal priors of precision ``prior``, and the
+    negative Hessian there."""
+    beta = np.zeros(X.shape[1])
     for _ in range(50):
         eta = X @ beta
         # d log L / d eta: phi/Phi where y = 1, -phi/(1 - Phi) where y = 0 (in logs: stable in the tails)
@@ -353,5 +392,4 @@ def fit_probit(sizes: Sequence[Size], outcomes: Sequence[bool]) -> Probit:
         beta = beta + step
         if np.abs(step).max() < 1e-8:
             break
-    model.coef, model.cov = beta, np.linalg.inv(hessian)
-    return model
+    return beta, hessian

@@ -45,19 +45,22 @@ class SizingOptions:
     targets: Targets = field(default_factory=Targets)
     replicates: int = 8
     """Subsamples per size for the rankings."""
-    informative_replicates: int = 3
-    """Of those, how many get the informative test, at every other size of configurations."""
+    informative_replicates: int = 1
+    """Of those, how many get the informative test, at every other size of configurations and at the
+    fewest and most seeds (each test is 120 fits at the analysis's defaults: the dearest part)."""
     null_permutations: int = 10
     """Null refits per hyperparameter of every scope on the full dataset (the floor's mean)."""
     configs: tuple[int, ...] = ()
     """Configurations per cell to subsample (default: N, N/sqrt 2, N/2, ... down to 5)."""
+    seeds: tuple[int, ...] = ()
+    """Seeds per configuration to subsample (default: 1 to S)."""
     extrapolate: float = 4.0
     """The curves go up to this many times the dataset's configurations per cell."""
     max_seeds: int | None = None
     """The curves go up to this many seeds per configuration (default: twice the dataset's)."""
     draws: int = 200
     """Bootstrap draws of the importance model (its intervals)."""
-    studies: int = 400
+    studies: int = 300
     """Simulated studies per size and draw (the model's Monte Carlo)."""
 
     def __post_init__(self) -> None:
@@ -127,10 +130,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=int,
         default=d.informative_replicates,
         metavar="N",
-        help="of those, tested for informative, at every other size (default: %(default)s; 0: none)",
+        help="of those, tested for informative at every other size (default: %(default)s; 0: none)",
     )
     parser.add_argument(
         "--configs", type=_counts, default=(), help="configurations per cell to subsample (default: N down to 5)"
+    )
+    parser.add_argument(
+        "--seeds", type=_counts, default=(), help="seeds per configuration to subsample (default: 1 to S)"
     )
     parser.add_argument(
         "--extrapolate",
@@ -173,6 +179,7 @@ def from_args(args: argparse.Namespace) -> SizingOptions:
         replicates=args.replicates,
         informative_replicates=args.informative_replicates,
         configs=args.configs,
+        seeds=args.seeds,
         extrapolate=args.extrapolate,
         max_seeds=args.max_seeds,
         draws=args.draws,
