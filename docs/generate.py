@@ -472,6 +472,32 @@ def laptop_pilot() -> str:
     return re.sub(r"^(#+) ", r"#\1 ", body, flags=re.M)
 
 
+def size_validation() -> str:
+    """``analysis/size_validation.md`` (by ``analysis/size_validation.py``), its title dropped, headings down."""
+    path = ROOT / "analysis" / "size_validation.md"
+    if not path.is_file():
+        return "Not run yet: `python analysis/size_validation.py`."
+    body = path.read_text().split("\n", 1)[1].strip()
+    return re.sub(r"^(#+) ", r"#\1 ", body, flags=re.M)
+
+
+def size_benchmark() -> str:
+    """``shaprl size``'s time on the published data (``benchmarks/results/size.json``, ``bench_size.py``)."""
+    data = _results("size")
+    if data is None:
+        return "Not measured yet: `python benchmarks/bench_size.py`."
+    f, m = data["figures"], data["machine"]
+    verdict = "within" if f["under_target"] else "**over**"
+    return (
+        f"`shaprl size` on the published 9,600 rows with its default options took **{f['ratio_size_to_bare_fit']:.0f} "
+        f"bare CatBoost fits** ({f['size_s']:.0f} s on {m['nproc']} cores, load average {m['loadavg_at_start'][0]:.1f} "
+        f"at the start; a fit {f['bare_catboost_fit_s']:.2f} s here), {verdict} its 10-minute budget of "
+        f"{f['target_ratio']:.0f} (600 s over the idle machine's {f['reference_fit_idle_s']} s fit): "
+        f"{f['projected_idle_s']:.0f} s projected on the idle machine. Regenerate: `python benchmarks/bench_size.py`."
+        f"\n\n{data['table']}"
+    )
+
+
 REGIONS: dict[str, Callable[[], str]] = {
     "schema": schema,
     "study-example": study_example,
@@ -494,6 +520,8 @@ REGIONS: dict[str, Callable[[], str]] = {
     "laptop-study": laptop_study,
     "install": install,
     "laptop-pilot": laptop_pilot,
+    "size-validation": size_validation,
+    "size-benchmark": size_benchmark,
 }
 
 
