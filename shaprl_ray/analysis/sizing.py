@@ -131,6 +131,8 @@ class ScopeSizing:
     """sqrt of the diagonal of E: one seed's."""
     informative: bool | None
     """The full dataset's own verdict (None: not tested)."""
+    misfit: dict[str, float]
+    """Per metric (tau, top1): the mean |fitted - measured| over the subsampled sizes (the model's check)."""
     curves: dict[str, list[Point]]
     """``tau``, ``top1``, ``informative``."""
     cheapest: dict[str, int] | None
@@ -629,6 +631,7 @@ def _scope_sizing(
         configuration_sd=np.sqrt(np.clip(np.diag(model.C), 0, None)).tolist(),
         seed_sd=np.sqrt(np.clip(np.diag(model.E), 0, None)).tolist(),
         informative=None if not full else full[-1],
+        misfit={metric: float(np.mean([abs(v[2] - v[0]) for v in measured[metric].values()])) for metric in measured},
         curves=curves,
         cheapest=cheapest,
     )
