@@ -21,7 +21,8 @@ def test_a_surrogate_that_predicts_held_out_configurations_is_informative() -> N
     good = Y + RNG.normal(scale=0.1, size=80)
     permuted = [RNG.permutation(good) for _ in range(19)]
     verdict = cv_test(Y, FOLDS, _predictions(good), permuted, alpha=0.05)
-    assert verdict.informative and verdict.cv_r2_low > 0 and verdict.p_permutation < 1e-3
+    assert verdict.informative and verdict.cv_r2_low > 0
+    assert verdict.p_permutation is not None and verdict.p_permutation < 1e-3
     assert np.isclose(verdict.cv_r2, r2(Y, good))  # every repeat's out-of-fold predictions are `good`
     assert verdict.oof.shape == (3, 80) and len(verdict.per_fold) == 15 and verdict.exceed == 0
 

@@ -103,7 +103,7 @@ class ImportanceModel:
         """Covariance of the importances of a study of (n, s)."""
         return (self.C + self.E / s) / n
 
-    def sd(self, n: float, s: float) -> np.ndarray:
+    def sd(self, n: int, s: int) -> np.ndarray:
         return self.sds([(n, s)])[0]
 
     def sds(self, sizes: Sequence[Size]) -> np.ndarray:
@@ -112,7 +112,7 @@ class ImportanceModel:
         c, e = np.clip(np.diag(self.C), 0.0, None), np.clip(np.diag(self.E), 0.0, None)
         return np.sqrt((c[None] + e[None] / s[:, None]) / n[:, None])
 
-    def mean(self, n: float, s: float) -> np.ndarray:
+    def mean(self, n: int, s: int) -> np.ndarray:
         """Expected importances of a study of (n, s): the truth and the floor, in quadrature."""
         return self.means([(n, s)])[0]
 
@@ -345,13 +345,17 @@ class Probit:
         x = (np.log(np.asarray(sizes, float)) - self.centre) / self.scale
         return np.column_stack([np.ones(len(sizes)), x * self.varies])
 
-    def predict(self, sizes: Sequence[Size], draws: int = 2000, seed: int = 0) -> np.ndarray:
-        """(sizes, 3): the probability's mode estimate and its 95% interval at each size."""
-        X = self._design(sizes)
+    def draws(self, sizes: Sequence[Size], draws: int = 2000, seed: int = 0) -> np.ndarray:
+        """(draws, sizes) the probability at each size under draws of the coefficients (Laplace)."""
         beta = np.random.default_rng(seed).multivariate_normal(self.coef, self.cov, size=draws, method="eigh")
         beta[:, 1:] = np.clip(beta[:, 1:], 0.0, None)  # as the fit: no slope below 0
-        p = special.ndtr(beta @ X.T)
-        return np.column_stack([special.ndtr(X @ self.coef), *np.percentile(p, [2.5, 97.5], axis=0)])
+        return special.ndtr(beta @ self._design(sizes).T)
+
+    def predict(self, sizes: Sequence[Size], draws: int = 2000, seed: int = 0) -> np.ndarray:
+        """(sizes, 3): the probability's mode estimate and its 95% interval at each size."""
+        p = self.draws(sizes, draws, seed)
+        mode = special.ndtr(self._design(sizes) @ self.coef)
+        return np.column_stack([mode, *np.percentile(p, [2.5, 97.5], axis=0)])
 
 
 def fit_probit(sizes: Sequence[Size], outcomes: Sequence[bool]) -> Probit:
