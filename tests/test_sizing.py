@@ -129,6 +129,11 @@ def test_the_record_is_plain_json_with_the_answer(ranked_record, tmp_path) -> No
     assert data["recommendation"]["configs"] == ranked_record.recommendation.configs
     assert {s["scope"] for s in data["scopes"]} == set(ALGORITHMS)
     assert "extrapolated" in data["model"]
+    # what a cost model needs to price the answer
+    assert data["data"]["contexts"] == sorted(f"{t}/{d}" for t, d in CONTEXTS)
+    assert data["data"]["algorithms"] == sorted(ALGORITHMS) and data["data"]["train_steps"] == [1000]
+    r = data["recommendation"]
+    assert r["trials"] == r["configs"] * r["seeds"] * data["data"]["cells"]
 
 
 def test_bad_input_is_one_line(tmp_path, capsys) -> None:

@@ -163,7 +163,8 @@ class SizeRecord:
     dataset: str
     target: str
     data: dict[str, Any]
-    """configs (N per cell), seeds (S), cells, contexts, algorithms, rows."""
+    """configs (N per cell), seeds (S), cells, algorithms, contexts (``task/direction``), train_steps, rows:
+    what a cost model needs to price a study of the recommended size."""
     targets: dict[str, Any]
     options: dict[str, Any]
     recommendation: Recommendation
@@ -332,7 +333,9 @@ class Measurements:
     seeds: int
     """S: seeds per configuration."""
     cells: int
-    contexts: int
+    contexts: list[str]
+    """``task/direction`` of every context."""
+    train_steps: list[int]
     algorithms: list[str]
     rows: int
     grid: list[int]
@@ -455,7 +458,8 @@ def measure(dataset: str | os.PathLike, options: SizingOptions | None = None) ->
         configs=N,
         seeds=S,
         cells=len(shape.cells),
-        contexts=int(frame[["task", "direction"]].drop_duplicates().shape[0]),
+        contexts=sorted(f"{t}/{d}" for t, d in frame[["task", "direction"]].drop_duplicates().itertuples(index=False)),
+        train_steps=sorted({int(v) for v in frame["train_steps"].dropna()}),
         algorithms=sorted(frame["algorithm"].unique().tolist()),
         rows=len(frame),
         grid=grid,
@@ -508,6 +512,7 @@ def size_from(m: Measurements, options: SizingOptions) -> SizeRecord:
             "seeds": S,
             "cells": m.cells,
             "contexts": m.contexts,
+            "train_steps": m.train_steps,
             "algorithms": m.algorithms,
             "rows": m.rows,
         },
