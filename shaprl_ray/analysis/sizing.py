@@ -8,10 +8,13 @@ subsample gets only the fits its estimates need, with the analysis's own functio
 - per scope (the pooled one, each algorithm's, each task x direction's), one surrogate
   (:func:`~shaprl_ray.analysis.surrogate.fit_catboost`) and its mean |SHAP| per hyperparameter
   (:func:`~shaprl_ray.analysis.explanation.shap_values`, as the analysis's final fit): the ranking;
-- at every other size, on the first ``informative_replicates`` subsamples: the repeated
-  cross-validation and the permutation test, and whether the scope is informative
+- at every other number of configurations, with the fewest and the most seeds, on the first
+  ``informative_replicates`` subsamples, and on the full dataset: the repeated cross-validation
+  and the permutation test, and whether the scope is informative
   (:func:`~shaprl_ray.analysis.informative.cv_test`, the analysis's definition; where the CV
-  interval's lower end is not above 0 the verdict is no without the permutations).
+  interval's lower end is not above 0 the verdict is no without the permutations);
+- on the full dataset, ``null_permutations`` null refits per hyperparameter
+  (:func:`~shaprl_ray.analysis.refits.null_task`, the analysis's): the floor of the importances.
 
 **Estimates**, per scope, as curves over (configurations per cell, seeds per configuration):
 
