@@ -1,6 +1,7 @@
 """``shaprl size`` checked on the published data: sized from a 20% pilot, measured on the full data.
 
     python analysis/size_validation.py [--data ../shared/data/shap-rlrobo]   # -> analysis/size_validation.{json,md}
+    python analysis/size_validation.py --render                           # the .md again, from the .json
 
 1. The published rows (9,600: 4 algorithms x 8 contexts x 100 configurations x 3 seeds) are imported,
    and the **pilot** drawn from them: 20% of the configurations of every cell (seeded), with all their
@@ -214,6 +215,11 @@ def _size(rec: dict[str, Any]) -> str:
     )
 
 
+def _own(scope: dict[str, Any]) -> str:
+    c = scope["cheapest"]
+    return f"{c['configs']} x {c['seeds']}" if c else "none"
+
+
 def _curves(rec: dict[str, Any], sizes: list[tuple[int, int]]) -> list[str]:
     head = " | ".join(f"{n} x {s}" for n, s in sizes)
     lines = [f"| scope | metric | {head} |", "|---|---|" + "---:|" * len(sizes)]
@@ -235,7 +241,10 @@ def _curves(rec: dict[str, Any], sizes: list[tuple[int, int]]) -> list[str]:
 def report(result: dict[str, Any]) -> str:
     pilot, full = result["pilot"], result["full"]
     t = full["targets"]
-    goal = f"Kendall tau >= {t['tau']:g} and top-1 >= {t['top1']:g} in each of {', '.join(t['scopes'])}'s scopes"
+    where = {"algorithm": "each algorithm's scope", "pooled": "the pooled scope", "task_direction": "each context's"}
+    goal = f"Kendall tau >= {t['tau']:g} and top-1 >= {t['top1']:g} in " + ", ".join(
+        where.get(x, x) for x in t["scopes"]
+    )
     missed = [r for r in result["rows"] if not r["covered"]]
     lines = [
         "# Sizing from a pilot, checked on the published data",
@@ -249,14 +258,26 @@ def report(result: dict[str, Any]) -> str:
         "",
         f"- From the pilot: {_size(pilot)}.",
         f"- From the full data: {_size(full)}.",
+        "- Each target scope's own cheapest size (configurations x seeds per cell), from the full data and from "
+        "the pilot: "
+        + "; ".join(
+            f"{a['scope']} {_own(a)} and {_own(b)}"
+            for a, b in zip(full["scopes"], pilot["scopes"], strict=True)
+            if a["scope_type"] in t["scopes"] or a["scope"] in t["scopes"]
+        )
+        + ".",
         "",
         "## The pilot's prediction against the full data's measurement",
         "",
         "Measured: subsamples of that size from the published data, each algorithm's hyperparameter ranking "
-        "against the full data's (mean over subsamples, 95% interval); informative: the share of the tested "
-        "subsamples. Predicted: from the pilot alone, the same measurement (median and 95% interval over the "
-        "importance model's bootstrap draws; the probit for informative). Against the truth: what a fresh study "
-        "of that size reaches against an unlimited study's ranking, by the pilot's model and by the full data's.",
+        "against the full data's (mean over the subsamples, their number in brackets, 95% interval); informative: "
+        "the share of the tested subsamples (Jeffreys interval). Predicted: from the pilot alone, the same "
+        "measurement (median and 95% interval over the importance model's bootstrap draws, each drawing a dataset "
+        "of the published size and as many subsamples of it as were measured; for informative, the share of as "
+        "many tests at the probability of a draw of the pilot's probit), so the interval carries the "
+        "measurement's own sampling error. Against the truth: what a fresh study of that size reaches against an "
+        "unlimited study's ranking, by the pilot's model and by the full data's (the estimate `shaprl size` "
+        "sizes by).",
         "",
         "| size | why | scope | metric | predicted from the pilot | measured on the full data | covered | "
         "vs the truth: pilot's model | full data's model |",
@@ -298,7 +319,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--replicates", type=int, default=30, help="subsamples measured at each size")
     parser.add_argument("--informative-replicates", type=int, default=10, help="of those, tested for informative")
     parser.add_argument("--seed", type=int, default=0, help="seed of the pilot")
+    parser.add_argument("--render", action="store_true", help="only rewrite the .md from the .json")
     args = parser.parse_args(argv)
+    if args.render:
+        RESULT.with_suffix(".md").write_text(report(json.loads(RESULT.with_suffix(".json").read_text())))
+        return 0
     if not args.data.is_dir():
         sys.exit(f"size_validation: the published dataset is not at {args.data}; pass --data <folder with exp3/>")
     from shaprl_ray.analysis.sizing_options import SizingOptions
