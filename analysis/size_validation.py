@@ -1,6 +1,6 @@
 """``shaprl size`` checked on the published data: sized from a 20% pilot, measured on the full data.
 
-    python analysis/size_validation.py [--data ../shared/data/shap-rlrobo]   # -> analysis/size_validation.{json,md}
+    python analysis/size_validation.py [--data ../shared/data/shap-rlrobo]   # -> results/size_validation.{json,md}
     python analysis/size_validation.py --render                           # the .md again, from the .json
 
 1. The published rows (9,600: 4 algorithms x 8 contexts x 100 configurations x 3 seeds) are imported,
@@ -24,8 +24,8 @@
    reaches against the truth.
 5. A measured value outside its predicted interval is marked **missed**.
 
-Writes ``analysis/size_validation.json`` and ``analysis/size_validation.md``; ``docs/generate.py``
-copies the latter into ``docs/sizing.md``.
+Writes ``analysis/results/size_validation.json`` and ``analysis/results/size_validation.md``;
+``docs/generate.py`` copies the latter into ``docs/sizing.md``.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ if TYPE_CHECKING:
     from shaprl_ray.analysis.sizing_options import SizingOptions
 
 ROOT = Path(__file__).resolve().parents[1]
-RESULT = ROOT / "analysis" / "size_validation"
+RESULT = ROOT / "analysis" / "results" / "size_validation"
 DEFAULT_DATA = ROOT.parent / "shared" / "data" / "shap-rlrobo"
 PILOT_SHARE = 0.2
 #: Sizes measured beside the recommendations: a quarter, half and all of the published study's
@@ -88,7 +88,8 @@ def validate(
 ) -> dict[str, Any]:
     """The pilot's sizing, the full data's, and the pilot's predictions against measurements on the full data."""
     from shaprl_ray.analysis import sizing_model
-    from shaprl_ray.analysis.sizing import fit_scope, measure, record_dict, size_from
+    from shaprl_ray.analysis.sizing import measure
+    from shaprl_ray.analysis.sizing_answer import fit_scope, record_dict, size_from
 
     out: dict[str, Any] = {"options": {"pilot_share": PILOT_SHARE, "replicates": replicates, "seed": seed}}
     with tempfile.TemporaryDirectory(prefix="size-validation-") as tmp:

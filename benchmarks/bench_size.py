@@ -43,7 +43,8 @@ def main() -> None:
     machine = machine_info()
 
     from shaprl_ray.analysis.pipeline import load
-    from shaprl_ray.analysis.sizing import describe, record_dict, size_dataset
+    from shaprl_ray.analysis.sizing import size_dataset
+    from shaprl_ray.analysis.sizing_answer import describe, record_dict
     from shaprl_ray.analysis.sizing_options import SizingOptions
     from shaprl_ray.store.importers import import_shap_rlrobo
     from shaprl_ray.vocab import HYPERPARAMETERS

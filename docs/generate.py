@@ -473,8 +473,8 @@ def laptop_pilot() -> str:
 
 
 def size_validation() -> str:
-    """``analysis/size_validation.md`` (by ``analysis/size_validation.py``), its title dropped, headings down."""
-    path = ROOT / "analysis" / "size_validation.md"
+    """``analysis/results/size_validation.md`` (``analysis/size_validation.py``), its title dropped, headings down."""
+    path = ROOT / "analysis" / "results" / "size_validation.md"
     if not path.is_file():
         return "Not run yet: `python analysis/size_validation.py`."
     body = path.read_text().split("\n", 1)[1].strip()

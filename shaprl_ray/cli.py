@@ -99,7 +99,8 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_size(args: argparse.Namespace) -> int:
-    from shaprl_ray.analysis.sizing import describe, size_dataset, write_record
+    from shaprl_ray.analysis.sizing import size_dataset
+    from shaprl_ray.analysis.sizing_answer import describe, write_record
 
     record = size_dataset(args.dataset, sizing_options.from_args(args))
     print(describe(record))

@@ -14,7 +14,8 @@ from synthetic_results import synthetic_rows
 from shaprl_ray.analysis import sizing_model
 from shaprl_ray.analysis.options import fast
 from shaprl_ray.analysis.pipeline import load, run_analysis
-from shaprl_ray.analysis.sizing import describe, layout, size_dataset, write_record
+from shaprl_ray.analysis.sizing import layout, size_dataset
+from shaprl_ray.analysis.sizing_answer import describe, write_record
 from shaprl_ray.analysis.sizing_options import SizingOptions, Targets
 from shaprl_ray.cli import main
 from shaprl_ray.errors import DatasetError, ShaprlError
@@ -49,7 +50,7 @@ def _write(path: Path, *, ranked: bool, configs: int = 12, seeds: int = 2, noise
 
 
 def _options(**overrides) -> SizingOptions:
-    analysis = fast(report=False, scopes=("algorithm",))
+    analysis = fast(scopes=("algorithm",))
     quick = {
         "analysis": replace(analysis, surrogate=replace(analysis.surrogate, threads=1)),
         "replicates": 8,

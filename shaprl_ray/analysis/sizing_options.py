@@ -40,7 +40,7 @@ class Targets:
 class SizingOptions:
     """Knobs of one sizing (the analysis's own for every fit and test)."""
 
-    analysis: AnalysisOptions = field(default_factory=lambda: AnalysisOptions(report=False))
+    analysis: AnalysisOptions = field(default_factory=AnalysisOptions)
     """Target, seed, scopes, folds, repeats, permutations, alpha and surrogate settings."""
     targets: Targets = field(default_factory=Targets)
     replicates: int = 8
