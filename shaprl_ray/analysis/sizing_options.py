@@ -104,6 +104,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--target", choices=list(TARGETS), default=d.analysis.target, help="what the surrogate predicts"
     )
+    parser.add_argument(
+        "--budget",
+        type=int,
+        default=None,
+        metavar="STEPS",
+        help="size from the rows at this many training steps (default: each trial's final row)",
+    )
     parser.add_argument("--tau", type=float, default=t.tau, help="Kendall tau to reach (default: %(default)s)")
     parser.add_argument("--top1", type=float, default=t.top1, help="top-1 agreement to reach (default: %(default)s)")
     parser.add_argument(
@@ -169,6 +176,7 @@ def from_args(args: argparse.Namespace) -> SizingOptions:
     analysis = replace(
         base,
         target=args.target,
+        budget=args.budget,
         seed=args.seed,
         scopes=args.scopes,
         surrogate=replace(base.surrogate, threads=args.threads),
