@@ -571,6 +571,32 @@ def backend_equivalence() -> str:
     return path.read_text().split("\n", 1)[1].strip()
 
 
+def size_validation() -> str:
+    """``analysis/results/size_validation.md`` (``analysis/size_validation.py``), its title dropped, headings down."""
+    path = ROOT / "analysis" / "results" / "size_validation.md"
+    if not path.is_file():
+        return "Not run yet: `python analysis/size_validation.py`."
+    body = path.read_text().split("\n", 1)[1].strip()
+    return re.sub(r"^(#+) ", r"#\1 ", body, flags=re.M)
+
+
+def size_benchmark() -> str:
+    """``shaprl size``'s time on the published data (``benchmarks/results/size.json``, ``bench_size.py``)."""
+    data = _results("size")
+    if data is None:
+        return "Not measured yet: `python benchmarks/bench_size.py`."
+    f, m = data["figures"], data["machine"]
+    verdict = "within" if f["under_target"] else "**over**"
+    return (
+        f"`shaprl size` on the published 9,600 rows with its default options took **{f['ratio_size_to_bare_fit']:.0f} "
+        f"bare CatBoost fits** ({f['size_s']:.0f} s on {m['nproc']} cores, load average {m['loadavg_at_start'][0]:.1f} "
+        f"at the start; a fit {f['bare_catboost_fit_s']:.2f} s here), {verdict} its 10-minute budget of "
+        f"{f['target_ratio']:.0f} (600 s over the idle machine's {f['reference_fit_idle_s']} s fit): "
+        f"{f['projected_idle_s']:.0f} s projected on the idle machine. Regenerate: `python benchmarks/bench_size.py`."
+        f"\n\n{data['table']}"
+    )
+
+
 REGIONS: dict[str, Callable[[], str]] = {
     "schema": schema,
     "study-example": study_example,
@@ -596,6 +622,8 @@ REGIONS: dict[str, Callable[[], str]] = {
     "backends": backends,
     "backend-defaults": backend_defaults,
     "backend-equivalence": backend_equivalence,
+    "size-validation": size_validation,
+    "size-benchmark": size_benchmark,
 }
 
 
