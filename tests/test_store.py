@@ -95,6 +95,8 @@ def test_the_folder_of_an_earlier_version_reads_in_todays_schema(tmp_path: Path)
     assert len(frame) == 4 and set(frame["row_kind"]) == {"study"} and "kind" not in frame
     assert frame["shaprl_version"].isna().all()  # that version did not record itself
     assert set(frame["twin_version"]) == {"1"}  # it trained in the first twin
+    assert (frame["budget"] == frame["train_steps"]).all()  # written before checkpoints: its final budget
+    assert len(read_results(tmp_path / "legacy", budget=int(frame["train_steps"].iloc[0]))) == 4
     store = ResultStore(tmp_path / "legacy")
     study = parse_study(LEGACY_STUDY)
     store.write_plan(study.to_toml(), build_plan(study))  # its plan is this study's plan

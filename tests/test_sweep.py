@@ -125,6 +125,26 @@ def test_smoke_rows_carry_the_plans_hyperparameters_and_nulls_elsewhere(smoke):
 
 
 @pytest.mark.slow
+def test_smoke_rows_hold_every_checkpoint_and_analyze_reads_any_budget(smoke, tmp_path):
+    import json
+
+    from shaprl_ray.cli import main
+
+    out, _, _ = smoke
+    rows = read_results(out, budget="all")
+    assert rows.trial_id.nunique() == 32 and set(rows.groupby("trial_id").budget.apply(tuple)) == {(64, 128, 192, 256)}
+    final = read_results(out).set_index("trial_id")
+    last = rows[rows.budget == 256].set_index("trial_id").loc[final.index]
+    assert final.j_source.equals(last.j_source)  # the final rows are the 256-step ones
+    fast = ["--folds", "3", "--repeats", "1", "--permutations", "5", "--null-permutations", "5", "--no-practice"]
+    at_128 = ["--budget", "128", "--scopes", "pooled"]
+    assert main(["analyze", str(out), "--out", str(tmp_path / "a"), *at_128, *fast]) == 0
+    summary = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert summary["options"]["budget"] == 128 and summary["learning"]["budgets"] == [64, 128, 192, 256]
+    assert summary["learning"]["analysed_budget"] == 128
+
+
+@pytest.mark.slow
 def test_rerun_trains_nothing_and_another_study_is_refused(smoke):
     from shaprl_ray.training.sweep import RunOptions, sweep
 

@@ -556,7 +556,7 @@ def _read_dataset(fs: pafs.FileSystem, files: list[str], where: str, budget: Bud
         raise DatasetError(f"cannot read dataset {where}: {reason}") from None
     table = at_budget(whole, budget)
     if not len(table) and len(whole):
-        present = ", ".join(f"{b:,}" for b in budgets_of(whole))
+        present = ", ".join(str(b) for b in budgets_of(whole))
         raise DatasetError(f"dataset {where} has no row at budget {budget}; its rows' budgets (steps): {present}")
     return table.to_pandas()
 
