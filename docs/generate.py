@@ -301,6 +301,97 @@ def _twins(d: dict[str, Any]) -> list[str]:
     ]
 
 
+def _table(header: list[str], rows: list[list[str]]) -> str:
+    """A Markdown table, the first column left-aligned and the others right."""
+    rule = "|---|" + "---:|" * (len(header) - 1)
+    return "\n".join(["| " + " | ".join(header) + " |", rule, *("| " + " | ".join(r) + " |" for r in rows)])
+
+
+def _plan(d: dict[str, Any]) -> list[str]:
+    lo, hi = d["goal"]
+    ratios = ", ".join(f"`{Path(r['study']).name}` {r['cpu_ratio']:.2f}" for r in d["studies"])
+    return [
+        "measured core-hours of a study / `shaprl plan`'s estimate",
+        f"{lo:.2f}-{hi:.2f}",
+        ratios,
+        "`python benchmarks/bench_plan.py`",
+    ]
+
+
+def _checkpoints(d: dict[str, Any]) -> list[str]:
+    cells = d["cells"]
+    worst = max(cells, key=lambda c: c["typical_at_100k"])
+    bound = max(cells, key=lambda c: c["at_most_at_100k"])
+    within = sum(c["typical_at_100k"] <= d["goal"] for c in cells)
+    return [
+        "extra CPU of a trial's default checkpoints (3 more evaluations) at 100k steps",
+        f"<= {d['goal']:.0%}",
+        f"{within} of {len(cells)} algorithm x task cells within; the largest {worst['typical_at_100k']:.1%} "
+        f"({worst['algorithm']} {worst['task']}); at most {bound['at_most_at_100k']:.1%} with every episode at the "
+        f"time limit ({bound['algorithm']} {bound['task']})",
+        "`python benchmarks/bench_checkpoints.py`",
+    ]
+
+
+def plan_accuracy() -> str:
+    """``shaprl plan``'s estimate against measured studies (``benchmarks/results/plan.json``, ``bench_plan.py``)."""
+    data = _results("plan")
+    if data is None:
+        return "Not measured yet: `python benchmarks/bench_plan.py`."
+    lo, hi = data["goal"]
+    rows = [
+        [
+            f"`{Path(r['study']).name}`",
+            f"{r['measured_trials']} of {r['trials']}",
+            f"{r['estimated_cpu_h']:.3f}",
+            f"{r['measured_cpu_h']:.3f}",
+            f"**{r['cpu_ratio']:.2f}**" + ("" if lo <= r["cpu_ratio"] <= hi else " (outside the goal)"),
+            "-"
+            if r["measured_wall_s"] is None
+            else f"{r['estimated_wall_s'] / 60:.0f} / {r['measured_wall_s'] / 60:.0f} min",
+        ]
+        for r in data["studies"]
+    ]
+    m = data["machine"]
+    header = [
+        "study",
+        "trials measured",
+        "estimated core-h",
+        "measured core-h",
+        "measured / estimated",
+        "wall: estimated / measured",
+    ]
+    return (
+        _table(header, rows)
+        + f"\n\nGoal: measured / estimated core-hours within {lo:.2f}-{hi:.2f}. The measured core-hours are the rows' "
+        "`cpu_s` (each trial process's CPU time); the wall times are this shared machine's (load average "
+        f"{m['loadavg_at_start'][0]:.1f} at the start), so only the CPU ratio tests the model. Commit {m['git']['commit']}."
+    )
+
+
+def checkpoint_overhead() -> str:
+    """The checkpoints' extra CPU (``benchmarks/results/checkpoints.json``, ``bench_checkpoints.py``)."""
+    import importlib.util
+
+    data = _results("checkpoints")
+    if data is None:
+        return "Not measured yet: `python benchmarks/bench_checkpoints.py`."
+    spec = importlib.util.spec_from_file_location("bench_checkpoints", ROOT / "benchmarks" / "bench_checkpoints.py")
+    assert spec is not None and spec.loader is not None
+    bench = importlib.util.module_from_spec(spec)
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    spec.loader.exec_module(bench)
+    m = data["machine"]
+    text = bench.grid_table(data["cells"]) if data["cells"] else ""
+    if data["studies"]:
+        text += "\n\nIn finished studies, per trial:\n\n" + bench.studies_table(data["studies"])
+    return (
+        text + f"\n\nGoal: at most {data['goal']:.0%} extra at the default 10 episodes and 100k steps. The paired "
+        "control trains the cell's trial again without checkpoints: its CPU difference against the rows' own "
+        f"accounting. Load average {m['loadavg_at_start'][0]:.1f} at the start; commit {m['git']['commit']}."
+    )
+
+
 BENCHMARKS: dict[str, Callable[[dict[str, Any]], list[str]]] = {
     "overhead": _overhead,
     "concurrency": _concurrency,
@@ -309,6 +400,8 @@ BENCHMARKS: dict[str, Callable[[dict[str, Any]], list[str]]] = {
     "analysis": _analysis,
     "core_hours": _core_hours,
     "backends": _backends,
+    "plan": _plan,
+    "checkpoints": _checkpoints,
     "twins": _twins,
     "image": _image,
 }
@@ -623,6 +716,8 @@ REGIONS: dict[str, Callable[[], str]] = {
     "backend-defaults": backend_defaults,
     "backend-equivalence": backend_equivalence,
     "size-validation": size_validation,
+    "plan-accuracy": plan_accuracy,
+    "checkpoint-overhead": checkpoint_overhead,
     "size-benchmark": size_benchmark,
 }
 
