@@ -365,7 +365,8 @@ def plan_accuracy() -> str:
         _table(header, rows)
         + f"\n\nGoal: measured / estimated core-hours within {lo:.2f}-{hi:.2f}. The measured core-hours are the rows' "
         "`cpu_s` (each trial process's CPU time); the wall times are this shared machine's (load average "
-        f"{m['loadavg_at_start'][0]:.1f} at the start), so only the CPU ratio tests the model. Commit {m['git']['commit']}."
+        f"{m['loadavg_at_start'][0]:.1f} at the start), so only the CPU ratio tests the model. "
+        f"Commit {m['git']['commit']}."
     )
 
 
