@@ -35,8 +35,23 @@ def test_fast_datasheet_writes_both_files(tmp_path: Path) -> None:
     assert hopper["divergence"]["contact"]["20"]["qpos"] > 0.0  # two engines, not one run twice
     assert len(hopper["fall_time"]["mujoco"]) == datasheet.FAST.fall_seeds
     assert set(hopper["transfer"]) == {"mujoco", "pybullet"}
+    mj = hopper["transfer"]["mujoco"]
+    assert len(mj["mujoco"]["values"]) == len(mj["pybullet"]["values"]) == datasheet.FAST.transfer_seeds
+    assert mj["gap"]["values"] == pytest.approx(
+        [a - b for a, b in zip(mj["mujoco"]["values"], mj["pybullet"]["values"], strict=True)]
+    )
+    assert mj["gap"]["low"] <= mj["gap"]["mean"] <= mj["gap"]["high"]
     table = (tmp_path / "twins_datasheet.md").read_text()
     assert f"Twin version {TWIN_VERSION}" in table and "| Hopper |" in table and "MuJoCo → twin" in table
+
+
+def test_a_transfer_cell_is_the_seeds_mean_and_its_t_interval() -> None:
+    cell = datasheet.seed_interval([1.0, 2.0, 3.0])
+    assert cell["mean"] == 2.0 and cell["high"] - 2.0 == pytest.approx(4.3027 / 3**0.5, rel=1e-4)
+    assert datasheet.seed_interval([5.0])["low"] is None  # one seed has no interval
+    old = {"mujoco": {"mujoco": 10.0, "pybullet": 4.0}, "pybullet": {"pybullet": 8.0, "mujoco": 2.0}}
+    row = twins_report._interval(old["mujoco"]["mujoco"])
+    assert row == "10.0 (one seed)"  # a sheet measured before seeds still renders
 
 
 def test_bad_input_is_a_user_error_and_writes_nothing(tmp_path: Path) -> None:

@@ -15,7 +15,9 @@ Per task, for the twin of version :data:`~shaprl_ray.envs.twin.TWIN_VERSION`:
 * **peak joint velocity**: the largest and the 99th-percentile |qvel| of the robot's joints (the
   planar root excluded) under random actions, per engine.
 * **transfer**: the mean return of a PPO policy (Stable-Baselines3 defaults) trained in each engine,
-  evaluated deterministically in both.
+  evaluated deterministically in both, for ``transfer_seeds`` training seeds: per cell the seeds'
+  returns, their mean and its 95% t interval, and the gap (return where trained minus return in the
+  other engine) with its interval over the same seeds (:func:`seed_interval`).
 
 :func:`datasheet` measures them all; ``shaprl twins`` (:mod:`shaprl_ray.envs.twins_report`) writes
 them as ``twins_datasheet.json`` and ``twins_datasheet.md``.
@@ -52,10 +54,11 @@ class Budget:
     peak_steps: int = 5000
     ppo_steps: int = 100_000
     episodes: int = 10
+    transfer_seeds: int = 5  # PPO training seeds per engine: one seed's gap may take either sign
 
 
 FULL = Budget()
-FAST = Budget(start_states=3, fall_seeds=2, peak_steps=200, ppo_steps=256, episodes=1)
+FAST = Budget(start_states=3, fall_seeds=2, peak_steps=200, ppo_steps=256, episodes=1, transfer_seeds=2)
 
 
 def _mujoco(task: str, integrator: int | None = None) -> Any:
@@ -326,35 +329,57 @@ def peak_velocities(task: str, engine: str, steps: int, seed: int = 0, **twin: A
     }
 
 
-def ppo_transfer(task: str, steps: int, episodes: int, seed: int = 0) -> dict[str, dict[str, float]]:
-    """Mean return of PPO trained ``steps`` steps in each engine, evaluated in both.
+def seed_interval(values: list[float], level: float = 0.95) -> dict[str, Any]:
+    """The values, their mean and its ``level`` t interval over them (None with fewer than 2)."""
+    from scipy import stats
 
-    :return: ``{trained_in: {evaluated_in: mean return}}``.
-    """
+    v = np.asarray(values, dtype=float)
+    mean = float(v.mean())
+    if len(v) < 2:
+        return {"values": v.tolist(), "mean": mean, "low": None, "high": None}
+    half = float(stats.t.ppf((1 + level) / 2, len(v) - 1) * v.std(ddof=1) / np.sqrt(len(v)))
+    return {"values": v.tolist(), "mean": mean, "low": mean - half, "high": mean + half}
+
+
+def ppo_returns(task: str, source: str, steps: int, episodes: int, seed: int) -> dict[str, float]:
+    """Mean return, in each engine, of PPO trained ``steps`` steps in ``source`` with ``seed``."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.monitor import Monitor
 
     torch.set_num_threads(1)
-    out: dict[str, dict[str, float]] = {}
+    model = PPO(
+        "MlpPolicy",
+        envs.make_env(task, source),
+        seed=seed,
+        verbose=0,
+        n_steps=min(2048, steps),
+        batch_size=min(64, steps),
+    )
+    model.learn(total_timesteps=steps)
+    returns = {}
+    for target in ENGINES:
+        env = Monitor(envs.make_env(task, target))
+        env.reset(seed=seed + 10_000)
+        mean, _ = evaluate_policy(model, env, n_eval_episodes=episodes, deterministic=True)
+        returns[target] = float(mean)  # type: ignore[arg-type]  # a float without return_episode_rewards
+        env.close()
+    return returns
+
+
+def ppo_transfer(task: str, steps: int, episodes: int, seeds: int, seed: int = 0) -> dict[str, Any]:
+    """PPO trained ``steps`` steps in each engine with seeds ``seed .. seed + seeds - 1``, evaluated in both.
+
+    :return: ``{trained_in: {evaluated_in: seed_interval, "gap": seed_interval}}``; the gap is the
+        return where trained minus the return in the other engine, seed by seed.
+    """
+    out: dict[str, Any] = {}
     for source in ENGINES:
-        model = PPO(
-            "MlpPolicy",
-            envs.make_env(task, source),
-            seed=seed,
-            verbose=0,
-            n_steps=min(2048, steps),
-            batch_size=min(64, steps),
-        )
-        model.learn(total_timesteps=steps)
-        out[source] = {}
-        for target in ENGINES:
-            env = Monitor(envs.make_env(task, target))
-            env.reset(seed=seed + 10_000)
-            mean, _ = evaluate_policy(model, env, n_eval_episodes=episodes, deterministic=True)
-            out[source][target] = float(mean)  # type: ignore[arg-type]  # a float without return_episode_rewards
-            env.close()
+        runs = [ppo_returns(task, source, steps, episodes, seed + k) for k in range(seeds)]
+        other = next(e for e in ENGINES if e != source)
+        out[source] = {target: seed_interval([r[target] for r in runs]) for target in ENGINES}
+        out[source]["gap"] = seed_interval([r[source] - r[other] for r in runs])
     return out
 
 
@@ -379,7 +404,7 @@ def task_datasheet(task: str, budget: Budget, seed: int = 0, ppo: bool = True, *
         },
     }
     if ppo:
-        sheet["transfer"] = ppo_transfer(task, budget.ppo_steps, budget.episodes, seed)
+        sheet["transfer"] = ppo_transfer(task, budget.ppo_steps, budget.episodes, budget.transfer_seeds, seed)
     sheet["seconds"] = round(time.perf_counter() - start, 1)
     return sheet
 

@@ -27,6 +27,17 @@ def _fmt(x: float | None, digits: int = 3) -> str:
     return "—" if x is None else f"{x:.{digits}g}"
 
 
+def _interval(cell: float | dict[str, Any] | None) -> str:
+    """A transfer cell: the mean [95% interval] over seeds; a sheet measured with one seed has a number."""
+    if cell is None:
+        return "—"
+    if not isinstance(cell, dict):
+        return f"{cell:.1f} (one seed)"
+    if cell["low"] is None:
+        return f"{cell['mean']:.1f} (one seed)"
+    return f"{cell['mean']:.0f} [{cell['low']:.0f}, {cell['high']:.0f}]"
+
+
 def markdown(sheet: dict[str, Any]) -> str:
     """The datasheet's tables in Markdown."""
     b = sheet["budget"]
@@ -71,20 +82,22 @@ def markdown(sheet: dict[str, Any]) -> str:
             f"{pk['pybullet']['max']:.1f} / {pk['pybullet']['p99']:.1f} |"
         )
     if all("transfer" in t for t in sheet["tasks"].values()):
+        seeds = b.get("transfer_seeds", 1)
         lines += [
             "",
-            f"Mean return of PPO (Stable-Baselines3 defaults, seed {sheet['seed']}) trained {b['ppo_steps']:,} steps "
-            "in one engine, evaluated deterministically in each:",
+            f"Mean return of PPO (Stable-Baselines3 defaults, {seeds} training seed{'s' if seeds > 1 else ''} from "
+            f"{sheet['seed']}) trained {b['ppo_steps']:,} steps in one engine, evaluated deterministically in each "
+            f"({b['episodes']} episodes): the mean over seeds and its 95% t interval; the gap is the return where "
+            "trained minus the return in the other engine, seed by seed.",
             "",
-            "| task | MuJoCo → MuJoCo | MuJoCo → twin | twin → twin | twin → MuJoCo |",
-            "|---|---:|---:|---:|---:|",
+            "| task | MuJoCo → MuJoCo | MuJoCo → twin | gap mj2pb | twin → twin | twin → MuJoCo | gap pb2mj |",
+            "|---|---:|---:|---:|---:|---:|---:|",
         ]
         for task, t in sheet["tasks"].items():
             r = t["transfer"]
-            lines.append(
-                f"| {task} | {r['mujoco']['mujoco']:.1f} | {r['mujoco']['pybullet']:.1f} | "
-                f"{r['pybullet']['pybullet']:.1f} | {r['pybullet']['mujoco']:.1f} |"
-            )
+            mj, pb = r["mujoco"], r["pybullet"]
+            cells = [mj["mujoco"], mj["pybullet"], mj.get("gap"), pb["pybullet"], pb["mujoco"], pb.get("gap")]
+            lines.append(f"| {task} | " + " | ".join(_interval(c) for c in cells) + " |")
     return "\n".join(lines) + "\n"
 
 
