@@ -665,6 +665,18 @@ def backend_equivalence() -> str:
     return path.read_text().split("\n", 1)[1].strip()
 
 
+def twin_pilot() -> str:
+    """``analysis/results/twin_pilot.md`` (``analysis/twin_pilot.py report``), its title dropped, headings down."""
+    path = ROOT / "analysis" / "results" / "twin_pilot.md"
+    if not path.is_file():
+        return (
+            "Not analysed yet: the `twin-pilot` study runs (`shaprl sweep --study twin-pilot`), then "
+            "`python analysis/twin_pilot.py collect` and `report`."
+        )
+    body = path.read_text().split("\n", 1)[1].strip()
+    return re.sub(r"^(#+) ", r"#\1 ", body, flags=re.M)
+
+
 def size_validation() -> str:
     """``analysis/results/size_validation.md`` (``analysis/size_validation.py``), its title dropped, headings down."""
     path = ROOT / "analysis" / "results" / "size_validation.md"
@@ -717,6 +729,7 @@ REGIONS: dict[str, Callable[[], str]] = {
     "backend-defaults": backend_defaults,
     "backend-equivalence": backend_equivalence,
     "size-validation": size_validation,
+    "twin-pilot": twin_pilot,
     "plan-accuracy": plan_accuracy,
     "checkpoint-overhead": checkpoint_overhead,
     "size-benchmark": size_benchmark,

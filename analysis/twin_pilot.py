@@ -1,0 +1,393 @@
+"""The twin's first finding: the `twin-pilot` study's rows, analysed, and what they can and cannot say.
+
+    python analysis/twin_pilot.py size                             # how it was sized -> results/twin_pilot_sizing.md
+    nohup nice -n 5 shaprl sweep --study twin-pilot --out runs/twin-pilot --progress log &   # resumable
+    python analysis/twin_pilot.py collect --run runs/twin-pilot    # rows (no models) -> analysis/data/twin-pilot/
+    python analysis/twin_pilot.py report                           # -> analysis/results/twin_pilot.{json,md}
+    python analysis/twin_pilot.py render                           # the .md again, from the .json
+
+The study (``shaprl_ray/study/presets/twin-pilot.toml``): PPO on Hopper, trained in MuJoCo and
+tested in the twin and the other way round, 60 Table-1 configurations x 2 seeds, 100k steps,
+checkpoints at 25/50/75/100%. ``shaprl plan`` priced it under 12 core-hours.
+
+``size`` shows how the preset was sized: ``shaprl size`` on the paper's published PPO and A2C rows of
+Hopper (the nearest data there is), its curves of top-1 agreement and of P(informative) for PPO at
+each size, and each size's cost by ``shaprl plan``.
+
+``collect`` copies the run's ``study.toml``, ``plan.parquet`` and row files into
+``analysis/data/twin-pilot/`` (the repository's copy: no models, no Tune state). ``report``
+analyses that copy with ``shaprl analyze``'s default options (target: the gap) and records:
+
+- the rows: trials finished of planned, the measured core-hours (the final rows' ``cpu_s``) against
+  ``shaprl plan``'s estimate for the same study;
+- per scope: whether it is informative (CV R^2, its interval, the permutation test), and each
+  hyperparameter's mean |SHAP| with its interval against its null (Holm across the scope);
+- the learning curves (median and quartiles over configurations per budget) and whether the
+  quarter-budget ranking agrees with the final one;
+- where no scope is informative: ``shaprl size`` on these rows, the size it predicts would be, and
+  that size's cost by ``shaprl plan``.
+
+The README's findings region is generated from ``twin_pilot.md`` (``python docs/generate.py``).
+A study cut short is reported as such: its figures are of the trials it has.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / "analysis" / "data" / "twin-pilot"
+RESULT = ROOT / "analysis" / "results" / "twin_pilot"
+SIZING = ROOT / "analysis" / "results" / "twin_pilot_sizing"
+PRESET = "twin-pilot"
+
+
+def collect(run: Path) -> int:
+    """Copy the run's study, plan and row files into :data:`DATA` (a new folder, then a rename, so a
+    reader never sees half a copy). The study saves no models, so its rows name none."""
+    from shaprl_ray.store.results import PLAN_FILE, RESULTS_DIR, STUDY_FILE, read_results
+
+    rows = sorted((run / RESULTS_DIR).glob("*.parquet"))
+    if not rows or not (run / STUDY_FILE).is_file():
+        raise SystemExit(f"twin_pilot: {run} holds no study with rows")
+    DATA.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=".twin-pilot-", dir=DATA.parent))
+    (staging / RESULTS_DIR).mkdir()
+    for name in (STUDY_FILE, PLAN_FILE):
+        shutil.copy2(run / name, staging / name)
+    for path in rows:
+        shutil.copy2(path, staging / RESULTS_DIR / path.name)
+    frame = read_results(staging, budget="all")
+    if frame["model_path"].notna().any():
+        shutil.rmtree(staging)
+        raise SystemExit("twin_pilot: the rows name saved models; the repository keeps rows of studies without them")
+    if DATA.exists():
+        shutil.rmtree(DATA)
+    staging.rename(DATA)
+    print(f"{frame.trial_id.nunique()} trials, {len(frame)} rows -> {DATA.relative_to(ROOT)}")
+    return 0
+
+
+def size(published: Path | None) -> int:
+    """``shaprl size`` on the published Hopper rows of PPO and A2C; writes :data:`SIZING` ``.json``/``.md``."""
+    from dataclasses import replace
+
+    from shaprl_ray.analysis.options import AnalysisOptions
+    from shaprl_ray.analysis.sizing import size_dataset
+    from shaprl_ray.analysis.sizing_answer import record_dict
+    from shaprl_ray.analysis.sizing_options import SizingOptions, Targets
+    from shaprl_ray.store.importers import import_shap_rlrobo
+    from shaprl_ray.store.results import ResultStore, read_results
+    from shaprl_ray.study.cost import estimate
+    from shaprl_ray.study.study import parse_study
+
+    folder = published or _published()
+    with tempfile.TemporaryDirectory() as tmp:
+        import_shap_rlrobo(folder, Path(tmp) / "all")
+        rows = read_results(Path(tmp) / "all")
+        rows = rows[(rows["task"] == "Hopper") & rows["algorithm"].isin(["PPO", "A2C"])]
+        ResultStore(Path(tmp) / "hopper").write_rows(rows.to_dict("records"), name="hopper")
+        options = SizingOptions(
+            analysis=replace(AnalysisOptions(), scopes=("algorithm",)),
+            targets=replace(Targets(), scopes=("PPO",)),
+            informative_replicates=3,
+        )
+        record = record_dict(size_dataset(Path(tmp) / "hopper", options))
+    for scope in record["scopes"]:
+        for points in scope["curves"].values():
+            for p in points:
+                study = parse_study({"preset": PRESET, "configs": p["configs"], "seeds": p["seeds"]})
+                p["cost_cpu_h"] = estimate(study).cpu_h
+    SIZING.parent.mkdir(parents=True, exist_ok=True)
+    SIZING.with_suffix(".json").write_text(json.dumps(record, indent=1, default=float) + "\n")
+    SIZING.with_suffix(".md").write_text(sizing_markdown(record))
+    print(SIZING.with_suffix(".md").read_text())
+    return 0
+
+
+def _published() -> Path:
+    import os
+
+    for candidate in (os.environ.get("SHAPRL_SHARED"), ROOT.parent / "shared"):
+        if candidate and (Path(candidate) / "data" / "shap-rlrobo").is_dir():
+            return Path(candidate) / "data" / "shap-rlrobo"
+    raise SystemExit("twin_pilot size: the published data is not here (--data DIR, or $SHAPRL_SHARED)")
+
+
+def sizing_markdown(record: dict[str, Any]) -> str:
+    """Per scope and size: top-1 agreement and P(informative) with their intervals, and the cost."""
+    lines = [
+        "# Sizing the twin pilot",
+        "",
+        "`shaprl size` on the paper's published rows of PPO and A2C on Hopper (both directions, "
+        f"{record['data']['configs']} configurations x {record['data']['seeds']} seeds per cell): at each size per "
+        "cell, the probability that the top hyperparameter is the full data's, and that the scope is informative "
+        "(95% intervals; extrapolated sizes marked), and what a `twin-pilot` study of that size costs by "
+        "`shaprl plan`.",
+        "",
+        "| scope | configurations x seeds | top-1 [95%] | P(informative) [95%] | core-hours |",
+        "|---|---|---:|---:|---:|",
+    ]
+    for scope in record["scopes"]:
+        informative = {(p["configs"], p["seeds"]): p for p in scope["curves"].get("informative", [])}
+        for p in scope["curves"]["top1"]:
+            q = informative.get((p["configs"], p["seeds"]))
+            mark = " (extrapolated)" if p["extrapolated"] else ""
+            lines.append(
+                f"| {scope['scope']} | {p['configs']} x {p['seeds']}{mark} | {_interval(p)} | "
+                f"{_interval(q) if q else '-'} | {p['cost_cpu_h']:.1f} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def _interval(p: dict[str, Any]) -> str:
+    if p.get("estimate") is None:
+        return "-"
+    return f"{p['estimate']:.2f} [{p['low']:.2f}, {p['high']:.2f}]"
+
+
+def _measured(frame: Any) -> dict[str, Any]:
+    from shaprl_ray.study.cost import estimate
+    from shaprl_ray.study.study import load_study
+
+    study = load_study(PRESET)
+    forecast = estimate(study)
+    done = frame[frame["status"].isin(["ok", "failed"])]
+    cpu_h = float(done["cpu_s"].sum()) / 3600
+    # The estimate of the trials finished: the study's, scaled by the share of its trials they are.
+    share = len(done) / study.n_trials
+    return {
+        "planned": study.n_trials,
+        "finished": len(done),
+        "ok": int((done["status"] == "ok").sum()),
+        "failed": int((done["status"] == "failed").sum()),
+        "measured_cpu_h": cpu_h,
+        "estimated_cpu_h": forecast.cpu_h,
+        "estimated_cpu_h_finished": forecast.cpu_h * share,
+        "ratio": cpu_h / (forecast.cpu_h * share) if share else None,
+    }
+
+
+def _scopes(summary: dict[str, Any]) -> list[dict[str, Any]]:
+    out = []
+    for s in summary["surrogates"]:
+        ranking = summary["rankings"].get(s["scope"], [])
+        out.append(
+            {
+                "scope": s["scope"],
+                "n_configs": s["n_configs"],
+                "cv_r2": s["cv_r2"],
+                "cv_r2_low": s["cv_r2_low"],
+                "cv_r2_high": s["cv_r2_high"],
+                "p_permutation": s["p_permutation"],
+                "permutations": s.get("permutations"),
+                "permutation_exceed": s.get("permutation_exceed"),
+                "informative": s["informative"],
+                "r2_ceiling": s.get("r2_ceiling"),
+                "hyperparameters": [
+                    {
+                        k: r.get(k)
+                        for k in (
+                            "feature",
+                            "mean_abs_shap",
+                            "ci_low",
+                            "ci_high",
+                            "p_null",
+                            "null_exceed",
+                            "significant",
+                        )
+                    }
+                    for r in ranking
+                ],
+            }
+        )
+    return out
+
+
+def _sizing(dataset: Path) -> dict[str, Any]:
+    """``shaprl size`` on the rows, and the cost of the size it recommends (or why it cannot say)."""
+    from shaprl_ray.analysis.sizing import size_dataset
+    from shaprl_ray.analysis.sizing_answer import record_dict
+    from shaprl_ray.errors import ShaprlError
+    from shaprl_ray.study.cost import estimate
+    from shaprl_ray.study.study import parse_study
+
+    try:
+        record = size_dataset(dataset)
+    except ShaprlError as error:
+        return {"error": str(error)}
+    r = record.recommendation
+    out: dict[str, Any] = {"record": record_dict(record)}
+    if r.reached and r.configs and r.seeds:
+        study = parse_study({"preset": PRESET, "configs": r.configs, "seeds": r.seeds})
+        out["cost_cpu_h"] = estimate(study).cpu_h
+        out["trials"] = study.n_trials
+    return out
+
+
+def report(out: Path) -> int:
+    from shaprl_ray.analysis.options import AnalysisOptions
+    from shaprl_ray.analysis.pipeline import run_analysis
+    from shaprl_ray.report.page import render_report
+    from shaprl_ray.store.results import read_results
+
+    if not DATA.is_dir():
+        raise SystemExit(f"twin_pilot: no rows at {DATA.relative_to(ROOT)}; run `collect` first")
+    frame = read_results(DATA, budget="final")
+    summary = run_analysis(DATA, out, AnalysisOptions())
+    render_report(summary, out)
+    data = json.loads((out / "summary.json").read_text())
+    result: dict[str, Any] = {
+        "rows": _measured(frame),
+        "scopes": _scopes(data),
+        "learning": data.get("learning"),
+        "alpha": data["options"].get("alpha", 0.05),
+        "analysis": str(out),
+        "versions": data["study"]["versions"],
+    }
+    if not any(s["informative"] for s in result["scopes"]):
+        result["sizing"] = _sizing(DATA)
+    RESULT.parent.mkdir(parents=True, exist_ok=True)
+    RESULT.with_suffix(".json").write_text(json.dumps(result, indent=1, default=float) + "\n")
+    return render()
+
+
+def _fmt(x: float | None, digits: int = 2) -> str:
+    return "-" if x is None else f"{x:.{digits}f}"
+
+
+def _p(x: float | None) -> str:
+    return "-" if x is None else (f"{x:.3f}" if x >= 0.001 else f"{x:.1e}")
+
+
+def markdown(result: dict[str, Any]) -> str:
+    rows = result["rows"]
+    partial = rows["finished"] < rows["planned"]
+    lines = [
+        "# The twin pilot",
+        "",
+        f"PPO on Hopper, both directions, 60 configurations x 2 seeds at 100k steps (`shaprl sweep --study {PRESET}`): "
+        f"**{rows['finished']} of {rows['planned']} trials** finished ({rows['ok']} ok, {rows['failed']} failed)"
+        + (", so every figure below is provisional: the study is still running." if partial else ".")
+        + f" They used **{rows['measured_cpu_h']:.2f} core-hours** (their processes' CPU time) against "
+        f"`shaprl plan`'s {rows['estimated_cpu_h_finished']:.2f} for as many trials "
+        f"(measured / estimated {_fmt(rows['ratio'])}; the whole study: {rows['estimated_cpu_h']:.1f} estimated).",
+        "",
+        "## Which scopes are informative",
+        "",
+        "Target: the gap J_source - J_target. A scope is informative when its surrogate predicts held-out "
+        "configurations better than their mean (the 95% interval of CV R^2 above 0) and beats refits with the "
+        f"hyperparameters permuted (p <= {result['alpha']}).",
+        "",
+        "| scope | configurations | CV R^2 [95%] | permutation p | ceiling (ICC) | informative |",
+        "|---|---:|---:|---:|---:|---|",
+    ]
+    for s in result["scopes"]:
+        perm = _p(s["p_permutation"])
+        if s.get("permutations"):
+            perm += f" ({s['permutation_exceed']} of {s['permutations']} reached it)"
+        lines.append(
+            f"| {s['scope']} | {s['n_configs']} | {_fmt(s['cv_r2'])} [{_fmt(s['cv_r2_low'])}, {_fmt(s['cv_r2_high'])}] "
+            f"| {perm} | {_fmt(s['r2_ceiling'])} | {'**yes**' if s['informative'] else 'no'} |"
+        )
+    lines += [
+        "",
+        "## Which hyperparameters beat their nulls",
+        "",
+        "Mean |SHAP| with its 95% interval against refits with that hyperparameter permuted across configurations; "
+        "significant: Holm's procedure across the scope's features. A hyperparameter of a scope that is not "
+        "informative is not read, whatever its p.",
+        "",
+        "| scope | hyperparameter | mean \\|SHAP\\| [95%] | null p | significant |",
+        "|---|---|---:|---:|---|",
+    ]
+    for s in result["scopes"]:
+        for h in s["hyperparameters"]:
+            lines.append(
+                f"| {s['scope']} | {h['feature']} | {_fmt(h['mean_abs_shap'], 1)} [{_fmt(h['ci_low'], 1)}, "
+                f"{_fmt(h['ci_high'], 1)}] | {_p(h['p_null'])} | {'yes' if h['significant'] else 'no'} |"
+            )
+    learning = result.get("learning")
+    if learning:
+        lines += [
+            "",
+            "## Over training",
+            "",
+            "Median [quartiles] over configurations (each its seeds' mean) at each budget:",
+            "",
+            "| context | quantity | " + " | ".join(f"{b:,} steps" for b in learning["budgets"]) + " |",
+            "|---|---|" + "---:|" * len(learning["budgets"]),
+        ]
+        points = {(p["context"], p["quantity"], p["budget"]): p for p in learning["curves"]}
+        for context in sorted({p["context"] for p in learning["curves"]}):
+            for quantity in ("j_source", "j_target", "gap"):
+                cells = [points.get((context, quantity, b)) for b in learning["budgets"]]
+                lines.append(
+                    f"| {context} | {quantity} | "
+                    + " | ".join(
+                        "-" if c is None else f"{c['median']:.0f} [{c['q25']:.0f}, {c['q75']:.0f}]" for c in cells
+                    )
+                    + " |"
+                )
+        for a in learning.get("agreement", []):
+            lines.append(
+                f"\nThe {a['scope']} ranking at {a['budget']:,} steps against {a['final_budget']:,}: Kendall tau "
+                f"{_fmt(a['tau'])} [{_fmt(a['tau_low'])}, {_fmt(a['tau_high'])}], exact null p {_p(a['p_null'])}; "
+                f"top hyperparameter {'the same' if a['top_same'] else 'different'}: "
+                + ("**agrees**." if a["agrees"] else "does not agree (or cannot be told from noise).")
+            )
+    sizing = result.get("sizing")
+    if sizing is not None:
+        lines += ["", "## No scope is informative: how large a study would be", ""]
+        if "error" in sizing:
+            lines.append(f"`shaprl size` cannot say from these rows: {sizing['error']}")
+        else:
+            r = sizing["record"]["recommendation"]
+            if r["reached"]:
+                lines.append(
+                    f"`shaprl size` on these rows predicts **{r['configs']} configurations x {r['seeds']} seeds** per "
+                    f"cell ({sizing['trials']:,} trials) reach its targets"
+                    + (" (extrapolated past the data)" if r["extrapolated"] else "")
+                    + f", at **{sizing['cost_cpu_h']:.0f} core-hours** by `shaprl plan`."
+                )
+            else:
+                lines.append(f"`shaprl size` finds no size within its grid that reaches its targets: {r['why']}")
+    lines += ["", "Regenerate: `python analysis/twin_pilot.py report` (after `collect`)."]
+    return "\n".join(lines) + "\n"
+
+
+def render() -> int:
+    result = json.loads(RESULT.with_suffix(".json").read_text())
+    RESULT.with_suffix(".md").write_text(markdown(result))
+    print(RESULT.with_suffix(".md").read_text())
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    z = sub.add_parser("size", help="how the preset was sized: shaprl size on the published Hopper rows")
+    z.add_argument("--data", type=Path, default=None, help="the published data (default: ../shared/data/shap-rlrobo)")
+    c = sub.add_parser("collect", help="copy the run's rows (no models) into analysis/data/twin-pilot/")
+    c.add_argument("--run", type=Path, default=ROOT / "runs" / PRESET, help="the study folder of the sweep")
+    r = sub.add_parser("report", help="analyse the committed rows; write results/twin_pilot.{json,md}")
+    r.add_argument("--out", type=Path, default=ROOT / "runs" / "twin-pilot-analysis", help="the analysis folder")
+    sub.add_parser("render", help="rewrite results/twin_pilot.md from its JSON")
+    args = parser.parse_args(argv)
+    if args.command == "size":
+        return size(args.data)
+    if args.command == "collect":
+        return collect(args.run)
+    if args.command == "report":
+        return report(args.out)
+    return render()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
