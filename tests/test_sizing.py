@@ -150,7 +150,7 @@ def test_bad_input_is_one_line(tmp_path, capsys) -> None:
         assert len(err.splitlines()) == 1 and needs in err, err
     assert main(["size", str(few), "--budget", "7", "--out", str(tmp_path / "size.json")]) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "budgets (steps): 1,000" in err, err  # names the budget the rows have
+    assert len(err.splitlines()) == 1 and "budgets (steps): 1000" in err, err  # names the budget the rows have
     assert not (tmp_path / "size.json").exists()
 
 
