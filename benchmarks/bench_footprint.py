@@ -60,9 +60,11 @@ with tempfile.TemporaryDirectory() as tmp:
     rows = run_trial(row, model_dir=tmp, checkpoints=(100, 200, 300))
     assert rows[-1]["status"] == "ok", rows[-1]["error"]
     model_bytes = Path(rows[-1]["model_path"]).stat().st_size
-    store = ResultStore(tmp)
-    one = Path(store.write_trial(rows[-1:])).stat().st_size
-    four = Path(store.write_trial(rows)).stat().st_size
+    final_only, with_checkpoints = ResultStore(f"{tmp}/one"), ResultStore(f"{tmp}/four")
+    final_only.write_trial(rows[-1:])
+    with_checkpoints.write_trial(rows)
+    one = Path(final_only.row_path(row["trial_id"])).stat().st_size
+    four = Path(with_checkpoints.row_path(row["trial_id"])).stat().st_size
 import inspect, time
 import stable_baselines3
 from shaprl_ray.training.trial import build_agent

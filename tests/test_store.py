@@ -72,8 +72,8 @@ def test_an_unusable_row_file_is_moved_aside_and_its_trial_counts_as_missing(tmp
     with pytest.raises(DatasetError, match=r"unreadable|unknown value"):
         read_results(tmp_path)
     assert store.statuses() == {good["trial_id"]: "ok"}
-    moved = sorted(p.name for p in (tmp_path / RESULTS_DIR / CORRUPT_DIR).iterdir())
-    assert moved == ["bad-vocab.parquet", "garbage.parquet"]
+    moved = sorted(p.name.split(".", 1)[0] for p in (tmp_path / RESULTS_DIR / CORRUPT_DIR).iterdir())
+    assert moved == ["bad-vocab", "garbage"]
     assert list(read_results(tmp_path)["trial_id"]) == [good["trial_id"]]
 
 

@@ -8,9 +8,11 @@ both go through the same ``pyarrow.fs`` code::
     <out>/command.txt          the command lines that ran on this folder, one per line, with a time
     <out>/results/             one Parquet file per finished trial, <trial_id>.parquet: a row per
                                checkpoint (its ``budget``), the final row last
-    <out>/results/.corrupt/    row files that could not be read, moved aside (their trials rerun)
+    <out>/results/.corrupt/    row files that could not be read, moved aside under names of their
+                               own (their trials rerun, with a fresh allowance of attempts)
     <out>/models/              trained SB3 models, if the study saves them
     <out>/tune/                Ray Tune's experiment state (the default storage path)
+    <out>/.row-locks/          a lock file per trial whose row was written (``_row_guard``)
 
 Who writes what: a trial's row file is written by the Tune worker that ran it, atomically (write
 a hidden temporary, fsync, rename, fsync the folder; an object store's PUT is atomic by itself),
@@ -19,6 +21,8 @@ so readers and crashes never see half a file. A row file is the only record that
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import io
 import json
@@ -26,9 +30,10 @@ import logging
 import os
 import shlex
 import socket
+import threading
 import time
 import uuid
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -62,6 +67,7 @@ PLAN_FILE = "plan.parquet"
 COMMAND_FILE = "command.txt"
 RESULTS_DIR = "results"
 CORRUPT_DIR = ".corrupt"
+LOCKS_DIR = ".row-locks"
 MODELS_DIR = "models"
 TUNE_DIR = "tune"
 ATTEMPTS_DIR = "attempts"
@@ -74,6 +80,9 @@ LOCK_TTL_S = 120.0
 #: An object store has no create-only write through pyarrow: a lease is written, then read back
 #: after this long (seconds) to see whose write won.
 LOCK_SETTLE_S = 2.0
+
+#: ``flock`` excludes other processes; the threads of one process (a driver's callbacks) take this too.
+_THREAD_LOCK = threading.Lock()
 
 
 def is_uri(path: str | os.PathLike) -> bool:
@@ -139,7 +148,7 @@ class ResultStore:
         folder, name = path.rsplit("/", 1)
         if create_only and not self.local and self.exists(path):
             return False
-        self.fs.create_dir(folder, recursive=True)
+        self.make_dir(folder)
         target = f"{folder}/.{name}.{uuid.uuid4().hex}.tmp" if self.local else path
         with self.fs.open_output_stream(target) as stream:
             stream.write(data)
@@ -159,6 +168,22 @@ class ResultStore:
             if os.path.exists(target):
                 os.unlink(target)
         return True
+
+    def make_dir(self, folder: str) -> None:
+        """Create ``folder`` and its missing parents; on a local disk each new folder's entry is
+        fsynced into its parent, so a file written into it survives a power cut with its path."""
+        if not self.local:
+            self.fs.create_dir(folder, recursive=True)
+            return
+        missing = []
+        while not os.path.isdir(folder):
+            missing.append(folder)
+            folder = os.path.dirname(folder)
+        if not missing:
+            return
+        os.makedirs(missing[0], exist_ok=True)
+        for created in reversed(missing):
+            _fsync(os.path.dirname(created))
 
     def exists(self, path: str) -> bool:
         return self.fs.get_file_info(path).type == pafs.FileType.File
@@ -234,22 +259,27 @@ class ResultStore:
         self.put(path, before + line.encode())
 
     # --- result rows ---------------------------------------------------------------------------
-    def write_row(self, row: Mapping[str, Any]) -> str:
-        """Validate a trial's only row and write it as ``results/<trial_id>.parquet``; return its path."""
+    def write_row(self, row: Mapping[str, Any]) -> bool:
+        """Validate a trial's only row and write it as ``results/<trial_id>.parquet`` (see :meth:`write_trial`)."""
         return self.write_trial([row])
 
-    def write_trial(self, rows: Sequence[Mapping[str, Any]]) -> str:
+    def write_trial(self, rows: Sequence[Mapping[str, Any]]) -> bool:
         """Validate one trial's rows (one per checkpoint, the final row last) and write them as
-        ``results/<trial_id>.parquet`` in one atomic write; return its path."""
+        ``results/<trial_id>.parquet`` in one atomic write, unless the trial has a finished row
+        (``ok`` or ``failed``): that one is never replaced, so of two live attempts of a trial the
+        first to finish keeps its row. True if written."""
         if not rows or len({r["trial_id"] for r in rows}) != 1:
             raise ValueError("write_trial takes the rows of one trial")
         table = validate_rows(rows)
         budget, steps = table.column("budget")[-1].as_py(), table.column("train_steps")[-1].as_py()
         if budget != steps:
             raise ValueError(f"{rows[-1]['trial_id']}: the last row must be the final one (budget = train_steps)")
-        path = self.row_path(rows[0]["trial_id"])
-        self.put(path, _parquet_bytes(table))
-        return path
+        written = self._write_unless_finished(rows[0]["trial_id"], _parquet_bytes(table))
+        if not written:
+            logger.warning(
+                "%s: trial %s has a finished row already; this attempt's is dropped", self, rows[0]["trial_id"]
+            )
+        return written
 
     def write_rows(self, rows: Iterable[Mapping[str, Any]], name: str) -> str:
         """Validate ``rows`` and write them as one file ``results/<name>.parquet`` (an importer's part)."""
@@ -259,15 +289,46 @@ class ResultStore:
 
     def write_lost_row(self, row: Mapping[str, Any], error: str, error_kind: str) -> bool:
         """Record that the infrastructure lost ``row``'s trial (:func:`~shaprl_ray.store.schema.lost_row`),
-        unless it has a finished row: an ``ok`` or ``failed`` row is never replaced. True if written."""
-        path = self.row_path(row["trial_id"])
+        unless it has a finished row: an ``ok`` or ``failed`` row is never replaced; an earlier
+        ``lost`` row is (its attempts and error are older). True if written."""
         data = _parquet_bytes(validate_rows([lost_row(row, error, error_kind)]))
-        if self.put(path, data, create_only=True):
-            return True
-        if self.row_status(row["trial_id"]) != "lost":
-            return False
-        self.put(path, data)  # a newer loss of a lost trial: its attempts and error are newer
+        return self._write_unless_finished(row["trial_id"], data)
+
+    def _write_unless_finished(self, trial_id: str, data: bytes) -> bool:
+        """Write ``data`` as ``trial_id``'s row file unless a finished row is there; the check and
+        the write are one step for every writer of the folder (:meth:`_row_guard`)."""
+        path = self.row_path(trial_id)
+        with self._row_guard(trial_id):
+            if self.exists(path):
+                status = self.row_status(trial_id)
+                if status in ("ok", "failed"):
+                    return False
+                if status is None:  # unreadable: keep it as evidence, as the inventory would
+                    self._quarantine_if_unusable(path)
+            self.put(path, data)
         return True
+
+    @contextlib.contextmanager
+    def _row_guard(self, trial_id: str) -> Iterator[None]:
+        """Hold ``trial_id``'s row against every other writer while it is checked and written.
+
+        Locally (and on NFS, where Linux maps it to a lock the server keeps) this is an exclusive
+        ``flock`` on ``.row-locks/<trial_id>``, which the kernel drops when its process dies,
+        so a killed writer never blocks a trial. An object store has no lock: its writers are the
+        one driver holding the folder's lease and that driver's trials, and the check and the PUT
+        there are two requests.
+        """
+        if not self.local:
+            yield
+            return
+        folder = self.path(LOCKS_DIR)
+        self.make_dir(folder)
+        with _THREAD_LOCK, open(f"{folder}/{trial_id}", "a") as handle:
+            fcntl.flock(handle, fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(handle, fcntl.LOCK_UN)
 
     def has_row(self, trial_id: str) -> bool:
         return self.exists(self.row_path(trial_id))
@@ -429,25 +490,31 @@ class ResultStore:
         if problem is None:
             return False
         folder = self.path(RESULTS_DIR, CORRUPT_DIR)
-        self.fs.create_dir(folder, recursive=True)
-        self.fs.move(path, f"{folder}/{path.rsplit('/', 1)[1]}")
+        self.make_dir(folder)
+        # A name of its own: the same trial's file may go bad again, and each copy is evidence.
+        stem = path.rsplit("/", 1)[1].removesuffix(".parquet")
+        self.fs.move(path, f"{folder}/{stem}.{time.strftime('%Y%m%dT%H%M%S')}-{uuid.uuid4().hex[:8]}.parquet")
+        # Its attempts made the row that went bad: they must not count against running it again.
+        self.clear_attempts([stem])
         logger.warning("%s: unusable row file moved to %s/ (%s); its trial will run again", path, folder, problem)
         return True
 
     # --- models --------------------------------------------------------------------------------
-    def local_models_dir(self) -> str | None:
-        """The ``models/`` folder where a trial can save directly: a local store's, None for a URI
-        (save to a local temporary folder, then :meth:`put_model`)."""
-        return self.path(MODELS_DIR) if self.local else None
+    def put_model(self, local_path: str | os.PathLike, trial_id: str) -> tuple[str, str]:
+        """Publish the model saved at ``local_path`` (a zip outside the folder) as trial
+        ``trial_id``'s: written whole (temporary, fsync, rename, fsync the folder) under a name no
+        other attempt has, ``models/<trial_id>-<nonce>.zip``, before the row that names it.
+        Return its URI and the SHA-256 of its bytes."""
+        data = Path(local_path).read_bytes()
+        name = f"{trial_id}-{uuid.uuid4().hex[:12]}.zip"
+        self.put(self.path(MODELS_DIR, name), data, create_only=True)
+        return self.uri(MODELS_DIR, name), hashlib.sha256(data).hexdigest()
 
-    def put_model(self, local_path: str | os.PathLike) -> str:
-        """Copy a saved model into ``models/`` (nothing to copy if it was saved there); return its URI."""
-        name = Path(local_path).name
-        target = self.path(MODELS_DIR, name)
-        if not (self.local and os.path.abspath(local_path) == target):
-            self.fs.create_dir(self.path(MODELS_DIR), recursive=True)
-            pafs.copy_files(str(local_path), target, destination_filesystem=self.fs)
-        return self.uri(MODELS_DIR, name)
+    def remove_model(self, uri: str) -> None:
+        """Delete a model :meth:`put_model` published whose row was not written."""
+        path = self.path(MODELS_DIR, uri.split("?", 1)[0].rsplit("/", 1)[1])
+        if self.exists(path):
+            self.fs.delete_file(path)
 
 
 @dataclass

@@ -194,16 +194,14 @@ def _train(
         tune.report({"status": "lost"})
         return
     attempts = store.begin_attempt(trial_id, {**node, "pid": os.getpid(), "time": time.time()})
+    # The model is saved outside the folder first: put_model publishes it whole, then the row.
     with tempfile.TemporaryDirectory() as tmp:
-        model_dir = None
-        if options.save_models:
-            model_dir = store.local_models_dir() or tmp
         rows = run_trial(
             row,
             sb3=options.sb3.get(row["algorithm"]),
             threads=max(1, math.floor(options.resources.cpu)),
             device="cuda" if options.resources.gpu > 0 else "cpu",
-            model_dir=model_dir,
+            model_dir=tmp if options.save_models else None,
             sensitivity=options.sensitivity,
             protocol=options.protocol,
             checkpoints=options.checkpoints,
@@ -213,8 +211,9 @@ def _train(
             r.update(node, attempts=attempts)
         result = rows[-1]
         if result.get("model_path"):
-            result["model_path"] = store.put_model(result["model_path"])
-        store.write_trial(rows)
+            result["model_path"], result["model_sha256"] = store.put_model(result["model_path"], trial_id)
+        if not store.write_trial(rows) and result.get("model_path"):
+            store.remove_model(result["model_path"])  # another attempt finished first: its model stays
     gap = result["gap"] if result["gap"] is not None else math.nan
     tune.report({"status": result["status"], "gap": gap, "wall_s": result["wall_s"]})
 

@@ -37,7 +37,10 @@ study's ``protocol``):
 
 from __future__ import annotations
 
+import io
+import os
 import time
+import uuid
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -358,7 +361,18 @@ def _vec_env(task: str, engine: str, testbed: str) -> DummyVecEnv:
 
 
 def save_model(model: BaseAlgorithm, path: Path) -> str:
-    """Save ``model`` as an SB3 zip at ``path``; return the path."""
+    """Save ``model`` as an SB3 zip at ``path``, whole or not at all (a temporary beside it,
+    fsynced, renamed over ``path``); return the path."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    model.save(path)
+    buffer = io.BytesIO()
+    model.save(buffer)
+    temporary = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
+    try:
+        with open(temporary, "wb") as f:
+            f.write(buffer.getvalue())
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(temporary, path)
+    finally:
+        temporary.unlink(missing_ok=True)
     return str(path)

@@ -1,0 +1,157 @@
+"""Nothing lost, nothing let in: each test here is one fault a careless operator or a crash can
+cause, and what the store does about it now. docs/faq.md's fault table is generated from this
+file's tests (their names and the first line of their docstrings)."""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import time
+from pathlib import Path
+
+import pytest
+from synthetic_results import synthetic_rows
+
+from shaprl_ray.store import results
+from shaprl_ray.store.results import CORRUPT_DIR, RESULTS_DIR, ResultStore
+from shaprl_ray.store.schema import failed_row
+
+FORK = multiprocessing.get_context("fork")
+
+
+def _rows(n: int = 3) -> list[dict]:
+    return synthetic_rows(configs=n, seeds=1, algorithms=("PPO",), contexts=(("Hopper", "mj2pb"),))
+
+
+def _corrupt(store: ResultStore, trial_id: str, data: bytes) -> None:
+    Path(store.row_path(trial_id)).write_bytes(data)
+
+
+def test_a_row_file_corrupted_twice_keeps_both_copies_in_quarantine(tmp_path: Path) -> None:
+    """A row file that goes bad again does not replace the earlier copy in results/.corrupt/."""
+    store = ResultStore(tmp_path)
+    row = _rows(1)[0]
+    store.write_row(row)
+    _corrupt(store, row["trial_id"], b"first bad copy, the longer one" * 100)
+    assert store.statuses() == {}
+    store.write_row(row)
+    _corrupt(store, row["trial_id"], b"second")
+    assert store.statuses() == {}
+    kept = sorted(p.read_bytes() for p in (tmp_path / RESULTS_DIR / CORRUPT_DIR).iterdir())
+    assert kept == sorted([b"first bad copy, the longer one" * 100, b"second"])
+    assert all(p.name.startswith(row["trial_id"]) for p in (tmp_path / RESULTS_DIR / CORRUPT_DIR).iterdir())
+
+
+def test_a_quarantined_finished_row_gets_its_attempts_back(tmp_path: Path) -> None:
+    """A corrupted finished row's trial runs again: the attempts that made it do not count against the cap."""
+    store = ResultStore(tmp_path)
+    row = _rows(1)[0]
+    for _ in range(3):
+        store.begin_attempt(row["trial_id"], {})
+    store.write_row({**row, "attempts": 3})
+    _corrupt(store, row["trial_id"], b"not parquet")
+    assert store.statuses() == {}
+    assert store.attempts(row["trial_id"]) == 0
+
+
+def test_new_folders_are_fsynced_into_their_parents(tmp_path: Path, monkeypatch) -> None:
+    """A row written into a fresh folder survives a power cut with its path: each new folder's entry is fsynced."""
+    synced: list[str] = []
+    real = results._fsync
+
+    def record(path: str) -> None:
+        synced.append(path)
+        real(path)
+
+    monkeypatch.setattr(results, "_fsync", record)
+    store = ResultStore(tmp_path / "new" / "study")
+    store.write_row(_rows(1)[0])
+    for folder in (tmp_path, tmp_path / "new", tmp_path / "new" / "study"):
+        assert str(folder) in synced, f"{folder} not fsynced"
+
+
+def _write_all(out: str, status: str, trial_ids: list[str], barrier, queue) -> None:
+    store = ResultStore(out)
+    rows = {r["trial_id"]: r for r in _rows(len(trial_ids))}
+    won = []
+    barrier.wait()
+    for trial_id in trial_ids:
+        row = rows[trial_id]
+        if status == "failed":
+            row = failed_row(row, "ValueError: a second attempt failed")
+        if store.write_row(row):
+            won.append(trial_id)
+    queue.put((status, won))
+
+
+def test_of_two_live_attempts_the_first_finished_row_stays(tmp_path: Path) -> None:
+    """Two processes write ok and failed rows of the same trials at once: each keeps one row, its writer told so."""
+    trial_ids = [r["trial_id"] for r in _rows(40)]
+    barrier, queue = FORK.Barrier(2), FORK.Queue()
+    writers = [
+        FORK.Process(target=_write_all, args=(str(tmp_path), status, trial_ids, barrier, queue))
+        for status in ("ok", "failed")
+    ]
+    for w in writers:
+        w.start()
+    outcome = dict(queue.get(timeout=60) for _ in writers)
+    for w in writers:
+        w.join(timeout=60)
+    statuses = ResultStore(tmp_path).statuses()
+    assert len(statuses) == len(trial_ids)
+    for trial_id in trial_ids:
+        told = [status for status, won in outcome.items() if trial_id in won]
+        assert told == [statuses[trial_id]], f"{trial_id}: writers told {told}, the row says {statuses[trial_id]}"
+
+
+def _lose_until(out: str, row: dict, stop) -> None:
+    store = ResultStore(out)
+    while not stop.is_set():
+        store.write_lost_row(row, "its node died", "node_died")
+
+
+def test_a_lost_row_racing_a_finished_one_never_replaces_it(tmp_path: Path) -> None:
+    """A driver recording a trial's loss again and again while its worker finishes: the finished row survives."""
+    store = ResultStore(tmp_path)
+    row = {**_rows(1)[0], "provenance": "shaprl-ray"}
+    stop = FORK.Event()
+    loser = FORK.Process(target=_lose_until, args=(str(tmp_path), row, stop))
+    loser.start()
+    try:
+        for _ in range(40):
+            Path(store.row_path(row["trial_id"])).unlink(missing_ok=True)
+            store.write_lost_row(row, "its worker died", "worker_died")
+            assert store.write_row(row)
+            time.sleep(0.01)  # the other process tries to record the loss meanwhile
+            assert store.row_status(row["trial_id"]) == "ok"
+    finally:
+        stop.set()
+        loser.join(timeout=60)
+
+
+def test_a_model_is_fsynced_and_renamed_before_its_row(tmp_path: Path, monkeypatch) -> None:
+    """A model zip appears whole under its name, fsynced, before the row that names it is written."""
+    store = ResultStore(tmp_path / "study")
+    saved = tmp_path / "t.zip"
+    saved.write_bytes(b"PK a model")
+    # a crash while the zip is written leaves no file under a model's name, and no temporary
+    monkeypatch.setattr(results, "_fsync", lambda path: (_ for _ in ()).throw(OSError("power cut")))
+    with pytest.raises(OSError, match="power cut"):
+        store.put_model(saved, "t")
+    monkeypatch.undo()
+    assert not list((tmp_path / "study" / "models").glob("*"))
+    uri, digest = store.put_model(saved, "t")
+    assert Path(uri).read_bytes() == b"PK a model" and Path(uri).parent == tmp_path / "study" / "models"
+    assert len(digest) == 64
+
+
+def test_a_retrain_never_overwrites_an_earlier_model(tmp_path: Path) -> None:
+    """Each attempt's zip has a name of its own: a row never names a model another attempt replaced."""
+    store = ResultStore(tmp_path / "study")
+    first, second = tmp_path / "a.zip", tmp_path / "b.zip"
+    first.write_bytes(b"first attempt")
+    second.write_bytes(b"second attempt")
+    one, _ = store.put_model(first, "t")
+    two, _ = store.put_model(second, "t")
+    assert one != two and Path(one).read_bytes() == b"first attempt"
+    assert os.path.basename(one).startswith("t-") and os.path.basename(two).startswith("t-")
