@@ -4,17 +4,23 @@ file's tests (their names and the first line of their docstrings)."""
 
 from __future__ import annotations
 
+import json
 import multiprocessing
 import os
+import socket
+import subprocess
+import sys
 import time
 from pathlib import Path
 
 import pytest
 from synthetic_results import synthetic_rows
 
+from shaprl_ray.errors import StudyError
 from shaprl_ray.store import results
-from shaprl_ray.store.results import CORRUPT_DIR, RESULTS_DIR, ResultStore
+from shaprl_ray.store.results import CORRUPT_DIR, LOCK_FILE, RESULTS_DIR, ResultStore
 from shaprl_ray.store.schema import failed_row
+from shaprl_ray.training.lease import FolderLock
 
 FORK = multiprocessing.get_context("fork")
 
@@ -155,3 +161,72 @@ def test_a_retrain_never_overwrites_an_earlier_model(tmp_path: Path) -> None:
     two, _ = store.put_model(second, "t")
     assert one != two and Path(one).read_bytes() == b"first attempt"
     assert os.path.basename(one).startswith("t-") and os.path.basename(two).startswith("t-")
+
+
+HOLD_AND_WRITE = """
+import sys, time
+sys.path.insert(0, sys.argv[2])
+from synthetic_results import synthetic_rows
+from shaprl_ray.store.results import ResultStore
+from shaprl_ray.study.study import Resources
+from shaprl_ray.training.lease import hold_folder
+
+rows = synthetic_rows(configs=400, seeds=1, algorithms=("PPO",), contexts=(("Hopper", "mj2pb"),))
+with hold_folder(ResultStore(sys.argv[1]), Resources(), embedded=True, ttl_s=float(sys.argv[3])) as hold:
+    writer = ResultStore(sys.argv[1], lease_token=hold.token)
+    print("held", flush=True)
+    for row in rows:
+        writer.write_row(row)
+        time.sleep(0.02)
+"""
+
+
+def _holder(tmp_path: Path, ttl_s: float = 120.0) -> subprocess.Popen:
+    proc = subprocess.Popen(
+        [sys.executable, "-c", HOLD_AND_WRITE, str(tmp_path), str(Path(__file__).parent), str(ttl_s)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stdout is not None and proc.stdout.readline() == "held\n", proc.stderr and proc.stderr.read()
+    return proc
+
+
+def test_a_live_driver_with_this_host_name_but_another_pid_namespace_is_refused(tmp_path: Path) -> None:
+    """A container's driver (same host name, its PID meaningless here) that holds its lease is not taken over."""
+    code = (
+        "import sys, time; from shaprl_ray.store.results import ResultStore; "
+        "from shaprl_ray.training.lease import FolderLock; "
+        "FolderLock(ResultStore(sys.argv[1])).acquire(); print('held', flush=True); time.sleep(600)"
+    )
+    holder = subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], stdout=subprocess.PIPE, text=True)
+    assert holder.stdout is not None and holder.stdout.readline() == "held\n"
+    try:
+        lease = json.loads((tmp_path / LOCK_FILE).read_text())
+        # what a driver in another PID namespace records: a PID no process of this namespace has
+        lease.update(host=socket.gethostname(), pid=2**22 + 7, started=None)
+        (tmp_path / LOCK_FILE).write_text(json.dumps(lease))
+        with pytest.raises(StudyError, match="another driver is running this folder"):
+            FolderLock(ResultStore(tmp_path)).acquire()
+    finally:
+        holder.kill()
+        holder.wait()
+    lock = FolderLock(ResultStore(tmp_path)).acquire()  # killed: its flock went with it, taken over at once
+    lock.release()
+
+
+def test_a_driver_whose_lease_is_taken_over_stops_writing_at_once(tmp_path: Path) -> None:
+    """A displaced driver (its lease taken over) writes no further row and ends its run within a renewal."""
+    holder = _holder(tmp_path, ttl_s=1.0)
+    try:
+        time.sleep(0.3)
+        # another driver takes the folder over (one that saw the lease expire, on another machine)
+        lease = json.loads((tmp_path / LOCK_FILE).read_text())
+        (tmp_path / LOCK_FILE).write_text(json.dumps({**lease, "host": "elsewhere", "token": "theirs"}))
+        at_takeover = len(list((tmp_path / RESULTS_DIR).glob("*.parquet")))
+        _, stderr = holder.communicate(timeout=5)  # it stops by itself, within a renewal (0.25 s)
+    finally:
+        holder.kill()
+    assert holder.returncode != 0 and "lease was taken over by another" in stderr, stderr[-2000:]
+    assert len(list((tmp_path / RESULTS_DIR).glob("*.parquet"))) <= at_takeover + 1  # the write in flight at most
+    assert json.loads((tmp_path / LOCK_FILE).read_text())["token"] == "theirs"  # its release left theirs alone

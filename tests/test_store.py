@@ -183,20 +183,33 @@ def test_one_lease_per_folder(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.setattr(results, "LOCK_SETTLE_S", 0.05)
     store = ResultStore(tmp_path)
     first = store.acquire_lock({"host": "h1", "pid": 11})
-    # a live (or unknowable) holder keeps the folder until its lease expires
+    # its flock is held: refused at once, whatever the caller believes
     with pytest.raises(StudyError, match=r"another driver is running this folder \(host h1, pid 11; its lease"):
-        store.acquire_lock({"host": "h2", "pid": 22})
-    with pytest.raises(StudyError, match="another driver"):
-        store.acquire_lock({"host": "h2", "pid": 22}, alive=lambda lease: True)
+        store.acquire_lock({"host": "h2", "pid": 22}, alive=lambda lease: False)
     first.renew()
-    # a holder seen dead is taken over at once, and the old holder learns it at its next renewal
-    second = store.acquire_lock({"host": "h2", "pid": 22}, alive=lambda lease: lease["pid"] != 11)
+    assert first.alive_file is not None
+    first.alive_file.close()  # what its process's death does: the kernel drops the flock
+    second = store.acquire_lock({"host": "h2", "pid": 22})  # free, on this kernel: taken over at once
     with pytest.raises(StudyError, match="taken over by another"):
         first.renew()
     first.release()  # not its lease any more: leaves the new holder's alone
     assert (store.read_lock() or {})["pid"] == 22
     second.release()
     assert store.read_lock() is None
+
+    # Where the folder has no flock (an object store, a mount without locks), renewals decide.
+    monkeypatch.setattr(ResultStore, "_hold_alive_file", lambda self: None)
+    first = store.acquire_lock({"host": "h1", "pid": 11})
+    # a live (or unknowable) holder keeps the folder until its lease expires
+    with pytest.raises(StudyError, match=r"another driver is running this folder \(host h1, pid 11; its lease"):
+        store.acquire_lock({"host": "h2", "pid": 22})
+    with pytest.raises(StudyError, match="another driver"):
+        store.acquire_lock({"host": "h2", "pid": 22}, alive=lambda lease: True)
+    # a holder seen dead (its cluster's actor gone) is taken over at once
+    second = store.acquire_lock({"host": "h2", "pid": 22}, alive=lambda lease: lease["pid"] != 11)
+    with pytest.raises(StudyError, match="taken over by another"):
+        first.renew()
+    second.release()
     # an expired lease is free for anyone
     store.acquire_lock({"host": "h3", "pid": 33}, ttl_s=0.0)
     assert store.acquire_lock({"host": "h4", "pid": 44}).lease["host"] == "h4"

@@ -72,6 +72,7 @@ MODELS_DIR = "models"
 TUNE_DIR = "tune"
 ATTEMPTS_DIR = "attempts"
 LOCK_FILE = ".lock"
+ALIVE_FILE = ".driver-alive"
 MARKER_PREFIX = ".storage-"
 #: How long a lease lives without renewal, seconds: a driver that died without releasing its lease
 #: (kill -9, a lost head) blocks its folder this long, unless its death can be seen sooner
@@ -104,10 +105,15 @@ class ResultStore:
     """A study's output folder (see the module docstring for its layout).
 
     :param out: local folder or URI; a local one is resolved to an absolute path
+    :param lease_token: write only while the folder's lease is this one (see :meth:`check_lease`)
     """
 
-    def __init__(self, out: str | os.PathLike) -> None:
+    def __init__(self, out: str | os.PathLike, lease_token: str | None = None) -> None:
         self.fs, self.root = filesystem(out)
+        #: Where set, the token of the folder's lease this store writes under: rows, models and
+        #: attempts are written only while ``.lock`` holds it (:meth:`check_lease`), so a driver
+        #: whose lease was taken over, and its trials, stop writing at once.
+        self.lease_token = lease_token
         #: The folder as users and rows name it: an absolute path, or the URI as given.
         self.location = str(out).rstrip("/") if is_uri(out) else self.root
         # A URI's options (``?endpoint_override=...&region=...``) follow its path, not the folder's.
@@ -298,6 +304,7 @@ class ResultStore:
         """Write ``data`` as ``trial_id``'s row file unless a finished row is there; the check and
         the write are one step for every writer of the folder (:meth:`_row_guard`)."""
         path = self.row_path(trial_id)
+        self.check_lease()
         with self._row_guard(trial_id):
             if self.exists(path):
                 status = self.row_status(trial_id)
@@ -386,6 +393,7 @@ class ResultStore:
     def begin_attempt(self, trial_id: str, info: Mapping[str, Any]) -> int:
         """Record that ``trial_id`` starts once more (``info``: where, when); return its attempts so far,
         this one included."""
+        self.check_lease()
         name = f"{time.strftime('%Y%m%dT%H%M%S')}-{uuid.uuid4().hex[:12]}.json"
         self.put(self.path(ATTEMPTS_DIR, trial_id, name), json.dumps(dict(info), sort_keys=True).encode())
         return self.attempts(trial_id)
@@ -450,22 +458,59 @@ class ResultStore:
         """Take this folder's lease for ``holder`` (what names the driver: host, pid, job); renew it
         with :meth:`Lease.renew` well within ``ttl_s`` seconds and end it with :meth:`Lease.release`.
 
-        A lease already there is taken over when it has expired or when ``alive`` says its holder
-        is dead (False). A live holder renews its lease every quarter of its ``ttl``, so a lease
-        that has missed a renewal (less than three quarters of it left) is a holder that cannot
-        be told dead (``alive`` None: another host, another cluster) but most likely is: wait for
-        it to expire, then take it over. Otherwise this raises :class:`StudyError` naming the holder.
+        Whether a lease's holder lives is judged by what it cannot fake and does not outlive it:
+
+        - on a local or NFS folder the holder keeps an exclusive ``flock`` on ``.driver-alive``
+          for as long as it runs, which the kernel (or the NFS server) drops when its process
+          dies, whatever its PID namespace or host name: held means alive, refused at once; free,
+          with a lease that says it was held on this machine's kernel (its boot id), means dead,
+          taken over at once;
+        - otherwise by its renewals: a live holder renews every quarter of its ``ttl``, so a lease
+          with three quarters or more left is refused, and one that missed a renewal is waited
+          out until it expires, then taken over; ``alive`` may say sooner (False: dead, True:
+          alive), as a cluster's named actor can.
         """
-        lease = {**holder, "token": uuid.uuid4().hex, "ttl": ttl_s, "expires": time.time() + ttl_s}
+        live = self._hold_alive_file()
+        if live is False:
+            raise StudyError(
+                f"{self.location}: another driver is running this folder ({_describe(self.read_lock() or {})})"
+            )
+        lease = {
+            **holder,
+            "token": uuid.uuid4().hex,
+            "ttl": ttl_s,
+            "expires": time.time() + ttl_s,
+            "boot_id": _boot_id(),
+            "flock": live is not None,
+        }
+        try:
+            return self._take_lease(lease, alive, ttl_s, live)
+        except BaseException:
+            if live is not None:
+                live.close()
+            raise
+
+    def _take_lease(
+        self,
+        lease: dict[str, Any],
+        alive: Callable[[Mapping[str, Any]], bool | None],
+        ttl_s: float,
+        live: io.TextIOWrapper | None,
+    ) -> Lease:
+        def judged(current: Mapping[str, Any]) -> bool | None:
+            if live is not None and current.get("flock") and current.get("boot_id") == lease["boot_id"]:
+                return False  # its flock, on this kernel, is free: its process is gone
+            return alive(current)
+
         path, data = self.path(LOCK_FILE), json.dumps(lease, sort_keys=True).encode()
         created = self.put(path, data, create_only=True)
         if not created:
             while True:
                 current = self.read_lock() or {"expires": 0.0}
                 left = float(current.get("expires", 0.0)) - time.time()
-                if left <= 0 or alive(current) is False:
+                if left <= 0 or judged(current) is False:
                     break
-                if left >= 0.75 * float(current.get("ttl", LOCK_TTL_S)) or alive(current) is True:
+                if left >= 0.75 * float(current.get("ttl", LOCK_TTL_S)) or judged(current) is True:
                     raise StudyError(f"{self.location}: another driver is running this folder ({_describe(current)})")
                 logger.warning("%s: waiting %.0f s for a silent driver's lease to expire", self.location, left)
                 time.sleep(left + 0.1)
@@ -478,7 +523,37 @@ class ResultStore:
             won = self.read_lock() or {}
             if won.get("token") != lease["token"]:
                 raise StudyError(f"{self.location}: another driver is running this folder ({_describe(won)})")
-        return Lease(self, lease, ttl_s)
+        return Lease(self, lease, ttl_s, live)
+
+    def _hold_alive_file(self) -> io.TextIOWrapper | Literal[False] | None:
+        """An exclusive ``flock`` on ``.driver-alive``, held by the returned open file until it is
+        closed (or its process dies); False if another process holds it; None where the folder
+        has no such lock (an object store, a file system without ``flock``)."""
+        if not self.local:
+            return None
+        self.make_dir(self.root)
+        handle = open(self.path(ALIVE_FILE), "a")  # noqa: SIM115 (held open while the driver runs)
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.close()
+            return False
+        except OSError:  # ENOLCK, EOPNOTSUPP: a FUSE or SMB mount without locks
+            handle.close()
+            return None
+        return handle
+
+    def check_lease(self) -> None:
+        """Raise :class:`StudyError` unless this store's lease (``lease_token``) is the folder's; a
+        store without one writes freely."""
+        if self.lease_token is None:
+            return
+        current = self.read_lock() or {}
+        if current.get("token") != self.lease_token:
+            raise StudyError(
+                f"{self.location}: this driver's lease was taken over by another ({_describe(current)}); "
+                "nothing more is written"
+            )
 
     def read(self, budget: Budget = "final") -> pd.DataFrame:
         """The rows at ``budget`` (see :func:`read_results`), in today's schema, checked against it
@@ -505,6 +580,7 @@ class ResultStore:
         ``trial_id``'s: written whole (temporary, fsync, rename, fsync the folder) under a name no
         other attempt has, ``models/<trial_id>-<nonce>.zip``, before the row that names it.
         Return its URI and the SHA-256 of its bytes."""
+        self.check_lease()
         data = Path(local_path).read_bytes()
         name = f"{trial_id}-{uuid.uuid4().hex[:12]}.zip"
         self.put(self.path(MODELS_DIR, name), data, create_only=True)
@@ -524,6 +600,13 @@ class Lease:
     store: ResultStore
     lease: dict[str, Any]
     ttl_s: float
+    alive_file: io.TextIOWrapper | None = None
+    """The open file whose ``flock`` says this driver lives, where the folder has one."""
+
+    @property
+    def token(self) -> str:
+        """What the folder's ``.lock`` holds while this lease is the folder's."""
+        return str(self.lease["token"])
 
     def renew(self) -> None:
         """Push the expiry ``ttl_s`` seconds ahead; :class:`StudyError` if another driver took the
@@ -538,9 +621,13 @@ class Lease:
 
     def release(self) -> None:
         """End the lease (if it is still this driver's)."""
-        current = self.store.read_lock() or {}
-        if current.get("token") == self.lease["token"]:
-            self.store.fs.delete_file(self.store.path(LOCK_FILE))
+        try:
+            current = self.store.read_lock() or {}
+            if current.get("token") == self.lease["token"]:
+                self.store.fs.delete_file(self.store.path(LOCK_FILE))
+        finally:
+            if self.alive_file is not None:
+                self.alive_file.close()
 
 
 def _describe(lease: Mapping[str, Any]) -> str:
@@ -641,6 +728,14 @@ def _parquet_bytes(table: pa.Table) -> bytes:
     sink = io.BytesIO()
     pq.write_table(table, sink)
     return sink.getvalue()
+
+
+def _boot_id() -> str | None:
+    """This machine's kernel's boot id (Linux), the same in every container on it; None elsewhere."""
+    try:
+        return Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+    except OSError:
+        return None
 
 
 def _fsync(path: str) -> None:

@@ -95,10 +95,11 @@ class RecordLostTrials(tune.Callback):
 
     :param plan: the run's plan rows by trial id (what a lost row records besides its error)
     :param out: the output folder (local path or URI) the rows go to
+    :param lease_token: the driver's lease; rows are written only while it is the folder's
     """
 
-    def __init__(self, plan: Mapping[str, Mapping[str, Any]], out: str) -> None:
-        self.plan, self.store = plan, ResultStore(out)
+    def __init__(self, plan: Mapping[str, Mapping[str, Any]], out: str, lease_token: str | None = None) -> None:
+        self.plan, self.store = plan, ResultStore(out, lease_token=lease_token)
 
     def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
         trial_id = trial.config["trial_id"]

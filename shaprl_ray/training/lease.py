@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import _thread
 import contextlib
 import hashlib
 import logging
 import os
+import signal
 import socket
 import threading
 import time
 from collections.abc import Iterator, Mapping
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Any
 
 import ray
@@ -44,8 +46,9 @@ class FolderLock:
     driver, so a killed driver's folder is free as soon as Ray notices. Drivers of different
     clusters (a laptop's embedded Ray, another head, a resubmitted RayJob on a fresh cluster) meet
     at the folder's lease (:meth:`~shaprl_ray.store.results.ResultStore.acquire_lock`), which a
-    thread renews; a lease whose holder is seen dead (its process on this host, or its actor on
-    this cluster, is gone) is taken over at once, any other only once it expires.
+    thread renews; a lease whose holder is seen dead (its ``flock`` on this machine's kernel is
+    free, or its actor on this cluster is gone) is taken over at once, any other only once it
+    expires. A driver that finds its lease taken over at a renewal stops its run at once.
 
     The actor is not detached on purpose: a detached one would outlive a killed driver and hold
     the folder until someone removed it by hand.
@@ -61,31 +64,18 @@ class FolderLock:
         self._thread: threading.Thread | None = None
 
     def _holder(self) -> dict[str, Any]:
-        pid = os.getpid()
-        stat = _proc_stat(pid)
-        holder: dict[str, Any] = {"host": socket.gethostname(), "pid": pid, "started": stat[1] if stat else None}
+        holder: dict[str, Any] = {"host": socket.gethostname(), "pid": os.getpid()}
         if ray.is_initialized():
             context = ray.get_runtime_context()
             holder.update(cluster=context.gcs_address, job=context.get_job_id())
         return holder
 
     def _alive(self, lease: Mapping[str, Any]) -> bool | None:
-        """Whether the holder of ``lease`` is alive: False if it is seen dead, None if it cannot be told."""
-        if lease.get("host") == socket.gethostname() and isinstance(lease.get("pid"), int):
-            stat = _proc_stat(lease["pid"])
-            if stat is not None:  # a zombie is dead; the same pid but a later process is not the holder
-                return stat[0] != "Z" and lease.get("started") in (None, stat[1])
-            if Path("/proc/self/stat").exists():
-                return False  # /proc lists every process, and not this one
-            try:
-                os.kill(lease["pid"], 0)
-            except ProcessLookupError:
-                return False
-            except PermissionError:  # another user's process: alive
-                pass
-            return True
+        """False where the holder of ``lease`` is a driver of this cluster that is gone (this
+        driver holds the cluster's actor); None otherwise: the store judges by the holder's
+        ``flock`` and renewals, never by a host name and PID, which a container shares or reuses."""
         if self.actor is not None and lease.get("cluster") == ray.get_runtime_context().gcs_address:
-            return False  # this driver holds the cluster's actor, so the lease's holder here is gone
+            return False
         return None
 
     def acquire(self) -> FolderLock:
@@ -137,6 +127,10 @@ class FolderLock:
             except StudyError as exc:
                 self.lost = exc
                 logger.error("%s", exc)
+                # Stop the run now, not when Tune's fit() returns: Tune ends its trials on SIGINT,
+                # and a loop of the driver's own gets a KeyboardInterrupt (hold_folder raises the loss).
+                if not self._stop.is_set():
+                    _thread.interrupt_main(signal.SIGINT)
                 return
             except OSError as exc:  # a storage hiccup: the lease lives on until the next try
                 logger.warning("%s: could not renew the lease: %s", self.store.location, exc)
@@ -157,40 +151,51 @@ class FolderLock:
         self._end_actor()
 
 
-def _proc_stat(pid: int) -> tuple[str, int] | None:
-    """(state, start time in clock ticks since boot) of process ``pid`` from Linux's /proc; None
-    where there is no such entry (no such process, or no /proc)."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return None
-    fields = stat.rsplit(")", 1)[1].split()  # after the name in parentheses, which may hold spaces
-    return fields[0], int(fields[19])  # fields 3 and 22 of proc(5)
+@dataclass(frozen=True)
+class Hold:
+    """A driver's hold on its folder (:func:`hold_folder`), what its trials carry to check it."""
+
+    token: str
+    """The folder lease's token: a trial writes only while ``.lock`` holds it
+    (:meth:`~shaprl_ray.store.results.ResultStore.check_lease`)."""
+    marker: str | None = None
+    """The run's storage marker; None where there was no storage check."""
 
 
-_HELD: dict[str, str | None] = {}
+_HELD: dict[str, Hold] = {}
 
 
 @contextlib.contextmanager
-def hold_folder(store: ResultStore, resources: Resources, *, embedded: bool) -> Iterator[str | None]:
+def hold_folder(
+    store: ResultStore, resources: Resources, *, embedded: bool, ttl_s: float = LOCK_TTL_S
+) -> Iterator[Hold]:
     """Hold ``store``'s folder for this driver: its :class:`FolderLock` and, on a cluster, a checked
-    storage marker (:func:`~shaprl_ray.training.cluster.check_shared_storage`), yielded for the
-    trials to check. Re-entrant: :func:`~shaprl_ray.training.sweep.sweep` holds the folder, and
-    its :func:`~shaprl_ray.training.sweep.run_plan` reuses the hold.
+    storage marker (:func:`~shaprl_ray.training.cluster.check_shared_storage`), yielded with the
+    lease's token for the trials to check. Re-entrant: :func:`~shaprl_ray.training.sweep.sweep`
+    holds the folder, and its :func:`~shaprl_ray.training.sweep.run_plan` reuses the hold.
+
+    A driver whose lease is taken over stops at once: its trials' writes are refused, its run is
+    interrupted, and this raises the :class:`StudyError` that says so.
 
     :param embedded: Ray is the single-node Ray this process started: no storage check
+    :param ttl_s: the lease's life without renewal, seconds (renewed every quarter of it)
     """
     if store.location in _HELD:
         yield _HELD[store.location]
         return
-    lock = FolderLock(store).acquire()
+    lock = FolderLock(store, ttl_s).acquire()
+    assert lock.lease is not None
     marker = None
     try:
         if ray.is_initialized() and not embedded:
             marker = check_shared_storage(store, resources)
-        _HELD[store.location] = marker
+        _HELD[store.location] = Hold(token=lock.lease.token, marker=marker)
         try:
-            yield marker
+            yield _HELD[store.location]
+        except (KeyboardInterrupt, StudyError):
+            if lock.lost is not None:
+                raise lock.lost from None
+            raise
         finally:
             del _HELD[store.location]
         if lock.lost is not None:

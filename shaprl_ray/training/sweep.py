@@ -30,7 +30,7 @@ import socket
 import sys
 import tempfile
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -164,6 +164,8 @@ class _Guard:
     """The run's storage marker; a node that does not see it trains nothing. None: no check."""
     max_attempts: int | None = None
     """A trial already started this often over every run is lost, not started again."""
+    lease_token: str | None = None
+    """The driver's lease: a trial writes only while the folder's lease is this one. None: no check."""
 
 
 def _train(
@@ -176,7 +178,7 @@ def _train(
     """The Tune trainable: run one plan row and write its dataset row."""
     row = plan[config["trial_id"]]
     trial_id = row["trial_id"]
-    store = ResultStore(out)
+    store = ResultStore(out, lease_token=guard.lease_token)
     node = {"node_id": ray.get_runtime_context().get_node_id(), "hostname": socket.gethostname()}
     if guard.marker is not None and not store.sees_marker(guard.marker):
         # A node that joined after the up-front check and writes to a disk of its own: nothing
@@ -250,14 +252,15 @@ def run_plan(
     # Without the auto loggers Tune finds no result.json per trial and says so for every trial.
     logging.getLogger("ray.tune.analysis.experiment_analysis").setLevel(logging.ERROR)
     try:
-        with hold_folder(store, trials.resources, embedded=started and not run.address) as marker:
+        with hold_folder(store, trials.resources, embedded=started and not run.address) as hold:
+            store.lease_token = hold.token
             if trials.resources.gpu > 0:
                 check_cuda(trials.resources.gpu, run.gpu_wait_s)
             bar = Progress(len(rows) + already_done, done=already_done, mode=run.progress)
             watch = UnsharedNodeStopper()
             try:
                 size = chunk_size(ray.cluster_resources().get("CPU", 1) / max(trials.resources.cpu, 1e-9))
-                guard = _Guard(marker=marker, max_attempts=run.attempts_cap())
+                guard = _Guard(marker=hold.marker, max_attempts=run.attempts_cap(), lease_token=hold.token)
                 fit_in_chunks(
                     tune.with_parameters(_train, plan=plan, out=store.location, options=trials, guard=guard),
                     list(plan),
@@ -267,8 +270,9 @@ def run_plan(
                     name=run.name,
                     max_concurrent=run.max_concurrent,
                     retries=run.retries,
-                    callbacks=[bar, RecordLostTrials(plan, store.location)],
+                    callbacks=[bar, RecordLostTrials(plan, store.location, hold.token)],
                     stop=watch,
+                    check=store.check_lease,
                 )
             finally:
                 bar.close()
@@ -309,15 +313,17 @@ def fit_in_chunks(
     *,
     name: str = "sweep",
     stop: UnsharedNodeStopper | None = None,
+    check: Callable[[], None] = lambda: None,
     **tuner_kwargs: Any,
 ) -> None:
     """Run the trials ``size`` at a time, one :func:`build_tuner` run each (``<name>-part<k>``).
 
     Tune's driver keeps a Trial object per trial until ``fit()`` returns; a fresh Tuner per chunk
     lets the driver's memory stay flat however long the study. A run stopped by ``stop`` ends the
-    loop.
+    loop, and ``check`` (the driver's lease, say) raises to end it before the next chunk.
     """
     for part, first in enumerate(range(0, len(trial_ids), size)):
+        check()
         chunk = trial_ids[first : first + size]
         logger.debug("Tuner run %d: trials %d to %d", part + 1, first, first + len(chunk) - 1)
         tuner = build_tuner(
@@ -407,7 +413,8 @@ def sweep(
     # is written. An embedded Ray is started only if there is something to train (run_plan).
     started = connect_ray(run.address, quiet=run.progress == "bar") if run.address else False
     try:
-        with hold_folder(store, study.resources, embedded=False):
+        with hold_folder(store, study.resources, embedded=False) as hold:
+            store.lease_token = hold.token
             study, rows = plan_of(study, store)
             store.record_command(sys.argv)
             before = store.inventory()
