@@ -375,9 +375,19 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: The arguments that name a folder or dataset, a local path or a URI.
+LOCATIONS = ("out", "dataset", "storage", "folder", "study_dir", "analysis")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        for name in LOCATIONS:
+            value = getattr(args, name, None)
+            if isinstance(value, str) and "://" in value and "@" in value:  # credentials, maybe: never echoed
+                from shaprl_ray.store.results import adopt_credentials
+
+                setattr(args, name, str(adopt_credentials(value)))
         return int(args.func(args) or 0)
     except ShaprlError as exc:
         print(f"shaprl {args.command}: error: {exc}", file=sys.stderr)

@@ -130,3 +130,31 @@ def test_sweep_and_analysis_write_no_credential_of_their_environment(write_study
         assert leaks(fake, files(out, analysis, ray_tmp)) == []
     finally:
         shutil.rmtree(ray_tmp, ignore_errors=True)
+
+
+def test_credentials_in_an_s3_uri_reach_no_row_command_line_or_tune_path(tmp_path, monkeypatch) -> None:
+    """pyarrow's ``s3://KEY:SECRET@bucket/...``: the store names the folder without them everywhere,
+    and they move to the environment, where pyarrow and the workers of the sweep's own Ray read them."""
+    from shaprl_ray.errors import StudyError
+    from shaprl_ray.store.results import ResultStore, redact
+
+    fake = fake_secrets()
+    key, secret = fake["AWS_ACCESS_KEY_ID"], fake["AWS_SECRET_ACCESS_KEY"]
+    for name in ("AWS_ACCESS_KEY_ID", "AWS_SECRET_ACCESS_KEY"):
+        monkeypatch.delenv(name, raising=False)
+    uri = f"s3://{key}:{secret}@bucket/study?region=us-east-1&endpoint_override=127.0.0.1:9&scheme=http"
+    store = ResultStore(uri)
+    named = [store.location, store.uri("models", "t.zip"), store.tune_dir, repr(store), store.row_path("t")]
+    assert leaks(fake, iter((n, n.encode()) for n in named)) == []
+    assert store.uri("models", "t.zip").startswith("s3://bucket/study/models/t.zip?region=us-east-1")
+    assert (os.environ["AWS_ACCESS_KEY_ID"], os.environ["AWS_SECRET_ACCESS_KEY"]) == (key, secret)
+    # command.txt: the command line that named the URI, redacted
+    local = ResultStore(tmp_path)
+    local.record_command(["shaprl", "sweep", "--out", uri, f"--storage={uri}"])
+    assert leaks(fake, files(tmp_path)) == [] and "s3://***:***@bucket/study" in (tmp_path / "command.txt").read_text()
+    assert redact(f"error at {uri} and s3://a:b@c") == f"error at {redact(uri)} and s3://***:***@c"
+    # other credentials already in the environment: refused in one line that names neither
+    monkeypatch.setenv("AWS_SECRET_ACCESS_KEY", "another")
+    with pytest.raises(StudyError, match="differ from AWS_SECRET_ACCESS_KEY") as refused:
+        ResultStore(uri)
+    assert secret not in str(refused.value) and key not in str(refused.value)

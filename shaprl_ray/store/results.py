@@ -28,10 +28,12 @@ import io
 import json
 import logging
 import os
+import re
 import shlex
 import socket
 import threading
 import time
+import urllib.parse
 import uuid
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
@@ -91,6 +93,37 @@ def is_uri(path: str | os.PathLike) -> bool:
     return "://" in str(path)
 
 
+#: The user info of a URI (``s3://KEY:SECRET@bucket/...``, pyarrow's form for S3 credentials).
+_USERINFO = re.compile(r"(?P<scheme>[a-z][a-z0-9+.-]*://)(?P<key>[^/@\s:?#]*):(?P<secret>[^/@\s?#]*)@", re.I)
+#: Where pyarrow's S3 file system (the AWS SDK's default chain) reads credentials.
+_S3_ENV = ("AWS_ACCESS_KEY_ID", "AWS_SECRET_ACCESS_KEY")
+
+
+def redact(text: str) -> str:
+    """``text`` with the credentials of every URI in it (``s3://KEY:SECRET@bucket``) replaced by ``***``."""
+    return _USERINFO.sub(lambda m: f"{m['scheme']}***:***@", text)
+
+
+def adopt_credentials(out: str | os.PathLike) -> str | os.PathLike:
+    """``out`` without the credentials its URI carries (``s3://KEY:SECRET@bucket/study``), which
+    move to this process's environment (``AWS_ACCESS_KEY_ID``, ``AWS_SECRET_ACCESS_KEY``), where
+    pyarrow and the workers of a Ray this process starts read them: a URI is copied into rows
+    (``model_path``), ``command.txt``, Tune's state and messages, credentials never are.
+    :class:`StudyError` if they are not an S3 URI's, or the environment holds others."""
+    match = _USERINFO.match(str(out)) if is_uri(out) else None
+    if match is None:
+        return out
+    where = redact(str(out))
+    if match["scheme"].lower() != "s3://":
+        raise StudyError(f"{where}: credentials in a URI are read for s3:// only; give them through the environment")
+    given = dict(zip(_S3_ENV, (urllib.parse.unquote(match["key"]), urllib.parse.unquote(match["secret"])), strict=True))
+    clash = [name for name, value in given.items() if os.environ.get(name, value) != value]
+    if clash:
+        raise StudyError(f"{where}: the URI's credentials differ from {' and '.join(clash)} in the environment")
+    os.environ.update(given)
+    return match["scheme"] + str(out)[match.end() :]
+
+
 def filesystem(out: str | os.PathLike) -> tuple[pafs.FileSystem, str]:
     """(filesystem, path inside it) of a local folder or a URI such as ``s3://bucket/prefix``."""
     if is_uri(out):
@@ -109,6 +142,7 @@ class ResultStore:
     """
 
     def __init__(self, out: str | os.PathLike, lease_token: str | None = None) -> None:
+        out = adopt_credentials(out)
         self.fs, self.root = filesystem(out)
         #: Where set, the token of the folder's lease this store writes under: rows, models and
         #: attempts are written only while ``.lock`` holds it (:meth:`check_lease`), so a driver
@@ -261,7 +295,7 @@ class ResultStore:
         if self.exists(path):
             with self.fs.open_input_stream(path) as stream:
                 before = bytes(stream.read())
-        line = f"{time.strftime('%Y-%m-%dT%H:%M:%S%z')} {shlex.join(argv)}\n"
+        line = f"{time.strftime('%Y-%m-%dT%H:%M:%S%z')} {redact(shlex.join(argv))}\n"
         self.put(path, before + line.encode())
 
     # --- result rows ---------------------------------------------------------------------------
@@ -648,6 +682,7 @@ def read_results(path: str | os.PathLike, budget: Budget = "final") -> pd.DataFr
         reads it by default), ``"all"`` (every checkpoint's too), or a number of training steps
         (the rows measured at that budget; :class:`DatasetError` naming the budgets present if none)
     """
+    path = adopt_credentials(path)
     try:
         fs, root = filesystem(path)
         info = fs.get_file_info(root)

@@ -40,7 +40,7 @@ from ray import tune
 
 from shaprl_ray.common import TRACKED_LIBRARIES
 from shaprl_ray.errors import StudyError
-from shaprl_ray.store.results import ResultStore
+from shaprl_ray.store.results import ResultStore, adopt_credentials
 from shaprl_ray.study.cost import estimate
 from shaprl_ray.study.plan import PlanRow, build_plan
 from shaprl_ray.study.study import Resources, SensitivityOptions, Study, resumed_study
@@ -266,7 +266,7 @@ def run_plan(
                     list(plan),
                     trials.resources.ray_resources(),
                     size,
-                    storage_path=run.storage or store.tune_dir,
+                    storage_path=str(adopt_credentials(run.storage)) if run.storage else store.tune_dir,
                     name=run.name,
                     max_concurrent=run.max_concurrent,
                     retries=run.retries,
