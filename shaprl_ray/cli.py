@@ -312,7 +312,10 @@ def _validate(p: argparse.ArgumentParser) -> None:
 def _sensitivity(p: argparse.ArgumentParser) -> None:
     p.add_argument("model", help="SB3 model zip (a study with save_models = true writes them under OUT/models/)")
     source = p.add_mutually_exclusive_group(required=True)
-    source.add_argument("--study-dir", help="the study folder that wrote the model (checked: a zip is a pickle)")
+    source.add_argument(
+        "--study-dir",
+        help="the study folder that wrote the model: loaded only if its row seals these bytes with your model key",
+    )
     source.add_argument("--trust-model", action="store_true", help="load a zip from anywhere (runs its pickles)")
     p.add_argument("--task", help="task the model was trained on (default: its row's)")
     p.add_argument("--engine", choices=ENGINES, help="source engine, whose physics is perturbed (default: its row's)")
@@ -328,7 +331,10 @@ def _sensitivity(p: argparse.ArgumentParser) -> None:
 def _watch(p: argparse.ArgumentParser) -> None:
     p.add_argument("model", help="SB3 model zip (a study with save_models = true writes them under OUT/models/)")
     source = p.add_mutually_exclusive_group(required=True)
-    source.add_argument("--study-dir", help="the study folder that wrote the model (checked: a zip is a pickle)")
+    source.add_argument(
+        "--study-dir",
+        help="the study folder that wrote the model: loaded only if its row seals these bytes with your model key",
+    )
     source.add_argument("--trust-model", action="store_true", help="load a zip from anywhere (runs its pickles)")
     p.add_argument("--task", help="task the policy acts in (default: its row's)")
     p.add_argument("--algorithm", choices=ALGORITHMS, help="default: its row's, or read from the zip")

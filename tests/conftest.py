@@ -35,6 +35,13 @@ if not (os.environ.get("RAY_AUTH_TOKEN") or os.environ.get("RAY_AUTH_TOKEN_PATH"
     _token_file.chmod(0o600)
     os.environ["RAY_AUTH_TOKEN_PATH"] = str(_token_file)
 
+# The model key that seals saved models (shaprl_ray.store.trust): the session's own, so the tests
+# never make or read ~/.config/shaprl-ray/model-key; subprocesses inherit it.
+if not os.environ.get("SHAPRL_MODEL_KEY_FILE"):
+    _key_dir = tempfile.mkdtemp(prefix="shaprl-test-key-")
+    atexit.register(shutil.rmtree, _key_dir, True)
+    os.environ["SHAPRL_MODEL_KEY_FILE"] = str(Path(_key_dir) / "model-key")
+
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 

@@ -4,6 +4,7 @@ file's tests (their names and the first line of their docstrings)."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import multiprocessing
 import os
@@ -146,9 +147,10 @@ def test_a_model_is_fsynced_and_renamed_before_its_row(tmp_path: Path, monkeypat
         store.put_model(saved, "t")
     monkeypatch.undo()
     assert not list((tmp_path / "study" / "models").glob("*"))
-    uri, digest = store.put_model(saved, "t")
+    published = store.put_model(saved, "t", key=b"k" * 32)
+    uri = published["model_path"]
     assert Path(uri).read_bytes() == b"PK a model" and Path(uri).parent == tmp_path / "study" / "models"
-    assert len(digest) == 64
+    assert published["model_sha256"] == hashlib.sha256(b"PK a model").hexdigest() and published["model_seal"]
 
 
 def test_a_retrain_never_overwrites_an_earlier_model(tmp_path: Path) -> None:
@@ -157,8 +159,7 @@ def test_a_retrain_never_overwrites_an_earlier_model(tmp_path: Path) -> None:
     first, second = tmp_path / "a.zip", tmp_path / "b.zip"
     first.write_bytes(b"first attempt")
     second.write_bytes(b"second attempt")
-    one, _ = store.put_model(first, "t")
-    two, _ = store.put_model(second, "t")
+    one, two = (store.put_model(saved, "t")["model_path"] for saved in (first, second))
     assert one != two and Path(one).read_bytes() == b"first attempt"
     assert os.path.basename(one).startswith("t-") and os.path.basename(two).startswith("t-")
 

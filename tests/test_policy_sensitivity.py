@@ -16,6 +16,7 @@ from shaprl_ray.envs import base_env, make_env
 from shaprl_ray.envs.bullet import pybullet
 from shaprl_ray.errors import ShaprlError
 from shaprl_ray.store.results import ResultStore
+from shaprl_ray.store.trust import model_key
 from shaprl_ray.training.policy_sensitivity import (
     finite_difference,
     load_model,
@@ -162,9 +163,9 @@ def test_physics_scales_reach_both_engines() -> None:
 def _study_with_model(out: Path) -> Path:
     """A study folder whose one row names a saved (untrained) PPO under ``out/models/``."""
     store = ResultStore(out)
-    path = Path(store.path("models", "t-s0.zip"))
-    path.parent.mkdir(parents=True)
-    _ppo("Hopper", "pybullet").save(path)
+    out.mkdir(parents=True)
+    _ppo("Hopper", "pybullet").save(out / "saved.zip")
+    model = store.put_model(out / "saved.zip", "t-s0", model_key(create=True))  # as a sweep publishes it
     row = {
         "study": "t",
         "trial_id": "t-s0",
@@ -182,12 +183,12 @@ def _study_with_model(out: Path) -> Path:
         "n_steps": 64,
         "train_steps": 0,
         "status": "ok",
-        "model_path": store.uri("models", "t-s0.zip"),
+        **model,
         "provenance": "shaprl-ray",
         "testbed": "twin",
     }
     store.write_rows([row], name="all")
-    return path
+    return Path(model["model_path"])
 
 
 def test_only_models_the_study_wrote_are_loaded(tmp_path: Path, caplog) -> None:
@@ -212,6 +213,35 @@ def test_only_models_the_study_wrote_are_loaded(tmp_path: Path, caplog) -> None:
     assert "pickles" in caplog.text
     owned: Any = load_model(model, study_dir=tmp_path / "study")
     assert owned.n_steps == 64
+
+
+def test_a_tampered_zip_and_a_foreign_folder_are_not_loaded(tmp_path: Path, monkeypatch) -> None:
+    import zipfile
+
+    model = _study_with_model(tmp_path / "study")
+    good = model.read_bytes()
+    # the zip changed after its sweep wrote it (one member rewritten): its digest no longer matches
+    with zipfile.ZipFile(model, "a") as archive:
+        archive.writestr("payload.txt", "not what the sweep wrote")
+    with pytest.raises(ShaprlError, match="not those its sweep wrote"):
+        load_model(model, study_dir=tmp_path / "study")
+    model.write_bytes(good)
+    assert load_model(model, study_dir=tmp_path / "study") is not None
+    # the same folder received by another user (another model key): every row names its zip, its
+    # digests match, and still nothing loads, as the seals are not this user's
+    monkeypatch.setenv("SHAPRL_MODEL_KEY_FILE", str(tmp_path / "another-users-key"))
+    model_key(create=True)
+    with pytest.raises(ShaprlError, match="not written by a sweep with your model key"):
+        load_model(model, study_dir=tmp_path / "study")
+    # a row without a seal (written by hand beside a zip), refused in one line
+    store = ResultStore(tmp_path / "study")
+    frame = store.read().to_dict("records")[0]
+    store.write_rows([{**frame, "model_sha256": None, "model_seal": None}], name="all")
+    with pytest.raises(ShaprlError, match="records no sealed digest"):
+        load_model(model, study_dir=tmp_path / "study")
+    (tmp_path / "notes.txt").write_text("no zip")
+    with pytest.raises(ShaprlError, match="not an SB3 model zip"):
+        load_model(tmp_path / "notes.txt", trust=True)
 
 
 def test_cli_measures_a_study_model_over_several_steps(tmp_path: Path, capsys) -> None:

@@ -57,6 +57,7 @@ from shaprl_ray.store.schema import (
     migrate,
     validate_rows,
 )
+from shaprl_ray.store.trust import model_fields
 
 logger = logging.getLogger(__name__)
 
@@ -609,16 +610,17 @@ class ResultStore:
         return True
 
     # --- models --------------------------------------------------------------------------------
-    def put_model(self, local_path: str | os.PathLike, trial_id: str) -> tuple[str, str]:
+    def put_model(self, local_path: str | os.PathLike, trial_id: str, key: bytes | None = None) -> dict[str, Any]:
         """Publish the model saved at ``local_path`` (a zip outside the folder) as trial
         ``trial_id``'s: written whole (temporary, fsync, rename, fsync the folder) under a name no
         other attempt has, ``models/<trial_id>-<nonce>.zip``, before the row that names it.
-        Return its URI and the SHA-256 of its bytes."""
+        Return what its row records: ``model_path`` (its URI), ``model_sha256`` and, with the
+        user's model ``key``, ``model_seal`` (:mod:`~shaprl_ray.store.trust`)."""
         self.check_lease()
         data = Path(local_path).read_bytes()
         name = f"{trial_id}-{uuid.uuid4().hex[:12]}.zip"
         self.put(self.path(MODELS_DIR, name), data, create_only=True)
-        return self.uri(MODELS_DIR, name), hashlib.sha256(data).hexdigest()
+        return {"model_path": self.uri(MODELS_DIR, name), **model_fields(name, data, key)}
 
     def remove_model(self, uri: str) -> None:
         """Delete a model :meth:`put_model` published whose row was not written."""

@@ -107,6 +107,13 @@ COLUMNS: tuple[tuple[str, pa.DataType, bool, str], ...] = (
     ),
     ("model_path", pa.string(), True, "saved SB3 model, if the study saves models"),
     ("model_sha256", pa.string(), True, "SHA-256 of that model's zip, recorded when it was written"),
+    (
+        "model_seal",
+        pa.string(),
+        True,
+        "HMAC-SHA256 of the zip's name and digest under the model key of the user whose sweep wrote it; "
+        "`--study-dir` loads only models whose seal checks",
+    ),
     ("attempts", pa.int64(), True, "starts of this trial so far, over every run on the folder"),
     ("node_id", pa.string(), True, "Ray node id of the node the trial ran on"),
     ("hostname", pa.string(), True, "host name of that node (an EC2 instance's, a Kubernetes pod's)"),

@@ -23,6 +23,7 @@ SB3 model zips are pickles, so :func:`load_model` loads only a model a study wro
 
 from __future__ import annotations
 
+import io
 import json
 import logging
 import zipfile
@@ -36,6 +37,7 @@ import numpy as np
 from shaprl_ray.envs import PHYSICS_PARAMETERS, make_env
 from shaprl_ray.errors import ShaprlError
 from shaprl_ray.store.results import MODELS_DIR, ResultStore, is_uri, read_results
+from shaprl_ray.store.trust import check_model
 
 if TYPE_CHECKING:
     from stable_baselines3.common.base_class import BaseAlgorithm
@@ -211,9 +213,10 @@ def load_model(
 ) -> BaseAlgorithm:
     """Load an SB3 zip; ``algorithm`` (PPO, A2C, DDPG, SAC) is read from the file when not given.
 
-    An SB3 zip holds pickles, which run code when loaded: the file must be one that the study in
-    ``study_dir`` wrote (:func:`study_row_of_model`), unless ``trust`` is set, which loads any file
-    and logs a warning.
+    An SB3 zip holds pickles, which run code when loaded: the file must be one that a sweep of
+    this user wrote into the study in ``study_dir`` (:func:`study_row_of_model`, and its row's
+    seal: :func:`~shaprl_ray.store.trust.check_model`), unless ``trust`` is set, which loads any
+    file and logs a warning. The bytes checked are the bytes loaded.
     """
     from shaprl_ray.training.backends import agent_class
 
@@ -224,22 +227,39 @@ def load_model(
         raise ShaprlError(f"{path}: name the study that wrote it (--study-dir OUT), or pass --trust-model")
     else:
         row = study_row_of_model(path, study_dir)
-    backend = "sbx" if _policy_module(path).startswith("shaprl_ray.training.sbx_agents") else "sb3"
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise ShaprlError(f"{path}: cannot read the model: {exc.strerror or exc}") from None
+    if row is not None:
+        check_model(data, Path(path).resolve().name, row, str(study_dir))
+    if not zipfile.is_zipfile(io.BytesIO(data)):
+        raise ShaprlError(f"{path}: not an SB3 model zip")
+    backend = "sbx" if _policy_module(data).startswith("shaprl_ray.training.sbx_agents") else "sb3"
     if algorithm is None:
-        algorithm = str(row["algorithm"]) if row is not None else _algorithm_of(path)
-    return agent_class(backend, algorithm).load(path, device="cpu")
+        algorithm = str(row["algorithm"]) if row is not None else _algorithm_of(data, path)
+    return agent_class(backend, algorithm).load(io.BytesIO(data), device="cpu")
 
 
-def _policy_module(path: str | Path) -> str:
+def _zip_data(zipped: bytes) -> dict[str, Any]:
+    """The ``data`` member of an SB3 zip (JSON), {} where it has none that parses."""
+    try:
+        with zipfile.ZipFile(io.BytesIO(zipped)) as archive:
+            data = json.loads(archive.read("data"))
+    except (KeyError, ValueError, zipfile.BadZipFile):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def _policy_module(zipped: bytes) -> str:
     """The module of the policy class a zip was saved with (SB3's, or an SBX agent's of this package)."""
-    with zipfile.ZipFile(path) as archive:
-        return json.loads(archive.read("data")).get("policy_class", {}).get("__module__", "")
+    policy = _zip_data(zipped).get("policy_class")
+    return str(policy.get("__module__", "")) if isinstance(policy, dict) else ""
 
 
-def _algorithm_of(path: str | Path) -> str:
-    with zipfile.ZipFile(path) as archive:
-        data = json.loads(archive.read("data"))
-    module = data.get("policy_class", {}).get("__module__", "")
+def _algorithm_of(zipped: bytes, path: str | Path) -> str:
+    data = _zip_data(zipped)
+    module = _policy_module(zipped)
     if module.startswith("shaprl_ray.training.sbx_agents"):
         raise ShaprlError(f"{path}: an SBX agent's zip; pass --algorithm or --study-dir")
     if ".sac." in module:

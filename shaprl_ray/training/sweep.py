@@ -41,6 +41,7 @@ from ray import tune
 from shaprl_ray.common import TRACKED_LIBRARIES
 from shaprl_ray.errors import StudyError
 from shaprl_ray.store.results import ResultStore, adopt_credentials
+from shaprl_ray.store.trust import model_key
 from shaprl_ray.study.cost import estimate
 from shaprl_ray.study.plan import PlanRow, build_plan
 from shaprl_ray.study.study import Resources, SensitivityOptions, Study, resumed_study
@@ -85,6 +86,8 @@ class TrialOptions:
     """Training steps before the end at which each trial also evaluates its policy (a row each)."""
     backend: str = "sb3"
     """Whose learners train (the study's ``backend``)."""
+    model_key: bytes | None = None
+    """The driver's user's model key, which seals each saved model (:mod:`~shaprl_ray.store.trust`)."""
 
     @classmethod
     def of(cls, study: Study) -> TrialOptions:
@@ -213,7 +216,7 @@ def _train(
             r.update(node, attempts=attempts)
         result = rows[-1]
         if result.get("model_path"):
-            result["model_path"], result["model_sha256"] = store.put_model(result["model_path"], trial_id)
+            result.update(store.put_model(result["model_path"], trial_id, options.model_key))
         if not store.write_trial(rows) and result.get("model_path"):
             store.remove_model(result["model_path"])  # another attempt finished first: its model stays
     gap = result["gap"] if result["gap"] is not None else math.nan
@@ -247,6 +250,8 @@ def run_plan(
     check_backend(trials.backend, trials.sb3)
     store = ResultStore(out)
     refuse_client_mode(run.address, store.location)
+    if trials.save_models and trials.model_key is None:
+        trials = replace(trials, model_key=model_key(create=True))
     plan = {row["trial_id"]: row for row in rows}
     started = connect_ray(run.address, quiet=run.progress == "bar")
     # Without the auto loggers Tune finds no result.json per trial and says so for every trial.
