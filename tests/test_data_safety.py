@@ -231,3 +231,45 @@ def test_a_driver_whose_lease_is_taken_over_stops_writing_at_once(tmp_path: Path
     assert holder.returncode != 0 and "lease was taken over by another" in stderr, stderr[-2000:]
     assert len(list((tmp_path / RESULTS_DIR).glob("*.parquet"))) <= at_takeover + 1  # the write in flight at most
     assert json.loads((tmp_path / LOCK_FILE).read_text())["token"] == "theirs"  # its release left theirs alone
+
+
+SMOKE = {"preset": "smoke", "algorithms": ["PPO"], "tasks": ["InvertedPendulum"], "directions": ["mj2pb"]}
+
+
+def test_a_users_study_file_in_out_is_kept_and_the_sweep_refused(tmp_path: Path) -> None:
+    """A study.toml of the user's in --out (with their comments) is never replaced by the resolved study."""
+    from shaprl_ray.study.study import parse_study
+    from shaprl_ray.training.sweep import plan_of
+
+    mine = '# my notes: why this study\npreset = "smoke"\n'
+    (tmp_path / "study.toml").write_text(mine)
+    with pytest.raises(StudyError, match=r"holds a study.toml but no plan \(a file of yours\?\)"):
+        plan_of(parse_study(SMOKE), ResultStore(tmp_path))
+    assert (tmp_path / "study.toml").read_text() == mine
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["study.toml"]  # nothing half-written
+
+
+def test_a_study_and_an_import_never_share_a_folder(tmp_path: Path) -> None:
+    """A sweep into an import's folder, and an import into a sweep's, are both refused before writing."""
+    from synthetic_results import write_synthetic
+
+    from shaprl_ray.errors import DatasetError
+    from shaprl_ray.store.importers import import_shap_rlrobo
+    from shaprl_ray.study.study import parse_study
+    from shaprl_ray.training.sweep import plan_of
+
+    imported = tmp_path / "imported"
+    write_synthetic(imported, configs=2, seeds=1, algorithms=("PPO",))
+    before = ResultStore(imported).fingerprint()
+    with pytest.raises(StudyError, match="holds rows of another dataset"):
+        plan_of(parse_study(SMOKE), ResultStore(imported))
+    assert ResultStore(imported).fingerprint() == before and not ResultStore(imported).has_plan()
+
+    swept = ResultStore(tmp_path / "swept")
+    plan_of(parse_study(SMOKE), swept)
+    csvs = tmp_path / "csvs"
+    csvs.mkdir()
+    (csvs / "combined_Hopper.csv").write_text("not read: the folder is refused first\n")
+    with pytest.raises(DatasetError, match="a sweep's folder"):
+        import_shap_rlrobo(csvs, swept.location)
+    assert swept.row_files() == []

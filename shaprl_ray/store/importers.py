@@ -195,8 +195,12 @@ def import_shap_rlrobo(folder: str | os.PathLike, out: str | os.PathLike) -> lis
     """Import every per-seed CSV under ``folder`` into the dataset ``out``; one Parquet part per file.
 
     Returns the written parts. Trial ids must be unique across the files (a duplicate means a file
-    was copied twice), else :class:`DatasetError`.
+    was copied twice), and ``out`` must not be a sweep's folder (one with a plan: a folder holds one
+    study), else :class:`DatasetError`.
     """
+    store = ResultStore(out)
+    if store.has_plan():
+        raise DatasetError(f"{store.location}: a sweep's folder (it has a plan); import into a folder of its own")
     files = shap_rlrobo_files(folder)
     per_file = [(f, shap_rlrobo_rows(f)) for f in files]
     seen: set[str] = set()
@@ -205,5 +209,4 @@ def import_shap_rlrobo(folder: str | os.PathLike, out: str | os.PathLike) -> lis
         if len(ids) < len(rows) or ids & seen:
             raise DatasetError(f"{f.name}: duplicate (configuration, seed repetition) rows")
         seen |= ids
-    store = ResultStore(out)
     return [store.write_rows(rows, name=f"shap-rlrobo-{f.stem}") for f, rows in per_file if rows]

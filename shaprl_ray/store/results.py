@@ -252,6 +252,8 @@ class ResultStore:
         corrupt both, so that raises :class:`StudyError` before anything is written.
         """
         table = pa.Table.from_pylist([{k: r[k] for k in PLAN_COLUMNS} for r in rows], schema=PLAN_SCHEMA)
+        if not self.has_plan():
+            self.refuse_foreign_content("a sweep")
         if self.has_plan() or not self.put(self.path(PLAN_FILE), _parquet_bytes(table), create_only=True):
             if not self.read_plan_table().equals(table):
                 raise StudyError(f"{self.location}: holds the plan of a different study or seed; choose another --out")
@@ -259,6 +261,21 @@ class ResultStore:
         # The plan first, create-only: of two drivers racing on an empty folder one plan wins, and
         # the study file always describes the plan that is there.
         self.put(self.path(STUDY_FILE), study_toml.encode())
+
+    def refuse_foreign_content(self, what: str) -> None:
+        """:class:`StudyError` where this folder, which has no plan yet, holds what ``what`` (a
+        sweep, an import) must not overwrite or mix with: a ``study.toml`` of the user's (the
+        sweep writes its resolved study there), or another dataset's rows."""
+        if self.exists(self.path(STUDY_FILE)):
+            raise StudyError(
+                f"{self.location}: holds a {STUDY_FILE} but no plan (a file of yours?); {what} would replace it "
+                f"with its resolved study: move it, or choose another --out"
+            )
+        if self.row_files():
+            raise StudyError(
+                f"{self.location}: holds rows of another dataset (an import) and no plan; a folder holds one "
+                f"study: choose another --out for {what}"
+            )
 
     def read_plan_table(self) -> pa.Table:
         """The stored plan in today's plan schema (plans of earlier versions migrated)."""
