@@ -14,6 +14,7 @@ from __future__ import annotations
 import inspect
 import itertools
 import math
+import re
 import tomllib
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
@@ -188,7 +189,13 @@ def parse_study(data: Mapping[str, Any], default_name: str = "study", source: st
     try:
         return _validate(merged)
     except StudyError as exc:
-        raise StudyError(f"{source}: {exc}") from None
+        raise StudyError(f"{source}: {_one_line(str(exc))}") from None
+
+
+def _one_line(message: str) -> str:
+    """``message`` with the control characters a key or value of the file may bring (a newline in
+    a YAML key) written as escapes, so that a refusal stays one line."""
+    return re.sub(r"[\x00-\x1f\x7f]", lambda m: repr(m.group())[1:-1], message)
 
 
 def stored_study(stored_text: str, where: str) -> Study:
@@ -409,7 +416,12 @@ def _preset(name: str) -> dict[str, Any]:
 
 
 def _read(path: Path) -> dict[str, Any]:
-    text = path.read_text()
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise StudyError(f"{path.name}: not UTF-8 text (byte {exc.start}); a study file is TOML or YAML") from None
+    except OSError as exc:
+        raise StudyError(f"{path.name}: cannot read: {exc.strerror or exc}") from None
     try:
         if path.suffix in (".yaml", ".yml"):
             return yaml.safe_load(text) or {}
