@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -265,7 +264,7 @@ def _size(p: argparse.ArgumentParser) -> None:
 def _sweep(p: argparse.ArgumentParser) -> None:
     p.add_argument("--study", required=True, help="a preset (docs/studies.md lists them) or a .toml/.yaml study file")
     p.add_argument("--out", required=True, help="output folder or URI (s3://...); rerun to resume")
-    p.add_argument("--max-concurrent", type=int, default=None, help="cap on trials at once (default: all CPUs)")
+    p.add_argument("--max-concurrent", type=_positive, default=None, help="cap on trials at once (default: all CPUs)")
     p.add_argument("--address", default=None, help="Ray cluster address (default: an embedded local Ray)")
     p.add_argument("--storage", default=None, help="Tune storage path or URI (default: OUT/tune)")
     p.add_argument("--retry-failed", action="store_true", help="retrain trials whose row says failed")
@@ -320,7 +319,7 @@ def _sensitivity(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", help="task the model was trained on (default: its row's)")
     p.add_argument("--engine", choices=ENGINES, help="source engine, whose physics is perturbed (default: its row's)")
     p.add_argument("--algorithm", choices=ALGORITHMS, help="default: its row's, or read from the zip")
-    p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per physics")
+    p.add_argument("--episodes", type=_positive, default=10, help="evaluation episodes per physics")
     step = p.add_mutually_exclusive_group()
     step.add_argument("--delta", type=float, default=0.05, help="relative perturbation (default: %(default)s)")
     step.add_argument("--deltas", type=_deltas, help="several perturbations, e.g. 0.02,0.05,0.1 (stability)")
@@ -383,6 +382,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 #: The arguments that name a folder or dataset, a local path or a URI.
 LOCATIONS = ("out", "dataset", "storage", "folder", "study_dir", "analysis")
+#: The commands whose ``--out`` is a folder they write.
+WRITES_FOLDER = ("demo", "import", "analyze", "sweep", "validate", "twins")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -394,6 +395,10 @@ def main(argv: list[str] | None = None) -> int:
                 from shaprl_ray.store.results import adopt_credentials
 
                 setattr(args, name, str(adopt_credentials(value)))
+        if args.command in WRITES_FOLDER:
+            from shaprl_ray.store.results import check_writable_folder
+
+            check_writable_folder(args.out, "--out")
         return int(args.func(args) or 0)
     except ShaprlError as exc:
         print(f"shaprl {args.command}: error: {exc}", file=sys.stderr)
@@ -425,19 +430,19 @@ def job_main(command: str, argv: list[str]) -> int:
     """``shaprl COMMAND ARGV`` as a Ray job: attached to the cluster the job was submitted to.
 
     ``--address auto`` is added unless ARGV names an address; under ``ray job submit`` Ray sets
-    ``RAY_ADDRESS`` in the job's environment and ``auto`` resolves to it. Under ``ray job submit``
-    path arguments must be absolute or URIs (:func:`shareable_path`). Used by ``jobs/*.py``.
+    ``RAY_ADDRESS`` in the job's environment and ``auto`` resolves to it. Path arguments must be
+    absolute or URIs (:func:`shareable_path`), checked before any connection. Used by ``jobs/*.py``.
     """
     argv = list(argv)
-    if RAY_JOB_ENV in os.environ:
-        args = build_parser().parse_args([command, *argv])  # a bad argument ends here, as in main()
-        try:
-            for name in JOB_PATHS.get(command, ()):
-                if getattr(args, name, None) is not None:
-                    shareable_path(f"--{name}" if name != "analysis" else name, getattr(args, name))
-        except ShaprlError as exc:
-            print(f"shaprl {command}: error: {exc}", file=sys.stderr)
-            return 2
+    # Checked before anything connects: a job attaches to a cluster, whether Ray submitted it or not.
+    args = build_parser().parse_args([command, *argv])  # a bad argument ends here, as in main()
+    try:
+        for name in JOB_PATHS.get(command, ()):
+            if getattr(args, name, None) is not None:
+                shareable_path(f"--{name}" if name != "analysis" else name, getattr(args, name))
+    except ShaprlError as exc:
+        print(f"shaprl {command}: error: {exc}", file=sys.stderr)
+        return 2
     if not any(arg == "--address" or arg.startswith("--address=") for arg in argv):
         argv += ["--address", "auto"]
     return main([command, *argv])

@@ -273,3 +273,69 @@ def test_a_study_and_an_import_never_share_a_folder(tmp_path: Path) -> None:
     with pytest.raises(DatasetError, match="a sweep's folder"):
         import_shap_rlrobo(csvs, swept.location)
     assert swept.row_files() == []
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["sweep", "--study", "smoke", "--out", "{file}"], "--out {file}: is a file, not a folder"),
+        (["sweep", "--study", "smoke", "--out", "{file}/below"], "--out {file}/below: lies below the file {file}"),
+        (["analyze", "{tmp}/data", "--out", "{file}"], "--out {file}: is a file, not a folder"),
+        (["import", "shap-rlrobo", "{tmp}", "--out", "{file}/x"], "lies below the file {file}"),
+        (["sweep", "--study", "smoke", "--out", ""], "--out is empty"),
+        (["sweep", "--study", "smoke", "--out", "{tmp}/o", "--max-concurrent", "0"], "must be at least 1, got 0"),
+        (["sensitivity", "{file}", "--trust-model", "--episodes", "0", "--task", "Hopper"], "must be at least 1"),
+        (["sensitivity", "{file}", "--trust-model", "--task", "Hopper", "--engine", "mujoco"], "not an SB3 model zip"),
+        (["plan", "{tmp}/latin1.toml"], "latin1.toml: not UTF-8 text"),
+    ],
+)
+def test_a_bad_path_or_value_is_one_line_exit_2_and_nothing_written(tmp_path: Path, capsys, argv, message) -> None:
+    """--out a file, below a file or empty; --max-concurrent 0; --episodes 0; a non-zip model; a non-UTF-8 study."""
+    from shaprl_ray.cli import main
+
+    (tmp_path / "a-file").write_text("mine")
+    (tmp_path / "latin1.toml").write_bytes('preset = "smoke"\nname = "\xe9t\xe9"\n'.encode("latin-1"))
+    before = sorted(tmp_path.rglob("*"))
+    fill = {"file": str(tmp_path / "a-file"), "tmp": str(tmp_path)}
+    code: int | str | None
+    try:
+        code = main([a.format(**fill) for a in argv])
+    except SystemExit as exc:  # argparse's refusal: one line, exit 2
+        code = exc.code
+    err = capsys.readouterr().err
+    assert code == 2 and message.format(**fill) in err and len(err.strip().splitlines()) == 1, err
+    assert sorted(tmp_path.rglob("*")) == before
+
+
+def test_a_corrupted_stored_study_is_one_line(tmp_path: Path) -> None:
+    """A stored study.toml that is not UTF-8 (a disk that lied) is refused naming the file, not a traceback."""
+    from shaprl_ray.study.study import parse_study
+    from shaprl_ray.training.sweep import plan_of
+
+    folder = tmp_path / "deliberately-invalid"  # conftest's schema check of every study.toml skips it
+    store = ResultStore(folder)
+    plan_of(parse_study(SMOKE), store)
+    (folder / "study.toml").write_bytes(b"\xff\xfe garbage")
+    with pytest.raises(StudyError, match=r"study.toml: not UTF-8 text \(byte 0\): the stored study is corrupted"):
+        plan_of(parse_study(SMOKE), store)
+    (folder / "study.toml").write_text("configs = [unclosed")
+    with pytest.raises(StudyError, match=r"study.toml: cannot parse"):
+        plan_of(parse_study(SMOKE), store)
+
+
+def test_a_job_with_a_relative_out_is_refused_before_any_connection(monkeypatch, capsys) -> None:
+    """jobs/sweep.py with a relative --out, and with no Ray reachable: one line, exit 2."""
+    import ray
+
+    from shaprl_ray import cli
+    from shaprl_ray.training.cluster import connect_ray
+
+    def unreachable(*args, **kwargs):
+        raise ConnectionError("Could not find any running Ray instance.\nPlease specify the one to connect to.")
+
+    monkeypatch.setattr(ray, "init", unreachable)
+    monkeypatch.delenv(cli.RAY_JOB_ENV, raising=False)
+    assert cli.job_main("sweep", ["--study", "smoke", "--out", "runs/x"]) == 2
+    assert "a relative path in a Ray job" in capsys.readouterr().err
+    with pytest.raises(StudyError, match=r"--address auto: no Ray cluster reachable \(Could not find any running"):
+        connect_ray("auto", quiet=True)

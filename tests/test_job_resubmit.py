@@ -30,6 +30,10 @@ def test_a_relative_path_in_a_ray_job_is_refused_in_one_line(monkeypatch, capsys
         return 0
 
     monkeypatch.setattr(cli, "main", main)
+    # jobs/sweep.py run by hand (not by Ray's job supervisor): the same checks, before any connection
+    monkeypatch.delenv(cli.RAY_JOB_ENV, raising=False)
+    assert cli.job_main("sweep", ["--study", "smoke", "--out", "runs/paper"]) == 2
+    capsys.readouterr()
     monkeypatch.setenv(cli.RAY_JOB_ENV, "{}")  # what Ray's job supervisor sets for an entrypoint
     assert cli.job_main("sweep", ["--study", "smoke", "--out", "runs/paper"]) == 2
     assert capsys.readouterr().err == (

@@ -94,12 +94,12 @@ def test_job_main_attaches_to_the_jobs_cluster_unless_told_otherwise(monkeypatch
 
     monkeypatch.setattr(cli, "main", main)
     assert cli.job_main("sweep", ["--study", "smoke", "--out", "s3://b/x"]) == 0
-    assert cli.job_main("validate", ["a", "--out", "o", "--address=ray://head:10001"]) == 0
-    assert cli.job_main("sweep", ["--address", "10.0.0.1:6379", "--study", "smoke", "--out", "o"]) == 0
+    assert cli.job_main("validate", ["/mnt/a", "--out", "/mnt/o", "--address=ray://head:10001"]) == 0
+    assert cli.job_main("sweep", ["--address", "10.0.0.1:6379", "--study", "smoke", "--out", "/mnt/o"]) == 0
     assert calls == [
         ["sweep", "--study", "smoke", "--out", "s3://b/x", "--address", "auto"],
-        ["validate", "a", "--out", "o", "--address=ray://head:10001"],
-        ["sweep", "--address", "10.0.0.1:6379", "--study", "smoke", "--out", "o"],
+        ["validate", "/mnt/a", "--out", "/mnt/o", "--address=ray://head:10001"],
+        ["sweep", "--address", "10.0.0.1:6379", "--study", "smoke", "--out", "/mnt/o"],
     ]
 
 

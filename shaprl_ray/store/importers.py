@@ -137,8 +137,9 @@ def config_id(task: str, direction: str, algorithm: str, hyperparameters: Mappin
 def shap_rlrobo_rows(path: str | os.PathLike) -> list[dict[str, Any]]:
     """Rows of our schema from one ``combined_<ENV>.csv`` file.
 
-    Raises :class:`DatasetError` for an unknown environment in the file name, missing columns or
-    an algorithm code outside :data:`SHAP_RLROBO_ALGORITHMS`.
+    Raises :class:`DatasetError` for an unknown environment in the file name, a file that is no
+    CSV, missing columns, a non-numeric value, a seed without a whole number, or an algorithm code
+    outside :data:`SHAP_RLROBO_ALGORITHMS`.
     """
     path = Path(path)
     match = _FILE.match(path.name)
@@ -148,10 +149,21 @@ def shap_rlrobo_rows(path: str | os.PathLike) -> list[dict[str, Any]]:
         )
     task, direction = SHAP_RLROBO_ENVS[match["env"]]
     source_env, target_env = _env_ids(task, direction)
-    frame = pd.read_csv(path)
+    try:
+        frame = pd.read_csv(path)
+    except (pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError) as exc:
+        raise DatasetError(f"{path.name}: not a CSV file of the data set: {' '.join(str(exc).split())}") from None
     missing = [c for c in SHAP_RLROBO_COLUMNS if c not in frame.columns]
     if missing:
         raise DatasetError(f"{path.name}: missing column(s) {missing}")
+    numbers = frame[list(SHAP_RLROBO_COLUMNS)].apply(pd.to_numeric, errors="coerce")
+    words = [c for c in SHAP_RLROBO_COLUMNS if (numbers[c].isna() & frame[c].notna()).any()]
+    if words:
+        raise DatasetError(f"{path.name}: non-numeric value(s) in column(s) {words}")
+    for column in ("seed_repetition", "seed_value"):
+        if numbers[column].isna().any() or (numbers[column] % 1 != 0).any():
+            raise DatasetError(f"{path.name}: {column}: every row needs a whole number (an empty or NaN one is there)")
+    frame = frame.assign(**{c: numbers[c] for c in SHAP_RLROBO_COLUMNS})
     codes = set(frame["algorithm"].dropna().astype(int)) if len(frame) else set()
     if codes - set(SHAP_RLROBO_ALGORITHMS) or frame["algorithm"].isna().any():
         known = ", ".join(f"{code} {name}" for code, name in SHAP_RLROBO_ALGORITHMS.items())

@@ -125,6 +125,27 @@ def adopt_credentials(out: str | os.PathLike) -> str | os.PathLike:
     return match["scheme"] + str(out)[match.end() :]
 
 
+def check_writable_folder(out: str | os.PathLike, flag: str = "out") -> None:
+    """:class:`StudyError` in one line, before anything is written, where the local folder ``out``
+    cannot be one to write: empty, a file, below a file, or in a folder this user cannot write.
+    A URI is checked by its first write."""
+    text = str(out)
+    if not text.strip():
+        raise StudyError(f"{flag} is empty; name a folder (. for this one)")
+    if is_uri(text):
+        return
+    path = Path(os.path.abspath(text))
+    if path.exists() and not path.is_dir():
+        raise StudyError(f"{flag} {text}: is a file, not a folder")
+    existing = path
+    while not existing.exists():
+        existing = existing.parent
+    if not existing.is_dir():
+        raise StudyError(f"{flag} {text}: lies below the file {existing}")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise StudyError(f"{flag} {text}: {existing} is read-only for this user")
+
+
 def filesystem(out: str | os.PathLike) -> tuple[pafs.FileSystem, str]:
     """(filesystem, path inside it) of a local folder or a URI such as ``s3://bucket/prefix``."""
     if is_uri(out):
@@ -304,7 +325,14 @@ class ResultStore:
         if not self.exists(path):
             return None
         with self.fs.open_input_stream(path) as stream:
-            return bytes(stream.read()).decode()
+            data = bytes(stream.read())
+        try:
+            return data.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise StudyError(
+                f"{self.location}/{STUDY_FILE}: not UTF-8 text (byte {exc.start}): the stored study is corrupted; "
+                "restore it from a copy, or choose another --out"
+            ) from None
 
     def record_command(self, argv: Sequence[str]) -> None:
         """Append the command line that is about to run on this folder to ``command.txt``."""

@@ -180,7 +180,11 @@ def connect_ray(address: str | None, quiet: bool) -> bool:
         return False
     with _without_rays_native_info():
         if address:
-            ray.init(address=address, logging_level=logging.WARNING)
+            try:
+                ray.init(address=address, logging_level=logging.WARNING)
+            except ConnectionError as exc:
+                reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+                raise StudyError(f"--address {address}: no Ray cluster reachable ({reason})") from None
         else:
             # "local": never attach to some other Ray that happens to run on this machine.
             # A free dashboard port leaves 8265 to a `ray start` head (jobs go there, not here).
