@@ -8,6 +8,7 @@ import hashlib
 import json
 import multiprocessing
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -339,3 +340,61 @@ def test_a_job_with_a_relative_out_is_refused_before_any_connection(monkeypatch,
     assert "a relative path in a Ray job" in capsys.readouterr().err
     with pytest.raises(StudyError, match=r"--address auto: no Ray cluster reachable \(Could not find any running"):
         connect_ray("auto", quiet=True)
+
+
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        ({"PPO": {"batch_size": "64"}}, "sb3.PPO.batch_size: expected an integer, like its default 64; got '64'"),
+        ({"PPO": {"n_epochs": -3}}, "sb3.PPO.n_epochs: expected at least 1, got -3"),
+        ({"PPO": {"max_grad_norm": "big"}}, "sb3.PPO.max_grad_norm: expected a finite number"),
+        ({"SAC": {"optimize_memory_usage": 1}}, "sb3.SAC.optimize_memory_usage: expected true or false"),
+    ],
+)
+def test_a_bad_sb3_override_is_refused_before_anything_trains(overrides: dict, message: str) -> None:
+    """An [sb3.*] value every trial would fail on (a string for an integer, a negative count) is one line."""
+    from shaprl_ray.study.study import parse_study
+
+    with pytest.raises(StudyError, match=re.escape(message)):
+        parse_study({**SMOKE, "algorithms": list(overrides), "sb3": overrides})
+    assert parse_study({**SMOKE, "sb3": {"PPO": {"n_epochs": 3, "max_grad_norm": 1}}}).sb3["PPO"]["n_epochs"] == 3
+
+
+def test_a_folder_without_hard_links_is_refused_in_one_line(tmp_path: Path, monkeypatch) -> None:
+    """On a mount without hard links (gcsfuse, SMB) a create-only write is one line, nothing left behind."""
+    import errno
+
+    def no_links(source: str, target: str) -> None:
+        raise PermissionError(errno.EPERM, "Operation not permitted")
+
+    monkeypatch.setattr(os, "link", no_links)
+    store = ResultStore(tmp_path / "study")
+    (tmp_path / "model.zip").write_bytes(b"PK")
+    with pytest.raises(StudyError, match="has no hard links"):
+        store.acquire_lock({"host": "h"})
+    with pytest.raises(StudyError, match="has no hard links"):
+        store.put_model(tmp_path / "model.zip", "t")
+    assert not [p for p in (tmp_path / "study").rglob("*") if p.is_file() and not p.name.startswith(".driver")]
+
+
+@pytest.mark.slow
+def test_a_disk_that_cannot_take_the_model_loses_the_attempt_instead_of_failing_the_trial(tmp_path: Path) -> None:
+    """A model save that fails on the disk raises (Tune retries; the row is lost, io), never a failed row."""
+    from shaprl_ray.study.plan import plan_row
+    from shaprl_ray.training.failures import error_kind
+    from shaprl_ray.training.trial import run_trial
+
+    (tmp_path / "a-file").write_text("")
+    row = plan_row(
+        "disk",
+        "PPO",
+        "InvertedPendulum",
+        "mj2pb",
+        {"learning_rate": 3e-4, "gamma": 0.99, "clip_range": 0.2, "n_steps": 128},
+        seed=0,
+        train_steps=128,
+        eval_episodes=1,
+    )
+    with pytest.raises(OSError) as raised:
+        run_trial(row, model_dir=tmp_path / "a-file" / "models")
+    assert error_kind(raised.value) == "io"

@@ -22,6 +22,7 @@ so readers and crashes never see half a file. A row file is the only record that
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import hashlib
 import io
@@ -223,6 +224,14 @@ class ResultStore:
                     os.link(target, path)
                 except FileExistsError:
                     return False
+                except OSError as exc:
+                    if exc.errno not in _NO_HARD_LINKS:
+                        raise
+                    raise StudyError(
+                        f"{folder}: its file system has no hard links (a gcsfuse or SMB mount?), which the "
+                        "create-only writes of rows, plans and leases need; give the bucket's URI (gs://, s3://) "
+                        "instead of its mount, or a local or NFS folder"
+                    ) from None
             else:
                 self.fs.move(target, path)
             _fsync(folder)
@@ -810,6 +819,10 @@ def _parquet_bytes(table: pa.Table) -> bytes:
     sink = io.BytesIO()
     pq.write_table(table, sink)
     return sink.getvalue()
+
+
+#: What ``link(2)`` says on a file system without hard links (FUSE mounts of buckets, SMB).
+_NO_HARD_LINKS = {errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP, errno.ENOSYS}
 
 
 def _boot_id() -> str | None:

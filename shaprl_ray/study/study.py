@@ -40,6 +40,19 @@ SCHEDULING_KEYS = ("retries", "resources")
 LEGACY_VALUES: Mapping[str, Any] = MappingProxyType({"checkpoints": [1.0]})
 #: SB3 arguments the trial sets itself; a study may not override them.
 RESERVED_SB3 = ("policy", "env", "seed", "verbose", "tensorboard_log", "device", "_init_setup_model")
+#: The least value of SB3's count arguments (their constructors do not check them all: PPO trains
+#: nothing with n_epochs = 0 and fails later with a negative batch_size).
+SB3_LEAST = {
+    "n_steps": 1,
+    "batch_size": 1,
+    "n_epochs": 1,
+    "buffer_size": 1,
+    "train_freq": 1,
+    "policy_delay": 1,
+    "target_update_interval": 1,
+    "stats_window_size": 1,
+    "learning_starts": 0,
+}
 #: Extra study-level SB3 options the trial turns into SB3 objects, per algorithm.
 EXTRA_SB3 = {"DDPG": ("action_noise_std",), "SAC": ("action_noise_std",)}
 #: What a study may write for a backend by the name of its library or framework: the backend meant.
@@ -409,6 +422,29 @@ def _check_sb3(algorithm: str, overrides: Mapping[str, Any]) -> None:
             continue
         if key not in params:
             raise StudyError(f"{where}: not an argument of stable_baselines3.{algorithm}")
+        _check_sb3_value(where, value, params[key].default, key)
+
+
+def _check_sb3_value(where: str, value: Any, default: Any, key: str) -> None:
+    """Refuse an override that every trial would fail on: one of another kind than the argument's
+    default (an integer for an integer, a number for a float, true/false for a flag), or a count
+    below its least value. A default of None or a class takes anything (SB3 checks those)."""
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if isinstance(default, bool):
+        ok, kind = isinstance(value, bool), "true or false"
+    elif isinstance(default, int):  # some (train_freq) also take [n, "step" | "episode"]
+        ok, kind = (isinstance(value, int) and not isinstance(value, bool)) or isinstance(value, list), "an integer"
+    elif isinstance(default, float):
+        ok, kind = number and math.isfinite(value), "a finite number"
+    elif isinstance(default, str):  # "auto" or a number (SAC's target_entropy)
+        ok, kind = isinstance(value, str) or number, "a string or a number"
+    else:
+        return
+    if not ok:
+        raise StudyError(f"{where}: expected {kind}, like its default {default!r}; got {value!r}")
+    least = SB3_LEAST.get(key)
+    if least is not None and isinstance(value, int) and value < least:
+        raise StudyError(f"{where}: expected at least {least}, got {value!r}")
 
 
 def _preset(name: str) -> dict[str, Any]:

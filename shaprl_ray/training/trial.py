@@ -134,13 +134,15 @@ def run_trial(
             evaluate(model, row)
         if sensitivity is not None:
             measure_sensitivity(model, row, sensitivity)
-        if model_dir is not None:
-            row["model_path"] = save_model(model, Path(model_dir) / f"{row['trial_id']}.zip")
     except Exception as exc:  # a trial's failure is data, not a crash of the study
         row = failed_row(row, f"{type(exc).__name__}: {exc}")
     finally:
         for env in envs:
             env.close()
+    if model_dir is not None and row["status"] == "ok":
+        # Outside the trial's failures: a disk that cannot take the zip is the infrastructure's
+        # loss (its OSError ends the attempt; the sweep records it lost, error_kind io), not data.
+        row["model_path"] = save_model(model, Path(model_dir) / f"{row['trial_id']}.zip")
     row["wall_s"], row["cpu_s"] = time.perf_counter() - start, time.process_time() - cpu_start
     return [*curve, row]
 
