@@ -597,6 +597,37 @@ def size_benchmark() -> str:
     )
 
 
+#: The tests behind the fault table: every test of the first file, and the named ones of the others.
+FAULT_TESTS = {
+    "tests/test_data_safety.py": None,
+    "tests/test_secrets.py": ("test_credentials_in_an_s3_uri_reach_no_row_command_line_or_tune_path",),
+    "tests/test_policy_sensitivity.py": ("test_a_tampered_zip_and_a_foreign_folder_are_not_loaded",),
+    "tests/test_study_fuzz.py": None,
+}
+
+
+def faults() -> str:
+    """What each fault does now: one row per test of :data:`FAULT_TESTS`, its name as the fault
+    and the first line of its docstring as the outcome (the tests are the source, not this table)."""
+    import ast
+
+    lines = ["| Fault (the test that causes it) | What happens now |", "|---|---|"]
+    for file, names in FAULT_TESTS.items():
+        tree = ast.parse((ROOT / file).read_text())
+        for node in tree.body:
+            if not isinstance(node, ast.FunctionDef) or not node.name.startswith("test_"):
+                continue
+            if names is not None and node.name not in names:
+                continue
+            doc = ast.get_docstring(node)
+            if not doc:
+                raise SystemExit(f"docs/generate.py: {file}::{node.name} has no docstring to state its outcome")
+            fault = node.name.removeprefix("test_").replace("_", " ")
+            outcome = " ".join(doc.split("\n\n")[0].split())
+            lines.append(f"| {_cell(fault[0].upper() + fault[1:])} (`{file}`) | {_cell(outcome)} |")
+    return "\n".join(lines)
+
+
 REGIONS: dict[str, Callable[[], str]] = {
     "schema": schema,
     "study-example": study_example,
@@ -624,6 +655,7 @@ REGIONS: dict[str, Callable[[], str]] = {
     "backend-equivalence": backend_equivalence,
     "size-validation": size_validation,
     "size-benchmark": size_benchmark,
+    "faults": faults,
 }
 
 

@@ -4,6 +4,7 @@ file's tests (their names and the first line of their docstrings)."""
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import multiprocessing
@@ -398,3 +399,63 @@ def test_a_disk_that_cannot_take_the_model_loses_the_attempt_instead_of_failing_
     with pytest.raises(OSError) as raised:
         run_trial(row, model_dir=tmp_path / "a-file" / "models")
     assert error_kind(raised.value) == "io"
+
+
+@pytest.mark.slow
+def test_a_driver_killed_at_random_ten_times_loses_and_corrupts_nothing(tmp_path: Path, write_study) -> None:
+    """SIGKILL of the driver at 10 random moments in a row, then a run to the end: every planned
+    trial has exactly one row, every ok row is the bytes of its first write, every model loads."""
+    import hashlib
+    import random
+    import signal
+
+    from shaprl_ray.store.results import read_results
+    from shaprl_ray.study.plan import build_plan
+    from shaprl_ray.study.study import load_study
+    from shaprl_ray.training.policy_sensitivity import load_model
+
+    study = write_study(
+        "chaos.toml",
+        preset="smoke",
+        algorithms=["PPO"],
+        tasks=["InvertedPendulum"],
+        directions=["mj2pb"],
+        configs=6,
+        train_steps=128,
+        eval_episodes=1,
+        save_models=True,
+    )
+    out = tmp_path / "out"
+    command = [sys.executable, "-m", "shaprl_ray", "sweep", "--study", str(study), "--out", str(out)]
+    command += ["--progress", "off", "--max-attempts", "30"]
+    first: dict[str, str] = {}  # row file -> SHA-256 of the first ok bytes seen
+
+    def record_ok_rows() -> None:
+        store = ResultStore(out)
+        for trial_id, status in store.statuses().items():
+            if status == "ok":
+                digest = hashlib.sha256(Path(store.row_path(trial_id)).read_bytes()).hexdigest()
+                assert first.setdefault(trial_id, digest) == digest, f"{trial_id}: its ok row changed"
+
+    rng = random.Random(25)
+    for _ in range(10):
+        driver = subprocess.Popen(command, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            time.sleep(rng.uniform(0.5, 12.0))
+            os.kill(driver.pid, signal.SIGKILL)
+            driver.wait()
+        finally:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(driver.pid, signal.SIGKILL)  # what is left of the killed run's Ray
+        if out.exists():
+            record_ok_rows()
+    final = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert final.returncode == 0, final.stderr[-3000:]
+    record_ok_rows()
+    frame = read_results(out)
+    planned = sorted(r["trial_id"] for r in build_plan(load_study(study)))
+    assert sorted(frame.trial_id) == planned and frame.trial_id.is_unique and (frame.status == "ok").all()
+    assert sorted(p.stem for p in (out / RESULTS_DIR).glob("*.parquet")) == planned  # one file each
+    for path in frame.model_path:
+        assert load_model(path, study_dir=out) is not None  # whole, and sealed by this user's sweep
+    assert not list((out / RESULTS_DIR).glob(".*.tmp"))  # a killed write leaves no temporary as a row

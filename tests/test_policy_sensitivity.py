@@ -216,6 +216,8 @@ def test_only_models_the_study_wrote_are_loaded(tmp_path: Path, caplog) -> None:
 
 
 def test_a_tampered_zip_and_a_foreign_folder_are_not_loaded(tmp_path: Path, monkeypatch) -> None:
+    """--study-dir loads a zip only if its row's digest and this user's seal match its bytes: a
+    changed zip, another user's folder and an unsealed row are refused in one line."""
     import zipfile
 
     model = _study_with_model(tmp_path / "study")

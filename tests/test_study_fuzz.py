@@ -66,6 +66,7 @@ def _toml(document: dict[str, Any]) -> bytes | None:
 @FAST
 @given(documents)
 def test_a_random_toml_study_is_a_study_or_one_line(document: dict[str, Any]) -> None:
+    """Random TOML study files (hypothesis) end in a study or one ShaprlError line, never a traceback."""
     text = _toml(document)
     if text is not None:
         _parses_or_refuses_in_one_line(".toml", text)
@@ -74,6 +75,7 @@ def test_a_random_toml_study_is_a_study_or_one_line(document: dict[str, Any]) ->
 @FAST
 @given(documents | values)
 def test_a_random_yaml_study_is_a_study_or_one_line(document: Any) -> None:
+    """Random YAML documents, tables or not, end in a study or one ShaprlError line."""
     _parses_or_refuses_in_one_line(
         ".yaml", yaml.safe_dump(document, allow_unicode=True).encode("utf-8", "surrogatepass")
     )
@@ -82,12 +84,14 @@ def test_a_random_yaml_study_is_a_study_or_one_line(document: Any) -> None:
 @FAST
 @given(st.binary(max_size=200), st.sampled_from([".toml", ".yaml"]))
 def test_random_bytes_are_a_study_or_one_line(data: bytes, suffix: str) -> None:
+    """Random bytes as a study file (not UTF-8, not TOML) end in one line naming the file."""
     _parses_or_refuses_in_one_line(suffix, data)
 
 
 @FAST
 @given(documents)
 def test_a_random_stored_study_is_a_study_or_one_line(document: dict[str, Any]) -> None:
+    """A random stored study.toml (a folder's) is a study or one line naming the folder's file."""
     text = _toml(document)
     if text is None:
         return
