@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from shaprl_ray.store.results import read_results
+from shaprl_ray.store.results import ResultStore, read_results
 from shaprl_ray.study.study import parse_study
 from shaprl_ray.training.policy_sensitivity import load_model, policy_returns, step_sweep
 from shaprl_ray.training.sweep import RunOptions, sweep
@@ -65,7 +65,9 @@ def main() -> None:
     policies = []
     for row in rows.to_dict("records"):
         source, _ = engines_of(row["direction"])
-        model = load_model(row["model_path"], row["algorithm"], study_dir=args.out)
+        model = load_model(
+            ResultStore(args.out).model_location(row["model_path"]), row["algorithm"], study_dir=args.out
+        )
         sweep_ = step_sweep(policy_returns(model, row["task"], source, args.episodes, seed=0), deltas)
         policies.append(
             {

@@ -443,7 +443,7 @@ print(xla_pool_threads(), used[0], sum(used), len(os.sched_getaffinity(0)), refu
 
 @pytest.mark.slow
 def test_a_smoke_sweep_with_sbx_trains_every_algorithm_and_its_rows_say_sbx(tmp_path: Path) -> None:
-    from shaprl_ray.store.results import read_results
+    from shaprl_ray.store.results import ResultStore, read_results
     from shaprl_ray.training.sweep import RunOptions, sweep
 
     study = parse_study(
@@ -469,6 +469,6 @@ def test_a_smoke_sweep_with_sbx_trains_every_algorithm_and_its_rows_say_sbx(tmp_
 
     backends.configure_jax(1)
     sac = rows.set_index("algorithm").loc["SAC"]
-    model = load_model(sac["model_path"], study_dir=tmp_path)
+    model = load_model(ResultStore(tmp_path).model_location(sac["model_path"]), study_dir=tmp_path)
     assert type(model).__module__ == "shaprl_ray.training.sbx_agents"
     assert model.predict(np.zeros(4, np.float32), deterministic=True)[0].shape == (1,)

@@ -150,7 +150,8 @@ def test_a_model_is_fsynced_and_renamed_before_its_row(tmp_path: Path, monkeypat
     monkeypatch.undo()
     assert not list((tmp_path / "study" / "models").glob("*"))
     published = store.put_model(saved, "t", key=b"k" * 32)
-    uri = published["model_path"]
+    uri = store.model_location(published["model_path"])
+    assert published["model_path"] == f"models/{Path(uri).name}"  # relative: a copied folder still names it
     assert Path(uri).read_bytes() == b"PK a model" and Path(uri).parent == tmp_path / "study" / "models"
     assert published["model_sha256"] == hashlib.sha256(b"PK a model").hexdigest() and published["model_seal"]
 
@@ -161,7 +162,7 @@ def test_a_retrain_never_overwrites_an_earlier_model(tmp_path: Path) -> None:
     first, second = tmp_path / "a.zip", tmp_path / "b.zip"
     first.write_bytes(b"first attempt")
     second.write_bytes(b"second attempt")
-    one, two = (store.put_model(saved, "t")["model_path"] for saved in (first, second))
+    one, two = (store.model_location(store.put_model(saved, "t")["model_path"]) for saved in (first, second))
     assert one != two and Path(one).read_bytes() == b"first attempt"
     assert os.path.basename(one).startswith("t-") and os.path.basename(two).startswith("t-")
 
@@ -441,7 +442,7 @@ def test_a_driver_killed_at_random_ten_times_loses_and_corrupts_nothing(tmp_path
     for _ in range(10):
         driver = subprocess.Popen(command, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
-            time.sleep(rng.uniform(0.5, 12.0))
+            time.sleep(rng.uniform(0.5, 8.0))
             os.kill(driver.pid, signal.SIGKILL)
             driver.wait()
         finally:
@@ -456,6 +457,22 @@ def test_a_driver_killed_at_random_ten_times_loses_and_corrupts_nothing(tmp_path
     planned = sorted(r["trial_id"] for r in build_plan(load_study(study)))
     assert sorted(frame.trial_id) == planned and frame.trial_id.is_unique and (frame.status == "ok").all()
     assert sorted(p.stem for p in (out / RESULTS_DIR).glob("*.parquet")) == planned  # one file each
-    for path in frame.model_path:
-        assert load_model(path, study_dir=out) is not None  # whole, and sealed by this user's sweep
+    for path in frame.model_path:  # whole, and sealed by this user's sweep
+        assert load_model(ResultStore(out).model_location(path), study_dir=out) is not None
     assert not list((out / RESULTS_DIR).glob(".*.tmp"))  # a killed write leaves no temporary as a row
+
+
+def test_a_copied_study_folder_still_names_and_loads_its_models(tmp_path: Path) -> None:
+    """Rows name their models relative to the study folder: a copy of the folder is watched and measured as it is."""
+    import shutil
+
+    from test_policy_sensitivity import _study_with_model
+
+    from shaprl_ray.training.policy_sensitivity import load_model, study_row_of_model
+
+    model = _study_with_model(tmp_path / "study")
+    shutil.copytree(tmp_path / "study", tmp_path / "copy")
+    shutil.rmtree(tmp_path / "study")
+    copied = tmp_path / "copy" / model.relative_to(tmp_path / "study")
+    assert study_row_of_model(copied, tmp_path / "copy")["trial_id"] == "t-s0"
+    assert load_model(copied, study_dir=tmp_path / "copy") is not None

@@ -188,7 +188,7 @@ def _study_with_model(out: Path) -> Path:
         "testbed": "twin",
     }
     store.write_rows([row], name="all")
-    return Path(model["model_path"])
+    return Path(store.model_location(model["model_path"]))
 
 
 def test_only_models_the_study_wrote_are_loaded(tmp_path: Path, caplog) -> None:

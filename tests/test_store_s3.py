@@ -134,7 +134,8 @@ def test_a_sweep_on_s3_resumes_from_what_is_there(s3, write_study, tmp_path) -> 
     frame = read_results(location).set_index("trial_id")
     assert (frame.status == "ok").all() and (frame.attempts == 1).all()
     fs, _ = pafs.FileSystem.from_uri(location)
-    for model in frame.model_path:  # uploaded from the trial's temporary folder
+    for named in frame.model_path:  # uploaded from the trial's temporary folder
+        model = store.model_location(named)
         assert model.startswith(f"s3://{BUCKET}/sweep/models/") and model.endswith(f".zip?{s3}")
         assert fs.get_file_info(pafs.FileSystem.from_uri(model)[1]).size > 0
     tune = fs.get_file_info(pafs.FileSelector(store.path("tune"), recursive=True))

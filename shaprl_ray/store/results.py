@@ -668,17 +668,26 @@ class ResultStore:
         """Publish the model saved at ``local_path`` (a zip outside the folder) as trial
         ``trial_id``'s: written whole (temporary, fsync, rename, fsync the folder) under a name no
         other attempt has, ``models/<trial_id>-<nonce>.zip``, before the row that names it.
-        Return what its row records: ``model_path`` (its URI), ``model_sha256`` and, with the
-        user's model ``key``, ``model_seal`` (:mod:`~shaprl_ray.store.trust`)."""
+        Return what its row records: ``model_path`` (``models/<name>.zip``, relative to the
+        folder, so that a copied folder still names its models; :meth:`model_location` resolves
+        it), ``model_sha256`` and, with the user's model ``key``, ``model_seal``
+        (:mod:`~shaprl_ray.store.trust`)."""
         self.check_lease()
         data = Path(local_path).read_bytes()
         name = f"{trial_id}-{uuid.uuid4().hex[:12]}.zip"
         self.put(self.path(MODELS_DIR, name), data, create_only=True)
-        return {"model_path": self.uri(MODELS_DIR, name), **model_fields(name, data, key)}
+        return {"model_path": f"{MODELS_DIR}/{name}", **model_fields(name, data, key)}
 
-    def remove_model(self, uri: str) -> None:
+    def model_location(self, model_path: str) -> str:
+        """Where the model a row names is: its ``model_path`` in this folder (a local path or a
+        URI); an absolute path or a URI, as rows of earlier versions record, stays as it is."""
+        if is_uri(model_path) or os.path.isabs(model_path):
+            return model_path
+        return self.uri(*model_path.split("/"))
+
+    def remove_model(self, model_path: str) -> None:
         """Delete a model :meth:`put_model` published whose row was not written."""
-        path = self.path(MODELS_DIR, uri.split("?", 1)[0].rsplit("/", 1)[1])
+        path = self.path(MODELS_DIR, model_path.rsplit("/", 1)[1])
         if self.exists(path):
             self.fs.delete_file(path)
 

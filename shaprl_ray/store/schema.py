@@ -105,7 +105,12 @@ COLUMNS: tuple[tuple[str, pa.DataType, bool, str], ...] = (
         "null if ok; trial if failed; if lost, what lost it: worker_died, node_died, oom, preempted, io, "
         "exception or attempts",
     ),
-    ("model_path", pa.string(), True, "saved SB3 model, if the study saves models"),
+    (
+        "model_path",
+        pa.string(),
+        True,
+        "saved SB3 model, if the study saves models: `models/<trial_id>-<nonce>.zip`, relative to the study folder",
+    ),
     ("model_sha256", pa.string(), True, "SHA-256 of that model's zip, recorded when it was written"),
     (
         "model_seal",

@@ -194,11 +194,13 @@ def study_row_of_model(path: str | Path, study_dir: str | Path) -> dict[str, Any
     if is_uri(study_dir):
         raise ShaprlError(f"--study-dir {study_dir}: models are loaded from local files; give a (mounted) folder")
     model = Path(path).resolve()
-    models = Path(ResultStore(study_dir).path(MODELS_DIR)).resolve()
+    store = ResultStore(study_dir)
+    models = Path(store.path(MODELS_DIR)).resolve()
     if not model.is_relative_to(models):
         raise ShaprlError(f"{path}: not under {models}; only models the study wrote are loaded (or --trust-model)")
     frame = read_results(study_dir)
-    hits = [i for i, named in frame["model_path"].dropna().items() if Path(named).resolve() == model]
+    named = frame["model_path"].dropna()
+    hits = [i for i, where in named.items() if Path(store.model_location(where)).resolve() == model]
     if not hits:
         raise ShaprlError(f"{path}: no row of {study_dir} names this model; only models the study wrote are loaded")
     return dict(frame.loc[hits[0]].to_dict())
