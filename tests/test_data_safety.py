@@ -476,3 +476,31 @@ def test_a_copied_study_folder_still_names_and_loads_its_models(tmp_path: Path) 
     copied = tmp_path / "copy" / model.relative_to(tmp_path / "study")
     assert study_row_of_model(copied, tmp_path / "copy")["trial_id"] == "t-s0"
     assert load_model(copied, study_dir=tmp_path / "copy") is not None
+
+
+def test_a_summary_not_utf8_or_from_a_newer_version_is_one_line(tmp_path: Path) -> None:
+    """A summary.json that is not UTF-8 is one line; one of a newer schema says to upgrade shaprl-ray, not to rerun."""
+    from shaprl_ray.analysis.summary import SCHEMA_VERSION, SUMMARY_FILE, read_summary
+    from shaprl_ray.errors import ShaprlError
+
+    folder = tmp_path / "deliberately-invalid"
+    folder.mkdir()
+    (folder / SUMMARY_FILE).write_bytes(b'{"schema_version": "\xff"}')
+    with pytest.raises(ShaprlError, match="not JSON"):
+        read_summary(folder)
+    (folder / SUMMARY_FILE).write_text(json.dumps({"schema_version": SCHEMA_VERSION + 1}))
+    with pytest.raises(ShaprlError, match="written by a newer shaprl-ray than this one") as refused:
+        read_summary(folder)
+    assert "analyze again" not in str(refused.value)
+
+
+def test_a_refused_analysis_leaves_no_empty_shap_folder(tmp_path: Path, capsys) -> None:
+    """An analysis refused for its data (too few configurations) exits 2 and leaves no shap/ folder behind."""
+    from synthetic_results import write_synthetic
+
+    from shaprl_ray.cli import main
+
+    write_synthetic(tmp_path / "data", configs=2, seeds=1, algorithms=("PPO",))
+    assert main(["analyze", str(tmp_path / "data"), "--out", str(tmp_path / "analysis")]) == 2
+    assert "no scope has enough configurations" in capsys.readouterr().err
+    assert not (tmp_path / "analysis" / "shap").exists()

@@ -436,7 +436,6 @@ def run_analysis(
         dataset, options.target, options.include_validation, options.pool, options.budget
     )
     out = Path(out)
-    (out / "shap").mkdir(parents=True, exist_ok=True)
     scopes, skipped_scopes = scopes_of(frame, options.scopes)
     skipped += skipped_scopes
     spaces, space_source = effective_spaces(dataset, frame)
@@ -450,6 +449,7 @@ def run_analysis(
             prepared.append(p)
     if not prepared:
         raise DatasetError("no scope has enough configurations to fit and cross-validate a surrogate")
+    (out / "shap").mkdir(parents=True, exist_ok=True)  # only now: a refused analysis leaves no empty folder
     skipped += prepare_practice(prepared, frame, options)
     budgets, at_budgets = prepare_budgets(dataset, frame, options, spaces, skipped)
     orientation = {name: get_target(name).lower_is_better for name in TARGETS} | {"j_source": False}

@@ -825,14 +825,19 @@ def _read_model(
     if not path.is_file():
         raise ShaprlError(missing)
     try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ShaprlError(f"{path}: not JSON ({exc})") from None
     found = data.get("schema_version") if isinstance(data, dict) else None
     upgrades = upgrades or {}
     while isinstance(found, int) and found != version and found in upgrades:
         data = upgrades[found](data)
         found = data["schema_version"]
+    if isinstance(found, int) and not isinstance(found, bool) and found > version:
+        raise ShaprlError(
+            f"{path}: {what} schema version {found}, written by a newer shaprl-ray than this one (it reads "
+            f"{version}): upgrade shaprl-ray to read it"
+        )
     if found != version:
         raise ShaprlError(f"{path}: {what} schema version {found!r}, this shaprl-ray reads {version}{stale}")
     try:
