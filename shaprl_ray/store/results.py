@@ -8,9 +8,11 @@ both go through the same ``pyarrow.fs`` code::
     <out>/command.txt          the command lines that ran on this folder, one per line, with a time
     <out>/results/             one Parquet file per finished trial, <trial_id>.parquet: a row per
                                checkpoint (its ``budget``), the final row last
-    <out>/results/.corrupt/    row files that could not be read, moved aside (their trials rerun)
+    <out>/results/.corrupt/    row files that could not be read, moved aside under names of their
+                               own (their trials rerun, with a fresh allowance of attempts)
     <out>/models/              trained SB3 models, if the study saves them
     <out>/tune/                Ray Tune's experiment state (the default storage path)
+    <out>/.row-locks/          a lock file per trial whose row was written (``_row_guard``)
 
 Who writes what: a trial's row file is written by the Tune worker that ran it, atomically (write
 a hidden temporary, fsync, rename, fsync the folder; an object store's PUT is atomic by itself),
@@ -19,16 +21,22 @@ so readers and crashes never see half a file. A row file is the only record that
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import fcntl
 import hashlib
 import io
 import json
 import logging
 import os
+import re
 import shlex
 import socket
+import threading
 import time
+import urllib.parse
 import uuid
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -50,6 +58,7 @@ from shaprl_ray.store.schema import (
     migrate,
     validate_rows,
 )
+from shaprl_ray.store.trust import model_fields
 
 logger = logging.getLogger(__name__)
 
@@ -62,10 +71,12 @@ PLAN_FILE = "plan.parquet"
 COMMAND_FILE = "command.txt"
 RESULTS_DIR = "results"
 CORRUPT_DIR = ".corrupt"
+LOCKS_DIR = ".row-locks"
 MODELS_DIR = "models"
 TUNE_DIR = "tune"
 ATTEMPTS_DIR = "attempts"
 LOCK_FILE = ".lock"
+ALIVE_FILE = ".driver-alive"
 MARKER_PREFIX = ".storage-"
 #: How long a lease lives without renewal, seconds: a driver that died without releasing its lease
 #: (kill -9, a lost head) blocks its folder this long, unless its death can be seen sooner
@@ -75,10 +86,65 @@ LOCK_TTL_S = 120.0
 #: after this long (seconds) to see whose write won.
 LOCK_SETTLE_S = 2.0
 
+#: ``flock`` excludes other processes; the threads of one process (a driver's callbacks) take this too.
+_THREAD_LOCK = threading.Lock()
+
 
 def is_uri(path: str | os.PathLike) -> bool:
     """Whether ``path`` names a URI (``s3://...``, ``file://...``) rather than a local path."""
     return "://" in str(path)
+
+
+#: The user info of a URI (``s3://KEY:SECRET@bucket/...``, pyarrow's form for S3 credentials).
+_USERINFO = re.compile(r"(?P<scheme>[a-z][a-z0-9+.-]*://)(?P<key>[^/@\s:?#]*):(?P<secret>[^/@\s?#]*)@", re.I)
+#: Where pyarrow's S3 file system (the AWS SDK's default chain) reads credentials.
+_S3_ENV = ("AWS_ACCESS_KEY_ID", "AWS_SECRET_ACCESS_KEY")
+
+
+def redact(text: str) -> str:
+    """``text`` with the credentials of every URI in it (``s3://KEY:SECRET@bucket``) replaced by ``***``."""
+    return _USERINFO.sub(lambda m: f"{m['scheme']}***:***@", text)
+
+
+def adopt_credentials(out: str | os.PathLike) -> str | os.PathLike:
+    """``out`` without the credentials its URI carries (``s3://KEY:SECRET@bucket/study``), which
+    move to this process's environment (``AWS_ACCESS_KEY_ID``, ``AWS_SECRET_ACCESS_KEY``), where
+    pyarrow and the workers of a Ray this process starts read them: a URI is copied into rows
+    (``model_path``), ``command.txt``, Tune's state and messages, credentials never are.
+    :class:`StudyError` if they are not an S3 URI's, or the environment holds others."""
+    match = _USERINFO.match(str(out)) if is_uri(out) else None
+    if match is None:
+        return out
+    where = redact(str(out))
+    if match["scheme"].lower() != "s3://":
+        raise StudyError(f"{where}: credentials in a URI are read for s3:// only; give them through the environment")
+    given = dict(zip(_S3_ENV, (urllib.parse.unquote(match["key"]), urllib.parse.unquote(match["secret"])), strict=True))
+    clash = [name for name, value in given.items() if os.environ.get(name, value) != value]
+    if clash:
+        raise StudyError(f"{where}: the URI's credentials differ from {' and '.join(clash)} in the environment")
+    os.environ.update(given)
+    return match["scheme"] + str(out)[match.end() :]
+
+
+def check_writable_folder(out: str | os.PathLike, flag: str = "out") -> None:
+    """:class:`StudyError` in one line, before anything is written, where the local folder ``out``
+    cannot be one to write: empty, a file, below a file, or in a folder this user cannot write.
+    A URI is checked by its first write."""
+    text = str(out)
+    if not text.strip():
+        raise StudyError(f"{flag} is empty; name a folder (. for this one)")
+    if is_uri(text):
+        return
+    path = Path(os.path.abspath(text))
+    if path.exists() and not path.is_dir():
+        raise StudyError(f"{flag} {text}: is a file, not a folder")
+    existing = path
+    while not existing.exists():
+        existing = existing.parent
+    if not existing.is_dir():
+        raise StudyError(f"{flag} {text}: lies below the file {existing}")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise StudyError(f"{flag} {text}: {existing} is read-only for this user")
 
 
 def filesystem(out: str | os.PathLike) -> tuple[pafs.FileSystem, str]:
@@ -95,10 +161,16 @@ class ResultStore:
     """A study's output folder (see the module docstring for its layout).
 
     :param out: local folder or URI; a local one is resolved to an absolute path
+    :param lease_token: write only while the folder's lease is this one (see :meth:`check_lease`)
     """
 
-    def __init__(self, out: str | os.PathLike) -> None:
+    def __init__(self, out: str | os.PathLike, lease_token: str | None = None) -> None:
+        out = adopt_credentials(out)
         self.fs, self.root = filesystem(out)
+        #: Where set, the token of the folder's lease this store writes under: rows, models and
+        #: attempts are written only while ``.lock`` holds it (:meth:`check_lease`), so a driver
+        #: whose lease was taken over, and its trials, stop writing at once.
+        self.lease_token = lease_token
         #: The folder as users and rows name it: an absolute path, or the URI as given.
         self.location = str(out).rstrip("/") if is_uri(out) else self.root
         # A URI's options (``?endpoint_override=...&region=...``) follow its path, not the folder's.
@@ -139,7 +211,7 @@ class ResultStore:
         folder, name = path.rsplit("/", 1)
         if create_only and not self.local and self.exists(path):
             return False
-        self.fs.create_dir(folder, recursive=True)
+        self.make_dir(folder)
         target = f"{folder}/.{name}.{uuid.uuid4().hex}.tmp" if self.local else path
         with self.fs.open_output_stream(target) as stream:
             stream.write(data)
@@ -152,6 +224,14 @@ class ResultStore:
                     os.link(target, path)
                 except FileExistsError:
                     return False
+                except OSError as exc:
+                    if exc.errno not in _NO_HARD_LINKS:
+                        raise
+                    raise StudyError(
+                        f"{folder}: its file system has no hard links (a gcsfuse or SMB mount?), which the "
+                        "create-only writes of rows, plans and leases need; give the bucket's URI (gs://, s3://) "
+                        "instead of its mount, or a local or NFS folder"
+                    ) from None
             else:
                 self.fs.move(target, path)
             _fsync(folder)
@@ -159,6 +239,22 @@ class ResultStore:
             if os.path.exists(target):
                 os.unlink(target)
         return True
+
+    def make_dir(self, folder: str) -> None:
+        """Create ``folder`` and its missing parents; on a local disk each new folder's entry is
+        fsynced into its parent, so a file written into it survives a power cut with its path."""
+        if not self.local:
+            self.fs.create_dir(folder, recursive=True)
+            return
+        missing = []
+        while not os.path.isdir(folder):
+            missing.append(folder)
+            folder = os.path.dirname(folder)
+        if not missing:
+            return
+        os.makedirs(missing[0], exist_ok=True)
+        for created in reversed(missing):
+            _fsync(os.path.dirname(created))
 
     def exists(self, path: str) -> bool:
         return self.fs.get_file_info(path).type == pafs.FileType.File
@@ -186,6 +282,8 @@ class ResultStore:
         corrupt both, so that raises :class:`StudyError` before anything is written.
         """
         table = pa.Table.from_pylist([{k: r[k] for k in PLAN_COLUMNS} for r in rows], schema=PLAN_SCHEMA)
+        if not self.has_plan():
+            self.refuse_foreign_content("a sweep")
         if self.has_plan() or not self.put(self.path(PLAN_FILE), _parquet_bytes(table), create_only=True):
             if not self.read_plan_table().equals(table):
                 raise StudyError(f"{self.location}: holds the plan of a different study or seed; choose another --out")
@@ -193,6 +291,21 @@ class ResultStore:
         # The plan first, create-only: of two drivers racing on an empty folder one plan wins, and
         # the study file always describes the plan that is there.
         self.put(self.path(STUDY_FILE), study_toml.encode())
+
+    def refuse_foreign_content(self, what: str) -> None:
+        """:class:`StudyError` where this folder, which has no plan yet, holds what ``what`` (a
+        sweep, an import) must not overwrite or mix with: a ``study.toml`` of the user's (the
+        sweep writes its resolved study there), or another dataset's rows."""
+        if self.exists(self.path(STUDY_FILE)):
+            raise StudyError(
+                f"{self.location}: holds a {STUDY_FILE} but no plan (a file of yours?); {what} would replace it "
+                f"with its resolved study: move it, or choose another --out"
+            )
+        if self.row_files():
+            raise StudyError(
+                f"{self.location}: holds rows of another dataset (an import) and no plan; a folder holds one "
+                f"study: choose another --out for {what}"
+            )
 
     def read_plan_table(self) -> pa.Table:
         """The stored plan in today's plan schema (plans of earlier versions migrated)."""
@@ -221,7 +334,14 @@ class ResultStore:
         if not self.exists(path):
             return None
         with self.fs.open_input_stream(path) as stream:
-            return bytes(stream.read()).decode()
+            data = bytes(stream.read())
+        try:
+            return data.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise StudyError(
+                f"{self.location}/{STUDY_FILE}: not UTF-8 text (byte {exc.start}): the stored study is corrupted; "
+                "restore it from a copy, or choose another --out"
+            ) from None
 
     def record_command(self, argv: Sequence[str]) -> None:
         """Append the command line that is about to run on this folder to ``command.txt``."""
@@ -230,26 +350,31 @@ class ResultStore:
         if self.exists(path):
             with self.fs.open_input_stream(path) as stream:
                 before = bytes(stream.read())
-        line = f"{time.strftime('%Y-%m-%dT%H:%M:%S%z')} {shlex.join(argv)}\n"
+        line = f"{time.strftime('%Y-%m-%dT%H:%M:%S%z')} {redact(shlex.join(argv))}\n"
         self.put(path, before + line.encode())
 
     # --- result rows ---------------------------------------------------------------------------
-    def write_row(self, row: Mapping[str, Any]) -> str:
-        """Validate a trial's only row and write it as ``results/<trial_id>.parquet``; return its path."""
+    def write_row(self, row: Mapping[str, Any]) -> bool:
+        """Validate a trial's only row and write it as ``results/<trial_id>.parquet`` (see :meth:`write_trial`)."""
         return self.write_trial([row])
 
-    def write_trial(self, rows: Sequence[Mapping[str, Any]]) -> str:
+    def write_trial(self, rows: Sequence[Mapping[str, Any]]) -> bool:
         """Validate one trial's rows (one per checkpoint, the final row last) and write them as
-        ``results/<trial_id>.parquet`` in one atomic write; return its path."""
+        ``results/<trial_id>.parquet`` in one atomic write, unless the trial has a finished row
+        (``ok`` or ``failed``): that one is never replaced, so of two live attempts of a trial the
+        first to finish keeps its row. True if written."""
         if not rows or len({r["trial_id"] for r in rows}) != 1:
             raise ValueError("write_trial takes the rows of one trial")
         table = validate_rows(rows)
         budget, steps = table.column("budget")[-1].as_py(), table.column("train_steps")[-1].as_py()
         if budget != steps:
             raise ValueError(f"{rows[-1]['trial_id']}: the last row must be the final one (budget = train_steps)")
-        path = self.row_path(rows[0]["trial_id"])
-        self.put(path, _parquet_bytes(table))
-        return path
+        written = self._write_unless_finished(rows[0]["trial_id"], _parquet_bytes(table))
+        if not written:
+            logger.warning(
+                "%s: trial %s has a finished row already; this attempt's is dropped", self, rows[0]["trial_id"]
+            )
+        return written
 
     def write_rows(self, rows: Iterable[Mapping[str, Any]], name: str) -> str:
         """Validate ``rows`` and write them as one file ``results/<name>.parquet`` (an importer's part)."""
@@ -259,15 +384,47 @@ class ResultStore:
 
     def write_lost_row(self, row: Mapping[str, Any], error: str, error_kind: str) -> bool:
         """Record that the infrastructure lost ``row``'s trial (:func:`~shaprl_ray.store.schema.lost_row`),
-        unless it has a finished row: an ``ok`` or ``failed`` row is never replaced. True if written."""
-        path = self.row_path(row["trial_id"])
+        unless it has a finished row: an ``ok`` or ``failed`` row is never replaced; an earlier
+        ``lost`` row is (its attempts and error are older). True if written."""
         data = _parquet_bytes(validate_rows([lost_row(row, error, error_kind)]))
-        if self.put(path, data, create_only=True):
-            return True
-        if self.row_status(row["trial_id"]) != "lost":
-            return False
-        self.put(path, data)  # a newer loss of a lost trial: its attempts and error are newer
+        return self._write_unless_finished(row["trial_id"], data)
+
+    def _write_unless_finished(self, trial_id: str, data: bytes) -> bool:
+        """Write ``data`` as ``trial_id``'s row file unless a finished row is there; the check and
+        the write are one step for every writer of the folder (:meth:`_row_guard`)."""
+        path = self.row_path(trial_id)
+        self.check_lease()
+        with self._row_guard(trial_id):
+            if self.exists(path):
+                status = self.row_status(trial_id)
+                if status in ("ok", "failed"):
+                    return False
+                if status is None:  # unreadable: keep it as evidence, as the inventory would
+                    self._quarantine_if_unusable(path)
+            self.put(path, data)
         return True
+
+    @contextlib.contextmanager
+    def _row_guard(self, trial_id: str) -> Iterator[None]:
+        """Hold ``trial_id``'s row against every other writer while it is checked and written.
+
+        Locally (and on NFS, where Linux maps it to a lock the server keeps) this is an exclusive
+        ``flock`` on ``.row-locks/<trial_id>``, which the kernel drops when its process dies,
+        so a killed writer never blocks a trial. An object store has no lock: its writers are the
+        one driver holding the folder's lease and that driver's trials, and the check and the PUT
+        there are two requests.
+        """
+        if not self.local:
+            yield
+            return
+        folder = self.path(LOCKS_DIR)
+        self.make_dir(folder)
+        with _THREAD_LOCK, open(f"{folder}/{trial_id}", "a") as handle:
+            fcntl.flock(handle, fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(handle, fcntl.LOCK_UN)
 
     def has_row(self, trial_id: str) -> bool:
         return self.exists(self.row_path(trial_id))
@@ -325,6 +482,7 @@ class ResultStore:
     def begin_attempt(self, trial_id: str, info: Mapping[str, Any]) -> int:
         """Record that ``trial_id`` starts once more (``info``: where, when); return its attempts so far,
         this one included."""
+        self.check_lease()
         name = f"{time.strftime('%Y%m%dT%H%M%S')}-{uuid.uuid4().hex[:12]}.json"
         self.put(self.path(ATTEMPTS_DIR, trial_id, name), json.dumps(dict(info), sort_keys=True).encode())
         return self.attempts(trial_id)
@@ -389,22 +547,59 @@ class ResultStore:
         """Take this folder's lease for ``holder`` (what names the driver: host, pid, job); renew it
         with :meth:`Lease.renew` well within ``ttl_s`` seconds and end it with :meth:`Lease.release`.
 
-        A lease already there is taken over when it has expired or when ``alive`` says its holder
-        is dead (False). A live holder renews its lease every quarter of its ``ttl``, so a lease
-        that has missed a renewal (less than three quarters of it left) is a holder that cannot
-        be told dead (``alive`` None: another host, another cluster) but most likely is: wait for
-        it to expire, then take it over. Otherwise this raises :class:`StudyError` naming the holder.
+        Whether a lease's holder lives is judged by what it cannot fake and does not outlive it:
+
+        - on a local or NFS folder the holder keeps an exclusive ``flock`` on ``.driver-alive``
+          for as long as it runs, which the kernel (or the NFS server) drops when its process
+          dies, whatever its PID namespace or host name: held means alive, refused at once; free,
+          with a lease that says it was held on this machine's kernel (its boot id), means dead,
+          taken over at once;
+        - otherwise by its renewals: a live holder renews every quarter of its ``ttl``, so a lease
+          with three quarters or more left is refused, and one that missed a renewal is waited
+          out until it expires, then taken over; ``alive`` may say sooner (False: dead, True:
+          alive), as a cluster's named actor can.
         """
-        lease = {**holder, "token": uuid.uuid4().hex, "ttl": ttl_s, "expires": time.time() + ttl_s}
+        live = self._hold_alive_file()
+        if live is False:
+            raise StudyError(
+                f"{self.location}: another driver is running this folder ({_describe(self.read_lock() or {})})"
+            )
+        lease = {
+            **holder,
+            "token": uuid.uuid4().hex,
+            "ttl": ttl_s,
+            "expires": time.time() + ttl_s,
+            "boot_id": _boot_id(),
+            "flock": live is not None,
+        }
+        try:
+            return self._take_lease(lease, alive, ttl_s, live)
+        except BaseException:
+            if live is not None:
+                live.close()
+            raise
+
+    def _take_lease(
+        self,
+        lease: dict[str, Any],
+        alive: Callable[[Mapping[str, Any]], bool | None],
+        ttl_s: float,
+        live: io.TextIOWrapper | None,
+    ) -> Lease:
+        def judged(current: Mapping[str, Any]) -> bool | None:
+            if live is not None and current.get("flock") and current.get("boot_id") == lease["boot_id"]:
+                return False  # its flock, on this kernel, is free: its process is gone
+            return alive(current)
+
         path, data = self.path(LOCK_FILE), json.dumps(lease, sort_keys=True).encode()
         created = self.put(path, data, create_only=True)
         if not created:
             while True:
                 current = self.read_lock() or {"expires": 0.0}
                 left = float(current.get("expires", 0.0)) - time.time()
-                if left <= 0 or alive(current) is False:
+                if left <= 0 or judged(current) is False:
                     break
-                if left >= 0.75 * float(current.get("ttl", LOCK_TTL_S)) or alive(current) is True:
+                if left >= 0.75 * float(current.get("ttl", LOCK_TTL_S)) or judged(current) is True:
                     raise StudyError(f"{self.location}: another driver is running this folder ({_describe(current)})")
                 logger.warning("%s: waiting %.0f s for a silent driver's lease to expire", self.location, left)
                 time.sleep(left + 0.1)
@@ -417,7 +612,37 @@ class ResultStore:
             won = self.read_lock() or {}
             if won.get("token") != lease["token"]:
                 raise StudyError(f"{self.location}: another driver is running this folder ({_describe(won)})")
-        return Lease(self, lease, ttl_s)
+        return Lease(self, lease, ttl_s, live)
+
+    def _hold_alive_file(self) -> io.TextIOWrapper | Literal[False] | None:
+        """An exclusive ``flock`` on ``.driver-alive``, held by the returned open file until it is
+        closed (or its process dies); False if another process holds it; None where the folder
+        has no such lock (an object store, a file system without ``flock``)."""
+        if not self.local:
+            return None
+        self.make_dir(self.root)
+        handle = open(self.path(ALIVE_FILE), "a")  # noqa: SIM115 (held open while the driver runs)
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.close()
+            return False
+        except OSError:  # ENOLCK, EOPNOTSUPP: a FUSE or SMB mount without locks
+            handle.close()
+            return None
+        return handle
+
+    def check_lease(self) -> None:
+        """Raise :class:`StudyError` unless this store's lease (``lease_token``) is the folder's; a
+        store without one writes freely."""
+        if self.lease_token is None:
+            return
+        current = self.read_lock() or {}
+        if current.get("token") != self.lease_token:
+            raise StudyError(
+                f"{self.location}: this driver's lease was taken over by another ({_describe(current)}); "
+                "nothing more is written"
+            )
 
     def read(self, budget: Budget = "final") -> pd.DataFrame:
         """The rows at ``budget`` (see :func:`read_results`), in today's schema, checked against it
@@ -429,25 +654,42 @@ class ResultStore:
         if problem is None:
             return False
         folder = self.path(RESULTS_DIR, CORRUPT_DIR)
-        self.fs.create_dir(folder, recursive=True)
-        self.fs.move(path, f"{folder}/{path.rsplit('/', 1)[1]}")
+        self.make_dir(folder)
+        # A name of its own: the same trial's file may go bad again, and each copy is evidence.
+        stem = path.rsplit("/", 1)[1].removesuffix(".parquet")
+        self.fs.move(path, f"{folder}/{stem}.{time.strftime('%Y%m%dT%H%M%S')}-{uuid.uuid4().hex[:8]}.parquet")
+        # Its attempts made the row that went bad: they must not count against running it again.
+        self.clear_attempts([stem])
         logger.warning("%s: unusable row file moved to %s/ (%s); its trial will run again", path, folder, problem)
         return True
 
     # --- models --------------------------------------------------------------------------------
-    def local_models_dir(self) -> str | None:
-        """The ``models/`` folder where a trial can save directly: a local store's, None for a URI
-        (save to a local temporary folder, then :meth:`put_model`)."""
-        return self.path(MODELS_DIR) if self.local else None
+    def put_model(self, local_path: str | os.PathLike, trial_id: str, key: bytes | None = None) -> dict[str, Any]:
+        """Publish the model saved at ``local_path`` (a zip outside the folder) as trial
+        ``trial_id``'s: written whole (temporary, fsync, rename, fsync the folder) under a name no
+        other attempt has, ``models/<trial_id>-<nonce>.zip``, before the row that names it.
+        Return what its row records: ``model_path`` (``models/<name>.zip``, relative to the
+        folder, so that a copied folder still names its models; :meth:`model_location` resolves
+        it), ``model_sha256`` and, with the user's model ``key``, ``model_seal``
+        (:mod:`~shaprl_ray.store.trust`)."""
+        self.check_lease()
+        data = Path(local_path).read_bytes()
+        name = f"{trial_id}-{uuid.uuid4().hex[:12]}.zip"
+        self.put(self.path(MODELS_DIR, name), data, create_only=True)
+        return {"model_path": f"{MODELS_DIR}/{name}", **model_fields(name, data, key)}
 
-    def put_model(self, local_path: str | os.PathLike) -> str:
-        """Copy a saved model into ``models/`` (nothing to copy if it was saved there); return its URI."""
-        name = Path(local_path).name
-        target = self.path(MODELS_DIR, name)
-        if not (self.local and os.path.abspath(local_path) == target):
-            self.fs.create_dir(self.path(MODELS_DIR), recursive=True)
-            pafs.copy_files(str(local_path), target, destination_filesystem=self.fs)
-        return self.uri(MODELS_DIR, name)
+    def model_location(self, model_path: str) -> str:
+        """Where the model a row names is: its ``model_path`` in this folder (a local path or a
+        URI); an absolute path or a URI, as rows of earlier versions record, stays as it is."""
+        if is_uri(model_path) or os.path.isabs(model_path):
+            return model_path
+        return self.uri(*model_path.split("/"))
+
+    def remove_model(self, model_path: str) -> None:
+        """Delete a model :meth:`put_model` published whose row was not written."""
+        path = self.path(MODELS_DIR, model_path.rsplit("/", 1)[1])
+        if self.exists(path):
+            self.fs.delete_file(path)
 
 
 @dataclass
@@ -457,6 +699,13 @@ class Lease:
     store: ResultStore
     lease: dict[str, Any]
     ttl_s: float
+    alive_file: io.TextIOWrapper | None = None
+    """The open file whose ``flock`` says this driver lives, where the folder has one."""
+
+    @property
+    def token(self) -> str:
+        """What the folder's ``.lock`` holds while this lease is the folder's."""
+        return str(self.lease["token"])
 
     def renew(self) -> None:
         """Push the expiry ``ttl_s`` seconds ahead; :class:`StudyError` if another driver took the
@@ -471,9 +720,13 @@ class Lease:
 
     def release(self) -> None:
         """End the lease (if it is still this driver's)."""
-        current = self.store.read_lock() or {}
-        if current.get("token") == self.lease["token"]:
-            self.store.fs.delete_file(self.store.path(LOCK_FILE))
+        try:
+            current = self.store.read_lock() or {}
+            if current.get("token") == self.lease["token"]:
+                self.store.fs.delete_file(self.store.path(LOCK_FILE))
+        finally:
+            if self.alive_file is not None:
+                self.alive_file.close()
 
 
 def _describe(lease: Mapping[str, Any]) -> str:
@@ -494,6 +747,7 @@ def read_results(path: str | os.PathLike, budget: Budget = "final") -> pd.DataFr
         reads it by default), ``"all"`` (every checkpoint's too), or a number of training steps
         (the rows measured at that budget; :class:`DatasetError` naming the budgets present if none)
     """
+    path = adopt_credentials(path)
     try:
         fs, root = filesystem(path)
         info = fs.get_file_info(root)
@@ -574,6 +828,18 @@ def _parquet_bytes(table: pa.Table) -> bytes:
     sink = io.BytesIO()
     pq.write_table(table, sink)
     return sink.getvalue()
+
+
+#: What ``link(2)`` says on a file system without hard links (FUSE mounts of buckets, SMB).
+_NO_HARD_LINKS = {errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP, errno.ENOSYS}
+
+
+def _boot_id() -> str | None:
+    """This machine's kernel's boot id (Linux), the same in every container on it; None elsewhere."""
+    try:
+        return Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+    except OSError:
+        return None
 
 
 def _fsync(path: str) -> None:

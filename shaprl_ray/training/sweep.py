@@ -30,7 +30,7 @@ import socket
 import sys
 import tempfile
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -40,7 +40,8 @@ from ray import tune
 
 from shaprl_ray.common import TRACKED_LIBRARIES
 from shaprl_ray.errors import StudyError
-from shaprl_ray.store.results import ResultStore
+from shaprl_ray.store.results import ResultStore, adopt_credentials
+from shaprl_ray.store.trust import model_key
 from shaprl_ray.study.cost import estimate
 from shaprl_ray.study.plan import PlanRow, build_plan
 from shaprl_ray.study.study import Resources, SensitivityOptions, Study, resumed_study
@@ -85,6 +86,8 @@ class TrialOptions:
     """Training steps before the end at which each trial also evaluates its policy (a row each)."""
     backend: str = "sb3"
     """Whose learners train (the study's ``backend``)."""
+    model_key: bytes | None = None
+    """The driver's user's model key, which seals each saved model (:mod:`~shaprl_ray.store.trust`)."""
 
     @classmethod
     def of(cls, study: Study) -> TrialOptions:
@@ -164,6 +167,8 @@ class _Guard:
     """The run's storage marker; a node that does not see it trains nothing. None: no check."""
     max_attempts: int | None = None
     """A trial already started this often over every run is lost, not started again."""
+    lease_token: str | None = None
+    """The driver's lease: a trial writes only while the folder's lease is this one. None: no check."""
 
 
 def _train(
@@ -176,7 +181,7 @@ def _train(
     """The Tune trainable: run one plan row and write its dataset row."""
     row = plan[config["trial_id"]]
     trial_id = row["trial_id"]
-    store = ResultStore(out)
+    store = ResultStore(out, lease_token=guard.lease_token)
     node = {"node_id": ray.get_runtime_context().get_node_id(), "hostname": socket.gethostname()}
     if guard.marker is not None and not store.sees_marker(guard.marker):
         # A node that joined after the up-front check and writes to a disk of its own: nothing
@@ -194,16 +199,14 @@ def _train(
         tune.report({"status": "lost"})
         return
     attempts = store.begin_attempt(trial_id, {**node, "pid": os.getpid(), "time": time.time()})
+    # The model is saved outside the folder first: put_model publishes it whole, then the row.
     with tempfile.TemporaryDirectory() as tmp:
-        model_dir = None
-        if options.save_models:
-            model_dir = store.local_models_dir() or tmp
         rows = run_trial(
             row,
             sb3=options.sb3.get(row["algorithm"]),
             threads=max(1, math.floor(options.resources.cpu)),
             device="cuda" if options.resources.gpu > 0 else "cpu",
-            model_dir=model_dir,
+            model_dir=tmp if options.save_models else None,
             sensitivity=options.sensitivity,
             protocol=options.protocol,
             checkpoints=options.checkpoints,
@@ -213,8 +216,9 @@ def _train(
             r.update(node, attempts=attempts)
         result = rows[-1]
         if result.get("model_path"):
-            result["model_path"] = store.put_model(result["model_path"])
-        store.write_trial(rows)
+            result.update(store.put_model(result["model_path"], trial_id, options.model_key))
+        if not store.write_trial(rows) and result.get("model_path"):
+            store.remove_model(result["model_path"])  # another attempt finished first: its model stays
     gap = result["gap"] if result["gap"] is not None else math.nan
     tune.report({"status": result["status"], "gap": gap, "wall_s": result["wall_s"]})
 
@@ -246,30 +250,34 @@ def run_plan(
     check_backend(trials.backend, trials.sb3)
     store = ResultStore(out)
     refuse_client_mode(run.address, store.location)
+    if trials.save_models and trials.model_key is None:
+        trials = replace(trials, model_key=model_key(create=True))
     plan = {row["trial_id"]: row for row in rows}
     started = connect_ray(run.address, quiet=run.progress == "bar")
     # Without the auto loggers Tune finds no result.json per trial and says so for every trial.
     logging.getLogger("ray.tune.analysis.experiment_analysis").setLevel(logging.ERROR)
     try:
-        with hold_folder(store, trials.resources, embedded=started and not run.address) as marker:
+        with hold_folder(store, trials.resources, embedded=started and not run.address) as hold:
+            store.lease_token = hold.token
             if trials.resources.gpu > 0:
                 check_cuda(trials.resources.gpu, run.gpu_wait_s)
             bar = Progress(len(rows) + already_done, done=already_done, mode=run.progress)
             watch = UnsharedNodeStopper()
             try:
                 size = chunk_size(ray.cluster_resources().get("CPU", 1) / max(trials.resources.cpu, 1e-9))
-                guard = _Guard(marker=marker, max_attempts=run.attempts_cap())
+                guard = _Guard(marker=hold.marker, max_attempts=run.attempts_cap(), lease_token=hold.token)
                 fit_in_chunks(
                     tune.with_parameters(_train, plan=plan, out=store.location, options=trials, guard=guard),
                     list(plan),
                     trials.resources.ray_resources(),
                     size,
-                    storage_path=run.storage or store.tune_dir,
+                    storage_path=str(adopt_credentials(run.storage)) if run.storage else store.tune_dir,
                     name=run.name,
                     max_concurrent=run.max_concurrent,
                     retries=run.retries,
-                    callbacks=[bar, RecordLostTrials(plan, store.location)],
+                    callbacks=[bar, RecordLostTrials(plan, store.location, hold.token)],
                     stop=watch,
+                    check=store.check_lease,
                 )
             finally:
                 bar.close()
@@ -310,15 +318,17 @@ def fit_in_chunks(
     *,
     name: str = "sweep",
     stop: UnsharedNodeStopper | None = None,
+    check: Callable[[], None] = lambda: None,
     **tuner_kwargs: Any,
 ) -> None:
     """Run the trials ``size`` at a time, one :func:`build_tuner` run each (``<name>-part<k>``).
 
     Tune's driver keeps a Trial object per trial until ``fit()`` returns; a fresh Tuner per chunk
     lets the driver's memory stay flat however long the study. A run stopped by ``stop`` ends the
-    loop.
+    loop, and ``check`` (the driver's lease, say) raises to end it before the next chunk.
     """
     for part, first in enumerate(range(0, len(trial_ids), size)):
+        check()
         chunk = trial_ids[first : first + size]
         logger.debug("Tuner run %d: trials %d to %d", part + 1, first, first + len(chunk) - 1)
         tuner = build_tuner(
@@ -408,7 +418,8 @@ def sweep(
     # is written. An embedded Ray is started only if there is something to train (run_plan).
     started = connect_ray(run.address, quiet=run.progress == "bar") if run.address else False
     try:
-        with hold_folder(store, study.resources, embedded=False):
+        with hold_folder(store, study.resources, embedded=False) as hold:
+            store.lease_token = hold.token
             study, rows = plan_of(study, store)
             store.record_command(sys.argv)
             before = store.inventory()

@@ -37,7 +37,10 @@ study's ``protocol``):
 
 from __future__ import annotations
 
+import io
+import os
 import time
+import uuid
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -131,13 +134,15 @@ def run_trial(
             evaluate(model, row)
         if sensitivity is not None:
             measure_sensitivity(model, row, sensitivity)
-        if model_dir is not None:
-            row["model_path"] = save_model(model, Path(model_dir) / f"{row['trial_id']}.zip")
     except Exception as exc:  # a trial's failure is data, not a crash of the study
         row = failed_row(row, f"{type(exc).__name__}: {exc}")
     finally:
         for env in envs:
             env.close()
+    if model_dir is not None and row["status"] == "ok":
+        # Outside the trial's failures: a disk that cannot take the zip is the infrastructure's
+        # loss (its OSError ends the attempt; the sweep records it lost, error_kind io), not data.
+        row["model_path"] = save_model(model, Path(model_dir) / f"{row['trial_id']}.zip")
     row["wall_s"], row["cpu_s"] = time.perf_counter() - start, time.process_time() - cpu_start
     return [*curve, row]
 
@@ -358,7 +363,18 @@ def _vec_env(task: str, engine: str, testbed: str) -> DummyVecEnv:
 
 
 def save_model(model: BaseAlgorithm, path: Path) -> str:
-    """Save ``model`` as an SB3 zip at ``path``; return the path."""
+    """Save ``model`` as an SB3 zip at ``path``, whole or not at all (a temporary beside it,
+    fsynced, renamed over ``path``); return the path."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    model.save(path)
+    buffer = io.BytesIO()
+    model.save(buffer)
+    temporary = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
+    try:
+        with open(temporary, "wb") as f:
+            f.write(buffer.getvalue())
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(temporary, path)
+    finally:
+        temporary.unlink(missing_ok=True)
     return str(path)
