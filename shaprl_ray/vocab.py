@@ -8,7 +8,12 @@ Name                        Meaning
 :data:`PAPER_TASKS`         the paper's four tasks, in the paper's order
 :data:`ENGINES`             the physics engines a policy is trained or evaluated in
 :data:`DIRECTIONS`          transfer direction -> (source engine, target engine)
+:data:`SIDE_DIRECTIONS`     a declared testbed's directions -> (source side, target side)
 :data:`TESTBEDS`            which PyBullet environments stand opposite MuJoCo's v5 tasks
+:data:`PERTURBATIONS`       the physics scales a perturbed MuJoCo side may name
+:class:`Side`               one side of a testbed: a gymnasium id, its kwargs, its physics scales
+:class:`Testbed`            a testbed: per task, the environment on each of its two sides
+:func:`builtin_testbed`     ``twin`` or ``pybullet-gym`` as a :class:`Testbed` declaration
 :data:`PROTOCOLS`           how a trial trains and evaluates (fixed budget, or the paper's script)
 :data:`BACKENDS`            which library's learners train the agents (SB3 on PyTorch, SBX on JAX)
 :data:`POOL_KEYS`           what rows of one analysis must share unless it is asked to pool them
@@ -32,9 +37,12 @@ from these; nothing here imports a heavy library, so every layer can import it.
 
 from __future__ import annotations
 
+import functools
+import hashlib
+import json
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, Literal
 
@@ -55,6 +63,13 @@ DIRECTIONS: Mapping[str, tuple[str, str]] = MappingProxyType(
 #: (pybullet-gym's ``*MuJoCoEnv-v0``, ported: the gap mixes the engines with task differences).
 #: MuJoCo is gymnasium's ``<Task>-v5`` in both.
 TESTBEDS = ("twin", "pybullet-gym")
+#: The two sides of a testbed a study declares itself (:class:`Testbed`), ``a`` and ``b``, and its
+#: directions: ``a2b`` trains on side ``a`` and evaluates on side ``b``, ``b2a`` the reverse.
+SIDE_DIRECTIONS: Mapping[str, tuple[str, str]] = MappingProxyType({"a2b": ("a", "b"), "b2a": ("b", "a")})
+#: Relative scales a perturbed side applies to its MuJoCo model at every reset
+#: (:mod:`shaprl_ray.envs.physics`): every body's mass (and inertia), every geom's sliding friction,
+#: every joint's damping, gravity, every actuator's gear, the integrator's timestep.
+PERTURBATIONS = ("mass", "friction", "gear", "damping", "gravity", "timestep")
 #: ``fixed``: train exactly ``train_steps``, evaluate in fresh seeded environments; ``paper``: the
 #: paper script's training and evaluation (:mod:`shaprl_ray.training.trial`).
 PROTOCOLS = ("fixed", "paper")
@@ -206,33 +221,121 @@ SB3_DEFAULTS: Mapping[str, Mapping[str, float | int | str]] = MappingProxyType(
 )
 
 
+@dataclass(frozen=True)
+class Side:
+    """One side of a testbed for one task: the environment a policy trains or is evaluated in.
+
+    :param id: a registered gymnasium id (``"Hopper-v5"``) or an entry point ``"module:Class"`` of a
+        ``gymnasium.Env`` subclass, which is registered under that name for the study
+    :param kwargs: keyword arguments of ``gymnasium.make`` (the environment's own, or
+        ``max_episode_steps``)
+    :param perturbed: relative scales of :data:`PERTURBATIONS` applied to the side's MuJoCo model at
+        every reset (``{"friction": 0.5}``); empty: the environment's own physics
+    """
+
+    id: str
+    kwargs: Mapping[str, Any] = field(default_factory=dict)
+    perturbed: Mapping[str, float] = field(default_factory=dict)
+
+    def digest(self) -> str:
+        """The first 12 hex digits of the SHA-256 of the side's kwargs and scales (sorted JSON):
+        two sides with the same id and digest make the same environment."""
+        text = json.dumps({"kwargs": dict(self.kwargs), "perturbed": dict(self.perturbed)}, sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+    def describe(self) -> str:
+        """``Hopper-v5``, with its kwargs and scales where it has any."""
+        extra = [f"{k}={v!r}" for k, v in self.kwargs.items()] + [f"{k} x{v:g}" for k, v in self.perturbed.items()]
+        return f"{self.id} ({', '.join(extra)})" if extra else self.id
+
+
+@dataclass(frozen=True)
+class Testbed:
+    """Which two environments face each other, per task: the built-in ``twin`` and ``pybullet-gym``
+    (sides ``mujoco`` and ``pybullet``, directions :data:`DIRECTIONS`) and any a study declares
+    (sides ``a`` and ``b``, directions :data:`SIDE_DIRECTIONS`).
+
+    :param name: the rows' ``testbed``
+    :param tasks: task -> side -> :class:`Side`
+    """
+
+    name: str
+    tasks: Mapping[str, Mapping[str, Side]]
+
+    @property
+    def builtin(self) -> bool:
+        return self.name in TESTBEDS
+
+    @property
+    def directions(self) -> Mapping[str, tuple[str, str]]:
+        """The testbed's transfer directions -> (source side, target side)."""
+        return DIRECTIONS if self.builtin else SIDE_DIRECTIONS
+
+    def side(self, task: str, side: str) -> Side:
+        """The environment of ``task`` on ``side``; :class:`~shaprl_ray.errors.StudyError` for a
+        task the testbed does not have."""
+        if task not in self.tasks:
+            raise StudyError(
+                f"task {task} has no environment in testbed {self.name!r}; it has: {', '.join(self.tasks)}"
+            )
+        return self.tasks[task][check_name("side", side, self.tasks[task])]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The testbed as a study file's ``[testbed]`` table: its ``name``, and a table per task."""
+        tasks = {
+            task: {
+                name: {"id": s.id, "kwargs": dict(s.kwargs), "perturbed": dict(s.perturbed)}
+                for name, s in sides.items()
+            }
+            for task, sides in self.tasks.items()
+        }
+        return {"name": self.name, **tasks}
+
+
+@functools.cache
+def builtin_testbed(name: str) -> Testbed:
+    """The built-in testbed ``name`` (:data:`TESTBEDS`) as a declaration: MuJoCo's ``<Task>-v5``
+    against the task's PyBullet environment in that testbed, for each task that has one."""
+    check_name("testbed", name, TESTBEDS)
+    return Testbed(
+        name,
+        {
+            task: {"mujoco": Side(spec.mujoco_id), "pybullet": Side(spec.pybullet_ids[name])}
+            for task, spec in SPECS.items()
+            if name in spec.pybullet_ids
+        },
+    )
+
+
+def sides_of(direction: str) -> tuple[str, str]:
+    """(source side, target side) of any direction: a built-in testbed's engines, a declared one's sides."""
+    every = {**DIRECTIONS, **SIDE_DIRECTIONS}
+    return every[check_name("direction", direction, every)]
+
+
 def engines_of(direction: str) -> tuple[str, str]:
     """(source engine, target engine) of a transfer direction (``"mj2pb"`` or ``"pb2mj"``)."""
     return DIRECTIONS[check_name("direction", direction, DIRECTIONS)]
 
 
 def env_id(task: str, engine: str, testbed: str = "twin") -> str:
-    """Gymnasium id of ``task`` in ``engine`` within ``testbed`` (the dataset's ``source_env`` and
-    ``target_env``), from the task's declaration: gymnasium's own ``Hopper-v5`` for MuJoCo in every
-    testbed; for PyBullet the project's twin ``shaprl/HopperPyBullet-v5`` or the paper's
-    ``shaprl/HopperPyBulletGym-v0``.
+    """Gymnasium id of ``task`` in ``engine`` within the built-in ``testbed`` (the dataset's
+    ``source_env`` and ``target_env``), from :func:`builtin_testbed`: gymnasium's own ``Hopper-v5``
+    for MuJoCo in every testbed; for PyBullet the project's twin ``shaprl/HopperPyBullet-v5`` or the
+    paper's ``shaprl/HopperPyBulletGym-v0``.
 
     Raises :class:`~shaprl_ray.errors.StudyError` for a task the testbed does not have.
     """
     spec = get_task(task)
-    check_name("testbed", testbed, TESTBEDS)
+    declared = builtin_testbed(testbed)
     if check_name("engine", engine, ENGINES) == "mujoco":
-        return spec.mujoco_id
-    ids = spec.pybullet_ids
-    if testbed not in ids:
-        raise StudyError(f"task {task} has no environment in testbed {testbed!r}; it has: {', '.join(ids)}")
-    return ids[testbed]
+        return spec.mujoco_id  # the same in every testbed, one without the task's PyBullet side included
+    return declared.side(task, engine).id
 
 
 def tasks_in(testbed: str) -> tuple[str, ...]:
-    """The tasks that ``testbed`` has a PyBullet environment for, in :data:`TASKS`'s order."""
-    check_name("testbed", testbed, TESTBEDS)
-    return tuple(name for name, spec in SPECS.items() if testbed in spec.pybullet_ids)
+    """The tasks that the built-in ``testbed`` has a PyBullet environment for, in :data:`TASKS`'s order."""
+    return tuple(builtin_testbed(testbed).tasks)
 
 
 def env_testbed(source_env: str, target_env: str) -> str:
@@ -241,10 +344,9 @@ def env_testbed(source_env: str, target_env: str) -> str:
     Raises :class:`~shaprl_ray.errors.StudyError` for an id no testbed makes.
     """
     for env in (source_env, target_env):
-        for spec in SPECS.values():
-            for testbed, pybullet_id in spec.pybullet_ids.items():
-                if env == pybullet_id:
-                    return testbed
+        for testbed in TESTBEDS:
+            if any(sides["pybullet"].id == env for sides in builtin_testbed(testbed).tasks.values()):
+                return testbed
     raise StudyError(f"no testbed has the environments {source_env!r} and {target_env!r}")
 
 

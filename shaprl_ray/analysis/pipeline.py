@@ -235,7 +235,9 @@ def describe_study(frame: pd.DataFrame) -> StudyDescription:
         eval_episodes=sorted({int(v) for v in frame["eval_episodes"].dropna()}),
         seeds_per_config=float(frame.groupby("config_id").size().mean()),
         versions={
-            c: sorted({str(v) for v in frame[c].dropna()}) for c in (*TRACKED_LIBRARIES, "twin_version") if c in frame
+            c: sorted({str(v) for v in frame[c].dropna()})
+            for c in (*TRACKED_LIBRARIES, "twin_version", "testbed")
+            if c in frame
         },
     )
 

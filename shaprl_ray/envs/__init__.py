@@ -30,9 +30,10 @@ from gymnasium import spaces
 
 import shaprl_ray.envs.pybullet_gym  # noqa: F401  (registers the paper's environments)
 from shaprl_ray.envs.physics import PHYSICS_PARAMETERS, scale_physics
-from shaprl_ray.errors import StudyError
+from shaprl_ray.envs.testbed import make_side
+from shaprl_ray.errors import StudyError, check_name
 from shaprl_ray.tasks import SPECS, get_task
-from shaprl_ray.vocab import TASKS, env_id
+from shaprl_ray.vocab import ENGINES, TASKS, builtin_testbed, env_id
 
 
 def base_env(env: gym.Env) -> Any:
@@ -55,7 +56,9 @@ def action_box(env: gym.Env) -> spaces.Box:
 def make_env(
     task: str, engine: str, physics: Mapping[str, float] | None = None, testbed: str = "twin", **kwargs
 ) -> gym.Env:
-    """Make ``task`` in ``engine`` of ``testbed`` with its registered defaults (the v5 task's time limit).
+    """Make ``task`` in ``engine`` of the built-in ``testbed`` with its registered defaults (the v5
+    task's time limit): its :func:`~shaprl_ray.vocab.builtin_testbed` side, made as any declared
+    side is (:func:`~shaprl_ray.envs.testbed.make_side`).
 
     :param physics: relative scales of named physics parameters (:data:`PHYSICS_PARAMETERS`),
         e.g. ``{"friction": 0.95}``; None keeps the task's own physics. The paper's PyBullet
@@ -63,17 +66,15 @@ def make_env(
     :param testbed: ``"twin"`` or ``"pybullet-gym"`` (:data:`~shaprl_ray.vocab.TESTBEDS`); MuJoCo
         is the same ``<Task>-v5`` in both
     """
-    gym_id = env_id(task, engine, testbed)
-    if engine == "pybullet" and testbed == "pybullet-gym":
-        if physics:
-            raise StudyError(f"{gym_id} has no physics scales (only the twin has them); cannot apply {dict(physics)}")
-        return gym.make(gym_id, **kwargs)
-    if engine == "pybullet" or not physics:
-        if physics:
-            kwargs["physics"] = dict(physics)
-        return gym.make(gym_id, **kwargs)
-    env = gym.make(gym_id, **kwargs)
-    scale_physics(base_env(env).model, physics)
+    get_task(task)
+    side = builtin_testbed(testbed).side(task, check_name("engine", engine, ENGINES))
+    if engine == "pybullet" and testbed == "pybullet-gym" and physics:
+        raise StudyError(f"{side.id} has no physics scales (only the twin has them); cannot apply {dict(physics)}")
+    if engine == "pybullet" and physics:
+        kwargs["physics"] = dict(physics)
+    env = make_side(side, **kwargs)
+    if engine == "mujoco" and physics:
+        scale_physics(base_env(env).model, physics)
     return env
 
 
@@ -99,4 +100,4 @@ mujoco.set_mju_user_warning(_mujoco_warning)
 _register()
 
 
-__all__ = ["PHYSICS_PARAMETERS", "TASKS", "action_box", "base_env", "get_task", "make_env"]
+__all__ = ["PHYSICS_PARAMETERS", "TASKS", "action_box", "base_env", "env_id", "get_task", "make_env", "make_side"]

@@ -73,7 +73,7 @@ import pybullet
 from gymnasium import spaces
 
 from shaprl_ray.envs.bullet import BulletModel
-from shaprl_ray.envs.physics import scale_physics
+from shaprl_ray.envs.physics import check_physics, scale_physics
 from shaprl_ray.envs.task import Kinematics, mujoco_model
 from shaprl_ray.errors import check_name
 from shaprl_ray.tasks import get_task
@@ -186,6 +186,7 @@ class PyBulletTwinEnv(gym.Env):
         self.spec_task = get_task(task)
         self.model = mujoco_model(task)
         if physics:
+            check_physics(physics)  # the twin's engine reads masses, frictions and gears only
             scale_physics(self.model, physics)
         self.bullet = twin_engine(task, self.model, substeps, hold, engine_parameters, rotor_limits)
         self.kinematics = Kinematics(self.spec_task, self.model)

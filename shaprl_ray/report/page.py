@@ -59,6 +59,9 @@ def describe_testbed(summary: Summary) -> tuple[str, str]:
     labels = summary.study.versions.get("twin_version", [])
     twins = [v for v in labels if v != NOT_A_TWIN]
     version = ", ".join(NOT_RECORDED if v == UNKNOWN else v for v in twins) or "none (no twin rows)"
+    testbeds = summary.study.versions.get("testbed", [])
+    if set(testbeds) - {"twin", "pybullet-gym"}:  # one the study declared (docs/custom-testbeds.md)
+        return f"{', '.join(testbeds)} (declared by the study where not built in)", version
     if twins and NOT_A_TWIN in labels:
         return "both, pooled with the testbed as a feature: twin and pybullet-gym", version
     if twins:

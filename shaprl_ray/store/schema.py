@@ -30,6 +30,7 @@ from shaprl_ray.vocab import (
     ERROR_KINDS,
     HYPERPARAMETERS,
     ROW_KINDS,
+    SIDE_DIRECTIONS,
     STATUSES,
     TASKS,
     TESTBEDS,
@@ -43,15 +44,34 @@ COLUMNS: tuple[tuple[str, pa.DataType, bool, str], ...] = (
     ("config_id", pa.string(), False, "id of the configuration; its seeds share it"),
     ("row_kind", pa.string(), False, "`study` for sampled trials, `validation` for trials of `shaprl validate`"),
     ("algorithm", pa.string(), False, "PPO, A2C, DDPG or SAC"),
-    ("task", pa.string(), False, "InvertedPendulum, HalfCheetah, Hopper or Walker2d"),
-    ("direction", pa.string(), False, "mj2pb (train MuJoCo, test PyBullet) or pb2mj"),
+    (
+        "task",
+        pa.string(),
+        False,
+        "a declared task (InvertedPendulum, HalfCheetah, Hopper, Walker2d...) or a declared testbed's",
+    ),
+    (
+        "direction",
+        pa.string(),
+        False,
+        "mj2pb (train MuJoCo, test PyBullet) or pb2mj; in a declared testbed a2b (train on side a) or b2a",
+    ),
     ("source_env", pa.string(), False, "gymnasium id of the training environment"),
     ("target_env", pa.string(), False, "gymnasium id of the transfer environment"),
+    (
+        "source_env_digest",
+        pa.string(),
+        True,
+        "digest of the training environment's kwargs and physics scales (12 hex of SHA-256; the same for "
+        "the same environment); null in rows written before",
+    ),
+    ("target_env_digest", pa.string(), True, "the same digest of the transfer environment"),
     (
         "testbed",
         pa.string(),
         False,
-        "`twin` (PyBullet twins of the v5 tasks) or `pybullet-gym` (the paper's PyBullet environments)",
+        "`twin` (PyBullet twins of the v5 tasks), `pybullet-gym` (the paper's PyBullet environments) or the "
+        "name of a testbed the study declared",
     ),
     (
         "backend",
@@ -163,17 +183,19 @@ ADDED_WITH_DEFAULT = {"twin_version": "1"}  # 0.1.0 trained in the first twin
 #: Columns that, where a row lacks them, take another column's value: a row without a ``budget``
 #: is its trial's final row (written before checkpoints, or by a writer that has none).
 DEFAULT_FROM = {"budget": "train_steps"}
-#: The categorical columns and their vocabulary.
+#: The categorical columns and their vocabulary. A declared testbed names its own tasks: a row of a
+#: built-in testbed (:data:`~shaprl_ray.vocab.TESTBEDS`) must name a declared task
+#: (:data:`BUILTIN_CATEGORIES`), one of a study's own testbed any task name.
 CATEGORIES = {
     "algorithm": ALGORITHMS,
-    "task": TASKS,
-    "direction": tuple(DIRECTIONS),
+    "direction": (*DIRECTIONS, *SIDE_DIRECTIONS),
     "status": STATUSES,
     "row_kind": ROW_KINDS,
     "error_kind": ERROR_KINDS,
-    "testbed": TESTBEDS,
     "backend": BACKENDS,
 }
+#: The vocabulary of the rows of a built-in testbed.
+BUILTIN_CATEGORIES = {"task": TASKS, "direction": tuple(DIRECTIONS)}
 #: Provenance prefix of rows imported from the paper's published results (made in its testbed).
 PUBLISHED_PROVENANCE = "shap-rlrobo"
 #: The error of a row that shaprl-ray 0.1.0 wrote for a trial whose worker kept dying: the
@@ -275,6 +297,16 @@ def check_table(table: pa.Table, schema: pa.Schema = SCHEMA) -> None:
         bad = set(table.column(name).to_pylist()) - set(allowed) - {None}  # nulls: checked above
         if bad:
             raise DatasetError(f"column '{name}': unknown value(s) {sorted(bad)}; expected one of {list(allowed)}")
+    if "testbed" in table.column_names:
+        builtin = table.filter(pc.is_in(table.column("testbed"), pa.array(TESTBEDS)))
+        for name, allowed in BUILTIN_CATEGORIES.items():
+            if name in builtin.column_names:
+                bad = set(builtin.column(name).to_pylist()) - set(allowed) - {None}
+                if bad:
+                    raise DatasetError(
+                        f"column '{name}': unknown value(s) {sorted(bad)} in testbed "
+                        f"{'/'.join(TESTBEDS)}; expected one of {list(allowed)}"
+                    )
 
 
 def migrate(table: pa.Table) -> pa.Table:

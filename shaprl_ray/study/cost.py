@@ -46,7 +46,7 @@ from importlib import resources
 from typing import Any
 
 from shaprl_ray.study.study import Study
-from shaprl_ray.vocab import TABLE1, engines_of
+from shaprl_ray.vocab import TABLE1, sides_of
 
 #: S(theta)'s episodes per trial, in units of ``[sensitivity] episodes``: the unperturbed physics
 #: and each of the three physics parameters scaled up and down.
@@ -159,7 +159,7 @@ def trial_cost(
 
     :param at_limit: every evaluation episode at the time limit (the evaluation's upper bound)
     """
-    source, target = engines_of(direction)
+    source, target = sides_of(direction)  # a declared testbed's sides a and b have no rates: unpriced
     backend = study.backend
     train = rates["train_steps_per_cpu_s"].get(backend, {})
     train_step = _per_step(train, f"{algorithm}/{task}/{source}")
@@ -307,7 +307,7 @@ def plan_table(study: Study, here: Estimate, there: Estimate | None = None) -> s
     lines = [
         f"study {study.name}: {study.n_trials:,} trials of {study.train_steps:,} steps, {study.configs} "
         f"configuration(s) x {study.seeds} seed(s) per cell, evaluated at {budgets} steps with "
-        f"{study.eval_episodes} episode(s) per engine ({study.testbed} testbed, {study.backend})",
+        f"{study.eval_episodes} episode(s) per engine ({study.testbed_name} testbed, {study.backend})",
         "",
         f"{'algorithm':9s}  {'task':16s}  {'direction':9s}  {'trials':>7s}  {'CPU s a trial':>13s}  "
         f"{'of which eval':>13s}  {'core-hours':>10s}",

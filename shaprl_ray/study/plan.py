@@ -3,10 +3,10 @@
 A plan row is a prefix of a dataset row (same column names, :data:`~shaprl_ray.store.schema.
 PLAN_COLUMNS`): the trial's identity, its Table 1 hyperparameters (None where the algorithm has
 none) and its budgets. Its ``source_env`` and ``target_env`` are the gymnasium ids of the study's
-testbed (:func:`~shaprl_ray.vocab.env_id`), which a trial makes and records as its ``testbed``
-(:func:`~shaprl_ray.vocab.env_testbed`). Configurations of one (algorithm, task, direction) are drawn with an RNG
-seeded from the study's ``seed`` and that triple's name, so the plan is reproducible and adding a
-task does not reshuffle the others. The plan is stored next to the results by
+testbed (its declaration's sides, :class:`~shaprl_ray.vocab.Testbed`), which a trial makes and
+records with the testbed's name as its ``testbed``. Configurations of one (algorithm, task,
+direction) are drawn with an RNG seeded from the study's ``seed`` and that triple's name, so the
+plan is reproducible and adding a task does not reshuffle the others. The plan is stored next to the results by
 :class:`~shaprl_ray.store.results.ResultStore`.
 """
 
@@ -19,7 +19,7 @@ from typing import Any, TypedDict
 from shaprl_ray.common import seeded_rng
 from shaprl_ray.study import space
 from shaprl_ray.study.study import Study
-from shaprl_ray.vocab import HYPERPARAMETERS, engines_of, env_id
+from shaprl_ray.vocab import HYPERPARAMETERS, Testbed, builtin_testbed, sides_of
 
 
 class PlanRow(TypedDict):
@@ -71,7 +71,7 @@ def build_plan(study: Study, row_kind: str = "study") -> list[PlanRow]:
                                 study.train_steps,
                                 study.eval_episodes,
                                 row_kind,
-                                testbed=study.testbed,
+                                testbed=study.declared_testbed,
                                 config_id=f"{algorithm}-{task}-{direction}-c{c:03d}",
                                 trial_suffix=f"s{s}",
                             )
@@ -89,16 +89,18 @@ def plan_row(
     train_steps: int,
     eval_episodes: int,
     row_kind: str = "study",
-    testbed: str = "twin",
+    testbed: str | Testbed = "twin",
     config_id: str | None = None,
     trial_suffix: str | None = None,
 ) -> PlanRow:
     """One plan row; checks ``config`` against Table 1 (``shaprl validate`` builds its rows here too).
 
-    :param testbed: whose PyBullet environments the ids name (:data:`~shaprl_ray.vocab.TESTBEDS`)
+    :param testbed: whose environments the ids name: a built-in testbed's name
+        (:data:`~shaprl_ray.vocab.TESTBEDS`) or a declaration
     """
     space.validate_config(algorithm, config)
-    source, target = engines_of(direction)
+    declared = testbed if isinstance(testbed, Testbed) else builtin_testbed(testbed)
+    source, target = sides_of(direction)
     config_id = config_id or f"{algorithm}-{task}-{direction}-{uuid.uuid4().hex[:8]}"
     hyperparameters = {name: config.get(name) for name in HYPERPARAMETERS}
     return PlanRow(
@@ -109,8 +111,8 @@ def plan_row(
         algorithm=algorithm,
         task=task,
         direction=direction,
-        source_env=env_id(task, source, testbed),
-        target_env=env_id(task, target, testbed),
+        source_env=declared.side(task, source).id,
+        target_env=declared.side(task, target).id,
         seed=int(seed),
         train_steps=int(train_steps),
         eval_episodes=int(eval_episodes),

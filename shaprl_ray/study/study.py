@@ -26,7 +26,20 @@ import yaml
 
 from shaprl_ray.errors import StudyError, did_you_mean
 from shaprl_ray.study import space
-from shaprl_ray.vocab import ALGORITHMS, BACKENDS, DIRECTIONS, PROTOCOLS, TABLE1, TASKS, TESTBEDS, Range, tasks_in
+from shaprl_ray.vocab import (
+    ALGORITHMS,
+    BACKENDS,
+    PERTURBATIONS,
+    PROTOCOLS,
+    SIDE_DIRECTIONS,
+    TABLE1,
+    TASKS,
+    TESTBEDS,
+    Range,
+    Side,
+    Testbed,
+    builtin_testbed,
+)
 
 PRESETS = ("paper", "paper-original", "small", "smoke", "laptop", "twin-pilot")
 #: A study file with every key, each explained in a comment.
@@ -89,10 +102,12 @@ class Study:
     """Tasks: InvertedPendulum, HalfCheetah, Hopper, Walker2d."""
     directions: tuple[str, ...]
     """Transfer directions: mj2pb (train MuJoCo, test PyBullet), pb2mj."""
-    testbed: str
-    """Which PyBullet environments face MuJoCo's v5 tasks: ``twin`` (the project's twins: the gap
-    is the engines') or ``pybullet-gym`` (the paper's own environments: the gap mixes the engines
-    with task differences). :data:`~shaprl_ray.vocab.TESTBEDS`."""
+    testbed: str | Testbed
+    """Which environments face each other: a built-in testbed's name, ``twin`` (the project's
+    PyBullet twins against MuJoCo's v5 tasks: the gap is the engines') or ``pybullet-gym`` (the
+    paper's own PyBullet environments: the gap mixes the engines with task differences), or a
+    ``[testbed]`` table that declares, per task, the environment of side ``a`` and side ``b``
+    (:class:`~shaprl_ray.vocab.Testbed`; docs/custom-testbeds.md)."""
     protocol: str
     """How a trial trains and evaluates: ``fixed`` (exactly ``train_steps``, evaluation in fresh
     seeded environments) or ``paper`` (the paper script's evaluation callback and early stop, the
@@ -128,6 +143,16 @@ class Study:
     """Physics sensitivity S(theta) of every policy (``[sensitivity]``)."""
 
     @property
+    def declared_testbed(self) -> Testbed:
+        """The testbed as a declaration, a built-in one's included (:func:`~shaprl_ray.vocab.builtin_testbed`)."""
+        return self.testbed if isinstance(self.testbed, Testbed) else builtin_testbed(self.testbed)
+
+    @property
+    def testbed_name(self) -> str:
+        """The rows' ``testbed``."""
+        return self.declared_testbed.name
+
+    @property
     def budgets(self) -> tuple[int, ...]:
         """The training steps at which each trial is evaluated (a dataset row each), the last ``train_steps``."""
         return resolve_checkpoints(self.checkpoints, self.train_steps)
@@ -145,6 +170,8 @@ class Study:
         data = asdict(self)
         for key in ("algorithms", "tasks", "directions", "checkpoints"):
             data[key] = list(data[key])
+        if isinstance(self.testbed, Testbed):
+            data["testbed"] = self.testbed.to_dict()
         return data
 
     def to_toml(self) -> str:
@@ -180,6 +207,12 @@ def parse_study(data: Mapping[str, Any], default_name: str = "study", source: st
         base = _merge(base, _preset(preset))
     base["name"] = default_name  # a study is named after its file unless it says otherwise
     merged = _merge(base, data)
+    if isinstance(merged.get("testbed"), Mapping):
+        # A declared testbed brings its own tasks and sides: every one of them unless the study names some.
+        if "tasks" not in data:
+            merged["tasks"] = [k for k in merged["testbed"] if k != "name"]
+        if "directions" not in data:
+            merged["directions"] = list(SIDE_DIRECTIONS)
     named = "checkpoints" in data or (preset is not None and "checkpoints" in _preset(preset))
     if merged.get("protocol") == "paper" and not named:
         # The paper's script evaluates on its own schedule: the fixed protocol's default checkpoints
@@ -231,12 +264,14 @@ def _validate(d: dict[str, Any]) -> Study:
         raise StudyError(f"{unknown[0]}: unknown key{hint}; study keys are {', '.join(sorted(known | {'preset'}))}")
     if not isinstance(d["name"], str) or not d["name"] or "/" in d["name"]:
         raise StudyError(f"name: expected a non-empty string without '/', got {d['name']!r}")
+    testbed = _testbed(d["testbed"])
+    declared = testbed if isinstance(testbed, Testbed) else builtin_testbed(testbed)
     study = Study(
         name=d["name"],
         algorithms=_names("algorithms", d["algorithms"], ALGORITHMS),
-        tasks=_names("tasks", d["tasks"], TASKS),
-        directions=_names("directions", d["directions"], DIRECTIONS),
-        testbed=_choice("testbed", d["testbed"], TESTBEDS),
+        tasks=_names("tasks", d["tasks"], declared.tasks if isinstance(testbed, Testbed) else TASKS),
+        directions=_names("directions", d["directions"], declared.directions),
+        testbed=testbed,
         protocol=_choice("protocol", d["protocol"], PROTOCOLS),
         backend=_backend(d["backend"]),
         configs=_integer("configs", d["configs"], 1),
@@ -252,16 +287,24 @@ def _validate(d: dict[str, Any]) -> Study:
         sb3=_per_algorithm("sb3", d["sb3"]),
         sensitivity=_sensitivity(d["sensitivity"]),
     )
-    absent = [task for task in study.tasks if task not in tasks_in(study.testbed)]
+    absent = [task for task in study.tasks if task not in declared.tasks]
     if absent:
         raise StudyError(
-            f"tasks: testbed {study.testbed} has no environment for {', '.join(absent)}; "
-            f"its tasks are {', '.join(tasks_in(study.testbed))}"
+            f"tasks: testbed {declared.name} has no environment for {', '.join(absent)}; "
+            f"its tasks are {', '.join(declared.tasks)}"
         )
     if study.sensitivity.enabled and study.testbed == "pybullet-gym" and "pb2mj" in study.directions:
         raise StudyError(
             "sensitivity.enabled: S(theta) perturbs the source engine's physics, and the paper's PyBullet "
             "environments (testbed pybullet-gym, direction pb2mj) have no physics scales"
+        )
+    if isinstance(testbed, Testbed) and study.sensitivity.enabled:
+        raise StudyError(
+            "sensitivity.enabled: S(theta) perturbs a built-in testbed's engines; a declared testbed has none"
+        )
+    if isinstance(testbed, Testbed) and study.protocol == "paper":
+        raise StudyError(
+            "protocol: the paper protocol runs the paper's own environments; a declared testbed takes fixed"
         )
     if study.protocol == "paper" and study.budgets != (study.train_steps,):
         raise StudyError(
@@ -283,6 +326,52 @@ def _table_keys(key: str, value: Any, table: type) -> dict[str, Any]:
     if unknown:
         raise StudyError(f"{key}.{unknown[0]}: unknown key{did_you_mean(unknown[0], valid)}; valid: {', '.join(valid)}")
     return {**asdict(table()), **value}
+
+
+def _testbed(value: Any) -> str | Testbed:
+    """A built-in testbed's name, or a ``[testbed]`` table: ``name`` and, per task, sides ``a`` and ``b``."""
+    if not isinstance(value, Mapping):
+        return _choice("testbed", value, TESTBEDS)
+    name = value.get("name")
+    if not isinstance(name, str) or not name or "/" in name or name in TESTBEDS:
+        raise StudyError(f"testbed.name: expected a new testbed's name (not {', '.join(TESTBEDS)}), got {name!r}")
+    tasks = {task: sides for task, sides in value.items() if task != "name"}
+    if not tasks:
+        raise StudyError(f"testbed: {name} declares no task; add [testbed.<Task>] with a and b")
+    declared = {}
+    for task, sides in tasks.items():
+        if not isinstance(sides, Mapping) or set(sides) != {"a", "b"}:
+            raise StudyError(f"testbed.{task}: expected a table with the two sides a and b, got {sides!r}")
+        declared[task] = {side: _side(f"testbed.{task}.{side}", sides[side]) for side in ("a", "b")}
+    return Testbed(name, declared)
+
+
+def _side(where: str, value: Any) -> Side:
+    """One side: a gymnasium id (or ``"module:Class"``), or a table of ``id``, ``kwargs`` and ``perturbed``."""
+    if isinstance(value, str):
+        value = {"id": value}
+    valid = ("id", "kwargs", "perturbed")
+    if not isinstance(value, Mapping) or not isinstance(value.get("id"), str) or not value["id"]:
+        raise StudyError(f"{where}: expected a gymnasium id or a table with id (and kwargs, perturbed), got {value!r}")
+    unknown = sorted(set(value) - set(valid))
+    if unknown:
+        raise StudyError(
+            f"{where}.{unknown[0]}: unknown key{did_you_mean(unknown[0], valid)}; valid: {', '.join(valid)}"
+        )
+    kwargs, perturbed = value.get("kwargs", {}), value.get("perturbed", {})
+    if not isinstance(kwargs, Mapping):
+        raise StudyError(f"{where}.kwargs: expected a table of gymnasium.make arguments, got {kwargs!r}")
+    if not isinstance(perturbed, Mapping):
+        raise StudyError(f"{where}.perturbed: expected a table of physics scales, got {perturbed!r}")
+    for key, scale in perturbed.items():
+        if key not in PERTURBATIONS:
+            hint = did_you_mean(key, PERTURBATIONS)
+            raise StudyError(
+                f"{where}.perturbed.{key}: no such physics parameter{hint}; valid: {', '.join(PERTURBATIONS)}"
+            )
+        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not (math.isfinite(scale) and scale > 0):
+            raise StudyError(f"{where}.perturbed.{key}: a scale must be a positive number, got {scale!r}")
+    return Side(value["id"], dict(kwargs), {key: float(scale) for key, scale in perturbed.items()})
 
 
 def _sensitivity(value: Any) -> SensitivityOptions:

@@ -39,6 +39,7 @@ import ray
 from ray import tune
 
 from shaprl_ray.common import TRACKED_LIBRARIES
+from shaprl_ray.envs.testbed import check_testbed
 from shaprl_ray.errors import StudyError
 from shaprl_ray.store.results import ResultStore
 from shaprl_ray.study.cost import estimate
@@ -57,6 +58,7 @@ from shaprl_ray.training.failures import RecordLostTrials, attempts_cap_message
 from shaprl_ray.training.lease import hold_folder
 from shaprl_ray.training.progress import Progress
 from shaprl_ray.training.trial import PROVENANCE, run_trial
+from shaprl_ray.vocab import Testbed
 
 logger = logging.getLogger(__name__)
 
@@ -85,6 +87,9 @@ class TrialOptions:
     """Training steps before the end at which each trial also evaluates its policy (a row each)."""
     backend: str = "sb3"
     """Whose learners train (the study's ``backend``)."""
+    testbed: Testbed | None = None
+    """The environments each trial trains and evaluates in (the study's testbed, declared); None:
+    the built-in testbed the plan row's ids belong to."""
 
     @classmethod
     def of(cls, study: Study) -> TrialOptions:
@@ -97,6 +102,7 @@ class TrialOptions:
             protocol=study.protocol,
             checkpoints=study.budgets[:-1],
             backend=study.backend,
+            testbed=study.declared_testbed,
         )
 
 
@@ -208,6 +214,7 @@ def _train(
             protocol=options.protocol,
             checkpoints=options.checkpoints,
             backend=options.backend,
+            testbed=options.testbed,
         )
         for r in rows:
             r.update(node, attempts=attempts)
@@ -246,7 +253,9 @@ def run_plan(
     check_backend(trials.backend, trials.sb3)
     store = ResultStore(out)
     refuse_client_mode(run.address, store.location)
-    plan = {row["trial_id"]: row for row in rows}
+    # A lost trial's row names its testbed, which a declared testbed's ids cannot tell.
+    named = {"testbed": trials.testbed.name} if trials.testbed is not None else {}
+    plan = {row["trial_id"]: {**row, **named} for row in rows}
     started = connect_ray(run.address, quiet=run.progress == "bar")
     # Without the auto loggers Tune finds no result.json per trial and says so for every trial.
     logging.getLogger("ray.tune.analysis.experiment_analysis").setLevel(logging.ERROR)
@@ -400,6 +409,10 @@ def sweep(
     """
     start = time.perf_counter()
     check_backend(study.backend, study.sb3)
+    if not study.declared_testbed.builtin:
+        # The built-in pybullet-gym testbed differs from MuJoCo's on purpose (the paper's environments,
+        # envs/pybullet_gym/differences.py); a declared one must match its two sides.
+        check_testbed(study.declared_testbed, study.tasks)
     store = ResultStore(out)
     refuse_client_mode(run.address, store.location)
     run = replace(run, retries=study.retries, name=study.name)
@@ -428,7 +441,12 @@ def sweep(
                 if attempts.get(trial_id, 0) < cap:
                     todo.append(row)
                 elif trial_id not in have:  # it kept being cut off (a driver killed each time)
-                    lost = {**row, "provenance": PROVENANCE, "attempts": attempts[trial_id]}
+                    lost = {
+                        **row,
+                        "provenance": PROVENANCE,
+                        "attempts": attempts[trial_id],
+                        "testbed": study.testbed_name,
+                    }
                     store.write_lost_row(lost, attempts_cap_message(cap), "attempts")
             done = len(rows) - len(todo)
             forecast = estimate(study, trials=todo) if todo else None

@@ -19,9 +19,10 @@ inside Tune trials, and it can be run alone::
     from shaprl_ray.training.trial import run_trial
     *curve, final = run_trial(build_plan(load_study("smoke"))[0], checkpoints=(64, 128, 192))
 
-The environments are those of the plan row's testbed (its ``source_env`` and ``target_env``),
-which the row records as ``testbed``. Two protocols (:data:`~shaprl_ray.vocab.PROTOCOLS`, the
-study's ``protocol``):
+The environments are those of the plan row's testbed (its ``source_env`` and ``target_env``): a
+built-in one's, or the sides of the study's declared testbed (``testbed``, with their kwargs and
+physics scales); the row records the testbed's name as ``testbed`` and each side's digest. Two
+protocols (:data:`~shaprl_ray.vocab.PROTOCOLS`, the study's ``protocol``):
 
 - ``fixed``: train exactly ``train_steps`` steps, then evaluate in a fresh environment of each
   engine seeded with the trial's seed.
@@ -54,13 +55,22 @@ from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from shaprl_ray.common import library_versions
-from shaprl_ray.envs import make_env
+from shaprl_ray.envs import make_env, make_side
 from shaprl_ray.envs.twin import TWIN_VERSION
 from shaprl_ray.store.schema import failed_row
 from shaprl_ray.study.study import SensitivityOptions
 from shaprl_ray.training.backends import agent_class, backend_versions, configure_jax, nonfinite_parameter
 from shaprl_ray.training.policy_sensitivity import policy_sensitivity
-from shaprl_ray.vocab import BACKENDS, PROTOCOLS, applicable, engines_of, env_testbed
+from shaprl_ray.vocab import (
+    BACKENDS,
+    PROTOCOLS,
+    Testbed,
+    applicable,
+    builtin_testbed,
+    engines_of,
+    env_testbed,
+    sides_of,
+)
 
 PROVENANCE = "shaprl-ray"
 
@@ -75,6 +85,7 @@ def run_trial(
     protocol: str = "fixed",
     checkpoints: Sequence[int] = (),
     backend: str = "sb3",
+    testbed: Testbed | None = None,
 ) -> list[dict[str, Any]]:
     """Train and evaluate the trial of ``plan_row``; return its dataset rows, the final one last.
 
@@ -90,6 +101,7 @@ def run_trial(
         (``fixed`` protocol only): a row each, before the final row
     :param backend: whose learners train: ``"sb3"`` or ``"sbx"`` (:data:`~shaprl_ray.vocab.BACKENDS`);
         SBX's get ``threads`` XLA threads and ``device``, their JIT compilation inside the trial's time
+    :param testbed: the study's declared testbed; None: the built-in one the row's ids belong to
     """
     start, cpu_start = time.perf_counter(), time.process_time()
     if protocol not in PROTOCOLS:
@@ -99,16 +111,19 @@ def run_trial(
         raise ValueError(f"checkpoints need the fixed protocol, not {protocol!r}")
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; expected one of {', '.join(BACKENDS)}")
-    testbed = env_testbed(plan_row["source_env"], plan_row["target_env"])
+    testbed = testbed or builtin_testbed(env_testbed(plan_row["source_env"], plan_row["target_env"]))
+    source, target = (testbed.side(plan_row["task"], side) for side in sides_of(plan_row["direction"]))
     row: dict[str, Any] = {
         **plan_row,
         "budget": int(plan_row["train_steps"]),
-        "testbed": testbed,
+        "testbed": testbed.name,
+        "source_env_digest": source.digest(),
+        "target_env_digest": target.digest(),
         "status": "ok",
         "error": None,
         "provenance": PROVENANCE,
         # Every direction of the twin testbed trains or evaluates in the twin; the paper's uses none.
-        "twin_version": TWIN_VERSION if testbed == "twin" else None,
+        "twin_version": TWIN_VERSION if testbed.name == "twin" else None,
         **library_versions(),
         **backend_versions(backend),
     }
@@ -121,14 +136,14 @@ def run_trial(
             raise RuntimeError(f"torch runs {torch.get_num_threads()} threads, wanted {threads}")
         if backend == "sbx":
             configure_jax(threads, device)
-        model = build_agent(row, sb3 or {}, device, envs)
+        model = build_agent(row, sb3 or {}, device, envs, testbed)
         if protocol == "paper":
             train_paper(model, row, envs[0])
             evaluate_paper(model, row, envs)
         else:
             clock = Clock(start, cpu_start)
-            train(model, row, CheckpointEvaluation(early, row, curve, clock))
-            evaluate(model, row)
+            train(model, row, CheckpointEvaluation(early, row, curve, clock, testbed))
+            evaluate(model, row, testbed)
         if sensitivity is not None:
             measure_sensitivity(model, row, sensitivity)
         if model_dir is not None:
@@ -165,11 +180,20 @@ class CheckpointEvaluation(BaseCallback):
     :param row: the trial's row so far (identity, hyperparameters, versions)
     :param rows: where the checkpoints' rows are appended
     :param clock: the trial's start
+    :param testbed: the trial's testbed (None: the row's built-in one)
     """
 
-    def __init__(self, checkpoints: Sequence[int], row: Mapping[str, Any], rows: list[dict[str, Any]], clock: Clock):
+    def __init__(
+        self,
+        checkpoints: Sequence[int],
+        row: Mapping[str, Any],
+        rows: list[dict[str, Any]],
+        clock: Clock,
+        testbed: Testbed | None = None,
+    ):
         super().__init__(verbose=0)
         self.pending, self.row, self.rows, self.clock = list(checkpoints), row, rows, clock
+        self.testbed = testbed
         self.evaluating_s = 0.0
         """Wall seconds spent in checkpoint evaluations so far (not training)."""
         self.train_start = 0.0
@@ -184,19 +208,20 @@ class CheckpointEvaluation(BaseCallback):
             training_s = began - self.train_start - self.evaluating_s
             row = {**self.row, "budget": budget, "steps_per_s": self.num_timesteps / max(training_s, 1e-9)}
             _check_finite(self.model)
-            evaluate(self.model, row)
+            evaluate(self.model, row, self.testbed)
             self.evaluating_s += time.perf_counter() - began
             row["wall_s"], row["cpu_s"] = self.clock.since()
             self.rows.append(row)
         return True
 
 
-def build_agent(row: Mapping[str, Any], sb3: Mapping[str, Any], device: str, envs: list[VecEnv]) -> BaseAlgorithm:
+def build_agent(
+    row: Mapping[str, Any], sb3: Mapping[str, Any], device: str, envs: list[VecEnv], testbed: Testbed | None = None
+) -> BaseAlgorithm:
     """Stage 1: MlpPolicy in the source engine, SB3's defaults, Table 1's values, the study's overrides,
     from the row's backend's library."""
-    algorithm, task = row["algorithm"], row["task"]
-    source, _ = engines_of(row["direction"])
-    train_env = _vec_env(task, source, row["testbed"])
+    algorithm = row["algorithm"]
+    train_env = _vec_env(row, "source", testbed)
     envs.append(train_env)
     # A null Table 1 value leaves the library's default: SAC's ent_coef "auto" has no number.
     hyperparameters = {name: row[name] for name in applicable(algorithm) if row.get(name) is not None}
@@ -233,13 +258,12 @@ def _check_finite(model: BaseAlgorithm) -> None:
         raise FloatingPointError(f"diverged: non-finite policy parameters ({bad})")
 
 
-def evaluate(model: BaseAlgorithm, row: dict[str, Any]) -> None:
+def evaluate(model: BaseAlgorithm, row: dict[str, Any], testbed: Testbed | None = None) -> None:
     """Stage 3: the deterministic policy's returns in fresh source and target environments seeded
     with the trial's seed, and the gap (at the end of training, and at each checkpoint)."""
     cpu = time.process_time()
-    source, target = engines_of(row["direction"])
-    for side, engine in (("source", source), ("target", target)):
-        eval_env = _vec_env(row["task"], engine, row["testbed"])
+    for side in ("source", "target"):
+        eval_env = _vec_env(row, side, testbed)
         try:
             eval_env.seed(int(row["seed"]))
             _record_returns(model, row, side, eval_env)
@@ -348,11 +372,14 @@ def measure_sensitivity(model: BaseAlgorithm, row: dict[str, Any], options: Sens
     row["sensitivity_json"] = s.to_json()
 
 
-def _vec_env(task: str, engine: str, testbed: str) -> DummyVecEnv:
-    """``task`` in ``engine`` of ``testbed`` as SB3's one-environment vector env, episodes recorded by a Monitor."""
+def _vec_env(row: Mapping[str, Any], role: str, testbed: Testbed | None) -> DummyVecEnv:
+    """The row's ``role`` (``"source"`` or ``"target"``) side of ``testbed`` (None: the row's built-in
+    one) as SB3's one-environment vector env, episodes recorded by a Monitor."""
+    testbed = testbed or builtin_testbed(row["testbed"])
+    side = testbed.side(row["task"], sides_of(row["direction"])[("source", "target").index(role)])
 
     def make() -> Monitor:
-        return Monitor(make_env(task, engine, testbed=testbed))
+        return Monitor(make_side(side))
 
     return DummyVecEnv([make])
 

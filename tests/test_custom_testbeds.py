@@ -1,0 +1,203 @@
+"""Custom testbeds: any two gymnasium environments per task, a perturbed MuJoCo side, and the
+guarantee that the built-in presets plan exactly what they planned before testbeds were declared."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import tomllib
+from pathlib import Path
+from typing import Any, cast
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import shaprl_ray.envs as envs
+from shaprl_ray.envs.physics import PHYSICS_PARAMETERS
+from shaprl_ray.envs.testbed import check_testbed, make_side, resolve
+from shaprl_ray.errors import StudyError
+from shaprl_ray.study.plan import build_plan
+from shaprl_ray.study.study import PRESETS, load_study, parse_study, resumed_study
+from shaprl_ray.vocab import Side, builtin_testbed
+from shaprl_ray.vocab import Testbed as Declared  # not a test class
+
+DATA = Path(__file__).resolve().parent / "data" / "preset-plans"
+
+
+# --- the built-in presets are unchanged -----------------------------------------------------------------
+@pytest.mark.parametrize("preset", PRESETS)
+def test_each_preset_plans_the_stored_configurations_and_seeds(preset: str) -> None:
+    """plans.json holds each preset's plan as computed before testbeds were declarations (its columns
+    then, in order): the same trials, ids, environments, hyperparameters and seeds now."""
+    stored = json.loads((DATA / "plans.json").read_text())
+    rows = build_plan(load_study(preset))
+    text = json.dumps([[row[c] for c in stored["columns"]] for row in rows], sort_keys=True)  # type: ignore[literal-required]
+    assert len(rows) == stored["plans"][preset]["trials"]
+    assert hashlib.sha256(text.encode()).hexdigest() == stored["plans"][preset]["sha256"]
+
+
+def test_a_folder_written_before_declared_testbeds_resumes_as_the_same_study() -> None:
+    """The twin pilot's folder stores this study.toml (written before): it still loads, and equals the preset."""
+    stored = (DATA / "twin-pilot.study.toml").read_text()
+    assert resumed_study(stored, load_study("twin-pilot"), "pilot") == load_study("twin-pilot")
+
+
+# --- a testbed declared in the study file ------------------------------------------------------------
+POINT_MASS = "shaprl_ray.envs.point_mass:PointMassEnv"
+PERTURBED_HOPPER = {
+    "name": "hopper-perturbed",
+    "Hopper": {"a": "Hopper-v5", "b": {"id": "Hopper-v5", "perturbed": {"friction": 0.5, "mass": 1.2}}},
+}
+
+
+def test_a_declared_testbed_brings_its_tasks_and_sides_and_survives_its_own_toml() -> None:
+    study = parse_study({"testbed": PERTURBED_HOPPER, "algorithms": ["PPO"], "configs": 2, "seeds": 1})
+    assert study.tasks == ("Hopper",) and study.directions == ("a2b", "b2a")
+    assert study.testbed_name == "hopper-perturbed"
+    b = study.declared_testbed.side("Hopper", "b")
+    assert b == Side("Hopper-v5", {}, {"friction": 0.5, "mass": 1.2}) and b.digest() != Side("Hopper-v5").digest()
+    assert parse_study(tomllib.loads(study.to_toml())) == study
+    rows = build_plan(study)
+    assert {(r["direction"], r["source_env"], r["target_env"]) for r in rows} == {
+        ("a2b", "Hopper-v5", "Hopper-v5"),
+        ("b2a", "Hopper-v5", "Hopper-v5"),
+    }
+
+
+@pytest.mark.parametrize(
+    ("testbed", "message"),
+    [
+        ({"name": "twin", "Hopper": {"a": "Hopper-v5", "b": "Hopper-v5"}}, r"testbed.name: expected a new"),
+        ({"name": "x", "Hopper": {"a": "Hopper-v5"}}, r"testbed.Hopper: expected a table with the two sides a and b"),
+        (
+            {"name": "x", "Hopper": {"a": "Hopper-v5", "b": {"id": "Hopper-v5", "perturbed": {"mass": 0}}}},
+            r"testbed.Hopper.b.perturbed.mass: a scale must be a positive number, got 0",
+        ),
+        (
+            {"name": "x", "Hopper": {"a": "Hopper-v5", "b": {"id": "Hopper-v5", "perturbed": {"frction": 0.5}}}},
+            r"testbed.Hopper.b.perturbed.frction: no such physics parameter \(did you mean 'friction'\?\)",
+        ),
+        (
+            {"name": "x", "Hopper": {"a": "Hopper-v5", "b": {"id": "Hopper-v5", "kwarg": {}}}},
+            r"testbed.Hopper.b.kwarg: unknown key \(did you mean 'kwargs'\?\)",
+        ),
+    ],
+)
+def test_a_malformed_testbed_is_refused_in_one_line_naming_the_field(testbed: dict, message: str) -> None:
+    with pytest.raises(StudyError, match=message) as caught:
+        parse_study({"testbed": testbed})
+    assert "\n" not in str(caught.value)
+
+
+def test_a_declared_testbed_refuses_protocols_and_tasks_it_cannot_run() -> None:
+    with pytest.raises(StudyError, match="tasks: unknown name 'Walker2d'; expected one of Hopper"):
+        parse_study({"testbed": PERTURBED_HOPPER, "tasks": ["Hopper", "Walker2d"]})
+    with pytest.raises(StudyError, match="directions: unknown name 'mj2pb'"):
+        parse_study({"testbed": PERTURBED_HOPPER, "directions": ["mj2pb"]})
+    with pytest.raises(StudyError, match=r"sensitivity\.enabled"):
+        parse_study({"testbed": PERTURBED_HOPPER, "sensitivity": {"enabled": True}})
+
+
+@pytest.mark.parametrize(
+    ("a", "b", "message"),
+    [
+        (
+            Side("Hopper-v5"),
+            Side("Hoper-v5"),
+            r"testbed.Hopper.b: Hoper-v5: not a registered gymnasium id .*close names: Hopper-v5",
+        ),
+        (
+            Side("Hopper-v5"),
+            Side("no_such_module:Env"),
+            r"testbed.Hopper.b: no_such_module:Env: cannot import 'no_such_module'",
+        ),
+        (
+            Side("Hopper-v5"),
+            Side("Walker2d-v5"),
+            r"testbed.Hopper: the observation_spaces differ: shape \(11,\) against \(17,\)",
+        ),
+        (
+            Side(POINT_MASS),
+            Side(POINT_MASS, {"integrator": "rk45"}),
+            r"testbed.Hopper.b: .* cannot be made: unknown integrator 'rk45'",
+        ),
+        (
+            Side("Hopper-v5"),
+            Side(POINT_MASS, perturbed={"mass": 2.0}),
+            r"testbed.Hopper.b: .*perturbed needs a MuJoCo environment",
+        ),
+        (
+            Side("Swimmer-v5"),
+            Side("Swimmer-v5", perturbed={"damping": 2.0}),  # its joints have no damping
+            r"testbed.Hopper.b: .*has no damping to scale",
+        ),
+    ],
+)
+def test_before_training_each_side_is_made_and_the_spaces_compared(a: Side, b: Side, message: str) -> None:
+    with pytest.raises(StudyError, match=message) as caught:
+        check_testbed(Declared("x", {"Hopper": {"a": a, "b": b}}), ["Hopper"])
+    assert "\n" not in str(caught.value)
+
+
+def test_the_space_check_finds_the_papers_own_task_differences() -> None:
+    """The built-in pybullet-gym testbed differs from MuJoCo's on purpose (so the check is not run
+    there); the check sees it."""
+    paper = builtin_testbed("pybullet-gym")
+    with pytest.raises(StudyError, match=r"observation_spaces differ: dtype float64 against float32"):
+        check_testbed(Declared("x", {"InvertedPendulum": paper.tasks["InvertedPendulum"]}), ["InvertedPendulum"])
+    check_testbed(builtin_testbed("twin"), ["Hopper", "Reacher"])  # the twins match MuJoCo's spaces exactly
+
+
+def test_an_entry_point_is_registered_under_its_own_name_and_both_integrators_match() -> None:
+    check_testbed(
+        Declared("x", {"PointMass": {"a": Side(POINT_MASS), "b": Side(POINT_MASS, {"integrator": "rk4"})}}),
+        ["PointMass"],
+    )
+    assert resolve(POINT_MASS).id == POINT_MASS
+    euler, rk4 = make_side(Side(POINT_MASS)), make_side(Side(POINT_MASS, {"integrator": "rk4"}))
+    np.testing.assert_array_equal(euler.reset(seed=3)[0], rk4.reset(seed=3)[0])  # one start, seeded
+    steps = [env.step(np.array([0.5, -0.5], dtype=np.float32))[0] for env in (euler, rk4)]
+    assert not np.allclose(*steps)  # the same state and action, two integrators, two next states
+
+
+# --- a perturbed MuJoCo side ------------------------------------------------------------------------
+SCALES = {"mass": 1.2, "friction": 0.5, "gear": 0.8, "damping": 1.5, "gravity": 0.9, "timestep": 1.1}
+
+
+def test_a_perturbed_side_scales_the_mujoco_model_at_every_reset_without_compounding() -> None:
+    nominal = cast(Any, gym.make("Hopper-v5").unwrapped).model
+    env = make_side(Side("Hopper-v5", perturbed=SCALES))
+    model = cast(Any, env.unwrapped).model
+    for _ in range(2):  # a second reset scales from the model's own values again
+        env.reset(seed=0)
+        np.testing.assert_allclose(model.body_mass, nominal.body_mass * 1.2)
+        np.testing.assert_allclose(model.body_inertia, nominal.body_inertia * 1.2)
+        np.testing.assert_allclose(model.geom_friction[:, 0], nominal.geom_friction[:, 0] * 0.5)
+        np.testing.assert_allclose(model.geom_friction[:, 1:], nominal.geom_friction[:, 1:])
+        np.testing.assert_allclose(model.actuator_gear[:, 0], nominal.actuator_gear[:, 0] * 0.8)
+        np.testing.assert_allclose(model.dof_damping, nominal.dof_damping * 1.5)
+        np.testing.assert_allclose(model.opt.gravity, nominal.opt.gravity * 0.9)
+        assert model.opt.timestep == pytest.approx(nominal.opt.timestep * 1.1)
+        np.testing.assert_allclose(model.body_subtreemass[0], nominal.body_subtreemass[0] * 1.2)  # mj_setConst
+    assert env.unwrapped.dt == pytest.approx(gym.make("Hopper-v5").unwrapped.dt * 1.1)  # type: ignore[attr-defined]
+
+
+def test_each_perturbation_changes_what_the_same_actions_do() -> None:
+    def after(side: Side) -> np.ndarray:
+        env = make_side(side)
+        env.reset(seed=1)
+        for _ in range(20):
+            obs, *_ = env.step(np.full(3, 0.7, dtype=np.float32))
+        return obs
+
+    plain = after(Side("Hopper-v5"))
+    np.testing.assert_array_equal(plain, after(Side("Hopper-v5")))
+    for name, scale in SCALES.items():
+        assert not np.allclose(plain, after(Side("Hopper-v5", perturbed={name: scale}))), name
+
+
+def test_a_perturbed_twin_side_is_refused_but_the_sensitivity_parameters_stay_three() -> None:
+    assert PHYSICS_PARAMETERS == ("mass", "friction", "gear")  # S(theta)'s partials: unchanged
+    with pytest.raises(ValueError, match="unknown physics parameter 'gravity'"):
+        envs.make_env("Hopper", "pybullet", physics={"gravity": 0.9})
