@@ -57,6 +57,16 @@ def paper_results() -> str:
     return re.sub(r"^(#+) ", r"#\1 ", body, flags=re.M)
 
 
+def study_file(path: str) -> Callable[[], str]:
+    """A region that is the study file at ``path`` (relative to the repository), as a TOML block."""
+
+    def region() -> str:
+        return "```toml\n" + (ROOT / path).read_text().strip("\n") + "\n```"
+
+    region.__doc__ = f"``{path}``"
+    return region
+
+
 def include(path: str) -> Callable[[], str]:
     """A region that is the file at ``path`` (relative to the repository), as its script wrote it."""
 
@@ -600,6 +610,8 @@ def size_benchmark() -> str:
 REGIONS: dict[str, Callable[[], str]] = {
     "schema": schema,
     "study-example": study_example,
+    "study-perturbed-hopper": study_file("docs/studies/perturbed-hopper.toml"),
+    "study-point-mass": study_file("docs/studies/point-mass.toml"),
     "paper-results": paper_results,
     "twin-speed": include("benchmarks/results/twins.md"),  # benchmarks/bench_twins.py
     "twin-datasheet": include("benchmarks/results/twins_datasheet.md"),  # shaprl twins

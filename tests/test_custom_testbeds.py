@@ -22,7 +22,8 @@ from shaprl_ray.study.study import PRESETS, load_study, parse_study, resumed_stu
 from shaprl_ray.vocab import Side, builtin_testbed
 from shaprl_ray.vocab import Testbed as Declared  # not a test class
 
-DATA = Path(__file__).resolve().parent / "data" / "preset-plans"
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / "tests" / "data" / "preset-plans"
 
 
 # --- the built-in presets are unchanged -----------------------------------------------------------------
@@ -201,3 +202,50 @@ def test_a_perturbed_twin_side_is_refused_but_the_sensitivity_parameters_stay_th
     assert PHYSICS_PARAMETERS == ("mass", "friction", "gear")  # S(theta)'s partials: unchanged
     with pytest.raises(ValueError, match="unknown physics parameter 'gravity'"):
         envs.make_env("Hopper", "pybullet", physics={"gravity": 0.9})
+
+
+# --- the two worked studies of docs/custom-testbeds.md, end to end at a tiny budget ---------------------
+TINY = {
+    "algorithms": ["PPO"],
+    "configs": 4,  # the fast analysis's 3 folds need 3 configurations
+    "seeds": 1,
+    "train_steps": 256,
+    "eval_episodes": 2,
+    "checkpoints": [1.0],
+    "directions": ["a2b"],
+    "space": {"PPO": {"n_steps": [128]}},
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("study_file", "ids", "testbed"),
+    [
+        ("perturbed-hopper.toml", ("Hopper-v5", "Hopper-v5"), "hopper-friction-mass"),
+        ("point-mass.toml", (POINT_MASS, POINT_MASS), "point-mass-integrators"),
+    ],
+)
+def test_a_worked_study_sweeps_analyses_and_reports_with_its_real_ids(
+    ray_local: Any, tmp_path: Path, study_file: str, ids: tuple[str, str], testbed: str
+) -> None:
+    from shaprl_ray.analysis.options import fast
+    from shaprl_ray.analysis.pipeline import run_analysis
+    from shaprl_ray.report.page import render_report
+    from shaprl_ray.store.results import read_results
+    from shaprl_ray.training.sweep import RunOptions, sweep
+
+    path = ROOT / "docs" / "studies" / study_file
+    study = parse_study({**tomllib.loads(path.read_text()), **TINY}, default_name=path.stem)
+    outcome = sweep(study, tmp_path / "out", RunOptions(progress="off"))
+    assert outcome.ok == outcome.planned == 4
+    rows = read_results(tmp_path / "out")
+    declared = study.declared_testbed.tasks[study.tasks[0]]
+    assert set(rows["testbed"]) == {testbed} and set(rows["direction"]) == {"a2b"}
+    assert (set(rows["source_env"]), set(rows["target_env"])) == ({ids[0]}, {ids[1]})
+    assert set(rows["source_env_digest"]) == {declared["a"].digest()}
+    assert set(rows["target_env_digest"]) == {declared["b"].digest()} != {declared["a"].digest()}
+    assert rows["gap"].notna().all() and rows["twin_version"].isna().all()
+    summary = run_analysis(tmp_path / "out", tmp_path / "analysis", fast())
+    assert summary.study.tasks == list(study.tasks) and summary.study.versions["testbed"] == [testbed]
+    render_report(summary, tmp_path / "analysis")
+    assert f"{testbed} (declared by the study" in (tmp_path / "analysis" / "report.html").read_text()

@@ -29,7 +29,7 @@ import mujoco
 from gymnasium import spaces
 
 import shaprl_ray.envs.pybullet_gym  # noqa: F401  (registers the paper's environments)
-from shaprl_ray.envs.physics import PHYSICS_PARAMETERS, scale_physics
+from shaprl_ray.envs.physics import PHYSICS_PARAMETERS, check_physics, scale_physics
 from shaprl_ray.envs.testbed import make_side
 from shaprl_ray.errors import StudyError, check_name
 from shaprl_ray.tasks import SPECS, get_task
@@ -68,6 +68,8 @@ def make_env(
     """
     get_task(task)
     side = builtin_testbed(testbed).side(task, check_name("engine", engine, ENGINES))
+    if physics:
+        check_physics(physics)  # both engines' parameters; a declared side may perturb more (envs/testbed.py)
     if engine == "pybullet" and testbed == "pybullet-gym" and physics:
         raise StudyError(f"{side.id} has no physics scales (only the twin has them); cannot apply {dict(physics)}")
     if engine == "pybullet" and physics:
