@@ -11,6 +11,7 @@ from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
+import pandas as pd
 import pytest
 
 import shaprl_ray.envs as envs
@@ -249,3 +250,30 @@ def test_a_worked_study_sweeps_analyses_and_reports_with_its_real_ids(
     assert summary.study.tasks == list(study.tasks) and summary.study.versions["testbed"] == [testbed]
     render_report(summary, tmp_path / "analysis")
     assert f"{testbed} (declared by the study" in (tmp_path / "analysis" / "report.html").read_text()
+
+
+def test_rows_written_before_the_digests_still_read_and_pool_with_a_declared_testbeds(tmp_path: Path) -> None:
+    """Today's schema added nullable digest columns: a file without them reads (null digests), and
+    its rows pool with a declared testbed's rows when asked, with the testbed as a feature."""
+    from synthetic_results import synthetic_rows
+
+    from shaprl_ray.analysis.pooling import pool
+    from shaprl_ray.analysis.surrogate import design_matrix, feature_set, forest_matrix
+    from shaprl_ray.errors import DatasetError
+    from shaprl_ray.store.results import read_results
+
+    old = pd.DataFrame(synthetic_rows(configs=3, seeds=1))  # the columns the rows had before
+    assert set(old["testbed"]) == {"twin"} and "source_env_digest" not in old
+    declared = old.assign(testbed="hopper-friction-mass", direction="a2b", task="Hopper")
+    (tmp_path / "d").mkdir()
+    old.to_parquet(tmp_path / "d" / "old.parquet")
+    both = pd.concat([read_results(tmp_path / "d" / "old.parquet"), declared], ignore_index=True)
+    assert both["source_env_digest"].isna().all()
+    with pytest.raises(DatasetError, match="testbed"):
+        pool(both)
+    pooled = pool(both, ["testbed"])
+    features = feature_set(pooled)
+    assert "testbed" in features.categorical and "direction" in features.categorical
+    codes = forest_matrix(design_matrix(pooled, features), features)
+    direction = codes[:, features.names.index("direction")]
+    assert set(direction) == {0.0, 1.0, 2.0}  # mj2pb, pb2mj, then a2b after them: a code, not NaN

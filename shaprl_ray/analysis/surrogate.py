@@ -84,12 +84,14 @@ def design_matrix(frame: pd.DataFrame, features: FeatureSet) -> pd.DataFrame:
 
 def _codes(X: pd.DataFrame, columns: tuple[str, ...] | list[str]) -> pd.DataFrame:
     """Categories as the paper's integer codes (PPO=0 ... SAC=3; a pooled setup key's sorted
-    values), numbers unchanged."""
-    vocab = {"algorithm": ALGORITHMS, "task": TASKS, "direction": DIRECTIONS}
+    values; a declared testbed's own tasks and directions after the vocabulary's, sorted), numbers
+    unchanged."""
+    vocab = {"algorithm": ALGORITHMS, "task": TASKS, "direction": tuple(DIRECTIONS)}
     Z = X[list(columns)].copy()
     for c in Z.columns:
         if c in vocab or c in POOL_KEYS:
-            levels = vocab.get(c) or tuple(sorted(set(Z[c].astype(str))))
+            known = vocab.get(c, ())
+            levels = (*known, *sorted(set(Z[c].astype(str)) - set(known)))
             Z[c] = Z[c].astype(str).map({v: i for i, v in enumerate(levels)}).astype(float)
     return Z
 
