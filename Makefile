@@ -1,7 +1,7 @@
 # Two commands do everything on a fresh machine: `make demo` and `make test`.
 # Each makes the virtual environment on first use, from the lock (requirements/lock-dev.txt:
 # every package at one version; requirements/compile.sh regenerates it), with the [jax] extra so
-# the JAX learners (`backend = "sbx"`) and their tests run.
+# the JAX learners (`backend = "sbx"`) and their tests run, and the [contrib] one (sb3-contrib's algorithms).
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
@@ -32,7 +32,7 @@ $(STAMP): pyproject.toml $(LOCK)
 	$(PY) -m pip install -q -c $(LOCK) '$(TORCH_REQ)' 2>/dev/null \
 	  || { echo "$(TORCH_REQ): not on pip's indexes, taking PyTorch's"; \
 	       $(PY) -m pip install -q -c $(LOCK) --extra-index-url https://download.pytorch.org/whl/$(TORCH) '$(TORCH_REQ)'; }
-	$(PY) -m pip install -q -c $(LOCK) -e '.[dev,jax]'
+	$(PY) -m pip install -q -c $(LOCK) -e '.[dev,jax,contrib]'
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Regenerate the lock files from pyproject.toml's ranges and constraints.txt's pins:
 #   requirements/lock.txt      what the package needs to run, with the [jax] extra (the JAX learners
-#                              of `backend = "sbx"`): the image's runtime stage
+#                              of `backend = "sbx"`) and the [contrib] one (sb3-contrib's algorithms):
+#                              the image's runtime stage
 #   requirements/lock-dev.txt  that plus the [dev] extra (the Makefile's venv, CI)
 # with pip-tools' pip-compile, run from a throw-away venv of requirements/tools.txt.
 #
@@ -31,9 +32,9 @@ fi
 compile=("$tools/bin/pip-compile" --quiet --allow-unsafe --strip-extras --no-emit-index-url
          --no-emit-find-links "${index[@]}" -c constraints.txt)
 export CUSTOM_COMPILE_COMMAND="requirements/compile.sh"
-"${compile[@]}" "$@" --extra jax -o requirements/lock.txt pyproject.toml requirements/pip.in
+"${compile[@]}" "$@" --extra jax --extra contrib -o requirements/lock.txt pyproject.toml requirements/pip.in
 # The dev set is resolved inside the runtime set, so the two agree on every shared package.
-"${compile[@]}" "$@" --extra jax --extra dev -c requirements/lock.txt -o requirements/lock-dev.txt pyproject.toml requirements/pip.in
+"${compile[@]}" "$@" --extra jax --extra contrib --extra dev -c requirements/lock.txt -o requirements/lock-dev.txt pyproject.toml requirements/pip.in
 sed -i 's/^torch==\([^+ ]*\)+[^ ]*/torch==\1/' requirements/lock.txt requirements/lock-dev.txt
 echo "requirements/compile.sh: $(grep -c '^[A-Za-z]' requirements/lock.txt) runtime and" \
      "$(grep -c '^[A-Za-z]' requirements/lock-dev.txt) dev pins written"

@@ -277,3 +277,98 @@ def test_rows_written_before_the_digests_still_read_and_pool_with_a_declared_tes
     codes = forest_matrix(design_matrix(pooled, features), features)
     direction = codes[:, features.names.index("direction")]
     assert set(direction) == {0.0, 1.0, 2.0}  # mj2pb, pb2mj, then a2b after them: a code, not NaN
+
+
+# --- algorithms beyond the paper's four ------------------------------------------------------------
+TD3_SPACE = {
+    "learning_rate": {"loguniform": [1e-4, 1e-2]},
+    "gamma": {"uniform": [0.9, 0.999]},
+    "tau": {"uniform": [0.001, 0.02]},
+    "buffer_size": {"choice": [1000, 10000]},
+}
+TD3_STUDY = {
+    "algorithms": ["TD3"],
+    "tasks": ["InvertedPendulum"],
+    "directions": ["mj2pb"],
+    "configs": 3,
+    "seeds": 1,
+    "train_steps": 300,
+    "eval_episodes": 2,
+    "checkpoints": [1.0],
+    "space": {"TD3": TD3_SPACE},
+    "sb3": {"TD3": {"learning_starts": 100}},
+}
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"space": {}}, r"algorithms: TD3 has no declared space; add \[space\.TD3\]"),
+        ({"algorithms": ["TD4"], "space": {}}, r"algorithms: TD4 .*is neither one of the paper's nor a class of"),
+        (
+            {"space": {"TD3": {"gamma": {"uniform": [0.9, 1.5]}}}},
+            r"space.TD3.gamma: 1.5 lies outside what TD3 accepts, \(0, 1\]",
+        ),
+        ({"space": {"TD3": {"learning_rate": {"uniform": [0.0, 0.01]}}}}, r"space.TD3.learning_rate: 0.0 lies outside"),
+        ({"space": {"TD3": {"buffer_size": {"choice": [1e4]}}}}, r"space.TD3.buffer_size: buffer_size is an integer"),
+        (
+            {"space": {"TD3": {"clip_range": {"uniform": [0.1, 0.2]}}}},
+            r"space.TD3.clip_range: not a hyperparameter of TD3",
+        ),
+        ({"space": {"TD3": {"tau": [0.001, 0.02]}}}, r"space.TD3.tau: expected one of \{ loguniform"),
+        (
+            {"space": {"TD3": {"tau": {"uniform": [0.02, 0.001]}}}},
+            r"space.TD3.tau: expected \[low, high\] with low < high",
+        ),
+        ({"backend": "sbx"}, r'algorithms: TD3 is trained by its own library\'s class; set backend = "sb3"'),
+    ],
+)
+def test_an_algorithm_beyond_the_four_needs_a_declared_space_its_constructor_accepts(
+    change: dict, message: str
+) -> None:
+    with pytest.raises(StudyError, match=message) as caught:
+        parse_study({**TD3_STUDY, **change})
+    assert "\n" not in str(caught.value)
+
+
+def test_a_declared_algorithm_is_planned_from_its_space_and_built_with_its_class_defaults_elsewhere() -> None:
+    import inspect
+
+    import sb3_contrib
+    import stable_baselines3
+
+    from shaprl_ray.study.space import algorithm_class, class_defaults
+    from shaprl_ray.training.trial import build_agent
+
+    study = parse_study(TD3_STUDY)
+    assert parse_study(tomllib.loads(study.to_toml())) == study
+    rows = build_plan(study)
+    assert rows == build_plan(study) and len(rows) == 3
+    for row in rows:
+        assert 1e-4 <= row["learning_rate"] <= 1e-2 and row["buffer_size"] in (1000, 10000)  # type: ignore[operator]
+        assert row["clip_range"] is None and row["ent_coef"] is None
+    signature = inspect.signature(stable_baselines3.TD3.__init__).parameters
+    assert class_defaults("TD3") == {h: signature[h].default for h in class_defaults("TD3")}
+    assert class_defaults("TD3")["tau"] == 0.005 and class_defaults("TQC")["ent_coef"] == "auto"
+    assert algorithm_class("TQC") is sb3_contrib.TQC and algorithm_class("CrossQ") is sb3_contrib.CrossQ
+    envs_made: list = []
+    model: Any = build_agent({**rows[0], "testbed": "twin"}, study.sb3["TD3"], "cpu", envs_made)
+    try:
+        assert isinstance(model, stable_baselines3.TD3)
+        assert (model.tau, model.gamma, model.buffer_size) == (rows[0]["tau"], rows[0]["gamma"], rows[0]["buffer_size"])
+        assert model.learning_starts == 100 and model.policy_delay == signature["policy_delay"].default
+    finally:
+        for env in envs_made:
+            env.close()
+
+
+@pytest.mark.slow
+def test_a_td3_trial_trains_and_its_row_is_a_valid_dataset_row() -> None:
+    from shaprl_ray.store.schema import validate_rows
+    from shaprl_ray.training.trial import run_trial
+
+    study = parse_study(TD3_STUDY)
+    (row,) = run_trial(build_plan(study)[0], sb3=study.sb3["TD3"])
+    assert row["status"] == "ok", row["error"]
+    assert row["algorithm"] == "TD3" and np.isfinite(row["gap"]) and row["steps_per_s"] > 0
+    assert validate_rows([row]).column("algorithm").to_pylist() == ["TD3"]

@@ -1,6 +1,6 @@
 """requirements/lock.txt and lock-dev.txt: inside pyproject.toml's ranges, closed, and installed.
 
-The locks are pip-compile's resolution of pyproject.toml with its [jax] extra, the dev lock with
+The locks are pip-compile's resolution of pyproject.toml with its [jax] and [contrib] extras, the dev lock with
 [dev] too (requirements/compile.sh). These tests fail when pyproject.toml moves and the locks do
 not (run requirements/compile.sh), when a lock misses a package that another locked package needs,
 and when the venv the tests run in (CI's, made by the Makefile) is not exactly the dev lock.
@@ -35,6 +35,10 @@ def lock_pins(path: Path) -> dict[str, str]:
     return pins
 
 
+#: Each lock and the extras it resolves.
+LOCKS_AND_EXTRAS = [(LOCK, ("jax", "contrib")), (LOCK_DEV, ("jax", "contrib", "dev"))]
+
+
 def direct_requirements(extras: tuple[str, ...]) -> list[Requirement]:
     """pyproject.toml's dependencies plus those of EXTRAS, and the locked tools (requirements/pip.in)."""
     project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
@@ -55,7 +59,9 @@ def release(version: str) -> str:
     return version.split("+", 1)[0]
 
 
-@pytest.mark.parametrize("lock, extras", [(LOCK, ("jax",)), (LOCK_DEV, ("jax", "dev"))], ids=["runtime", "dev"])
+@pytest.mark.parametrize(
+    "lock, extras", [(LOCK, ("jax", "contrib")), (LOCK_DEV, ("jax", "contrib", "dev"))], ids=["runtime", "dev"]
+)
 def test_lock_pins_every_direct_requirement_inside_its_range(lock: Path, extras: tuple[str, ...]) -> None:
     pins = lock_pins(lock)
     for requirement in direct_requirements(extras):
@@ -99,7 +105,9 @@ def _installed() -> dict[str, metadata.Distribution]:
     return dists
 
 
-@pytest.mark.parametrize("lock, extras", [(LOCK, ("jax",)), (LOCK_DEV, ("jax", "dev"))], ids=["runtime", "dev"])
+@pytest.mark.parametrize(
+    "lock, extras", [(LOCK, ("jax", "contrib")), (LOCK_DEV, ("jax", "contrib", "dev"))], ids=["runtime", "dev"]
+)
 def test_lock_is_closed_under_what_its_packages_require(lock: Path, extras: tuple[str, ...]) -> None:
     # Walk the requirements from pyproject.toml down through the installed packages' own metadata
     # (this venv is the dev lock, checked below): every package reached is locked, in range, and

@@ -66,7 +66,7 @@ def test_an_unusable_row_file_is_moved_aside_and_its_trial_counts_as_missing(tmp
 
     table = pq.read_table(tmp_path / RESULTS_DIR / "bad-vocab.parquet")
     pq.write_table(
-        table.set_column(table.schema.get_field_index("algorithm"), "algorithm", [["TD3"]]),
+        table.set_column(table.schema.get_field_index("direction"), "direction", [["mj2mj"]]),
         tmp_path / RESULTS_DIR / "bad-vocab.parquet",
     )
     with pytest.raises(DatasetError, match=r"unreadable|unknown value"):

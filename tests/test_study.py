@@ -64,7 +64,7 @@ def test_resolved_study_round_trips_through_toml():
 @pytest.mark.parametrize(
     "keys, field",
     [
-        ({"algorithms": ["PPO", "TD3"]}, "algorithms: unknown name 'TD3'"),
+        ({"algorithms": ["PPO", "TD3"]}, "algorithms: TD3 has no declared space"),
         ({"tasks": ["Ant"]}, "tasks: unknown name 'Ant'"),
         ({"directions": ["mj2mj"]}, "directions: unknown name 'mj2mj'"),
         ({"space": {"PPO": {"learning_rate": [1e-5, 1e-3]}}}, "space.PPO.learning_rate"),

@@ -24,7 +24,6 @@ import pyarrow.compute as pc
 from shaprl_ray.common import to_python
 from shaprl_ray.errors import DatasetError
 from shaprl_ray.vocab import (
-    ALGORITHMS,
     BACKENDS,
     DIRECTIONS,
     ERROR_KINDS,
@@ -43,7 +42,7 @@ COLUMNS: tuple[tuple[str, pa.DataType, bool, str], ...] = (
     ("trial_id", pa.string(), False, "unique id of the trial within the study"),
     ("config_id", pa.string(), False, "id of the configuration; its seeds share it"),
     ("row_kind", pa.string(), False, "`study` for sampled trials, `validation` for trials of `shaprl validate`"),
-    ("algorithm", pa.string(), False, "PPO, A2C, DDPG or SAC"),
+    ("algorithm", pa.string(), False, "PPO, A2C, DDPG or SAC, or another SB3 or sb3-contrib class a study declared"),
     (
         "task",
         pa.string(),
@@ -187,7 +186,6 @@ DEFAULT_FROM = {"budget": "train_steps"}
 #: built-in testbed (:data:`~shaprl_ray.vocab.TESTBEDS`) must name a declared task
 #: (:data:`BUILTIN_CATEGORIES`), one of a study's own testbed any task name.
 CATEGORIES = {
-    "algorithm": ALGORITHMS,
     "direction": (*DIRECTIONS, *SIDE_DIRECTIONS),
     "status": STATUSES,
     "row_kind": ROW_KINDS,

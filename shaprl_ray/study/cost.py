@@ -46,7 +46,7 @@ from importlib import resources
 from typing import Any
 
 from shaprl_ray.study.study import Study
-from shaprl_ray.vocab import TABLE1, sides_of
+from shaprl_ray.vocab import sides_of
 
 #: S(theta)'s episodes per trial, in units of ``[sensitivity] episodes``: the unperturbed physics
 #: and each of the three physics parameters scaled up and down.
@@ -205,8 +205,9 @@ def replay_buffer(study: Study, algorithm: str, default: int | None) -> int:
     """The largest replay buffer a trial of ``algorithm`` in ``study`` allocates, transitions (0 for
     an on-policy algorithm): Table 1's largest ``buffer_size`` where it samples it, the study's
     ``[sb3]`` override, or SB3's default (``default``, read from its signature by the benchmark)."""
-    if "buffer_size" in TABLE1[algorithm]:
-        return int(max(study.search_space(algorithm)["buffer_size"].values))
+    sampled = study.search_space(algorithm)
+    if "buffer_size" in sampled:
+        return int(sampled["buffer_size"].high)
     return int(study.sb3.get(algorithm, {}).get("buffer_size", default or 0))
 
 

@@ -19,7 +19,7 @@ from typing import Any, TypedDict
 from shaprl_ray.common import seeded_rng
 from shaprl_ray.study import space
 from shaprl_ray.study.study import Study
-from shaprl_ray.vocab import HYPERPARAMETERS, Testbed, builtin_testbed, sides_of
+from shaprl_ray.vocab import HYPERPARAMETERS, TABLE1, Range, Testbed, builtin_testbed, sides_of
 
 
 class PlanRow(TypedDict):
@@ -74,6 +74,7 @@ def build_plan(study: Study, row_kind: str = "study") -> list[PlanRow]:
                                 testbed=study.declared_testbed,
                                 config_id=f"{algorithm}-{task}-{direction}-c{c:03d}",
                                 trial_suffix=f"s{s}",
+                                ranges=None if algorithm in TABLE1 else ranges,
                             )
                         )
     return rows
@@ -92,13 +93,15 @@ def plan_row(
     testbed: str | Testbed = "twin",
     config_id: str | None = None,
     trial_suffix: str | None = None,
+    ranges: Mapping[str, Range] | None = None,
 ) -> PlanRow:
     """One plan row; checks ``config`` against Table 1 (``shaprl validate`` builds its rows here too).
 
     :param testbed: whose environments the ids name: a built-in testbed's name
         (:data:`~shaprl_ray.vocab.TESTBEDS`) or a declaration
+    :param ranges: the space a study declared for an algorithm beyond Table 1 (None: Table 1's)
     """
-    space.validate_config(algorithm, config)
+    space.validate_config(algorithm, config, ranges)
     declared = testbed if isinstance(testbed, Testbed) else builtin_testbed(testbed)
     source, target = sides_of(direction)
     config_id = config_id or f"{algorithm}-{task}-{direction}-{uuid.uuid4().hex[:8]}"

@@ -14,10 +14,18 @@ The ranges themselves are :data:`shaprl_ray.vocab.TABLE1`. A study may narrow a 
 (``[space.PPO] n_steps = [128, 512]``) but never leave Table 1: :func:`restrict` and
 :func:`validate_config` raise :class:`StudyError` naming the field. Sampling goes through Ray
 Tune's own ``Domain.sample`` with an explicit RNG, so a plan is a pure function of the study's seed.
+
+An algorithm beyond the paper's four (any class of Stable-Baselines3 or sb3-contrib, such as TD3 or
+TQC) has no Table 1: a study declares its space (:func:`declared_space`), a distribution and
+bounds for each hyperparameter, within what its constructor accepts (:data:`ACCEPTS`); the
+hyperparameters it leaves out keep the class's defaults (:func:`class_defaults`).
 """
 
 from __future__ import annotations
 
+import importlib
+import inspect
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -26,7 +34,90 @@ from ray import tune
 from ray.tune.search.sample import Domain
 
 from shaprl_ray.errors import StudyError, check_name
-from shaprl_ray.vocab import ALGORITHMS, HYPERPARAMETERS, TABLE1, Range
+from shaprl_ray.vocab import ALGORITHMS, HYPERPARAMETERS, INTEGER_HYPERPARAMETERS, TABLE1, Range
+
+#: The libraries an algorithm beyond the paper's four is looked up in, in order (sb3-contrib: the
+#: ``[contrib]`` extra).
+ALGORITHM_LIBRARIES = ("stable_baselines3", "sb3_contrib")
+#: What the SB3 constructors accept for each hyperparameter column: (lowest, highest, whether the
+#: lowest itself is refused). A declared space's bounds must lie inside.
+ACCEPTS: Mapping[str, tuple[float, float, bool]] = {
+    "learning_rate": (0.0, math.inf, True),
+    "gamma": (0.0, 1.0, True),
+    "clip_range": (0.0, math.inf, True),
+    "n_steps": (1, math.inf, False),
+    "gae_lambda": (0.0, 1.0, False),
+    "vf_coef": (0.0, math.inf, False),
+    "tau": (0.0, 1.0, True),
+    "buffer_size": (1, math.inf, False),
+    "ent_coef": (0.0, math.inf, False),
+}
+KINDS = ("loguniform", "uniform", "choice")
+
+
+def algorithm_class(name: str) -> type[Any] | None:
+    """The class called ``name`` in :data:`ALGORITHM_LIBRARIES` (the first that has it), or None."""
+    for library in ALGORITHM_LIBRARIES:
+        try:
+            module = importlib.import_module(library)
+        except ImportError:
+            continue
+        found = getattr(module, name, None)
+        if isinstance(found, type) and hasattr(found, "learn"):
+            return found
+    return None
+
+
+def class_defaults(name: str) -> dict[str, Any]:
+    """The constructor defaults of ``name``'s class (:func:`algorithm_class`) for the dataset's
+    hyperparameter columns it takes, read from its signature."""
+    cls = algorithm_class(name)
+    if cls is None:
+        raise StudyError(f"{name}: neither {' nor '.join(ALGORITHM_LIBRARIES)} has such an algorithm")
+    params = inspect.signature(cls.__init__).parameters
+    return {h: params[h].default for h in HYPERPARAMETERS if h in params}
+
+
+def declared_space(algorithm: str, table: Mapping[str, Any], field: str = "space") -> dict[str, Range]:
+    """The search space a study declares for an algorithm beyond Table 1: per hyperparameter,
+    ``{ loguniform = [low, high] }``, ``{ uniform = [low, high] }`` or ``{ choice = [values] }``.
+
+    Raises :class:`StudyError` naming the field for a hyperparameter the class's constructor does
+    not take or the dataset has no column for, a malformed distribution, or a bound outside
+    :data:`ACCEPTS`.
+    """
+    defaults = class_defaults(algorithm)
+    if not table:
+        raise StudyError(f"{field}.{algorithm}: declare at least one hyperparameter's distribution")
+    ranges = {}
+    for name, value in table.items():
+        where = f"{field}.{algorithm}.{name}"
+        if name not in defaults:
+            takes = ", ".join(defaults)
+            raise StudyError(f"{where}: not a hyperparameter of {algorithm} with a dataset column; it takes {takes}")
+        if not isinstance(value, Mapping) or len(value) != 1 or next(iter(value)) not in KINDS:
+            raise StudyError(
+                f"{where}: expected one of {{ loguniform = [low, high] }}, {{ uniform = [low, high] }}, "
+                f"{{ choice = [values] }}; got {value!r}"
+            )
+        kind, bounds = next(iter(value.items()))
+        numbers = bounds if isinstance(bounds, list) else [bounds]
+        if not numbers or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in numbers):
+            raise StudyError(f"{where}: expected numbers, got {bounds!r}")
+        if name in INTEGER_HYPERPARAMETERS and not all(isinstance(v, int) for v in numbers):
+            raise StudyError(f"{where}: {name} is an integer, got {bounds!r}")
+        low, high, open_low = ACCEPTS[name]
+        bad = [v for v in numbers if not (low < v if open_low else low <= v) or v > high]
+        if bad:
+            side = "(" if open_low else "["
+            raise StudyError(f"{where}: {bad[0]!r} lies outside what {algorithm} accepts, {side}{low:g}, {high:g}]")
+        if kind == "choice":
+            ranges[name] = Range.choice(numbers)
+        elif len(numbers) != 2 or not numbers[0] < numbers[1]:
+            raise StudyError(f"{where}: expected [low, high] with low < high, got {bounds!r}")
+        else:
+            ranges[name] = Range(kind, float(numbers[0]), float(numbers[1]))
+    return ranges
 
 
 def domain(value_range: Range) -> Domain:
@@ -68,13 +159,15 @@ def sample_table1(algorithm: str, n: int, seed: int = 0) -> list[dict[str, Any]]
     return sample(restrict(algorithm, {}), n, np.random.default_rng(seed))
 
 
-def validate_config(algorithm: str, config: Mapping[str, Any]) -> None:
-    """Raise :class:`StudyError` unless ``config`` is a point of ``algorithm``'s Table 1 space.
+def validate_config(algorithm: str, config: Mapping[str, Any], ranges: Mapping[str, Range] | None = None) -> None:
+    """Raise :class:`StudyError` unless ``config`` is a point of ``algorithm``'s Table 1 space
+    (or of ``ranges``, the space a study declared for an algorithm beyond Table 1).
 
     ``config`` must give every applicable hyperparameter inside its range (or list); the others
     may be absent or None.
     """
-    ranges = restrict(algorithm, {})
+    declared = ranges is not None
+    ranges = dict(ranges) if ranges is not None else restrict(algorithm, {})
     for name in HYPERPARAMETERS:
         value = config.get(name)
         if name not in ranges:
@@ -83,7 +176,10 @@ def validate_config(algorithm: str, config: Mapping[str, Any]) -> None:
             continue
         if value is None:
             raise StudyError(f"{name}: {algorithm} needs a value")
-        ranges[name].narrow(value, name)
+        if not declared:
+            ranges[name].narrow(value, name)
+        elif not ranges[name].contains(value):
+            raise StudyError(f"{name}: {value!r} leaves {algorithm}'s declared range {ranges[name].describe()}")
 
 
 def _as_list(values: Any, n: int) -> list[Any]:

@@ -29,6 +29,7 @@ from shaprl_ray.study import space
 from shaprl_ray.vocab import (
     ALGORITHMS,
     BACKENDS,
+    HYPERPARAMETERS,
     PERTURBATIONS,
     PROTOCOLS,
     SIDE_DIRECTIONS,
@@ -163,7 +164,10 @@ class Study:
         return len(self.algorithms) * len(self.tasks) * len(self.directions) * self.configs * self.seeds
 
     def search_space(self, algorithm: str) -> dict[str, Range]:
-        """Table 1 of ``algorithm`` as narrowed by the study's ``[space.<algorithm>]`` table."""
+        """Table 1 of ``algorithm`` as narrowed by the study's ``[space.<algorithm>]`` table, or for
+        an algorithm beyond the paper's four the space that table declares."""
+        if algorithm not in TABLE1:
+            return space.declared_space(algorithm, self.space.get(algorithm, {}))
         return space.restrict(algorithm, self.space.get(algorithm, {}))
 
     def to_dict(self) -> dict[str, Any]:
@@ -268,7 +272,7 @@ def _validate(d: dict[str, Any]) -> Study:
     declared = testbed if isinstance(testbed, Testbed) else builtin_testbed(testbed)
     study = Study(
         name=d["name"],
-        algorithms=_names("algorithms", d["algorithms"], ALGORITHMS),
+        algorithms=_algorithms(d["algorithms"], d["space"]),
         tasks=_names("tasks", d["tasks"], declared.tasks if isinstance(testbed, Testbed) else TASKS),
         directions=_names("directions", d["directions"], declared.directions),
         testbed=testbed,
@@ -311,8 +315,11 @@ def _validate(d: dict[str, Any]) -> Study:
             "checkpoints: the paper protocol evaluates on its own schedule and may stop early; "
             f"set checkpoints = [1.0] (got {list(study.checkpoints)})"
         )
-    for algorithm, narrowed in study.space.items():
-        space.restrict(algorithm, narrowed)
+    for algorithm in study.space:
+        study.search_space(algorithm)
+    beyond = [a for a in study.algorithms if a not in TABLE1]
+    if beyond and study.backend != "sb3":
+        raise StudyError(f'algorithms: {beyond[0]} is trained by its own library\'s class; set backend = "sb3"')
     for algorithm, overrides in study.sb3.items():
         _check_sb3(algorithm, overrides)
     return study
@@ -409,6 +416,24 @@ def _checkpoints(value: Any, train_steps: Any) -> tuple[int | float, ...]:
     return tuple(value)
 
 
+def _algorithms(value: Any, declared: Any) -> tuple[str, ...]:
+    """The study's algorithms: the paper's four, and any other SB3 or sb3-contrib class whose space
+    the study declares under ``[space.<ALGO>]``."""
+    own = [a for a in declared if a not in ALGORITHMS] if isinstance(declared, Mapping) else []
+    if isinstance(value, list):
+        for name in value:
+            if isinstance(name, str) and name not in ALGORITHMS and name not in own:
+                known = space.algorithm_class(name) is not None
+                why = (
+                    "has no declared space; add [space.{0}] with a distribution per hyperparameter"
+                    if known
+                    else ("is neither one of the paper's nor a class of " + " or ".join(space.ALGORITHM_LIBRARIES))
+                )
+                hint = "" if known else did_you_mean(name, ALGORITHMS)
+                raise StudyError(f"algorithms: {name}{hint} {why.format(name)} (the paper's: {', '.join(ALGORITHMS)})")
+    return _names("algorithms", value, (*ALGORITHMS, *own))
+
+
 def _names(key: str, value: Any, valid: Iterable[str]) -> tuple[str, ...]:
     valid = tuple(valid)
     if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
@@ -465,21 +490,25 @@ def _per_algorithm(key: str, value: Any) -> dict[str, dict[str, Any]]:
     if not isinstance(value, Mapping):
         raise StudyError(f"{key}: expected a table per algorithm, got {value!r}")
     for algorithm, table in value.items():
-        if algorithm not in ALGORITHMS:
+        if algorithm not in ALGORITHMS and space.algorithm_class(algorithm) is None:
             hint = did_you_mean(algorithm, ALGORITHMS)
-            raise StudyError(f"{key}.{algorithm}: unknown algorithm{hint}; expected one of {', '.join(ALGORITHMS)}")
+            libraries = " nor ".join(space.ALGORITHM_LIBRARIES)
+            raise StudyError(
+                f"{key}.{algorithm}: unknown algorithm{hint}: not one of {', '.join(ALGORITHMS)}, and neither "
+                f"{libraries} has it"
+            )
         if not isinstance(table, Mapping):
             raise StudyError(f"{key}.{algorithm}: expected a table, got {table!r}")
     return {algorithm: dict(table) for algorithm, table in value.items()}
 
 
 def _check_sb3(algorithm: str, overrides: Mapping[str, Any]) -> None:
-    import stable_baselines3  # lazy: torch is slow to import and most studies override nothing
-
-    params = inspect.signature(getattr(stable_baselines3, algorithm).__init__).parameters
+    cls = space.algorithm_class(algorithm)  # imports torch: only when a study overrides something
+    params = inspect.signature(cls.__init__).parameters if cls is not None else {}
+    sampled = TABLE1.get(algorithm, HYPERPARAMETERS)
     for key, value in overrides.items():
         where = f"sb3.{algorithm}.{key}"
-        if key in TABLE1[algorithm]:
+        if key in sampled:
             raise StudyError(
                 f"{where}: a Table 1 hyperparameter is sampled; narrow it under [space.{algorithm}] instead"
             )

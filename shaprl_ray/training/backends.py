@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from shaprl_ray.errors import StudyError
+from shaprl_ray.study.space import algorithm_class
 from shaprl_ray.vocab import BACKENDS, TABLE1
 
 #: The one line for a study with ``backend = "sbx"`` where the ``[jax]`` extra is missing.
@@ -75,12 +76,13 @@ def check_backend(backend: str, sb3: Mapping[str, Mapping[str, Any]] | None = No
 
 def agent_class(backend: str, algorithm: str) -> type[Any]:
     """The class that trains ``algorithm`` in ``backend``; SBX's imports JAX (configure it first)."""
-    if algorithm not in TABLE1:
-        raise ValueError(f"unknown algorithm {algorithm!r}")
     if backend == "sb3":
-        import stable_baselines3
-
-        return getattr(stable_baselines3, algorithm)
+        found = algorithm_class(algorithm)  # the paper's four, or any SB3 or sb3-contrib class
+        if found is None:
+            raise ValueError(f"unknown algorithm {algorithm!r}")
+        return found
+    if algorithm not in TABLE1:
+        raise ValueError(f"unknown algorithm {algorithm!r} for backend {backend!r}")
     if backend == "sbx":
         if not sbx_installed():
             raise StudyError(SBX_MISSING)

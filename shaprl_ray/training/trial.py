@@ -63,9 +63,9 @@ from shaprl_ray.training.backends import agent_class, backend_versions, configur
 from shaprl_ray.training.policy_sensitivity import policy_sensitivity
 from shaprl_ray.vocab import (
     BACKENDS,
+    HYPERPARAMETERS,
     PROTOCOLS,
     Testbed,
-    applicable,
     builtin_testbed,
     engines_of,
     env_testbed,
@@ -223,8 +223,9 @@ def build_agent(
     algorithm = row["algorithm"]
     train_env = _vec_env(row, "source", testbed)
     envs.append(train_env)
-    # A null Table 1 value leaves the library's default: SAC's ent_coef "auto" has no number.
-    hyperparameters = {name: row[name] for name in applicable(algorithm) if row.get(name) is not None}
+    # A null value leaves the library's default (SAC's ent_coef "auto" has no number); the plan holds
+    # null in every column the algorithm does not sample.
+    hyperparameters = {name: row[name] for name in HYPERPARAMETERS if row.get(name) is not None}
     kwargs = dict(sb3)
     noise_std = kwargs.pop("action_noise_std", None)
     if noise_std:
