@@ -363,12 +363,24 @@ def test_a_declared_algorithm_is_planned_from_its_space_and_built_with_its_class
 
 
 @pytest.mark.slow
-def test_a_td3_trial_trains_and_its_row_is_a_valid_dataset_row() -> None:
-    from shaprl_ray.store.schema import validate_rows
+def test_a_td3_study_trains_and_its_rows_enter_the_pooled_analysis(tmp_path: Path) -> None:
+    from synthetic_results import synthetic_rows
+
+    from shaprl_ray.analysis.options import fast
+    from shaprl_ray.analysis.pipeline import run_analysis
+    from shaprl_ray.store.results import ResultStore
     from shaprl_ray.training.trial import run_trial
 
     study = parse_study(TD3_STUDY)
-    (row,) = run_trial(build_plan(study)[0], sb3=study.sb3["TD3"])
-    assert row["status"] == "ok", row["error"]
-    assert row["algorithm"] == "TD3" and np.isfinite(row["gap"]) and row["steps_per_s"] > 0
-    assert validate_rows([row]).column("algorithm").to_pylist() == ["TD3"]
+    rows = [row for plan_row in build_plan(study) for row in run_trial(plan_row, sb3=study.sb3["TD3"])]
+    assert [r["status"] for r in rows] == ["ok"] * 3, [r["error"] for r in rows]
+    assert {r["algorithm"] for r in rows} == {"TD3"} and all(np.isfinite(r["gap"]) for r in rows)
+    # The paper's four beside them (synthetic rows at the same budgets), as a study of five would have.
+    four = synthetic_rows(configs=6, seeds=1)
+    budgets = {k: four[0].get(k) for k in ("train_steps", "eval_episodes", "twin_version", "backend")}
+    budgets["budget"] = budgets["train_steps"]
+    ResultStore(tmp_path / "d").write_rows([*four, *({**r, **budgets} for r in rows)], name="all")
+    summary = run_analysis(tmp_path / "d", tmp_path / "a", fast(scopes=("pooled",)))
+    pooled = summary.surrogate("pooled")
+    assert pooled is not None and pooled.n_rows == len(four) + 3
+    assert "algorithm" in {entry.feature for entry in summary.rankings["pooled"]}
