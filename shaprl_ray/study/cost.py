@@ -46,7 +46,7 @@ from importlib import resources
 from typing import Any
 
 from shaprl_ray.study.study import Study
-from shaprl_ray.vocab import TABLE1, engines_of
+from shaprl_ray.vocab import sides_of
 
 #: S(theta)'s episodes per trial, in units of ``[sensitivity] episodes``: the unperturbed physics
 #: and each of the three physics parameters scaled up and down.
@@ -159,7 +159,7 @@ def trial_cost(
 
     :param at_limit: every evaluation episode at the time limit (the evaluation's upper bound)
     """
-    source, target = engines_of(direction)
+    source, target = sides_of(direction)  # a declared testbed's sides a and b have no rates: unpriced
     backend = study.backend
     train = rates["train_steps_per_cpu_s"].get(backend, {})
     train_step = _per_step(train, f"{algorithm}/{task}/{source}")
@@ -205,8 +205,9 @@ def replay_buffer(study: Study, algorithm: str, default: int | None) -> int:
     """The largest replay buffer a trial of ``algorithm`` in ``study`` allocates, transitions (0 for
     an on-policy algorithm): Table 1's largest ``buffer_size`` where it samples it, the study's
     ``[sb3]`` override, or SB3's default (``default``, read from its signature by the benchmark)."""
-    if "buffer_size" in TABLE1[algorithm]:
-        return int(max(study.search_space(algorithm)["buffer_size"].values))
+    sampled = study.search_space(algorithm)
+    if "buffer_size" in sampled:
+        return int(sampled["buffer_size"].high)
     return int(study.sb3.get(algorithm, {}).get("buffer_size", default or 0))
 
 
@@ -307,7 +308,7 @@ def plan_table(study: Study, here: Estimate, there: Estimate | None = None) -> s
     lines = [
         f"study {study.name}: {study.n_trials:,} trials of {study.train_steps:,} steps, {study.configs} "
         f"configuration(s) x {study.seeds} seed(s) per cell, evaluated at {budgets} steps with "
-        f"{study.eval_episodes} episode(s) per engine ({study.testbed} testbed, {study.backend})",
+        f"{study.eval_episodes} episode(s) per engine ({study.testbed_name} testbed, {study.backend})",
         "",
         f"{'algorithm':9s}  {'task':16s}  {'direction':9s}  {'trials':>7s}  {'CPU s a trial':>13s}  "
         f"{'of which eval':>13s}  {'core-hours':>10s}",

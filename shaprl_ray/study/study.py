@@ -27,7 +27,21 @@ import yaml
 
 from shaprl_ray.errors import StudyError, did_you_mean
 from shaprl_ray.study import space
-from shaprl_ray.vocab import ALGORITHMS, BACKENDS, DIRECTIONS, PROTOCOLS, TABLE1, TASKS, TESTBEDS, Range, tasks_in
+from shaprl_ray.vocab import (
+    ALGORITHMS,
+    BACKENDS,
+    HYPERPARAMETERS,
+    PERTURBATIONS,
+    PROTOCOLS,
+    SIDE_DIRECTIONS,
+    TABLE1,
+    TASKS,
+    TESTBEDS,
+    Range,
+    Side,
+    Testbed,
+    builtin_testbed,
+)
 
 PRESETS = ("paper", "paper-original", "small", "smoke", "laptop", "twin-pilot")
 #: A study file with every key, each explained in a comment.
@@ -103,10 +117,12 @@ class Study:
     """Tasks: InvertedPendulum, HalfCheetah, Hopper, Walker2d."""
     directions: tuple[str, ...]
     """Transfer directions: mj2pb (train MuJoCo, test PyBullet), pb2mj."""
-    testbed: str
-    """Which PyBullet environments face MuJoCo's v5 tasks: ``twin`` (the project's twins: the gap
-    is the engines') or ``pybullet-gym`` (the paper's own environments: the gap mixes the engines
-    with task differences). :data:`~shaprl_ray.vocab.TESTBEDS`."""
+    testbed: str | Testbed
+    """Which environments face each other: a built-in testbed's name, ``twin`` (the project's
+    PyBullet twins against MuJoCo's v5 tasks: the gap is the engines') or ``pybullet-gym`` (the
+    paper's own PyBullet environments: the gap mixes the engines with task differences), or a
+    ``[testbed]`` table that declares, per task, the environment of side ``a`` and side ``b``
+    (:class:`~shaprl_ray.vocab.Testbed`; docs/custom-testbeds.md)."""
     protocol: str
     """How a trial trains and evaluates: ``fixed`` (exactly ``train_steps``, evaluation in fresh
     seeded environments) or ``paper`` (the paper script's evaluation callback and early stop, the
@@ -142,6 +158,16 @@ class Study:
     """Physics sensitivity S(theta) of every policy (``[sensitivity]``)."""
 
     @property
+    def declared_testbed(self) -> Testbed:
+        """The testbed as a declaration, a built-in one's included (:func:`~shaprl_ray.vocab.builtin_testbed`)."""
+        return self.testbed if isinstance(self.testbed, Testbed) else builtin_testbed(self.testbed)
+
+    @property
+    def testbed_name(self) -> str:
+        """The rows' ``testbed``."""
+        return self.declared_testbed.name
+
+    @property
     def budgets(self) -> tuple[int, ...]:
         """The training steps at which each trial is evaluated (a dataset row each), the last ``train_steps``."""
         return resolve_checkpoints(self.checkpoints, self.train_steps)
@@ -152,13 +178,18 @@ class Study:
         return len(self.algorithms) * len(self.tasks) * len(self.directions) * self.configs * self.seeds
 
     def search_space(self, algorithm: str) -> dict[str, Range]:
-        """Table 1 of ``algorithm`` as narrowed by the study's ``[space.<algorithm>]`` table."""
+        """Table 1 of ``algorithm`` as narrowed by the study's ``[space.<algorithm>]`` table, or for
+        an algorithm beyond the paper's four the space that table declares."""
+        if algorithm not in TABLE1:
+            return space.declared_space(algorithm, self.space.get(algorithm, {}))
         return space.restrict(algorithm, self.space.get(algorithm, {}))
 
     def to_dict(self) -> dict[str, Any]:
         data = asdict(self)
         for key in ("algorithms", "tasks", "directions", "checkpoints"):
             data[key] = list(data[key])
+        if isinstance(self.testbed, Testbed):
+            data["testbed"] = self.testbed.to_dict()
         return data
 
     def to_toml(self) -> str:
@@ -194,6 +225,12 @@ def parse_study(data: Mapping[str, Any], default_name: str = "study", source: st
         base = _merge(base, _preset(preset))
     base["name"] = default_name  # a study is named after its file unless it says otherwise
     merged = _merge(base, data)
+    if isinstance(merged.get("testbed"), Mapping):
+        # A declared testbed brings its own tasks and sides: every one of them unless the study names some.
+        if "tasks" not in data:
+            merged["tasks"] = [k for k in merged["testbed"] if k != "name"]
+        if "directions" not in data:
+            merged["directions"] = list(SIDE_DIRECTIONS)
     named = "checkpoints" in data or (preset is not None and "checkpoints" in _preset(preset))
     if merged.get("protocol") == "paper" and not named:
         # The paper's script evaluates on its own schedule: the fixed protocol's default checkpoints
@@ -251,12 +288,14 @@ def _validate(d: dict[str, Any]) -> Study:
         raise StudyError(f"{unknown[0]}: unknown key{hint}; study keys are {', '.join(sorted(known | {'preset'}))}")
     if not isinstance(d["name"], str) or not d["name"] or "/" in d["name"]:
         raise StudyError(f"name: expected a non-empty string without '/', got {d['name']!r}")
+    testbed = _testbed(d["testbed"])
+    declared = testbed if isinstance(testbed, Testbed) else builtin_testbed(testbed)
     study = Study(
         name=d["name"],
-        algorithms=_names("algorithms", d["algorithms"], ALGORITHMS),
-        tasks=_names("tasks", d["tasks"], TASKS),
-        directions=_names("directions", d["directions"], DIRECTIONS),
-        testbed=_choice("testbed", d["testbed"], TESTBEDS),
+        algorithms=_algorithms(d["algorithms"], d["space"]),
+        tasks=_names("tasks", d["tasks"], declared.tasks if isinstance(testbed, Testbed) else TASKS),
+        directions=_names("directions", d["directions"], declared.directions),
+        testbed=testbed,
         protocol=_choice("protocol", d["protocol"], PROTOCOLS),
         backend=_backend(d["backend"]),
         configs=_integer("configs", d["configs"], 1),
@@ -272,24 +311,35 @@ def _validate(d: dict[str, Any]) -> Study:
         sb3=_per_algorithm("sb3", d["sb3"]),
         sensitivity=_sensitivity(d["sensitivity"]),
     )
-    absent = [task for task in study.tasks if task not in tasks_in(study.testbed)]
+    absent = [task for task in study.tasks if task not in declared.tasks]
     if absent:
         raise StudyError(
-            f"tasks: testbed {study.testbed} has no environment for {', '.join(absent)}; "
-            f"its tasks are {', '.join(tasks_in(study.testbed))}"
+            f"tasks: testbed {declared.name} has no environment for {', '.join(absent)}; "
+            f"its tasks are {', '.join(declared.tasks)}"
         )
     if study.sensitivity.enabled and study.testbed == "pybullet-gym" and "pb2mj" in study.directions:
         raise StudyError(
             "sensitivity.enabled: S(theta) perturbs the source engine's physics, and the paper's PyBullet "
             "environments (testbed pybullet-gym, direction pb2mj) have no physics scales"
         )
+    if isinstance(testbed, Testbed) and study.sensitivity.enabled:
+        raise StudyError(
+            "sensitivity.enabled: S(theta) perturbs a built-in testbed's engines; a declared testbed has none"
+        )
+    if isinstance(testbed, Testbed) and study.protocol == "paper":
+        raise StudyError(
+            "protocol: the paper protocol runs the paper's own environments; a declared testbed takes fixed"
+        )
     if study.protocol == "paper" and study.budgets != (study.train_steps,):
         raise StudyError(
             "checkpoints: the paper protocol evaluates on its own schedule and may stop early; "
             f"set checkpoints = [1.0] (got {list(study.checkpoints)})"
         )
-    for algorithm, narrowed in study.space.items():
-        space.restrict(algorithm, narrowed)
+    for algorithm in study.space:
+        study.search_space(algorithm)
+    beyond = [a for a in study.algorithms if a not in TABLE1]
+    if beyond and study.backend != "sb3":
+        raise StudyError(f'algorithms: {beyond[0]} is trained by its own library\'s class; set backend = "sb3"')
     for algorithm, overrides in study.sb3.items():
         _check_sb3(algorithm, overrides)
     return study
@@ -303,6 +353,52 @@ def _table_keys(key: str, value: Any, table: type) -> dict[str, Any]:
     if unknown:
         raise StudyError(f"{key}.{unknown[0]}: unknown key{did_you_mean(unknown[0], valid)}; valid: {', '.join(valid)}")
     return {**asdict(table()), **value}
+
+
+def _testbed(value: Any) -> str | Testbed:
+    """A built-in testbed's name, or a ``[testbed]`` table: ``name`` and, per task, sides ``a`` and ``b``."""
+    if not isinstance(value, Mapping):
+        return _choice("testbed", value, TESTBEDS)
+    name = value.get("name")
+    if not isinstance(name, str) or not name or "/" in name or name in TESTBEDS:
+        raise StudyError(f"testbed.name: expected a new testbed's name (not {', '.join(TESTBEDS)}), got {name!r}")
+    tasks = {task: sides for task, sides in value.items() if task != "name"}
+    if not tasks:
+        raise StudyError(f"testbed: {name} declares no task; add [testbed.<Task>] with a and b")
+    declared = {}
+    for task, sides in tasks.items():
+        if not isinstance(sides, Mapping) or set(sides) != {"a", "b"}:
+            raise StudyError(f"testbed.{task}: expected a table with the two sides a and b, got {sides!r}")
+        declared[task] = {side: _side(f"testbed.{task}.{side}", sides[side]) for side in ("a", "b")}
+    return Testbed(name, declared)
+
+
+def _side(where: str, value: Any) -> Side:
+    """One side: a gymnasium id (or ``"module:Class"``), or a table of ``id``, ``kwargs`` and ``perturbed``."""
+    if isinstance(value, str):
+        value = {"id": value}
+    valid = ("id", "kwargs", "perturbed")
+    if not isinstance(value, Mapping) or not isinstance(value.get("id"), str) or not value["id"]:
+        raise StudyError(f"{where}: expected a gymnasium id or a table with id (and kwargs, perturbed), got {value!r}")
+    unknown = sorted(set(value) - set(valid))
+    if unknown:
+        raise StudyError(
+            f"{where}.{unknown[0]}: unknown key{did_you_mean(unknown[0], valid)}; valid: {', '.join(valid)}"
+        )
+    kwargs, perturbed = value.get("kwargs", {}), value.get("perturbed", {})
+    if not isinstance(kwargs, Mapping):
+        raise StudyError(f"{where}.kwargs: expected a table of gymnasium.make arguments, got {kwargs!r}")
+    if not isinstance(perturbed, Mapping):
+        raise StudyError(f"{where}.perturbed: expected a table of physics scales, got {perturbed!r}")
+    for key, scale in perturbed.items():
+        if key not in PERTURBATIONS:
+            hint = did_you_mean(key, PERTURBATIONS)
+            raise StudyError(
+                f"{where}.perturbed.{key}: no such physics parameter{hint}; valid: {', '.join(PERTURBATIONS)}"
+            )
+        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not (math.isfinite(scale) and scale > 0):
+            raise StudyError(f"{where}.perturbed.{key}: a scale must be a positive number, got {scale!r}")
+    return Side(value["id"], dict(kwargs), {key: float(scale) for key, scale in perturbed.items()})
 
 
 def _sensitivity(value: Any) -> SensitivityOptions:
@@ -338,6 +434,24 @@ def _checkpoints(value: Any, train_steps: Any) -> tuple[int | float, ...]:
         if any(b <= a for a, b in itertools.pairwise(steps)):
             raise StudyError(f"checkpoints: must increase, got {value!r} ({steps} steps of {train_steps})")
     return tuple(value)
+
+
+def _algorithms(value: Any, declared: Any) -> tuple[str, ...]:
+    """The study's algorithms: the paper's four, and any other SB3 or sb3-contrib class whose space
+    the study declares under ``[space.<ALGO>]``."""
+    own = [a for a in declared if a not in ALGORITHMS] if isinstance(declared, Mapping) else []
+    if isinstance(value, list):
+        for name in value:
+            if isinstance(name, str) and name not in ALGORITHMS and name not in own:
+                known = space.algorithm_class(name) is not None
+                why = (
+                    "has no declared space; add [space.{0}] with a distribution per hyperparameter"
+                    if known
+                    else ("is neither one of the paper's nor a class of " + " or ".join(space.ALGORITHM_LIBRARIES))
+                )
+                hint = "" if known else did_you_mean(name, ALGORITHMS)
+                raise StudyError(f"algorithms: {name}{hint} {why.format(name)} (the paper's: {', '.join(ALGORITHMS)})")
+    return _names("algorithms", value, (*ALGORITHMS, *own))
 
 
 def _names(key: str, value: Any, valid: Iterable[str]) -> tuple[str, ...]:
@@ -396,21 +510,25 @@ def _per_algorithm(key: str, value: Any) -> dict[str, dict[str, Any]]:
     if not isinstance(value, Mapping):
         raise StudyError(f"{key}: expected a table per algorithm, got {value!r}")
     for algorithm, table in value.items():
-        if algorithm not in ALGORITHMS:
+        if algorithm not in ALGORITHMS and space.algorithm_class(algorithm) is None:
             hint = did_you_mean(algorithm, ALGORITHMS)
-            raise StudyError(f"{key}.{algorithm}: unknown algorithm{hint}; expected one of {', '.join(ALGORITHMS)}")
+            libraries = " nor ".join(space.ALGORITHM_LIBRARIES)
+            raise StudyError(
+                f"{key}.{algorithm}: unknown algorithm{hint}: not one of {', '.join(ALGORITHMS)}, and neither "
+                f"{libraries} has it"
+            )
         if not isinstance(table, Mapping):
             raise StudyError(f"{key}.{algorithm}: expected a table, got {table!r}")
     return {algorithm: dict(table) for algorithm, table in value.items()}
 
 
 def _check_sb3(algorithm: str, overrides: Mapping[str, Any]) -> None:
-    import stable_baselines3  # lazy: torch is slow to import and most studies override nothing
-
-    params = inspect.signature(getattr(stable_baselines3, algorithm).__init__).parameters
+    cls = space.algorithm_class(algorithm)  # imports torch: only when a study overrides something
+    params = inspect.signature(cls.__init__).parameters if cls is not None else {}
+    sampled = TABLE1.get(algorithm, HYPERPARAMETERS)
     for key, value in overrides.items():
         where = f"sb3.{algorithm}.{key}"
-        if key in TABLE1[algorithm]:
+        if key in sampled:
             raise StudyError(
                 f"{where}: a Table 1 hyperparameter is sampled; narrow it under [space.{algorithm}] instead"
             )

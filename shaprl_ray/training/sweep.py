@@ -39,6 +39,7 @@ import ray
 from ray import tune
 
 from shaprl_ray.common import TRACKED_LIBRARIES
+from shaprl_ray.envs.testbed import check_testbed
 from shaprl_ray.errors import StudyError
 from shaprl_ray.store.results import ResultStore, adopt_credentials
 from shaprl_ray.store.trust import model_key
@@ -58,6 +59,7 @@ from shaprl_ray.training.failures import RecordLostTrials, attempts_cap_message
 from shaprl_ray.training.lease import hold_folder
 from shaprl_ray.training.progress import Progress
 from shaprl_ray.training.trial import PROVENANCE, run_trial
+from shaprl_ray.vocab import Testbed
 
 logger = logging.getLogger(__name__)
 
@@ -88,6 +90,9 @@ class TrialOptions:
     """Whose learners train (the study's ``backend``)."""
     model_key: bytes | None = None
     """The driver's user's model key, which seals each saved model (:mod:`~shaprl_ray.store.trust`)."""
+    testbed: Testbed | None = None
+    """The environments each trial trains and evaluates in (the study's testbed, declared); None:
+    the built-in testbed the plan row's ids belong to."""
 
     @classmethod
     def of(cls, study: Study) -> TrialOptions:
@@ -100,6 +105,7 @@ class TrialOptions:
             protocol=study.protocol,
             checkpoints=study.budgets[:-1],
             backend=study.backend,
+            testbed=study.declared_testbed,
         )
 
 
@@ -211,6 +217,7 @@ def _train(
             protocol=options.protocol,
             checkpoints=options.checkpoints,
             backend=options.backend,
+            testbed=options.testbed,
         )
         for r in rows:
             r.update(node, attempts=attempts)
@@ -252,7 +259,9 @@ def run_plan(
     refuse_client_mode(run.address, store.location)
     if trials.save_models and trials.model_key is None:
         trials = replace(trials, model_key=model_key(create=True))
-    plan = {row["trial_id"]: row for row in rows}
+    # A lost trial's row names its testbed, which a declared testbed's ids cannot tell.
+    named = {"testbed": trials.testbed.name} if trials.testbed is not None else {}
+    plan = {row["trial_id"]: {**row, **named} for row in rows}
     started = connect_ray(run.address, quiet=run.progress == "bar")
     # Without the auto loggers Tune finds no result.json per trial and says so for every trial.
     logging.getLogger("ray.tune.analysis.experiment_analysis").setLevel(logging.ERROR)
@@ -410,6 +419,10 @@ def sweep(
     """
     start = time.perf_counter()
     check_backend(study.backend, study.sb3)
+    if not study.declared_testbed.builtin:
+        # The built-in pybullet-gym testbed differs from MuJoCo's on purpose (the paper's environments,
+        # envs/pybullet_gym/differences.py); a declared one must match its two sides.
+        check_testbed(study.declared_testbed, study.tasks)
     store = ResultStore(out)
     refuse_client_mode(run.address, store.location)
     run = replace(run, retries=study.retries, name=study.name)
@@ -439,7 +452,12 @@ def sweep(
                 if attempts.get(trial_id, 0) < cap:
                     todo.append(row)
                 elif trial_id not in have:  # it kept being cut off (a driver killed each time)
-                    lost = {**row, "provenance": PROVENANCE, "attempts": attempts[trial_id]}
+                    lost = {
+                        **row,
+                        "provenance": PROVENANCE,
+                        "attempts": attempts[trial_id],
+                        "testbed": study.testbed_name,
+                    }
                     store.write_lost_row(lost, attempts_cap_message(cap), "attempts")
             done = len(rows) - len(todo)
             forecast = estimate(study, trials=todo) if todo else None
