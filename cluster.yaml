@@ -12,10 +12,10 @@
 # (a marker every node must read back) and refuses a folder some node cannot see.
 # Resubmitting the same job on the same --out resumes the study (see jobs/sweep.py).
 #
-# Before the first `ray up`: replace 000000000000 below with your AWS account id (twice) and
-# fs-00000000000000000 with your EFS file system (its mount targets admitting NFS, port 2049,
-# from the cluster's nodes), and build and push the images this file names, from the commit of
-# their tag (the image holds the locked dependencies; jobs bring the code with --working-dir):
+# Before the first `ray up`: replace 000000000000 below with your AWS account id (in every node
+# type's IamInstanceProfile) and fs-00000000000000000 with your EFS file system (its mount targets
+# admitting NFS, port 2049, from the nodes' security group: docs/cluster.md, step 3), and build
+# and push the images this file names, from the commit of their tag (the image holds the locked dependencies; jobs bring the code with --working-dir):
 #
 #   git checkout 4e97a7f2e24c
 #   docker build -f docker/Dockerfile -t ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c .

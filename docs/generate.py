@@ -11,7 +11,18 @@ A generated region is written between two markers, and only the text between the
 
 Every table of figures in the docs comes from a results file that a script in the repository
 writes (``analysis/paper_published.py``, ``benchmarks/bench_*.py``); :data:`REGIONS` names the
-source of each region. ``tests/test_docs.py`` fails when a region is stale.
+source of each region. A single figure or code constant inside a sentence is an inline value,
+read from a results file or from the code::
+
+    the driver grows <!-- value: scheduling:figures.driver_rss_growth_kib_per_trial .1f -->30.7<!-- /value --> KiB
+    runs of <!-- value: code:shaprl_ray.training.sweep.TRIALS_PER_RUN , -->20,000<!-- /value --> trials
+
+(``SOURCE FORMAT``: ``NAME:dotted.path`` in ``benchmarks/results/NAME.json``, or
+``code:module.attribute``; the format is a Python format spec, ``len``, or ``min`` for seconds as
+minutes). On the benchmark pages (:data:`FIGURE_PAGES`) a
+measured figure typed outside these (a number with a unit of time, memory, speed or a ratio) is
+an error: :func:`typed_figures` finds them. ``tests/test_docs.py`` fails on a stale region or
+value and on a typed figure.
 """
 
 from __future__ import annotations
@@ -29,11 +40,74 @@ RESULTS = ROOT / "benchmarks" / "results"
 ANALYSIS_RESULTS = ROOT / "analysis" / "results"
 DOCUMENTS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 MARKER = re.compile(r"(<!-- generated: (?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- end: (?P=name) -->)", re.S)
+VALUE = re.compile(r"(<!-- value: (?P<source>[\w.:-]+)(?: (?P<format>[^ ]+))? -->)(?P<body>[^<\n]*)(<!-- /value -->)")
+#: Pages that quote measurements, whose figures must all be generated (:func:`typed_figures`).
+FIGURE_PAGES = [ROOT / "README.md", *(ROOT / "docs" / f"{page}.md" for page in ("benchmarks", "cluster", "twins"))]
+_UNIT = r"(?:[ ]?(?:ms|s|min|h|hours?|days?|KiB|MiB|GiB|KB|MB|GB|core-hours|CPU[ -]s|trials/s|steps/s)|x|%)"
+#: A measured figure: a number and its unit (``1.57x``, not the product ``2 x 3``); one right after a
+#: comparison (a target: ``>= 1.8x``) is not.
+FIGURE = re.compile(r"(?<![\w.#/<>=≥≤-])(?<![<>=] )~?\d[\d,]*(?:\.\d+)?" + _UNIT + r"(?![\w/])")
 
 
 def _results(name: str) -> dict[str, Any] | None:
     path = RESULTS / f"{name}.json"
     return json.loads(path.read_text()) if path.is_file() else None
+
+
+def value(source: str, spec: str | None) -> str:
+    """The inline value ``source`` as ``spec``: ``NAME:dotted.path`` of a results file, or ``code:module.attribute``."""
+    import importlib
+
+    where, _, path = source.partition(":")
+    if where == "code":  # a module's attribute, or an attribute of one (a dataclass field's default)
+        parts = path.split(".")
+        for cut in range(len(parts) - 1, 0, -1):
+            try:
+                found: Any = importlib.import_module(".".join(parts[:cut]))
+                break
+            except ModuleNotFoundError:
+                continue
+        for name in parts[cut:]:
+            found = getattr(found, name)
+    else:
+        found = _results(where)
+        if found is None:
+            raise SystemExit(f"docs/generate.py: value {source!r}: no benchmarks/results/{where}.json")
+        for key in path.split("."):
+            found = found[key]
+    if spec == "len":
+        return str(len(found))
+    if spec == "min":  # seconds, as whole minutes
+        return f"{found / 60:.0f}"
+    return format(found, spec or "")
+
+
+def typed_figures(text: str) -> list[str]:
+    """The measured figures typed by hand in ``text``: outside generated regions, inline values and code."""
+
+    def blank(match: re.Match[str]) -> str:  # keeps the lines where they were
+        return "\n" * match.group().count("\n")
+
+    text = MARKER.sub(blank, VALUE.sub("", text))
+    text = re.sub(r"^```.*?^```$", blank, text, flags=re.S | re.M)
+    text = re.sub(r"`[^`\n]*`", "", text)
+    text = re.sub(r"<!--.*?-->", blank, text, flags=re.S)
+    return [
+        f"line {number}: {match.group()}"
+        for number, line in enumerate(text.splitlines(), 1)
+        for match in FIGURE.finditer(line)
+    ]
+
+
+def results_table(name: str) -> Callable[[], str]:
+    """A region that is ``benchmarks/results/NAME.json``'s table, as its benchmark wrote it."""
+
+    def region() -> str:
+        data = _results(name)
+        return data["table"] if data is not None else f"Not measured yet: `python benchmarks/bench_{name}.py`."
+
+    region.__doc__ = f"``benchmarks/results/{name}.json``'s table"
+    return region
 
 
 def schema() -> str:
@@ -108,7 +182,11 @@ def _scheduling(d: dict[str, Any]) -> list[str]:
 
 def _driver_memory(d: dict[str, Any]) -> list[str]:
     runs = sorted(d["runs"], key=lambda r: -r["chunk"])
-    cells = "; ".join(f"{r['growth_kib_per_trial']:.1f} KiB a trial in Tuner runs of {r['chunk']:,}" for r in runs)
+    cells = "; ".join(
+        f"{r['growth_kib_per_trial']:.1f} KiB a trial in Tuner runs of {r['chunk']:,} "
+        f"({r['paper_driver_mib']:,.0f} MiB projected at 9,600 trials)"
+        for r in runs
+    )
     return ["driver memory over a long sweep", "flat", cells, "`python benchmarks/bench_driver_memory.py`"]
 
 
@@ -171,6 +249,12 @@ def _core_hours(d: dict[str, Any]) -> list[str]:
         f"{e['wall_days']['16_cores']:.0f} on 16",
         "`python benchmarks/bench_core_hours.py`",
     ]
+
+
+def core_hours_summary() -> str:
+    """The ``paper`` study's core-hours per algorithm (``benchmarks/results/core_hours.json``'s summary)."""
+    data = _results("core_hours")
+    return data["summary"] if data is not None else "Not measured yet: `python benchmarks/bench_core_hours.py`."
 
 
 def _backends(d: dict[str, Any]) -> list[str]:
@@ -386,6 +470,28 @@ def presets() -> str:
         "environment (dearer), so its figure is the fixed budget's. Rates: `shaprl_ray/study/rates.json`, "
         "`python benchmarks/rates.py`.",
     ]
+    return "\n".join(lines)
+
+
+def layers() -> str:
+    """The package's layers, as ``shaprl_ray/__init__.py`` lists them, with each layer's modules from the package."""
+    import shaprl_ray
+
+    package = ROOT / "shaprl_ray"
+    listing = (shaprl_ray.__doc__ or "").split("::", 1)[1].strip("\n").splitlines()
+    lines = ["| layer | modules | what it holds |", "|---|---|---|"]
+    for entry in listing:
+        names, description = re.split(r"\s{2,}", entry.strip(), maxsplit=1)
+        cells = []
+        for name in (n.strip() for n in names.split(",")):
+            folder = package / name
+            if folder.is_dir():
+                modules = sorted(p.stem for p in folder.glob("*.py") if p.stem != "__init__")
+                modules += sorted(f"{p.name}/" for p in folder.iterdir() if (p / "__init__.py").is_file())
+                cells.append(f"`{name}/`: " + ", ".join(f"`{m}`" for m in modules))
+            else:
+                cells.append(f"`{name}.py`")
+        lines.append(f"| {names} | {'; '.join(cells)} | {description} |")
     return "\n".join(lines)
 
 
@@ -605,6 +711,12 @@ REGIONS: dict[str, Callable[[], str]] = {
     "twin-datasheet": include("benchmarks/results/twins_datasheet.md"),  # shaprl twins
     "twin-versions": include("benchmarks/results/twins_versions.md"),  # benchmarks/bench_twin_versions.py
     "benchmarks": benchmarks,
+    "overhead-table": results_table("overhead"),
+    "concurrency-table": results_table("concurrency"),
+    "scheduling-table": results_table("scheduling"),
+    "driver-memory-table": results_table("driver_memory"),
+    "core-hours-table": results_table("core_hours"),
+    "core-hours-summary": core_hours_summary,
     "analysis-breakdown": analysis_breakdown,
     "analysis-headline": analysis_headline,
     "image": image,
@@ -613,6 +725,7 @@ REGIONS: dict[str, Callable[[], str]] = {
     "reproduction": reproduction,
     "presets": presets,
     "cli": cli,
+    "layers": layers,
     "twin-cards": twin_cards,
     "cluster-cost": cluster_cost,
     "cluster-image": cluster_image,
@@ -628,8 +741,16 @@ REGIONS: dict[str, Callable[[], str]] = {
 
 
 def render(text: str) -> tuple[str, list[str]]:
-    """``text`` with every generated region rewritten, and the names of those that changed."""
+    """``text`` with every generated region and inline value rewritten, and the names of those that changed."""
     changed: list[str] = []
+
+    def replace_value(match: re.Match[str]) -> str:
+        body = value(match["source"], match["format"])
+        if body != match["body"]:
+            changed.append(f"value {match['source']}")
+        return f"{match.group(1)}{body}{match.group(5)}"
+
+    text = VALUE.sub(replace_value, text)
 
     def replace(match: re.Match[str]) -> str:
         name = match["name"]
@@ -647,17 +768,23 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--check", action="store_true", help="change nothing; exit 1 if a region is stale")
     args = parser.parse_args(argv)
-    stale = []
+    stale, typed = [], []
     for path in DOCUMENTS:
         text = path.read_text()
         new, changed = render(text)
         stale += [f"{path.relative_to(ROOT)}: {name}" for name in changed]
         if changed and not args.check:
             path.write_text(new)
+        if path in FIGURE_PAGES:
+            typed += [f"{path.relative_to(ROOT)} {where}" for where in typed_figures(text)]
+    if typed:
+        print(
+            "figures typed by hand (make each an inline value or a generated region): " + "; ".join(typed),
+            file=sys.stderr,
+        )
     if args.check and stale:
         print("stale generated regions (run `python docs/generate.py`): " + ", ".join(stale), file=sys.stderr)
-        return 1
-    return 0
+    return 1 if typed or (args.check and stale) else 0
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """Analyse a results dataset as a Ray job: the whole analysis runs in one Ray task::
 
     ray job submit --address http://HEAD:8265 --working-dir . -- \
-        python jobs/analyze.py runs/paper --out runs/paper-analysis --num-cpus 2
+        python jobs/analyze.py s3://BUCKET/paper --out s3://BUCKET/paper-analysis --num-cpus 2
 
 Same options as ``shaprl analyze`` plus ``--num-cpus`` (the CPUs the task declares; CatBoost and
 the forest use exactly that many threads, so the numbers do not depend on the node). Run directly

@@ -13,6 +13,7 @@ import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from shaprl_ray.analysis import options as analysis_options
 from shaprl_ray.analysis import sizing_options
@@ -23,7 +24,23 @@ from shaprl_ray.vocab import ALGORITHMS, ENGINES, TASKS
 PROGRESS = ("bar", "log", "off")
 
 
+class _HelpFormatter(argparse.HelpFormatter):
+    """argparse's help, with every option's default at the end of its line where its text names none
+    (a flag, which takes no value, has none to show)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        flag = action.nargs == 0
+        if flag or not action.option_strings or action.default in (None, argparse.SUPPRESS) or "default" in text:
+            return action.help
+        return f"{text} (default: %(default)s)".lstrip()
+
+
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", _HelpFormatter)
+        super().__init__(*args, **kwargs)
+
     def error(self, message: str) -> None:  # type: ignore[override]  # one line, exit 2, like every user error
         self.exit(2, f"{self.prog}: error: {message}\n")
 
@@ -213,7 +230,7 @@ def cmd_twins(args: argparse.Namespace) -> int:
 
 def _twins(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tasks", nargs="+", default=list(TASKS), metavar="TASK", help="tasks (default: every task)")
-    p.add_argument("--out", default="benchmarks/results", help="folder for twins_datasheet.json/.md")
+    p.add_argument("--out", default="runs/twins", help="folder for twins_datasheet.json/.md")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--ppo-steps", type=int, default=None, help="PPO training steps per engine (default: 100,000)")
     p.add_argument("--fast", action="store_true", help="a smoke test: a few hundred steps of everything")

@@ -10,6 +10,7 @@ valid studies. Regions between ``<!-- generated: NAME -->`` markers must equal w
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import io
 import re
@@ -274,3 +275,44 @@ def test_every_page_is_reachable_from_the_readme() -> None:
     readme = (ROOT / "README.md").read_text()
     for page in (ROOT / "docs").glob("*.md"):
         assert f"(docs/{page.name}" in readme, f"docs/{page.name} is not linked from the README"
+
+
+def test_no_measured_figure_is_typed_by_hand() -> None:
+    generate = runpy.run_path(str(ROOT / "docs" / "generate.py"))
+    for path in generate["FIGURE_PAGES"]:
+        assert generate["typed_figures"](path.read_text()) == [], f"{path.name}: a figure typed by hand"
+
+
+def test_a_planted_stale_figure_fails() -> None:
+    # The three ways a figure goes stale: typed in prose, an inline value left behind by a new
+    # measurement, a code constant quoted after the code changed.
+    generate = runpy.run_path(str(ROOT / "docs" / "generate.py"))
+    typed = "The analysis takes 45.9 s (162x a fit), ~610 MiB; the target is >= 1.8x, 2 x 3 episodes."
+    assert generate["typed_figures"](typed) == ["line 1: 45.9 s", "line 1: 162x", "line 1: ~610 MiB"]
+    measured = generate["value"]("analysis:figures.analysis_s", ".0f")
+    stale_result = f"took <!-- value: analysis:figures.analysis_s .0f -->{float(measured) + 1:.0f}<!-- /value --> s"
+    assert generate["render"](stale_result)[1] == ["value analysis:figures.analysis_s"]
+    stale_code = "runs of <!-- value: code:shaprl_ray.training.sweep.TRIALS_PER_RUN , -->1,000<!-- /value --> trials"
+    fresh, changed = generate["render"](stale_code)
+    assert changed == ["value code:shaprl_ray.training.sweep.TRIALS_PER_RUN"]
+    from shaprl_ray.training.sweep import TRIALS_PER_RUN
+
+    assert f"-->{TRIALS_PER_RUN:,}<!--" in fresh and generate["render"](fresh)[1] == []
+    assert generate["typed_figures"](stale_result) == []  # a value is not typed, whatever it holds
+
+
+def test_every_option_shows_its_default() -> None:
+    from shaprl_ray.cli import _HelpFormatter
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    hidden = []
+    for name, command in sub.choices.items():
+        formatter = _HelpFormatter(name)
+        valued = [a for a in command._actions if a.option_strings and a.nargs != 0]
+        for action in valued:
+            shown = "default" in (formatter._get_help_string(action) or "")
+            if action.default not in (None, argparse.SUPPRESS) and not shown:
+                hidden.append(f"{name} {action.option_strings[0]}")
+    assert hidden == []
+    assert sub.choices["twins"].get_default("out") == "runs/twins"  # a new folder, never the repository's results
