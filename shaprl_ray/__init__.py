@@ -13,6 +13,7 @@ own layer or the layers before it (``tests/test_layers.py`` checks it)::
     analysis                  targets, surrogates, SHAP, selections, summary.json
     report                    report.html and its figures, from an analysis folder
     validation, demo, watch   what joins training and analysis; filming a saved policy
+    api                       the Python API for notebooks: a dataset, an analysis, its summary
     cli                       the command line
 """
 

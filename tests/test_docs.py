@@ -173,9 +173,12 @@ def check_command(words: list[str]) -> None:
         for target in (a for a in args if "=" not in a):
             assert target == ".venv/.installed" or re.search(rf"^{re.escape(target)}:", makefile, re.M), target
     elif tool == "source":
-        assert args == [".venv/bin/activate"], args
-    elif tool == ".venv/bin/pip":
-        assert args[0] == "install", args
+        assert len(args) == 1 and args[0].endswith("/bin/activate"), args
+    elif tool in (".venv/bin/pip", "pip"):
+        assert args[0] in ("install", "wheel"), args
+        _repo_files_exist([a for a in args if not a.startswith("dist/")])  # dist/: what `pip wheel` wrote
+    elif re.fullmatch(r"python3(\.\d+)?", tool):
+        assert args[:2] == ["-m", "venv"], args
     elif tool in EXTERNAL:
         if "--" in args:  # ray job submit ... -- <the job's command>
             check_command(args[args.index("--") + 1 :])
@@ -316,3 +319,21 @@ def test_every_option_shows_its_default() -> None:
                 hidden.append(f"{name} {action.option_strings[0]}")
     assert hidden == []
     assert sub.choices["twins"].get_default("out") == "runs/twins"  # a new folder, never the repository's results
+
+
+@pytest.mark.slow
+def test_the_python_api_page_runs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # Its blocks in order, in one namespace, from a folder holding a dataset at runs/demo, as the page says.
+    from synthetic_results import write_synthetic
+
+    write_synthetic(tmp_path / "runs" / "demo", algorithms=("PPO", "SAC"), configs=6)
+    monkeypatch.chdir(tmp_path)
+    blocks = list(code_blocks((ROOT / "docs" / "python-api.md").read_text(), "python"))
+    assert len(blocks) == 3
+    namespace: dict[str, object] = {}
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        for block in blocks:
+            exec(compile(block, "docs/python-api.md", "exec"), namespace)
+    assert (tmp_path / "runs" / "demo-notebook" / "report.html").is_file()
+    assert "policies; 2 algorithms" in out.getvalue() and "mean_abs_shap" in out.getvalue()

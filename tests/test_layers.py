@@ -32,6 +32,7 @@ ALLOWED = {
     "validation": BASE | {"envs", "study", "store", "training", "analysis"},
     "demo": BASE | {"envs", "study", "store", "training", "analysis", "report"},
     "watch": BASE | {"envs", "study", "store", "training"},
+    "api": BASE | {"store", "analysis", "report"},
     "cli": BASE | {"envs", "study", "store", "training", "analysis", "report", "validation", "demo", "watch"},
     "__main__": {"cli"},
     "__init__": set(),
