@@ -79,6 +79,13 @@ docker:
     - --entrypoint=""
     # The shared file system (initialization_commands) at the same path inside the container.
     - -v /mnt/shared:/mnt/shared
+  # Each container's own image, which every row it writes records (its `image` column; a test
+  # keeps these equal to the images above and below). A node type's worker_run_options replace
+  # these (the GPU workers' image).
+  head_run_options:
+    - --env=SHAPRL_IMAGE=ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c
+  worker_run_options:
+    - --env=SHAPRL_IMAGE=ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c
 
 # On every host, before its container starts: the EFS file system at /mnt/shared, writable by the
 # image's user (uid 1000), for study folders, analyses and validations that are not on S3.
@@ -150,6 +157,8 @@ available_node_types:
       # default AMI has NVIDIA's driver and container toolkit; the launcher then adds
       # --runtime=nvidia by itself.
       worker_image: ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c-cu126
+      worker_run_options:
+        - --env=SHAPRL_IMAGE=ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c-cu126
 
 head_node_type: head
 

@@ -628,6 +628,35 @@ def cluster_cost() -> str:
     )
 
 
+def cluster_quota() -> str:
+    """The EC2 vCPU quotas ``cluster.yaml`` needs at its largest, from its node types, as commands."""
+    import yaml
+
+    config = yaml.safe_load((ROOT / "cluster.yaml").read_text())
+    nodes = config["available_node_types"]
+    spot = {
+        "L-34B43A08": ("All Standard (A, C, D, H, I, M, R, T, Z) Spot Instance Requests", "cpu_worker"),
+        "L-3819A6DF": ("All G and VT Spot Instance Requests", "gpu_worker"),
+    }
+    lines = [
+        f"- `{code}`, {title}: **{nodes[kind]['max_workers'] * nodes[kind]['resources']['CPU']:,} vCPUs** "
+        f"({nodes[kind]['max_workers']} x `{nodes[kind]['node_config']['InstanceType']}`)"
+        for code, (title, kind) in spot.items()
+    ]
+    head = nodes[config["head_node_type"]]["node_config"]["InstanceType"]
+    lines.append(f"- `L-1216C47A`, Running On-Demand Standard instances: the `{head}` head's vCPUs, and any others")
+    need = nodes["cpu_worker"]["max_workers"] * nodes["cpu_worker"]["resources"]["CPU"]
+    lines += [
+        "",
+        "```bash",
+        "aws service-quotas get-service-quota --region us-west-2 --service-code ec2 --quota-code L-34B43A08",
+        "aws service-quotas request-service-quota-increase --region us-west-2 --service-code ec2 "
+        f"--quota-code L-34B43A08 --desired-value {need}",
+        "```",
+    ]
+    return "\n".join(lines)
+
+
 def cluster_image() -> str:
     """The image build commands of ``cluster.yaml``'s header (``tests/test_cluster_config.py`` checks them)."""
     header = (ROOT / "cluster.yaml").read_text().split("\ncluster_name:", 1)[0]
@@ -729,6 +758,7 @@ REGIONS: dict[str, Callable[[], str]] = {
     "twin-cards": twin_cards,
     "cluster-cost": cluster_cost,
     "cluster-image": cluster_image,
+    "cluster-quota": cluster_quota,
     "laptop-study": laptop_study,
     "install": install,
     "laptop-pilot": laptop_pilot,

@@ -39,44 +39,60 @@ spec:
         spec:
           # Bound (IRSA, workload identity) to a role that may write s3://shaprl-results/paper.
           serviceAccountName: shaprl-s3
+          # One head per m7i.2xlarge (8 vCPUs, 32 GiB): the requests below are what such a node
+          # can give a pod beside its DaemonSets (k8s/node-shapes.yaml; tests/test_k8s.py).
+          nodeSelector: {node.kubernetes.io/instance-type: m7i.2xlarge}
           containers:
             - name: ray-head
               image: ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c
+              env:  # recorded in every row (the `image` column)
+                - {name: SHAPRL_IMAGE, value: ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c}
               resources:
-                requests: {cpu: "8", memory: 32Gi}
-                limits: {cpu: "8", memory: 32Gi}
+                requests: {cpu: "7", memory: 28Gi}
+                limits: {cpu: "7", memory: 28Gi}
               ports:
                 - {containerPort: 6379, name: gcs-server}
                 - {containerPort: 8265, name: dashboard}
     workerGroupSpecs:
+      # Scaled by KubeRay's autoscaler (enableInTreeAutoscaling above) from 0 to maxReplicas with
+      # the trials waiting; a node autoscaler (Karpenter, the cluster autoscaler) must then add
+      # the nodes these pods ask for.
       - groupName: cpu
         minReplicas: 0
-        maxReplicas: 20  # 20 x 16 = 320 trials at once, as cluster.yaml
+        maxReplicas: 20  # 20 x 15 = 300 trials at once
         rayStartParams:
-          num-cpus: "16"
+          num-cpus: "15"
         template:
           spec:
             serviceAccountName: shaprl-s3  # trials write their own rows
             # Time for a drain (a spot notice) to reach Ray, which then does not count the loss.
             terminationGracePeriodSeconds: 120
+            # One worker per c7i.4xlarge (16 vCPUs, 32 GiB): 15 trials, the 16th vCPU and some
+            # memory left to the kubelet and the DaemonSets.
+            nodeSelector: {node.kubernetes.io/instance-type: c7i.4xlarge}
             containers:
               - name: ray-worker
                 image: ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c
+                env:
+                  - {name: SHAPRL_IMAGE, value: ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c}
                 resources:
-                  requests: {cpu: "16", memory: 32Gi}
-                  limits: {cpu: "16", memory: 32Gi}
+                  requests: {cpu: "15", memory: 26Gi}
+                  limits: {cpu: "15", memory: 26Gi}
       - groupName: gpu  # for studies with resources.gpu > 0; the paper study never scales it up
         minReplicas: 0
         maxReplicas: 4
         rayStartParams:
-          num-cpus: "8"
+          num-cpus: "7"
         template:
           spec:
             serviceAccountName: shaprl-s3
             terminationGracePeriodSeconds: 120
+            nodeSelector: {node.kubernetes.io/instance-type: g5.2xlarge}  # 8 vCPUs, 32 GiB, one A10G
             containers:
               - name: ray-worker
                 image: ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c-cu126
+                env:
+                  - {name: SHAPRL_IMAGE, value: ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c-cu126}
                 resources:
-                  requests: {cpu: "8", memory: 32Gi, nvidia.com/gpu: "1"}
-                  limits: {cpu: "8", memory: 32Gi, nvidia.com/gpu: "1"}
+                  requests: {cpu: "7", memory: 28Gi, nvidia.com/gpu: "1"}
+                  limits: {cpu: "7", memory: 28Gi, nvidia.com/gpu: "1"}

@@ -1,10 +1,14 @@
-"""Helpers shared by every layer: library versions, seeded generators, plain-Python values."""
+"""Helpers shared by every layer: library and code versions, seeded generators, plain-Python values."""
 
 from __future__ import annotations
 
+import functools
 import math
+import os
+import subprocess
 import zlib
 from importlib import metadata
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -29,6 +33,33 @@ def library_versions() -> dict[str, str | None]:
         except metadata.PackageNotFoundError:
             versions[column] = None
     return versions
+
+
+@functools.cache
+def code_provenance() -> dict[str, str | None]:
+    """Which code and image this process runs: ``code_commit`` and ``image``, the dataset's columns.
+
+    The commit is the checkout's that holds this package (a clone, or a job's ``--working-dir``,
+    which Ray uploads with its ``.git``), with ``-dirty`` where tracked files differ from it; else
+    ``SHAPRL_GIT_COMMIT``; else None (an installed wheel). The image is ``SHAPRL_IMAGE``, which
+    ``cluster.yaml`` and ``k8s/rayjob-paper.yaml`` set in every container to the image it runs.
+    Rows from an image built at one commit and code from another then say so. Once per process.
+    """
+    checkout = Path(__file__).resolve().parents[1]
+    commit = os.environ.get("SHAPRL_GIT_COMMIT") or None
+    if (checkout / ".git").exists():
+        git = ["git", "-C", str(checkout)]
+        try:
+            head = subprocess.run([*git, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10)
+            changed = subprocess.run(
+                [*git, "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True, timeout=10
+            )
+        except (OSError, subprocess.TimeoutExpired):
+            pass  # no git on this node: the environment's commit, if any
+        else:
+            if head.returncode == 0:
+                commit = head.stdout.strip()[:12] + ("-dirty" if changed.stdout.strip() else "")
+    return {"code_commit": commit, "image": os.environ.get("SHAPRL_IMAGE") or None}
 
 
 def seeded_rng(seed: int, *names: str) -> np.random.Generator:

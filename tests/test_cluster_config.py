@@ -8,9 +8,12 @@ from __future__ import annotations
 
 import copy
 import json
+import os
 import re
 import shlex
+import shutil
 import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -200,3 +203,39 @@ def test_setup_installs_like_the_makefile_into_the_images_checkout(config) -> No
     assert config["file_mounts"] == {"~/shaprl-ray": "."}
     assert workdir == f"{home}/shaprl-ray"
     assert {".venv", "runs", ".git"} <= set(config["rsync_exclude"])
+
+
+def test_every_container_names_its_own_image_for_the_rows(config) -> None:
+    # docker.run_options apply everywhere; a node type's docker keys replace the global ones
+    # (Ray's autoscaler: docker_config.update(node type's docker)), so each node's SHAPRL_IMAGE is
+    # read from the keys its container gets.
+    def env(options: list[str]) -> str | None:
+        found = [o.split("=", 2)[2] for o in options if o.startswith("--env=SHAPRL_IMAGE=")]
+        return found[-1] if found else None
+
+    for name, node in config["available_node_types"].items():
+        docker = {**config["docker"], **node.get("docker", {})}
+        head = name == config["head_node_type"]
+        image = docker.get("head_image" if head else "worker_image", docker["image"])
+        options = docker.get("run_options", []) + docker.get("head_run_options" if head else "worker_run_options", [])
+        assert env(options) == image, name
+
+
+def test_rows_name_the_commit_and_the_image_they_were_made_with(tmp_path: Path) -> None:
+    probe = "from shaprl_ray.common import code_provenance; import json; print(json.dumps(code_provenance()))"
+
+    def provenance(cwd: Path, **env: str) -> dict[str, Any]:
+        clean = {k: v for k, v in os.environ.items() if not k.startswith("SHAPRL_")}
+        done = subprocess.run(
+            [sys.executable, "-c", probe], cwd=cwd, env={**clean, **env}, capture_output=True, text=True, check=True
+        )
+        return json.loads(done.stdout)
+
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, check=True).stdout
+    here = provenance(REPO, SHAPRL_IMAGE="ghcr.io/shaprl/shaprl-ray:git-000000000000")
+    assert here["code_commit"].removesuffix("-dirty") == head.strip()[:12]  # the checkout's, whatever the image's
+    assert here["image"] == "ghcr.io/shaprl/shaprl-ray:git-000000000000"
+    # A copy without .git (an image's checkout): the commit the environment names, or none.
+    shutil.copytree(REPO / "shaprl_ray", tmp_path / "shaprl_ray", ignore=shutil.ignore_patterns("__pycache__"))
+    assert provenance(tmp_path, SHAPRL_GIT_COMMIT="4e97a7f2e24c") == {"code_commit": "4e97a7f2e24c", "image": None}
+    assert provenance(tmp_path) == {"code_commit": None, "image": None}

@@ -160,3 +160,82 @@ def test_the_rayjob_runs_the_clusters_images_and_a_valid_sweep(manifest) -> None
     assert python == "python" and script == f"{workdir}/jobs/sweep.py" and (REPO / "jobs" / "sweep.py").is_file()
     parsed = build_parser().parse_args(["sweep", *args])
     assert parsed.study == "paper" and re.fullmatch(r"s3://[a-z0-9.-]+/\S+", parsed.out)
+
+
+SHAPES = yaml.safe_load((REPO / "k8s" / "node-shapes.yaml").read_text())
+
+
+def allocatable(shape: dict[str, Any]) -> tuple[float, float]:
+    """CPUs and GiB a node of ``shape`` gives its pods (k8s/node-shapes.yaml: the EKS AMI's reservations)."""
+    steps = [(1, 0.06), (1, 0.01), (2, 0.005), (float("inf"), 0.0025)]  # (cores, reserved share of each)
+    reserved, left = 0.0, float(shape["vcpus"])
+    for cores, share in steps:
+        reserved += min(left, cores) * share
+        left -= min(left, cores)
+    memory_mib = shape["memory_gib"] * 1024 * SHAPES["kernel_memory_fraction"]
+    memory_mib -= 255 + 11 * shape["max_pods"] + SHAPES["eviction_mib"]
+    return shape["vcpus"] - reserved, memory_mib / 1024
+
+
+def quantity(value: str) -> float:
+    """A Kubernetes CPU (``"7"``, ``"500m"``) or memory (``26Gi``, ``512Mi``) quantity, in CPUs or GiB."""
+    units = {"m": 1e-3, "Gi": 1.0, "Mi": 1 / 1024, "G": 1e9 / 2**30, "M": 1e6 / 2**30}
+    number, unit = re.fullmatch(r"([\d.]+)([A-Za-z]*)", str(value)).groups()  # type: ignore[union-attr]
+    return float(number) * units.get(unit, 1.0)
+
+
+def groups(manifest: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    spec = manifest["spec"]["rayClusterSpec"]
+    return {"head": spec["headGroupSpec"], **{g["groupName"]: g for g in spec["workerGroupSpecs"]}}
+
+
+def misfits(manifest: dict[str, Any]) -> list[str]:
+    """The groups whose pod, beside the node's DaemonSets, does not fit the node shape it selects."""
+    found = []
+    for name, group in groups(manifest).items():
+        pod = group["template"]["spec"]
+        kind = pod.get("nodeSelector", {}).get("node.kubernetes.io/instance-type")
+        if kind not in SHAPES["shapes"]:
+            found.append(f"{name}: selects no shape of k8s/node-shapes.yaml ({kind})")
+            continue
+        cpu, memory = allocatable(SHAPES["shapes"][kind])
+        requests = [c["resources"]["requests"] for c in pod["containers"]]
+        want_cpu = sum(quantity(r["cpu"]) for r in requests) + SHAPES["daemonsets"]["cpu"]
+        want_memory = sum(quantity(r["memory"]) for r in requests) + SHAPES["daemonsets"]["memory_gib"]
+        if want_cpu > cpu or want_memory > memory:
+            found.append(f"{name}: {want_cpu:g} CPU, {want_memory:.1f} GiB on a {kind} giving {cpu:.2f}, {memory:.1f}")
+        gpus = sum(int(r.get("nvidia.com/gpu", 0)) for r in requests)
+        if gpus > SHAPES["shapes"][kind].get("gpus", 0):
+            found.append(f"{name}: {gpus} GPU on a {kind}")
+    return found
+
+
+def test_every_pod_fits_the_node_shape_it_selects(manifest) -> None:
+    assert misfits(manifest) == []
+    # The arithmetic on one shape: 16 vCPUs keep 0.11 for the kubelet; 32 GiB x 0.95 less 2,829 MiB
+    # (255 + 11 x 234 pods) and the 100 MiB eviction threshold leave 27.5 GiB.
+    cpu, memory = allocatable(SHAPES["shapes"]["c7i.4xlarge"])
+    assert cpu == pytest.approx(15.89) and memory == pytest.approx(27.54, abs=0.01)
+
+
+def test_a_pod_asking_for_the_whole_node_does_not_fit(manifest) -> None:
+    # What a node's nominal size suggests, 16 CPUs and 32 GiB on a c7i.4xlarge, no node can give.
+    whole = copy.deepcopy(manifest)
+    (worker,) = groups(whole)["cpu"]["template"]["spec"]["containers"]
+    worker["resources"] = {"requests": {"cpu": "16", "memory": "32Gi"}, "limits": {"cpu": "16", "memory": "32Gi"}}
+    assert [m.split(":")[0] for m in misfits(whole)] == ["cpu"]
+
+
+def test_the_workers_are_autoscaled_from_zero(manifest) -> None:
+    spec = manifest["spec"]["rayClusterSpec"]
+    assert spec["enableInTreeAutoscaling"] is True
+    for name, group in groups(manifest).items():
+        if name != "head":
+            assert group["minReplicas"] == 0 < group["maxReplicas"], name
+
+
+def test_every_container_names_its_own_image_for_the_rows(manifest) -> None:
+    for name, group in groups(manifest).items():
+        for container in group["template"]["spec"]["containers"]:
+            env = {e["name"]: e.get("value") for e in container.get("env", [])}
+            assert env.get("SHAPRL_IMAGE") == container["image"], name

@@ -112,6 +112,13 @@ COLUMNS: tuple[tuple[str, pa.DataType, bool, str], ...] = (
     ("provenance", pa.string(), False, "who produced the row: shaprl-ray or an importer's source"),
     ("twin_version", pa.string(), True, "physics version of the PyBullet twin the row used; null where it used none"),
     ("shaprl_version", pa.string(), True, "shaprl-ray version that trained the policy"),
+    (
+        "code_commit",
+        pa.string(),
+        True,
+        "git commit of the code that trained the policy (-dirty: changed); null if unknown",
+    ),
+    ("image", pa.string(), True, "container image the trial ran in (SHAPRL_IMAGE, set by cluster.yaml and the RayJob)"),
     ("sb3_version", pa.string(), True, "stable-baselines3 version"),
     ("backend_version", pa.string(), True, "version of the backend's library: stable-baselines3's or sbx-rl's"),
     ("jax_version", pa.string(), True, "jax version of an `sbx` row; null for `sb3`"),

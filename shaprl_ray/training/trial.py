@@ -53,7 +53,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
-from shaprl_ray.common import library_versions
+from shaprl_ray.common import code_provenance, library_versions
 from shaprl_ray.envs import make_env
 from shaprl_ray.envs.twin import TWIN_VERSION
 from shaprl_ray.store.schema import failed_row
@@ -110,6 +110,7 @@ def run_trial(
         # Every direction of the twin testbed trains or evaluates in the twin; the paper's uses none.
         "twin_version": TWIN_VERSION if testbed == "twin" else None,
         **library_versions(),
+        **code_provenance(),
         **backend_versions(backend),
     }
     curve: list[dict[str, Any]] = []
