@@ -199,6 +199,14 @@ def cmd_watch(args: argparse.Namespace) -> int:
     from shaprl_ray.training.policy_sensitivity import load_model, study_row_of_model
 
     task, algorithm = args.task, args.algorithm
+    if (args.model is None) == (args.best is None):
+        raise ShaprlError("give MODEL or --best COLUMN (with --study-dir): one of them, not both")
+    if args.best is not None:
+        if args.study_dir is None:
+            raise ShaprlError("--best picks among a study's models: give --study-dir")
+        best, column = watch.best_row(args.study_dir, args.best), args.best.partition(":")[0]
+        args.model = best["model_path"]
+        print(f"shaprl watch: {best['trial_id']}, {column} {best[column]:.4g}")
     if args.study_dir is not None:
         row = study_row_of_model(args.model, args.study_dir)
         task, algorithm = task or row["task"], algorithm or row["algorithm"]
@@ -343,7 +351,15 @@ def _sensitivity(p: argparse.ArgumentParser) -> None:
 
 
 def _watch(p: argparse.ArgumentParser) -> None:
-    p.add_argument("model", help="SB3 model zip (a study with save_models = true writes them under OUT/models/)")
+    p.add_argument(
+        "model", nargs="?", help="SB3 model zip (a study with save_models = true writes them under OUT/models/)"
+    )
+    p.add_argument(
+        "--best",
+        metavar="COLUMN",
+        help="instead of MODEL, the study's policy with the highest COLUMN of its rows (COLUMN:min: the lowest, "
+        "e.g. gap:min)",
+    )
     source = p.add_mutually_exclusive_group(required=True)
     source.add_argument("--study-dir", help="the study folder that wrote the model (checked: a zip is a pickle)")
     source.add_argument("--trust-model", action="store_true", help="load a zip from anywhere (runs its pickles)")

@@ -66,6 +66,29 @@ class Video:
     episodes: list[Episode]
 
 
+def best_row(study_dir: str | Path, best: str) -> dict[str, Any]:
+    """The row of the study in ``study_dir`` whose saved policy is best by ``best``: ``COLUMN`` (its
+    highest value, as for ``j_target``) or ``COLUMN:min`` (its lowest, as for ``gap``), over the
+    trials that finished (``status`` ok) and saved a model; a tie goes to the first trial id."""
+    import pandas as pd
+
+    from shaprl_ray.store.results import read_results
+    from shaprl_ray.store.schema import COLUMN_NAMES
+
+    column, _, direction = best.partition(":")
+    if direction not in ("", "min", "max"):
+        raise ShaprlError(f"--best {best}: expected COLUMN, COLUMN:max or COLUMN:min")
+    frame = read_results(study_dir)
+    if column not in COLUMN_NAMES or not pd.api.types.is_numeric_dtype(frame[column]):
+        numeric = [c for c in frame.columns if pd.api.types.is_numeric_dtype(frame[c])]
+        raise ShaprlError(f"--best {column}: not a numeric column of the dataset; e.g. {', '.join(numeric[:12])}")
+    saved = frame[(frame["status"] == "ok") & frame["model_path"].notna() & frame[column].notna()]
+    if saved.empty:
+        raise ShaprlError(f"{study_dir}: no finished trial with a saved model and a {column} (save_models = true?)")
+    ranked = saved.sort_values([column, "trial_id"], ascending=[direction == "min", True], kind="stable")
+    return dict(ranked.iloc[0].to_dict())
+
+
 def frame_stride(control_fps: float) -> int:
     """Keep every n-th environment step's frame so the video runs at about :data:`TARGET_FPS`."""
     return max(1, round(control_fps / TARGET_FPS))

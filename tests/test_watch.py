@@ -128,3 +128,46 @@ def test_a_model_is_loaded_only_from_its_study_or_when_trusted(model: Path, tmp_
     done = _watch(str(model), "--trust-model", "--task", "Hopper", "--out", "x.avi", cwd=tmp_path)
     assert done.returncode == 2 and "x.avi: a video name ends in .mp4 or .gif" in done.stderr
     assert not list(tmp_path.glob("*.avi")) and not list(tmp_path.glob("*.mp4"))
+
+
+def _study_with_models(folder: Path, model: Path) -> Path:
+    """A study folder whose three PPO trials saved copies of ``model``, with known gaps and returns."""
+    import shutil
+
+    from synthetic_results import synthetic_rows
+
+    from shaprl_ray.store.results import ResultStore
+
+    rows = synthetic_rows(configs=3, seeds=1, algorithms=("PPO",), contexts=(("Hopper", "mj2pb"),))
+    (folder / "models").mkdir(parents=True)
+    for row, gap, j_target in zip(rows, (50.0, -5.0, 20.0), (10.0, 30.0, 20.0), strict=True):
+        path = folder / "models" / f"{row['trial_id']}.zip"
+        shutil.copy(model, path)
+        row.update(gap=gap, j_target=j_target, model_path=str(path))
+    rows.append({**rows[0], "trial_id": "failed-one", "status": "failed", "gap": -99.0, "model_path": None})
+    ResultStore(folder).write_rows(rows, name="all")
+    return folder
+
+
+def test_best_picks_the_saved_policy_by_a_column(model: Path, tmp_path: Path) -> None:
+    from shaprl_ray.errors import ShaprlError
+    from shaprl_ray.watch import best_row
+
+    study = _study_with_models(tmp_path / "study", model)
+    assert best_row(study, "gap:min")["gap"] == -5.0  # the failed trial's -99 has no policy
+    assert best_row(study, "j_target")["j_target"] == 30.0
+    assert best_row(study, "gap:max")["gap"] == 50.0
+    for bad, message in (("algorithm", "not a numeric column"), ("gap:best", "expected COLUMN"), ("nope", "nope")):
+        with pytest.raises(ShaprlError, match=message):
+            best_row(study, bad)
+
+
+@pytest.mark.slow
+def test_watch_best_films_the_chosen_policy(model: Path, tmp_path: Path) -> None:
+    study = _study_with_models(tmp_path / "study", model)
+    args = ["--best", "gap:min", "--study-dir", str(study), "--engine", "mujoco", "--out", "best.gif"]
+    done = _watch(*args, "--max-steps", str(STEPS), "--width", str(WIDTH), "--height", str(HEIGHT), cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert "PPO-Hopper-mj2pb-1" in done.stdout and "gap -5" in done.stdout and (tmp_path / "best.gif").is_file()
+    both = _watch(str(study / "models" / "x.zip"), "--best", "gap", "--study-dir", str(study), cwd=tmp_path)
+    assert both.returncode == 2 and "not both" in both.stderr

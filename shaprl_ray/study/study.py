@@ -33,7 +33,7 @@ PRESETS = ("paper", "paper-original", "small", "smoke", "laptop", "twin-pilot")
 EXAMPLE_STUDY = resources.files("shaprl_ray.study").joinpath("example.toml")
 #: Study keys that only schedule trials: a rerun on a study folder may change them, while every
 #: other key decides the plan or what a trial computes and must match the stored study.
-SCHEDULING_KEYS = ("retries", "resources")
+SCHEDULING_KEYS = ("retries", "resources", "tracking")
 #: Study keys added since the first release, with the value a study folder written before them
 #: implies: such a folder resumes as it was made (its trials recorded the final budget only).
 LEGACY_VALUES: Mapping[str, Any] = MappingProxyType({"checkpoints": [1.0]})
@@ -75,6 +75,21 @@ class SensitivityOptions:
     """Relative perturbation of each physics scale, in (0, 1)."""
     episodes: int = 5
     """Evaluation episodes per perturbed physics (at least 2)."""
+
+
+@dataclass(frozen=True)
+class TrackingOptions:
+    """The ``[tracking]`` table: training watched as it runs, written under the study folder; all off by default."""
+
+    tensorboard: bool = False
+    """SB3's TensorBoard logs of every trial (losses, episode returns, speed) under
+    ``<out>/tracking/tensorboard/<trial_id>/``: ``tensorboard --logdir <out>/tracking/tensorboard``."""
+    mlflow: bool = False
+    """Ray Tune's MLflow callback: an MLflow run per trial, with its result, in ``<out>/tracking/mlruns``
+    (``mlflow ui --backend-store-uri <out>/tracking/mlruns``; needs ``pip install mlflow``)."""
+    wandb_project: str = ""
+    """Ray Tune's Weights & Biases callback into this project, a run per trial; "" for none (needs
+    ``pip install wandb`` and ``wandb login``, or ``WANDB_API_KEY``, on the driver's machine)."""
 
 
 @dataclass(frozen=True)
@@ -126,6 +141,8 @@ class Study:
     """SB3 constructor arguments other than Table 1's, per algorithm (``[sb3.<ALGO>]``)."""
     sensitivity: SensitivityOptions = field(default_factory=SensitivityOptions)
     """Physics sensitivity S(theta) of every policy (``[sensitivity]``)."""
+    tracking: TrackingOptions = field(default_factory=TrackingOptions)
+    """Logs of training as it runs (``[tracking]``); changes nothing a trial computes."""
 
     @property
     def budgets(self) -> tuple[int, ...]:
@@ -251,6 +268,7 @@ def _validate(d: dict[str, Any]) -> Study:
         space=_per_algorithm("space", d["space"]),
         sb3=_per_algorithm("sb3", d["sb3"]),
         sensitivity=_sensitivity(d["sensitivity"]),
+        tracking=_tracking(d.get("tracking", {})),
     )
     absent = [task for task in study.tasks if task not in tasks_in(study.testbed)]
     if absent:
@@ -293,6 +311,18 @@ def _sensitivity(value: Any) -> SensitivityOptions:
         raise StudyError(f"sensitivity.delta: expected a relative perturbation in (0, 1), got {delta!r}")
     episodes = _integer("sensitivity.episodes", value["episodes"], 2)
     return SensitivityOptions(enabled=enabled, delta=float(delta), episodes=episodes)
+
+
+def _tracking(value: Any) -> TrackingOptions:
+    value = _table_keys("tracking", value, TrackingOptions)
+    project = value["wandb_project"]
+    if not isinstance(project, str):
+        raise StudyError(f"tracking.wandb_project: expected a project name (a string), got {project!r}")
+    return TrackingOptions(
+        tensorboard=_boolean("tracking.tensorboard", value["tensorboard"]),
+        mlflow=_boolean("tracking.mlflow", value["mlflow"]),
+        wandb_project=project,
+    )
 
 
 def resolve_checkpoints(checkpoints: Iterable[int | float], train_steps: int) -> tuple[int, ...]:

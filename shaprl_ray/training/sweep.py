@@ -43,7 +43,7 @@ from shaprl_ray.errors import StudyError
 from shaprl_ray.store.results import ResultStore
 from shaprl_ray.study.cost import estimate
 from shaprl_ray.study.plan import PlanRow, build_plan
-from shaprl_ray.study.study import Resources, SensitivityOptions, Study, resumed_study
+from shaprl_ray.study.study import Resources, SensitivityOptions, Study, TrackingOptions, resumed_study
 from shaprl_ray.training.backends import check_backend
 from shaprl_ray.training.cluster import (
     UNSHARED,
@@ -56,6 +56,7 @@ from shaprl_ray.training.cluster import (
 from shaprl_ray.training.failures import RecordLostTrials, attempts_cap_message
 from shaprl_ray.training.lease import hold_folder
 from shaprl_ray.training.progress import Progress
+from shaprl_ray.training.tracking import TENSORBOARD_DIR, check_tracking, tune_callbacks
 from shaprl_ray.training.trial import PROVENANCE, run_trial
 
 logger = logging.getLogger(__name__)
@@ -85,6 +86,8 @@ class TrialOptions:
     """Training steps before the end at which each trial also evaluates its policy (a row each)."""
     backend: str = "sb3"
     """Whose learners train (the study's ``backend``)."""
+    tracking: TrackingOptions = field(default_factory=TrackingOptions)
+    """Logs of training as it runs (the study's ``[tracking]``)."""
 
     @classmethod
     def of(cls, study: Study) -> TrialOptions:
@@ -97,6 +100,7 @@ class TrialOptions:
             protocol=study.protocol,
             checkpoints=study.budgets[:-1],
             backend=study.backend,
+            tracking=study.tracking,
         )
 
 
@@ -208,6 +212,7 @@ def _train(
             protocol=options.protocol,
             checkpoints=options.checkpoints,
             backend=options.backend,
+            tensorboard_dir=store.path(TENSORBOARD_DIR) if options.tracking.tensorboard else None,
         )
         for r in rows:
             r.update(node, attempts=attempts)
@@ -268,7 +273,11 @@ def run_plan(
                     name=run.name,
                     max_concurrent=run.max_concurrent,
                     retries=run.retries,
-                    callbacks=[bar, RecordLostTrials(plan, store.location)],
+                    callbacks=[
+                        bar,
+                        RecordLostTrials(plan, store.location),
+                        *tune_callbacks(trials.tracking, store.location, run.name),
+                    ],
                     stop=watch,
                 )
             finally:
@@ -401,6 +410,7 @@ def sweep(
     start = time.perf_counter()
     check_backend(study.backend, study.sb3)
     store = ResultStore(out)
+    check_tracking(study.tracking, store.local)
     refuse_client_mode(run.address, store.location)
     run = replace(run, retries=study.retries, name=study.name)
     cap = run.attempts_cap()

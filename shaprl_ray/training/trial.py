@@ -60,6 +60,7 @@ from shaprl_ray.store.schema import failed_row
 from shaprl_ray.study.study import SensitivityOptions
 from shaprl_ray.training.backends import agent_class, backend_versions, configure_jax, nonfinite_parameter
 from shaprl_ray.training.policy_sensitivity import policy_sensitivity
+from shaprl_ray.training.tracking import tensorboard_logger
 from shaprl_ray.vocab import BACKENDS, PROTOCOLS, applicable, engines_of, env_testbed
 
 PROVENANCE = "shaprl-ray"
@@ -75,6 +76,7 @@ def run_trial(
     protocol: str = "fixed",
     checkpoints: Sequence[int] = (),
     backend: str = "sb3",
+    tensorboard_dir: str | Path | None = None,
 ) -> list[dict[str, Any]]:
     """Train and evaluate the trial of ``plan_row``; return its dataset rows, the final one last.
 
@@ -90,6 +92,7 @@ def run_trial(
         (``fixed`` protocol only): a row each, before the final row
     :param backend: whose learners train: ``"sb3"`` or ``"sbx"`` (:data:`~shaprl_ray.vocab.BACKENDS`);
         SBX's get ``threads`` XLA threads and ``device``, their JIT compilation inside the trial's time
+    :param tensorboard_dir: write SB3's TensorBoard logs to ``<tensorboard_dir>/<trial_id>/``; None writes none
     """
     start, cpu_start = time.perf_counter(), time.process_time()
     if protocol not in PROTOCOLS:
@@ -123,6 +126,8 @@ def run_trial(
         if backend == "sbx":
             configure_jax(threads, device)
         model = build_agent(row, sb3 or {}, device, envs)
+        if tensorboard_dir is not None:
+            model.set_logger(tensorboard_logger(Path(tensorboard_dir) / row["trial_id"]))
         if protocol == "paper":
             train_paper(model, row, envs[0])
             evaluate_paper(model, row, envs)
@@ -130,6 +135,9 @@ def run_trial(
             clock = Clock(start, cpu_start)
             train(model, row, CheckpointEvaluation(early, row, curve, clock))
             evaluate(model, row)
+        if tensorboard_dir is not None:  # what SB3 recorded since its last log interval, then the file closed
+            model.logger.dump(model.num_timesteps)
+            model.logger.close()
         if sensitivity is not None:
             measure_sensitivity(model, row, sensitivity)
         if model_dir is not None:
