@@ -239,3 +239,16 @@ def test_every_container_names_its_own_image_for_the_rows(manifest) -> None:
         for container in group["template"]["spec"]["containers"]:
             env = {e["name"]: e.get("value") for e in container.get("env", [])}
             assert env.get("SHAPRL_IMAGE") == container["image"], name
+
+
+def test_the_readmes_table_is_the_manifests(manifest) -> None:
+    # k8s/README.md's table of node shapes and requests says what the manifest asks for.
+    readme = (REPO / "k8s" / "README.md").read_text()
+    for name, group in groups(manifest).items():
+        pod = group["template"]["spec"]
+        requests = pod["containers"][0]["resources"]["requests"]
+        kind = pod["nodeSelector"]["node.kubernetes.io/instance-type"]
+        cells = f"`{kind}`" if name == "head" else f"| `{name}` | `{kind}`"
+        row = next((line for line in readme.splitlines() if cells in line), "")
+        assert f"{requests['cpu']} CPU, {requests['memory']}" in row, (name, row)
+        assert row.rstrip(" |").endswith(f"| {group['rayStartParams']['num-cpus']}"), (name, row)
