@@ -67,6 +67,8 @@ def value(source: str, spec: str | None) -> str:
                 break
             except ModuleNotFoundError:
                 continue
+        else:
+            raise SystemExit(f"docs/generate.py: value {source!r}: no module of the package in it")
         for name in parts[cut:]:
             found = getattr(found, name)
     else:
