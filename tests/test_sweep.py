@@ -16,7 +16,7 @@ import pyarrow.dataset as pads
 import pytest
 import torch
 
-from shaprl_ray.common import code_provenance, library_versions
+from shaprl_ray.common import library_versions
 from shaprl_ray.errors import StudyError
 from shaprl_ray.store.results import PLAN_FILE, STUDY_FILE, ResultStore, read_results
 from shaprl_ray.store.schema import SCHEMA
@@ -119,8 +119,15 @@ def test_smoke_rows_carry_the_plans_hyperparameters_and_nulls_elsewhere(smoke):
                 assert row[name] is None or math.isnan(row[name]), (trial_id, name)
     assert (frame.provenance == "shaprl-ray").all() and (frame.row_kind == "study").all()
     assert (frame.train_steps == 256).all() and (frame.eval_episodes == 2).all()
-    for column, version in {**library_versions(), **code_provenance()}.items():
-        assert (frame[column] == version).all() if version is not None else frame[column].isna().all(), column
+    for column, version in library_versions().items():
+        assert (frame[column] == version).all()
+    # The code that trained them: one commit of this checkout (-dirty with uncommitted changes); no image here.
+    (commit,) = set(frame.code_commit)
+    assert re.fullmatch(r"[0-9a-f]{12}(-dirty)?", commit) and frame.image.isna().all()
+    kind = subprocess.run(
+        ["git", "cat-file", "-t", commit[:12]], cwd=os.path.dirname(__file__), capture_output=True, text=True
+    )
+    assert kind.stdout.strip() == "commit"
     assert pads.dataset(out / "results", format="parquet").schema.equals(SCHEMA)
 
 
