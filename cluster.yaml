@@ -12,10 +12,10 @@
 # (a marker every node must read back) and refuses a folder some node cannot see.
 # Resubmitting the same job on the same --out resumes the study (see jobs/sweep.py).
 #
-# Before the first `ray up`: replace 000000000000 below with your AWS account id (twice) and
-# fs-00000000000000000 with your EFS file system (its mount targets admitting NFS, port 2049,
-# from the cluster's nodes), and build and push the images this file names, from the commit of
-# their tag (the image holds the locked dependencies; jobs bring the code with --working-dir):
+# Before the first `ray up`: replace 000000000000 below with your AWS account id (in every node
+# type's IamInstanceProfile) and fs-00000000000000000 with your EFS file system (its mount targets
+# admitting NFS, port 2049, from the nodes' security group: docs/cluster.md, step 3), and build
+# and push the images this file names, from the commit of their tag (the image holds the locked dependencies; jobs bring the code with --working-dir):
 #
 #   git checkout 4e97a7f2e24c
 #   docker build -f docker/Dockerfile -t ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c .
@@ -79,6 +79,13 @@ docker:
     - --entrypoint=""
     # The shared file system (initialization_commands) at the same path inside the container.
     - -v /mnt/shared:/mnt/shared
+  # Each container's own image, which every row it writes records (its `image` column; a test
+  # keeps these equal to the images above and below). A node type's worker_run_options replace
+  # these (the GPU workers' image).
+  head_run_options:
+    - --env=SHAPRL_IMAGE=ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c
+  worker_run_options:
+    - --env=SHAPRL_IMAGE=ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c
 
 # On every host, before its container starts: the EFS file system at /mnt/shared, writable by the
 # image's user (uid 1000), for study folders, analyses and validations that are not on S3.
@@ -150,6 +157,8 @@ available_node_types:
       # default AMI has NVIDIA's driver and container toolkit; the launcher then adds
       # --runtime=nvidia by itself.
       worker_image: ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c-cu126
+      worker_run_options:
+        - --env=SHAPRL_IMAGE=ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c-cu126
 
 head_node_type: head
 

@@ -12,6 +12,7 @@ import json
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from shaprl_ray.analysis import options as analysis_options
 from shaprl_ray.analysis import sizing_options
@@ -22,7 +23,23 @@ from shaprl_ray.vocab import ALGORITHMS, ENGINES, TASKS
 PROGRESS = ("bar", "log", "off")
 
 
+class _HelpFormatter(argparse.HelpFormatter):
+    """argparse's help, with every option's default at the end of its line where its text names none
+    (a flag, which takes no value, has none to show)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        flag = action.nargs == 0
+        if flag or not action.option_strings or action.default in (None, argparse.SUPPRESS) or "default" in text:
+            return action.help
+        return f"{text} (default: %(default)s)".lstrip()
+
+
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", _HelpFormatter)
+        super().__init__(*args, **kwargs)
+
     def error(self, message: str) -> None:  # type: ignore[override]  # one line, exit 2, like every user error
         self.exit(2, f"{self.prog}: error: {message}\n")
 
@@ -181,6 +198,14 @@ def cmd_watch(args: argparse.Namespace) -> int:
     from shaprl_ray.training.policy_sensitivity import load_model, study_row_of_model
 
     task, algorithm = args.task, args.algorithm
+    if (args.model is None) == (args.best is None):
+        raise ShaprlError("give MODEL or --best COLUMN (with --study-dir): one of them, not both")
+    if args.best is not None:
+        if args.study_dir is None:
+            raise ShaprlError("--best picks among a study's models: give --study-dir")
+        best, column = watch.best_row(args.study_dir, args.best), args.best.partition(":")[0]
+        args.model = best["model_path"]
+        print(f"shaprl watch: {best['trial_id']}, {column} {best[column]:.4g}")
     if args.study_dir is not None:
         row = study_row_of_model(args.model, args.study_dir)
         task, algorithm = task or row["task"], algorithm or row["algorithm"]
@@ -212,7 +237,7 @@ def cmd_twins(args: argparse.Namespace) -> int:
 
 def _twins(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tasks", nargs="+", default=list(TASKS), metavar="TASK", help="tasks (default: every task)")
-    p.add_argument("--out", default="benchmarks/results", help="folder for twins_datasheet.json/.md")
+    p.add_argument("--out", default="runs/twins", help="folder for twins_datasheet.json/.md")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--ppo-steps", type=int, default=None, help="PPO training steps per engine (default: 100,000)")
     p.add_argument("--fast", action="store_true", help="a smoke test: a few hundred steps of everything")
@@ -328,7 +353,15 @@ def _sensitivity(p: argparse.ArgumentParser) -> None:
 
 
 def _watch(p: argparse.ArgumentParser) -> None:
-    p.add_argument("model", help="SB3 model zip (a study with save_models = true writes them under OUT/models/)")
+    p.add_argument(
+        "model", nargs="?", help="SB3 model zip (a study with save_models = true writes them under OUT/models/)"
+    )
+    p.add_argument(
+        "--best",
+        metavar="COLUMN",
+        help="instead of MODEL, the study's policy with the highest COLUMN of its rows (COLUMN:min: the lowest, "
+        "e.g. gap:min)",
+    )
     source = p.add_mutually_exclusive_group(required=True)
     source.add_argument(
         "--study-dir",

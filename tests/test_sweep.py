@@ -121,6 +121,13 @@ def test_smoke_rows_carry_the_plans_hyperparameters_and_nulls_elsewhere(smoke):
     assert (frame.train_steps == 256).all() and (frame.eval_episodes == 2).all()
     for column, version in library_versions().items():
         assert (frame[column] == version).all()
+    # The code that trained them: one commit of this checkout (-dirty with uncommitted changes); no image here.
+    (commit,) = set(frame.code_commit)
+    assert re.fullmatch(r"[0-9a-f]{12}(-dirty)?", commit) and frame.image.isna().all()
+    kind = subprocess.run(
+        ["git", "cat-file", "-t", commit[:12]], cwd=os.path.dirname(__file__), capture_output=True, text=True
+    )
+    assert kind.stdout.strip() == "commit"
     assert pads.dataset(out / "results", format="parquet").schema.equals(SCHEMA)
 
 

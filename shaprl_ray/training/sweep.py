@@ -45,7 +45,7 @@ from shaprl_ray.store.results import ResultStore, adopt_credentials
 from shaprl_ray.store.trust import model_key
 from shaprl_ray.study.cost import estimate
 from shaprl_ray.study.plan import PlanRow, build_plan
-from shaprl_ray.study.study import Resources, SensitivityOptions, Study, resumed_study
+from shaprl_ray.study.study import Resources, SensitivityOptions, Study, TrackingOptions, resumed_study
 from shaprl_ray.training.backends import check_backend
 from shaprl_ray.training.cluster import (
     UNSHARED,
@@ -58,6 +58,7 @@ from shaprl_ray.training.cluster import (
 from shaprl_ray.training.failures import RecordLostTrials, attempts_cap_message
 from shaprl_ray.training.lease import hold_folder
 from shaprl_ray.training.progress import Progress
+from shaprl_ray.training.tracking import TENSORBOARD_DIR, check_tracking, tune_callbacks
 from shaprl_ray.training.trial import PROVENANCE, run_trial
 from shaprl_ray.vocab import Testbed
 
@@ -93,6 +94,8 @@ class TrialOptions:
     testbed: Testbed | None = None
     """The environments each trial trains and evaluates in (the study's testbed, declared); None:
     the built-in testbed the plan row's ids belong to."""
+    tracking: TrackingOptions = field(default_factory=TrackingOptions)
+    """Logs of training as it runs (the study's ``[tracking]``)."""
 
     @classmethod
     def of(cls, study: Study) -> TrialOptions:
@@ -106,6 +109,7 @@ class TrialOptions:
             checkpoints=study.budgets[:-1],
             backend=study.backend,
             testbed=study.declared_testbed,
+            tracking=study.tracking,
         )
 
 
@@ -218,6 +222,7 @@ def _train(
             checkpoints=options.checkpoints,
             backend=options.backend,
             testbed=options.testbed,
+            tensorboard_dir=store.path(TENSORBOARD_DIR) if options.tracking.tensorboard else None,
         )
         for r in rows:
             r.update(node, attempts=attempts)
@@ -284,7 +289,11 @@ def run_plan(
                     name=run.name,
                     max_concurrent=run.max_concurrent,
                     retries=run.retries,
-                    callbacks=[bar, RecordLostTrials(plan, store.location, hold.token)],
+                    callbacks=[
+                        bar,
+                        RecordLostTrials(plan, store.location, hold.token),
+                        *tune_callbacks(trials.tracking, store.location, run.name),
+                    ],
                     stop=watch,
                     check=store.check_lease,
                 )
@@ -424,6 +433,7 @@ def sweep(
         # envs/pybullet_gym/differences.py); a declared one must match its two sides.
         check_testbed(study.declared_testbed, study.tasks)
     store = ResultStore(out)
+    check_tracking(study.tracking, store.local)
     refuse_client_mode(run.address, store.location)
     run = replace(run, retries=study.retries, name=study.name)
     cap = run.attempts_cap()

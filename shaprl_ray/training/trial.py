@@ -57,13 +57,14 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
-from shaprl_ray.common import library_versions
+from shaprl_ray.common import code_provenance, library_versions
 from shaprl_ray.envs import make_env, make_side
 from shaprl_ray.envs.twin import TWIN_VERSION
 from shaprl_ray.store.schema import failed_row
 from shaprl_ray.study.study import SensitivityOptions
 from shaprl_ray.training.backends import agent_class, backend_versions, configure_jax, nonfinite_parameter
 from shaprl_ray.training.policy_sensitivity import policy_sensitivity
+from shaprl_ray.training.tracking import tensorboard_logger
 from shaprl_ray.vocab import (
     BACKENDS,
     HYPERPARAMETERS,
@@ -89,6 +90,7 @@ def run_trial(
     checkpoints: Sequence[int] = (),
     backend: str = "sb3",
     testbed: Testbed | None = None,
+    tensorboard_dir: str | Path | None = None,
 ) -> list[dict[str, Any]]:
     """Train and evaluate the trial of ``plan_row``; return its dataset rows, the final one last.
 
@@ -105,6 +107,7 @@ def run_trial(
     :param backend: whose learners train: ``"sb3"`` or ``"sbx"`` (:data:`~shaprl_ray.vocab.BACKENDS`);
         SBX's get ``threads`` XLA threads and ``device``, their JIT compilation inside the trial's time
     :param testbed: the study's declared testbed; None: the built-in one the row's ids belong to
+    :param tensorboard_dir: write SB3's TensorBoard logs to ``<tensorboard_dir>/<trial_id>/``; None writes none
     """
     start, cpu_start = time.perf_counter(), time.process_time()
     if protocol not in PROTOCOLS:
@@ -128,6 +131,7 @@ def run_trial(
         # Every direction of the twin testbed trains or evaluates in the twin; the paper's uses none.
         "twin_version": TWIN_VERSION if testbed.name == "twin" else None,
         **library_versions(),
+        **code_provenance(),
         **backend_versions(backend),
     }
     curve: list[dict[str, Any]] = []
@@ -140,6 +144,8 @@ def run_trial(
         if backend == "sbx":
             configure_jax(threads, device)
         model = build_agent(row, sb3 or {}, device, envs, testbed)
+        if tensorboard_dir is not None:
+            model.set_logger(tensorboard_logger(Path(tensorboard_dir) / row["trial_id"]))
         if protocol == "paper":
             train_paper(model, row, envs[0])
             evaluate_paper(model, row, envs)
@@ -147,6 +153,9 @@ def run_trial(
             clock = Clock(start, cpu_start)
             train(model, row, CheckpointEvaluation(early, row, curve, clock, testbed))
             evaluate(model, row, testbed)
+        if tensorboard_dir is not None:  # what SB3 recorded since its last log interval, then the file closed
+            model.logger.dump(model.num_timesteps)
+            model.logger.close()
         if sensitivity is not None:
             measure_sensitivity(model, row, sensitivity)
     except Exception as exc:  # a trial's failure is data, not a crash of the study
