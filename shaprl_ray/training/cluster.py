@@ -32,8 +32,9 @@ from shaprl_ray.study.study import Resources
 
 logger = logging.getLogger(__name__)
 
-#: How long the up-front probes wait, seconds: a node's first task starts a Ray worker process.
-PROBE_TIMEOUT_S = 60.0
+#: How long the up-front probes wait, seconds: a node's first task starts a Ray worker process,
+#: which took 61 s on a 2-core machine at load 25 (several Ray instances starting workers at once).
+PROBE_TIMEOUT_S = 300.0
 #: Ray's native code logs INFO lines (such as its notice that it generated an authentication
 #: token) straight to the driver's stderr while it starts; :func:`connect_ray` keeps them off it.
 _NATIVE_INFO = re.compile(r"^\[\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3} I \d+ \d+\] ")
