@@ -143,3 +143,16 @@ def test_the_training_side_does_not_load_the_analysis_libraries() -> None:
 def test_the_command_line_starts_without_heavy_libraries() -> None:
     # `shaprl --help` and a bad argument answer at once: nothing heavy is imported to build the parser.
     assert not _loaded("shaprl_ray.cli") & {"torch", "catboost", "ray", "stable_baselines3", "shap", "pybullet"}
+
+
+#: Past this many lines a module says in its docstring why its one concept needs them.
+MODULE_LINES = 500
+
+
+@pytest.mark.parametrize("path", sorted(PACKAGE.rglob("*.py")), ids=lambda p: str(p.relative_to(PACKAGE)))
+def test_a_long_module_says_why_it_is_long(path: Path) -> None:
+    text = path.read_text()
+    if text.count("\n") <= MODULE_LINES:
+        return
+    doc = ast.get_docstring(ast.parse(text)) or ""
+    assert "The module's length is" in doc, f"{path.name}: {text.count(chr(10))} lines and no reason in its docstring"

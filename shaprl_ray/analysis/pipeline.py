@@ -21,6 +21,9 @@ It renders nothing: :func:`shaprl_ray.report.page.render_report` draws ``report.
 
 The fits (thousands: R x K folds, the permutation test's and the nulls' refits) run as seeded
 tasks of :mod:`shaprl_ray.analysis.refits`, in ``surrogate.threads`` worker processes.
+
+The module's length is the analysis's one order of stages, from the rows to ``summary.json``,
+each a short function; the statistics of each stage live in their own modules.
 """
 
 from __future__ import annotations

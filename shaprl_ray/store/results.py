@@ -17,6 +17,10 @@ both go through the same ``pyarrow.fs`` code::
 Who writes what: a trial's row file is written by the Tune worker that ran it, atomically (write
 a hidden temporary, fsync, rename, fsync the folder; an object store's PUT is atomic by itself),
 so readers and crashes never see half a file. A row file is the only record that a trial is done.
+
+The module's length is the study folder's whole contract in one place: every file's layout, the
+atomic and create-only writes, the row guard, the quarantine, the lease that fences writers, and
+the one reader of the dataset.
 """
 
 from __future__ import annotations

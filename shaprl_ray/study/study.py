@@ -7,6 +7,9 @@ A study file names a subset of the paper's grid and the budgets; every key it om
 
 Tables merge key by key with the preset's; lists and values replace. Any problem raises
 :class:`~shaprl_ray.errors.StudyError` with one line that names the field.
+
+The module's length is the study file's every key: its parsing, its checks with their one-line
+errors, the presets and defaults, and the stored study's round trip on resume.
 """
 
 from __future__ import annotations

@@ -26,6 +26,9 @@ ones after the critic's step and before the actor's (SB3: after both).
 
 Importing this module imports JAX; :func:`shaprl_ray.training.backends.configure_jax` must have
 run first in a trial's process, or JAX sizes its thread pool to every core.
+
+The module's length is four learners built in SBX at SB3's defaults, each argument mapped and
+each difference between the two libraries named where it is made.
 """
 
 from __future__ import annotations

@@ -19,6 +19,10 @@ What a cluster adds, and how the sweep meets it:
 
 The same :func:`run_plan` serves an embedded local Ray (``shaprl sweep``), a cluster job
 (``jobs/sweep.py``) and ``shaprl validate`` (explicit plan rows with ``row_kind = "validation"``).
+
+The module's length is the sweep's one run, from a study to Tune's Tuner runs and back to its
+outcome (the trainable, the chunks, the watch, the estimate and the measured figure); the Ray
+connection, the failures and the folder's lease live beside it.
 """
 
 from __future__ import annotations
