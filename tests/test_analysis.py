@@ -226,7 +226,7 @@ def test_bad_input_is_a_one_line_error(tmp_path: Path, capsys) -> None:
     with pytest.raises(DatasetError, match="config_id"):
         run_analysis(tmp_path / "nocfg.parquet", tmp_path / "a", FAST)
     write_synthetic(tmp_path / "tiny", configs=2, algorithms=("PPO",), contexts=(("Hopper", "mj2pb"),))
-    with pytest.raises(DatasetError, match="no scope has enough configurations"):
+    with pytest.raises(DatasetError, match=r"no scope can be fitted.*fewer than the"):
         run_analysis(tmp_path / "tiny", tmp_path / "a", FAST)
     assert main(["analyze", str(tmp_path / "failed"), "--out", str(tmp_path / "a")]) == 2
     assert "no usable rows" in capsys.readouterr().err
@@ -286,3 +286,32 @@ def test_ray_job_script(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr[-2000:]
     s = json.loads((tmp_path / "a" / "summary.json").read_text())
     assert [x["scope"] for x in s["surrogates"]] == ["pooled", "PPO", "SAC"]
+
+
+def test_a_saturated_task_is_predicted_as_a_constant_and_the_analysis_carries_on(tmp_path: Path) -> None:
+    # InvertedPendulum saturates: 1,000 in both engines, so its J_source and its gap are constants
+    # (and over 100 rows, CatBoost's gradient sampling has nothing to sample).
+    rows = synthetic_rows(
+        configs=13, algorithms=("PPO", "SAC"), contexts=(("Hopper", "mj2pb"), ("InvertedPendulum", "mj2pb"))
+    )
+    for r in rows:
+        r["j_source"], r["gap"] = 1000.0, 1000.0 - r["j_target"]
+        if r["task"] == "InvertedPendulum":
+            r["j_target"], r["gap"] = 1000.0, 0.0
+    ResultStore(tmp_path / "d").write_rows(rows, name="all")
+    summary = run_analysis(tmp_path / "d", tmp_path / "a", FAST)
+    render_report(summary, tmp_path / "a")
+    skipped = {s.what: s.why for s in summary.skipped}
+    assert (
+        "a constant" in skipped["scope InvertedPendulum/mj2pb"]
+        and "0 on every row" in skipped["scope InvertedPendulum/mj2pb"]
+    )
+    assert {s.scope for s in summary.surrogates} == {"pooled", "PPO", "SAC", "Hopper/mj2pb"}
+    assert summary.selections and all(s.predicted is not None and np.isfinite(s.predicted) for s in summary.selections)
+    assert all(s.j_source == pytest.approx(1000.0) for s in summary.selections)  # predicted, not fitted
+    assert "InvertedPendulum/mj2pb" in (tmp_path / "a" / "report.html").read_text()
+    for r in rows:
+        r["gap"], r["j_target"] = 0.0, 1000.0
+    ResultStore(tmp_path / "flat").write_rows(rows, name="all")
+    with pytest.raises(DatasetError, match="gap is 0 on every row"):
+        run_analysis(tmp_path / "flat", tmp_path / "b", FAST)

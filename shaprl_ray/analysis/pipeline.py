@@ -449,7 +449,8 @@ def run_analysis(
         else:
             prepared.append(p)
     if not prepared:
-        raise DatasetError("no scope has enough configurations to fit and cross-validate a surrogate")
+        reasons = "; ".join(sorted({s.why for s in skipped if s.what.startswith("scope ")}))
+        raise DatasetError(f"no scope can be fitted and cross-validated ({reasons})")
     skipped += prepare_practice(prepared, frame, options)
     budgets, at_budgets = prepare_budgets(dataset, frame, options, spaces, skipped)
     orientation = {name: get_target(name).lower_is_better for name in TARGETS} | {"j_source": False}

@@ -58,6 +58,7 @@ from shaprl_ray.analysis.surrogate import (
     fit_catboost,
     fit_forest,
     forest_matrix,
+    is_constant,
     paper_forest_predict,
     pool,
 )
@@ -209,7 +210,7 @@ def _predictor(model: Any, features: FeatureSet) -> Predict:
 def _fit_predictor(X: pd.DataFrame, y: np.ndarray, features: FeatureSet, params: SurrogateParams) -> Predict:
     """:func:`_predictor` of a surrogate fitted on (X, y); the mean of y where CatBoost refuses to fit:
     every y the same, or every feature constant (a small study's context with one configuration)."""
-    if np.ptp(y) == 0 or (X.nunique(dropna=False) <= 1).all():
+    if is_constant(y) or (X.nunique(dropna=False) <= 1).all():
         value = float(np.mean(y))
         return lambda rows: np.full(len(rows), value)
     return _predictor(fit_catboost(X, y, features, params), features)

@@ -44,6 +44,7 @@ from shaprl_ray.analysis.surrogate import (
     compare,
     design_matrix,
     feature_set,
+    is_constant,
     r2,
     repeated_folds,
     seed_variance,
@@ -110,7 +111,9 @@ def prepare(
 ) -> Prepared | Skipped:
     """The scope's design matrix, folds, permutation strata and selection candidates.
 
-    Returns a :class:`Skipped` instead when it has too few configurations for the folds.
+    Returns a :class:`Skipped` instead when it has too few configurations for the folds, or when
+    its target is one value on every row (a task that saturates): the surrogate would predict that
+    value, and there is nothing to explain.
     """
     rows, ys = frame[scope.mask].reset_index(drop=True), y[scope.mask].to_numpy(dtype=float)
     groups = rows["config_id"].to_numpy()
@@ -119,6 +122,9 @@ def prepare(
         return Skipped(
             what=f"scope {scope.name}", why=f"{n_cfg} configuration(s), fewer than the {options.folds} folds"
         )
+    if is_constant(ys):
+        why = f"its {options.target} is {ys[0]:.4g} on every row: a constant, predicted as such, nothing to explain"
+        return Skipped(what=f"scope {scope.name}", why=why)
     features = feature_set(rows)
     X = design_matrix(rows, features)
     categorical = list(features.categorical)

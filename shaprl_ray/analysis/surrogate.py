@@ -106,8 +106,20 @@ def pool(X: pd.DataFrame, features: FeatureSet, y: np.ndarray | None = None) -> 
     return Pool(X, label=y, cat_features=list(features.categorical))
 
 
+def is_constant(y: np.ndarray) -> bool:
+    """Whether ``y`` holds one value, up to floating-point rounding (a saturated return, a zero gap)."""
+    y = np.asarray(y, dtype=float)
+    return len(y) == 0 or float(np.ptp(y)) <= 1e-9 * max(1.0, float(np.max(np.abs(y))))
+
+
 def fit_catboost(X: pd.DataFrame, y: np.ndarray, features: FeatureSet, params: SurrogateParams) -> CatBoostRegressor:
-    """Fit the explained surrogate on ``(X, y)`` (single-threaded: the analysis runs fits side by side)."""
+    """Fit the explained surrogate on ``(X, y)`` (single-threaded: the analysis runs fits side by side).
+
+    A constant ``y`` (a task that saturates: every return at its maximum) gives the model that
+    predicts it, with SHAP values of zero, rather than CatBoost's "All train targets are equal".
+    """
+    # A constant's gradients are all zero, which leaves MVS sampling nothing to sample.
+    sampling = {"bootstrap_type": "No"} if is_constant(y) else {}
     model = CatBoostRegressor(
         iterations=params.iterations,
         learning_rate=params.learning_rate,
@@ -118,7 +130,9 @@ def fit_catboost(X: pd.DataFrame, y: np.ndarray, features: FeatureSet, params: S
         # One-hot the few-valued categoricals: exact, and far cheaper than CatBoost's target statistics.
         one_hot_max_size=16,
         allow_writing_files=False,
+        allow_const_label=True,
         verbose=0,
+        **sampling,
     )
     model.fit(pool(X, features, y))
     return model
