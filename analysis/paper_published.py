@@ -29,6 +29,7 @@ from shaprl_ray.analysis.pipeline import load
 from shaprl_ray.analysis.pipeline import run_analysis as analyse
 from shaprl_ray.analysis.summary import RankingEntry, Summary, scope_file
 from shaprl_ray.errors import ShaprlError
+from shaprl_ray.report.findings import permutation_p
 from shaprl_ray.report.markdown import readme_tables
 from shaprl_ray.report.page import render_report
 from shaprl_ray.store.importers import import_shap_rlrobo
@@ -71,6 +72,7 @@ def _sig(v: float | None) -> str:
 
 
 def _p(v: float | None) -> str:
+    """An analytic p-value (a t-test's), to 2 significant digits."""
     return "n/a" if v is None else (f"{v:.2g}" if v >= 1e-4 else "<1e-4")
 
 
@@ -107,7 +109,8 @@ def scores_table(summary: Summary, old_ceiling: dict[str, float]) -> list[str]:
     for s in summary.surrogates:
         versus = s.comparisons.get("paper_rf")
         lines.append(
-            f"| {s.scope} | {s.n_rows} | {_f(s.cv_r2)} ({_f(s.cv_r2_sd)}) | {_f(s.cv_r2_low)} | {_p(s.p_permutation)} "
+            f"| {s.scope} | {s.n_rows} | {_f(s.cv_r2)} ({_f(s.cv_r2_sd)}) | {_f(s.cv_r2_low)} "
+            f"| {permutation_p(s.p_permutation, s.permutation_exceed, s.permutations)} "
             f"| {_f(s.r2_ceiling)} ({_f(old_ceiling.get(s.scope))}) | {_f(s.ceiling_share, 2)} | {_f(s.context_cv_r2)} "
             f"| {_f(s.hp_gain_r2)} | {_f(s.rf_same_cv_r2)} | {_f(s.paper_rf_cv_r2)} "
             f"| {versus.verdict if versus else 'n/a'} ({_f(versus.diff if versus else None)}) "
@@ -148,9 +151,8 @@ def headline(summary: Summary) -> list[str]:
         "- **Not informative** (the permutation test or the interval's lower end): "
         + (", ".join(trusted) if trusted else "none")
         + ".",
-        "- **Hyperparameters indistinguishable from their permutation null** (pooled and per algorithm, Holm): "
-        + (", ".join(noise) if noise else "none")
-        + ".",
+        "- **Hyperparameters whose permutation costs no significant accuracy on held-out configurations** "
+        "(pooled and per algorithm, Holm): " + (", ".join(noise) if noise else "none") + ".",
     ]
     return lines
 
@@ -159,13 +161,15 @@ def _entry(r: RankingEntry) -> str:
     mark = "" if r.significant else " (n.s.)"
     return (
         f"{r.feature} {_sig(r.mean_abs_shap)} [{_sig(r.ci_low)}, {_sig(r.ci_high)}] "
-        f"vs null {_sig(r.null_mean_abs_shap)}, p {_p(r.p_null)}{mark}"
+        f"vs null {_sig(r.null_mean_abs_shap)} (p {permutation_p(r.p_null, r.null_exceed, r.null_draws)}), "
+        f"held-out p {_p(r.p_heldout)}{mark}"
     )
 
 
 def rankings_table(summary: Summary) -> list[str]:
     lines = [
-        "| scope | feature: mean abs SHAP [95% CI] vs its permutation null (n.s.: not significant, Holm) |",
+        "| scope | feature: mean abs SHAP [95% CI] vs its permutation null (p, exceedances of refits), held-out "
+        "permutation importance's p over configurations (n.s.: not significant, Holm) |",
         "|---|---|",
     ]
     for scope, ranking in summary.rankings.items():
@@ -251,7 +255,7 @@ def pattern1(summary: Summary, out: Path) -> list[Row]:
         if (entry := _entry_of(summary, algorithm, feature)) is not None:
             here = (
                 f"mean abs SHAP {_sig(entry.mean_abs_shap)} vs null {_sig(entry.null_mean_abs_shap)}, "
-                f"p {_p(entry.p_null)}"
+                f"held-out p {_p(entry.p_heldout)}"
             )
             verdict = "an effect" if entry.significant else "no effect distinguishable from noise"
             rows.append(("1", f"{algorithm}: {feature} has a 'bidirectional' / 'ambiguous' effect", here, verdict))

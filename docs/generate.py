@@ -161,6 +161,21 @@ def analysis_breakdown() -> str:
     )
 
 
+def calibration() -> str:
+    """False positives of the importance test on noise features (``benchmarks/results/calibration.json``)."""
+    data = _results("calibration")
+    if data is None:
+        return "Not measured yet: `python benchmarks/bench_calibration.py`."
+    setup, m = data["setup"], data["machine"]
+    return (
+        f"Measured at commit `{m['git']['commit']}`: {setup['datasets']} null datasets (every algorithm x task x "
+        f"direction cell of the published study, {setup['replicates']} permutations each of its hyperparameters but "
+        f"{setup['kept']}), {setup['folds']} x {setup['repeats']} cross-validation, "
+        f"{data['figures']['alpha = 0.05']['tests']} noise features tested. The goal is a rate of at most 1.1x "
+        "nominal; the interval is Clopper-Pearson's.\n\n" + data["table"]
+    )
+
+
 def _core_hours(d: dict[str, Any]) -> list[str]:
     e = d["figures"]["estimate_cpu_clock"]
     per = ", ".join(f"{a} {h:,.0f}" for a, h in e["core_hours_per_algorithm"].items())
@@ -606,6 +621,7 @@ REGIONS: dict[str, Callable[[], str]] = {
     "twin-versions": include("benchmarks/results/twins_versions.md"),  # benchmarks/bench_twin_versions.py
     "benchmarks": benchmarks,
     "analysis-breakdown": analysis_breakdown,
+    "calibration": calibration,
     "analysis-headline": analysis_headline,
     "image": image,
     "pybullet-gym-ids": pybullet_gym_ids,

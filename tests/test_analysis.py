@@ -106,22 +106,33 @@ def test_noise_is_not_informative_and_its_importances_are_not_significant(tmp_pa
     for score in s.surrogates:
         assert not score.informative and (score.p_permutation or 0) > 0.05, score.scope
     # Holm holds each scope's family-wise error at alpha, so one of the three scopes may call a noise
-    # feature significant by chance (it does for this seed: PPO's direction, p 0.009); a broken null
-    # (importances against nothing, or no correction) would call several in every scope.
+    # feature significant by chance; a broken test (importances against nothing, or no correction)
+    # would call several in every scope.
     flagged = {scope: [r.feature for r in ranking if r.significant] for scope, ranking in s.rankings.items()}
     assert sum(map(len, flagged.values())) <= 1, flagged
-    assert all((r.p_null or 0) > 0.001 for ranking in s.rankings.values() for r in ranking), flagged
+    assert all((r.p_heldout or 0) > 0.001 for ranking in s.rankings.values() for r in ranking), flagged
+    for score in s.surrogates:  # 19 permutations resolve p = 0.05 and no less
+        assert score.p_permutation == pytest.approx((1 + score.permutation_exceed) / 20), score.scope
 
 
 def test_the_null_tells_a_real_hyperparameter_from_a_noise_one(tmp_path: Path) -> None:
     # Known answer: A2C's gap depends on learning_rate and gamma, not on gae_lambda or vf_coef.
     data = write_synthetic(tmp_path / "d", algorithms=("A2C",), configs=40, noise=10.0)
-    s = run_analysis(data, tmp_path / "a", replace(FAST, scopes=("algorithm",), null_permutations=10))
+    options = replace(FAST, scopes=("algorithm",), folds=5, repeats=2, null_permutations=10)
+    s = run_analysis(data, tmp_path / "a", options)
     ranking = {r.feature: r for r in s.rankings["A2C"]}
-    assert ranking["learning_rate"].significant and ranking["gamma"].significant
-    assert not ranking["gae_lambda"].significant and not ranking["vf_coef"].significant
-    # Ten refits bound the predictive tail: 141 against a null of 31 +- 12 gives p about 0.002.
-    assert (ranking["learning_rate"].p_null or 1) < 0.01 and (ranking["vf_coef"].p_null or 0) > 0.05
+    assert ranking["learning_rate"].significant and not ranking["gae_lambda"].significant
+    assert not ranking["vf_coef"].significant
+    # gamma's smaller effect reaches p < 0.05, not Holm's first thresholds, with 10 fold models: the
+    # corrected test spends power for its calibration (benchmarks/bench_calibration.py)
+    assert (ranking["gamma"].p_heldout or 1) < 0.05
+    # The held-out test is analytic (a corrected t-test over the fold models), so its p can be small;
+    # ten refits resolve a permutation p of 1/11 and no less, and it is reported as that, with its count.
+    assert (ranking["learning_rate"].p_heldout or 1) < 0.01 and (ranking["vf_coef"].p_heldout or 0) > 0.05
+    lr = ranking["learning_rate"]
+    assert (lr.null_exceed, lr.null_draws, lr.p_null) == (0, 10, pytest.approx(1 / 11)), lr
+    assert lr.heldout_folds == 5 * 2 and (lr.heldout_increase or 0) > 2 * (lr.heldout_se or 1)
+    assert all(r.p_null is not None and r.p_null >= 1 / 11 for r in ranking.values())
 
 
 def test_failures_and_validation_rows_are_counted_not_dropped_silently(tmp_path: Path) -> None:

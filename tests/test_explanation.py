@@ -135,6 +135,8 @@ def test_jackknife_intervals_scale_the_spread_of_subsample_refits() -> None:
 def test_null_test() -> None:
     rng = np.random.default_rng(0)
     null = rng.lognormal(np.log(10), 0.1, 20)
-    assert null_test(30.0, null).p < 1e-4  # far above every draw: small enough for Holm
+    # Far above every draw, yet 20 draws resolve p = 1/21 and no less: no tail model extrapolates.
+    above = null_test(30.0, null)
+    assert (above.exceed, above.p) == (0, pytest.approx(1 / 21))
     inside = null_test(10.0, null)
-    assert inside.p > 0.2 and inside.exceed > 0
+    assert inside.exceed > 0 and inside.p == pytest.approx((1 + inside.exceed) / 21) and inside.p > 0.2

@@ -62,7 +62,9 @@ def score(scope: str, **changes: Any) -> SurrogateScore:
             "context": ComparisonRecord(diff=0.41, se=0.05, p=0.0012, verdict="better", folds=10),
             "paper_rf": ComparisonRecord(diff=0.02, se=0.03, p=0.5, verdict="comparable", folds=10),
         },
-        "p_permutation": 0.0031,
+        "p_permutation": 0.05,
+        "permutation_exceed": 0,
+        "permutations": 19,
         "informative": True,
         "seed_variance_fraction": 0.2,
         "r2_ceiling": 0.8,
@@ -181,10 +183,12 @@ def test_integer_hyperparameters_are_whole() -> None:
 
 def test_trust_labels_follow_the_tests_and_say_why() -> None:
     good = trust(score("pooled"), ALPHA)
-    assert good.label == "trusted" and "0.612 [0.501, 0.723]" in good.reason and "0.00310" in good.reason
-    noise = trust(score("pooled", informative=False, p_permutation=0.3, cv_r2_low=-0.1), ALPHA)
-    assert noise.label == "not trusted"
-    assert "permutation p = 0.300 > α = 0.05" in noise.reason and "reaches zero" in noise.reason
+    # a permutation p says how many draws it rests on, and claims nothing below what they resolve
+    assert good.label == "trusted" and "0.612 [0.501, 0.723]" in good.reason and "p: <= 0.050 (0 of 19)" in good.reason
+    noise = score("pooled", informative=False, p_permutation=0.3, permutation_exceed=5, cv_r2_low=-0.1)
+    assert trust(noise, ALPHA).label == "not trusted"
+    assert "permutation p: 0.30 (5 of 19) > α = 0.05" in trust(noise, ALPHA).reason
+    assert "reaches zero" in trust(noise, ALPHA).reason
     low = trust(score("pooled", ceiling_share=0.31), ALPHA)
     assert low.label == "weak" and "only 0.310 of the R²" in low.reason
     beaten = score(
@@ -204,7 +208,7 @@ def test_what_matters_names_only_the_features_that_beat_their_null() -> None:
     ]
     f = what_matters(summary([score("pooled")], {"pooled": ranking}), "pooled")
     assert f.question == "matters" and f.trust.label == "trusted"
-    assert "2 of 3 features beat their permutation nulls (Holm, α = 0.05)" in f.text
+    assert "2 of 3 features lose accuracy on held-out configurations when permuted (Holm, α = 0.05)" in f.text
     assert "mean |SHAP| (return, 95% interval): learning_rate 150 [120, 180], gamma 20.0 [16.0, 24.0];" in f.text
     assert "algorithm 60" not in f.text and "the other one does not" in f.text
     assert f.interval == (120.0, 180.0)
@@ -213,7 +217,8 @@ def test_what_matters_names_only_the_features_that_beat_their_null() -> None:
 def test_what_matters_says_so_when_nothing_beats_its_null() -> None:
     ranking = [entry("learning_rate", 1, 150.0, False), entry("gamma", 2, 20.0, False)]
     f = what_matters(summary([score("PPO")], {"PPO": ranking}), "PPO")
-    assert f.text.startswith("For PPO, no feature beats its permutation null") and "learning_rate" not in f.text
+    no_feature = "For PPO, no feature's permutation loses accuracy on held-out"
+    assert f.text.startswith(no_feature) and "learning_rate" not in f.text
     assert f.interval is None
     untested = what_matters(summary([score("PPO")], {"PPO": [entry("learning_rate", 1, 150.0, None)]}), "PPO")
     assert untested.trust.label == "weak" and "no feature was tested against a null" in untested.text
@@ -318,12 +323,12 @@ def test_a_recommendation_after_validate_gives_what_was_measured() -> None:
 
 
 def test_what_could_not_be_trusted_names_each_with_why() -> None:
-    bad = score("A2C", informative=False, p_permutation=0.2)
+    bad = score("A2C", informative=False, p_permutation=0.2, permutation_exceed=3)
     weak = score("SAC", ceiling_share=0.2)
     out = untrusted(summary([score("pooled"), bad, weak], skipped=[Skipped(what="scope pooled", why="one algorithm")]))
     texts = [f.text for f in out]
     assert texts[0].startswith("The A2C surrogate is not trusted: the hyperparameters predict no better")
-    assert "permutation p = 0.200" in texts[0]
+    assert "permutation p: 0.20 (3 of 19)" in texts[0]
     assert texts[1].startswith("The SAC surrogate is only weak: it reaches only 0.200")
     assert texts[2] == "Left out: scope pooled (one algorithm)."
     assert not any("pooled surrogate" in t for t in texts)

@@ -22,7 +22,8 @@ def test_a_surrogate_that_predicts_held_out_configurations_is_informative() -> N
     permuted = [RNG.permutation(good) for _ in range(19)]
     verdict = cv_test(Y, FOLDS, _predictions(good), permuted, alpha=0.05)
     assert verdict.informative and verdict.cv_r2_low > 0
-    assert verdict.p_permutation is not None and verdict.p_permutation < 1e-3
+    # no permuted refit comes near: the permutation p is the least 19 draws resolve, 1/20, and no less
+    assert verdict.p_permutation == 1 / 20
     assert np.isclose(verdict.cv_r2, r2(Y, good))  # every repeat's out-of-fold predictions are `good`
     assert verdict.oof.shape == (3, 80) and len(verdict.per_fold) == 15 and verdict.exceed == 0
 
@@ -35,5 +36,5 @@ def test_noise_is_not_informative_and_neither_is_a_score_whose_interval_reaches_
     weak = 0.05 * Y + RNG.normal(scale=0.02, size=80)
     score = cv_interval(Y, FOLDS, _predictions(weak))
     verdict = cv_test(Y, FOLDS, _predictions(weak), [np.full(80, Y.mean()) + 1.0 for _ in range(19)], alpha=0.05)
-    assert score.cv_r2_low <= 0 and verdict.p_permutation is not None and verdict.p_permutation < 0.05
+    assert score.cv_r2_low <= 0 and verdict.p_permutation is not None and verdict.p_permutation <= 0.05
     assert not verdict.informative and not score.informative

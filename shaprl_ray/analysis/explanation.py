@@ -21,10 +21,10 @@ jackknife's normal approximation (its covariance across features included).
 
 **Null** (:func:`null_test`): the same statistic after permuting the feature across
 configurations (seeds together, within the cells of the other categorical features) and
-refitting, repeated; the p-value comes from a log-normal fitted to those draws (Altmann et al.
-2010, PIMP; a t predictive tail, since its parameters are estimated), so that it can be small
-enough to survive Holm's correction across a scope's features with 20 refits, and the count of
-draws at or above the observed value is kept beside it.
+refitting, repeated (Altmann et al. 2010, PIMP): the null's mean beside the importance, and the
+permutation p ``(1 + exceed) / (draws + 1)``, which 20 refits cannot bring below 0.048. It is a
+check on the scale of the importance: whether a feature is significant is decided on held-out
+configurations instead (:mod:`~shaprl_ray.analysis.heldout_importance`), where the units are many.
 """
 
 from __future__ import annotations
@@ -213,28 +213,23 @@ class NullTest:
     """Mean of the statistic over the permuted refits."""
     null_sd: float
     p: float
-    """One-sided p-value: a log-normal fitted to the null draws, t predictive tail."""
+    """One-sided permutation p, ``(1 + exceed) / (draws + 1)``: never below what the draws resolve."""
     exceed: int
     """Null draws at or above the observed statistic."""
 
 
-def predictive_p(observed: float, draws: np.ndarray) -> float:
-    """P(a new null draw >= ``observed``) for normal draws with estimated mean and SD (t predictive tail)."""
-    draws = np.asarray(draws, float)
-    b = len(draws)
-    scale = float(np.std(draws, ddof=1)) * np.sqrt(1 + 1 / b) if b > 1 else 0.0
-    if scale == 0 or not np.isfinite(scale):
-        return 0.0 if observed > draws.max() else 1.0
-    return float(stats.t.sf((observed - draws.mean()) / scale, df=b - 1))
+def permutation_p(exceed: int, draws: int) -> float:
+    """The permutation p of ``exceed`` null draws at or above the observed statistic out of ``draws``
+    (the observed statistic counts as one of the permutations, so p >= 1 / (draws + 1))."""
+    return (1 + exceed) / (draws + 1)
 
 
 def null_test(observed: float, draws: np.ndarray) -> NullTest:
     """Observed importance against its null draws (see the module docstring)."""
     draws = np.asarray(draws, float)
-    floor = 1e-12 * max(float(np.max(draws, initial=0.0)), observed, 1.0)
-    p = predictive_p(float(np.log(max(observed, floor))), np.log(np.maximum(draws, floor)))
+    exceed = int((draws >= observed).sum())
     sd = float(draws.std(ddof=1)) if len(draws) > 1 else 0.0
-    return NullTest(float(draws.mean()), sd, p, int((draws >= observed).sum()))
+    return NullTest(float(draws.mean()), sd, permutation_p(exceed, len(draws)), exceed)
 
 
 def interaction_table(features: list[str], inter: np.ndarray) -> pd.DataFrame:

@@ -29,6 +29,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
+from shaprl_ray.analysis.heldout_importance import permute_within
 from shaprl_ray.analysis.surface import ALL_CONTEXTS, Predict, by_context, context_names, quantile_grid
 from shaprl_ray.common import seeded_rng
 from shaprl_ray.vocab import Range
@@ -163,10 +164,7 @@ def permutation_importance(
         for f in features:
             for r in range(repeats):
                 rng = seeded_rng(seed, "permutation importance", str(k), f, str(r))
-                order = np.arange(len(first))
-                for c in np.unique(cell):
-                    idx = np.flatnonzero(cell == c)
-                    order[idx] = idx[rng.permutation(len(idx))]
+                order = permute_within(cell, rng)
                 permuted = held.copy()
                 permuted[f] = held[f].to_numpy()[first[order][inverse]]
                 loss = np.mean((y[test] - np.asarray(predict(permuted), dtype=float)) ** 2)

@@ -5,8 +5,9 @@ A scope is **informative** when both hold:
 
 - its hyperparameters carry signal beyond the context: the R^2 of the first repeat's out-of-fold
   predictions beats the same cross-validation refitted with the hyperparameters permuted across
-  configurations within the context cells (``p_permutation <= alpha``; p from a normal fitted to
-  the permuted R^2, t predictive tail: :func:`~shaprl_ray.analysis.explanation.predictive_p`);
+  configurations within the context cells (``p_permutation <= alpha``; the permutation p
+  ``(1 + exceed) / (permutations + 1)``, :func:`~shaprl_ray.analysis.explanation.permutation_p`:
+  19 permutations resolve p = 0.05 and no less);
 - it predicts held-out configurations better than their mean: the lower end of the 95% interval of
   ``cv_r2`` is above 0 (the per-fold R^2 with the Nadeau-Bengio correction, t with folds x repeats
   - 1 degrees of freedom).
@@ -20,7 +21,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy import stats
 
-from shaprl_ray.analysis.explanation import predictive_p
+from shaprl_ray.analysis.explanation import permutation_p
 from shaprl_ray.analysis.surrogate import corrected_se, r2
 
 Folds = Sequence[Sequence[tuple[np.ndarray, np.ndarray]]]
@@ -97,6 +98,7 @@ def cv_test(
     score = cv_interval(y, folds, predictions)
     observed = r2(y, score.oof[0])
     null = np.array([r2(y, oof) for oof in permuted])
-    p = predictive_p(observed, null) if len(null) > 1 else None
+    exceed = int((null >= observed).sum())
+    p = permutation_p(exceed, len(null)) if len(null) > 1 else None
     informative = p is not None and p <= alpha and score.cv_r2_low > 0
-    return replace(score, p_permutation=p, null=null, exceed=int((null >= observed).sum()), informative=informative)
+    return replace(score, p_permutation=p, null=null, exceed=exceed, informative=informative)

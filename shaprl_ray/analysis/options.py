@@ -7,6 +7,7 @@ Importing this module costs no CatBoost, SHAP or scikit-learn: the command line 
 from __future__ import annotations
 
 import argparse
+import math
 from dataclasses import MISSING, dataclass, field, fields, replace
 from typing import Any
 
@@ -132,8 +133,10 @@ class AnalysisOptions:
         default=19, metadata=_flag("label permutations of the cross-validation's permutation test")
     )
     """Permutations of the test of the CV score (each a K-fold refit)."""
+    # The null refits measure the scale of an importance under the null; whether a feature matters
+    # is tested on held-out configurations (heldout_importance), so ten refits are enough.
     null_permutations: int = field(
-        default=20, metadata=_flag("permutations (each a refit) per feature of the importance null")
+        default=10, metadata=_flag("permutations (each a refit) per feature of the importance null")
     )
     """Refits per feature with that feature permuted across configurations: the null of its mean |SHAP|."""
     n_boot: int = field(
@@ -209,6 +212,12 @@ class AnalysisOptions:
             raise ShaprlError(f"budget: {self.budget} training steps; a budget is at least 1")
         if self.permutations < 2 or self.null_permutations < 2:
             raise ShaprlError("permutations and null_permutations: at least 2 each (a null needs a spread)")
+        if 1 / (self.permutations + 1) > self.alpha:
+            needed = math.ceil(1 / self.alpha - 1 - 1e-9)
+            raise ShaprlError(
+                f"permutations: {self.permutations} cannot give a permutation p at or below alpha {self.alpha} "
+                f"(the least is 1/{self.permutations + 1}); use at least {needed}"
+            )
 
 
 def _cli_fields(cls: type = AnalysisOptions) -> list[Any]:
@@ -259,7 +268,7 @@ def fast(**overrides: Any) -> AnalysisOptions:
         "folds": 3,
         "repeats": 2,
         "forest_repeats": 1,
-        "permutations": 5,
+        "permutations": 19,  # the fewest with which p_permutation can reach 0.05
         "null_permutations": 5,
         "n_boot": 50,
         "n_candidates": 300,

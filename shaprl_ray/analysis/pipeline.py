@@ -84,8 +84,8 @@ METHODS = {
     "use the per-fold R^2 with the Nadeau-Bengio correction (paired, identical folds)",
     "ceiling": "one-way ANOVA intraclass correlation 1 - MS_within / MS_total over configurations",
     "permutation": "hyperparameters permuted across configurations within the context cells (seeds together), "
-    "refitted on the first repeat's folds; p from a normal fit to the null R^2 (t predictive tail), "
-    "the count of null R^2 at or above the observed beside it",
+    "refitted on the first repeat's folds, `permutations` times; p_permutation = (1 + permutation_exceed) / "
+    "(permutations + 1), the permutation p, never below what its draws resolve",
     "informative": "p_permutation <= alpha and the interval's lower end cv_r2_low > 0",
     PATH_DEPENDENT: "SHAP values of a scope of one algorithm: path-dependent TreeSHAP (CatBoost's and the paper's)",
     MATCHED: "SHAP values of a scope pooling algorithms: interventional, each row against its own algorithm's rows; "
@@ -93,8 +93,14 @@ METHODS = {
     "intervals": "delete-d jackknife over the R x K fold models (each fitted and explained on its training "
     "configurations, d = the held-out ones): 95% normal interval; rank intervals from normal draws",
     "null": "the feature permuted across configurations within the cells of the other categorical features "
-    "(seeds together) and refitted, null_permutations times; p from a log-normal fit to the null (t predictive "
-    "tail); significant: Holm across the scope's features at alpha",
+    "(seeds together) and refitted, null_draws times: null_mean_abs_shap, and p_null = (1 + null_exceed) / "
+    "(null_draws + 1), the permutation p (a check on the importance's scale; it cannot go below 1 / (null_draws + 1))",
+    "heldout": "held-out conditional permutation importance: each of the R x K fold models predicts its held-out "
+    "configurations with the feature permuted among them (within the cells of the other categorical features, seeds "
+    "together); heldout_increase = the mean over the heldout_folds fold models of the increase of their held-out "
+    "squared error (each configuration weighing the same); p_heldout: its one-sided t-test with the Nadeau-Bengio "
+    "correction (analytic, R x K - 1 degrees of freedom); significant: Holm across the scope's features at alpha",
+    "comparisons": "p of each comparison: the Nadeau-Bengio corrected paired t-test over the folds (analytic)",
     "selection": "candidates from the effective space inside the trust region (distance to a measured "
     "configuration <= the median nearest-neighbour distance), ranked by the fold models' mean plus "
     "pessimism x their SD on the unfavourable side",

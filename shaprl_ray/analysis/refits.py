@@ -9,7 +9,8 @@ numbers do not depend on the number of workers or on which worker ran what.
 The tasks:
 
 - :func:`fold_task`: one cross-validation fold: CatBoost's out-of-fold predictions, its
-  importances on its own training rows (the jackknife's replicates), its predictions of the
+  importances on its own training rows (the jackknife's replicates), its held-out permutation
+  importances (:mod:`~shaprl_ray.analysis.heldout_importance`), its predictions of the
   selection candidates, and, in the first ``forest_repeats`` repeats, both random forests'.
 - :func:`permutation_task`: the first repeat's K-fold CV with the hyperparameters permuted across
   configurations (seeds together) within the context cells: one draw of the CV score's null.
@@ -48,6 +49,7 @@ from shaprl_ray.analysis.explanation import (
     shap_values,
     subsample,
 )
+from shaprl_ray.analysis.heldout_importance import permute_within, permuted_increase
 from shaprl_ray.analysis.options import PracticeOptions, SurrogateParams
 from shaprl_ray.analysis.practice import FittedScope, StageResult, jackknife, practice_stage
 from shaprl_ray.analysis.surface import Predict
@@ -129,11 +131,7 @@ def installed(scope: str) -> ScopeData:
 def permute(d: ScopeData, columns: list[str], strata: np.ndarray, rng: np.random.Generator) -> pd.DataFrame:
     """``d.X`` with ``columns`` permuted across configurations within ``strata`` (seeds stay together)."""
     first, inverse = d.first_row, d.configuration
-    cell = strata[first]
-    order = np.arange(len(first))
-    for c in np.unique(cell):
-        idx = np.flatnonzero(cell == c)
-        order[idx] = idx[rng.permutation(len(idx))]
+    order = permute_within(strata[first], rng)
     X = d.X.copy()
     X[columns] = d.X[columns].iloc[first[order][inverse]].to_numpy()
     return X
@@ -145,8 +143,22 @@ def fold_task(scope: str, r: int, k: int) -> dict[str, Any]:
     train, test = d.folds[r][k]
     X_train = d.X.iloc[train].reset_index(drop=True)
     model = fit_catboost(X_train, d.y[train], d.features, d.params)
+    X_test = d.X.iloc[test].reset_index(drop=True)
     out: dict[str, Any] = {
-        "catboost": np.asarray(model.predict(pool(d.X.iloc[test], d.features))),
+        "catboost": np.asarray(model.predict(pool(X_test, d.features))),
+        "test": test,
+        "heldout": permuted_increase(
+            lambda X: model.predict(pool(X, d.features)),
+            X_test,
+            d.y[test],
+            d.groups[test],
+            {f: d.strata[f][test] for f in d.features.names},
+            d.features.names,
+            d.seed,
+            scope,
+            str(r),
+            str(k),
+        ),
         "importance": importance(shap_values(model, X_train, d.features)),
         "candidates": {a: np.asarray(model.predict(pool(c, d.features))) for a, c in d.candidates.items()},
     }

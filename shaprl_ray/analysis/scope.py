@@ -25,6 +25,7 @@ from shaprl_ray.analysis.explanation import (
     null_test,
     shap_method,
 )
+from shaprl_ray.analysis.heldout_importance import heldout_test
 from shaprl_ray.analysis.informative import cv_test
 from shaprl_ray.analysis.multiple_testing import holm_rejections
 from shaprl_ray.analysis.options import AnalysisOptions
@@ -244,7 +245,16 @@ def _ranking(
     table["null_sd"] = [t.null_sd for t in tests]
     table["p_null"] = [t.p for t in tests]
     table["null_exceed"] = [t.exceed for t in tests]
-    table["significant"] = holm_rejections(np.array([t.p for t in tests]), options.alpha)
+    table["null_draws"] = [len(nulls[f]) for f in names]
+    held = heldout_test(
+        [(d.configuration[out["test"]], out["heldout"]) for out in folds_out],
+        [len(d.y) - len(out["test"]) for out in folds_out],
+    )
+    table["heldout_increase"] = [t.increase for t in held]
+    table["heldout_se"] = [t.se for t in held]
+    table["p_heldout"] = [t.p for t in held]
+    table["heldout_folds"] = [t.folds for t in held]
+    table["significant"] = holm_rejections(np.array([t.p for t in held]), options.alpha)
     table = table.sort_values(["rank", "feature"]).reset_index(drop=True)
     return [RankingEntry.model_validate(r) for r in table.to_dict("records")]
 

@@ -137,10 +137,10 @@ class SurrogateScore(Record):
     """The surrogate against ``context``, ``rf_same`` and ``paper_rf``."""
     p_permutation: Number = None
     """Permutation test of the CV R^2 (first repeat's folds): the hyperparameters permuted across
-    configurations within the context cells, seeds together, refitted; p from a normal fitted to
-    the permuted R^2 (t predictive tail)."""
+    configurations within the context cells, seeds together, refitted; the permutation p
+    ``(1 + permutation_exceed) / (permutations + 1)``, never below what the draws resolve."""
     permutation_exceed: Count = 0
-    """Permuted refits whose R^2 reached the observed one (exact p >= (1 + this) / (permutations + 1))."""
+    """Permuted refits whose R^2 reached the observed one."""
     permutation_null_mean: Number = None
     """Mean CV R^2 of the permuted refits (about ``context_cv_r2`` minus what fitting noise costs)."""
     permutations: Count = 0
@@ -174,11 +174,23 @@ class RankingEntry(Record):
     """Mean of the statistic over refits with this feature permuted across configurations."""
     null_sd: Number = None
     p_null: Number = None
-    """One-sided p-value against the null (log-normal fit to the null refits)."""
+    """One-sided permutation p against the refits' null, ``(1 + null_exceed) / (null_draws + 1)``."""
     null_exceed: Count = 0
     """Null refits whose statistic reached the observed one."""
+    null_draws: Count = 0
+    """Null refits (each with this feature permuted)."""
+    heldout_increase: Number = None
+    """Held-out permutation importance: the mean over the fold models of the increase of their
+    held-out squared error when this feature is permuted (target units squared)."""
+    heldout_se: Number = None
+    """Its Nadeau-Bengio standard error over the fold models."""
+    p_heldout: Number = None
+    """One-sided corrected t-test over the ``heldout_folds`` fold models that ``heldout_increase`` is 0
+    (analytic)."""
+    heldout_folds: Count = 0
+    """The held-out test's units: fold models (R x K)."""
     significant: bool | None = None
-    """``p_null`` rejected by Holm's procedure across the scope's features at ``alpha``."""
+    """``p_heldout`` rejected by Holm's procedure across the scope's features at ``alpha``."""
 
 
 class InteractionPair(Record):

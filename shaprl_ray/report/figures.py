@@ -427,9 +427,9 @@ def _draw(summary: Summary, out: Path) -> _Figures:
             lambda: fig_rankings(summary, rank_scopes),
             "mean absolute SHAP per feature with 95% intervals and the permutation null",
             f"Bar length: mean |SHAP| ({unit(summary)}); whiskers: 95% jackknife interval over the cross-validation's "
-            "fold models; red tick: the mean of the permutation null. Grey bars are not significant against it "
-            "(Holm). 'algorithm' is the algorithm's own effect; a hyperparameter is explained against its own "
-            "algorithm's rows.",
+            "fold models; red tick: the mean of the permutation null. Grey bars are not significant on "
+            "held-out configurations (held-out permutation importance, Holm). 'algorithm' is the algorithm's "
+            "own effect; a hyperparameter is explained against its own algorithm's rows.",
         )
     algorithms = [a for a in ALGORITHMS if summary.surrogate(a) is not None]
     frames = {a: f for a in algorithms if (f := _load_shap(out, a)) is not None}

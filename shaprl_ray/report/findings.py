@@ -60,6 +60,14 @@ QUESTIONS = {
 UNITS = {"gap": "return", "j_target": "return", "transfer_ratio": "ratio", "sensitivity": "return per unit scale"}
 
 
+def permutation_p(p: float | None, exceed: int, draws: int) -> str:
+    """A permutation p with its count: ``<= 0.05 (0 of 19)`` where no draw reached the observed
+    statistic (the draws resolve no smaller p), ``0.1 (1 of 19)`` otherwise; n/a without draws."""
+    if p is None or not draws:
+        return "n/a"
+    return f"{'<= ' if exceed == 0 else ''}{fmt(p, 2)} ({exceed} of {draws})"
+
+
 def fmt(value: Any, digits: int = 3) -> str:
     """A number to ``digits`` significant digits (trailing zeros kept; scientific below 1e-3 and
     from 1e5), an int as it is, a bool as yes/no, a list comma-separated, None or NaN as n/a."""
@@ -144,8 +152,8 @@ def trust(s: SurrogateScore, alpha: float) -> Trust:
             reasons.append("no permutation test of its R² ran")
         elif s.p_permutation > alpha:
             reasons.append(
-                f"the hyperparameters predict no better than permuted ones (permutation p = {fmt(s.p_permutation)} "
-                f"> α = {alpha:g})"
+                "the hyperparameters predict no better than permuted ones (permutation p: "
+                f"{permutation_p(s.p_permutation, s.permutation_exceed, s.permutations)} > α = {alpha:g})"
             )
         if s.cv_r2_low is None or s.cv_r2_low <= 0:
             reasons.append(f"its {scores} reaches zero")
@@ -163,7 +171,8 @@ def trust(s: SurrogateScore, alpha: float) -> Trust:
         return Trust("weak", "; ".join(weak))
     return Trust(
         "trusted",
-        f"{scores}, permutation p = {fmt(s.p_permutation)}, {fmt(s.ceiling_share)} of the seed ceiling",
+        f"{scores}, permutation p: {permutation_p(s.p_permutation, s.permutation_exceed, s.permutations)}, "
+        f"{fmt(s.ceiling_share)} of the seed ceiling",
     )
 
 
@@ -180,7 +189,8 @@ def _shap(r: RankingEntry) -> str:
 
 
 def what_matters(summary: Summary, scope: str) -> Finding:
-    """Which features of ``scope``'s ranking beat their permutation null (Holm), with the first one's interval."""
+    """Which features of ``scope``'s ranking carry signal on held-out configurations (their held-out
+    permutation importance's t-test, Holm), with the first one's interval."""
     ranking = summary.rankings[scope]
     score = summary.surrogate(scope)
     label = trust(score, summary.options.alpha) if score else Trust("not trusted", "no surrogate was fitted")
@@ -199,12 +209,16 @@ def what_matters(summary: Summary, scope: str) -> Finding:
     if not hits:
         return Finding(
             "matters",
-            f"{_scope_words(scope)}, no feature beats its permutation null (Holm, α = {alpha}): "
-            "its ranking does not say what matters.",
+            f"{_scope_words(scope)}, no feature's permutation loses accuracy on held-out configurations "
+            f"significantly (Holm, α = {alpha}): its ranking does not say what matters.",
             label,
         )
     rest = len(ranking) - len(hits)
-    verb = "beats its permutation null" if len(hits) == 1 else "beat their permutation nulls"
+    verb = (
+        "loses accuracy on held-out configurations when permuted"
+        if len(hits) == 1
+        else "lose accuracy on held-out configurations when permuted"
+    )
     text = (
         f"{_scope_words(scope)}, {len(hits)} of {len(ranking)} features {verb} "
         f"(Holm, α = {alpha}); mean |SHAP| ({units}, 95% interval): {', '.join(_shap(r) for r in hits)}"

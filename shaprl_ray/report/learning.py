@@ -58,7 +58,7 @@ def fig_learning_curves(learning: LearningSection) -> Any:
 
 def fig_importance_by_budget(learning: LearningSection) -> Any:
     """Each algorithm's hyperparameters' mean |SHAP| against the budget, with 95% jackknife intervals;
-    filled markers beat their permutation null (Holm), hollow ones do not."""
+    filled markers are significant on held-out configurations (Holm), hollow ones are not."""
     import matplotlib.pyplot as plt
 
     algorithms = [a for a in ALGORITHMS if any(r.scope == a for r in learning.rankings)]
@@ -108,6 +108,6 @@ def draw_learning(summary: Summary, out: Path) -> dict[str, Figure]:
                 lambda: fig_importance_by_budget(learning),
                 "mean absolute SHAP of each hyperparameter against the training budget",
                 "Points: mean |SHAP| of each hyperparameter in its algorithm's surrogate fitted at that budget; "
-                "whiskers: 95% jackknife interval; filled: beats its permutation null (Holm), hollow: does not.",
+                "whiskers: 95% jackknife interval; filled: significant on held-out configurations (Holm), hollow: not.",
             )
         return figs.made

@@ -35,7 +35,7 @@ from shaprl_ray.analysis.summary import (
 from shaprl_ray.analysis.surface import ALL_CONTEXTS
 from shaprl_ray.common import TRACKED_LIBRARIES
 from shaprl_ray.report.figures import Figure, draw
-from shaprl_ray.report.findings import QUESTIONS, findings, fmt, g, hp_value, interval, trust, unit
+from shaprl_ray.report.findings import QUESTIONS, findings, fmt, g, hp_value, interval, permutation_p, trust, unit
 from shaprl_ray.report.interactive import FILTER_SCRIPT, figure_divs, plotly_script
 from shaprl_ray.report.learning import draw_learning
 from shaprl_ray.report.markdown import PRACTICE_MARKDOWN, readme_tables, worth_tuning
@@ -134,6 +134,7 @@ def environment() -> jinja2.Environment:
     )
     env.filters.update(
         fmt=fmt,
+        permutation_p=permutation_p,
         g=g,
         interval=interval,
         hp_value=hp_value,
