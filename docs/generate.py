@@ -168,11 +168,13 @@ def calibration() -> str:
         return "Not measured yet: `python benchmarks/bench_calibration.py`."
     setup, m = data["setup"], data["machine"]
     return (
-        f"Measured at commit `{m['git']['commit']}`: {setup['datasets']} null datasets (every algorithm x task x "
+        f"Measured at commit `{m['git']['commit']}`{' (with uncommitted changes)' if m['git']['dirty'] else ''}: "
+        f"{setup['datasets']} null datasets (every algorithm x task x "
         f"direction cell of the published study, {setup['replicates']} permutations each of its hyperparameters but "
         f"{setup['kept']}), {setup['folds']} x {setup['repeats']} cross-validation, "
         f"{data['figures']['alpha = 0.05']['tests']} noise features tested. The goal is a rate of at most 1.1x "
-        "nominal; the interval is Clopper-Pearson's.\n\n" + data["table"]
+        "nominal; the interval is Clopper-Pearson's. A rate below nominal is a conservative test: it "
+        "spends power, which the corrected t-test over only R x K fold models does.\n\n" + data["table"]
     )
 
 

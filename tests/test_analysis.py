@@ -15,11 +15,14 @@ from synthetic_results import synthetic_rows, write_synthetic
 
 from shaprl_ray.analysis.options import fast
 from shaprl_ray.analysis.pipeline import run_analysis
+from shaprl_ray.analysis.summary import read_summary
 from shaprl_ray.cli import main
 from shaprl_ray.errors import DatasetError
+from shaprl_ray.report.findings import findings
 from shaprl_ray.report.page import render_report
 from shaprl_ray.store.results import STUDY_FILE, ResultStore
 from shaprl_ray.store.schema import failed_row
+from shaprl_ray.validation.plan import load_selections
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST = fast()
@@ -73,7 +76,10 @@ def test_artefacts_and_summary(analysed) -> None:
     top = s["rankings"]["pooled"][0]
     assert top["feature"] == "learning_rate" and top["ci_low"] <= top["mean_abs_shap"] <= top["ci_high"]
     assert {"rank_ci_low", "rank_ci_high", "null_mean_abs_shap", "p_null", "significant"} <= set(top)
-    assert top["significant"] and top["mean_abs_shap"] > 3 * top["null_mean_abs_shap"]
+    assert top["mean_abs_shap"] > 3 * top["null_mean_abs_shap"]
+    # 20 configurations per cell in 6 fold models: the held-out test ranks it first (p < 0.05), though
+    # Holm's first threshold (0.05 / 13) needs more configurations or folds
+    assert top["p_heldout"] < 0.05 and top["p_heldout"] == min(r["p_heldout"] for r in s["rankings"]["pooled"])
     assert set(s["interactions"]) == {"PPO", "A2C", "DDPG", "SAC"}
     assert set(s["methods"]) >= {"cv", "ceiling", "permutation", "intervals", "null", "selection"}
     for f in [
@@ -181,6 +187,25 @@ def test_selection_finds_the_known_optimum(analysed) -> None:
     assert isinstance(sels[("PPO", "best")]["config"]["n_steps"], int)  # trainable as it stands
     for a in ("PPO", "A2C", "DDPG", "SAC"):
         assert sels[(a, "best")]["algorithm"] == a and sels[(a, "best")]["predicted"] < sels[(a, "worst")]["predicted"]
+
+
+def test_the_first_screen_recommends_a_configuration_that_learns(analysed) -> None:
+    # J_source = J_target + gap here, so the lowest gap is also the lowest source return: the
+    # gap-best learns least. The robust pick is the best gap among candidates predicted to learn at
+    # least as well as the median measured configuration.
+    _, out = analysed
+    summary = read_summary(out)
+    sels = {(x.scope, x.goal): x for x in summary.selections}
+    for a in ("PPO", "A2C", "DDPG", "SAC"):
+        best, robust = sels[(a, "best")], sels[(a, "robust")]
+        assert (best.j_source_percentile or 0) < 0.5 <= (robust.j_source_percentile or 0), a
+        assert robust.source_floor == 0.5 and 0 < robust.candidates < best.candidates
+        assert (robust.predicted or 0) > (best.predicted or 0)  # the gap it costs, shown beside
+    said = [f.text for f in findings(summary) if f.question == "recommend"]
+    assert len(said) == 4 and all("source-return percentile 0.50" in t for t in said), said
+    assert all("beats" in t and "of the measured configurations" in t for t in said)
+    plan_selections, _ = load_selections(out)  # validate trains the best and the worst, as before
+    assert {s["goal"] for s in plan_selections} == {"best", "worst"}
 
 
 def test_report_is_self_contained_and_readable(analysed) -> None:

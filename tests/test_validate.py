@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -25,6 +26,7 @@ from shaprl_ray.analysis.summary import (
     Selection,
     StudyDescription,
     Summary,
+    SurrogateScore,
     SurrogateSettings,
     TargetInfo,
     read_validation,
@@ -35,7 +37,14 @@ from shaprl_ray.store.results import ResultStore, read_results
 from shaprl_ray.study import space
 from shaprl_ray.study.study import load_study
 from shaprl_ray.validation.output import write_markdown
-from shaprl_ray.validation.plan import analysed_study, best_measured, engine_warnings, sb3_default, validation_plan
+from shaprl_ray.validation.plan import (
+    analysed_study,
+    best_measured,
+    engine_warnings,
+    sb3_default,
+    trust_warnings,
+    validation_plan,
+)
 from shaprl_ray.validation.run import run_validation
 from shaprl_ray.validation.statistics import sign_flip_test, stratified_rank_test, validation_report
 from shaprl_ray.vocab import TABLE1, env_id
@@ -402,6 +411,23 @@ def test_the_markdown_page_is_made_from_validation_json_alone(tmp_path: Path) ->
     incomplete = validation_report(frame.iloc[1:], plan, "gap")
     write_validation(incomplete, tmp_path)
     assert "**Incomplete**: 1 planned trial(s) have no row; no verdict." in write_markdown(tmp_path).read_text()
+
+
+def test_validate_warns_before_training_the_selections_of_an_untrusted_surrogate(tmp_path: Path) -> None:
+    sels = [_selection("PPO", "best", PPO_BEST, {"Hopper/mj2pb": -1.0}), _selection("SAC", "best", PPO_BEST, {})]
+    common: dict[str, Any] = {"scope_type": "algorithm", "target": "gap", "n_rows": 60, "n_configs": 20}
+    common |= {"folds": 5, "cv_mae": 1.0}
+    common |= {"constant_cv_r2": 0.0, "seed_variance_fraction": 0.5, "r2_ceiling": 0.5, "seeds_per_config": 3.0}
+    common |= {"features": ["learning_rate"], "expected_value": 0.0, "permutations": 19, "cv_r2": 0.3}
+    scores = [
+        SurrogateScore(
+            scope="PPO", informative=False, p_permutation=0.35, permutation_exceed=6, cv_r2_low=-0.1, **common
+        ),
+        SurrogateScore(scope="SAC", informative=True, p_permutation=0.05, cv_r2_low=0.1, **common),
+    ]
+    summary = summary_of(sels, tmp_path, 256, 2).model_copy(update={"surrogates": scores})
+    (line,) = trust_warnings(summary, [s.model_dump() for s in summary.selections])
+    assert line.startswith("the PPO surrogate is not trusted") and "permutation p 0.35 from 19" in line
 
 
 # --- one tiny real run --------------------------------------------------------------------------

@@ -40,6 +40,10 @@ from shaprl_ray.vocab import CONTEXT, GOALS, POOL_KEYS, TABLE1, Range, python_co
 #: Near-optimal regions narrower than this share of the effective range (unit coordinates) count as constraining.
 CONSTRAINED_WIDTH = 0.5
 MIN_REGION = 10
+#: The goal of the first screen's recommendation: the best of the candidates that learn in the source engine.
+ROBUST = "robust"
+#: The source-return percentile (among the measured configurations, per context) a robust candidate must reach.
+SOURCE_FLOOR = 0.5
 
 
 def effective_spaces(dataset: Any, frame: pd.DataFrame) -> tuple[dict[str, dict[str, Range]], str]:
@@ -263,50 +267,80 @@ def select(
     if not pool_:
         return []
     stats = {a: (preds.mean(axis=2).mean(axis=0), preds.mean(axis=2).std(axis=0, ddof=1)) for a, _, preds in pool_}
-    out = []
-    for goal in GOALS:
-        minimise = (goal == "best") == lower_is_better
-        best_alg, best_k, best_score = None, -1, math.inf
-        for a, _configs, _preds in pool_:
-            score = _score(*stats[a], minimise, pessimism)
-            k = int(np.argmin(score))
-            if score[k] < best_score:
-                best_alg, best_k, best_score = a, k, float(score[k])
-        assert best_alg is not None
-        algorithm, configs, preds = next(t for t in pool_ if t[0] == best_alg)
+
+    def chosen(goal: str, algorithm: str, k: int, score: np.ndarray, floor: float | None = None) -> Selection:
+        configs, preds = next((c, p) for a, c, p in pool_ if a == algorithm)
         mean, sd = stats[algorithm]
-        order = np.argsort(_score(mean, sd, minimise, pessimism), kind="stable")
-        config = python_config(configs.iloc[best_k].to_dict())
+        minimise = (goal != "worst") == lower_is_better
+        order = np.argsort(score, kind="stable")
+        config = python_config(configs.iloc[k].to_dict())
         Xc = expand(pd.DataFrame([config]), algorithm, ctx, features)
         explained = shap_values(model, Xc, features, background=X)
         measured = measured_configs(frame, y, algorithm)
         j = {name: np.asarray(m.predict(pool(Xc, features))) for name, m in returns.items()}
-        out.append(
-            Selection(
-                scope=scope,
-                goal=goal,
-                algorithm=algorithm,
-                config=config,
-                predicted=float(mean[best_k]),
-                predicted_sd=float(sd[best_k]),
-                pessimistic=float(mean[best_k] + (pessimism if minimise else -pessimism) * sd[best_k]),
-                fold_predictions=preds[:, best_k, :].mean(axis=1).tolist(),
-                full_model_predicted=float(explained.predictions.mean()),
-                by_context=by_context(ctx, preds[:, best_k, :].mean(axis=0)),
-                expected_value=explained.expected_value,
-                shap={n: float(v) for n, v in zip(explained.features, explained.values.mean(axis=0), strict=True)},
-                candidates=len(configs),
-                trust_radius=radius[algorithm],
-                region=region(configs, order, spaces[algorithm], region_share, algorithm),
-                j_source=float(j["j_source"].mean()) if "j_source" in j else None,
-                j_target=float(j["j_target"].mean()) if "j_target" in j else None,
-                j_source_by_context=by_context(ctx, j["j_source"]) if "j_source" in j else {},
-                j_target_by_context=by_context(ctx, j["j_target"]) if "j_target" in j else {},
-                j_source_percentile=_percentile(frame, ctx, j.get("j_source")),
-                closest=closest_measured(measured, algorithm, config),
-            )
+        return Selection(
+            scope=scope,
+            goal=goal,
+            algorithm=algorithm,
+            config=config,
+            predicted=float(mean[k]),
+            predicted_sd=float(sd[k]),
+            pessimistic=float(mean[k] + (pessimism if minimise else -pessimism) * sd[k]),
+            fold_predictions=preds[:, k, :].mean(axis=1).tolist(),
+            full_model_predicted=float(explained.predictions.mean()),
+            by_context=by_context(ctx, preds[:, k, :].mean(axis=0)),
+            expected_value=explained.expected_value,
+            shap={n: float(v) for n, v in zip(explained.features, explained.values.mean(axis=0), strict=True)},
+            candidates=int(np.isfinite(score).sum()),
+            trust_radius=radius[algorithm],
+            region=region(configs, order[: int(np.isfinite(score).sum())], spaces[algorithm], region_share, algorithm),
+            j_source=float(j["j_source"].mean()) if "j_source" in j else None,
+            j_target=float(j["j_target"].mean()) if "j_target" in j else None,
+            j_source_by_context=by_context(ctx, j["j_source"]) if "j_source" in j else {},
+            j_target_by_context=by_context(ctx, j["j_target"]) if "j_target" in j else {},
+            j_source_percentile=_percentile(frame, ctx, j.get("j_source")),
+            source_floor=floor,
+            closest=closest_measured(measured, algorithm, config),
         )
+
+    def pick(scores: dict[str, np.ndarray]) -> tuple[str, int] | None:
+        best = min(
+            ((float(sc.min()), a, int(np.argmin(sc))) for a, sc in scores.items() if np.isfinite(sc).any()),
+            default=None,
+        )
+        return None if best is None else (best[1], best[2])
+
+    out = []
+    for goal in GOALS:
+        minimise = (goal == "best") == lower_is_better
+        scores = {a: _score(*stats[a], minimise, pessimism) for a, _, _ in pool_}
+        algorithm, k = pick(scores) or (pool_[0][0], 0)
+        out.append(chosen(goal, algorithm, k, scores[algorithm]))
+    if "j_source" in returns:
+        # The best of the candidates that learn in their own engine: at or above the median measured
+        # configuration's source return in the contexts, on average (a small gap of a policy that
+        # learned nothing transfers because there is nothing to lose).
+        robust = {}
+        for a, configs, _ in pool_:
+            Xa = expand(configs, a, ctx, features)
+            source = np.asarray(returns["j_source"].predict(pool(Xa, features))).reshape(len(configs), len(ctx))
+            score = _score(*stats[a], lower_is_better, pessimism)
+            robust[a] = np.where(source_percentiles(frame, ctx, source) >= SOURCE_FLOOR, score, np.inf)
+        if (found := pick(robust)) is not None:
+            out.append(chosen(ROBUST, found[0], found[1], robust[found[0]], SOURCE_FLOOR))
     return out
+
+
+def source_percentiles(frame: pd.DataFrame, ctx: pd.DataFrame, predicted: np.ndarray) -> np.ndarray:
+    """Per candidate, the mean over contexts of the share of the measured configurations (seed means)
+    whose ``j_source`` lies below its predicted one; ``predicted`` is (candidates, contexts)."""
+    shares = []
+    for c, (task, direction) in enumerate(ctx[list(CONTEXT)].itertuples(index=False)):
+        rows = frame[(frame["task"] == task) & (frame["direction"] == direction)]
+        means = np.sort(rows.groupby("config_id")["j_source"].mean().dropna().to_numpy(dtype=float))
+        if len(means):
+            shares.append(np.searchsorted(means, predicted[:, c], side="left") / len(means))
+    return np.mean(shares, axis=0) if shares else np.zeros(len(predicted))
 
 
 def _percentile(frame: pd.DataFrame, ctx: pd.DataFrame, predicted: np.ndarray | None) -> float | None:

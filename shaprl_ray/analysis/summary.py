@@ -297,6 +297,10 @@ class Selection(Record):
     j_source_percentile: Number = None
     """Share of measured configurations (same context) whose source return is below the predicted
     one, averaged over contexts: near 0, a "best gap" that learned little."""
+    source_floor: Number = None
+    """Goal ``robust``: the source-return percentile its candidates had to reach (predicted, among the
+    measured configurations of each context, averaged over the contexts); ``candidates`` counts those
+    that did."""
 
 
 class Skipped(Record):

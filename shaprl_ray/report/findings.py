@@ -330,9 +330,15 @@ def recommendation(summary: Summary, sel: Selection, validation: ValidationRepor
         )
     folds_words = f"; fold models {fmt(spread[0])} to {fmt(spread[1])}" if spread else ""
     name = summary.target.name
+    goal = sel.goal
+    if sel.source_floor is not None:
+        goal = f"best {name} of those reaching source-return percentile {fmt(sel.source_floor, 2)}"
+    source = ""
+    if sel.j_source_percentile is not None:
+        source = f"; its predicted source return beats {fmt(sel.j_source_percentile, 2)} of the measured configurations"
     text = (
-        f"{sel.algorithm} ({sel.goal}): {region_words(sel)}; predicted {name} {fmt(sel.predicted)} {unit(summary)}"
-        f"{effect}{folds_words}."
+        f"{sel.algorithm} ({goal}): {region_words(sel)}; predicted {name} {fmt(sel.predicted)} {unit(summary)}"
+        f"{effect}{folds_words}{source}."
     )
     if validation is not None:
         text += _measured(validation, sel)
@@ -369,8 +375,10 @@ def untrusted(summary: Summary) -> list[Finding]:
 
 
 def _selections(summary: Summary, algorithms: Iterable[str]) -> list[Selection]:
+    """Each algorithm's recommendation: its robust pick (the best of the candidates that learn in the
+    source engine), else its best."""
     by_key = {(s.scope, s.goal): s for s in summary.selections}
-    return [by_key[(a, "best")] for a in algorithms if (a, "best") in by_key]
+    return [by_key.get((a, "robust")) or by_key[(a, "best")] for a in algorithms if (a, "best") in by_key]
 
 
 def findings(summary: Summary, validation: ValidationReport | None = None) -> list[Finding]:

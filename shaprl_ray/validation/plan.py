@@ -39,7 +39,7 @@ from shaprl_ray.store.results import ResultStore, read_results
 from shaprl_ray.study import space
 from shaprl_ray.study.plan import PlanRow, plan_row
 from shaprl_ray.study.study import Study, parse_study
-from shaprl_ray.vocab import TABLE1, Range, applicable, engines_of, env_id, python_config
+from shaprl_ray.vocab import GOALS, TABLE1, Range, applicable, engines_of, env_id, python_config
 
 #: A validation folder's plan: its seeds per context and its arms by config id, with the target
 #: (a sweep folder's plan is :data:`~shaprl_ray.store.results.PLAN_FILE`).
@@ -92,7 +92,8 @@ def load_selections(analysis_dir: str | Path) -> tuple[list[dict[str, Any]], Sum
     summary = read_summary(analysis_dir)
     if not summary.selections:
         raise ShaprlError(f"{analysis_dir}: the analysis selected no configuration")
-    selections = [s.model_dump() for s in summary.selections]
+    # The best and the worst make the validation's contrast; the robust pick is the first screen's
+    selections = [s.model_dump() for s in summary.selections if s.goal in GOALS]
     return [{**s, "config": python_config(s["config"])} for s in selections], summary
 
 
@@ -182,6 +183,22 @@ def best_measured(
     }
     out.update({(str(c), None): pick(g) for c, g in means.groupby("context")})
     return out
+
+
+def trust_warnings(summary: Summary, selections: Iterable[Mapping[str, Any]]) -> list[str]:
+    """One line per scope of ``selections`` whose surrogate is not informative: its selections rest
+    on a model that predicts held-out configurations no better than permuted hyperparameters do."""
+    warnings = []
+    for scope in sorted({sel["scope"] for sel in selections}):
+        score = summary.surrogate(scope)
+        if score is not None and not score.informative:
+            p = "n/a" if score.p_permutation is None else f"{score.p_permutation:.2g}"
+            low = "n/a" if score.cv_r2_low is None else f"{score.cv_r2_low:.3g}"
+            warnings.append(
+                f"the {scope} surrogate is not trusted (permutation p {p} from {score.permutations} permutations, "
+                f"CV R^2 lower end {low}): its selections are no better founded than random configurations"
+            )
+    return warnings
 
 
 def engine_warnings(frame: pd.DataFrame, contexts: Iterable[str]) -> list[str]:

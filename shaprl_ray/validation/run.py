@@ -26,6 +26,7 @@ from shaprl_ray.validation.plan import (
     engine_warnings,
     load_selections,
     outside,
+    trust_warnings,
     validation_plan,
 )
 from shaprl_ray.validation.statistics import conformal_half_widths, validation_report
@@ -89,6 +90,7 @@ def run_validation(
         recorded = summary.target.references or {}
         refs = {(k.split("/")[0], k.split("/")[1]): v for k, v in recorded.items()} or reference_returns(analysed.frame)
     warnings = []
+    warnings += trust_warnings(summary, selections)
     for sel in selections:
         left = outside(sel["config"], analysed.space(sel["algorithm"]))
         if left:
