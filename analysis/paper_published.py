@@ -102,7 +102,8 @@ def in_sample_ceilings(dataset: Path, target: str, summary: Summary) -> dict[str
 def scores_table(summary: Summary, old_ceiling: dict[str, float]) -> list[str]:
     lines = [
         "| scope | rows | CatBoost CV R^2 (SD over repeats) | 95% low | permutation p | seed ceiling (0.1's in-sample) "
-        "| share of ceiling | context mean R^2 | hyperparameters add | RF, same features | the paper's surrogate "
+        "| share of ceiling (the hyperparameters' own) | context mean R^2 | hyperparameters add | RF, same features "
+        "| the paper's surrogate "
         "| CatBoost vs the paper's | informative |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|",
     ]
@@ -111,7 +112,8 @@ def scores_table(summary: Summary, old_ceiling: dict[str, float]) -> list[str]:
         lines.append(
             f"| {s.scope} | {s.n_rows} | {_f(s.cv_r2)} ({_f(s.cv_r2_sd)}) | {_f(s.cv_r2_low)} "
             f"| {permutation_p(s.p_permutation, s.permutation_exceed, s.permutations)} "
-            f"| {_f(s.r2_ceiling)} ({_f(old_ceiling.get(s.scope))}) | {_f(s.ceiling_share, 2)} | {_f(s.context_cv_r2)} "
+            f"| {_f(s.r2_ceiling)} ({_f(old_ceiling.get(s.scope))}) "
+            f"| {_f(s.ceiling_share, 2)} ({_f(s.hp_ceiling_share, 2)}) | {_f(s.context_cv_r2)} "
             f"| {_f(s.hp_gain_r2)} | {_f(s.rf_same_cv_r2)} | {_f(s.paper_rf_cv_r2)} "
             f"| {versus.verdict if versus else 'n/a'} ({_f(versus.diff if versus else None)}) "
             f"| {'yes' if s.informative else 'NO'} |"
@@ -127,6 +129,7 @@ def headline(summary: Summary) -> list[str]:
     pooled = by_type["pooled"][0] if by_type["pooled"] else None
     verdicts = [s.comparisons["paper_rf"].verdict for s in scores if "paper_rf" in s.comparisons]
     shares = [s.ceiling_share for s in scores if s.ceiling_share is not None and s.informative]
+    own = [s.hp_ceiling_share for s in scores if s.hp_ceiling_share is not None and s.informative]
     trusted = [s.scope for s in scores if not s.informative]
     noise = [
         f"{scope} {r.feature}"
@@ -144,7 +147,9 @@ def headline(summary: Summary) -> list[str]:
         f"scopes, comparable in {verdicts.count('comparable')}, worse in {verdicts.count('worse')}.",
         f"- **Seed ceiling** (intraclass correlation): {ceilings}; "
         + (
-            f"the informative surrogates reach {_f(min(shares), 2)} to {_f(max(shares), 2)} of it."
+            f"the informative surrogates reach {_f(min(shares), 2)} to {_f(max(shares), 2)} of it, the "
+            f"context means included; the hyperparameters alone, {_f(min(own), 2)} to {_f(max(own), 2)} of what "
+            "the context means leave to explain."
             if shares
             else "no surrogate is informative."
         ),

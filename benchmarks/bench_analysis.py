@@ -3,9 +3,10 @@
 The dataset is the SHAP-RLROBO study's per-seed results (``../shared/data/shap-rlrobo/``), imported
 with :func:`shaprl_ray.store.importers.import_shap_rlrobo` into a temporary folder. The analysis is
 :func:`shaprl_ray.analysis.pipeline.run_analysis` with its default options (every scope, 5 x 5
-repeated cross-validation with both forests on 2 repeats, 19 permutations of the CV score, 20 null
-refits per feature of every scope, interaction values, selections, the practitioner's stage of each
-algorithm) on ``threads`` = 2 worker processes, then the HTML report
+repeated cross-validation with both forests on 2 repeats, 19 permutations of the CV score, 10 null
+refits per feature of every scope, the held-out permutation importance on every fold model,
+interaction values, selections, the practitioner's stage of each algorithm) on ``threads`` = 2 worker
+processes, then the HTML report
 (:func:`shaprl_ray.report.page.render_report`), as ``shaprl analyze`` runs them; timed from outside,
 and by the analysis's own ``timing`` in ``summary.json``: wall time of the fits, and CPU seconds
 per kind of task (summed over the workers).
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import tempfile
 import time
@@ -63,6 +65,7 @@ def main() -> None:
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA, help="the shap-rlrobo folder (default: %(default)s)")
     parser.add_argument("--fits", type=int, default=5, help="bare fits before and after the analysis")
     parser.add_argument("--threads", type=int, default=2, help="worker processes of the analysis")
+    parser.add_argument("--keep", type=Path, help="copy the analysis folder (summary.json, report) here")
     args = parser.parse_args()
     if not args.data.is_dir():
         sys.exit(
@@ -101,6 +104,8 @@ def main() -> None:
         print(f"analysis: {analysis_s:.1f} s", flush=True)
         after = [bare_fit(X, y) for _ in range(args.fits)]
         timing = json.loads((out / "summary.json").read_text())["timing"]
+        if args.keep is not None:
+            shutil.copytree(out, args.keep, dirs_exist_ok=True)
         artefacts_mib = sum(f.stat().st_size for f in out.rglob("*") if f.is_file()) / 2**20
         n_rows = len(frame)
         fits = {

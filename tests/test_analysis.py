@@ -69,6 +69,9 @@ def test_artefacts_and_summary(analysed) -> None:
         assert x["target"] == "gap" and x["repeats"] == FAST.repeats
         assert set(x["comparisons"]) == {"context", "rf_same", "paper_rf"}
         assert x["hp_gain_r2"] == pytest.approx(x["cv_r2"] - x["context_cv_r2"])
+        # the hyperparameters' own share of the ceiling: no credit for the context means
+        own = (x["cv_r2"] - x["context_cv_r2"]) / (x["r2_ceiling"] - x["context_cv_r2"])
+        assert x["hp_ceiling_share"] == pytest.approx(own)
     pooled = s["surrogates"][0]
     assert pooled["n_rows"] == 4 * 2 * 10 * 2 and pooled["informative"] and pooled["cv_r2"] > pooled["context_cv_r2"]
     assert pooled["shap_method"] == "interventional_by_algorithm"

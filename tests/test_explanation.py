@@ -75,6 +75,17 @@ def test_an_absent_hyperparameter_gets_zero_and_the_algorithm_its_own_effect(fit
         np.testing.assert_allclose(r.values[rows, names.index("algorithm")], pred[rows].mean() - pred.mean(), atol=1e-6)
 
 
+def test_importance_averages_only_the_rows_where_the_feature_exists(fitted) -> None:
+    # clip_range is PPO's alone: its zeros on the other algorithms' rows are no evidence of anything
+    frame, features, X, model = fitted
+    r = shap_values(model, X, features)
+    j, ppo = features.names.index("clip_range"), (frame["algorithm"] == "PPO").to_numpy()
+    assert importance(r)[j] == pytest.approx(np.abs(r.values[ppo, j]).mean())
+    assert importance(r)[j] > 3 * np.abs(r.values[:, j]).mean()  # four algorithms: 4x the pooled mean
+    lr = features.names.index("learning_rate")
+    assert importance(r)[lr] == pytest.approx(np.abs(r.values[:, lr]).mean())
+
+
 def test_no_hyperparameter_carries_the_algorithms_effect() -> None:
     # Known answer: only the algorithm matters (offsets 0/50/400/450, noise 20).
     frame = _frame(configs=30, effect="algorithm", noise=20.0)

@@ -108,8 +108,15 @@ def shap_values(
 
 
 def importance(result: ShapResult) -> np.ndarray:
-    """Mean |SHAP| per feature over the explained rows (target units)."""
-    return np.abs(result.values).mean(axis=0)
+    """Mean |SHAP| per feature over the explained rows where it exists (target units).
+
+    A hyperparameter an algorithm lacks is missing on that algorithm's rows, and its SHAP value 0
+    there: averaging those zeros in would dilute tau (two algorithms of four) two-fold and a
+    hyperparameter of one algorithm four-fold against learning_rate and gamma.
+    """
+    present = result.X[result.features].notna().to_numpy()
+    total = (np.abs(result.values) * present).sum(axis=0)
+    return total / np.maximum(present.sum(axis=0), 1)
 
 
 def feature_importance(model: CatBoostRegressor, X: pd.DataFrame, features: FeatureSet, feature: str) -> float:
@@ -134,11 +141,12 @@ def feature_importance(model: CatBoostRegressor, X: pd.DataFrame, features: Feat
         return float((np.abs(values[:, j]) * counts).sum() / total)
     # Matched: the rows of an algorithm that lacks the feature (missing for them and for their whole
     # background) give it 0; only the others need computing, each against its algorithm's rows.
+    # They are left out of the mean too, as in importance().
     present = rows[feature].notna().to_numpy() if feature in features.numeric else np.ones(len(rows), bool)
     leaves, counts = leaves[present], counts[present]
     algorithm = rows["algorithm"].to_numpy()[present]
     values, _ = shap_interventional(trees, leaves, leaves, algorithm, algorithm, counts, only=j)
-    return float((np.abs(values[:, j]) * counts).sum() / total)
+    return float((np.abs(values[:, j]) * counts).sum() / max(counts.sum(), 1))
 
 
 def subsample(n: int, max_rows: int | None, seed: int) -> np.ndarray:

@@ -89,7 +89,12 @@ METHODS = {
     "informative": "p_permutation <= alpha and the interval's lower end cv_r2_low > 0",
     PATH_DEPENDENT: "SHAP values of a scope of one algorithm: path-dependent TreeSHAP (CatBoost's and the paper's)",
     MATCHED: "SHAP values of a scope pooling algorithms: interventional, each row against its own algorithm's rows; "
-    "the algorithm's value is its rows' mean prediction minus the overall mean",
+    "the algorithm's value is its rows' mean prediction minus the overall mean. It is an algorithm-first "
+    "decomposition: every algorithm x hyperparameter interaction is credited to the hyperparameter",
+    "mean_abs_shap": "mean |SHAP| of a feature over the rows where it exists (a hyperparameter an algorithm lacks "
+    "is left out on that algorithm's rows, not averaged in as zeros)",
+    "shares": "ceiling_share = cv_r2 / r2_ceiling; hp_ceiling_share = (cv_r2 - context_cv_r2) / (r2_ceiling - "
+    "context_cv_r2), the share of what the context leaves to explain that the hyperparameters explain",
     "intervals": "delete-d jackknife over the R x K fold models (each fitted and explained on its training "
     "configurations, d = the held-out ones): 95% normal interval; rank intervals from normal draws",
     "null": "the feature permuted across configurations within the cells of the other categorical features "

@@ -303,6 +303,9 @@ def finish_scope(
     ceiling = score.r2_ceiling
     if ceiling is not None and ceiling > 0 and score.cv_r2 is not None:
         score = score.model_copy(update={"ceiling_share": score.cv_r2 / ceiling})
+    context = score.context_cv_r2
+    if ceiling is not None and context is not None and score.cv_r2 is not None and ceiling > context:
+        score = score.model_copy(update={"hp_ceiling_share": (score.cv_r2 - context) / (ceiling - context)})
     interactions = None
     if "interactions" in final:
         idx, inter = final["interaction_rows"], final["interactions"]

@@ -152,7 +152,11 @@ class SurrogateScore(Record):
     """Intraclass correlation ``1 - MS_within / MS_total``: the best out-of-sample R^2 of any model
     of the configuration."""
     ceiling_share: Number = None
-    """``cv_r2 / r2_ceiling``: how much of the attainable R^2 the surrogate reaches."""
+    """``cv_r2 / r2_ceiling``: how much of the attainable R^2 the surrogate reaches (the context's
+    cell means included)."""
+    hp_ceiling_share: Number = None
+    """``(cv_r2 - context_cv_r2) / (r2_ceiling - context_cv_r2)``: the hyperparameters' own share of
+    what the context means leave to explain."""
     seeds_per_config: Number
     features: list[str]
     expected_value: Number

@@ -172,7 +172,7 @@ def trust(s: SurrogateScore, alpha: float) -> Trust:
     return Trust(
         "trusted",
         f"{scores}, permutation p: {permutation_p(s.p_permutation, s.permutation_exceed, s.permutations)}, "
-        f"{fmt(s.ceiling_share)} of the seed ceiling",
+        f"{fmt(s.ceiling_share)} of the seed ceiling ({fmt(s.hp_ceiling_share)} of what the context leaves)",
     )
 
 
