@@ -120,11 +120,12 @@ class Range:
     def log(self) -> bool:
         return self.kind == "loguniform"
 
-    def describe(self) -> str:
-        """``loguniform(0.0001, 0.01)``, ``uniform(0.1, 0.3)`` or ``choice[128, 512]``."""
+    def describe(self, digits: int = 6) -> str:
+        """``loguniform(0.0001, 0.01)``, ``uniform(0.1, 0.3)`` or ``choice[128, 512]`` (bounds to
+        ``digits`` significant digits)."""
         if self.kind == "choice":
             return f"choice{list(self.values)}"
-        return f"{self.kind}({self.low:g}, {self.high:g})"
+        return f"{self.kind}({self.low:.{digits}g}, {self.high:.{digits}g})"
 
     def contains(self, value: float) -> bool:
         if self.kind == "choice":

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from scipy import stats
 from synthetic_results import synthetic_rows
 
 from shaprl_ray.analysis.explanation import (
@@ -137,6 +138,8 @@ def test_jackknife_intervals_scale_the_spread_of_subsample_refits() -> None:
     # delete-d jackknife: se^2 = (n - d) / d * mean squared deviation = 4 x for d = n / 5
     spread = np.sqrt(((replicates - replicates.mean(axis=0)) ** 2).mean(axis=0))
     np.testing.assert_allclose(table["se"], 2 * spread)
+    # a t interval with 24 degrees of freedom: the practitioner's 5 fold models get t_4 = 2.78, not 1.96
+    np.testing.assert_allclose(table["ci_high"] - point, stats.t.ppf(0.975, 24) * table["se"])
     assert (table["ci_low"] < point).all() and (point < table["ci_high"]).all()
     assert table["rank"].tolist() == [1, 2, 3] and table["rank_ci_high"].tolist() == [1, 2, 3]
     again = jackknife_intervals(point, replicates, held_out_share=0.2, n_draws=400, seed=1)

@@ -215,3 +215,10 @@ def test_local_importance_finds_the_one_hyperparameter_that_moves_f() -> None:
     assert shares["learning_rate"] == pytest.approx(1.0) and shares["gamma"] == 0.0
     shares = local_importance(_quadratic, "A2C", space, incumbent, CONTEXTS)
     assert sum(shares.values()) == pytest.approx(1.0) and shares["vf_coef"] == 0.0
+
+
+def test_a_default_outside_the_space_is_described_to_three_significant_digits() -> None:
+    measured = {**TABLE1["SAC"], "gamma": Range("uniform", 0.900097, 0.989892)}
+    notes = {n: d.note for n, d in defaults_of("SAC", measured).items()}
+    assert "uniform(0.9, 0.99)" in notes["gamma"] and "projected to 0.99" in notes["gamma"], notes
+    assert "0.900097" not in " ".join(notes.values())

@@ -181,14 +181,16 @@ def jackknife_intervals(
         training rows.
     :param held_out_share: d / n, the share of configurations a fold model did not see.
     :param n_draws: normal draws (covariance from the jackknife) whose ranks give the rank intervals.
-    :return: one row per feature: ``mean_abs_shap, se, ci_low, ci_high, rank, rank_ci_low, rank_ci_high``.
+    :return: one row per feature: ``mean_abs_shap, se, ci_low, ci_high, rank, rank_ci_low, rank_ci_high``
+        (the interval: ``point +- t * se``, t with fold models - 1 degrees of freedom).
     """
     s, _ = replicates.shape
     inflation = (1.0 - held_out_share) / held_out_share  # (n - d) / d
     dev = replicates - replicates.mean(axis=0)
     cov = inflation * (dev.T @ dev) / s
     se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    z = stats.norm.ppf((1 + level) / 2)
+    # t with s - 1 degrees of freedom: the practitioner's stage has only one repeat's 5 fold models
+    z = stats.t.ppf((1 + level) / 2, df=max(s - 1, 1))
     draws = np.random.default_rng(seed).multivariate_normal(point, cov, size=n_draws, method="eigh")
     q = [(1 - level) / 2 * 100, (1 + level) / 2 * 100]
     rank_low, rank_high = np.percentile(_ranks(draws), q, axis=0)

@@ -96,7 +96,8 @@ METHODS = {
     "shares": "ceiling_share = cv_r2 / r2_ceiling; hp_ceiling_share = (cv_r2 - context_cv_r2) / (r2_ceiling - "
     "context_cv_r2), the share of what the context leaves to explain that the hyperparameters explain",
     "intervals": "delete-d jackknife over the R x K fold models (each fitted and explained on its training "
-    "configurations, d = the held-out ones): 95% normal interval; rank intervals from normal draws",
+    "configurations, d = the held-out ones): 95% t interval (fold models - 1 degrees of freedom); rank intervals "
+    "from normal draws",
     "null": "the feature permuted across configurations within the cells of the other categorical features "
     "(seeds together) and refitted, null_draws times: null_mean_abs_shap, and p_null = (1 + null_exceed) / "
     "(null_draws + 1), the permutation p (a check on the importance's scale; it cannot go below 1 / (null_draws + 1))",

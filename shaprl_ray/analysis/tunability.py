@@ -80,7 +80,7 @@ def defaults_of(
         value = sb3[algorithm][name]
         if isinstance(value, str):
             grid = tuple(float(v) for v in quantile_grid(r, points))
-            note = f"SB3's {value!r} is learned while training, no fixed value; averaged over {r.describe()}"
+            note = f"SB3's {value!r} is learned while training, no fixed value; averaged over {r.describe(3)}"
             out[name] = Default(name, value, grid, "averaged", note)
         elif r.contains(float(value)):
             out[name] = Default(name, value, (float(value),), "sb3")
@@ -89,7 +89,7 @@ def defaults_of(
                 near = min(r.values, key=lambda v: abs(v - float(value)))
             else:
                 near = min(max(float(value), r.low), r.high)
-            note = f"SB3's {value:g} lies outside {r.describe()}; projected to {near:g}"
+            note = f"SB3's {value:g} lies outside {r.describe(3)}; projected to {near:.3g}"
             out[name] = Default(name, value, (float(near),), "projected", note)
     return out
 
