@@ -18,12 +18,14 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 from scipy import stats
 
+from shaprl_ray.analysis.multiple_testing import holm_adjusted
 from shaprl_ray.analysis.options import AnalysisOptions
 from shaprl_ray.analysis.pipeline import load
 from shaprl_ray.analysis.pipeline import run_analysis as analyse
@@ -207,15 +209,51 @@ def selections_table(summary: Summary) -> list[str]:
     return lines
 
 
-def _direction(out: Path, scope: str, feature: str) -> float | None:
-    """Spearman's rho between a feature's value and its SHAP value in a scope: the sign of its effect."""
+#: Bootstrap resamples of the configurations behind each claim's interval and p.
+CLAIM_DRAWS = 999
+
+
+@dataclass(frozen=True)
+class Direction:
+    """Spearman's rho between a feature's value and its SHAP value in a scope (the sign of its
+    effect), with its bootstrap over configurations."""
+
+    rho: float
+    low: float
+    high: float
+    """The 95% percentile interval over ``CLAIM_DRAWS`` resamples of the configurations."""
+    se: float
+    draws: np.ndarray
+
+    def p(self, sign: int) -> float:
+        """One-sided bootstrap p of the claimed sign: resamples on the other side of 0, (1 + k) / (B + 1)."""
+        return float((1 + int((self.draws * sign <= 0).sum())) / (len(self.draws) + 1))
+
+    def detectable(self) -> float:
+        """The smallest |rho| a two-sided test at 0.05 would find with 80% power: (1.96 + 0.84) SE."""
+        return 2.8 * self.se
+
+
+def _direction(out: Path, scope: str, feature: str) -> Direction | None:
+    """:class:`Direction` of ``feature`` in ``scope`` (None where its SHAP values are missing)."""
     path = out / "shap" / f"{scope_file(scope)}.parquet"
     if not path.is_file():
         return None
-    frame = pd.read_parquet(path, columns=[f"x:{feature}", f"shap:{feature}"]).dropna()
+    frame = pd.read_parquet(path, columns=["config_id", f"x:{feature}", f"shap:{feature}"]).dropna()
     if len(frame) < 3 or frame[f"x:{feature}"].nunique() < 2:
         return None
-    return float(stats.spearmanr(frame[f"x:{feature}"], frame[f"shap:{feature}"])[0])
+    x, v = frame[f"x:{feature}"].to_numpy(), frame[f"shap:{feature}"].to_numpy()
+    rho = float(stats.spearmanr(x, v)[0])
+    labels, config = np.unique(frame["config_id"].to_numpy(), return_inverse=True)
+    rows_of = [np.flatnonzero(config == c) for c in range(len(labels))]
+    rng = np.random.default_rng(0)
+    draws = np.empty(CLAIM_DRAWS)
+    for b in range(CLAIM_DRAWS):
+        idx = np.concatenate([rows_of[c] for c in rng.integers(0, len(labels), len(labels))])
+        draws[b] = stats.spearmanr(x[idx], v[idx])[0]
+    draws = np.nan_to_num(draws)
+    low, high = np.percentile(draws, [2.5, 97.5])
+    return Direction(rho, float(low), float(high), float(draws.std(ddof=1)), draws)
 
 
 def _ranked(summary: Summary, scope: str) -> list[RankingEntry]:
@@ -229,23 +267,42 @@ def _entry_of(summary: Summary, scope: str, feature: str) -> RankingEntry | None
 Row = tuple[str, str, str, str]
 
 
-def pattern1(summary: Summary, out: Path) -> list[Row]:
-    """Main impacts: each claimed direction, the claimed orders, the 'ambiguous' hyperparameters."""
+@dataclass
+class Claim:
+    """A claim whose verdict waits for Holm's adjustment across the claims (:func:`patterns`)."""
+
+    pattern: str
+    claim: str
+    here: str
+    p: float
+    """One-sided bootstrap p of the claimed sign."""
+    detectable: float
+    """The smallest |rho| the bootstrap could have told from 0 (80% power)."""
+    matters: bool
+    """Whether the feature is significant on held-out configurations."""
+
+
+def pattern1(summary: Summary, out: Path, claims: list[Claim]) -> list[Row]:
+    """Main impacts: each claimed direction (into ``claims``), the claimed orders (with their rank
+    intervals), the 'ambiguous' hyperparameters."""
     rows: list[Row] = []
     for algorithm, feature, sign, claim in PATTERN1:
-        entry, rho = _entry_of(summary, algorithm, feature), _direction(out, algorithm, feature)
-        if entry is None or rho is None:
+        entry, d = _entry_of(summary, algorithm, feature), _direction(out, algorithm, feature)
+        if entry is None or d is None:
             continue
         here = (
-            f"mean abs SHAP {_sig(entry.mean_abs_shap)} (null {_sig(entry.null_mean_abs_shap)}), "
-            f"rho(value, SHAP) {rho:+.2f}"
+            f"mean abs SHAP {_sig(entry.mean_abs_shap)} (null {_sig(entry.null_mean_abs_shap)}, held-out p "
+            f"{_p(entry.p_heldout)}), rho(value, SHAP) {d.rho:+.2f} [{d.low:+.2f}, {d.high:+.2f}]"
         )
-        holds = np.sign(rho) == sign and abs(rho) >= 0.1
-        verdict = "not significant" if not entry.significant else ("holds" if holds else "does not hold (sign)")
-        rows.append(("1", f"{algorithm}: {feature}: {claim}", here, verdict))
+        claims.append(
+            Claim("1", f"{algorithm}: {feature}: {claim}", here, d.p(sign), d.detectable(), bool(entry.significant))
+        )
     if ppo := _ranked(summary, "PPO"):
-        verdict = "holds" if ppo[0].feature == "learning_rate" else "does not hold"
-        rows.append(("1", "PPO: learning rate is most influential", f"first: {ppo[0].feature}", verdict))
+        top = ppo[0]
+        sure = top.rank_ci_high is not None and top.rank_ci_high <= 1  # its rank interval admits no other first
+        verdict = ("holds" if sure else "first, not surely") if top.feature == "learning_rate" else "does not hold"
+        here = f"first: {top.feature}, rank interval [{_f(top.rank_ci_low, 0)}, {_f(top.rank_ci_high, 0)}]"
+        rows.append(("1", "PPO: learning rate is most influential", here, verdict))
     if sac := [r.feature for r in _ranked(summary, "SAC")]:
         verdict = "holds" if sac[0] == "gamma" and sac.index("learning_rate") == 2 else "does not hold"
         rows.append(("1", "SAC: gamma most critical, learning rate third", f"order: {', '.join(sac)}", verdict))
@@ -262,7 +319,12 @@ def pattern1(summary: Summary, out: Path) -> list[Row]:
                 f"mean abs SHAP {_sig(entry.mean_abs_shap)} vs null {_sig(entry.null_mean_abs_shap)}, "
                 f"held-out p {_p(entry.p_heldout)}"
             )
-            verdict = "an effect" if entry.significant else "no effect distinguishable from noise"
+            verdict = (
+                "an effect"
+                if entry.significant
+                else f"not shown (held-out p {_p(entry.p_heldout)}; an increase of "
+                f"{_sig(None if entry.heldout_se is None else 2.8 * entry.heldout_se)} would have been found)"
+            )
             rows.append(("1", f"{algorithm}: {feature} has a 'bidirectional' / 'ambiguous' effect", here, verdict))
     return rows
 
@@ -295,16 +357,25 @@ def pattern3(summary: Summary, out: Path) -> list[Row]:
         return []
     ordered = sorted(contexts, key=lambda s: -(s.hp_gain_r2 if s.hp_gain_r2 is not None else -np.inf))
     here = ", ".join(f"{s.scope} {_f(s.hp_gain_r2)}{'' if s.informative else ' (not informative)'}" for s in ordered)
-    verdict = "holds" if ordered[0].scope.startswith("HalfCheetah/") else "does not hold"
+    verdict = ("holds" if ordered[0].scope.startswith("HalfCheetah/") else "does not hold") + (
+        " (point estimates; R^2 gains carry no interval here)"
+    )
     claim = "HalfCheetah is the most sensitive to hyperparameters, InvertedPendulum stable (R^2 they add)"
     rows: list[Row] = [("3", claim, here, verdict)]
     tasks = sorted({s.scope.split("/")[0] for s in contexts})
     for feature in ("learning_rate", "gamma"):
         signs = {task: [_direction(out, f"{task}/{d}", feature) for d in ("mj2pb", "pb2mj")] for task in tasks}
         pairs = {task: (a, b) for task, (a, b) in signs.items() if a is not None and b is not None}
-        here = "rho(value, SHAP) mj2pb/pb2mj: " + ", ".join(f"{t} {a:+.2f}/{b:+.2f}" for t, (a, b) in pairs.items())
-        same = all(np.sign(a) == np.sign(b) for a, b in pairs.values())
-        verdict = "holds (same sign)" if same else "does not hold everywhere"
+        here = "rho(value, SHAP) mj2pb/pb2mj [95% intervals]: " + ", ".join(
+            f"{t} {a.rho:+.2f} [{a.low:+.2f}, {a.high:+.2f}]/{b.rho:+.2f} [{b.low:+.2f}, {b.high:+.2f}]"
+            for t, (a, b) in pairs.items()
+        )
+        disagree = [t for t, (a, b) in pairs.items() if (a.low > 0 and b.high < 0) or (a.high < 0 and b.low > 0)]
+        same = all(np.sign(a.rho) == np.sign(b.rho) for a, b in pairs.values())
+        if disagree:
+            verdict = f"does not hold in {', '.join(disagree)} (intervals on opposite sides)"
+        else:
+            verdict = "holds (same sign)" if same else "not contradicted (no pair of intervals on opposite sides)"
         rows.append(("3", f"both directions show similar {feature} patterns", here, verdict))
     return rows
 
@@ -343,12 +414,32 @@ def pattern4(summary: Summary) -> list[Row]:
 
 
 def patterns(summary: Summary, out: Path) -> list[str]:
-    """Each of the paper's claims (gap target) against the numbers."""
-    rows = [*pattern1(summary, out), *pattern2(summary), *pattern3(summary, out), *pattern4(summary)]
+    """Each of the paper's claims (gap target) against the numbers; the direction claims with their
+    bootstrap intervals and Holm-adjusted p across them."""
+    claims: list[Claim] = []
+    rows = [*pattern1(summary, out, claims), *pattern2(summary), *pattern3(summary, out), *pattern4(summary)]
+    adjusted = holm_adjusted([c.p for c in claims])
+    alpha = summary.options.alpha
+    decided: list[Row] = []
+    for c, p in zip(claims, adjusted, strict=True):
+        assert p is not None
+        if not c.matters:
+            verdict = f"not shown: not significant on held-out configurations (|rho| >= {c.detectable:.2f} detectable)"
+        elif p <= alpha:
+            verdict = f"holds (Holm p {_p(p)})"
+        elif c.p > 0.5:
+            verdict = f"does not hold (sign; Holm p of the claimed sign {_p(p)})"
+        else:
+            verdict = f"not shown (Holm p {_p(p)}; |rho| >= {c.detectable:.2f} detectable)"
+        decided.append((c.pattern, c.claim, c.here, verdict))
     return [
+        f"Direction claims: rho with its 95% interval over {CLAIM_DRAWS} bootstrap resamples of the configurations; "
+        f"the p of the claimed sign is the share of resamples on the other side, Holm-adjusted across the "
+        f"{len(claims)} direction claims; a claim not shown names the smallest |rho| it could have detected.",
+        "",
         "| pattern | the paper says | here | verdict |",
         "|---|---|---|---|",
-        *(f"| {' | '.join(r)} |" for r in rows),
+        *(f"| {' | '.join(r)} |" for r in [*decided, *rows]),
     ]
 
 
