@@ -45,7 +45,9 @@ class SurrogateParams:
     """CatBoost settings of every surrogate fit."""
 
     # 200 rounds of depth-5 trees score within 0.01 R^2 of 300 x depth 6 on the published data
-    # and make interaction values ~5x cheaper (their cost grows steeply with depth).
+    # and make interaction values ~5x cheaper (their cost grows steeply with depth). These settings
+    # were chosen on the published data itself, not by a nested procedure; the summary's methods
+    # say so, since its CV scores on that data carry the choice's optimism.
     iterations: int = 200
     """Boosting rounds."""
     learning_rate: float = 0.1

@@ -106,6 +106,9 @@ METHODS = {
     "together); heldout_increase = the mean over the heldout_folds fold models of the increase of their held-out "
     "squared error (each configuration weighing the same); p_heldout: its one-sided t-test with the Nadeau-Bengio "
     "correction (analytic, R x K - 1 degrees of freedom); significant: Holm across the scope's features at alpha",
+    "settings": "the surrogate's settings (200 rounds of depth 5, 64 borders, learning rate 0.1) were chosen on the "
+    "published SHAP-RLROBO data (benchmarks/bench_surrogate_settings.py), not by a nested or held-out procedure: on "
+    "that data set its CV scores carry the optimism of that choice",
     "comparisons": "p of each comparison: the Nadeau-Bengio corrected paired t-test over the folds (analytic)",
     "selection": "candidates from the effective space inside the trust region (distance to a measured "
     "configuration <= the median nearest-neighbour distance), ranked by the fold models' mean plus "
