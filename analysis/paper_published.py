@@ -299,7 +299,11 @@ def pattern1(summary: Summary, out: Path, claims: list[Claim]) -> list[Row]:
         )
     if ppo := _ranked(summary, "PPO"):
         top = ppo[0]
-        sure = top.rank_ci_high is not None and top.rank_ci_high <= 1  # its rank interval admits no other first
+        # first surely: no other hyperparameter's rank interval reaches its own
+        sure = all(
+            o.rank_ci_low is not None and top.rank_ci_high is not None and o.rank_ci_low > top.rank_ci_high
+            for o in ppo[1:]
+        )
         verdict = ("holds" if sure else "first, not surely") if top.feature == "learning_rate" else "does not hold"
         here = f"first: {top.feature}, rank interval [{_f(top.rank_ci_low, 0)}, {_f(top.rank_ci_high, 0)}]"
         rows.append(("1", "PPO: learning rate is most influential", here, verdict))
