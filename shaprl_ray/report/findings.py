@@ -374,11 +374,16 @@ def untrusted(summary: Summary) -> list[Finding]:
     return out
 
 
-def _selections(summary: Summary, algorithms: Iterable[str]) -> list[Selection]:
+def _selections(summary: Summary, algorithms: Iterable[str], validated: bool = False) -> list[Selection]:
     """Each algorithm's recommendation: its robust pick (the best of the candidates that learn in the
-    source engine), else its best."""
+    source engine), else its best; with a validation, the best too (the validation trains it)."""
     by_key = {(s.scope, s.goal): s for s in summary.selections}
-    return [by_key.get((a, "robust")) or by_key[(a, "best")] for a in algorithms if (a, "best") in by_key]
+    out = []
+    for a in (a for a in algorithms if (a, "best") in by_key):
+        robust = by_key.get((a, "robust"))
+        out += [robust] if robust is not None else []
+        out += [by_key[(a, "best")]] if robust is None or validated else []
+    return out
 
 
 def findings(summary: Summary, validation: ValidationReport | None = None) -> list[Finding]:
@@ -393,6 +398,9 @@ def findings(summary: Summary, validation: ValidationReport | None = None) -> li
     return [
         *(what_matters(summary, s) for s in scopes),
         *(hp_gain(summary, s) for s in gain_scopes),
-        *(recommendation(summary, sel, validation) for sel in _selections(summary, ALGORITHMS)),
+        *(
+            recommendation(summary, sel, validation)
+            for sel in _selections(summary, ALGORITHMS, validated=validation is not None)
+        ),
         *untrusted(summary),
     ]
