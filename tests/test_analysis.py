@@ -15,11 +15,14 @@ from synthetic_results import synthetic_rows, write_synthetic
 
 from shaprl_ray.analysis.options import fast
 from shaprl_ray.analysis.pipeline import run_analysis
+from shaprl_ray.analysis.summary import read_summary
 from shaprl_ray.cli import main
 from shaprl_ray.errors import DatasetError
+from shaprl_ray.report.findings import findings
 from shaprl_ray.report.page import render_report
 from shaprl_ray.store.results import STUDY_FILE, ResultStore
 from shaprl_ray.store.schema import failed_row
+from shaprl_ray.validation.plan import load_selections
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST = fast()
@@ -66,6 +69,9 @@ def test_artefacts_and_summary(analysed) -> None:
         assert x["target"] == "gap" and x["repeats"] == FAST.repeats
         assert set(x["comparisons"]) == {"context", "rf_same", "paper_rf"}
         assert x["hp_gain_r2"] == pytest.approx(x["cv_r2"] - x["context_cv_r2"])
+        # the hyperparameters' own share of the ceiling: no credit for the context means
+        own = (x["cv_r2"] - x["context_cv_r2"]) / (x["r2_ceiling"] - x["context_cv_r2"])
+        assert x["hp_ceiling_share"] == pytest.approx(own)
     pooled = s["surrogates"][0]
     assert pooled["n_rows"] == 4 * 2 * 10 * 2 and pooled["informative"] and pooled["cv_r2"] > pooled["context_cv_r2"]
     assert pooled["shap_method"] == "interventional_by_algorithm"
@@ -73,7 +79,10 @@ def test_artefacts_and_summary(analysed) -> None:
     top = s["rankings"]["pooled"][0]
     assert top["feature"] == "learning_rate" and top["ci_low"] <= top["mean_abs_shap"] <= top["ci_high"]
     assert {"rank_ci_low", "rank_ci_high", "null_mean_abs_shap", "p_null", "significant"} <= set(top)
-    assert top["significant"] and top["mean_abs_shap"] > 3 * top["null_mean_abs_shap"]
+    assert top["mean_abs_shap"] > 3 * top["null_mean_abs_shap"]
+    # 20 configurations per cell in 6 fold models: the held-out test ranks it first (p < 0.05), though
+    # Holm's first threshold (0.05 / 13) needs more configurations or folds
+    assert top["p_heldout"] < 0.05 and top["p_heldout"] == min(r["p_heldout"] for r in s["rankings"]["pooled"])
     assert set(s["interactions"]) == {"PPO", "A2C", "DDPG", "SAC"}
     assert set(s["methods"]) >= {"cv", "ceiling", "permutation", "intervals", "null", "selection"}
     for f in [
@@ -106,22 +115,33 @@ def test_noise_is_not_informative_and_its_importances_are_not_significant(tmp_pa
     for score in s.surrogates:
         assert not score.informative and (score.p_permutation or 0) > 0.05, score.scope
     # Holm holds each scope's family-wise error at alpha, so one of the three scopes may call a noise
-    # feature significant by chance (it does for this seed: PPO's direction, p 0.009); a broken null
-    # (importances against nothing, or no correction) would call several in every scope.
+    # feature significant by chance; a broken test (importances against nothing, or no correction)
+    # would call several in every scope.
     flagged = {scope: [r.feature for r in ranking if r.significant] for scope, ranking in s.rankings.items()}
     assert sum(map(len, flagged.values())) <= 1, flagged
-    assert all((r.p_null or 0) > 0.001 for ranking in s.rankings.values() for r in ranking), flagged
+    assert all((r.p_heldout or 0) > 0.001 for ranking in s.rankings.values() for r in ranking), flagged
+    for score in s.surrogates:  # 19 permutations resolve p = 0.05 and no less
+        assert score.p_permutation == pytest.approx((1 + score.permutation_exceed) / 20), score.scope
 
 
 def test_the_null_tells_a_real_hyperparameter_from_a_noise_one(tmp_path: Path) -> None:
     # Known answer: A2C's gap depends on learning_rate and gamma, not on gae_lambda or vf_coef.
     data = write_synthetic(tmp_path / "d", algorithms=("A2C",), configs=40, noise=10.0)
-    s = run_analysis(data, tmp_path / "a", replace(FAST, scopes=("algorithm",), null_permutations=10))
+    options = replace(FAST, scopes=("algorithm",), folds=5, repeats=2, null_permutations=10)
+    s = run_analysis(data, tmp_path / "a", options)
     ranking = {r.feature: r for r in s.rankings["A2C"]}
-    assert ranking["learning_rate"].significant and ranking["gamma"].significant
-    assert not ranking["gae_lambda"].significant and not ranking["vf_coef"].significant
-    # Ten refits bound the predictive tail: 141 against a null of 31 +- 12 gives p about 0.002.
-    assert (ranking["learning_rate"].p_null or 1) < 0.01 and (ranking["vf_coef"].p_null or 0) > 0.05
+    assert ranking["learning_rate"].significant and not ranking["gae_lambda"].significant
+    assert not ranking["vf_coef"].significant
+    # gamma's smaller effect reaches p < 0.05, not Holm's first thresholds, with 10 fold models: the
+    # corrected test spends power for its calibration (benchmarks/bench_calibration.py)
+    assert (ranking["gamma"].p_heldout or 1) < 0.05
+    # The held-out test is analytic (a corrected t-test over the fold models), so its p can be small;
+    # ten refits resolve a permutation p of 1/11 and no less, and it is reported as that, with its count.
+    assert (ranking["learning_rate"].p_heldout or 1) < 0.01 and (ranking["vf_coef"].p_heldout or 0) > 0.05
+    lr = ranking["learning_rate"]
+    assert (lr.null_exceed, lr.null_draws, lr.p_null) == (0, 10, pytest.approx(1 / 11)), lr
+    assert lr.heldout_folds == 5 * 2 and (lr.heldout_increase or 0) > 2 * (lr.heldout_se or 1)
+    assert all(r.p_null is not None and r.p_null >= 1 / 11 for r in ranking.values())
 
 
 def test_failures_and_validation_rows_are_counted_not_dropped_silently(tmp_path: Path) -> None:
@@ -170,6 +190,25 @@ def test_selection_finds_the_known_optimum(analysed) -> None:
     assert isinstance(sels[("PPO", "best")]["config"]["n_steps"], int)  # trainable as it stands
     for a in ("PPO", "A2C", "DDPG", "SAC"):
         assert sels[(a, "best")]["algorithm"] == a and sels[(a, "best")]["predicted"] < sels[(a, "worst")]["predicted"]
+
+
+def test_the_first_screen_recommends_a_configuration_that_learns(analysed) -> None:
+    # J_source = J_target + gap here, so the lowest gap is also the lowest source return: the
+    # gap-best learns least. The robust pick is the best gap among candidates predicted to learn at
+    # least as well as the median measured configuration.
+    _, out = analysed
+    summary = read_summary(out)
+    sels = {(x.scope, x.goal): x for x in summary.selections}
+    for a in ("PPO", "A2C", "DDPG", "SAC"):
+        best, robust = sels[(a, "best")], sels[(a, "robust")]
+        assert (best.j_source_percentile or 0) < 0.5 <= (robust.j_source_percentile or 0), a
+        assert robust.source_floor == 0.5 and 0 < robust.candidates < best.candidates
+        assert (robust.predicted or 0) > (best.predicted or 0)  # the gap it costs, shown beside
+    said = [f.text for f in findings(summary) if f.question == "recommend"]
+    assert len(said) == 4 and all("source-return percentile 0.50" in t for t in said), said
+    assert all("beats" in t and "of the measured configurations" in t for t in said)
+    plan_selections, _ = load_selections(out)  # validate trains the best and the worst, as before
+    assert {s["goal"] for s in plan_selections} == {"best", "worst"}
 
 
 def test_report_is_self_contained_and_readable(analysed) -> None:
@@ -226,7 +265,7 @@ def test_bad_input_is_a_one_line_error(tmp_path: Path, capsys) -> None:
     with pytest.raises(DatasetError, match="config_id"):
         run_analysis(tmp_path / "nocfg.parquet", tmp_path / "a", FAST)
     write_synthetic(tmp_path / "tiny", configs=2, algorithms=("PPO",), contexts=(("Hopper", "mj2pb"),))
-    with pytest.raises(DatasetError, match="no scope has enough configurations"):
+    with pytest.raises(DatasetError, match=r"no scope can be fitted.*fewer than the"):
         run_analysis(tmp_path / "tiny", tmp_path / "a", FAST)
     assert main(["analyze", str(tmp_path / "failed"), "--out", str(tmp_path / "a")]) == 2
     assert "no usable rows" in capsys.readouterr().err
@@ -286,3 +325,32 @@ def test_ray_job_script(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr[-2000:]
     s = json.loads((tmp_path / "a" / "summary.json").read_text())
     assert [x["scope"] for x in s["surrogates"]] == ["pooled", "PPO", "SAC"]
+
+
+def test_a_saturated_task_is_predicted_as_a_constant_and_the_analysis_carries_on(tmp_path: Path) -> None:
+    # InvertedPendulum saturates: 1,000 in both engines, so its J_source and its gap are constants
+    # (and over 100 rows, CatBoost's gradient sampling has nothing to sample).
+    rows = synthetic_rows(
+        configs=13, algorithms=("PPO", "SAC"), contexts=(("Hopper", "mj2pb"), ("InvertedPendulum", "mj2pb"))
+    )
+    for r in rows:
+        r["j_source"], r["gap"] = 1000.0, 1000.0 - r["j_target"]
+        if r["task"] == "InvertedPendulum":
+            r["j_target"], r["gap"] = 1000.0, 0.0
+    ResultStore(tmp_path / "d").write_rows(rows, name="all")
+    summary = run_analysis(tmp_path / "d", tmp_path / "a", FAST)
+    render_report(summary, tmp_path / "a")
+    skipped = {s.what: s.why for s in summary.skipped}
+    assert (
+        "a constant" in skipped["scope InvertedPendulum/mj2pb"]
+        and "0 on every row" in skipped["scope InvertedPendulum/mj2pb"]
+    )
+    assert {s.scope for s in summary.surrogates} == {"pooled", "PPO", "SAC", "Hopper/mj2pb"}
+    assert summary.selections and all(s.predicted is not None and np.isfinite(s.predicted) for s in summary.selections)
+    assert all(s.j_source == pytest.approx(1000.0) for s in summary.selections)  # predicted, not fitted
+    assert "InvertedPendulum/mj2pb" in (tmp_path / "a" / "report.html").read_text()
+    for r in rows:
+        r["gap"], r["j_target"] = 0.0, 1000.0
+    ResultStore(tmp_path / "flat").write_rows(rows, name="all")
+    with pytest.raises(DatasetError, match="gap is 0 on every row"):
+        run_analysis(tmp_path / "flat", tmp_path / "b", FAST)

@@ -502,5 +502,5 @@ def test_a_refused_analysis_leaves_no_empty_shap_folder(tmp_path: Path, capsys) 
 
     write_synthetic(tmp_path / "data", configs=2, seeds=1, algorithms=("PPO",))
     assert main(["analyze", str(tmp_path / "data"), "--out", str(tmp_path / "analysis")]) == 2
-    assert "no scope has enough configurations" in capsys.readouterr().err
+    assert "no scope can be fitted" in capsys.readouterr().err
     assert not (tmp_path / "analysis" / "shap").exists()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from scipy import stats
 from synthetic_results import synthetic_rows
 
 from shaprl_ray.analysis.explanation import (
@@ -75,6 +76,17 @@ def test_an_absent_hyperparameter_gets_zero_and_the_algorithm_its_own_effect(fit
         np.testing.assert_allclose(r.values[rows, names.index("algorithm")], pred[rows].mean() - pred.mean(), atol=1e-6)
 
 
+def test_importance_averages_only_the_rows_where_the_feature_exists(fitted) -> None:
+    # clip_range is PPO's alone: its zeros on the other algorithms' rows are no evidence of anything
+    frame, features, X, model = fitted
+    r = shap_values(model, X, features)
+    j, ppo = features.names.index("clip_range"), (frame["algorithm"] == "PPO").to_numpy()
+    assert importance(r)[j] == pytest.approx(np.abs(r.values[ppo, j]).mean())
+    assert importance(r)[j] > 3 * np.abs(r.values[:, j]).mean()  # four algorithms: 4x the pooled mean
+    lr = features.names.index("learning_rate")
+    assert importance(r)[lr] == pytest.approx(np.abs(r.values[:, lr]).mean())
+
+
 def test_no_hyperparameter_carries_the_algorithms_effect() -> None:
     # Known answer: only the algorithm matters (offsets 0/50/400/450, noise 20).
     frame = _frame(configs=30, effect="algorithm", noise=20.0)
@@ -126,6 +138,8 @@ def test_jackknife_intervals_scale_the_spread_of_subsample_refits() -> None:
     # delete-d jackknife: se^2 = (n - d) / d * mean squared deviation = 4 x for d = n / 5
     spread = np.sqrt(((replicates - replicates.mean(axis=0)) ** 2).mean(axis=0))
     np.testing.assert_allclose(table["se"], 2 * spread)
+    # a t interval with 24 degrees of freedom: the practitioner's 5 fold models get t_4 = 2.78, not 1.96
+    np.testing.assert_allclose(table["ci_high"] - point, stats.t.ppf(0.975, 24) * table["se"])
     assert (table["ci_low"] < point).all() and (point < table["ci_high"]).all()
     assert table["rank"].tolist() == [1, 2, 3] and table["rank_ci_high"].tolist() == [1, 2, 3]
     again = jackknife_intervals(point, replicates, held_out_share=0.2, n_draws=400, seed=1)
@@ -135,6 +149,8 @@ def test_jackknife_intervals_scale_the_spread_of_subsample_refits() -> None:
 def test_null_test() -> None:
     rng = np.random.default_rng(0)
     null = rng.lognormal(np.log(10), 0.1, 20)
-    assert null_test(30.0, null).p < 1e-4  # far above every draw: small enough for Holm
+    # Far above every draw, yet 20 draws resolve p = 1/21 and no less: no tail model extrapolates.
+    above = null_test(30.0, null)
+    assert (above.exceed, above.p) == (0, pytest.approx(1 / 21))
     inside = null_test(10.0, null)
-    assert inside.p > 0.2 and inside.exceed > 0
+    assert inside.exceed > 0 and inside.p == pytest.approx((1 + inside.exceed) / 21) and inside.p > 0.2

@@ -21,10 +21,10 @@ jackknife's normal approximation (its covariance across features included).
 
 **Null** (:func:`null_test`): the same statistic after permuting the feature across
 configurations (seeds together, within the cells of the other categorical features) and
-refitting, repeated; the p-value comes from a log-normal fitted to those draws (Altmann et al.
-2010, PIMP; a t predictive tail, since its parameters are estimated), so that it can be small
-enough to survive Holm's correction across a scope's features with 20 refits, and the count of
-draws at or above the observed value is kept beside it.
+refitting, repeated (Altmann et al. 2010, PIMP): the null's mean beside the importance, and the
+permutation p ``(1 + exceed) / (draws + 1)``, which 20 refits cannot bring below 0.048. It is a
+check on the scale of the importance: whether a feature is significant is decided on held-out
+configurations instead (:mod:`~shaprl_ray.analysis.heldout_importance`), where the units are many.
 """
 
 from __future__ import annotations
@@ -108,8 +108,15 @@ def shap_values(
 
 
 def importance(result: ShapResult) -> np.ndarray:
-    """Mean |SHAP| per feature over the explained rows (target units)."""
-    return np.abs(result.values).mean(axis=0)
+    """Mean |SHAP| per feature over the explained rows where it exists (target units).
+
+    A hyperparameter an algorithm lacks is missing on that algorithm's rows, and its SHAP value 0
+    there: averaging those zeros in would dilute tau (two algorithms of four) two-fold and a
+    hyperparameter of one algorithm four-fold against learning_rate and gamma.
+    """
+    present = result.X[result.features].notna().to_numpy()
+    total = (np.abs(result.values) * present).sum(axis=0)
+    return total / np.maximum(present.sum(axis=0), 1)
 
 
 def feature_importance(model: CatBoostRegressor, X: pd.DataFrame, features: FeatureSet, feature: str) -> float:
@@ -134,11 +141,12 @@ def feature_importance(model: CatBoostRegressor, X: pd.DataFrame, features: Feat
         return float((np.abs(values[:, j]) * counts).sum() / total)
     # Matched: the rows of an algorithm that lacks the feature (missing for them and for their whole
     # background) give it 0; only the others need computing, each against its algorithm's rows.
+    # They are left out of the mean too, as in importance().
     present = rows[feature].notna().to_numpy() if feature in features.numeric else np.ones(len(rows), bool)
     leaves, counts = leaves[present], counts[present]
     algorithm = rows["algorithm"].to_numpy()[present]
     values, _ = shap_interventional(trees, leaves, leaves, algorithm, algorithm, counts, only=j)
-    return float((np.abs(values[:, j]) * counts).sum() / total)
+    return float((np.abs(values[:, j]) * counts).sum() / max(counts.sum(), 1))
 
 
 def subsample(n: int, max_rows: int | None, seed: int) -> np.ndarray:
@@ -173,14 +181,16 @@ def jackknife_intervals(
         training rows.
     :param held_out_share: d / n, the share of configurations a fold model did not see.
     :param n_draws: normal draws (covariance from the jackknife) whose ranks give the rank intervals.
-    :return: one row per feature: ``mean_abs_shap, se, ci_low, ci_high, rank, rank_ci_low, rank_ci_high``.
+    :return: one row per feature: ``mean_abs_shap, se, ci_low, ci_high, rank, rank_ci_low, rank_ci_high``
+        (the interval: ``point +- t * se``, t with fold models - 1 degrees of freedom).
     """
     s, _ = replicates.shape
     inflation = (1.0 - held_out_share) / held_out_share  # (n - d) / d
     dev = replicates - replicates.mean(axis=0)
     cov = inflation * (dev.T @ dev) / s
     se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    z = stats.norm.ppf((1 + level) / 2)
+    # t with s - 1 degrees of freedom: the practitioner's stage has only one repeat's 5 fold models
+    z = stats.t.ppf((1 + level) / 2, df=max(s - 1, 1))
     draws = np.random.default_rng(seed).multivariate_normal(point, cov, size=n_draws, method="eigh")
     q = [(1 - level) / 2 * 100, (1 + level) / 2 * 100]
     rank_low, rank_high = np.percentile(_ranks(draws), q, axis=0)
@@ -213,28 +223,23 @@ class NullTest:
     """Mean of the statistic over the permuted refits."""
     null_sd: float
     p: float
-    """One-sided p-value: a log-normal fitted to the null draws, t predictive tail."""
+    """One-sided permutation p, ``(1 + exceed) / (draws + 1)``: never below what the draws resolve."""
     exceed: int
     """Null draws at or above the observed statistic."""
 
 
-def predictive_p(observed: float, draws: np.ndarray) -> float:
-    """P(a new null draw >= ``observed``) for normal draws with estimated mean and SD (t predictive tail)."""
-    draws = np.asarray(draws, float)
-    b = len(draws)
-    scale = float(np.std(draws, ddof=1)) * np.sqrt(1 + 1 / b) if b > 1 else 0.0
-    if scale == 0 or not np.isfinite(scale):
-        return 0.0 if observed > draws.max() else 1.0
-    return float(stats.t.sf((observed - draws.mean()) / scale, df=b - 1))
+def permutation_p(exceed: int, draws: int) -> float:
+    """The permutation p of ``exceed`` null draws at or above the observed statistic out of ``draws``
+    (the observed statistic counts as one of the permutations, so p >= 1 / (draws + 1))."""
+    return (1 + exceed) / (draws + 1)
 
 
 def null_test(observed: float, draws: np.ndarray) -> NullTest:
     """Observed importance against its null draws (see the module docstring)."""
     draws = np.asarray(draws, float)
-    floor = 1e-12 * max(float(np.max(draws, initial=0.0)), observed, 1.0)
-    p = predictive_p(float(np.log(max(observed, floor))), np.log(np.maximum(draws, floor)))
+    exceed = int((draws >= observed).sum())
     sd = float(draws.std(ddof=1)) if len(draws) > 1 else 0.0
-    return NullTest(float(draws.mean()), sd, p, int((draws >= observed).sum()))
+    return NullTest(float(draws.mean()), sd, permutation_p(exceed, len(draws)), exceed)
 
 
 def interaction_table(features: list[str], inter: np.ndarray) -> pd.DataFrame:

@@ -25,6 +25,7 @@ from shaprl_ray.analysis.explanation import (
     null_test,
     shap_method,
 )
+from shaprl_ray.analysis.heldout_importance import heldout_test
 from shaprl_ray.analysis.informative import cv_test
 from shaprl_ray.analysis.multiple_testing import holm_rejections
 from shaprl_ray.analysis.options import AnalysisOptions
@@ -44,6 +45,7 @@ from shaprl_ray.analysis.surrogate import (
     compare,
     design_matrix,
     feature_set,
+    is_constant,
     r2,
     repeated_folds,
     seed_variance,
@@ -110,7 +112,9 @@ def prepare(
 ) -> Prepared | Skipped:
     """The scope's design matrix, folds, permutation strata and selection candidates.
 
-    Returns a :class:`Skipped` instead when it has too few configurations for the folds.
+    Returns a :class:`Skipped` instead when it has too few configurations for the folds, or when
+    its target is one value on every row (a task that saturates): the surrogate would predict that
+    value, and there is nothing to explain.
     """
     rows, ys = frame[scope.mask].reset_index(drop=True), y[scope.mask].to_numpy(dtype=float)
     groups = rows["config_id"].to_numpy()
@@ -119,6 +123,9 @@ def prepare(
         return Skipped(
             what=f"scope {scope.name}", why=f"{n_cfg} configuration(s), fewer than the {options.folds} folds"
         )
+    if is_constant(ys):
+        why = f"its {options.target} is {ys[0]:.4g} on every row: a constant, predicted as such, nothing to explain"
+        return Skipped(what=f"scope {scope.name}", why=why)
     features = feature_set(rows)
     X = design_matrix(rows, features)
     categorical = list(features.categorical)
@@ -238,7 +245,16 @@ def _ranking(
     table["null_sd"] = [t.null_sd for t in tests]
     table["p_null"] = [t.p for t in tests]
     table["null_exceed"] = [t.exceed for t in tests]
-    table["significant"] = holm_rejections(np.array([t.p for t in tests]), options.alpha)
+    table["null_draws"] = [len(nulls[f]) for f in names]
+    held = heldout_test(
+        [(d.configuration[out["test"]], out["heldout"]) for out in folds_out],
+        [len(d.y) - len(out["test"]) for out in folds_out],
+    )
+    table["heldout_increase"] = [t.increase for t in held]
+    table["heldout_se"] = [t.se for t in held]
+    table["p_heldout"] = [t.p for t in held]
+    table["heldout_folds"] = [t.folds for t in held]
+    table["significant"] = holm_rejections(np.array([t.p for t in held]), options.alpha)
     table = table.sort_values(["rank", "feature"]).reset_index(drop=True)
     return [RankingEntry.model_validate(r) for r in table.to_dict("records")]
 
@@ -287,6 +303,9 @@ def finish_scope(
     ceiling = score.r2_ceiling
     if ceiling is not None and ceiling > 0 and score.cv_r2 is not None:
         score = score.model_copy(update={"ceiling_share": score.cv_r2 / ceiling})
+    context = score.context_cv_r2
+    if ceiling is not None and context is not None and score.cv_r2 is not None and ceiling > context:
+        score = score.model_copy(update={"hp_ceiling_share": (score.cv_r2 - context) / (ceiling - context)})
     interactions = None
     if "interactions" in final:
         idx, inter = final["interaction_rows"], final["interactions"]

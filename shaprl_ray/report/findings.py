@@ -60,6 +60,14 @@ QUESTIONS = {
 UNITS = {"gap": "return", "j_target": "return", "transfer_ratio": "ratio", "sensitivity": "return per unit scale"}
 
 
+def permutation_p(p: float | None, exceed: int, draws: int) -> str:
+    """A permutation p with its count: ``<= 0.05 (0 of 19)`` where no draw reached the observed
+    statistic (the draws resolve no smaller p), ``0.1 (1 of 19)`` otherwise; n/a without draws."""
+    if p is None or not draws:
+        return "n/a"
+    return f"{'<= ' if exceed == 0 else ''}{fmt(p, 2)} ({exceed} of {draws})"
+
+
 def fmt(value: Any, digits: int = 3) -> str:
     """A number to ``digits`` significant digits (trailing zeros kept; scientific below 1e-3 and
     from 1e5), an int as it is, a bool as yes/no, a list comma-separated, None or NaN as n/a."""
@@ -144,8 +152,8 @@ def trust(s: SurrogateScore, alpha: float) -> Trust:
             reasons.append("no permutation test of its R² ran")
         elif s.p_permutation > alpha:
             reasons.append(
-                f"the hyperparameters predict no better than permuted ones (permutation p = {fmt(s.p_permutation)} "
-                f"> α = {alpha:g})"
+                "the hyperparameters predict no better than permuted ones (permutation p: "
+                f"{permutation_p(s.p_permutation, s.permutation_exceed, s.permutations)} > α = {alpha:g})"
             )
         if s.cv_r2_low is None or s.cv_r2_low <= 0:
             reasons.append(f"its {scores} reaches zero")
@@ -163,7 +171,8 @@ def trust(s: SurrogateScore, alpha: float) -> Trust:
         return Trust("weak", "; ".join(weak))
     return Trust(
         "trusted",
-        f"{scores}, permutation p = {fmt(s.p_permutation)}, {fmt(s.ceiling_share)} of the seed ceiling",
+        f"{scores}, permutation p: {permutation_p(s.p_permutation, s.permutation_exceed, s.permutations)}, "
+        f"{fmt(s.ceiling_share)} of the seed ceiling ({fmt(s.hp_ceiling_share)} of what the context leaves)",
     )
 
 
@@ -180,7 +189,8 @@ def _shap(r: RankingEntry) -> str:
 
 
 def what_matters(summary: Summary, scope: str) -> Finding:
-    """Which features of ``scope``'s ranking beat their permutation null (Holm), with the first one's interval."""
+    """Which features of ``scope``'s ranking carry signal on held-out configurations (their held-out
+    permutation importance's t-test, Holm), with the first one's interval."""
     ranking = summary.rankings[scope]
     score = summary.surrogate(scope)
     label = trust(score, summary.options.alpha) if score else Trust("not trusted", "no surrogate was fitted")
@@ -199,12 +209,16 @@ def what_matters(summary: Summary, scope: str) -> Finding:
     if not hits:
         return Finding(
             "matters",
-            f"{_scope_words(scope)}, no feature beats its permutation null (Holm, α = {alpha}): "
-            "its ranking does not say what matters.",
+            f"{_scope_words(scope)}, no feature's permutation loses accuracy on held-out configurations "
+            f"significantly (Holm, α = {alpha}): its ranking does not say what matters.",
             label,
         )
     rest = len(ranking) - len(hits)
-    verb = "beats its permutation null" if len(hits) == 1 else "beat their permutation nulls"
+    verb = (
+        "loses accuracy on held-out configurations when permuted"
+        if len(hits) == 1
+        else "lose accuracy on held-out configurations when permuted"
+    )
     text = (
         f"{_scope_words(scope)}, {len(hits)} of {len(ranking)} features {verb} "
         f"(Holm, α = {alpha}); mean |SHAP| ({units}, 95% interval): {', '.join(_shap(r) for r in hits)}"
@@ -316,9 +330,15 @@ def recommendation(summary: Summary, sel: Selection, validation: ValidationRepor
         )
     folds_words = f"; fold models {fmt(spread[0])} to {fmt(spread[1])}" if spread else ""
     name = summary.target.name
+    goal = sel.goal
+    if sel.source_floor is not None:
+        goal = f"best {name} of those reaching source-return percentile {fmt(sel.source_floor, 2)}"
+    source = ""
+    if sel.j_source_percentile is not None:
+        source = f"; its predicted source return beats {fmt(sel.j_source_percentile, 2)} of the measured configurations"
     text = (
-        f"{sel.algorithm} ({sel.goal}): {region_words(sel)}; predicted {name} {fmt(sel.predicted)} {unit(summary)}"
-        f"{effect}{folds_words}."
+        f"{sel.algorithm} ({goal}): {region_words(sel)}; predicted {name} {fmt(sel.predicted)} {unit(summary)}"
+        f"{effect}{folds_words}{source}."
     )
     if validation is not None:
         text += _measured(validation, sel)
@@ -354,9 +374,16 @@ def untrusted(summary: Summary) -> list[Finding]:
     return out
 
 
-def _selections(summary: Summary, algorithms: Iterable[str]) -> list[Selection]:
+def _selections(summary: Summary, algorithms: Iterable[str], validated: bool = False) -> list[Selection]:
+    """Each algorithm's recommendation: its robust pick (the best of the candidates that learn in the
+    source engine), else its best; with a validation, the best too (the validation trains it)."""
     by_key = {(s.scope, s.goal): s for s in summary.selections}
-    return [by_key[(a, "best")] for a in algorithms if (a, "best") in by_key]
+    out = []
+    for a in (a for a in algorithms if (a, "best") in by_key):
+        robust = by_key.get((a, "robust"))
+        out += [robust] if robust is not None else []
+        out += [by_key[(a, "best")]] if robust is None or validated else []
+    return out
 
 
 def findings(summary: Summary, validation: ValidationReport | None = None) -> list[Finding]:
@@ -371,6 +398,9 @@ def findings(summary: Summary, validation: ValidationReport | None = None) -> li
     return [
         *(what_matters(summary, s) for s in scopes),
         *(hp_gain(summary, s) for s in gain_scopes),
-        *(recommendation(summary, sel, validation) for sel in _selections(summary, ALGORITHMS)),
+        *(
+            recommendation(summary, sel, validation)
+            for sel in _selections(summary, ALGORITHMS, validated=validation is not None)
+        ),
         *untrusted(summary),
     ]
