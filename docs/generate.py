@@ -433,15 +433,15 @@ def _plan(d: dict[str, Any]) -> list[str]:
 
 def _checkpoints(d: dict[str, Any]) -> list[str]:
     cells = d["cells"]
-    worst = max(cells, key=lambda c: c["typical_at_100k"])
     bound = max(cells, key=lambda c: c["at_most_at_100k"])
-    within = sum(c["typical_at_100k"] <= d["goal"] for c in cells)
+    typical = sum(c["typical_at_100k"] <= d["goal"] for c in cells)
+    at_most = sum(c["at_most_at_100k"] <= d["goal"] for c in cells)
     return [
         "extra CPU of a trial's default checkpoints (3 more evaluations) at 100k steps",
         f"<= {d['goal']:.0%}",
-        f"{within} of {len(cells)} algorithm x task cells within; the largest {worst['typical_at_100k']:.1%} "
-        f"({worst['algorithm']} {worst['task']}); at most {bound['at_most_at_100k']:.1%} with every episode at the "
-        f"time limit ({bound['algorithm']} {bound['task']})",
+        f"with every evaluation episode at the time limit **{at_most} of {len(cells)}** algorithm x task cells "
+        f"within (all of DDPG's and SAC's; the largest {bound['at_most_at_100k']:.1%}, {bound['algorithm']} "
+        f"{bound['task']}); {typical} of {len(cells)} with the episodes as long as the short trials' policies ran",
         "`python benchmarks/bench_checkpoints.py`",
     ]
 
