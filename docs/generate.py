@@ -436,11 +436,13 @@ def _checkpoints(d: dict[str, Any]) -> list[str]:
     bound = max(cells, key=lambda c: c["at_most_at_100k"])
     typical = sum(c["typical_at_100k"] <= d["goal"] for c in cells)
     at_most = sum(c["at_most_at_100k"] <= d["goal"] for c in cells)
+    algorithms = list(dict.fromkeys(c["algorithm"] for c in cells))
+    met = [a for a in algorithms if all(c["at_most_at_100k"] <= d["goal"] for c in cells if c["algorithm"] == a)]
     return [
         "extra CPU of a trial's default checkpoints (3 more evaluations) at 100k steps",
         f"<= {d['goal']:.0%}",
         f"with every evaluation episode at the time limit **{at_most} of {len(cells)}** algorithm x task cells "
-        f"within (all of DDPG's and SAC's; the largest {bound['at_most_at_100k']:.1%}, {bound['algorithm']} "
+        f"within (every task of {', '.join(met) or 'no algorithm'}; the largest {bound['at_most_at_100k']:.1%}, {bound['algorithm']} "
         f"{bound['task']}); {typical} of {len(cells)} with the episodes as long as the short trials' policies ran",
         "`python benchmarks/bench_checkpoints.py`",
     ]
