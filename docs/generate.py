@@ -443,7 +443,8 @@ def _checkpoints(d: dict[str, Any]) -> list[str]:
         f"<= {d['goal']:.0%}",
         f"with every evaluation episode at the time limit **{at_most} of {len(cells)}** algorithm x task cells "
         f"within (every task of {', '.join(met) or 'no algorithm'}; the largest {bound['at_most_at_100k']:.1%}, "
-        f"{bound['algorithm']} {bound['task']}); {typical} of {len(cells)} with the episodes as long as the short trials' policies ran",
+        f"{bound['algorithm']} {bound['task']}); {typical} of {len(cells)} with the episodes as long as the "
+        "short trials' policies ran",
         "`python benchmarks/bench_checkpoints.py`",
     ]
 
