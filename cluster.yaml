@@ -184,7 +184,7 @@ setup_commands:
     (cd ~/shaprl-ray &&
     python -m pip install -q -c requirements/lock-dev.txt --extra-index-url https://download.pytorch.org/whl/cpu
     'torch==2.13.0+cpu' &&
-    python -m pip install -q -c requirements/lock-dev.txt -e '.[dev,jax]')
+    python -m pip install -q -c requirements/lock-dev.txt -e '.[dev,jax,contrib]')
 # The autoscaler on the head drives EC2 through boto3, which the project does not depend on.
 head_setup_commands:
   - python -m pip install -q 'boto3>=1.26'

@@ -222,7 +222,7 @@ def lock_pins(path: Path) -> dict[str, str]:
 def test_every_makefile_install_comes_from_the_dev_lock() -> None:
     installs = makefile_pip_installs()
     assert installs and all(p.constraints == ("requirements/lock-dev.txt",) for p in installs), installs
-    assert makefile_install().editables == (".[dev,jax]",)  # the JAX learners and their tests too
+    assert makefile_install().editables == (".[dev,jax,contrib]",)  # the JAX learners, sb3-contrib and their tests too
     # pip itself, then torch's build (pip's own indexes, else PyTorch's), then the project.
     torch = [p.requirements for p in installs if any(r.startswith("torch==") for r in p.requirements)]
     release = lock_pins(LOCK_DEV)["torch"]
