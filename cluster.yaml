@@ -17,11 +17,11 @@
 # admitting NFS, port 2049, from the nodes' security group: docs/cluster.md, step 3), and build
 # and push the images this file names, from the commit of their tag (the image holds the locked dependencies; jobs bring the code with --working-dir):
 #
-#   git checkout 4e97a7f2e24c
-#   docker build -f docker/Dockerfile -t ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c .
-#   docker build -f docker/Dockerfile --build-arg TORCH=cu126 -t ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c-cu126 .
-#   docker push ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c
-#   docker push ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c-cu126
+#   git checkout 30848c109e4b
+#   docker build -f docker/Dockerfile -t ghcr.io/shaprl/shaprl-ray:git-30848c109e4b .
+#   docker build -f docker/Dockerfile --build-arg TORCH=cu126 -t ghcr.io/shaprl/shaprl-ray:git-30848c109e4b-cu126 .
+#   docker push ghcr.io/shaprl/shaprl-ray:git-30848c109e4b
+#   docker push ghcr.io/shaprl/shaprl-ray:git-30848c109e4b-cu126
 #
 # The tag is the last commit that changed the image's inputs (docker/Dockerfile, requirements/):
 # a new lock means new images, built from that commit, and its hash here (a test checks it).
@@ -69,7 +69,7 @@ auth:
 docker:
   # The image that docker/Dockerfile builds, tagged with the commit it was built from: a tag
   # nobody moves, so a worker launched on the study's last day runs what its first day ran.
-  image: ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c
+  image: ghcr.io/shaprl/shaprl-ray:git-30848c109e4b
   container_name: shaprl_ray
   # The tag never moves: a node pulls it once, when it does not have it.
   pull_before_run: false
@@ -83,9 +83,9 @@ docker:
   # keeps these equal to the images above and below). A node type's worker_run_options replace
   # these (the GPU workers' image).
   head_run_options:
-    - --env=SHAPRL_IMAGE=ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c
+    - --env=SHAPRL_IMAGE=ghcr.io/shaprl/shaprl-ray:git-30848c109e4b
   worker_run_options:
-    - --env=SHAPRL_IMAGE=ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c
+    - --env=SHAPRL_IMAGE=ghcr.io/shaprl/shaprl-ray:git-30848c109e4b
 
 # On every host, before its container starts: the EFS file system at /mnt/shared, writable by the
 # image's user (uid 1000), for study folders, analyses and validations that are not on S3.
@@ -156,9 +156,9 @@ available_node_types:
       # The same Dockerfile built with CUDA's torch (TORCH=cu126, see the top of this file). The
       # default AMI has NVIDIA's driver and container toolkit; the launcher then adds
       # --runtime=nvidia by itself.
-      worker_image: ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c-cu126
+      worker_image: ghcr.io/shaprl/shaprl-ray:git-30848c109e4b-cu126
       worker_run_options:
-        - --env=SHAPRL_IMAGE=ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c-cu126
+        - --env=SHAPRL_IMAGE=ghcr.io/shaprl/shaprl-ray:git-30848c109e4b-cu126
 
 head_node_type: head
 

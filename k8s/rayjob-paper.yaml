@@ -44,9 +44,9 @@ spec:
           nodeSelector: {node.kubernetes.io/instance-type: m7i.2xlarge}
           containers:
             - name: ray-head
-              image: ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c
+              image: ghcr.io/shaprl/shaprl-ray:git-30848c109e4b
               env:  # recorded in every row (the `image` column)
-                - {name: SHAPRL_IMAGE, value: ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c}
+                - {name: SHAPRL_IMAGE, value: ghcr.io/shaprl/shaprl-ray:git-30848c109e4b}
               resources:
                 requests: {cpu: "7", memory: 28Gi}
                 limits: {cpu: "7", memory: 28Gi}
@@ -72,9 +72,9 @@ spec:
             nodeSelector: {node.kubernetes.io/instance-type: c7i.4xlarge}
             containers:
               - name: ray-worker
-                image: ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c
+                image: ghcr.io/shaprl/shaprl-ray:git-30848c109e4b
                 env:
-                  - {name: SHAPRL_IMAGE, value: ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c}
+                  - {name: SHAPRL_IMAGE, value: ghcr.io/shaprl/shaprl-ray:git-30848c109e4b}
                 resources:
                   requests: {cpu: "15", memory: 26Gi}
                   limits: {cpu: "15", memory: 26Gi}
@@ -90,9 +90,9 @@ spec:
             nodeSelector: {node.kubernetes.io/instance-type: g5.2xlarge}  # 8 vCPUs, 32 GiB, one A10G
             containers:
               - name: ray-worker
-                image: ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c-cu126
+                image: ghcr.io/shaprl/shaprl-ray:git-30848c109e4b-cu126
                 env:
-                  - {name: SHAPRL_IMAGE, value: ghcr.io/shaprl/shaprl-ray:git-4e97a7f2e24c-cu126}
+                  - {name: SHAPRL_IMAGE, value: ghcr.io/shaprl/shaprl-ray:git-30848c109e4b-cu126}
                 resources:
                   requests: {cpu: "7", memory: 28Gi, nvidia.com/gpu: "1"}
                   limits: {cpu: "7", memory: 28Gi, nvidia.com/gpu: "1"}
