@@ -337,6 +337,7 @@ def test_a_job_with_a_relative_out_is_refused_before_any_connection(monkeypatch,
         raise ConnectionError("Could not find any running Ray instance.\nPlease specify the one to connect to.")
 
     monkeypatch.setattr(ray, "init", unreachable)
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)  # as in a fresh process, whatever earlier tests started
     monkeypatch.delenv(cli.RAY_JOB_ENV, raising=False)
     assert cli.job_main("sweep", ["--study", "smoke", "--out", "runs/x"]) == 2
     assert "a relative path in a Ray job" in capsys.readouterr().err

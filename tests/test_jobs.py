@@ -171,6 +171,7 @@ def test_bad_study_fails_the_job_with_one_error_line(ray_head, write_study, tmp_
     # What the entrypoint printed, after Ray's own "Running entrypoint for job ..." line: one line.
     printed = logs.split(f"Running entrypoint for job {submission_id}", 1)[1].splitlines()[1:]
     assert printed == [
-        "shaprl sweep: error: bad.toml: algorithms: unknown name 'TD3'; expected one of PPO, A2C, DDPG, SAC"
+        "shaprl sweep: error: bad.toml: algorithms: TD3 has no declared space; add [space.TD3] with a distribution "
+        "per hyperparameter (the paper's: PPO, A2C, DDPG, SAC)"
     ]
     assert not out.exists()
