@@ -143,7 +143,7 @@ def test_smoke_rows_hold_every_checkpoint_and_analyze_reads_any_budget(smoke, tm
     final = read_results(out).set_index("trial_id")
     last = rows[rows.budget == 256].set_index("trial_id").loc[final.index]
     assert final.j_source.equals(last.j_source)  # the final rows are the 256-step ones
-    fast = ["--folds", "3", "--repeats", "1", "--permutations", "5", "--null-permutations", "5", "--no-practice"]
+    fast = ["--folds", "3", "--repeats", "2", "--permutations", "19", "--null-permutations", "5", "--no-practice"]
     at_128 = ["--budget", "128", "--scopes", "pooled"]
     assert main(["analyze", str(out), "--out", str(tmp_path / "a"), *at_128, *fast]) == 0
     summary = json.loads((tmp_path / "a" / "summary.json").read_text())

@@ -137,13 +137,16 @@ def _study_with_models(folder: Path, model: Path) -> Path:
     from synthetic_results import synthetic_rows
 
     from shaprl_ray.store.results import ResultStore
+    from shaprl_ray.store.trust import model_fields, model_key
 
     rows = synthetic_rows(configs=3, seeds=1, algorithms=("PPO",), contexts=(("Hopper", "mj2pb"),))
     (folder / "models").mkdir(parents=True)
     for row, gap, j_target in zip(rows, (50.0, -5.0, 20.0), (10.0, 30.0, 20.0), strict=True):
         path = folder / "models" / f"{row['trial_id']}.zip"
         shutil.copy(model, path)
-        row.update(gap=gap, j_target=j_target, model_path=str(path))
+        # Sealed under the user's key, as a sweep seals the models it saves.
+        sealed = model_fields(path.name, path.read_bytes(), model_key(create=True))
+        row.update(gap=gap, j_target=j_target, model_path=str(path), **sealed)
     rows.append({**rows[0], "trial_id": "failed-one", "status": "failed", "gap": -99.0, "model_path": None})
     ResultStore(folder).write_rows(rows, name="all")
     return folder
