@@ -31,7 +31,6 @@ import argparse
 import itertools
 import json
 import math
-import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -41,6 +40,7 @@ import numpy as np
 import pandas as pd
 
 from shaprl_ray.analysis.multiple_testing import holm_adjusted
+from shaprl_ray.store.importers import published_data
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
@@ -52,11 +52,6 @@ SAMPLES = 20_000
 BOOT = 2000
 # Normal quantiles of a two-sided 5% test and 80% power.
 Z_ALPHA, Z_POWER = 1.959964, 0.841621
-
-
-def default_data() -> Path:
-    shared = os.environ.get("SHAPRL_SHARED")
-    return (Path(shared) if shared else HERE.parent.parent / "shared") / "data" / "shap-rlrobo"
 
 
 # --- statistics ----------------------------------------------------------------------------------
@@ -411,7 +406,7 @@ def main(argv: list[str] | None = None) -> int:
     from shaprl_ray.errors import ShaprlError
     from shaprl_ray.store.results import read_results
 
-    data = Path(args.data) if args.data else default_data()
+    data = Path(args.data) if args.data else published_data(HERE.parent)
     if not (data / "exp3").is_dir():
         print(f"reproduction_compare: no published data at {data} (set --data or SHAPRL_SHARED); nothing written")
         return 2 if args.data else 0

@@ -18,11 +18,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
 import pandas as pd
+
+from shaprl_ray.store.importers import published_data
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
@@ -37,11 +38,6 @@ TASKS = ("InvertedPendulum", "Hopper")
 # those the published files and the paper's script use (pybullet-gym's for PyBullet).
 PYBULLET_GYM = {"InvertedPendulum": "InvertedPendulumMuJoCoEnv-v0", "Hopper": "HopperMuJoCoEnv-v0"}
 PUBLISHED = "repository engineerkong/SHAP-RLROBO, commit 9dd2ef0, results_experiments/exp3/combined_<ENV>.csv"
-
-
-def default_data() -> Path:
-    shared = os.environ.get("SHAPRL_SHARED")
-    return (Path(shared) if shared else HERE.parent.parent / "shared") / "data" / "shap-rlrobo"
 
 
 def cell_envs(task: str, direction: str) -> tuple[str, str]:
@@ -138,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.per_cell < 1:
         p.error("--per-cell must be at least 1")
-    data = Path(args.data) if args.data else default_data()
+    data = Path(args.data) if args.data else published_data(HERE.parent)
     if not (data / "exp3").is_dir():
         print(f"reproduction_slice: no published data at {data} (set --data or SHAPRL_SHARED); nothing written")
         return 2 if args.data else 0

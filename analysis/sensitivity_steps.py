@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
+from shaprl_ray.common import markdown_table
 from shaprl_ray.store.results import ResultStore, read_results
 from shaprl_ray.study.study import parse_study
 from shaprl_ray.training.policy_sensitivity import load_model, policy_returns, step_sweep
@@ -145,12 +146,19 @@ def write_markdown(record: dict) -> None:
         f"{record['study']['train_steps']} training steps), {record['episodes']} episodes per physics, the same "
         "episodes at every step size.",
         "",
-        "| policy | J_source | " + " | ".join(f"S at {d:g} (SE)" for d in deltas) + f" | curvature at {deltas[-1]:g} |",
-        "|---|---:|" + "---:|" * len(deltas) + "---:|",
+        markdown_table(
+            ["policy", "J_source", *(f"S at {d:g} (SE)" for d in deltas), f"curvature at {deltas[-1]:g}"],
+            [
+                [
+                    p["trial_id"],
+                    f"{p['j_source']:.1f}",
+                    *(f"{d['S']:.1f} ({d['se']:.1f})" for d in p["by_delta"]),
+                    f"{p['by_delta'][-1]['curvature']:.0f}",
+                ]
+                for p in record["policies"]
+            ],
+        ),
     ]
-    for p in record["policies"]:
-        cells = " | ".join(f"{d['S']:.1f} ({d['se']:.1f})" for d in p["by_delta"])
-        lines.append(f"| {p['trial_id']} | {p['j_source']:.1f} | {cells} | {p['by_delta'][-1]['curvature']:.0f} |")
     lines += [
         "",
         "S at one delta against S at the middle one, per task: the ratio over the policies whose S at the middle "

@@ -41,12 +41,15 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from shaprl_ray.common import markdown_table
+from shaprl_ray.store.importers import published_data
+
 if TYPE_CHECKING:
     from shaprl_ray.analysis.sizing_options import SizingOptions
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULT = ROOT / "analysis" / "results" / "size_validation"
-DEFAULT_DATA = ROOT.parent / "shared" / "data" / "shap-rlrobo"
+DEFAULT_DATA = published_data(ROOT)
 PILOT_SHARE = 0.2
 #: Sizes measured beside the recommendations: a quarter, half and all of the published study's
 #: configurations with one seed (the issue's 25 x 1 and 50 x 1), and half with every seed; the
@@ -222,8 +225,7 @@ def _own(scope: dict[str, Any]) -> str:
 
 
 def _curves(rec: dict[str, Any], sizes: list[tuple[int, int]]) -> list[str]:
-    head = " | ".join(f"{n} x {s}" for n, s in sizes)
-    lines = [f"| scope | metric | {head} |", "|---|---|" + "---:|" * len(sizes)]
+    rows = []
     for scope in rec["scopes"]:
         for metric in ("tau", "top1", "informative"):
             points = {(p["configs"], p["seeds"]): p for p in scope["curves"][metric]}
@@ -235,8 +237,9 @@ def _curves(rec: dict[str, Any], sizes: list[tuple[int, int]]) -> list[str]:
                     continue
                 mark = "*" if p["extrapolated"] else ""
                 cells.append(f"{p['estimate']:.2f}{mark} [{p['low']:.2f}, {p['high']:.2f}]")
-            lines.append(f"| {scope['scope']} | {metric} | " + " | ".join(cells) + " |")
-    return lines
+            rows.append([scope["scope"], metric, *cells])
+    header = ["scope", "metric", *(f"{n} x {s}" for n, s in sizes)]
+    return markdown_table(header, rows, align="ll" + "r" * len(sizes)).splitlines()
 
 
 def report(result: dict[str, Any]) -> str:

@@ -15,6 +15,7 @@ import copy
 from collections.abc import Callable
 from pathlib import Path
 
+from shaprl_ray.common import markdown_table
 from shaprl_ray.envs.bullet import BulletModel
 from shaprl_ray.envs.datasheet import free_motion_error
 from shaprl_ray.envs.task import mujoco_model
@@ -60,12 +61,9 @@ def main() -> int:
         "(random states above the floor; the test fails above 1e-7); —: the model has no such part. "
         "Regenerate: `python analysis/twin_mutations.py`.",
         "",
-        "| task | as built | " + " | ".join(c for c in columns if c) + " |",
-        "|---|" + "---:|" * len(columns),
     ]
-    for task in TASKS:
-        cells = [error(task, c) for c in columns]
-        lines.append(f"| {task} | " + " | ".join("—" if e is None else f"{e:.1e}" for e in cells) + " |")
+    rows = [[task, *("—" if e is None else f"{e:.1e}" for e in (error(task, c) for c in columns))] for task in TASKS]
+    lines.append(markdown_table(["task", "as built", *(c for c in columns if c)], rows))
     OUT.write_text("\n".join(lines) + "\n")
     print(OUT.read_text())
     return 0

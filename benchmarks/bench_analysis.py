@@ -33,13 +33,17 @@ from dataclasses import replace
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-DEFAULT_DATA = REPO.parent / "shared" / "data" / "shap-rlrobo"
 TARGET_S = 300.0
 #: The reference fit on the idle 2-core machine (benchmarks/results/analysis.json of commit dd05e6e).
 REFERENCE_FIT_S = 0.284
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine_info, median, table, write_result  # noqa: E402
+from _common import machine_info, median, write_result  # noqa: E402
+
+from shaprl_ray.common import markdown_table  # noqa: E402
+from shaprl_ray.store.importers import published_data  # noqa: E402
+
+DEFAULT_DATA = published_data(REPO)
 
 
 def bare_fit(X, y) -> float:
@@ -165,7 +169,7 @@ def main() -> None:
         ["the report (render_report)", f"{report_s:.1f}", f"{report_s / bare:.0f}", f"{report_s / analysis_s:.0%}"]
     )
     body += [[f"CatBoost fits: {k}", f"{n:,}", "", ""] for k, n in fits.items()]
-    text = table(["what", "s", "/ bare fit", "share"], body, align="lrrr")
+    text = markdown_table(["what", "s", "/ bare fit", "share"], body, align="lrrr")
     print()
     verdict = "met" if ratio <= target_ratio else "NOT met"
     print(

@@ -56,8 +56,10 @@ from shaprl_ray.training.backends import (  # noqa: E402
 from shaprl_ray.vocab import ALGORITHMS, TASKS  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import RESULTS, machine_info, table, write_result  # noqa: E402
+from _common import RESULTS, machine_info, write_result  # noqa: E402
 from bench_core_hours import env_rate  # noqa: E402
+
+from shaprl_ray.common import markdown_table  # noqa: E402
 
 OFF_POLICY = ("DDPG", "SAC")
 EXTRA = {"PPO": {"n_steps": 512}}
@@ -266,7 +268,7 @@ def main() -> None:
         ]
         for key, c in cells.items()
     ]
-    text = table(
+    text = markdown_table(
         [
             "algorithm/task",
             "SB3 train steps/CPU-s",

@@ -26,19 +26,19 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from _common import machine_info, table, write_result
+from _common import machine_info, write_result
 from scipy import stats
 
 from shaprl_ray.analysis.heldout_importance import heldout_test, permute_within, permuted_increase
 from shaprl_ray.analysis.options import AnalysisOptions
 from shaprl_ray.analysis.pipeline import load
 from shaprl_ray.analysis.surrogate import design_matrix, feature_set, fit_catboost, pool, repeated_folds
-from shaprl_ray.common import seeded_rng
-from shaprl_ray.store.importers import import_shap_rlrobo
+from shaprl_ray.common import markdown_table, seeded_rng
+from shaprl_ray.store.importers import import_shap_rlrobo, published_data
 from shaprl_ray.vocab import TABLE1
 
 REPO = Path(__file__).resolve().parents[1]
-DEFAULT_DATA = REPO.parent / "shared" / "data" / "shap-rlrobo"
+DEFAULT_DATA = published_data(REPO)
 KEPT = "learning_rate"  # the one hyperparameter left as measured
 ALPHA = 0.05
 LEVELS = {"alpha = 0.05": ALPHA, "Holm's first, 4 features": ALPHA / 4, "Holm's first, 13 features": ALPHA / 13}
@@ -137,7 +137,7 @@ def main() -> None:
                 f"**{ratio:.2f}x** [{low / level:.2f}, {high / level:.2f}]",
             ]
         )
-    text = table(["level", "nominal", "false positives", "rate", "rate / nominal [95% interval]"], rows)
+    text = markdown_table(["level", "nominal", "false positives", "rate", "rate / nominal [95% interval]"], rows)
     print(text)
     write_result(
         "calibration",

@@ -39,8 +39,9 @@ import numpy as np
 import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine_info, table, write_result
+from _common import machine_info, write_result
 
+from shaprl_ray.common import markdown_table
 from shaprl_ray.store.results import read_results
 from shaprl_ray.vocab import ALGORITHMS, PAPER_TASKS
 
@@ -173,7 +174,7 @@ def main() -> None:
 
 def grid_table(cells: list[dict[str, Any]]) -> str:
     """The grid's Markdown table (docs/generate.py shows it in docs/benchmarks.md)."""
-    return table(
+    return markdown_table(
         ["algorithm", "task", "budget", "extra CPU there", "paired control", "at 100k: typical", "at 100k: at most"],
         [
             [
@@ -194,7 +195,7 @@ def grid_table(cells: list[dict[str, Any]]) -> str:
 
 def studies_table(studies: list[dict[str, Any]]) -> str:
     """Finished studies' overheads per cell: median (quartiles) over trials."""
-    return table(
+    return markdown_table(
         ["study", "cell", "trials", "budget", "extra CPU: median (quartiles)"],
         [
             [

@@ -34,7 +34,9 @@ from shaprl_ray.training.cluster import connect_ray
 from shaprl_ray.training.sweep import RunOptions, TrialOptions, build_tuner, run_plan
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import CpuSampler, machine_info, median, table, trial_arguments, write_result
+from _common import CpuSampler, machine_info, median, trial_arguments, write_result
+
+from shaprl_ray.common import markdown_table
 
 CONFIGS = {
     "SAC": {"learning_rate": 3e-4, "gamma": 0.99, "tau": 0.005, "ent_coef": 0.1},
@@ -198,7 +200,7 @@ def main() -> None:
         ]
     )
     body.append(["2 / 1 projected for 2 cores of our own (CPU s)", "", f"{projected:.3f}", f"{projected:.3f}", "", ""])
-    text = table(
+    text = markdown_table(
         ["setting", "wall s", "trials/s", "train steps/s (sum)", "steps/s per trial", "CPU s workers / driver / Ray"],
         body,
     )

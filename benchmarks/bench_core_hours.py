@@ -39,7 +39,9 @@ import shaprl_ray.envs as envs
 from shaprl_ray.vocab import ALGORITHMS, ENGINES, PAPER_TASKS
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine_info, table, write_result
+from _common import machine_info, write_result
+
+from shaprl_ray.common import markdown_table
 
 TRAIN_STEPS, EVAL_EPISODES, EPISODE_LIMIT, TRIALS_PER_CELL = 100_000, 10, 1000, 300
 DIRECTIONS = {"mj2pb": ("mujoco", "pybullet"), "pb2mj": ("pybullet", "mujoco")}
@@ -218,7 +220,7 @@ def main() -> None:
                     f"{cm['trial_s']:,.0f} / {cp['trial_s']:,.0f}",
                 ]
             )
-    text = table(
+    text = markdown_table(
         [
             "algorithm",
             "task",
@@ -231,7 +233,7 @@ def main() -> None:
         body,
         align="llrrrrr",
     )
-    summary = table(
+    summary = markdown_table(
         ["algorithm", "core-hours (CPU clock)", "(wall clock here)"],
         [
             [a, f"{h:,.0f}", f"{wall_est['core_hours_per_algorithm'][a]:,.0f}"]

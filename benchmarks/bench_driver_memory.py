@@ -21,9 +21,10 @@ import time
 os.environ.setdefault("TUNE_DISABLE_AUTO_CALLBACK_LOGGERS", "1")
 
 import ray
-from _common import machine_info, rss_mib, table, write_result
+from _common import machine_info, rss_mib, write_result
 from ray import tune
 
+from shaprl_ray.common import markdown_table
 from shaprl_ray.study.plan import build_plan
 from shaprl_ray.study.study import load_study
 from shaprl_ray.training.cluster import connect_ray
@@ -107,7 +108,7 @@ def main() -> None:
         ]
         for r in runs
     ]
-    text = table(
+    text = markdown_table(
         [
             "trials per Tuner run",
             "wall s",

@@ -34,8 +34,9 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine_info, table, write_result
+from _common import machine_info, write_result
 
+from shaprl_ray.common import markdown_table
 from shaprl_ray.vocab import ALGORITHMS, TASKS
 
 #: Measured in a child process: one trial, then its footprint. Reads the algorithm and task from argv.
@@ -127,7 +128,7 @@ def main() -> None:
         for key, c in cells.items()
     ]
     print(
-        table(
+        markdown_table(
             ["cell", "peak RSS MiB", "model KiB", "row file KiB", "+ KiB a checkpoint", "bytes a transition"],
             rows,
             align="lrrrrr",

@@ -48,7 +48,9 @@ from shaprl_ray.training.progress import Progress
 from shaprl_ray.training.sweep import TrialOptions, build_tuner
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine_info, median, table, write_result
+from _common import machine_info, median, write_result
+
+from shaprl_ray.common import markdown_table
 
 SLOTS = 2
 TOPOLOGIES = {"1 node": {"head_cpus": 2, "workers": 0}, "3 nodes": {"head_cpus": 0, "workers": 2}}
@@ -193,7 +195,7 @@ def main() -> None:
                 " + ".join(str(n) for n in figures[name]["trials_per_node"]["3 nodes"]),
             ]
         )
-    text = table(
+    text = markdown_table(
         ["trainable", "1 node ms/trial", "3 nodes ms/trial", "ratio", "first result s (1 / 3)", "trials per node (3)"],
         body,
         align="lrrrrr",

@@ -51,7 +51,9 @@ from shaprl_ray.vocab import applicable
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import ray
-from _common import CpuSampler, machine_info, median, table, trial_arguments, write_result
+from _common import CpuSampler, machine_info, median, trial_arguments, write_result
+
+from shaprl_ray.common import markdown_table
 
 CONFIG = {"learning_rate": 3e-4, "gamma": 0.99, "clip_range": 0.2, "n_steps": 512}
 PAPER_STEPS, PAPER_EPISODES = 100_000, 10
@@ -326,7 +328,7 @@ def main() -> None:
             "(trial + per-trial overhead) / trial",
         ]
     )
-    text = table(["what", "wall s (median)", "/ bare", "CPU s", "note"], rows_out, align="lrrrl")
+    text = markdown_table(["what", "wall s (median)", "/ bare", "CPU s", "note"], rows_out, align="lrrrl")
     print()
     print(
         f"{args.algorithm} {args.task} {args.direction}, {args.steps} steps, {args.episodes} eval episodes per engine, "

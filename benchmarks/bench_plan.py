@@ -23,16 +23,20 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine_info, table, write_result
+from _common import machine_info, write_result
 
+from shaprl_ray.common import markdown_table
 from shaprl_ray.store.results import ResultStore, read_results
 from shaprl_ray.study.cost import estimate
 from shaprl_ray.study.study import Study, load_study, stored_study
 
 
-def _measured_cpu_h(folder: str | Path) -> tuple[float, int]:
-    rows = read_results(folder)
-    done = rows[rows["status"].isin(["ok", "failed"])]
+def _finished(rows: Any) -> Any:
+    """The final rows of the trials that ran to an end (ok or failed; a lost trial has no CPU figure)."""
+    return rows[rows["status"].isin(["ok", "failed"])]
+
+
+def _measured_cpu_h(done: Any) -> tuple[float, int]:
     return float(done["cpu_s"].sum()) / 3600, len(done)
 
 
@@ -46,7 +50,7 @@ def run_preset(name: str, runs: Path) -> dict[str, Any]:
     start = time.perf_counter()
     summary = sweep(study, out, RunOptions(progress="off"))
     wall = time.perf_counter() - start
-    cpu_h, trials = _measured_cpu_h(out)
+    cpu_h, trials = _measured_cpu_h(_finished(read_results(out)))
     return {**_compare(name, study, forecast, cpu_h, trials, wall, summary.ok, summary.failed), "folder": str(out)}
 
 
@@ -56,12 +60,17 @@ def from_folder(folder: str) -> dict[str, Any]:
     if text is None:
         raise SystemExit(f"{folder}: no study.toml")
     study = stored_study(text, folder)
-    cpu_h, trials = _measured_cpu_h(folder)
-    statuses = read_results(folder)["status"]
+    rows = read_results(folder)
+    done = _finished(rows)
+    cpu_h, trials = _measured_cpu_h(done)
+    statuses = rows["status"]
+    # An unfinished study (one still running, or stopped) is priced on the trials it has measured,
+    # cell by cell, so that measured / estimated compares the same trials.
+    finished = done[["algorithm", "task", "direction"]].to_dict("records")
     return _compare(
         folder,
         study,
-        estimate(study),
+        estimate(study, trials=finished if trials < study.n_trials else None),
         cpu_h,
         trials,
         None,
@@ -94,14 +103,19 @@ def _compare(
 def main() -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--presets", default="smoke,laptop", help="presets to run (comma-separated; '' for none)")
-    parser.add_argument("--folder", action="append", default=[], help="a finished study folder to compare too")
+    parser.add_argument(
+        "--folder",
+        action="append",
+        default=[],
+        help="a study folder to compare too (an unfinished one is compared on the trials it has measured)",
+    )
     parser.add_argument("--runs", default="runs/bench-plan", help="where the presets' study folders go (kept)")
     args = parser.parse_args()
     machine = machine_info()
     results = [run_preset(name, Path(args.runs)) for name in args.presets.split(",") if name]
     results += [from_folder(folder) for folder in args.folder]
     print(
-        table(
+        markdown_table(
             ["study", "trials", "estimated core-h", "measured core-h", "measured / estimated", "wall est / measured"],
             [
                 [

@@ -9,7 +9,7 @@ categorical features, 5-fold CV grouped by configuration), this script runs
 - fANOVA shares beside mean |SHAP| and grouped permutation importance (out of fold);
 - leave-one-task-out and leave-one-direction-out ranking scores, Kendall's W of the per-context
   importance rankings and the cross-context transfer of configuration rankings;
-- Mondrian split-conformal intervals (90%) with their coverage on held-out configuration folds;
+- Mondrian split-conformal intervals (90%);
 - the best configuration under each target, and the importance ranks across targets;
 
 and times each stage against one bare CatBoost fit on the 9,600 rows measured in the same run.
@@ -36,8 +36,10 @@ import pandas as pd
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import RESULTS, machine_info, median, write_result
 
+from shaprl_ray.store.importers import published_data
+
 REPO = Path(__file__).resolve().parents[1]
-DEFAULT_DATA = REPO.parent / "shared" / "data" / "shap-rlrobo"
+DEFAULT_DATA = published_data(REPO)
 FOLDS = 5
 
 

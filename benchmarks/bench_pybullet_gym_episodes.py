@@ -18,9 +18,10 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from _common import RESULTS, machine_info, table, write_result
+from _common import RESULTS, machine_info, write_result
 
 import shaprl_ray.envs.pybullet_gym  # noqa: F401  (registers the paper's environments)
+from shaprl_ray.common import markdown_table
 from shaprl_ray.vocab import env_id, tasks_in
 
 
@@ -87,7 +88,9 @@ def main() -> None:
                     ]
                 )
                 print(" | ".join(rows[-1]), flush=True)
-    md = table(["task", "actions", "environment", "mean length", "range", "return (mean ± std)"], rows, "lllrrr")
+    md = markdown_table(
+        ["task", "actions", "environment", "mean length", "range", "return (mean ± std)"], rows, "lllrrr"
+    )
     path = write_result("pybullet_gym_episodes", {"episodes": args.episodes, "results": results, "machine": machine})
     (RESULTS / "pybullet_gym_episodes.md").write_text(
         f"Episodes of {args.episodes} seeds each (`python benchmarks/bench_pybullet_gym_episodes.py`):\n\n{md}\n"

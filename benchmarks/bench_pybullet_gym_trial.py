@@ -24,12 +24,13 @@ import gymnasium as gym
 import numpy as np
 import stable_baselines3
 import torch
-from _common import REPO, RESULTS, machine_info, table, write_result
+from _common import REPO, RESULTS, machine_info, write_result
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 import shaprl_ray.envs.pybullet_gym  # noqa: F401  (registers the paper's environments)
+from shaprl_ray.common import markdown_table
 from shaprl_ray.vocab import env_id, tasks_in
 
 SLICE = REPO / "analysis" / "results" / "reproduction_slice.json"
@@ -108,7 +109,7 @@ def main() -> None:
                     ]
                 )
                 print(" | ".join(rows[-1]), flush=True)
-    md = table(
+    md = markdown_table(
         [
             "algorithm",
             "task",

@@ -44,7 +44,9 @@ from shaprl_ray.training.progress import Progress
 from shaprl_ray.training.sweep import TrialOptions, build_tuner
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import CpuSampler, descendants, machine_info, peak_rss_mib, rss_mib, table, write_result
+from _common import CpuSampler, descendants, machine_info, peak_rss_mib, rss_mib, write_result
+
+from shaprl_ray.common import markdown_table
 
 PAPER_TRIALS = 9_600
 # Ray's published scalability figure: 10,000 trials of 1 s each on 16 CPUs took 715 s against 625 s ideal.
@@ -245,7 +247,7 @@ def main() -> None:
         ],
         ["paper study: projected driver RSS MiB", f"{p['driver_rss_mib']:.0f}", ""],
     ]
-    text = table(["figure", "this run", "Ray reference"], body, align="lrr")
+    text = markdown_table(["figure", "this run", "Ray reference"], body, align="lrr")
     print()
     print(f"{n} trials through build_tuner (auto loggers {'on' if loggers else 'off'}), {errors} errors")
     print(text)

@@ -26,8 +26,10 @@ from dataclasses import replace
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine_info, median, table, write_result
+from _common import machine_info, median, write_result
 from bench_analysis import DEFAULT_DATA, REFERENCE_FIT_S, bare_fit
+
+from shaprl_ray.common import markdown_table
 
 TARGET_S = 600.0
 
@@ -94,7 +96,7 @@ def main() -> None:
     for k, v in record.timing.items():
         share = f"{v / (size_s * args.threads):.0%} of CPU" if k.startswith("cpu:") else f"{v / size_s:.0%}"
         body.append([f"timing: {k}", f"{v:.1f}", f"{v / bare:.0f}", share])
-    text = table(["what", "s", "/ bare fit", "share"], body, align="lrrr")
+    text = markdown_table(["what", "s", "/ bare fit", "share"], body, align="lrrr")
     verdict = "met" if ratio <= target_ratio else "NOT met"
     print(
         f"\nsizing of {len(frame)} rows, default options: {ratio:.0f} bare fits, target {target_ratio:.0f} "

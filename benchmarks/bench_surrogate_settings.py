@@ -26,7 +26,9 @@ REPO = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = REPO.parent / "shared" / "data" / "shap-rlrobo"
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine_info, table, write_result  # noqa: E402
+from _common import machine_info, write_result  # noqa: E402
+
+from shaprl_ray.common import markdown_table  # noqa: E402
 
 
 def main() -> None:
@@ -93,7 +95,7 @@ def main() -> None:
         }
         for b in borders[1:]
     }
-    text = table(header, body, align="l" + "r" * (len(header) - 1))
+    text = markdown_table(header, body, align="l" + "r" * (len(header) - 1))
     print(text)
     for b, c in change.items():
         print(

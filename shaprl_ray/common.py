@@ -1,4 +1,5 @@
-"""Helpers shared by every layer: library and code versions, seeded generators, plain-Python values."""
+"""Helpers shared by every layer: library and code versions, seeded generators, plain-Python values,
+Markdown tables."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import math
 import os
 import subprocess
 import zlib
+from collections.abc import Iterable, Sequence
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -79,3 +81,14 @@ def to_python(value: Any) -> Any:
     if isinstance(value, float) and math.isnan(value):
         return None
     return value
+
+
+def markdown_table(header: Sequence[str], rows: Iterable[Sequence[Any]], align: str | None = None) -> str:
+    """A Markdown table; ``align`` has one ``l`` or ``r`` per column (default: the first column
+    left, the others right, as numbers read best)."""
+    align = align or "l" + "r" * (len(header) - 1)
+    if len(align) != len(header):
+        raise ValueError(f"align {align!r} has {len(align)} columns, the header {len(header)}")
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---:" if a == "r" else "---" for a in align) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)

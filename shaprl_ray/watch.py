@@ -69,10 +69,13 @@ class Video:
 def best_row(study_dir: str | Path, best: str) -> dict[str, Any]:
     """The row of the study in ``study_dir`` whose saved policy is best by ``best``: ``COLUMN`` (its
     highest value, as for ``j_target``) or ``COLUMN:min`` (its lowest, as for ``gap``), over the
-    trials that finished (``status`` ok) and saved a model; a tie goes to the first trial id."""
+    trials that finished (``status`` ok) and saved a model; a tie goes to the first trial id.
+
+    Its ``model_path`` is resolved against the study folder, where rows record it relative to
+    (so that a copied folder still works), not against the working directory."""
     import pandas as pd
 
-    from shaprl_ray.store.results import read_results
+    from shaprl_ray.store.results import ResultStore, read_results
     from shaprl_ray.store.schema import COLUMN_NAMES
 
     column, _, direction = best.partition(":")
@@ -86,7 +89,9 @@ def best_row(study_dir: str | Path, best: str) -> dict[str, Any]:
     if saved.empty:
         raise ShaprlError(f"{study_dir}: no finished trial with a saved model and a {column} (save_models = true?)")
     ranked = saved.sort_values([column, "trial_id"], ascending=[direction == "min", True], kind="stable")
-    return dict(ranked.iloc[0].to_dict())
+    row = dict(ranked.iloc[0].to_dict())
+    row["model_path"] = ResultStore(study_dir).model_location(str(row["model_path"]))
+    return row
 
 
 def frame_stride(control_fps: float) -> int:

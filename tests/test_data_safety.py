@@ -21,7 +21,8 @@ from synthetic_results import synthetic_rows
 
 from shaprl_ray.errors import StudyError
 from shaprl_ray.store import results
-from shaprl_ray.store.results import CORRUPT_DIR, LOCK_FILE, RESULTS_DIR, ResultStore
+from shaprl_ray.store.lease import LOCK_FILE
+from shaprl_ray.store.results import CORRUPT_DIR, RESULTS_DIR, ResultStore
 from shaprl_ray.store.schema import failed_row
 from shaprl_ray.training.lease import FolderLock
 
@@ -228,7 +229,10 @@ def test_a_driver_whose_lease_is_taken_over_stops_writing_at_once(tmp_path: Path
         lease = json.loads((tmp_path / LOCK_FILE).read_text())
         (tmp_path / LOCK_FILE).write_text(json.dumps({**lease, "host": "elsewhere", "token": "theirs"}))
         at_takeover = len(list((tmp_path / RESULTS_DIR).glob("*.parquet")))
-        _, stderr = holder.communicate(timeout=5)  # it stops by itself, within a renewal (0.25 s)
+        # It stops by itself, within a renewal (0.25 s); the wait is long because a loaded machine
+        # can take seconds to end a process that imported Ray. A driver that did not stop fails
+        # below all the same: it would write its remaining rows (8 s of them) and exit 0.
+        _, stderr = holder.communicate(timeout=60)
     finally:
         holder.kill()
     assert holder.returncode != 0 and "lease was taken over by another" in stderr, stderr[-2000:]

@@ -12,11 +12,17 @@ import pytest
 from shaprl_ray.cli import main
 from shaprl_ray.errors import DatasetError
 from shaprl_ray.store import importers
-from shaprl_ray.store.importers import SHAP_RLROBO_ALGORITHMS, SHAP_RLROBO_COLUMNS, config_id, import_shap_rlrobo
+from shaprl_ray.store.importers import (
+    SHAP_RLROBO_ALGORITHMS,
+    SHAP_RLROBO_COLUMNS,
+    config_id,
+    import_shap_rlrobo,
+    published_data,
+)
 from shaprl_ray.store.results import read_results
 from shaprl_ray.vocab import ALGORITHMS, HYPERPARAMETERS
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "shap-rlrobo"
+SHARED = published_data(Path(__file__).resolve().parents[1])
 # The published data's 3,200 configuration ids, sorted and joined by newlines: what every import
 # of it has given since the ids were made, and must give for good.
 PUBLISHED_IDS_SHA256 = "376e0d72af99dd6f2676a35ecf9c6522ed4686130f3482139ac3a04af931fbe6"
@@ -222,3 +228,12 @@ def test_full_published_folder(tmp_path: Path, request) -> None:
     np.testing.assert_allclose(d["gap"], d["j_source"] - d["j_target"], atol=1e-6)
     assert (d["provenance"].str.startswith("shap-rlrobo@9dd2ef0:exp3/combined_")).all()
     assert d["twin_version"].isna().all()  # the paper trained in pybullet-gym, not in a twin
+
+
+def test_the_published_data_is_found_beside_the_checkout_or_where_shaprl_shared_says(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.delenv("SHAPRL_SHARED", raising=False)
+    assert published_data(tmp_path / "shaprl-ray") == tmp_path / "shared" / "data" / "shap-rlrobo"
+    monkeypatch.setenv("SHAPRL_SHARED", str(tmp_path / "elsewhere"))
+    assert published_data(tmp_path / "shaprl-ray") == tmp_path / "elsewhere" / "data" / "shap-rlrobo"

@@ -4,23 +4,20 @@ from __future__ import annotations
 
 import importlib.util
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 
+from shaprl_ray.store.importers import published_data
+
 REPO = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location("reproduction_slice", REPO / "analysis" / "reproduction_slice.py")
 assert _spec is not None and _spec.loader is not None
 slice_mod = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(slice_mod)
-DATA = (
-    (Path(os.environ["SHAPRL_SHARED"]) if os.environ.get("SHAPRL_SHARED") else REPO.parent / "shared")
-    / "data"
-    / "shap-rlrobo"
-)
+DATA = published_data(REPO)
 
 
 def test_quantile_positions_are_the_bins_middles() -> None:

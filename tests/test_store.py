@@ -12,6 +12,7 @@ from synthetic_results import synthetic_rows
 
 from shaprl_ray.envs.twin import TWIN_VERSION
 from shaprl_ray.errors import DatasetError, StudyError
+from shaprl_ray.store import lease as folder_lease
 from shaprl_ray.store import results
 from shaprl_ray.store.results import CORRUPT_DIR, RESULTS_DIR, ResultStore, read_results
 from shaprl_ray.study.plan import build_plan
@@ -182,7 +183,7 @@ def test_attempts_are_counted_over_runs_and_cleared_on_request(tmp_path: Path) -
 
 
 def test_one_lease_per_folder(tmp_path: Path, monkeypatch) -> None:
-    monkeypatch.setattr(results, "LOCK_SETTLE_S", 0.05)
+    monkeypatch.setattr(folder_lease, "LOCK_SETTLE_S", 0.05)
     store = ResultStore(tmp_path)
     first = store.acquire_lock({"host": "h1", "pid": 11})
     # its flock is held: refused at once, whatever the caller believes
@@ -200,7 +201,7 @@ def test_one_lease_per_folder(tmp_path: Path, monkeypatch) -> None:
     assert store.read_lock() is None
 
     # Where the folder has no flock (an object store, a mount without locks), renewals decide.
-    monkeypatch.setattr(ResultStore, "_hold_alive_file", lambda self: None)
+    monkeypatch.setattr(folder_lease, "hold_alive_file", lambda folder: None)
     first = store.acquire_lock({"host": "h1", "pid": 11})
     # a live (or unknowable) holder keeps the folder until its lease expires
     with pytest.raises(StudyError, match=r"another driver is running this folder \(host h1, pid 11; its lease"):

@@ -25,7 +25,7 @@ import pytest
 from synthetic_results import synthetic_rows
 
 from shaprl_ray.errors import StudyError
-from shaprl_ray.store import results
+from shaprl_ray.store import lease as folder_lease
 from shaprl_ray.store.results import ResultStore, read_results
 from shaprl_ray.study.plan import build_plan
 from shaprl_ray.study.study import parse_study
@@ -82,7 +82,7 @@ def uri(query: str, name: str) -> str:
 
 
 def test_the_store_on_s3_writes_reads_and_guards_like_a_folder(s3, monkeypatch) -> None:
-    monkeypatch.setattr(results, "LOCK_SETTLE_S", 0.2)
+    monkeypatch.setattr(folder_lease, "LOCK_SETTLE_S", 0.2)
     location = uri(s3, "unit")
     store = ResultStore(location)
     assert not store.local and store.location == location

@@ -131,7 +131,8 @@ def test_a_model_is_loaded_only_from_its_study_or_when_trusted(model: Path, tmp_
 
 
 def _study_with_models(folder: Path, model: Path) -> Path:
-    """A study folder whose three PPO trials saved copies of ``model``, with known gaps and returns."""
+    """A study folder whose three PPO trials saved copies of ``model``, with known gaps and returns,
+    their ``model_path`` relative to the folder as a sweep records it."""
     import shutil
 
     from synthetic_results import synthetic_rows
@@ -146,7 +147,7 @@ def _study_with_models(folder: Path, model: Path) -> Path:
         shutil.copy(model, path)
         # Sealed under the user's key, as a sweep seals the models it saves.
         sealed = model_fields(path.name, path.read_bytes(), model_key(create=True))
-        row.update(gap=gap, j_target=j_target, model_path=str(path), **sealed)
+        row.update(gap=gap, j_target=j_target, model_path=f"models/{path.name}", **sealed)
     rows.append({**rows[0], "trial_id": "failed-one", "status": "failed", "gap": -99.0, "model_path": None})
     ResultStore(folder).write_rows(rows, name="all")
     return folder
@@ -157,7 +158,9 @@ def test_best_picks_the_saved_policy_by_a_column(model: Path, tmp_path: Path) ->
     from shaprl_ray.watch import best_row
 
     study = _study_with_models(tmp_path / "study", model)
-    assert best_row(study, "gap:min")["gap"] == -5.0  # the failed trial's -99 has no policy
+    best = best_row(study, "gap:min")
+    assert best["gap"] == -5.0  # the failed trial's -99 has no policy
+    assert Path(best["model_path"]) == study / "models" / f"{best['trial_id']}.zip"  # not under the cwd
     assert best_row(study, "j_target")["j_target"] == 30.0
     assert best_row(study, "gap:max")["gap"] == 50.0
     for bad, message in (("algorithm", "not a numeric column"), ("gap:best", "expected COLUMN"), ("nope", "nope")):

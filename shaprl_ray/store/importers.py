@@ -203,6 +203,17 @@ def shap_rlrobo_rows(path: str | os.PathLike) -> list[dict[str, Any]]:
     return rows
 
 
+def published_data(checkout: str | os.PathLike) -> Path:
+    """Where the SHAP-RLROBO per-seed results lie for the checkout at ``checkout``:
+    ``$SHAPRL_SHARED/data/shap-rlrobo``, else ``shared/data/shap-rlrobo`` beside the checkout.
+
+    The analysis scripts and benchmarks default ``--data`` to it; the folder may not exist (a
+    user's clone has none), which each of them reports in one line.
+    """
+    shared = os.environ.get("SHAPRL_SHARED")
+    return (Path(shared) if shared else Path(checkout).resolve().parent / "shared") / "data" / "shap-rlrobo"
+
+
 def import_shap_rlrobo(folder: str | os.PathLike, out: str | os.PathLike) -> list[str]:
     """Import every per-seed CSV under ``folder`` into the dataset ``out``; one Parquet part per file.
 

@@ -18,9 +18,9 @@ Who writes what: a trial's row file is written by the Tune worker that ran it, a
 a hidden temporary, fsync, rename, fsync the folder; an object store's PUT is atomic by itself),
 so readers and crashes never see half a file. A row file is the only record that a trial is done.
 
-The module's length is the study folder's whole contract in one place: every file's layout, the
-atomic and create-only writes, the row guard, the quarantine, the lease that fences writers, and
-the one reader of the dataset.
+The module's length is the study folder's contract in one place: every file's layout, the atomic
+and create-only writes, the row guard, the quarantine and the one reader of the dataset. The
+lease that fences writers (``.lock``, ``.driver-alive``) is :mod:`shaprl_ray.store.lease`.
 """
 
 from __future__ import annotations
@@ -41,7 +41,6 @@ import time
 import urllib.parse
 import uuid
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
@@ -52,6 +51,7 @@ import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 
 from shaprl_ray.errors import DatasetError, StudyError
+from shaprl_ray.store import lease
 from shaprl_ray.store.schema import (
     PLAN_COLUMNS,
     PLAN_SCHEMA,
@@ -79,16 +79,7 @@ LOCKS_DIR = ".row-locks"
 MODELS_DIR = "models"
 TUNE_DIR = "tune"
 ATTEMPTS_DIR = "attempts"
-LOCK_FILE = ".lock"
-ALIVE_FILE = ".driver-alive"
 MARKER_PREFIX = ".storage-"
-#: How long a lease lives without renewal, seconds: a driver that died without releasing its lease
-#: (kill -9, a lost head) blocks its folder this long, unless its death can be seen sooner
-#: (``alive`` in :meth:`ResultStore.acquire_lock`).
-LOCK_TTL_S = 120.0
-#: An object store has no create-only write through pyarrow: a lease is written, then read back
-#: after this long (seconds) to see whose write won.
-LOCK_SETTLE_S = 2.0
 
 #: ``flock`` excludes other processes; the threads of one process (a driver's callbacks) take this too.
 _THREAD_LOCK = threading.Lock()
@@ -530,123 +521,25 @@ class ResultStore:
         if self.exists(self.path(name)):
             self.fs.delete_file(self.path(name))
 
-    # --- one driver per folder -----------------------------------------------------------------
+    # --- one driver per folder (the protocol lives in :mod:`shaprl_ray.store.lease`) ----------
     def read_lock(self) -> dict[str, Any] | None:
         """The lease in ``.lock`` (its holder and expiry, seconds since the epoch), or None."""
-        data = self.read_bytes(self.path(LOCK_FILE))
-        if data is None:
-            return None
-        try:
-            lease = json.loads(data)
-        except ValueError:
-            return {"token": None, "expires": 0.0}  # unreadable: nobody can renew it
-        return lease if isinstance(lease, dict) else {"token": None, "expires": 0.0}
+        return lease.read_lease(self)
 
     def acquire_lock(
         self,
         holder: Mapping[str, Any],
-        alive: Callable[[Mapping[str, Any]], bool | None] = lambda lease: None,
-        ttl_s: float = LOCK_TTL_S,
-    ) -> Lease:
-        """Take this folder's lease for ``holder`` (what names the driver: host, pid, job); renew it
-        with :meth:`Lease.renew` well within ``ttl_s`` seconds and end it with :meth:`Lease.release`.
-
-        Whether a lease's holder lives is judged by what it cannot fake and does not outlive it:
-
-        - on a local or NFS folder the holder keeps an exclusive ``flock`` on ``.driver-alive``
-          for as long as it runs, which the kernel (or the NFS server) drops when its process
-          dies, whatever its PID namespace or host name: held means alive, refused at once; free,
-          with a lease that says it was held on this machine's kernel (its boot id), means dead,
-          taken over at once;
-        - otherwise by its renewals: a live holder renews every quarter of its ``ttl``, so a lease
-          with three quarters or more left is refused, and one that missed a renewal is waited
-          out until it expires, then taken over; ``alive`` may say sooner (False: dead, True:
-          alive), as a cluster's named actor can.
-        """
-        live = self._hold_alive_file()
-        if live is False:
-            raise StudyError(
-                f"{self.location}: another driver is running this folder ({_describe(self.read_lock() or {})})"
-            )
-        lease = {
-            **holder,
-            "token": uuid.uuid4().hex,
-            "ttl": ttl_s,
-            "expires": time.time() + ttl_s,
-            "boot_id": _boot_id(),
-            "flock": live is not None,
-        }
-        try:
-            return self._take_lease(lease, alive, ttl_s, live)
-        except BaseException:
-            if live is not None:
-                live.close()
-            raise
-
-    def _take_lease(
-        self,
-        lease: dict[str, Any],
-        alive: Callable[[Mapping[str, Any]], bool | None],
-        ttl_s: float,
-        live: io.TextIOWrapper | None,
-    ) -> Lease:
-        def judged(current: Mapping[str, Any]) -> bool | None:
-            if live is not None and current.get("flock") and current.get("boot_id") == lease["boot_id"]:
-                return False  # its flock, on this kernel, is free: its process is gone
-            return alive(current)
-
-        path, data = self.path(LOCK_FILE), json.dumps(lease, sort_keys=True).encode()
-        created = self.put(path, data, create_only=True)
-        if not created:
-            while True:
-                current = self.read_lock() or {"expires": 0.0}
-                left = float(current.get("expires", 0.0)) - time.time()
-                if left <= 0 or judged(current) is False:
-                    break
-                if left >= 0.75 * float(current.get("ttl", LOCK_TTL_S)) or judged(current) is True:
-                    raise StudyError(f"{self.location}: another driver is running this folder ({_describe(current)})")
-                logger.warning("%s: waiting %.0f s for a silent driver's lease to expire", self.location, left)
-                time.sleep(left + 0.1)
-            logger.warning("%s: taking over the lease of a driver that is gone (%s)", self.location, _describe(current))
-            self.put(path, data)
-        # A local create-only write is atomic; a takeover, or any write to an object store, may
-        # race with another driver's: wait for a racing write to land, then see whose write won.
-        if not (created and self.local):
-            time.sleep(LOCK_SETTLE_S)
-            won = self.read_lock() or {}
-            if won.get("token") != lease["token"]:
-                raise StudyError(f"{self.location}: another driver is running this folder ({_describe(won)})")
-        return Lease(self, lease, ttl_s, live)
-
-    def _hold_alive_file(self) -> io.TextIOWrapper | Literal[False] | None:
-        """An exclusive ``flock`` on ``.driver-alive``, held by the returned open file until it is
-        closed (or its process dies); False if another process holds it; None where the folder
-        has no such lock (an object store, a file system without ``flock``)."""
-        if not self.local:
-            return None
-        self.make_dir(self.root)
-        handle = open(self.path(ALIVE_FILE), "a")  # noqa: SIM115 (held open while the driver runs)
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            handle.close()
-            return False
-        except OSError:  # ENOLCK, EOPNOTSUPP: a FUSE or SMB mount without locks
-            handle.close()
-            return None
-        return handle
+        alive: Callable[[Mapping[str, Any]], bool | None] = lambda current: None,
+        ttl_s: float = lease.LOCK_TTL_S,
+    ) -> lease.Lease:
+        """Take this folder's lease for ``holder`` (:func:`shaprl_ray.store.lease.acquire`)."""
+        return lease.acquire(self, holder, alive, ttl_s)
 
     def check_lease(self) -> None:
         """Raise :class:`StudyError` unless this store's lease (``lease_token``) is the folder's; a
         store without one writes freely."""
-        if self.lease_token is None:
-            return
-        current = self.read_lock() or {}
-        if current.get("token") != self.lease_token:
-            raise StudyError(
-                f"{self.location}: this driver's lease was taken over by another ({_describe(current)}); "
-                "nothing more is written"
-            )
+        if self.lease_token is not None:
+            lease.check(self, self.lease_token)
 
     def read(self, budget: Budget = "final") -> pd.DataFrame:
         """The rows at ``budget`` (see :func:`read_results`), in today's schema, checked against it
@@ -696,53 +589,24 @@ class ResultStore:
             self.fs.delete_file(path)
 
 
-@dataclass
-class Lease:
-    """A driver's hold on a folder (:meth:`ResultStore.acquire_lock`)."""
-
-    store: ResultStore
-    lease: dict[str, Any]
-    ttl_s: float
-    alive_file: io.TextIOWrapper | None = None
-    """The open file whose ``flock`` says this driver lives, where the folder has one."""
-
-    @property
-    def token(self) -> str:
-        """What the folder's ``.lock`` holds while this lease is the folder's."""
-        return str(self.lease["token"])
-
-    def renew(self) -> None:
-        """Push the expiry ``ttl_s`` seconds ahead; :class:`StudyError` if another driver took the
-        lease over meanwhile (this one was thought dead: it must stop writing)."""
-        current = self.store.read_lock() or {}
-        if current.get("token") != self.lease["token"]:
-            raise StudyError(
-                f"{self.store.location}: this driver's lease was taken over by another ({_describe(current)})"
-            )
-        self.lease["expires"] = time.time() + self.ttl_s
-        self.store.put(self.store.path(LOCK_FILE), json.dumps(self.lease, sort_keys=True).encode())
-
-    def release(self) -> None:
-        """End the lease (if it is still this driver's)."""
-        try:
-            current = self.store.read_lock() or {}
-            if current.get("token") == self.lease["token"]:
-                self.store.fs.delete_file(self.store.path(LOCK_FILE))
-        finally:
-            if self.alive_file is not None:
-                self.alive_file.close()
+#: One dataset (a study folder, its ``results/`` folder, one Parquet file, or a URI of either) or
+#: several read as one: the rows of studies to be set side by side.
+Datasets = str | os.PathLike | Sequence[str | os.PathLike]
 
 
-def _describe(lease: Mapping[str, Any]) -> str:
-    """A lease's holder in words, for the one-line refusal."""
-    who = ", ".join(f"{k} {lease[k]}" for k in ("host", "pid", "job", "cluster") if lease.get(k))
-    expires = lease.get("expires", 0.0) - time.time()
-    left = f"its lease expires in {expires:.0f} s unless renewed" if expires > 0 else "its lease has expired"
-    return f"{who or 'unknown holder'}; {left}; remove {LOCK_FILE} only if that driver is surely gone"
+def dataset_paths(dataset: Datasets) -> list[str | os.PathLike]:
+    """The datasets ``dataset`` names: itself, or each of a sequence."""
+    return [dataset] if isinstance(dataset, (str, os.PathLike)) else list(dataset)
 
 
-def read_results(path: str | os.PathLike, budget: Budget = "final") -> pd.DataFrame:
-    """Read a dataset (a study folder, its ``results/`` folder, one Parquet file, or a URI of either).
+def describe_datasets(dataset: Datasets) -> str:
+    """``dataset`` as the summary names it: its path, or the paths joined by commas."""
+    return ", ".join(str(d) for d in dataset_paths(dataset))
+
+
+def read_results(path: Datasets, budget: Budget = "final") -> pd.DataFrame:
+    """Read a dataset (a study folder, its ``results/`` folder, one Parquet file, or a URI of
+    either), or several, whose rows are concatenated.
 
     Rows of datasets written by earlier versions are migrated to today's schema; every row is
     checked against it, and an unreadable file is named in the :class:`DatasetError`.
@@ -751,6 +615,11 @@ def read_results(path: str | os.PathLike, budget: Budget = "final") -> pd.DataFr
         reads it by default), ``"all"`` (every checkpoint's too), or a number of training steps
         (the rows measured at that budget; :class:`DatasetError` naming the budgets present if none)
     """
+    if not isinstance(path, (str, os.PathLike)):
+        frames = [read_results(one, budget) for one in path]
+        if not frames:
+            raise DatasetError("no dataset named")
+        return pd.concat(frames, ignore_index=True) if len(frames) > 1 else frames[0]
     path = adopt_credentials(path)
     try:
         fs, root = filesystem(path)
@@ -836,14 +705,6 @@ def _parquet_bytes(table: pa.Table) -> bytes:
 
 #: What ``link(2)`` says on a file system without hard links (FUSE mounts of buckets, SMB).
 _NO_HARD_LINKS = {errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP, errno.ENOSYS}
-
-
-def _boot_id() -> str | None:
-    """This machine's kernel's boot id (Linux), the same in every container on it; None elsewhere."""
-    try:
-        return Path("/proc/sys/kernel/random/boot_id").read_text().strip()
-    except OSError:
-        return None
 
 
 def _fsync(path: str) -> None:

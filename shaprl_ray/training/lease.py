@@ -19,7 +19,8 @@ import ray
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
 from shaprl_ray.errors import StudyError
-from shaprl_ray.store.results import LOCK_TTL_S, Lease, ResultStore
+from shaprl_ray.store.lease import LOCK_TTL_S, Lease
+from shaprl_ray.store.results import ResultStore
 from shaprl_ray.study.study import Resources
 from shaprl_ray.training.cluster import PROBE_TIMEOUT_S, check_shared_storage
 
