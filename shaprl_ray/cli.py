@@ -102,7 +102,8 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     from shaprl_ray.analysis.pipeline import run_analysis
     from shaprl_ray.report.page import render_report
 
-    summary = run_analysis(args.dataset, args.out, analysis_options.from_args(args))
+    dataset = args.dataset[0] if len(args.dataset) == 1 else args.dataset
+    summary = run_analysis(dataset, args.out, analysis_options.from_args(args))
     print(f"{len(summary.surrogates)} surrogate(s); report: {render_report(summary, args.out)}")
     return 0
 
@@ -264,7 +265,12 @@ def _import(p: argparse.ArgumentParser) -> None:
 
 
 def _analyze(p: argparse.ArgumentParser) -> None:
-    p.add_argument("dataset", help="dataset folder (or its results/ folder, or one Parquet file, or a URI)")
+    p.add_argument(
+        "dataset",
+        nargs="+",
+        help="dataset folder (or its results/ folder, or one Parquet file, or a URI); several are read as one "
+        "(studies of two testbeds set side by side, with --pool testbed)",
+    )
     p.add_argument("--out", required=True, help="analysis folder to write")
     analysis_options.add_arguments(p)
 
@@ -419,15 +425,24 @@ LOCATIONS = ("out", "dataset", "storage", "folder", "study_dir", "analysis")
 WRITES_FOLDER = ("demo", "import", "analyze", "sweep", "validate", "twins")
 
 
+def _without_credentials(value: str) -> str:
+    """``value`` with credentials in a URI adopted into the environment, so they are never echoed."""
+    if "://" in value and "@" in value:
+        from shaprl_ray.store.results import adopt_credentials
+
+        return str(adopt_credentials(value))
+    return value
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         for name in LOCATIONS:
             value = getattr(args, name, None)
-            if isinstance(value, str) and "://" in value and "@" in value:  # credentials, maybe: never echoed
-                from shaprl_ray.store.results import adopt_credentials
-
-                setattr(args, name, str(adopt_credentials(value)))
+            if isinstance(value, list):  # several datasets: each one's credentials, as one's
+                setattr(args, name, [_without_credentials(v) for v in value])
+            elif isinstance(value, str):
+                setattr(args, name, _without_credentials(value))
         if args.command in WRITES_FOLDER:
             from shaprl_ray.store.results import check_writable_folder
 

@@ -4,6 +4,10 @@
 Name                        Meaning
 ==========================  ==================================================================
 :data:`ALGORITHMS`          the four SB3 algorithms of the paper, in the paper's order
+:func:`ordered_algorithms`  algorithms in the analyses' order: the paper's four, then a study's own
+:func:`algorithm_class`     the Stable-Baselines3 or sb3-contrib class of an algorithm's name
+:func:`class_defaults`      a class's constructor defaults of the hyperparameter columns (its signature)
+:func:`library_defaults`    the defaults an algorithm trains with: :data:`SB3_DEFAULTS`, or its class's
 :data:`TASKS`               every task (gymnasium v5 robots), from its declaration in :mod:`shaprl_ray.tasks`
 :data:`PAPER_TASKS`         the paper's four tasks, in the paper's order
 :data:`ENGINES`             the physics engines a policy is trained or evaluated in
@@ -20,6 +24,7 @@ Name                        Meaning
 :data:`HYPERPARAMETERS`     the nine Table 1 names, in the paper's order
 :data:`TABLE1`              algorithm -> {hyperparameter: :class:`Range`} (the paper's Table 1)
 :data:`SB3_DEFAULTS`        algorithm -> {hyperparameter: SB3's constructor default} (Table 1's names)
+:meth:`Range.declared`      the range a study's ``[space.<ALGO>]`` declares for an algorithm beyond Table 1
 :data:`ROW_KINDS`           the dataset's ``row_kind``: a sampled study trial or a validation one
 :data:`STATUSES`            the dataset's ``status`` of a trial
 :data:`ERROR_KINDS`         why a trial has no measurement: its own failure, or the infrastructure's
@@ -39,9 +44,11 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import importlib
+import inspect
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, Literal
@@ -52,6 +59,11 @@ from shaprl_ray.errors import StudyError, check_name
 from shaprl_ray.tasks import SPECS, get_task
 
 ALGORITHMS = ("PPO", "A2C", "DDPG", "SAC")
+#: The libraries an algorithm beyond the paper's four is looked up in, in order (sb3-contrib: the
+#: ``[contrib]`` extra).
+ALGORITHM_LIBRARIES = ("stable_baselines3", "sb3_contrib")
+#: The distributions a study may declare for a hyperparameter of an algorithm beyond Table 1.
+DECLARED_KINDS = ("loguniform", "uniform", "choice")
 TASKS = tuple(SPECS)
 PAPER_TASKS = tuple(name for name, spec in SPECS.items() if spec.paper)
 ENGINES = ("mujoco", "pybullet")
@@ -159,6 +171,32 @@ class Range:
             return (math.log(value) - math.log(self.low)) / (math.log(self.high) - math.log(self.low))
         return (value - self.low) / (self.high - self.low)
 
+    @classmethod
+    def declared(cls, value: Any, where: str, integer: bool = False) -> Range:
+        """The range a study declares under ``[space.<ALGO>]`` for an algorithm beyond Table 1:
+        ``{ loguniform = [low, high] }``, ``{ uniform = [low, high] }`` or ``{ choice = [values] }``.
+
+        ``integer``: the hyperparameter is an integer (:data:`INTEGER_HYPERPARAMETERS`); ``where``
+        prefixes errors. Whether the constructor accepts the bounds is the study's check
+        (:func:`shaprl_ray.study.space.declared_space`).
+        """
+        if not isinstance(value, Mapping) or len(value) != 1 or next(iter(value)) not in DECLARED_KINDS:
+            raise StudyError(
+                f"{where}: expected one of {{ loguniform = [low, high] }}, {{ uniform = [low, high] }}, "
+                f"{{ choice = [values] }}; got {value!r}"
+            )
+        kind, bounds = next(iter(value.items()))
+        numbers = bounds if isinstance(bounds, list) else [bounds]
+        if not numbers or not all(_is_number(v) for v in numbers):
+            raise StudyError(f"{where}: expected numbers, got {bounds!r}")
+        if integer and not all(_is_int(v) for v in numbers):
+            raise StudyError(f"{where}: {where.rsplit('.', 1)[-1]} is an integer, got {bounds!r}")
+        if kind == "choice":
+            return cls.choice(numbers)
+        if len(numbers) != 2 or not numbers[0] < numbers[1]:
+            raise StudyError(f"{where}: expected [low, high] with low < high, got {bounds!r}")
+        return cls(kind, float(numbers[0]), float(numbers[1]))
+
     def narrow(self, value: Any, where: str) -> Range:
         """This range narrowed by a study's ``[space.<ALGO>]`` entry, never widened.
 
@@ -220,6 +258,48 @@ SB3_DEFAULTS: Mapping[str, Mapping[str, float | int | str]] = MappingProxyType(
         "SAC": {"learning_rate": 3e-4, "gamma": 0.99, "tau": 0.005, "ent_coef": "auto"},
     }
 )
+
+
+def ordered_algorithms(names: Iterable[str]) -> list[str]:
+    """The distinct ``names`` in the analyses' order: the paper's four in the paper's order, then
+    the algorithms a study declared, alphabetically."""
+    present = set(names)
+    return [a for a in ALGORITHMS if a in present] + sorted(present - set(ALGORITHMS))
+
+
+def algorithm_class(name: str) -> type[Any] | None:
+    """The class called ``name`` in :data:`ALGORITHM_LIBRARIES` (the first that has it), or None.
+
+    Imports the library (and PyTorch): only a study or an analysis of such an algorithm calls it.
+    """
+    for library in ALGORITHM_LIBRARIES:
+        try:
+            module = importlib.import_module(library)
+        except ImportError:
+            continue
+        found = getattr(module, name, None)
+        if isinstance(found, type) and hasattr(found, "learn"):
+            return found
+    return None
+
+
+def class_defaults(name: str) -> dict[str, Any]:
+    """The constructor defaults of ``name``'s class (:func:`algorithm_class`) for the dataset's
+    hyperparameter columns it takes, read from its signature.
+
+    Raises :class:`~shaprl_ray.errors.StudyError` for a name neither library (installed) has.
+    """
+    cls = algorithm_class(name)
+    if cls is None:
+        raise StudyError(f"{name}: neither {' nor '.join(ALGORITHM_LIBRARIES)} has such an algorithm")
+    params = inspect.signature(cls.__init__).parameters
+    return {h: params[h].default for h in HYPERPARAMETERS if h in params}
+
+
+def library_defaults(algorithm: str) -> Mapping[str, Any]:
+    """The defaults ``algorithm`` trains with where a study samples nothing: :data:`SB3_DEFAULTS`
+    for the paper's four, its class's (:func:`class_defaults`) for any other."""
+    return SB3_DEFAULTS[algorithm] if algorithm in SB3_DEFAULTS else class_defaults(algorithm)
 
 
 @dataclass(frozen=True)

@@ -100,6 +100,18 @@ def test_artefacts_and_summary(analysed) -> None:
     assert (rebuilt - shap["prediction"]).abs().max() < 1e-6
 
 
+def test_the_stored_out_of_fold_errors_rescore_what_the_hyperparameters_add(analysed) -> None:
+    # the claims' bootstrap reweights these per-row errors: unweighted, they give the summary's numbers
+    _, out = analysed
+    summary = json.loads((out / "summary.json").read_text())
+    for score in summary["surrogates"]:
+        rows = pd.read_parquet(out / "shap" / f"{score['scope'].replace('/', '-')}.parquet")
+        total = float(((rows["target"] - rows["target"].mean()) ** 2).sum())
+        assert 1 - rows["cv_sq_error"].sum() / total == pytest.approx(score["cv_r2"], abs=1e-9)
+        gain = (rows["context_sq_error"].sum() - rows["cv_sq_error"].sum()) / total
+        assert gain == pytest.approx(score["hp_gain_r2"], abs=1e-9)
+
+
 def test_the_grid_is_log_spaced_and_counts_its_rows(analysed) -> None:
     _, out = analysed
     grid = json.loads((out / "summary.json").read_text())["lr_gamma_grid"]["DDPG"]

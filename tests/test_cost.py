@@ -136,3 +136,18 @@ def test_the_shipped_rates_are_the_benchmarks_results() -> None:
     # rates.json is written from benchmarks/results/*.json by benchmarks/rates.py, never by hand.
     check = subprocess.run([sys.executable, "benchmarks/rates.py", "--check"], capture_output=True, text=True)
     assert check.returncode == 0, check.stderr
+
+
+def test_a_declared_testbed_of_built_in_environments_is_priced_as_their_engines_and_its_own_are_named() -> None:
+    from pathlib import Path
+
+    studies = Path(__file__).resolve().parents[1] / "docs" / "studies"
+    perturbed = estimate(load_study(studies / "perturbed-hopper.toml"), cores=1)
+    twin = estimate(load_study(studies / "twin-hopper.toml"), cores=1)
+    assert not perturbed.unpriced and {c.direction for c in perturbed.cells} == {"a2b", "b2a"}
+    mj2pb = {c.algorithm: c for c in twin.cells}
+    for cell in perturbed.cells:  # trains in MuJoCo's Hopper-v5 (perturbed or not), as the twin's mj2pb does
+        assert cell.train_cpu_s == pytest.approx(mj2pb[cell.algorithm].train_cpu_s)
+    point_mass = estimate(load_study(studies / "point-mass.toml"), cores=1)
+    assert not point_mass.cells and len(point_mass.unpriced) == 4
+    assert "sb3 PPO/PointMass/a (shaprl_ray.envs.point_mass:PointMassEnv (integrator='euler'))" in point_mass.unpriced

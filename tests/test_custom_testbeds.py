@@ -218,38 +218,132 @@ TINY = {
 }
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize(
-    ("study_file", "ids", "testbed"),
-    [
-        ("perturbed-hopper.toml", ("Hopper-v5", "Hopper-v5"), "hopper-friction-mass"),
-        ("point-mass.toml", (POINT_MASS, POINT_MASS), "point-mass-integrators"),
-    ],
-)
-def test_a_worked_study_sweeps_analyses_and_reports_with_its_real_ids(
-    ray_local: Any, tmp_path: Path, study_file: str, ids: tuple[str, str], testbed: str
-) -> None:
-    from shaprl_ray.analysis.options import fast
-    from shaprl_ray.analysis.pipeline import run_analysis
-    from shaprl_ray.report.page import render_report
+def _sweep_worked(study_file: str, out: Path, **overrides: Any) -> tuple[Any, pd.DataFrame]:
+    """The worked study ``docs/studies/<study_file>`` at the tiny budget, swept into ``out``: the
+    study and its rows."""
     from shaprl_ray.store.results import read_results
     from shaprl_ray.training.sweep import RunOptions, sweep
 
     path = ROOT / "docs" / "studies" / study_file
-    study = parse_study({**tomllib.loads(path.read_text()), **TINY}, default_name=path.stem)
-    outcome = sweep(study, tmp_path / "out", RunOptions(progress="off"))
+    study = parse_study({**tomllib.loads(path.read_text()), **TINY, **overrides}, default_name=path.stem)
+    outcome = sweep(study, out, RunOptions(progress="off"))
     assert outcome.ok == outcome.planned == 4
-    rows = read_results(tmp_path / "out")
+    return study, read_results(out)
+
+
+def _assert_real_ids(study: Any, rows: pd.DataFrame, ids: tuple[str, str], testbed: str) -> None:
     declared = study.declared_testbed.tasks[study.tasks[0]]
     assert set(rows["testbed"]) == {testbed} and set(rows["direction"]) == {"a2b"}
     assert (set(rows["source_env"]), set(rows["target_env"])) == ({ids[0]}, {ids[1]})
     assert set(rows["source_env_digest"]) == {declared["a"].digest()}
     assert set(rows["target_env_digest"]) == {declared["b"].digest()} != {declared["a"].digest()}
     assert rows["gap"].notna().all() and rows["twin_version"].isna().all()
+
+
+@pytest.mark.slow
+def test_the_point_mass_study_sweeps_analyses_and_reports_with_its_real_ids(ray_local: Any, tmp_path: Path) -> None:
+    from shaprl_ray.analysis.options import fast
+    from shaprl_ray.analysis.pipeline import run_analysis
+    from shaprl_ray.report.page import render_report
+
+    study, rows = _sweep_worked("point-mass.toml", tmp_path / "out")
+    _assert_real_ids(study, rows, (POINT_MASS, POINT_MASS), "point-mass-integrators")
     summary = run_analysis(tmp_path / "out", tmp_path / "analysis", fast())
-    assert summary.study.tasks == list(study.tasks) and summary.study.versions["testbed"] == [testbed]
+    assert summary.study.tasks == list(study.tasks) and summary.study.versions["testbed"] == ["point-mass-integrators"]
+    assert summary.testbeds is None  # one testbed: nothing side by side
     render_report(summary, tmp_path / "analysis")
-    assert f"{testbed} (declared by the study" in (tmp_path / "analysis" / "report.html").read_text()
+    page = (tmp_path / "analysis" / "report.html").read_text()
+    assert "point-mass-integrators (declared by the study" in page and "Testbeds side by side" not in page
+
+
+@pytest.mark.slow
+def test_perturbed_hopper_beside_the_twin_compares_a_parameter_change_with_an_engine_change(
+    ray_local: Any, tmp_path: Path
+) -> None:
+    """docs/custom-testbeds.md's first study and its twin study: the same configurations and seeds
+    train the same MuJoCo policies, and the report sets the two gaps side by side, paired."""
+    from shaprl_ray.analysis.options import fast
+    from shaprl_ray.analysis.pipeline import run_analysis
+    from shaprl_ray.report.page import render_report
+
+    study, perturbed = _sweep_worked("perturbed-hopper.toml", tmp_path / "perturbed")
+    _assert_real_ids(study, perturbed, ("Hopper-v5", "Hopper-v5"), "hopper-friction-mass")
+    _, twin = _sweep_worked("twin-hopper.toml", tmp_path / "twin", directions=["mj2pb"])
+    assert set(twin["target_env"]) == {"shaprl/HopperPyBullet-v5"}
+    hyperparameters = ["seed", "learning_rate", "gamma", "clip_range", "n_steps"]
+    drawn = [rows[hyperparameters].sort_values("seed").to_numpy(dtype=float) for rows in (perturbed, twin)]
+    np.testing.assert_array_equal(*drawn)  # the plan drew the twin's mj2pb configurations and seeds for a2b
+    # `shaprl analyze runs/perturbed-hopper runs/twin-hopper --pool testbed`: two study folders read as one
+    summary = run_analysis([tmp_path / "perturbed", tmp_path / "twin"], tmp_path / "analysis", fast(pool=("testbed",)))
+    assert summary.space_source == "study.toml" and summary.dataset == f"{tmp_path}/perturbed, {tmp_path}/twin"
+    side = summary.testbeds
+    assert side is not None and side.target == "gap"
+    changes = {(a.testbed, a.direction): a.change for a in side.arms}
+    assert changes == {("hopper-friction-mass", "a2b"): "parameters", ("twin", "mj2pb"): "environment"}
+    (pair,) = side.pairs
+    assert (pair.arm_a, pair.arm_b, pair.n_pairs, pair.n_configs) == ("hopper-friction-mass a2b", "twin mj2pb", 4, 4)
+    assert pair.same_training and pair.flips == 16 and pair.p_sign_flip is not None and pair.p_sign_flip >= 2 / 16
+    assert pair.j_source_difference == pytest.approx(0.0, abs=1e-6)  # the very same policies
+    gaps = {a.testbed: _value(a.mean) for a in side.arms}
+    assert pair.difference == pytest.approx(gaps["hopper-friction-mass"] - gaps["twin"])
+    assert _value(pair.ci_low) <= _value(pair.difference) <= _value(pair.ci_high)
+    render_report(summary, tmp_path / "analysis")
+    page = (tmp_path / "analysis" / "report.html").read_text()
+    assert "Testbeds side by side" in page and 'id="testbed-pairs"' in page
+    assert (tmp_path / "analysis" / "figures" / "testbeds.svg").exists()
+    assert (tmp_path / "analysis" / "figures" / "testbed_arms.svg").exists()
+
+
+def _value(number: float | None) -> float:
+    """A summary's number that must have been measured."""
+    assert number is not None
+    return number
+
+
+def _engine_and_parameters(shift: float) -> pd.DataFrame:
+    """Twin rows (Hopper mj2pb: a change of engine) and the same configurations and seeds against
+    perturbed Hopper (a2b: a change of parameters), whose gap is the twin's minus ``shift``."""
+    from synthetic_results import synthetic_rows
+
+    twin = pd.DataFrame(synthetic_rows(configs=8, seeds=2, algorithms=("PPO",), contexts=(("Hopper", "mj2pb"),)))
+    perturbed = Side("Hopper-v5", perturbed={"friction": 0.5})
+    noise = np.random.default_rng(1).normal(0, 1.0, len(twin))
+    declared = twin.assign(
+        testbed="hopper-friction",
+        direction="a2b",
+        config_id=twin["config_id"].str.replace("mj2pb", "a2b"),
+        trial_id=twin["trial_id"].str.replace("mj2pb", "a2b"),
+        target_env="Hopper-v5",
+        target_env_digest=perturbed.digest(),
+        source_env_digest=Side("Hopper-v5").digest(),
+        gap=twin["gap"] - shift + noise,
+    )
+    return pd.concat([twin.assign(target_env="shaprl/HopperPyBullet-v5"), declared], ignore_index=True)
+
+
+def test_an_engine_change_and_a_parameter_change_are_compared_on_the_same_policies(tmp_path: Path) -> None:
+    from shaprl_ray.analysis.testbeds import TESTBEDS_FILE, compare_testbeds
+
+    rows = _engine_and_parameters(shift=30.0)
+    section = compare_testbeds(rows, rows["gap"], "gap", tmp_path, n_boot=500, permutations=99)
+    assert section is not None
+    arms = {(a.testbed, a.direction): a for a in section.arms}
+    assert arms[("twin", "mj2pb")].change == "environment"  # twin rows written before digests: made from the id
+    assert arms[("hopper-friction", "a2b")].change == "parameters"
+    assert all(a.n_configs == 8 and _value(a.ci_low) < _value(a.mean) < _value(a.ci_high) for a in arms.values())
+    (pair,) = section.pairs
+    assert (pair.arm_a, pair.arm_b, pair.algorithm) == ("hopper-friction a2b", "twin mj2pb", "all")
+    assert pair.n_pairs == 16 and pair.n_configs == 8 and pair.same_training and pair.j_source_difference == 0
+    assert pair.difference == pytest.approx(-30.0, abs=1.0)
+    assert _value(pair.ci_low) < -30 < _value(pair.ci_high) < 0
+    assert pair.flips == 2**8 and pair.p_sign_flip == pytest.approx(2 / 2**8) and pair.p_holm == pair.p_sign_flip
+    paired = pd.read_parquet(tmp_path / TESTBEDS_FILE)
+    assert len(paired) == 16 and np.allclose(paired["difference"], paired["value_a"] - paired["value_b"])
+    # No difference: the sign-flip p is no longer small, and the interval covers 0.
+    same = _engine_and_parameters(shift=0.0)
+    (null,) = compare_testbeds(same, same["gap"], "gap", tmp_path, n_boot=500, permutations=99).pairs  # type: ignore[union-attr]
+    assert _value(null.p_sign_flip) > 0.05 and _value(null.ci_low) < 0 < _value(null.ci_high)
+    assert compare_testbeds(rows[rows["testbed"] == "twin"], rows["gap"], "gap", tmp_path) is None
 
 
 def test_rows_written_before_the_digests_still_read_and_pool_with_a_declared_testbeds(tmp_path: Path) -> None:
@@ -290,7 +384,7 @@ TD3_STUDY = {
     "algorithms": ["TD3"],
     "tasks": ["InvertedPendulum"],
     "directions": ["mj2pb"],
-    "configs": 3,
+    "configs": 4,  # its own scope's 3 folds train on at least 2 configurations
     "seeds": 1,
     "train_steps": 300,
     "eval_episodes": 2,
@@ -337,13 +431,13 @@ def test_a_declared_algorithm_is_planned_from_its_space_and_built_with_its_class
     import sb3_contrib
     import stable_baselines3
 
-    from shaprl_ray.study.space import algorithm_class, class_defaults
     from shaprl_ray.training.trial import build_agent
+    from shaprl_ray.vocab import algorithm_class, class_defaults
 
     study = parse_study(TD3_STUDY)
     assert parse_study(tomllib.loads(study.to_toml())) == study
     rows = build_plan(study)
-    assert rows == build_plan(study) and len(rows) == 3
+    assert rows == build_plan(study) and len(rows) == 4
     for row in rows:
         assert 1e-4 <= row["learning_rate"] <= 1e-2 and row["buffer_size"] in (1000, 10000)  # type: ignore[operator]
         assert row["clip_range"] is None and row["ent_coef"] is None
@@ -363,24 +457,62 @@ def test_a_declared_algorithm_is_planned_from_its_space_and_built_with_its_class
 
 
 @pytest.mark.slow
-def test_a_td3_study_trains_and_its_rows_enter_the_pooled_analysis(tmp_path: Path) -> None:
+def test_a_td3_study_trains_and_is_analysed_as_the_papers_four_are(tmp_path: Path) -> None:
+    """Its rows enter the pooled analysis beside the paper's four, and TD3 gets its own scope over
+    its declared hyperparameters: importance with nulls and p, tunability from its class's
+    defaults, and the first screen's selections inside its declared space."""
     from synthetic_results import synthetic_rows
 
     from shaprl_ray.analysis.options import fast
     from shaprl_ray.analysis.pipeline import run_analysis
+    from shaprl_ray.report.findings import findings
+    from shaprl_ray.report.page import render_report
     from shaprl_ray.store.results import ResultStore
     from shaprl_ray.training.trial import run_trial
+    from shaprl_ray.vocab import class_defaults
 
     study = parse_study(TD3_STUDY)
-    rows = [row for plan_row in build_plan(study) for row in run_trial(plan_row, sb3=study.sb3["TD3"])]
-    assert [r["status"] for r in rows] == ["ok"] * 3, [r["error"] for r in rows]
+    plan = build_plan(study)
+    rows = [row for plan_row in plan for row in run_trial(plan_row, sb3=study.sb3["TD3"])]
+    assert [r["status"] for r in rows] == ["ok"] * 4, [r["error"] for r in rows]
     assert {r["algorithm"] for r in rows} == {"TD3"} and all(np.isfinite(r["gap"]) for r in rows)
     # The paper's four beside them (synthetic rows at the same budgets), as a study of five would have.
     four = synthetic_rows(configs=6, seeds=1)
     budgets = {k: four[0].get(k) for k in ("train_steps", "eval_episodes", "twin_version", "backend")}
     budgets["budget"] = budgets["train_steps"]
-    ResultStore(tmp_path / "d").write_rows([*four, *({**r, **budgets} for r in rows)], name="all")
-    summary = run_analysis(tmp_path / "d", tmp_path / "a", fast(scopes=("pooled",)))
+    store = ResultStore(tmp_path / "d")
+    store.write_plan(study.to_toml(), plan)  # the folder's study.toml declares TD3's space
+    store.write_rows([*four, *({**r, **budgets} for r in rows)], name="all")
+    summary = run_analysis(tmp_path / "d", tmp_path / "a", fast(scopes=("pooled", "algorithm")))
     pooled = summary.surrogate("pooled")
-    assert pooled is not None and pooled.n_rows == len(four) + 3
+    assert pooled is not None and pooled.n_rows == len(four) + 4
     assert "algorithm" in {entry.feature for entry in summary.rankings["pooled"]}
+    assert summary.study.algorithms == ["PPO", "A2C", "DDPG", "SAC", "TD3"]
+
+    declared = list(TD3_SPACE)
+    td3 = summary.surrogate("TD3")
+    assert td3 is not None and td3.scope_type == "algorithm" and td3.n_rows == 4 and td3.shap_method == "path_dependent"
+    assert summary.space_source == "study.toml"
+    assert {h: r.kind for h, r in summary.spaces["TD3"].items()} == {
+        h: next(iter(cast(dict, v))) for h, v in TD3_SPACE.items()
+    }
+    ranking = {entry.feature: entry for entry in summary.rankings["TD3"]}
+    assert set(ranking) == set(declared)  # its own hyperparameters, no other algorithm's
+    for entry in ranking.values():
+        assert entry.null_draws == 5 and entry.p_null is not None and 0 < entry.p_null <= 1
+        assert entry.p_heldout is not None and entry.mean_abs_shap is not None
+    assert summary.practice is not None
+    defaults = {d.hyperparameter: d for d in summary.practice.defaults["TD3"]}
+    assert set(defaults) == set(declared)
+    assert defaults["tau"].sb3 == class_defaults("TD3")["tau"] == 0.005  # read from the class
+    assert defaults["buffer_size"].treatment == "nearest"  # its 1,000,000 lies outside choice[1000, 10000]
+    tunability = [t for t in summary.practice.tunability if t.algorithm == "TD3"]
+    assert tunability and set(tunability[0].single) == set(tunability[0].shapley) == set(declared)
+    screen = [s for s in summary.selections if s.scope == "TD3"]
+    assert {s.goal for s in screen} >= {"best", "worst"}
+    for selection in screen:
+        assert set(selection.config) == set(declared) and selection.config["buffer_size"] in (1000, 10000)
+        assert 1e-4 <= selection.config["learning_rate"] <= 1e-2
+    render_report(summary, tmp_path / "a")  # the report presents TD3 as it does the paper's four
+    assert (tmp_path / "a" / "figures" / "beeswarm_TD3.svg").exists()
+    assert {f.question for f in findings(summary) if "TD3" in f.text} >= {"matters", "recommend"}

@@ -72,7 +72,7 @@ class PracticeOptions:
     """Knobs of the practitioner's stage (:mod:`~shaprl_ray.analysis.practice`; ``AnalysisOptions.practice``).
 
     The stage refits nothing the statistics fitted: it reads the algorithm scopes' full-data
-    surrogates and the first repeat's fold models, and fits only the leave-one-task-out,
+    surrogates and every repeat's fold models, and fits only the leave-one-task-out,
     leave-one-direction-out and per-context surrogates and the one compared target the selections'
     return surrogates do not cover (15 fits per algorithm on the published data).
     """

@@ -30,7 +30,15 @@ from shaprl_ray.analysis.informative import cv_test
 from shaprl_ray.analysis.multiple_testing import holm_rejections
 from shaprl_ray.analysis.options import AnalysisOptions
 from shaprl_ray.analysis.refits import ScopeData
-from shaprl_ray.analysis.selection import contexts, draw, expand, measured_configs, select, trust_region
+from shaprl_ray.analysis.selection import (
+    contexts,
+    draw,
+    expand,
+    measured_configs,
+    reference_ranges,
+    select,
+    trust_region,
+)
 from shaprl_ray.analysis.summary import (
     ComparisonRecord,
     Interactions,
@@ -52,13 +60,12 @@ from shaprl_ray.analysis.surrogate import (
 )
 from shaprl_ray.analysis.targets import get_target
 from shaprl_ray.common import seeded_rng
-from shaprl_ray.vocab import ALGORITHMS, Range
+from shaprl_ray.vocab import Range, ordered_algorithms
 
 
 def algorithms_in(frame: pd.DataFrame) -> list[str]:
-    """The algorithms present in ``frame``, in the paper's order."""
-    present = set(frame["algorithm"])
-    return [a for a in ALGORITHMS if a in present]
+    """The algorithms present in ``frame``: the paper's four in its order, then a study's own."""
+    return ordered_algorithms(frame["algorithm"])
 
 
 @dataclass(frozen=True)
@@ -151,7 +158,8 @@ def prepare(
         prepared.ctx = contexts(rows)
         for a in algorithms_in(rows):
             drawn = draw(spaces[a], options.n_candidates, seeded_rng(options.seed, "candidates", a))
-            inside, radius = trust_region(drawn, measured_configs(rows, ys, a), a)
+            ranges = reference_ranges(a, spaces[a])
+            inside, radius = trust_region(drawn, measured_configs(rows, ys, a, ranges), ranges)
             prepared.candidates[a] = drawn[inside].reset_index(drop=True)
             prepared.radius[a] = radius
             data.candidates[a] = expand(prepared.candidates[a], a, prepared.ctx, features)
@@ -161,14 +169,20 @@ def prepare(
     return prepared
 
 
-def _scores(p: Prepared, folds_out: list[dict[str, Any]], permuted: list[np.ndarray], options: AnalysisOptions) -> dict:
-    """Cross-validated scores, baselines, comparisons and the permutation test of one scope."""
+def _scores(
+    p: Prepared, folds_out: list[dict[str, Any]], permuted: list[np.ndarray], options: AnalysisOptions
+) -> tuple[dict, dict[str, np.ndarray]]:
+    """Cross-validated scores, baselines, comparisons and the permutation test of one scope, and per
+    row the out-of-fold squared errors of the surrogate and of the context means (mean over repeats:
+    ``1 - their sum / SS_total`` is ``cv_r2`` and ``context_cv_r2``, so a resample of the
+    configurations rescores both without a refit)."""
     d = p.data
     y = d.y
     cells = d.cells
     cv = cv_test(y, d.folds, [out["catboost"] for out in folds_out], permuted, options.alpha)
     per_fold: dict[str, list[float]] = {"constant": [], "context": [], "rf_same": [], "paper_rf": []}
     by_repeat: dict[str, list[float]] = {k: [] for k in per_fold}
+    context_error = np.zeros(len(y))
     i = 0
     for r, repeat in enumerate(d.folds):
         oof = {k: np.full(len(y), np.nan) for k in per_fold}
@@ -184,6 +198,7 @@ def _scores(p: Prepared, folds_out: list[dict[str, Any]], permuted: list[np.ndar
             for k, v in preds.items():
                 oof[k][test] = v
                 per_fold[k].append(r2(y[test], v))
+        context_error += (y - oof["context"]) ** 2 / len(d.folds)
         for k in per_fold:
             if r < d.forest_repeats or k not in ("rf_same", "paper_rf"):
                 by_repeat[k].append(r2(y, oof[k]))
@@ -195,6 +210,7 @@ def _scores(p: Prepared, folds_out: list[dict[str, Any]], permuted: list[np.ndar
         "paper_rf": compare("paper_rf", cat[:n_forest], np.array(per_fold["paper_rf"]), share, options.alpha),
     }
     context = float(np.mean(by_repeat["context"]))
+    errors = {"cv_sq_error": ((y - cv.oof) ** 2).mean(axis=0), "context_sq_error": context_error}
     return {
         "repeats": len(d.folds),
         "cv_r2": cv.cv_r2,
@@ -216,7 +232,7 @@ def _scores(p: Prepared, folds_out: list[dict[str, Any]], permuted: list[np.ndar
         "permutation_exceed": cv.exceed,
         "permutations": len(cv.null),
         "informative": cv.informative,
-    }
+    }, errors
 
 
 def _ranking(
@@ -281,9 +297,9 @@ def finish_scope(
     """Assemble one scope's scores, ranking, interactions and selections; write its SHAP values."""
     d = p.data
     result = final["shap"]
-    _shap_frame(p.rows, d.X, result.values, result.expected_value, result.predictions, d.y).to_parquet(
-        out / "shap" / f"{scope_file(p.scope.name)}.parquet", index=False
-    )
+    scores, errors = _scores(p, folds_out, permuted, options)
+    frame = _shap_frame(p.rows, d.X, result.values, result.expected_value, result.predictions, d.y)
+    frame.assign(**errors).to_parquet(out / "shap" / f"{scope_file(p.scope.name)}.parquet", index=False)
     score = SurrogateScore.model_validate(
         {
             "scope": p.scope.name,
@@ -292,7 +308,7 @@ def finish_scope(
             "n_rows": len(d.y),
             "n_configs": len(np.unique(d.groups)),
             "folds": options.folds,
-            **_scores(p, folds_out, permuted, options),
+            **scores,
             **seed_variance(d.y, d.groups),
             "paper_rf": _paper_rf(p.scope.scope_type),
             "features": d.features.names,

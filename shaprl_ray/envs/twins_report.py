@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from shaprl_ray.common import markdown_table
 from shaprl_ray.envs.datasheet import FAST, FULL, Budget, datasheet
 from shaprl_ray.envs.twin import TWIN_VERSION
 from shaprl_ray.errors import ShaprlError, check_name
@@ -90,14 +91,15 @@ def markdown(sheet: dict[str, Any]) -> str:
             f"({b['episodes']} episodes): the mean over seeds and its 95% t interval; the gap is the return where "
             "trained minus the return in the other engine, seed by seed.",
             "",
-            "| task | MuJoCo → MuJoCo | MuJoCo → twin | gap mj2pb | twin → twin | twin → MuJoCo | gap pb2mj |",
-            "|---|---:|---:|---:|---:|---:|---:|",
         ]
+        rows = []
         for task, t in sheet["tasks"].items():
             r = t["transfer"]
             mj, pb = r["mujoco"], r["pybullet"]
             cells = [mj["mujoco"], mj["pybullet"], mj.get("gap"), pb["pybullet"], pb["mujoco"], pb.get("gap")]
-            lines.append(f"| {task} | " + " | ".join(_interval(c) for c in cells) + " |")
+            rows.append([task, *(_interval(c) for c in cells)])
+        header = ["task", "MuJoCo → MuJoCo", "MuJoCo → twin", "gap mj2pb", "twin → twin", "twin → MuJoCo", "gap pb2mj"]
+        lines.append(markdown_table(header, rows))
     return "\n".join(lines) + "\n"
 
 

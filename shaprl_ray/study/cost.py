@@ -46,7 +46,7 @@ from importlib import resources
 from typing import Any
 
 from shaprl_ray.study.study import Study
-from shaprl_ray.vocab import sides_of
+from shaprl_ray.vocab import TESTBEDS, builtin_testbed, sides_of
 
 #: S(theta)'s episodes per trial, in units of ``[sensitivity] episodes``: the unperturbed physics
 #: and each of the three physics parameters scaled up and down.
@@ -152,6 +152,28 @@ def episode_steps(rates: Mapping[str, Any], algorithm: str, task: str, engine: s
     return float(measured.get(f"{algorithm}/{task}/{engine}", measured.get(f"{task}/{engine}", rates["episode_limit"])))
 
 
+def rate_engine(study: Study, task: str, side: str) -> str | None:
+    """The engine whose measured rates price ``side`` of ``task`` in ``study``'s testbed, or None.
+
+    A built-in testbed's sides are its engines. A declared side that makes a built-in environment
+    (MuJoCo's own ``<Task>-v5``, the task's PyBullet twin or port) without kwargs is priced as that
+    engine, perturbed or not: physics scales change what a step computes, not how many steps an
+    episode or a training run takes. Any other side (kwargs, an environment of the user's) has no
+    measured rate.
+    """
+    testbed = study.declared_testbed
+    if testbed.builtin:
+        return side
+    declared = testbed.side(task, side)
+    if declared.kwargs:
+        return None
+    for name in TESTBEDS:
+        for engine, builtin in builtin_testbed(name).tasks.get(task, {}).items():
+            if builtin.id == declared.id:
+                return engine
+    return None
+
+
 def trial_cost(
     study: Study, algorithm: str, task: str, direction: str, rates: Mapping[str, Any], at_limit: bool = False
 ) -> Cell | str:
@@ -159,7 +181,12 @@ def trial_cost(
 
     :param at_limit: every evaluation episode at the time limit (the evaluation's upper bound)
     """
-    source, target = sides_of(direction)  # a declared testbed's sides a and b have no rates: unpriced
+    sides = sides_of(direction)
+    engines = [rate_engine(study, task, side) for side in sides]
+    if None in engines:
+        side = sides[engines.index(None)]
+        return f"{study.backend} {algorithm}/{task}/{side} ({study.declared_testbed.side(task, side).describe()})"
+    source, target = str(engines[0]), str(engines[1])
     backend = study.backend
     train = rates["train_steps_per_cpu_s"].get(backend, {})
     train_step = _per_step(train, f"{algorithm}/{task}/{source}")

@@ -6,7 +6,10 @@ none) and its budgets. Its ``source_env`` and ``target_env`` are the gymnasium i
 testbed (its declaration's sides, :class:`~shaprl_ray.vocab.Testbed`), which a trial makes and
 records with the testbed's name as its ``testbed``. Configurations of one (algorithm, task,
 direction) are drawn with an RNG seeded from the study's ``seed`` and that triple's name, so the
-plan is reproducible and adding a task does not reshuffle the others. The plan is stored next to the results by
+plan is reproducible and adding a task does not reshuffle the others. A declared testbed's
+direction that trains where a built-in direction trains draws under that direction's name
+(:func:`draw_direction`): studies of two testbeds with one seed then train the same policies, and
+the analysis pairs their gaps. The plan is stored next to the results by
 :class:`~shaprl_ray.store.results.ResultStore`.
 """
 
@@ -19,7 +22,7 @@ from typing import Any, TypedDict
 from shaprl_ray.common import seeded_rng
 from shaprl_ray.study import space
 from shaprl_ray.study.study import Study
-from shaprl_ray.vocab import HYPERPARAMETERS, TABLE1, Range, Testbed, builtin_testbed, sides_of
+from shaprl_ray.vocab import DIRECTIONS, HYPERPARAMETERS, TABLE1, Range, Testbed, builtin_testbed, sides_of
 
 
 class PlanRow(TypedDict):
@@ -55,7 +58,8 @@ def build_plan(study: Study, row_kind: str = "study") -> list[PlanRow]:
         ranges = study.search_space(algorithm)
         for task in study.tasks:
             for direction in study.directions:
-                rng = seeded_rng(study.seed, f"{algorithm}/{task}/{direction}")
+                drawn_as = draw_direction(study.declared_testbed, task, direction)
+                rng = seeded_rng(study.seed, f"{algorithm}/{task}/{drawn_as}")
                 configs = space.sample(ranges, study.configs, rng)
                 seeds = rng.integers(0, 2**31 - 1, size=(study.configs, study.seeds))
                 for c, config in enumerate(configs):
@@ -78,6 +82,25 @@ def build_plan(study: Study, row_kind: str = "study") -> list[PlanRow]:
                             )
                         )
     return rows
+
+
+def draw_direction(testbed: Testbed, task: str, direction: str) -> str:
+    """The direction whose name seeds the draws of ``direction``'s configurations and seeds.
+
+    A built-in testbed's own (twin and pybullet-gym draw alike, so their studies pair). In a
+    declared testbed: the built-in direction that trains in the same environment, where one does
+    (MuJoCo's own ``<Task>-v5`` or the task's PyBullet twin, with no kwargs or scales), so a study
+    of Hopper against perturbed Hopper trains the policies a twin study of Hopper trains and only
+    the targets differ; otherwise its own name.
+    """
+    if testbed.builtin:
+        return direction
+    trains_in = testbed.side(task, sides_of(direction)[0])
+    twin = builtin_testbed("twin").tasks.get(task, {})
+    for name, (source, _) in DIRECTIONS.items():
+        if twin.get(source) == trains_in:
+            return name
+    return direction
 
 
 def plan_row(

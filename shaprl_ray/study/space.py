@@ -18,13 +18,11 @@ Tune's own ``Domain.sample`` with an explicit RNG, so a plan is a pure function 
 An algorithm beyond the paper's four (any class of Stable-Baselines3 or sb3-contrib, such as TD3 or
 TQC) has no Table 1: a study declares its space (:func:`declared_space`), a distribution and
 bounds for each hyperparameter, within what its constructor accepts (:data:`ACCEPTS`); the
-hyperparameters it leaves out keep the class's defaults (:func:`class_defaults`).
+hyperparameters it leaves out keep the class's defaults (:func:`~shaprl_ray.vocab.class_defaults`).
 """
 
 from __future__ import annotations
 
-import importlib
-import inspect
 import math
 from collections.abc import Mapping
 from typing import Any
@@ -33,12 +31,17 @@ import numpy as np
 from ray import tune
 from ray.tune.search.sample import Domain
 
+from shaprl_ray.common import to_python
 from shaprl_ray.errors import StudyError, check_name
-from shaprl_ray.vocab import ALGORITHMS, HYPERPARAMETERS, INTEGER_HYPERPARAMETERS, TABLE1, Range
+from shaprl_ray.vocab import (
+    ALGORITHMS,
+    HYPERPARAMETERS,
+    INTEGER_HYPERPARAMETERS,
+    TABLE1,
+    Range,
+    class_defaults,
+)
 
-#: The libraries an algorithm beyond the paper's four is looked up in, in order (sb3-contrib: the
-#: ``[contrib]`` extra).
-ALGORITHM_LIBRARIES = ("stable_baselines3", "sb3_contrib")
 #: What the SB3 constructors accept for each hyperparameter column: (lowest, highest, whether the
 #: lowest itself is refused). A declared space's bounds must lie inside.
 ACCEPTS: Mapping[str, tuple[float, float, bool]] = {
@@ -52,30 +55,6 @@ ACCEPTS: Mapping[str, tuple[float, float, bool]] = {
     "buffer_size": (1, math.inf, False),
     "ent_coef": (0.0, math.inf, False),
 }
-KINDS = ("loguniform", "uniform", "choice")
-
-
-def algorithm_class(name: str) -> type[Any] | None:
-    """The class called ``name`` in :data:`ALGORITHM_LIBRARIES` (the first that has it), or None."""
-    for library in ALGORITHM_LIBRARIES:
-        try:
-            module = importlib.import_module(library)
-        except ImportError:
-            continue
-        found = getattr(module, name, None)
-        if isinstance(found, type) and hasattr(found, "learn"):
-            return found
-    return None
-
-
-def class_defaults(name: str) -> dict[str, Any]:
-    """The constructor defaults of ``name``'s class (:func:`algorithm_class`) for the dataset's
-    hyperparameter columns it takes, read from its signature."""
-    cls = algorithm_class(name)
-    if cls is None:
-        raise StudyError(f"{name}: neither {' nor '.join(ALGORITHM_LIBRARIES)} has such an algorithm")
-    params = inspect.signature(cls.__init__).parameters
-    return {h: params[h].default for h in HYPERPARAMETERS if h in params}
 
 
 def declared_space(algorithm: str, table: Mapping[str, Any], field: str = "space") -> dict[str, Range]:
@@ -95,28 +74,15 @@ def declared_space(algorithm: str, table: Mapping[str, Any], field: str = "space
         if name not in defaults:
             takes = ", ".join(defaults)
             raise StudyError(f"{where}: not a hyperparameter of {algorithm} with a dataset column; it takes {takes}")
-        if not isinstance(value, Mapping) or len(value) != 1 or next(iter(value)) not in KINDS:
-            raise StudyError(
-                f"{where}: expected one of {{ loguniform = [low, high] }}, {{ uniform = [low, high] }}, "
-                f"{{ choice = [values] }}; got {value!r}"
-            )
-        kind, bounds = next(iter(value.items()))
-        numbers = bounds if isinstance(bounds, list) else [bounds]
-        if not numbers or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in numbers):
-            raise StudyError(f"{where}: expected numbers, got {bounds!r}")
-        if name in INTEGER_HYPERPARAMETERS and not all(isinstance(v, int) for v in numbers):
-            raise StudyError(f"{where}: {name} is an integer, got {bounds!r}")
+        declared = Range.declared(value, where, integer=name in INTEGER_HYPERPARAMETERS)
         low, high, open_low = ACCEPTS[name]
+        numbers = declared.values or (declared.low, declared.high)
         bad = [v for v in numbers if not (low < v if open_low else low <= v) or v > high]
         if bad:
             side = "(" if open_low else "["
-            raise StudyError(f"{where}: {bad[0]!r} lies outside what {algorithm} accepts, {side}{low:g}, {high:g}]")
-        if kind == "choice":
-            ranges[name] = Range.choice(numbers)
-        elif len(numbers) != 2 or not numbers[0] < numbers[1]:
-            raise StudyError(f"{where}: expected [low, high] with low < high, got {bounds!r}")
-        else:
-            ranges[name] = Range(kind, float(numbers[0]), float(numbers[1]))
+            value = to_python(bad[0])
+            raise StudyError(f"{where}: {value!r} lies outside what {algorithm} accepts, {side}{low:g}, {high:g}]")
+        ranges[name] = declared
     return ranges
 
 

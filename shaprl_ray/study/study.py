@@ -31,6 +31,7 @@ import yaml
 from shaprl_ray.errors import StudyError, did_you_mean
 from shaprl_ray.study import space
 from shaprl_ray.vocab import (
+    ALGORITHM_LIBRARIES,
     ALGORITHMS,
     BACKENDS,
     HYPERPARAMETERS,
@@ -43,6 +44,7 @@ from shaprl_ray.vocab import (
     Range,
     Side,
     Testbed,
+    algorithm_class,
     builtin_testbed,
 )
 
@@ -476,11 +478,11 @@ def _algorithms(value: Any, declared: Any) -> tuple[str, ...]:
     if isinstance(value, list):
         for name in value:
             if isinstance(name, str) and name not in ALGORITHMS and name not in own:
-                known = space.algorithm_class(name) is not None
+                known = algorithm_class(name) is not None
                 why = (
                     "has no declared space; add [space.{0}] with a distribution per hyperparameter"
                     if known
-                    else ("is neither one of the paper's nor a class of " + " or ".join(space.ALGORITHM_LIBRARIES))
+                    else ("is neither one of the paper's nor a class of " + " or ".join(ALGORITHM_LIBRARIES))
                 )
                 hint = "" if known else did_you_mean(name, ALGORITHMS)
                 raise StudyError(f"algorithms: {name}{hint} {why.format(name)} (the paper's: {', '.join(ALGORITHMS)})")
@@ -543,9 +545,9 @@ def _per_algorithm(key: str, value: Any) -> dict[str, dict[str, Any]]:
     if not isinstance(value, Mapping):
         raise StudyError(f"{key}: expected a table per algorithm, got {value!r}")
     for algorithm, table in value.items():
-        if algorithm not in ALGORITHMS and space.algorithm_class(algorithm) is None:
+        if algorithm not in ALGORITHMS and algorithm_class(algorithm) is None:
             hint = did_you_mean(algorithm, ALGORITHMS)
-            libraries = " nor ".join(space.ALGORITHM_LIBRARIES)
+            libraries = " nor ".join(ALGORITHM_LIBRARIES)
             raise StudyError(
                 f"{key}.{algorithm}: unknown algorithm{hint}: not one of {', '.join(ALGORITHMS)}, and neither "
                 f"{libraries} has it"
@@ -556,7 +558,7 @@ def _per_algorithm(key: str, value: Any) -> dict[str, dict[str, Any]]:
 
 
 def _check_sb3(algorithm: str, overrides: Mapping[str, Any]) -> None:
-    cls = space.algorithm_class(algorithm)  # imports torch: only when a study overrides something
+    cls = algorithm_class(algorithm)  # imports torch: only when a study overrides something
     params = inspect.signature(cls.__init__).parameters if cls is not None else {}
     sampled = TABLE1.get(algorithm, HYPERPARAMETERS)
     for key, value in overrides.items():

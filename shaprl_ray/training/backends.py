@@ -28,8 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from shaprl_ray.errors import StudyError
-from shaprl_ray.study.space import algorithm_class
-from shaprl_ray.vocab import BACKENDS, TABLE1
+from shaprl_ray.vocab import BACKENDS, TABLE1, algorithm_class
 
 #: The one line for a study with ``backend = "sbx"`` where the ``[jax]`` extra is missing.
 SBX_MISSING = (
