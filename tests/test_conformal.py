@@ -1,4 +1,4 @@
-"""Split-conformal intervals: the finite-sample guarantee, Mondrian cells, coverage on held-out folds."""
+"""Split-conformal intervals: the finite-sample guarantee, Mondrian cells, coverage counted."""
 
 from __future__ import annotations
 
@@ -12,7 +12,6 @@ from shaprl_ray.analysis.conformal import (
     conformal_quantile,
     conformity_scores,
     coverage,
-    held_out_coverage,
 )
 
 
@@ -64,11 +63,14 @@ def test_mondrian_intervals_cover_every_cell_on_held_out_configurations(unit: st
     low, high = cal.interval(5.0, "Hopper/mj2pb")
     assert high - 5.0 == 5.0 - low == cal.half_width["Hopper/mj2pb"]
     assert cal.interval(0.0, "Walker2d/pb2mj")[1] == cal.pooled  # an unseen cell: the pooled width
-    result = held_out_coverage(y, oof, groups, cells, level=0.9, unit=unit, folds=5)
-    assert result.n == (600 if unit == "config" else 1800)
-    assert result.coverage == pytest.approx(0.9, abs=0.03)
-    for share in result.by_cell.values():
-        assert share == pytest.approx(0.9, abs=0.04)
+    # Calibrated on half the configurations, the widths cover the other half's at the level, cell by cell.
+    half = groups % 4 < 2
+    cal = calibrate(y[half], oof[half], groups[half], cells[half], level=0.9, unit=unit)
+    fresh = conformity_scores(y[~half], oof[~half], groups[~half], cells[~half], unit)
+    inside = fresh["score"].to_numpy() <= fresh["cell"].map(cal.half_width).to_numpy()
+    assert len(fresh) == (300 if unit == "config" else 900)
+    for cell in cal.half_width:
+        assert inside[fresh["cell"].to_numpy() == cell].mean() == pytest.approx(0.9, abs=0.05)
 
 
 def test_one_width_for_all_cells_would_miss_the_noisy_one() -> None:

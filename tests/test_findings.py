@@ -37,6 +37,7 @@ from shaprl_ray.report.findings import (
     untrusted,
     what_matters,
 )
+from shaprl_ray.vocab import ALGORITHMS
 
 ALPHA = 0.05
 
@@ -127,7 +128,8 @@ def summary(
             provenance=["shaprl-ray"],
             n_rows=200,
             n_configs=100,
-            algorithms=["PPO"],
+            # the algorithms a real summary's study names: those it has a scope of
+            algorithms=[a for a in ALGORITHMS if any(x.scope == a for x in surrogates)] or ["PPO"],
             tasks=["Hopper"],
             directions=["mj2pb"],
             train_steps=[1000],

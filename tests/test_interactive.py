@@ -30,7 +30,7 @@ def test_plotly_is_inlined_once_and_every_section_has_an_id(section: PracticeSec
     assert fragment.count("plotly.js v") == 1  # the bundle's banner: inlined once
     for name in ("tunability", "importance", "transfer", "targets", "conformal"):
         assert f'<section id="practice-{name}" data-filtered>' in fragment
-    assert "projected to 0.99" in fragment
+    assert "nearest point of Table 1: 0.99" in fragment
     without = render_section(section, "the gap", include_plotly=False)
     assert "plotly.js v" not in without and len(without) < 0.2 * len(fragment)
     assert "<script src" not in without and "cdn." not in without  # nothing fetched: the bundle is inline
@@ -67,7 +67,7 @@ def test_figures_render_and_the_filters_choose_the_traces(section: PracticeSecti
         chosen = _visible(page, "tunability")
         ablation = _visible(page, "ablation")
         page.select_option("#practice-conformal select[data-filter=unit]", "row")
-        coverage = _visible(page, "coverage")
+        widths = _visible(page, "half_width")
         external = page.evaluate("() => document.querySelectorAll('script[src], link[href]').length")
         hover = page.evaluate("() => document.getElementById('practice-fig-tunability').data[0].hovertemplate")
         ARTIFACTS.mkdir(parents=True, exist_ok=True)
@@ -79,5 +79,5 @@ def test_figures_render_and_the_filters_choose_the_traces(section: PracticeSecti
     assert initially == [{"algorithm": "A2C", "context": "all"}]
     assert chosen == [{"algorithm": "A2C", "context": "Hopper/mj2pb"}]
     assert ablation == chosen  # one filter bar drives every figure of its section
-    assert coverage == [{"algorithm": "A2C", "unit": "row"}]
+    assert widths == [{"algorithm": "A2C", "unit": "row"}]
     assert "gain" in hover

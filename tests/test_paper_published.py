@@ -5,9 +5,7 @@ from __future__ import annotations
 import importlib.util
 import sys
 from pathlib import Path
-
-import numpy as np
-import pandas as pd
+from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location("paper_published", REPO / "analysis" / "paper_published.py")
@@ -17,31 +15,52 @@ sys.modules["paper_published"] = paper  # its dataclasses look their module up
 _spec.loader.exec_module(paper)
 
 
-def _shap(out: Path, slope: float, configs: int = 40, seed: int = 0) -> None:
-    rng = np.random.default_rng(seed)
-    x = np.repeat(rng.uniform(0.8, 0.999, configs), 3)
-    frame = pd.DataFrame(
-        {
-            "config_id": np.repeat([f"c{i}" for i in range(configs)], 3),
-            "x:gamma": x,
-            "shap:gamma": slope * (x - x.mean()) + rng.normal(0, 1, len(x)),
-        }
-    )
-    (out / "shap").mkdir(parents=True, exist_ok=True)
-    frame.to_parquet(out / "shap" / "PPO.parquet")
+def test_each_claim_renders_its_interval_its_adjusted_p_and_what_it_could_have_detected() -> None:
+    from test_claims import _summary  # the claims' minimal summary
 
+    from shaprl_ray.analysis.summary import ClaimRecord, ClaimsSection
 
-def test_a_clear_direction_holds_with_an_interval_and_a_bootstrap_p(tmp_path: Path) -> None:
-    _shap(tmp_path, slope=200.0)
-    d = paper._direction(tmp_path, "PPO", "gamma")
-    assert d.rho > 0.8 and 0 < d.low <= d.rho <= d.high
-    # no resample of the configurations turns the sign: the p the draws resolve, no smaller
-    assert d.p(+1) == 1 / (paper.CLAIM_DRAWS + 1) and d.p(-1) > 0.99
-
-
-def test_a_direction_lost_in_noise_names_what_it_could_have_detected(tmp_path: Path) -> None:
-    _shap(tmp_path, slope=0.0)
-    d = paper._direction(tmp_path, "PPO", "gamma")
-    assert d.low < 0 < d.high and 0.05 < d.p(+1) < 0.95
-    # 40 configurations: a rank correlation of about 2.8 / sqrt(40) could have been told from 0
-    assert 0.2 < d.detectable() < 0.8
+    base: dict[str, Any] = {
+        "pattern": "3",
+        "kind": "sensitivity",
+        "statistic": "margin",
+        "method": "bootstrap over configurations",
+    }
+    claims = [
+        ClaimRecord(
+            **base,
+            claim="A first",
+            estimate=0.02,
+            low=-0.03,
+            high=0.07,
+            draws=999,
+            exceed=200,
+            p=0.2,
+            p_adjusted=0.4,
+            detectable=0.0612,
+            verdict="not shown",
+            rank_low=1,
+            rank_high=2,
+        ),
+        ClaimRecord(
+            **base,
+            claim="C last",
+            estimate=0.2,
+            low=0.1,
+            high=0.3,
+            draws=999,
+            exceed=0,
+            p=0.001,
+            p_adjusted=0.002,
+            detectable=0.06,
+            verdict="holds",
+            rank_low=1,
+            rank_high=1,
+        ),
+    ]
+    summary = _summary().model_copy(update={"claims": ClaimsSection(alpha=0.05, draws=999, claims=claims)})
+    table = "\n".join(paper.claims_table(summary))
+    assert "across all 2 claims" in table
+    assert "margin: 0.02 [-0.03, 0.07], rank [1, 2]" in table and "p 0.20 (200 of 999)" in table
+    assert "not shown (Holm p 0.4; 0.0612 would have been found)" in table
+    assert "holds (Holm p 0.002)" in table and "<= 0.0010 (0 of 999)" in table

@@ -23,11 +23,18 @@ from shaprl_ray.analysis.options import (
 )
 from shaprl_ray.analysis.pipeline import run_analysis
 from shaprl_ray.analysis.practice import FittedScope, assemble, practice_stage
-from shaprl_ray.analysis.summary import PracticeSection, Summary, read_summary
+from shaprl_ray.analysis.summary import (
+    PracticeSection,
+    Summary,
+    ValidationArm,
+    ValidationReport,
+    read_summary,
+)
 from shaprl_ray.analysis.surrogate import FeatureSet, design_matrix, feature_set, fit_catboost, repeated_folds
 from shaprl_ray.errors import ShaprlError
+from shaprl_ray.report.findings import g
 from shaprl_ray.report.markdown import PRACTICE_MARKDOWN, readme_tables, worth_tuning
-from shaprl_ray.report.page import render_practice
+from shaprl_ray.report.page import render_practice, render_section
 from shaprl_ray.vocab import HYPERPARAMETERS, TABLE1
 
 PARAMS = SurrogateParams(iterations=60)
@@ -92,7 +99,7 @@ def section() -> PracticeSection:
 def test_the_section_survives_summary_json(section: PracticeSection) -> None:
     again = PracticeSection.model_validate_json(section.model_dump_json())
     assert again == section
-    assert {d.hyperparameter: d.treatment for d in section.defaults["A2C"]}["gae_lambda"] == "projected"
+    assert {d.hyperparameter: d.treatment for d in section.defaults["A2C"]}["gae_lambda"] == "nearest"
 
 
 def test_learning_rate_is_worth_tuning_and_its_gain_is_the_known_one(section: PracticeSection) -> None:
@@ -124,11 +131,11 @@ def test_importances_agree_and_the_effect_holds_across_tasks(section: PracticeSe
     assert w.what == "importance" and w.items == 4 and len(w.raters) == 4
 
 
-def test_conformal_coverage_and_the_target_comparison_are_recorded(section: PracticeSection) -> None:
+def test_conformal_widths_and_the_target_comparison_are_recorded(section: PracticeSection) -> None:
     assert [c.unit for c in section.conformal] == ["config", "row"]
     for c in section.conformal:
         assert set(c.half_width) == {f"{t}/{d}" for t, d in CONTEXTS}
-        assert 0.6 <= _n(c.coverage) <= 1.0  # 24 configurations a cell: held-out coverage near the level
+        assert all(_n(w) > 0 for w in c.half_width.values())
     [targets] = section.targets
     assert targets.targets == ["gap", "j_target"]
     # J_target of the synthetic rows is noise: its best configuration stands anywhere under the gap.
@@ -139,8 +146,72 @@ def test_conformal_coverage_and_the_target_comparison_are_recorded(section: Prac
 def test_readme_tables_name_what_is_worth_tuning(section: PracticeSection) -> None:
     text = "\n".join(readme_tables(section, "gap"))
     assert "| A2C |" in text and "learning_rate" in text
-    assert "projected to 0.99" in text
-    assert "Kendall's W" in text and "held-out coverage" in text
+    assert "nearest point of Table 1: 0.99" in text
+    assert "Kendall's W" in text and "held-out coverage" not in text
+    # Scores re-split from the calibration cannot fail a coverage check: the one measured is validate's.
+    assert "coverage is measured by `shaprl validate` on its random-control arms" in text
+
+
+def _validation(arms: list[ValidationArm], control_coverage: float | None = None) -> ValidationReport:
+    """``shaprl validate``'s report with these arms (no selections or verdicts: the practice tables read arms)."""
+    return ValidationReport(
+        analysis="a",
+        dataset=None,
+        target="gap",
+        lower_is_better=True,
+        space_source="Table 1",
+        seeds={},
+        complete=True,
+        missing_trials=[],
+        failure_rates={},
+        arms=arms,
+        selections=[],
+        verdicts=[],
+        warnings=[],
+        conformal_level=0.9 if control_coverage is not None else None,
+        control_coverage=control_coverage,
+        control_n=40 if control_coverage is not None else 0,
+    )
+
+
+def test_the_coverage_shown_is_validates_on_its_random_controls(section: PracticeSection) -> None:
+    text = "\n".join(readme_tables(section, "gap", _validation([], control_coverage=0.875)))
+    assert "88% of 40" in text and "random-control arms" in text
+    html = render_section(section, "gap", include_plotly=False, validation=_validation([], control_coverage=0.875))
+    assert "88% of 40" in html and "held-out coverage" not in html
+    assert "random-control arms" in render_section(section, "gap", include_plotly=False)
+
+
+def test_at_defaults_shows_validates_trained_default_arm_beside_the_prediction(section: PracticeSection) -> None:
+    """A2C's gae_lambda default 1.0 lies outside Table 1: the surrogate predicts at its nearest point,
+    validate trains SB3's own; the table shows the measured one beside the prediction, labelled."""
+    arm = ValidationArm(
+        config_id="val-Hopper-mj2pb-A2C-default",
+        arm="default",
+        label="SB3 default (outside Table 1)",
+        algorithm="A2C",
+        context="Hopper/mj2pb",
+        config={"learning_rate": 7e-4, "gamma": 0.99, "gae_lambda": 1.0, "vf_coef": 0.5},
+        n_planned=3,
+        n_ok=2,
+        n_failed=1,
+        mean=100.0,
+        ci95=(90.0, 110.0),
+        scored_mean=123.0,
+    )
+    there = next(t for t in section.tunability if (t.algorithm, t.context) == ("A2C", "Hopper/mj2pb"))
+    overall = next(t for t in section.tunability if (t.algorithm, t.context) == ("A2C", "all"))
+    row = next(r for r in readme_tables(section, "gap", _validation([arm])) if r.startswith("| A2C |"))
+    assert f"| {g(overall.default_prediction)} predicted at the nearest point; 123 measured at SB3's own" in row
+    assert f"1 context(s); predicted there {g(there.default_prediction)}; 1 failed seed(s)" in row
+    assert "nearest point of Table 1: 0.99" in row  # the prediction's label stays
+    html = render_section(section, "gap", include_plotly=False, validation=_validation([arm]))
+    assert "123 measured at SB3&#39;s own" in html
+    # A validation without a default arm for the algorithm (SAC's "auto" is none) says so.
+    row = next(r for r in readme_tables(section, "gap", _validation([])) if r.startswith("| A2C |"))
+    assert "validate trained no SB3-default arm for A2C" in row
+    row = next(r for r in readme_tables(section, "gap") if r.startswith("| A2C |"))
+    assert row.startswith(f"| A2C | {g(overall.default_prediction)} |")
 
 
 # --- the stage inside run_analysis ---------------------------------------------------------------
@@ -192,18 +263,16 @@ def test_the_known_effect_is_the_tunable_one_in_the_analysis(analysed: tuple[Pat
     assert min(_n(x.spearman) for x in practice.loto) > 0.5  # the effect is the same in every task
 
 
-def test_conformal_coverage_is_near_the_level(analysed: tuple[Path, Summary]) -> None:
+def test_conformal_intervals_are_no_narrower_than_the_noise(analysed: tuple[Path, Summary]) -> None:
     practice = analysed[1].practice
     assert practice is not None
     assert [(c.scope, c.unit) for c in practice.conformal] == [
         (a, u) for a in ("A2C", "DDPG") for u in ("config", "row")
     ]
     for c in practice.conformal:
-        assert c.level == 0.9 and c.n == 20 * 4 * (1 if c.unit == "config" else 2)
-        # 80 held-out configurations: a binomial(80, 0.9) stays within 0.8 and 0.98 but by 1 chance in 500.
-        assert 0.8 <= _n(c.coverage) <= 0.98, (c.scope, c.unit, c.coverage)
+        assert c.level == 0.9 and c.configs == {f"{t}/{d}": 20 for t, d in CONTEXTS}
         # The noise is 10 per seed: an interval of a mean of two seeds is no narrower than that noise's quantile.
-        assert _n(c.mean_half_width) > 10 * 1.64 / np.sqrt(2)
+        assert np.median([_n(w) for w in c.half_width.values()]) > 10 * 1.64 / np.sqrt(2)
 
 
 def test_render_practice_gives_the_fragment_and_the_markdown(analysed: tuple[Path, Summary], tmp_path: Path) -> None:
@@ -212,7 +281,7 @@ def test_render_practice_gives_the_fragment_and_the_markdown(analysed: tuple[Pat
     assert fragment.count("plotly.js v") == 1
     assert '<section id="practice-tunability" data-filtered>' in fragment and "<html" not in fragment
     markdown = (tmp_path / PRACTICE_MARKDOWN).read_text()
-    assert "| A2C |" in markdown and "held-out coverage" in markdown
+    assert "| A2C |" in markdown and "random-control arms" in markdown
     assert render_practice(summary.model_copy(update={"practice": None}), tmp_path) == ""
 
 

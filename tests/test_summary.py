@@ -56,6 +56,18 @@ def test_a_summary_of_version_2_reads_without_its_figure_names(analysed: Path, t
     assert "figures" not in Summary.model_fields
 
 
+def test_a_summary_of_version_3_reads_without_the_held_out_coverage(analysed: Path, tmp_path: Path) -> None:
+    # Version 3 carried a coverage re-split from the calibration scores (it could not fail); its
+    # analysis folders still render, with the coverage left to `shaprl validate`.
+    data = json.loads((analysed / "summary.json").read_text())
+    practice = data["practice"]
+    assert practice["conformal"]
+    held_out = {"coverage": 0.9, "coverage_by_cell": {"Hopper/mj2pb": 0.9}, "n": 6, "mean_half_width": 1.0}
+    practice = {**practice, "conformal": [{**c, **held_out} for c in practice["conformal"]]}
+    (tmp_path / "summary.json").write_text(json.dumps({**data, "schema_version": 3, "practice": practice}))
+    assert read_summary(tmp_path) == read_summary(analysed)
+
+
 def test_the_json_schema_names_every_part() -> None:
     schema = json_schema()
     assert {"surrogates", "rankings", "selections", "schema_version", "provenance"} <= set(schema["properties"])

@@ -94,6 +94,22 @@ def test_the_ceiling_is_the_r2_of_the_true_means_on_new_seeds() -> None:
     assert r2(y, sample_means) > ceiling + 0.1
 
 
+def test_the_ceiling_holds_when_noisy_configurations_lose_seeds() -> None:
+    # Half the configurations are noisy (seed SD 2.5, the rest 0.5) and lose each seed with
+    # probability 0.5, as failed trials are dropped; the true means have variance 1.
+    rng = np.random.default_rng(0)
+    configs, seeds = 1500, 3
+    means = rng.normal(0, 1, configs)
+    noise = np.where(rng.uniform(size=configs) < 0.5, 2.5, 0.5)
+    groups = np.repeat(np.arange(configs), seeds)
+    y = means[groups] + noise[groups] * rng.normal(0, 1, configs * seeds)
+    oracle = 1 / (1 + float(np.mean(noise**2)))  # about 0.24
+    assert seed_variance(y, groups)["r2_ceiling"] == pytest.approx(oracle, abs=0.03)
+    kept = (noise[groups] < 1) | (rng.uniform(size=len(y)) > 0.5)
+    # weighing seeds rather than configurations, the quiet configurations' noise stood for all (~0.47)
+    assert seed_variance(y[kept], groups[kept])["r2_ceiling"] == pytest.approx(oracle, abs=0.08)
+
+
 def test_context_baseline_is_the_training_mean_of_the_cell() -> None:
     cells = np.array(["a", "a", "b", "b", "c"])
     y = np.array([1.0, 3.0, 10.0, 20.0, 7.0])

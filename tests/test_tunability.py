@@ -5,6 +5,7 @@ from __future__ import annotations
 import inspect
 import itertools
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pandas as pd
@@ -12,7 +13,6 @@ import pytest
 
 from shaprl_ray.analysis.surface import ALL_CONTEXTS
 from shaprl_ray.analysis.tunability import (
-    AVERAGED_POINTS,
     Default,
     Game,
     ablation,
@@ -41,17 +41,22 @@ def test_sb3_defaults_are_sb3s_own() -> None:
             assert signature[name].default == value, (algorithm, name)
 
 
-def test_defaults_outside_table1_are_projected_or_averaged() -> None:
+def test_defaults_outside_table1_are_its_nearest_point_never_an_average() -> None:
     a2c = defaults_of("A2C", TABLE1["A2C"])
-    assert a2c["gae_lambda"].treatment == "projected" and a2c["gae_lambda"].values == (0.99,)
-    assert "1" in a2c["gae_lambda"].note and "0.99" in a2c["gae_lambda"].note
+    assert a2c["gae_lambda"].treatment == "nearest" and a2c["gae_lambda"].values == (0.99,)
+    assert (
+        "SB3's 1 lies outside" in a2c["gae_lambda"].note and "nearest point of Table 1: 0.99" in a2c["gae_lambda"].note
+    )
     assert a2c["learning_rate"] == Default("learning_rate", 7e-4, (7e-4,), "sb3")
     ppo = defaults_of("PPO", TABLE1["PPO"])
     assert {d.treatment for d in ppo.values()} == {"sb3"} and ppo["clip_range"].values == (0.2,)
-    sac = defaults_of("SAC", TABLE1["SAC"])
-    ent = sac["ent_coef"]
-    assert ent.treatment == "averaged" and len(ent.values) == AVERAGED_POINTS
-    assert all(0.01 < v < 0.2 for v in ent.values) and ent.sb3 == "auto"
+    # SAC's 'auto' is learned from 1.0: one configuration, the nearest Table 1 holds, not a range's mean
+    ent = defaults_of("SAC", TABLE1["SAC"])["ent_coef"]
+    assert ent.treatment == "nearest" and ent.values == (0.2,) and ent.sb3 == "auto"
+    assert "from 1" in ent.note and "nearest point of Table 1: 0.2" in ent.note
+    assert defaults_of("SAC", TABLE1["SAC"], {**SB3_DEFAULTS["SAC"], "ent_coef": "auto_0.05"})["ent_coef"].values == (
+        0.05,
+    )
     # A study that narrows the space moves the projection with it; a choice goes to its nearest value.
     narrow = {"n_steps": Range.choice([128, 512]), "gamma": Range("loguniform", 0.8, 0.95)}
     ppo_narrow = defaults_of("PPO", narrow)
@@ -158,20 +163,28 @@ def test_coalition_values_are_monotone_and_never_negative() -> None:
                     assert v[small] <= v[big]
 
 
-def test_an_averaged_default_is_the_mean_over_its_range() -> None:
-    space = {"gamma": TABLE1["SAC"]["gamma"], "ent_coef": TABLE1["SAC"]["ent_coef"]}
-    defaults = defaults_of("SAC", space)
-    grid = np.array(defaults["ent_coef"].values)
+def test_a_cross_fitted_game_does_not_credit_one_models_noise() -> None:
+    # Two surrogates of an inert hyperparameter set, each with its own noise over the candidates:
+    # the best of 1,000 under one model's noise is a large gain under that model, none under the other.
+    space = TABLE1["A2C"]
+    defaults = defaults_of("A2C", space)
 
-    def f(frame: pd.DataFrame) -> np.ndarray:  # lower is better; ent_coef best at 0.1, gamma inert
-        return 1e4 * (frame["ent_coef"].to_numpy(dtype=float) - 0.1) ** 2
+    def noisy(seed: int) -> Callable[[pd.DataFrame], np.ndarray]:
+        noise = np.random.default_rng(seed).normal(0, 10, 100_003)
+        noise[int(7e-4 * 1e7)] = 0.0  # none at the default
 
-    results = tunability(f, "SAC", space, defaults, CONTEXTS.iloc[:1], True, n_candidates=2000)
-    r = results[0]
-    assert r.default_prediction == pytest.approx(np.mean(1e4 * (grid - 0.1) ** 2))
-    assert r.game.value(["ent_coef"]) == pytest.approx(r.default_prediction, rel=0.01)
-    assert r.game.value(["gamma"]) == pytest.approx(0.0, abs=1e-9)
-    assert r.incumbent["ent_coef"] == pytest.approx(0.1, abs=0.01)
+        def f(frame: pd.DataFrame) -> np.ndarray:
+            return noise[(frame["learning_rate"].to_numpy(dtype=float) * 1e7).astype(np.int64) % 100_003]
+
+        return f
+
+    one, other = noisy(1), noisy(2)
+    [own] = [t for t in tunability(one, "A2C", space, defaults, CONTEXTS.iloc[:1], True) if t.context == "all"]
+    [cross] = [
+        t for t in tunability(one, "A2C", space, defaults, CONTEXTS.iloc[:1], True, score=other) if t.context == "all"
+    ]
+    assert own.gain > 25  # the best of 1,000 draws of its own noise, about 3 SD: the winner's curse
+    assert cross.gain < 15 and cross.default_prediction == 0.0  # the pick's value under an independent model
 
 
 def test_ablation_of_an_additive_surrogate_switches_the_most_rewarding_first() -> None:
@@ -220,5 +233,5 @@ def test_local_importance_finds_the_one_hyperparameter_that_moves_f() -> None:
 def test_a_default_outside_the_space_is_described_to_three_significant_digits() -> None:
     measured = {**TABLE1["SAC"], "gamma": Range("uniform", 0.900097, 0.989892)}
     notes = {n: d.note for n, d in defaults_of("SAC", measured).items()}
-    assert "uniform(0.9, 0.99)" in notes["gamma"] and "projected to 0.99" in notes["gamma"], notes
+    assert "uniform(0.9, 0.99)" in notes["gamma"] and "the study's space: 0.99" in notes["gamma"], notes
     assert "0.900097" not in " ".join(notes.values())

@@ -20,6 +20,7 @@ from scipy import stats
 from shaprl_ray import cli
 from shaprl_ray.analysis.multiple_testing import holm_adjusted
 from shaprl_ray.analysis.options import AnalysisOptions
+from shaprl_ray.analysis.sign_flip import sign_flip_test
 from shaprl_ray.analysis.summary import (
     OptionsRecord,
     Provenance,
@@ -33,6 +34,7 @@ from shaprl_ray.analysis.summary import (
     write_summary,
     write_validation,
 )
+from shaprl_ray.errors import ShaprlError
 from shaprl_ray.store.results import ResultStore, read_results
 from shaprl_ray.study import space
 from shaprl_ray.study.study import load_study
@@ -45,8 +47,8 @@ from shaprl_ray.validation.plan import (
     trust_warnings,
     validation_plan,
 )
-from shaprl_ray.validation.run import run_validation
-from shaprl_ray.validation.statistics import sign_flip_test, stratified_rank_test, validation_report
+from shaprl_ray.validation.run import refuse_declared, run_validation
+from shaprl_ray.validation.statistics import stratified_rank_test, validation_report
 from shaprl_ray.vocab import TABLE1, env_id
 
 PPO_BEST = {"learning_rate": 3e-3, "gamma": 0.9, "clip_range": 0.2, "n_steps": 128}
@@ -430,6 +432,22 @@ def test_validate_warns_before_training_the_selections_of_an_untrusted_surrogate
     assert line.startswith("the PPO surrogate is not trusted") and "permutation p 0.35 from 19" in line
 
 
+def test_validate_refuses_in_one_line_what_it_cannot_train(tmp_path: Path) -> None:
+
+    sels = [_selection("PPO", "best", PPO_BEST, {"Hopper/mj2pb": -1.0})]
+    summary = summary_of(sels, tmp_path, 256, 2)
+    refuse_declared(summary, [s.model_dump() for s in summary.selections])  # the twin's PPO: it trains
+    declared = summary.model_copy(
+        update={"study": summary.study.model_copy(update={"versions": {"testbed": ["hopper-friction-mass"]}})}
+    )
+    with pytest.raises(ShaprlError, match="declared testbed hopper-friction-mass: validate trains in the built-in"):
+        refuse_declared(declared, [s.model_dump() for s in summary.selections])
+    td3 = [_selection("TD3", "best", {"learning_rate": 1e-3, "tau": 0.01}, {"Hopper/mj2pb": -1.0}, "TD3")]
+    with pytest.raises(ShaprlError, match=r"TD3 is an algorithm beyond Table 1.*--scopes") as caught:
+        refuse_declared(summary, td3)
+    assert "\n" not in str(caught.value)
+
+
 # --- one tiny real run --------------------------------------------------------------------------
 
 
@@ -491,3 +509,38 @@ def test_conformal_coverage_is_checked_on_the_freshly_trained_selections() -> No
     # Without the analysis's intervals nothing is claimed.
     bare = validation_report(frame, plan, "gap")
     assert bare.conformal_coverage is None and all(e.within_conformal is None for e in bare.selections)
+
+
+def test_conformal_coverage_is_measured_on_the_random_controls_failures_scored() -> None:
+    sels = [_selection("PPO", "best", PPO_BEST, dict.fromkeys(CONTEXTS, -1.0))]
+    plan = _plan(sels, seeds=3, random_configs=4)
+    controls = sorted(c for c, arm in plan["arms"].items() if arm["arm"] == "random")
+    # controls measure 5; the selection 40, the worst of its context, which a failed seed scores as
+    frame = validation_frame(
+        plan, lambda cid, arm: 40.0 if arm["arm"] == "selected" else 5.0, noise=0.01, failed={f"{controls[0]}-s0"}
+    )
+    # the intervals 5 +- 3 hold every control but one predicted 50, and the one whose failed seed
+    # scores (5 + 5 + 40) / 3 (its surviving seeds alone would have been inside)
+    predictions = {c: 50.0 if c == controls[1] else 5.0 for c in controls}
+    widths = {("PPO", c): 3.0 for c in CONTEXTS}
+    report = validation_report(frame, plan, "gap", conformal=widths, conformal_level=0.9, predictions=predictions)
+    assert report.control_n == len(controls)
+    assert report.control_coverage == pytest.approx((len(controls) - 2) / len(controls))
+    assert validation_report(frame, plan, "gap", conformal=widths, conformal_level=0.9).control_coverage is None
+
+
+def test_the_controls_are_predicted_by_the_analysis_surrogate_refitted(tmp_path: Path) -> None:
+    from shaprl_ray.validation.run import control_predictions
+
+    # the gap is 1,000 x learning rate in Hopper/mj2pb: the refit predicts each control near it
+    rng = np.random.default_rng(0)
+    lrs = rng.uniform(1e-4, 1e-2, 40)
+    configs = [dict(PPO_BEST, learning_rate=float(lr)) for lr in lrs]
+    ResultStore(tmp_path).write_rows(dataset_rows("Hopper/mj2pb", configs, [[1e3 * lr] * 2 for lr in lrs]), name="all")
+    plan = _plan([_selection("PPO", "best", PPO_BEST, {"Hopper/mj2pb": -1.0})], seeds=2, random_configs=5)
+    summary = summary_of([], tmp_path, 256, 2)
+    predicted = control_predictions(tmp_path, summary, plan["arms"], "gap")
+    controls = {c: a for c, a in plan["arms"].items() if a["arm"] == "random"}
+    assert set(predicted) == set(controls)
+    for cid, arm in controls.items():
+        assert predicted[cid] == pytest.approx(1e3 * arm["config"]["learning_rate"], abs=1.5)

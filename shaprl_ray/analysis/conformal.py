@@ -17,8 +17,10 @@ model, the interval is conservative to that extent.
   configuration); ``row`` covers one new seed (scores per row, the rank from the number of
   configurations, since rows of one configuration are not exchangeable with each other).
 
-:func:`held_out_coverage` checks the promise where it can be checked without new training: it
-calibrates on some configurations' scores and counts how often the others' fall inside.
+The promise is checked where it can fail: ``shaprl validate`` trains random configurations drawn
+like the study's (its random-control arms) and counts with :func:`coverage` how often their measured
+means fall inside. Re-splitting these scores into calibration and test folds could not fail it: the
+scores are exchangeable by construction, so such a split covers at the level whatever the surrogate.
 """
 
 from __future__ import annotations
@@ -29,7 +31,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-from sklearn.model_selection import GroupKFold
 
 UNITS = ("config", "row")
 
@@ -97,56 +98,6 @@ def _calibrate(scores: pd.DataFrame, level: float, unit: str) -> Calibration:
         half[str(cell)] = conformal_quantile(g["score"].to_numpy(), level, configs[str(cell)])
     pooled = conformal_quantile(scores["score"].to_numpy(), level, int(scores["group"].nunique()))
     return Calibration(level, unit, half, configs, pooled)
-
-
-@dataclass(frozen=True)
-class Coverage:
-    """How often held-out scores fell inside intervals calibrated without them."""
-
-    level: float
-    unit: str
-    coverage: float
-    """Share of the held-out units (configurations or rows) covered."""
-    by_cell: dict[str, float]
-    n: int
-    """Held-out units counted."""
-    mean_half_width: float
-    """Mean half-width over the units' cells (target units)."""
-
-
-def held_out_coverage(
-    y: np.ndarray,
-    oof: np.ndarray,
-    groups: np.ndarray,
-    cells: np.ndarray,
-    level: float = 0.9,
-    unit: str = "config",
-    folds: int = 5,
-    seed: int = 0,
-) -> Coverage:
-    """Calibrate on the scores of all configurations but a fold's, count the fold's covered, in turn."""
-    scores = conformity_scores(y, oof, groups, cells, unit)
-    folds = min(folds, scores["group"].nunique())  # a small study: one configuration per fold
-    if folds < 2:
-        nan = float("nan")
-        return Coverage(level=level, unit=unit, coverage=nan, by_cell={}, n=0, mean_half_width=nan)
-    covered = np.zeros(len(scores), bool)
-    width = np.zeros(len(scores))
-    splitter = GroupKFold(n_splits=folds, shuffle=True, random_state=seed)
-    for train, test in splitter.split(scores, groups=scores["group"]):
-        calibration = _calibrate(scores.iloc[train], level, unit)
-        q = scores["cell"].iloc[test].astype(str).map(calibration.half_width).fillna(calibration.pooled).to_numpy()
-        covered[test] = scores["score"].iloc[test].to_numpy() <= q
-        width[test] = q
-    by_cell = pd.Series(covered).groupby(scores["cell"].astype(str).to_numpy()).mean()
-    return Coverage(
-        level=level,
-        unit=unit,
-        coverage=float(covered.mean()),
-        by_cell={str(k): float(v) for k, v in by_cell.items()},
-        n=len(scores),
-        mean_half_width=float(width.mean()),
-    )
 
 
 def coverage(measured: Sequence[float], low: Sequence[float], high: Sequence[float]) -> float:

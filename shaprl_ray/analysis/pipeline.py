@@ -9,9 +9,14 @@ permutation null and writes to ``out``:
   rankings with intervals and nulls, interactions, selections, failure rates, what was skipped and
   why, the methods). Wall and CPU times live only under its ``timing`` key.
 - ``shap/<scope>.parquet``: per row its feature values (``x:<f>``), SHAP values (``shap:<f>``),
-  base value, prediction and target; ``shap/interactions_<algorithm>.parquet`` likewise, long form.
+  base value, prediction, target and the out-of-fold squared errors of the surrogate and of the
+  context means (``cv_sq_error``, ``context_sq_error``, mean over repeats: what
+  :mod:`~shaprl_ray.analysis.claims` resamples); ``shap/interactions_<algorithm>.parquet`` likewise, long form.
 - ``sensitivity.parquet`` and ``sensitivity/``: where the rows carry S(theta), its relation to the
   measured gap per task x direction, and a whole analysis of S(theta) as the target.
+- ``testbeds.parquet`` and ``summary.json``'s ``testbeds``: where the rows come from several
+  testbeds (``--pool testbed``), each task x testbed x direction's mean target and each pair of
+  testbeds' paired difference (:mod:`~shaprl_ray.analysis.testbeds`).
 - ``summary.json``'s ``practice``: per algorithm, what tuning buys from SB3's defaults, variance
   shares, whether it holds across tasks, which target, and conformal intervals
   (:mod:`~shaprl_ray.analysis.practice`, on the algorithm scopes' surrogates and fold models).
@@ -32,7 +37,7 @@ import logging
 import os
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, replace
 from importlib import metadata
 from pathlib import Path
@@ -48,7 +53,7 @@ from shaprl_ray.analysis.pooling import pool
 from shaprl_ray.analysis.practice import StageResult, assemble
 from shaprl_ray.analysis.refits import Runner, final_task, fold_task, null_task, permutation_task, practice_task
 from shaprl_ray.analysis.scope import Prepared, Scope, ScopeResult, algorithms_in, finish_scope, prepare
-from shaprl_ray.analysis.selection import effective_spaces, space_record
+from shaprl_ray.analysis.selection import effective_spaces, reference_ranges, space_record
 from shaprl_ray.analysis.sensitivity_relation import sensitivity_relation
 from shaprl_ray.analysis.summary import (
     SENSITIVITY_DIR,
@@ -68,10 +73,11 @@ from shaprl_ray.analysis.summary import (
     write_summary,
 )
 from shaprl_ray.analysis.targets import TARGETS, get_target, reference_returns, target_values
+from shaprl_ray.analysis.testbeds import compare_testbeds
 from shaprl_ray.common import TRACKED_LIBRARIES
-from shaprl_ray.errors import DatasetError
-from shaprl_ray.store.results import read_results
-from shaprl_ray.vocab import CONTEXT, TABLE1, Range, applicable
+from shaprl_ray.errors import DatasetError, StudyError
+from shaprl_ray.store.results import Datasets, describe_datasets, read_results
+from shaprl_ray.vocab import CONTEXT, TABLE1, Range, library_defaults
 
 logger = logging.getLogger(__name__)
 
@@ -85,7 +91,9 @@ METHODS = {
     "cv": "R x K-fold cross-validation grouped by configuration; cv_r2 = mean over repeats of the R^2 of "
     "each repeat's out-of-fold predictions, cv_r2_sd their SD; the interval and every model comparison "
     "use the per-fold R^2 with the Nadeau-Bengio correction (paired, identical folds)",
-    "ceiling": "one-way ANOVA intraclass correlation 1 - MS_within / MS_total over configurations",
+    "ceiling": "one-way ANOVA intraclass correlation 1 - MS_within / MS_total over configurations; where "
+    "configurations lost seeds, each configuration with two or more weighs the same (mean seed variance against "
+    "the between-configuration variance), so the configurations that lost seeds are not outweighed",
     "permutation": "hyperparameters permuted across configurations within the context cells (seeds together), "
     "refitted on the first repeat's folds, `permutations` times; p_permutation = (1 + permutation_exceed) / "
     "(permutations + 1), the permutation p, never below what its draws resolve",
@@ -113,6 +121,10 @@ METHODS = {
     "published SHAP-RLROBO data (benchmarks/bench_surrogate_settings.py), not by a nested or held-out procedure: on "
     "that data set its CV scores carry the optimism of that choice",
     "comparisons": "p of each comparison: the Nadeau-Bengio corrected paired t-test over the folds (analytic)",
+    "testbeds": "testbeds side by side: arms (task x testbed x direction) paired across testbeds by algorithm, "
+    "configuration and seed; the mean paired difference over configurations with a 95% cluster bootstrap interval "
+    "(configurations resampled, seeds together) and a two-sided sign-flip permutation p over configurations (exact up "
+    "to 16 configurations), Holm across the pairs",
     "selection": "candidates from the effective space inside the trust region (distance to a measured "
     "configuration <= the median nearest-neighbour distance), ranked by the fold models' mean plus "
     "pessimism x their SD on the unfavourable side",
@@ -120,7 +132,7 @@ METHODS = {
 
 
 def load(
-    dataset: str | os.PathLike,
+    dataset: Datasets,
     target: str,
     include_validation: bool = False,
     pool_keys: tuple[str, ...] = (),
@@ -173,11 +185,15 @@ def _bin(values: pd.Series, edges: np.ndarray) -> np.ndarray:
 
 
 def failure_rates(frame: pd.DataFrame) -> list[FailureRate]:
-    """Failed trials per algorithm and learning-rate bin (log-spaced over Table 1's range)."""
+    """Failed trials per algorithm and learning-rate bin (log-spaced over Table 1's range; for an
+    algorithm beyond it, over the range its trials span)."""
     out = []
     for a in algorithms_in(frame):
         rows = frame[frame["algorithm"] == a]
-        edges = bin_edges(TABLE1[a]["learning_rate"])
+        learning_rate = _learning_rate_range(a, rows)
+        if learning_rate is None:
+            continue
+        edges = bin_edges(learning_rate)
         b = _bin(rows["learning_rate"], edges)
         failed = (rows["status"] != "ok").to_numpy()
         for i in range(len(edges) - 1):
@@ -193,6 +209,17 @@ def failure_rates(frame: pd.DataFrame) -> list[FailureRate]:
                     )
                 )
     return out
+
+
+def _learning_rate_range(algorithm: str, rows: pd.DataFrame) -> Range | None:
+    """Table 1's learning-rate range of ``algorithm``, or the one its rows span for an algorithm
+    beyond Table 1 (None where they hold one value or none: there is nothing to bin)."""
+    if algorithm in TABLE1:
+        return TABLE1[algorithm]["learning_rate"]
+    values = pd.to_numeric(rows["learning_rate"], errors="coerce").dropna()
+    if values.empty or values.min() == values.max():
+        return None
+    return Range("loguniform", float(values.min()), float(values.max()))
 
 
 def scopes_of(frame: pd.DataFrame, scope_types: tuple[str, ...]) -> tuple[list[Scope], list[Skipped]]:
@@ -220,11 +247,12 @@ def scopes_of(frame: pd.DataFrame, scope_types: tuple[str, ...]) -> tuple[list[S
     return scopes, skipped
 
 
-def lr_gamma_grid(frame: pd.DataFrame, y: pd.Series, algorithm: str, bins: int = GRID_BINS) -> LrGammaGrid:
-    """Measured target mean (and count) per learning_rate x gamma cell; bins spaced as Table 1
-    samples each (log-uniform: geometric), so cells hold comparable counts."""
-    lr_edges = bin_edges(TABLE1[algorithm]["learning_rate"], bins)
-    g_edges = bin_edges(TABLE1[algorithm]["gamma"], bins)
+def lr_gamma_grid(frame: pd.DataFrame, y: pd.Series, ranges: Mapping[str, Range], bins: int = GRID_BINS) -> LrGammaGrid:
+    """Measured target mean (and count) per learning_rate x gamma cell; bins over ``ranges``
+    (:func:`~shaprl_ray.analysis.selection.reference_ranges`: Table 1's, or a declared space)
+    spaced as each is sampled (log-uniform: geometric), so cells hold comparable counts."""
+    lr_edges = bin_edges(ranges["learning_rate"], bins)
+    g_edges = bin_edges(ranges["gamma"], bins)
     i, j = _bin(frame["learning_rate"], lr_edges), _bin(frame["gamma"], g_edges)
     cells = pd.DataFrame({"i": i, "j": j, "y": y.to_numpy()}).groupby(["i", "j"])["y"].agg(["mean", "count"])
     mean = np.full((bins, bins), np.nan)
@@ -294,6 +322,11 @@ def prepare_practice(prepared: list[Prepared], frame: pd.DataFrame, options: Ana
             why = f"its surrogate has features the games cannot set ({', '.join(extra)}); analyse one setup at a time"
             skipped.append(Skipped(what=f"practitioner's stage of {p.scope.name}", why=why))
             continue
+        try:
+            p.data.defaults = dict(library_defaults(p.scope.name))
+        except StudyError as exc:  # a declared algorithm whose library is not installed here
+            skipped.append(Skipped(what=f"practitioner's stage of {p.scope.name}", why=str(exc)))
+            continue
         p.data.practice, p.data.rows, p.data.space = options.practice, p.rows, p.spaces[p.scope.name]
         p.data.other_targets = {name: values[p.scope.mask] for name, values in others.items()}
         ran = True
@@ -312,7 +345,7 @@ def _practice_inputs(p: Prepared, final: dict[str, Any], folds_out: list[dict[st
         for _, test in repeat:
             oof[r, test] = folds_out[i]["catboost"]
             i += 1
-    fold_models = [folds_out[k]["model"] for k in range(len(d.folds[0]))]
+    fold_models = [out["model"] for out in folds_out]
     mean_abs_shap = dict(zip(d.features.names, map(float, final["importance"]), strict=True))
     return final["model"], fold_models, oof, mean_abs_shap, final["returns"]
 
@@ -332,7 +365,7 @@ AT_BUDGET = "{scope}@{budget}"
 
 
 def prepare_budgets(
-    dataset: str | os.PathLike,
+    dataset: Datasets,
     frame: pd.DataFrame,
     options: AnalysisOptions,
     spaces: dict[str, dict[str, Range]],
@@ -373,11 +406,12 @@ def prepare_budgets(
 
 
 def learning_section(
-    dataset: str | os.PathLike,
+    dataset: Datasets,
     frame: pd.DataFrame,
     budgets: list[int],
     fitted: dict[str, Fitted],
     options: AnalysisOptions,
+    spaces: Mapping[str, Mapping[str, Range]],
 ) -> LearningSection | None:
     """Learning curves over ``budgets`` and, per algorithm, its ranking at each budget against the
     final one's (:mod:`~shaprl_ray.analysis.learning`); None with fewer than two budgets."""
@@ -413,7 +447,7 @@ def learning_section(
         if final is None:
             continue
         names = list(final.prepared.data.features.names)
-        hyper = [names.index(h) for h in applicable(algorithm) if h in names]
+        hyper = [names.index(h) for h in reference_ranges(algorithm, spaces[algorithm]) if h in names]
         for b, fit in at.items():
             if fit is None or b == final_budget or len(fit.fold_importance) != len(final.fold_importance):
                 continue
@@ -442,10 +476,9 @@ def learning_section(
     )
 
 
-def run_analysis(
-    dataset: str | os.PathLike, out: str | os.PathLike, options: AnalysisOptions = AnalysisOptions()
-) -> Summary:
-    """Analyse ``dataset`` and write the artefacts to ``out`` (see the module docstring).
+def run_analysis(dataset: Datasets, out: str | os.PathLike, options: AnalysisOptions = AnalysisOptions()) -> Summary:
+    """Analyse ``dataset`` (one, or several read as one) and write the artefacts to ``out`` (see
+    the module docstring).
 
     Returns the summary (the contents of ``summary.json``).
     """
@@ -529,11 +562,14 @@ def run_analysis(
         t = time.perf_counter()
         sensitivity = analyse_sensitivity(dataset, frame, out, options, skipped)
         timing["sensitivity"] = time.perf_counter() - t
+    testbeds = compare_testbeds(
+        frame, y, options.target, out, n_boot=options.n_boot, permutations=options.permutations, seed=options.seed
+    )
     references = None
     if options.target == "transfer_ratio":
         references = {f"{t}/{e}": v for (t, e), v in sorted(reference_returns(frame).items())}
     summary = Summary(
-        dataset=str(dataset),
+        dataset=describe_datasets(dataset),
         provenance=_provenance(),
         study=describe_study(frame),
         target=TargetInfo(
@@ -561,18 +597,20 @@ def run_analysis(
         rankings={r.score.scope: r.ranking for r in results},
         interactions={r.score.scope: r.interactions for r in results if r.interactions is not None},
         lr_gamma_grid={
-            a: lr_gamma_grid(frame[frame["algorithm"] == a], y[frame["algorithm"] == a], a)
+            a: lr_gamma_grid(frame[frame["algorithm"] == a], y[frame["algorithm"] == a], ranges)
             for a in algorithms_in(frame)
+            if {"learning_rate", "gamma"} <= set(ranges := reference_ranges(a, spaces[a]))
         },
         selections=[s for r in results for s in r.selections],
         skipped=skipped,
         sensitivity=sensitivity,
+        testbeds=testbeds,
         methods=METHODS,
         spaces=space_record(spaces),
         space_source=space_source,
         failures=failures,
         practice=practice,
-        learning=learning_section(dataset, frame, budgets, fitted, options),
+        learning=learning_section(dataset, frame, budgets, fitted, options, spaces),
     )
     timing["analysis"] = time.perf_counter() - t0
     timing["total"] = time.perf_counter() - t0
@@ -585,7 +623,7 @@ def run_analysis(
 
 
 def analyse_sensitivity(
-    dataset: str | os.PathLike, frame: pd.DataFrame, out: Path, options: AnalysisOptions, skipped: list[Skipped]
+    dataset: Datasets, frame: pd.DataFrame, out: Path, options: AnalysisOptions, skipped: list[Skipped]
 ) -> SensitivitySection:
     """S(theta) against the gap (:func:`sensitivity_relation`), and a whole analysis of S(theta) in
     ``out/sensitivity/``; what cannot be fitted there goes to ``skipped``."""

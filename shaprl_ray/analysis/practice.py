@@ -14,7 +14,8 @@ the pure functions of :mod:`~shaprl_ray.analysis.tunability`, :mod:`~shaprl_ray.
   permutation importance;
 - ``loto``/``lodo``, ``concordance`` and ``cross_context``: does it hold across tasks;
 - ``targets``: the best configuration under each target and where it stands under the others;
-- ``conformal``: the half-widths of the prediction intervals and their held-out coverage.
+- ``conformal``: the half-widths of the prediction intervals (``shaprl validate`` measures their
+  coverage on its random-control arms).
 
 Intervals of the games come from the fold models through ``interval`` (the pipeline passes the
 delete-d jackknife of the fold models, :func:`jackknife`), so this module fixes no method. The
@@ -29,9 +30,9 @@ from typing import Any, TypeVar
 
 import numpy as np
 import pandas as pd
+from scipy import stats
 
 from shaprl_ray.analysis import conformal, fanova, generalisation, target_comparison, tunability
-from shaprl_ray.analysis.explanation import jackknife_intervals
 from shaprl_ray.analysis.generalisation import Fit
 from shaprl_ray.analysis.options import PracticeOptions
 from shaprl_ray.analysis.selection import contexts as contexts_of
@@ -84,6 +85,8 @@ class FittedScope:
     """Mean |SHAP| of the full-data surrogate per feature."""
     others: Mapping[str, Predict] = field(default_factory=dict)
     """Full-data surrogates of the other targets (``j_target``, ``j_source``, ``transfer_ratio``)."""
+    repeats: list[list[Predict]] = field(default_factory=list)
+    """Every CV repeat's fold models (R x K), for the games' cross-fitted replicates (empty: ``folds``'s)."""
 
 
 @dataclass
@@ -111,6 +114,7 @@ def practice_stage(
     interval: Interval,
     options: PracticeOptions | None = None,
     seed: int = 0,
+    defaults: Mapping[str, Any] | None = None,
 ) -> StageResult:
     """Answer the practitioner's questions for one algorithm (see the module docstring).
 
@@ -118,6 +122,8 @@ def practice_stage(
     :param target: the name of the target ``s.predict`` predicts.
     :param lower_is_better: target name -> orientation, for ``target`` and ``s.others``.
     :param interval: turns a statistic of the full-data surrogate and of each fold model into an interval.
+    :param defaults: the algorithm's constructor defaults the games start from (None:
+        :func:`~shaprl_ray.vocab.library_defaults`)
     """
     options = PracticeOptions() if options is None else options
     a, rows, y = s.algorithm, s.rows, np.asarray(s.y, dtype=float)
@@ -125,17 +131,24 @@ def practice_stage(
     ctx = contexts_of(rows)
     groups = rows["config_id"].to_numpy()
     cells = (rows["task"].astype(str) + "/" + rows["direction"].astype(str)).to_numpy()
-    defaults = tunability.defaults_of(a, space)
+    start = tunability.defaults_of(a, space, defaults)
 
     # 1. tunability and ablation from the defaults
-    game_args = (a, space, defaults, ctx, lower, options.candidates, seed)
+    game_args = (a, space, start, ctx, lower, options.candidates, seed)
     games = tunability.tunability(s.predict, *game_args)
-    replicas = [tunability.tunability(f, *game_args) for f, _ in s.folds]
+    # cross-fitted: within each repeat, fold model k picks and fold model k + 1 scores
+    repeats = s.repeats or [[f for f, _ in s.folds]]
+    replicas = [
+        tunability.tunability(models[k], *game_args, score=models[(k + 1) % len(models)])
+        for models in repeats
+        if len(models) > 1
+        for k in range(len(models))
+    ]
     tun, abl = [], []
     for k, g in enumerate(games):
         tun.append(_tunability_record(g, [r[k] for r in replicas], interval))
         one = ctx if g.context == ALL_CONTEXTS else ctx[_names(ctx) == g.context]
-        ab = tunability.ablation(s.predict, a, defaults, g.incumbent, one, lower, context=g.context)
+        ab = tunability.ablation(s.predict, a, start, g.incumbent, one, lower, context=g.context)
         lpi = tunability.local_importance(s.predict, a, space, g.incumbent, one, options.grid_points)
         abl.append(
             _record(
@@ -178,11 +191,10 @@ def practice_stage(
         cc = generalisation.cross_context(rows, y, models, a, options.permutations, seed)
         cross = _record(CrossContextRecord, **cc.__dict__)
 
-    # 5. conformal intervals of the predictions and their held-out coverage
+    # 5. conformal intervals of the predictions
     conf = []
     for unit in conformal.UNITS:
         cal = conformal.calibrate(y, s.oof, groups, cells, options.level, unit)
-        cov = conformal.held_out_coverage(y, s.oof, groups, cells, options.level, unit, seed=seed)
         conf.append(
             _record(
                 ConformalRecord,
@@ -192,10 +204,6 @@ def practice_stage(
                 half_width=cal.half_width,
                 configs=cal.configs,
                 pooled=cal.pooled,
-                coverage=cov.coverage,
-                coverage_by_cell=cov.by_cell,
-                n=cov.n,
-                mean_half_width=cov.mean_half_width,
             )
         )
 
@@ -220,7 +228,7 @@ def practice_stage(
             candidates=tc.candidates,
         )
     return StageResult(
-        defaults=[DefaultRecord(**{**d.__dict__, "values": list(d.values)}) for d in defaults.values()],
+        defaults=[DefaultRecord(**{**d.__dict__, "values": list(d.values)}) for d in start.values()],
         tunability=tun,
         ablation=abl,
         fanova=[_fanova_record(f) for f in shares],
@@ -261,7 +269,11 @@ def _mean_oof(oof: np.ndarray) -> np.ndarray:
     return oof.mean(axis=0) if oof.ndim == 2 else oof
 
 
-def _estimate(point: float, replicates: Sequence[float], interval: Interval) -> Estimate:
+def _estimate(replicates: Sequence[float], interval: Interval) -> Estimate:
+    """The mean of the cross-fitted replicates, with their interval."""
+    if not len(replicates):
+        return Estimate(value=None, low=None, high=None)
+    point = float(np.mean(replicates))
     low, high = interval(point, replicates) if len(replicates) > 1 else (None, None)
     return Estimate(value=point, low=low, high=high)
 
@@ -269,28 +281,34 @@ def _estimate(point: float, replicates: Sequence[float], interval: Interval) -> 
 def _tunability_record(
     g: tunability.Tunability, replicas: list[tunability.Tunability], interval: Interval
 ) -> TunabilityRecord:
+    """``g``'s incumbent (the full-data surrogate's pick) with the cross-fitted games' gains: each value
+    the mean over ``replicas`` (one fold model picks, another scores), so no estimate rests on a
+    maximum scored by the model that picked it."""
     players = g.game.players
-    phi = g.game.shapley()
     phi_reps = [r.game.shapley() for r in replicas]
+    default = float(np.mean([r.default_prediction for r in replicas])) if replicas else g.default_prediction
+    gain = _estimate([r.gain for r in replicas], interval)
     return TunabilityRecord(
         algorithm=g.algorithm,
         context=g.context,
-        default_prediction=g.default_prediction,
+        default_prediction=default,
         incumbent=g.incumbent,
-        incumbent_prediction=g.incumbent_prediction,
-        gain=_estimate(g.gain, [r.gain for r in replicas], interval),
-        single={h: _estimate(g.game.value([h]), [r.game.value([h]) for r in replicas], interval) for h in players},
+        incumbent_prediction=float(np.mean([r.incumbent_prediction for r in replicas]))
+        if replicas
+        else g.incumbent_prediction,
+        gain=gain,
+        single={h: _estimate([r.game.value([h]) for r in replicas], interval) for h in players},
         pairs=[
             PairGain(
                 a=p,
                 b=q,
-                gain=_estimate(g.game.value([p, q]), [r.game.value([p, q]) for r in replicas], interval),
-                synergy=g.game.synergy(p, q),
+                gain=_estimate([r.game.value([p, q]) for r in replicas], interval),
+                synergy=float(np.mean([r.game.synergy(p, q) for r in replicas])) if replicas else None,
             )
             for i, p in enumerate(players)
             for q in players[i + 1 :]
         ],
-        shapley={h: _estimate(phi[h], [r[h] for r in phi_reps], interval) for h in players},
+        shapley={h: _estimate([r[h] for r in phi_reps], interval) for h in players},
         candidates=g.candidates,
     )
 
@@ -330,10 +348,12 @@ def assemble(results: Mapping[str, StageResult], options: PracticeOptions) -> Pr
 
 def jackknife(point: float, replicates: Sequence[float], held_out_share: float) -> tuple[float, float]:
     """The 95% delete-d jackknife interval of a statistic of the fold models (the rankings' method,
-    :func:`~shaprl_ray.analysis.explanation.jackknife_intervals`), clipped at 0 like theirs: every
-    gain and Shapley value of the monotone games is non-negative.
+    :func:`~shaprl_ray.analysis.explanation.jackknife_intervals`), with t quantiles of (fold models - 1)
+    degrees of freedom; not clipped: a cross-fitted gain may be negative.
 
     :param held_out_share: d / n, the share of configurations a fold model did not see.
     """
-    table = jackknife_intervals(np.array([point]), np.asarray(replicates, dtype=float)[:, None], held_out_share, 1)
-    return float(table["ci_low"].iloc[0]), float(table["ci_high"].iloc[0])
+    r = np.asarray(replicates, dtype=float)
+    se = float(np.sqrt((1.0 - held_out_share) / held_out_share * np.mean((r - r.mean()) ** 2)))
+    half = float(stats.t.ppf(0.975, max(len(r) - 1, 1))) * se
+    return point - half, point + half

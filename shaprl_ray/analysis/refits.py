@@ -101,6 +101,9 @@ class ScopeData:
     """The scope's rows in the dataset's columns (the practitioner's stage reads them)."""
     space: dict[str, Range] = field(default_factory=dict)
     """The algorithm's effective space (the practitioner's games search it)."""
+    defaults: dict[str, Any] = field(default_factory=dict)
+    """The algorithm's constructor defaults (where the practitioner's games start), read in the
+    main process: a declared algorithm's come from its class, which imports its library."""
     other_targets: dict[str, np.ndarray] = field(default_factory=dict)
     """Per row, the targets other than the analysed one and the returns, for the target comparison."""
     first_row: np.ndarray = field(init=False)
@@ -162,8 +165,8 @@ def fold_task(scope: str, r: int, k: int) -> dict[str, Any]:
         "importance": importance(shap_values(model, X_train, d.features)),
         "candidates": {a: np.asarray(model.predict(pool(c, d.features))) for a, c in d.candidates.items()},
     }
-    if d.practice is not None and r == 0:
-        out["model"] = model  # the practitioner's stage's fold models: one partition of the configurations
+    if d.practice is not None:
+        out["model"] = model  # the practitioner's stage cross-fits its games on every repeat's fold models
     if r < d.forest_repeats:
         forest = fit_forest(X_train, d.y[train], d.features, d.params)
         out["rf_same"] = forest.predict(forest_matrix(d.X.iloc[test], d.features))
@@ -252,7 +255,8 @@ def practice_task(
     """The practitioner's stage of one algorithm scope (see the module docstring).
 
     :param model: the full-data surrogate (:func:`final_task`'s).
-    :param fold_models: the first repeat's fold models (:func:`fold_task`'s), in the order of its folds.
+    :param fold_models: every repeat's fold models (:func:`fold_task`'s), repeat by repeat in the order
+        of the folds.
     :param oof: (repeats, rows) out-of-fold predictions of every repeat.
     :param mean_abs_shap: the full-data surrogate's mean |SHAP| per feature (:func:`final_task`'s).
     :param returns: :func:`final_task`'s surrogates of the returns (reused for the target comparison).
@@ -265,7 +269,8 @@ def practice_task(
         ok = np.isfinite(values)
         if ok.sum() >= 2 and name not in others:
             others[name] = _fit_predictor(d.X[ok], values[ok], features, d.params)
-    first = d.folds[0]
+    first, k = d.folds[0], len(d.folds[0])
+    predicts = [_predictor(m, features) for m in fold_models]
     n_cfg = len(d.first_row)
     held_out = float(np.mean([len(np.unique(d.groups[test])) for _, test in first])) / n_cfg
     fitted = FittedScope(
@@ -273,14 +278,15 @@ def practice_task(
         rows=d.rows,
         y=d.y,
         predict=_predictor(model, features),
-        folds=[(_predictor(m, features), test) for m, (_, test) in zip(fold_models, first, strict=True)],
+        folds=[(f, test) for f, (_, test) in zip(predicts[:k], first, strict=True)],
         oof=oof,
         refit=lambda column: _fitter(d, column),
         mean_abs_shap=mean_abs_shap,
         others=others,
+        repeats=[predicts[i : i + k] for i in range(0, len(predicts), k)],
     )
     interval = functools.partial(jackknife, held_out_share=held_out)
-    return practice_stage(fitted, d.space, target, lower_is_better, interval, d.practice, d.seed)
+    return practice_stage(fitted, d.space, target, lower_is_better, interval, d.practice, d.seed, d.defaults)
 
 
 @dataclass

@@ -1,9 +1,10 @@
 """Selection: the best and the worst configuration, without extrapolating and without false precision.
 
 Candidates are drawn from each algorithm's **effective space** (:func:`effective_spaces`: Table 1
-as the study's ``[space.*]`` tables narrowed it, or the measured ranges of a dataset that has no
-study file) and kept only inside a **trust region** (:func:`trust_region`): no farther from a
-measured configuration, in Table 1's unit coordinates (:meth:`~shaprl_ray.vocab.Range.unit`),
+as the study's ``[space.*]`` tables narrowed it, the space a study declared for an algorithm
+beyond Table 1, or the measured ranges of a dataset that has no study file) and kept only inside a
+**trust region** (:func:`trust_region`): no farther from a measured configuration, in Table 1's
+unit coordinates (:meth:`~shaprl_ray.vocab.Range.unit`; a declared algorithm's: its own space's),
 than measured configurations typically are from each other (the median nearest-neighbour
 distance). Trees extrapolate flat, so a candidate far from every measurement is the last leaf's
 value, not a prediction.
@@ -21,7 +22,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -34,8 +35,21 @@ from shaprl_ray.analysis.summary import ClosestMeasured, RegionRange, Selection,
 from shaprl_ray.analysis.surrogate import FeatureSet, design_matrix, pool
 from shaprl_ray.common import to_python
 from shaprl_ray.errors import DatasetError
-from shaprl_ray.store.results import ResultStore
-from shaprl_ray.vocab import CONTEXT, GOALS, POOL_KEYS, TABLE1, Range, python_config
+from shaprl_ray.store.results import ResultStore, dataset_paths
+from shaprl_ray.vocab import (
+    CONTEXT,
+    GOALS,
+    HYPERPARAMETERS,
+    INTEGER_HYPERPARAMETERS,
+    POOL_KEYS,
+    TABLE1,
+    Range,
+    ordered_algorithms,
+    python_config,
+)
+
+#: The kind of range Table 1 samples each hyperparameter with (the same for every algorithm that has it).
+TABLE1_KINDS = {h: r.kind for ranges in TABLE1.values() for h, r in ranges.items()}
 
 #: Near-optimal regions narrower than this share of the effective range (unit coordinates) count as constraining.
 CONSTRAINED_WIDTH = 0.5
@@ -49,40 +63,64 @@ SOURCE_FLOOR = 0.5
 def effective_spaces(dataset: Any, frame: pd.DataFrame) -> tuple[dict[str, dict[str, Range]], str]:
     """Each algorithm's space the data was sampled from, and where it was read.
 
-    ``study.toml`` (a study folder): Table 1 narrowed by its ``[space.<ALGO>]`` tables. Otherwise
-    (an imported dataset, a file of rows): Table 1 narrowed to the measured values (their range,
-    or the list values measured).
+    ``study.toml`` (a study folder, or several, each with its own): Table 1 narrowed by its
+    ``[space.<ALGO>]`` tables, and for an
+    algorithm beyond the paper's four the space its table declares. Otherwise (an imported
+    dataset, a file of rows, an algorithm the study file does not name): the measured values
+    (their range, or the list values measured), of Table 1's hyperparameters for the paper's four
+    and of the columns its rows hold values in for any other.
     """
-    algorithms = [a for a in TABLE1 if a in set(frame["algorithm"])]
-    text = None
-    try:
-        text = ResultStore(dataset).read_study_file()
-    except (OSError, ValueError):
-        text = None
-    if text is not None:
-        narrowed = tomllib.loads(text).get("space", {})
-        return {
-            a: {
-                h: r.narrow(narrowed[a][h], f"space.{a}.{h}") if h in narrowed.get(a, {}) else r
-                for h, r in TABLE1[a].items()
-            }
-            for a in algorithms
-        }, "study.toml"
+    algorithms = ordered_algorithms(frame["algorithm"])
+    texts = [_study_text(d) for d in dataset_paths(dataset)]
+    studied = all(t is not None for t in texts)
+    declared: dict[str, Any] = {}
+    for text in texts:  # several datasets: an algorithm's space is the first study file's that has one
+        for a, table in (tomllib.loads(text).get("space", {}) if text is not None else {}).items():
+            declared.setdefault(a, table)
     spaces: dict[str, dict[str, Range]] = {}
     for a in algorithms:
-        rows = frame[frame["algorithm"] == a]
-        spaces[a] = {}
-        for h, r in TABLE1[a].items():
-            values = pd.to_numeric(rows[h], errors="coerce").dropna()
-            if values.empty:
-                raise DatasetError(f"no {a} row holds a value of {h}")
-            if r.kind == "choice":
-                spaces[a][h] = Range.choice(sorted({int(v) for v in values}))
-            elif values.min() == values.max():
-                spaces[a][h] = Range.choice([float(values.min())])
-            else:
-                spaces[a][h] = Range(r.kind, float(values.min()), float(values.max()))
-    return spaces, "observed"
+        table = declared.get(a, {})
+        if studied and a in TABLE1:
+            spaces[a] = {h: r.narrow(table[h], f"space.{a}.{h}") if h in table else r for h, r in TABLE1[a].items()}
+        elif table:
+            where = f"space.{a}"
+            spaces[a] = {h: Range.declared(v, f"{where}.{h}", h in INTEGER_HYPERPARAMETERS) for h, v in table.items()}
+        else:
+            spaces[a] = _observed(frame[frame["algorithm"] == a], a)
+    return spaces, "study.toml" if studied else "observed"
+
+
+def _study_text(dataset: Any) -> str | None:
+    """The study file of a study folder; None for any other dataset."""
+    try:
+        return ResultStore(dataset).read_study_file()
+    except (OSError, ValueError):
+        return None
+
+
+def _observed(rows: pd.DataFrame, algorithm: str) -> dict[str, Range]:
+    """The measured values of ``algorithm``'s rows as a space, each range of the kind Table 1
+    samples that hyperparameter with (an algorithm beyond it: the columns its rows hold values in)."""
+    names = TABLE1[algorithm] if algorithm in TABLE1 else [h for h in HYPERPARAMETERS if rows[h].notna().any()]
+    space = {}
+    for h in names:
+        values = pd.to_numeric(rows[h], errors="coerce").dropna()
+        if values.empty:
+            raise DatasetError(f"no {algorithm} row holds a value of {h}")
+        kind = TABLE1_KINDS[h]
+        if kind == "choice":
+            space[h] = Range.choice(sorted({int(v) for v in values}))
+        elif values.min() == values.max():
+            space[h] = Range.choice([float(values.min())])
+        else:
+            space[h] = Range(kind, float(values.min()), float(values.max()))
+    return space
+
+
+def reference_ranges(algorithm: str, space: Mapping[str, Range]) -> Mapping[str, Range]:
+    """The ranges whose unit coordinates measure distances between configurations: Table 1's for
+    the paper's four (a narrowed space keeps the paper's scale), for any other its own space."""
+    return TABLE1.get(algorithm, space)
 
 
 def space_record(spaces: Mapping[str, Mapping[str, Range]]) -> dict[str, dict[str, SpaceRange]]:
@@ -110,10 +148,11 @@ def draw(ranges: Mapping[str, Range], n: int, rng: np.random.Generator) -> pd.Da
     return pd.DataFrame(columns)
 
 
-def unit_coordinates(configs: pd.DataFrame, algorithm: str) -> np.ndarray:
-    """(configs, hyperparameters) coordinates in [0, 1] of Table 1 (:meth:`Range.unit`), vectorised."""
+def unit_coordinates(configs: pd.DataFrame, ranges: Mapping[str, Range]) -> np.ndarray:
+    """(configs, hyperparameters) coordinates in [0, 1] of ``ranges`` (:meth:`Range.unit`, over
+    :func:`reference_ranges`), vectorised."""
     out = []
-    for h, r in TABLE1[algorithm].items():
+    for h, r in ranges.items():
         v = pd.to_numeric(configs[h]).to_numpy(dtype=float)
         if r.kind == "choice":
             nearest = np.abs(v[:, None] - np.asarray(r.values)[None, :]).argmin(axis=1)
@@ -125,27 +164,31 @@ def unit_coordinates(configs: pd.DataFrame, algorithm: str) -> np.ndarray:
     return np.column_stack(out)
 
 
-def measured_configs(frame: pd.DataFrame, y: np.ndarray, algorithm: str) -> pd.DataFrame:
-    """One row per measured configuration of ``algorithm``: its context, hyperparameters, seed
-    means of the target, of ``j_source`` and of ``j_target``, and its seed count."""
+def measured_configs(
+    frame: pd.DataFrame, y: np.ndarray, algorithm: str, hyperparameters: Iterable[str]
+) -> pd.DataFrame:
+    """One row per measured configuration of ``algorithm``: its context, ``hyperparameters`` (its
+    space's), seed means of the target, of ``j_source`` and of ``j_target``, and its seed count."""
     rows = frame[frame["algorithm"] == algorithm].assign(_y=y[(frame["algorithm"] == algorithm).to_numpy()])
-    agg = {**{c: "first" for c in CONTEXT}, **{h: "first" for h in TABLE1[algorithm]}}
+    agg = {**{c: "first" for c in CONTEXT}, **{h: "first" for h in hyperparameters}}
     agg.update({"_y": "mean", "j_source": "mean", "j_target": "mean", "seed": "count"})
     return rows.groupby("config_id", sort=True).agg(agg)
 
 
-def trust_region(candidates: pd.DataFrame, measured: pd.DataFrame, algorithm: str) -> tuple[np.ndarray, float]:
+def trust_region(
+    candidates: pd.DataFrame, measured: pd.DataFrame, ranges: Mapping[str, Range]
+) -> tuple[np.ndarray, float]:
     """Which candidates lie within the trust region of the measured configurations, and its radius.
 
     :return: (mask over candidates, radius): the radius is the median distance from a measured
         configuration to its nearest measured neighbour (unit coordinates, all contexts together).
     """
-    points = np.unique(unit_coordinates(measured, algorithm), axis=0)
+    points = np.unique(unit_coordinates(measured, ranges), axis=0)
     if len(points) < 2:
         return np.ones(len(candidates), bool), float("inf")
     tree = cKDTree(points)
     radius = float(np.median(tree.query(points, k=2)[0][:, 1]))
-    distance = tree.query(unit_coordinates(candidates, algorithm), k=1)[0]
+    distance = tree.query(unit_coordinates(candidates, ranges), k=1)[0]
     return distance <= radius, radius
 
 
@@ -174,16 +217,16 @@ def expand(configs: pd.DataFrame, algorithm: str, ctx: pd.DataFrame, features: F
 
 
 def region(
-    candidates: pd.DataFrame, order: np.ndarray, space: Mapping[str, Range], share: float, algorithm: str
+    candidates: pd.DataFrame, order: np.ndarray, space: Mapping[str, Range], share: float, ranges: Mapping[str, Range]
 ) -> list[RegionRange]:
     """Per hyperparameter, the range of the top-ranked ``share`` of ``candidates`` (at least
     :data:`MIN_REGION`) and whether it constrains it (narrower than :data:`CONSTRAINED_WIDTH` of
     the effective range in unit coordinates, or fewer of a list's values)."""
     k = min(len(order), max(MIN_REGION, math.ceil(share * len(order))))
     top = candidates.iloc[order[:k]]
-    unit = unit_coordinates(top, algorithm)
-    bounds = pd.DataFrame({h: [space[h].low, space[h].high] for h in TABLE1[algorithm]})
-    full = unit_coordinates(bounds, algorithm)
+    unit = unit_coordinates(top, ranges)
+    bounds = pd.DataFrame({h: [space[h].low, space[h].high] for h in ranges})
+    full = unit_coordinates(bounds, ranges)
     out = []
     for i, (h, r) in enumerate(space.items()):
         values = top[h].to_numpy(dtype=float)
@@ -208,12 +251,14 @@ def region(
     return out
 
 
-def closest_measured(measured: pd.DataFrame, algorithm: str, config: Mapping[str, Any]) -> list[ClosestMeasured]:
-    """Per context, the measured configuration nearest to ``config`` (unit coordinates)."""
+def closest_measured(
+    measured: pd.DataFrame, ranges: Mapping[str, Range], config: Mapping[str, Any]
+) -> list[ClosestMeasured]:
+    """Per context, the measured configuration nearest to ``config`` (unit coordinates of ``ranges``)."""
     if measured.empty:
         return []
-    target = unit_coordinates(pd.DataFrame([config]), algorithm)[0]
-    distance = np.sqrt(((unit_coordinates(measured, algorithm) - target) ** 2).sum(axis=1))
+    target = unit_coordinates(pd.DataFrame([config]), ranges)[0]
+    distance = np.sqrt(((unit_coordinates(measured, ranges) - target) ** 2).sum(axis=1))
     per_config = measured.assign(_distance=distance)
     out = []
     for (task, direction), g in per_config.groupby(list(CONTEXT), sort=True):
@@ -223,7 +268,7 @@ def closest_measured(measured: pd.DataFrame, algorithm: str, config: Mapping[str
                 task=task,
                 direction=direction,
                 config_id=best.name,
-                config={h: to_python(best[h]) for h in TABLE1[algorithm]},
+                config={h: to_python(best[h]) for h in ranges},
                 distance=float(best["_distance"]),
                 measured=float(best["_y"]),
                 j_source=to_python(best["j_source"]),
@@ -276,7 +321,8 @@ def select(
         config = python_config(configs.iloc[k].to_dict())
         Xc = expand(pd.DataFrame([config]), algorithm, ctx, features)
         explained = shap_values(model, Xc, features, background=X)
-        measured = measured_configs(frame, y, algorithm)
+        ranges = reference_ranges(algorithm, spaces[algorithm])
+        measured = measured_configs(frame, y, algorithm, ranges)
         j = {name: np.asarray(m.predict(pool(Xc, features))) for name, m in returns.items()}
         return Selection(
             scope=scope,
@@ -293,14 +339,14 @@ def select(
             shap={n: float(v) for n, v in zip(explained.features, explained.values.mean(axis=0), strict=True)},
             candidates=int(np.isfinite(score).sum()),
             trust_radius=radius[algorithm],
-            region=region(configs, order[: int(np.isfinite(score).sum())], spaces[algorithm], region_share, algorithm),
+            region=region(configs, order[: int(np.isfinite(score).sum())], spaces[algorithm], region_share, ranges),
             j_source=float(j["j_source"].mean()) if "j_source" in j else None,
             j_target=float(j["j_target"].mean()) if "j_target" in j else None,
             j_source_by_context=by_context(ctx, j["j_source"]) if "j_source" in j else {},
             j_target_by_context=by_context(ctx, j["j_target"]) if "j_target" in j else {},
             j_source_percentile=_percentile(frame, ctx, j.get("j_source")),
             source_floor=floor,
-            closest=closest_measured(measured, algorithm, config),
+            closest=closest_measured(measured, ranges, config),
         )
 
     def pick(scores: dict[str, np.ndarray]) -> tuple[str, int] | None:

@@ -30,10 +30,12 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 
 from shaprl_ray.errors import ShaprlError
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 SUMMARY_FILE = "summary.json"
 #: The analysis of S(theta) as the target, in this folder of an analysis folder (its own summary.json).
 SENSITIVITY_DIR = "sensitivity"
+#: The testbeds' paired rows (:mod:`~shaprl_ray.analysis.testbeds`), per pair of arms and paired row.
+TESTBEDS_FILE = "testbeds.parquet"
 
 
 def scope_file(scope: str) -> str:
@@ -345,6 +347,71 @@ class SensitivitySettings(Record):
     episodes: int
 
 
+class ArmRecord(Record):
+    """The rows of one task, testbed and direction: policies trained in one environment, evaluated
+    in another (:mod:`~shaprl_ray.analysis.testbeds`)."""
+
+    task: str
+    testbed: str
+    direction: str
+    source_env: str
+    source_env_digest: str
+    target_env: str
+    target_env_digest: str
+    change: str
+    """What the target changes over the source: ``environment`` (another id), ``parameters`` (the
+    same id, other kwargs or physics scales) or ``none``."""
+    n_rows: Count
+    n_configs: Count
+    mean: Number
+    """Mean target over configurations (each configuration's seed mean weighing the same)."""
+    ci_low: Number
+    ci_high: Number
+    """95% percentile bootstrap interval of ``mean`` over configurations."""
+
+
+class ArmPair(Record):
+    """Two arms of one task in different testbeds, paired by algorithm, configuration and seed."""
+
+    task: str
+    algorithm: str
+    """An algorithm, or ``all`` of them together."""
+    arm_a: str
+    arm_b: str
+    """``<testbed> <direction>`` of each arm."""
+    change_a: str
+    change_b: str
+    same_training: bool
+    """Every pair trained in the same environment (id and digest): the difference is the targets'."""
+    n_pairs: Count
+    n_configs: Count
+    mean_a: Number
+    mean_b: Number
+    """Each arm's mean target over the paired configurations."""
+    difference: Number
+    """Mean over configurations of the paired difference ``a - b`` (target units)."""
+    ci_low: Number
+    ci_high: Number
+    """95% cluster bootstrap interval of ``difference`` (configurations resampled, seeds together)."""
+    p_sign_flip: Number
+    """Two-sided sign-flip permutation p of ``difference`` over configurations."""
+    flips: Count
+    """Sign patterns the p comes from (exact: every one, ``2^n_configs``)."""
+    p_holm: Number = None
+    """``p_sign_flip`` Holm-adjusted across the section's pairs."""
+    j_source_difference: Number
+    """Mean paired difference of ``j_source``: near 0 where the pairs trained the same policy."""
+
+
+class SideBySideSection(Record):
+    """``summary.json``'s ``testbeds``: the testbeds of a pooled dataset side by side."""
+
+    target: str
+    arms: list[ArmRecord]
+    pairs: list[ArmPair]
+    n_boot: Count
+
+
 class SensitivitySection(Record):
     """S(theta) against the gap, and the surrogates of S(theta) itself."""
 
@@ -393,11 +460,15 @@ class TunabilityRecord(Record):
     algorithm: str
     context: str
     default_prediction: Number
-    """The surrogate at SB3's defaults (target units)."""
+    """The fold models at SB3's defaults, or the nearest point of the space (target units; see ``defaults``)."""
     incumbent: dict[str, float | int]
+    """The full-data surrogate's best configuration with everything tuned (where the ablation goes)."""
     incumbent_prediction: Number
+    """The cross-fitted incumbents' prediction: each fold model's pick scored by another fold model."""
     gain: Estimate
-    """What tuning everything buys (target units, positive = better)."""
+    """What tuning everything buys (target units, positive = better), cross-fitted: the mean over the
+    R x K fold models of the gain of one's pick scored by the next of its repeat, with their
+    jackknife interval; negative where the picks do not carry over."""
     single: dict[str, Estimate]
     """What tuning each hyperparameter alone buys."""
     pairs: list[PairGain]
@@ -488,7 +559,8 @@ class CrossContextRecord(Record):
 
 
 class ConformalRecord(Record):
-    """Split-conformal half-widths of a scope's predictions and their held-out coverage."""
+    """Split-conformal half-widths of a scope's predictions (their coverage: ``shaprl validate``'s
+    ``control_coverage``, on its random-control arms)."""
 
     scope: str
     level: float
@@ -497,10 +569,6 @@ class ConformalRecord(Record):
     """Per cell (``task/direction``), target units; null: too few configurations for the level."""
     configs: dict[str, int]
     pooled: Number
-    coverage: Number
-    coverage_by_cell: dict[str, Number]
-    n: int
-    mean_half_width: Number
 
 
 class TargetBestRecord(Record):
@@ -545,6 +613,56 @@ class PracticeSection(Record):
     conformal: list[ConformalRecord]
     targets: list[TargetComparisonRecord]
     settings: PracticeSettings
+
+
+class ClaimRecord(Record):
+    """One claim about the study's patterns, judged with its uncertainty
+    (:mod:`~shaprl_ray.analysis.claims`)."""
+
+    pattern: str
+    """Which group of claims it belongs to (the paper's pattern number)."""
+    claim: str
+    """The claim in words, as its source states it."""
+    kind: str
+    """``direction``, ``rank``, ``interaction_rank``, ``sensitivity``, ``agreement``, ``effect`` or ``selection``."""
+    statistic: str
+    """What ``estimate`` measures, oriented so that a positive value means the claim holds."""
+    estimate: Number
+    low: Number
+    high: Number
+    """Its 95% interval (percentile bootstrap over configurations, or the method's own)."""
+    method: str
+    """``bootstrap over configurations`` (``draws`` resamples, no refits), ``held-out t`` or
+    ``fold-model jackknife``."""
+    draws: Count = 0
+    exceed: Count = 0
+    """Resamples on the claim's wrong side (estimate <= 0): the bootstrap p is ``(1 + exceed) / (draws + 1)``."""
+    p: Number = None
+    """One-sided p that the claim's statistic is not positive (with ``requires``: the larger of the two p)."""
+    p_adjusted: Number = None
+    """Holm-adjusted across every claim of :class:`ClaimsSection`."""
+    detectable: Number = None
+    """The smallest positive value of the statistic the test would find with 80% power at the family's
+    first Holm threshold (``alpha / claims``), on the statistic's scale."""
+    verdict: str
+    """``holds`` (p_adjusted <= alpha), ``does not hold`` (the interval lies wholly at or below 0) or
+    ``not shown`` (neither: see ``detectable``)."""
+    rank_low: Number = None
+    rank_high: Number = None
+    """Rank claims: the 95% bootstrap interval of the claimed item's rank."""
+    parts: dict[str, Number] = Field(default_factory=dict)
+    """The numbers the statistic is made of (per scope, per group, per feature)."""
+    goal: str = ""
+    """Selection claims: the selections' goal (``best`` or ``worst``)."""
+
+
+class ClaimsSection(Record):
+    """Claims judged together: one Holm adjustment across all of them at ``alpha``."""
+
+    alpha: float
+    draws: Count
+    correction: str = "Holm across all claims"
+    claims: list[ClaimRecord] = Field(default_factory=list)
 
 
 class SurrogateSettings(Record):
@@ -672,6 +790,8 @@ class Summary(Record):
     selections: list[Selection]
     skipped: list[Skipped]
     sensitivity: SensitivitySection | None = None
+    testbeds: SideBySideSection | None = None
+    """The testbeds side by side (:mod:`~shaprl_ray.analysis.testbeds`); None where the rows come from one."""
     methods: dict[str, str] = Field(default_factory=dict)
     """One sentence per statistical method the numbers come from (SHAP values, intervals, nulls, ...)."""
     spaces: dict[str, dict[str, SpaceRange]] = Field(default_factory=dict)
@@ -684,6 +804,9 @@ class Summary(Record):
     learning: LearningSection | None = None
     """Learning curves and the importance at every budget (:mod:`~shaprl_ray.analysis.learning`);
     None where the rows have one budget."""
+    claims: ClaimsSection | None = None
+    """Claims about the patterns judged with their uncertainty (:func:`~shaprl_ray.analysis.claims.test_claims`);
+    None where none were tested."""
     timing: dict[str, float] = Field(default_factory=dict)
     """Wall times, seconds (the only part that differs between two runs of the same analysis)."""
 
@@ -805,6 +928,12 @@ class ValidationReport(Record):
     coverage on freshly trained configurations (to read against ``conformal_level``)."""
     conformal_n: int = 0
     """How many selection x context means that coverage counts."""
+    control_coverage: Number = None
+    """Share of the random controls' scored means (failed seeds at the context's worst) inside the
+    analysis's surrogate's prediction +- its conformal half-width: the coverage conformal promises,
+    on configurations drawn like the study's (the selections, chosen for their predictions, are not)."""
+    control_n: int = 0
+    """How many random control x context means that coverage counts."""
 
 
 M = TypeVar("M", bound=BaseModel)
@@ -826,8 +955,25 @@ def _without_figures(data: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in data.items() if k != "figures"} | {"schema_version": 3}
 
 
+#: The conformal records' fields of version 3 that re-split the calibration scores to count a coverage.
+HELD_OUT_COVERAGE = ("coverage", "coverage_by_cell", "n", "mean_half_width")
+
+
+def _without_held_out_coverage(data: dict[str, Any]) -> dict[str, Any]:
+    """Version 3 to 4: the conformal records lose their held-out coverage (exchangeable scores re-split
+    cover at the level by construction; ``shaprl validate`` measures it on its random controls)."""
+    practice = data.get("practice")
+    if isinstance(practice, dict) and isinstance(practice.get("conformal"), list):
+        conformal = [
+            {k: v for k, v in c.items() if k not in HELD_OUT_COVERAGE} if isinstance(c, dict) else c
+            for c in practice["conformal"]
+        ]
+        data = {**data, "practice": {**practice, "conformal": conformal}}
+    return data | {"schema_version": 4}
+
+
 #: A summary of an earlier version -> the same summary one version on (what was removed or renamed).
-UPGRADES: dict[int, Upgrade] = {2: _without_figures}
+UPGRADES: dict[int, Upgrade] = {2: _without_figures, 3: _without_held_out_coverage}
 
 
 def _read_model(

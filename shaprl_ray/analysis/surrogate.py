@@ -252,27 +252,42 @@ def compare(baseline: str, ours: np.ndarray, theirs: np.ndarray, test_share: flo
 
 
 def seed_variance(y: np.ndarray, groups: np.ndarray) -> dict[str, float]:
-    """How much of the target's variance lies between seeds of one configuration (one-way ANOVA).
+    """How much of the target's variance lies between seeds of one configuration.
 
-    With ``MS_within = SS_within / (N - C)`` and ``MS_total = SS_total / (N - 1)`` over N rows in C
-    configurations, ``seed_variance_fraction = MS_within / MS_total`` estimates the share of the
-    variance of one seed's target that is seed noise, and ``r2_ceiling = 1 - that`` the
-    intraclass correlation: the out-of-sample R^2 of the configurations' true means, the most any
-    model of the configuration can reach on held-out configurations. (``1 - SS_within /
-    SS_total`` would be the in-sample R^2 of the sample means, which have seen each seed's noise:
-    it overstates the ceiling, by about half the noise share with 3 seeds.) Both are NaN when no
-    configuration has two seeds.
+    With every configuration at the same seed count, one-way ANOVA: with ``MS_within = SS_within /
+    (N - C)`` and ``MS_total = SS_total / (N - 1)`` over N rows in C configurations,
+    ``seed_variance_fraction = MS_within / MS_total`` estimates the share of the variance of one
+    seed's target that is seed noise, and ``r2_ceiling = 1 - that`` the intraclass correlation: the
+    out-of-sample R^2 of the configurations' true means, the most any model of the configuration
+    can reach on held-out configurations. (``1 - SS_within / SS_total`` would be the in-sample R^2
+    of the sample means, which have seen each seed's noise: it overstates the ceiling, by about half
+    the noise share with 3 seeds.)
+
+    Where configurations lost seeds (failed trials), ANOVA weighs each configuration's noise by its
+    surviving seeds, so the configurations that lose most, often the noisy ones, barely count and the
+    ceiling reads high. Then each configuration with two seeds or more weighs the same: seed noise
+    ``w = mean of s_c^2``, between-configuration variance ``b = var(means) - mean(s_c^2 / n_c)``, and
+    the fraction ``w / (b + w)``. Both are NaN when no configuration has two seeds.
     """
     s = pd.Series(np.asarray(y, dtype=float))
     g = pd.Series(np.asarray(groups))
-    n, c = len(s), g.nunique()
-    total = float(((s - s.mean()) ** 2).sum())
-    within = float(((s - s.groupby(g).transform("mean")) ** 2).sum())
+    counts = g.value_counts()
+    n, c = len(s), len(counts)
     fraction = float("nan")
-    if n > c and total > 0:
-        fraction = (within / (n - c)) / (total / (n - 1))
+    if counts.nunique() == 1:
+        total = float(((s - s.mean()) ** 2).sum())
+        within = float(((s - s.groupby(g).transform("mean")) ** 2).sum())
+        if n > c and total > 0:
+            fraction = (within / (n - c)) / (total / (n - 1))
+    else:
+        per = s.groupby(g).agg(["mean", "var", "count"])
+        per = per[per["count"] >= 2]
+        if len(per) >= 2:
+            noise = float(per["var"].mean())
+            spread = float(per["mean"].var()) - float((per["var"] / per["count"]).mean()) + noise
+            fraction = noise / spread if spread > 0 else float("nan")
     return {
         "seed_variance_fraction": fraction,
         "r2_ceiling": 1.0 - fraction,
-        "seeds_per_config": float(g.value_counts().mean()),
+        "seeds_per_config": float(counts.mean()),
     }

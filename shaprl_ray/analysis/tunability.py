@@ -20,23 +20,24 @@ exact (the subset formula; a test checks it against the n! orderings). hypershap
 the same games but pins ``shapiq==1.4.1`` and brings ConfigSpace; 16 coalitions do not need them.
 ``v(S)`` is a random search with common random numbers (one draw of the space, blended with the
 default per coalition), made monotone in ``S`` (a coalition may always leave a member at its
-default), so ``v(S) >= 0``. A maximum over candidates is optimistic for a noisy surrogate; the
-pipeline's intervals over fold models show how far it moves.
+default), so ``v(S) >= 0``. A maximum over candidates is optimistic for a noisy surrogate (the
+winner's curse), so the practitioner's stage cross-fits the games: each fold model picks, another
+scores (``tunability(..., score=)``), and a cross-fitted gain may be negative.
 
-**Defaults outside the space** (:func:`defaults_of`): a numeric SB3 default outside the space is
-*projected* to its nearest value there (A2C's ``gae_lambda`` 1.0 -> 0.99 on Table 1: the surrogate
-has seen nothing beyond 0.99, so this is the closest it can speak to); a default that is no number
-(SAC's ``ent_coef="auto"``, learned while training) is *averaged*: the default coalition holds the
-mean of ``f`` over the hyperparameter's range (:data:`AVERAGED_POINTS` quantile midpoints), i.e.
-"an ``ent_coef`` one knows nothing about", and tuning it is choosing one value.
+**Defaults outside the space** (:func:`defaults_of`): a default the space does not hold is
+replaced by the *nearest point of the space* and labelled so (A2C's ``gae_lambda`` 1.0 -> 0.99 on
+Table 1: the surrogate has seen nothing beyond 0.99, so this is the closest it can speak to). A
+default that is no number (SAC's ``ent_coef="auto"``, learned while training) starts from its
+initial value (1.0 for ``"auto"``, ``x`` for ``"auto_x"``), and that is projected the same way:
+the games never start from an average over a range, which would be no configuration SB3 trains.
 """
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -44,12 +45,10 @@ import pandas as pd
 from shaprl_ray.analysis.selection import draw
 from shaprl_ray.analysis.surface import ALL_CONTEXTS, Predict, by_context, context_names, orientation, quantile_grid
 from shaprl_ray.common import seeded_rng
-from shaprl_ray.vocab import SB3_DEFAULTS, Range, python_config
+from shaprl_ray.vocab import TABLE1, Range, library_defaults, python_config
 
-#: How a default enters the games: SB3's own value, its projection into the space, or the space's average.
-TREATMENTS = ("sb3", "projected", "averaged")
-#: Grid points over the range of a default that is no number (see the module docstring).
-AVERAGED_POINTS = 8
+#: How a default enters the games: SB3's own value, or the nearest point of the space to it.
+TREATMENTS = ("sb3", "nearest")
 
 
 @dataclass(frozen=True)
@@ -60,55 +59,61 @@ class Default:
     sb3: float | int | str
     """SB3's constructor default."""
     values: tuple[float, ...]
-    """The value used, or the values averaged over (``treatment == "averaged"``)."""
+    """The value used (one)."""
     treatment: str
     """One of :data:`TREATMENTS`."""
     note: str = ""
     """Why, where the value is not SB3's own."""
 
 
+def _initial(value: str) -> float:
+    """The value a learned coefficient starts from: ``"auto"`` 1.0, ``"auto_0.1"`` 0.1 (SB3's SAC)."""
+    return float(value.split("_", 1)[1]) if "_" in value else 1.0
+
+
 def defaults_of(
     algorithm: str,
     space: Mapping[str, Range],
-    sb3: Mapping[str, Mapping[str, float | int | str]] = SB3_DEFAULTS,
-    points: int = AVERAGED_POINTS,
+    sb3: Mapping[str, Any] | None = None,
 ) -> dict[str, Default]:
-    """SB3's defaults of ``algorithm``'s hyperparameters in ``space``, projected or averaged where
-    they lie outside it (see the module docstring)."""
+    """The constructor's defaults of ``algorithm``'s hyperparameters in ``space``, each outside it
+    replaced by the space's nearest point (see the module docstring); the note names Table 1 where
+    ``space`` is it.
+
+    :param sb3: hyperparameter -> the constructor's default (None:
+        :func:`~shaprl_ray.vocab.library_defaults`, which reads the class of an algorithm beyond
+        Table 1)
+    """
+    sb3 = library_defaults(algorithm) if sb3 is None else sb3
+    where = "Table 1" if dict(space) == dict(TABLE1.get(algorithm, {})) else "the study's space"
     out = {}
     for name, r in space.items():
-        value = sb3[algorithm][name]
-        if isinstance(value, str):
-            grid = tuple(float(v) for v in quantile_grid(r, points))
-            note = f"SB3's {value!r} is learned while training, no fixed value; averaged over {r.describe(3)}"
-            out[name] = Default(name, value, grid, "averaged", note)
-        elif r.contains(float(value)):
-            out[name] = Default(name, value, (float(value),), "sb3")
+        value = sb3[name]
+        numeric = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if isinstance(value, str) and value.startswith("auto"):
+            start = _initial(value)
+        elif numeric:
+            start = float(value)
+        else:  # no number, nor learned from one (None, a schedule): the space's middle point
+            grid = quantile_grid(r, 1)
+            start = float(grid[len(grid) // 2])
+        if numeric and r.contains(start):
+            out[name] = Default(name, value, (start,), "sb3")
+            continue
+        near = min(r.values, key=lambda v: abs(v - start)) if r.kind == "choice" else min(max(start, r.low), r.high)
+        if isinstance(value, str) and value.startswith("auto"):
+            what = f"SB3's {value!r} is learned while training, from {start:g}"
+        elif numeric:
+            what = f"SB3's {value:g} lies outside {r.describe(3)}"
         else:
-            if r.kind == "choice":
-                near = min(r.values, key=lambda v: abs(v - float(value)))
-            else:
-                near = min(max(float(value), r.low), r.high)
-            note = f"SB3's {value:g} lies outside {r.describe(3)}; projected to {near:.3g}"
-            out[name] = Default(name, value, (float(near),), "projected", note)
+            what = f"SB3's {value!r} is no number"
+        out[name] = Default(name, value, (float(near),), "nearest", f"{what}; nearest point of {where}: {near:.3g}")
     return out
 
 
-def baseline_frame(defaults: Mapping[str, Default]) -> pd.DataFrame:
-    """Every combination of the defaults' values (one row unless a default is averaged)."""
-    names = list(defaults)
-    rows = list(itertools.product(*(defaults[n].values for n in names)))
-    return pd.DataFrame(rows, columns=names)
-
-
-def _one_row() -> pd.DataFrame:
-    # The neutral element of a cross join: one row, no column.
-    return pd.DataFrame(index=[0])
-
-
-def _combinations(base: pd.DataFrame, names: list[str]) -> pd.DataFrame:
-    """The distinct combinations of ``names``' defaults in ``base`` (one row, no column, for none)."""
-    return base[names].drop_duplicates().reset_index(drop=True) if names else _one_row()
+def start_point(defaults: Mapping[str, Default]) -> dict[str, float]:
+    """The configuration every game starts from: each default's one value."""
+    return {name: d.values[0] for name, d in defaults.items()}
 
 
 @dataclass(frozen=True)
@@ -174,71 +179,76 @@ def tunability(
     lower_is_better: bool,
     n_candidates: int = 1000,
     seed: int = 0,
+    score: Predict | None = None,
 ) -> list[Tunability]:
     """The tunability game of ``algorithm`` in every context of ``contexts``, then over their mean.
 
-    :param predict: the surrogate (:data:`~shaprl_ray.analysis.surface.Predict`).
+    :param predict: the surrogate that picks each coalition's best candidate
+        (:data:`~shaprl_ray.analysis.surface.Predict`).
     :param space: the hyperparameters and their ranges (Table 1 or the effective space).
     :param defaults: where the games start (:func:`defaults_of`).
     :param contexts: the (task, direction) pairs to predict in.
     :param lower_is_better: the target's orientation.
     :param n_candidates: random-search candidates per coalition (the same draws for every coalition).
     :param seed: seed of the draws.
+    :param score: the surrogate that scores the picks (default: ``predict``). Another fold model
+        cross-fits the game: the best of ``n_candidates`` under one model's noise is an optimistic
+        gain under that model (the winner's curse), not under an independent one. The coalition a
+        value comes from is still chosen by ``predict``, so a cross-fitted game may lose: v(S) < 0.
     :return: one :class:`Tunability` per context, then the mean over them (``context="all"``).
     """
     players = tuple(space)
     n = len(players)
     sign = orientation(lower_is_better)
     sample = draw(space, n_candidates, seeded_rng(seed, "tunability", algorithm))
-    base = baseline_frame({p: defaults[p] for p in players})
+    point = start_point({p: defaults[p] for p in players})
     names = [*context_names(contexts), ALL_CONTEXTS]
+    scorer = predict if score is None else score
 
-    def predictions(free: list[str], rows: pd.DataFrame) -> np.ndarray:
-        # (candidates, baseline rows, contexts + mean): the free hyperparameters from ``rows``, the rest
-        # at each combination of their defaults.
-        left = rows[free].reset_index(drop=True) if free else _one_row()
-        fixed = _combinations(base, [p for p in players if p not in free])
-        pred = by_context(predict, left.merge(fixed, how="cross")[list(players)], algorithm, contexts)
-        pred = pred.reshape(len(left), len(fixed), len(contexts))
-        return np.concatenate([pred, pred.mean(axis=2, keepdims=True)], axis=2)
+    def predictions(f: Predict, free: list[str], rows: pd.DataFrame) -> np.ndarray:
+        # (rows, contexts + mean): the free hyperparameters from ``rows``, the rest at the defaults.
+        frame = rows[free].reset_index(drop=True).assign(**{p: point[p] for p in players if p not in free})
+        pred = by_context(f, frame[list(players)], algorithm, contexts)
+        return np.concatenate([pred, pred.mean(axis=1, keepdims=True)], axis=1)
 
-    default = predictions([], sample).mean(axis=1)[0]  # (contexts + mean,)
-    values = np.zeros((1 << n, len(names)))
-    source = np.zeros((1 << n, len(names)), int)  # the coalition whose candidate holds the value
-    pick: dict[int, tuple[np.ndarray, np.ndarray, pd.DataFrame]] = {}
+    start = sample.iloc[:1]
+    default, default_scored = predictions(predict, [], start)[0], predictions(scorer, [], start)[0]
+    picked = np.zeros((1 << n, len(names)))
+    scored = np.zeros((1 << n, len(names)))
+    chosen = np.zeros((1 << n, len(names)), int)
     for mask in range(1, 1 << n):
         free = [p for i, p in enumerate(players) if mask >> i & 1]
-        gain = sign * (default - predictions(free, sample))  # (candidates, baseline rows, contexts + mean)
-        mean_gain = gain.mean(axis=1)
-        best = mean_gain.argmax(axis=0)
-        values[mask] = mean_gain[best, np.arange(len(names))]
-        # A default left averaged is completed by its best grid value when this candidate wins.
-        fixed = _combinations(base, [p for p in players if p not in free])
-        pick[mask] = (best, gain[best, :, np.arange(len(names))].argmax(axis=1), fixed)
-        source[mask] = mask
+        gain = sign * (default - predictions(predict, free, sample))  # (candidates, contexts + mean)
+        chosen[mask] = gain.argmax(axis=0)
+        picked[mask] = gain[chosen[mask], np.arange(len(names))]
+        if score is None:
+            scored[mask] = picked[mask]
+        else:  # each context's pick, scored in its own context
+            scored[mask] = sign * (default_scored - np.diag(predictions(scorer, free, sample.iloc[chosen[mask]])))
+    source = np.tile(np.arange(1 << n)[:, None], (1, len(names)))  # the coalition whose pick holds the value
     for mask in sorted(range(1, 1 << n), key=int.bit_count):  # monotone: a member may stay at its default
         for i in range(n):
             sub = mask & ~(1 << i)
             if mask >> i & 1 and sub:
-                better = values[sub] > values[mask]
-                values[mask] = np.where(better, values[sub], values[mask])
+                better = picked[sub] > picked[mask]
+                picked[mask] = np.where(better, picked[sub], picked[mask])
                 source[mask] = np.where(better, source[sub], source[mask])
+    columns = np.arange(len(names))
+    values = scored[source, columns]  # (coalitions, contexts + mean)
+    values[0] = 0.0
     full = (1 << n) - 1
     out = []
     for k, name in enumerate(names):
         m = int(source[full, k])
-        best, completion, fixed = pick[m]
-        config = {p: sample[p].iloc[best[k]] for i, p in enumerate(players) if m >> i & 1}
-        config |= fixed.iloc[completion[k]].to_dict()
-        config = python_config({p: config[p] for p in players})
+        config = {p: sample[p].iloc[chosen[m, k]] if m >> i & 1 else point[p] for i, p in enumerate(players)}
         game = Game(players, tuple(float(v) for v in values[:, k]))
         out.append(
             Tunability(
                 algorithm=algorithm,
                 context=name,
-                default_prediction=float(default[k]),
-                incumbent=config,
-                incumbent_prediction=float(default[k] - sign * game.values[-1]),
+                default_prediction=float(default_scored[k]),
+                incumbent=python_config(config),
+                incumbent_prediction=float(default_scored[k] - sign * game.values[-1]),
                 game=game,
                 candidates=n_candidates,
             )
@@ -282,15 +292,11 @@ def ablation(
     """
     players = tuple(incumbent)
     n = len(players)
-    base = baseline_frame({p: defaults[p] for p in players})
-    rows, owner = [], []
-    for mask in range(1 << n):
-        fixed = _combinations(base, [p for i, p in enumerate(players) if not mask >> i & 1])
-        block = fixed.assign(**{p: incumbent[p] for i, p in enumerate(players) if mask >> i & 1})
-        rows.append(block[list(players)])
-        owner += [mask] * len(block)
-    pred = by_context(predict, pd.concat(rows, ignore_index=True), algorithm, contexts).mean(axis=1)
-    per_mask = pd.Series(pred).groupby(np.asarray(owner)).mean().to_numpy()
+    point = start_point({p: defaults[p] for p in players})
+    rows = pd.DataFrame(
+        [{p: incumbent[p] if mask >> i & 1 else point[p] for i, p in enumerate(players)} for mask in range(1 << n)]
+    )
+    per_mask = by_context(predict, rows[list(players)], algorithm, contexts).mean(axis=1)
     values = orientation(lower_is_better) * (per_mask[0] - per_mask)
     game = Game(players, tuple(float(v) for v in values))
     path, mask = [], 0

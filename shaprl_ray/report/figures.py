@@ -15,7 +15,7 @@ from __future__ import annotations
 import base64
 import io
 import itertools
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import partial
@@ -28,14 +28,16 @@ import pandas as pd
 from cycler import cycler
 
 from shaprl_ray.analysis.summary import (
+    TESTBEDS_FILE,
     ContextCorrelation,
     Selection,
+    SideBySideSection,
     Summary,
     SurrogateScore,
     scope_file,
 )
 from shaprl_ray.report.findings import fmt, hp_value, unit
-from shaprl_ray.vocab import ALGORITHMS, HYPERPARAMETERS
+from shaprl_ray.vocab import ALGORITHMS, HYPERPARAMETERS, ordered_algorithms
 
 # Fixed metadata keeps the SVG and PNG bytes free of dates and versions.
 _SVG_META = {"Date": None, "Creator": None}
@@ -44,6 +46,16 @@ _PNG_META = {"Software": None}
 #: direction, and a feature that beats its null, always in the same colour.
 PALETTE = ["#0072B2", "#E69F00", "#009E73", "#CC79A7", "#D55E00", "#56B4E9", "#F0E442", "#000000"]
 ALGORITHM_COLOURS = dict(zip(ALGORITHMS, PALETTE, strict=False))
+
+
+def algorithm_colours(algorithms: Iterable[str]) -> dict[str, str]:
+    """Each algorithm's colour: the paper's four always their own, a study's own algorithms the
+    palette's next colours in :func:`~shaprl_ray.vocab.ordered_algorithms`'s order."""
+    ordered = ordered_algorithms(algorithms)
+    spare = iter(PALETTE[len(ALGORITHMS) :] * len(ordered))
+    return {a: ALGORITHM_COLOURS[a] if a in ALGORITHM_COLOURS else next(spare) for a in ordered}
+
+
 DIRECTION_COLOURS = {"mj2pb": PALETTE[0], "pb2mj": PALETTE[4]}
 SIGNIFICANT, NOT_SIGNIFICANT, NULL_MARK = PALETTE[0], "#c8c8c8", PALETTE[4]
 
@@ -347,8 +359,8 @@ def fig_sensitivity(pairs: pd.DataFrame, by_context: list[ContextCorrelation]) -
             x="sensitivity",
             y="gap",
             hue="algorithm",
-            hue_order=[a for a in ALGORITHMS if a in set(pairs["algorithm"])],
-            palette=ALGORITHM_COLOURS,
+            hue_order=ordered_algorithms(pairs["algorithm"]),
+            palette=algorithm_colours(pairs["algorithm"]),
             ax=ax,
             s=18,
             legend=ax is axes[0, 0],
@@ -362,42 +374,58 @@ def fig_sensitivity(pairs: pd.DataFrame, by_context: list[ContextCorrelation]) -
     return fig
 
 
-def fig_testbeds(frame: pd.DataFrame, label: str) -> Any:
-    """Per task x direction, each configuration measured in both testbeds: its seed-mean target in
-    the paper's testbed (x) against the twin's (y), from the pooled surrogate's rows."""
+def fig_testbeds(paired: pd.DataFrame, section: SideBySideSection) -> Any:
+    """Per pair of arms (:mod:`~shaprl_ray.analysis.testbeds`), each configuration's seed-mean target
+    in one arm against the other's, coloured by algorithm; the title gives the paired difference."""
     import matplotlib.pyplot as plt
 
-    hps = [c for c in frame.columns if c.startswith("x:") and c[2:] in HYPERPARAMETERS]
-    key = ["algorithm", "task", "direction", *hps]
-    means = (
-        frame.assign(**{h: frame[h].round(12) for h in hps})  # one configuration, one key
-        .groupby([*key, "x:testbed"], dropna=False)["target"]
-        .mean()
-        .unstack("x:testbed")
-        .dropna(subset=["pybullet-gym", "twin"])
-        .reset_index()
-    )
-    contexts = sorted(set(zip(frame["task"], frame["direction"], strict=True)))
-    cols = min(len(contexts), 4)
-    rows = int(np.ceil(len(contexts) / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(3.3 * cols, 3.2 * rows), squeeze=False)
-    for ax in axes.ravel()[len(contexts) :]:
+    pairs = [p for p in section.pairs if p.algorithm == "all"]
+    cols = min(len(pairs), 3)
+    rows = int(np.ceil(len(pairs) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.4 * rows), squeeze=False)
+    for ax in axes.ravel()[len(pairs) :]:
         ax.axis("off")
-    for ax, (task, direction) in zip(axes.ravel(), contexts, strict=False):
-        g = means[(means["task"] == task) & (means["direction"] == direction)]
-        for algorithm in [a for a in ALGORITHMS if a in set(g["algorithm"])]:
-            a = g[g["algorithm"] == algorithm]
-            ax.scatter(a["pybullet-gym"], a["twin"], s=22, label=algorithm, color=ALGORITHM_COLOURS[algorithm])
-        values = pd.concat([g["pybullet-gym"], g["twin"], pd.Series([0.0])])
+    for ax, pair in zip(axes.ravel(), pairs, strict=False):
+        g = paired[(paired["task"] == pair.task) & (paired["arm_a"] == pair.arm_a) & (paired["arm_b"] == pair.arm_b)]
+        means = g.groupby(["algorithm", "config_id_a"])[["value_a", "value_b"]].mean().reset_index()
+        for algorithm, colour in algorithm_colours(means["algorithm"]).items():
+            a = means[means["algorithm"] == algorithm]
+            ax.scatter(a["value_b"], a["value_a"], s=22, label=algorithm, color=colour)
+        values = pd.concat([means["value_a"], means["value_b"], pd.Series([0.0])])
         lo, hi = float(values.min()), float(values.max())
         ax.plot([lo, hi], [lo, hi], color="grey", lw=0.8, ls="--")
         ax.axhline(0, color="grey", lw=0.6)
         ax.axvline(0, color="grey", lw=0.6)
-        ax.set_title(f"{task} {direction} ({len(g)} configurations)", fontsize=9)
-        ax.set_xlabel(f"{label}, paper's testbed")
-        ax.set_ylabel(f"{label}, twin")
-        if len(g) and ax is axes[0, 0]:
+        ax.set_title(
+            f"{pair.task}: {section.target} {pair.arm_a} - {pair.arm_b}\n= {fmt(pair.difference)} "
+            f"[{fmt(pair.ci_low)}, {fmt(pair.ci_high)}], p = {fmt(pair.p_sign_flip)}",
+            fontsize=8,
+        )
+        ax.set_xlabel(f"{section.target}, {pair.arm_b} ({pair.change_b})", fontsize=8)
+        ax.set_ylabel(f"{section.target}, {pair.arm_a} ({pair.change_a})", fontsize=8)
+        if ax is axes[0, 0]:
             ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def fig_testbed_arms(section: SideBySideSection) -> Any:
+    """Per task, each arm's mean target with its 95% bootstrap interval, one line per arm, labelled
+    with what its target changes (another environment, or other parameters of the same one)."""
+    import matplotlib.pyplot as plt
+
+    arms = sorted(section.arms, key=lambda a: (a.task, a.testbed, a.direction))
+    fig, ax = plt.subplots(figsize=(6.4, 0.45 * len(arms) + 1.2))
+    ys = np.arange(len(arms))[::-1]
+    for y, arm in zip(ys, arms, strict=True):
+        colour = PALETTE[0] if arm.change == "environment" else PALETTE[4]
+        mean = arm.mean if arm.mean is not None else np.nan
+        low = arm.ci_low if arm.ci_low is not None else mean
+        high = arm.ci_high if arm.ci_high is not None else mean
+        ax.errorbar(mean, y, xerr=[[mean - low], [high - mean]], fmt="o", color=colour)
+    ax.set_yticks(ys, [f"{a.task} {a.testbed} {a.direction} ({a.change})" for a in arms], fontsize=8)
+    ax.axvline(0, color="grey", lw=0.6)
+    ax.set_xlabel(f"mean {section.target} over configurations")
     fig.tight_layout()
     return fig
 
@@ -420,7 +448,7 @@ def _draw(summary: Summary, out: Path) -> _Figures:
         "context mean, a RandomForest on the same features and the paper's own surrogate; the black dash is the "
         "seed ceiling (intraclass correlation).",
     )
-    rank_scopes = [s for s in ["pooled", *ALGORITHMS] if s in summary.rankings]
+    rank_scopes = [s for s in ["pooled", *summary.study.algorithms] if s in summary.rankings]
     if rank_scopes:
         figs.make(
             "rankings",
@@ -431,7 +459,7 @@ def _draw(summary: Summary, out: Path) -> _Figures:
             "held-out configurations (held-out permutation importance, Holm). 'algorithm' is the algorithm's "
             "own effect; a hyperparameter is explained against its own algorithm's rows.",
         )
-    algorithms = [a for a in ALGORITHMS if summary.surrogate(a) is not None]
+    algorithms = [a for a in summary.study.algorithms if summary.surrogate(a) is not None]
     frames = {a: f for a in algorithms if (f := _load_shap(out, a)) is not None}
     if frames:
         lo = min(float(np.min(f.filter(like="shap:").to_numpy())) for f in frames.values())
@@ -487,17 +515,26 @@ def _draw(summary: Summary, out: Path) -> _Figures:
             "prediction.",
             s.scope,
         )
-    pooled = _load_shap(out, "pooled") if summary.surrogate("pooled") else None
-    if pooled is not None and "x:testbed" in pooled and pooled["x:testbed"].nunique() > 1:
+    if summary.testbeds is not None and summary.testbeds.arms:
+        section = summary.testbeds
+        figs.make(
+            "testbed_arms",
+            lambda: fig_testbed_arms(section),
+            f"mean {target.name} of each testbed and direction with 95% intervals",
+            "Dots: each task x testbed x direction's mean over its configurations (each configuration's seed mean "
+            "weighing the same); whiskers: 95% percentile bootstrap interval over configurations. Blue: the target "
+            "is another environment (an engine or a port); orange: the same environment with other parameters.",
+        )
+    if summary.testbeds is not None and summary.testbeds.pairs and (out / TESTBEDS_FILE).exists():
+        paired, section = pd.read_parquet(out / TESTBEDS_FILE), summary.testbeds
         figs.make(
             "testbeds",
-            lambda: fig_testbeds(pooled, target.name),
-            "scatter of each configuration's target in the paper's testbed against the twin's",
-            "Each dot is one configuration measured in both testbeds (its seed mean in each; configurations "
-            "measured in one testbed only are left out). On the dashed diagonal the testbed changes nothing; a "
-            "dot near the horizontal axis far from the vertical one is a gap of the paper's testbed that the "
-            "twin, which holds the task fixed, does not have: its task port, not the engine.",
-            "pooled",
+            lambda: fig_testbeds(paired, section),
+            f"scatter of each configuration's {target.name} in one testbed against another's",
+            "Each dot is one configuration measured in both arms with the same seeds (its seed mean in each; "
+            "configurations measured in one only are left out). On the dashed diagonal the two targets change the "
+            "same; the title gives the paired difference over configurations with its 95% cluster bootstrap "
+            "interval and sign-flip p.",
         )
     if summary.sensitivity is not None and (out / "sensitivity.parquet").exists():
         pairs = pd.read_parquet(out / "sensitivity.parquet")

@@ -35,7 +35,7 @@ from shaprl_ray.analysis.summary import (
     SurrogateScore,
     ValidationReport,
 )
-from shaprl_ray.vocab import ALGORITHMS, INTEGER_HYPERPARAMETERS
+from shaprl_ray.vocab import INTEGER_HYPERPARAMETERS
 
 TrustLabel = Literal["trusted", "weak", "not trusted"]
 #: Below this share of the seed ceiling a surrogate that passes its tests is only ``weak``.
@@ -393,14 +393,15 @@ def findings(summary: Summary, validation: ValidationReport | None = None) -> li
     surrogate's (each algorithm's without it); the recommended region of each algorithm (its own
     scope's best selection); what could not be trusted.
     """
-    scopes = [s for s in ["pooled", *ALGORITHMS] if s in summary.rankings]
-    gain_scopes = ["pooled"] if summary.surrogate("pooled") else [a for a in ALGORITHMS if summary.surrogate(a)]
+    algorithms = summary.study.algorithms
+    scopes = [s for s in ["pooled", *algorithms] if s in summary.rankings]
+    gain_scopes = ["pooled"] if summary.surrogate("pooled") else [a for a in algorithms if summary.surrogate(a)]
     return [
         *(what_matters(summary, s) for s in scopes),
         *(hp_gain(summary, s) for s in gain_scopes),
         *(
             recommendation(summary, sel, validation)
-            for sel in _selections(summary, ALGORITHMS, validated=validation is not None)
+            for sel in _selections(summary, algorithms, validated=validation is not None)
         ),
         *untrusted(summary),
     ]

@@ -193,24 +193,23 @@ def fig_loto(section: PracticeSection) -> Any:
     return _layout(fig, "Ranking a task it never saw", "held-out context", "Spearman's rho", barmode="group")
 
 
-def fig_coverage(section: PracticeSection) -> Any:
-    """Held-out coverage of the conformal intervals per cell, against the level."""
+def fig_half_width(section: PracticeSection) -> Any:
+    """The conformal intervals' half-width per cell (their coverage is ``shaprl validate``'s to measure)."""
     import plotly.graph_objects as go
 
     fig = go.Figure()
     for c in section.conformal:
-        cells = list(c.coverage_by_cell)
+        cells = list(c.half_width)
         fig.add_bar(
             x=cells,
-            y=[c.coverage_by_cell[k] for k in cells],
+            y=[c.half_width[k] for k in cells],
             name=f"{c.scope} {c.unit}",
             meta={"algorithm": c.scope, "unit": c.unit},
-            hovertext=[f"half-width {c.half_width.get(k) or float('inf'):.3g}" for k in cells],
-            hovertemplate="%{x}: coverage %{y:.2f}, %{hovertext}<extra></extra>",
+            hovertext=[f"{c.configs.get(k, 0)} configurations" for k in cells],
+            hovertemplate="%{x}: half-width %{y:.3g} (%{hovertext})<extra></extra>",
         )
     level = section.conformal[0].level if section.conformal else 0.9
-    fig.add_hline(y=level, line_dash="dash", annotation_text=f"level {level:.0%}")
-    return _layout(fig, "Coverage on held-out configurations", "cell", "share covered", yaxis_range=[0, 1.05])
+    return _layout(fig, f"How far off: {level:.0%} conformal half-widths", "cell", "half-width (target units)")
 
 
 def fig_targets(section: PracticeSection) -> Any:
@@ -240,7 +239,7 @@ FIGURES = {
     "importance": fig_importance,
     "loto": fig_loto,
     "transfer": fig_transfer,
-    "coverage": fig_coverage,
+    "half_width": fig_half_width,
     "targets": fig_targets,
 }
 

@@ -10,8 +10,8 @@ import numpy as np
 import pandas as pd
 
 from shaprl_ray.analysis.summary import LearningSection, Summary
-from shaprl_ray.report.figures import ALGORITHM_COLOURS, PALETTE, Figure, _Figures, _matplotlib
-from shaprl_ray.vocab import ALGORITHMS, applicable
+from shaprl_ray.report.figures import PALETTE, Figure, _Figures, _matplotlib, algorithm_colours
+from shaprl_ray.vocab import HYPERPARAMETERS, ordered_algorithms
 
 #: The curves' panels, left to right: what each row of the figure shows.
 QUANTITY_LABELS = {"j_source": "J_source (source engine)", "j_target": "J_target (target engine)", "gap": "gap"}
@@ -36,14 +36,13 @@ def fig_learning_curves(learning: LearningSection) -> Any:
     for i, context in enumerate(contexts):
         for j, q in enumerate(quantities):
             ax = axes[i][j]
-            for algorithm in [a for a in ALGORITHMS if a in set(frame["algorithm"])]:
+            for algorithm, colour in algorithm_colours(frame["algorithm"]).items():
                 part = frame[
                     (frame["context"] == context) & (frame["quantity"] == q) & (frame["algorithm"] == algorithm)
                 ]
                 if part.empty:
                     continue
                 part = part.sort_values("budget")
-                colour = ALGORITHM_COLOURS[algorithm]
                 ax.plot(part["budget"], part["median"], marker="o", color=colour, label=algorithm)
                 ax.fill_between(part["budget"], part["q25"], part["q75"], color=colour, alpha=0.2, linewidth=0)
             if q == "gap":
@@ -61,11 +60,12 @@ def fig_importance_by_budget(learning: LearningSection) -> Any:
     filled markers are significant on held-out configurations (Holm), hollow ones are not."""
     import matplotlib.pyplot as plt
 
-    algorithms = [a for a in ALGORITHMS if any(r.scope == a for r in learning.rankings)]
+    algorithms = ordered_algorithms({r.scope for r in learning.rankings})
     fig, axes = plt.subplots(1, len(algorithms), figsize=(4.2 * len(algorithms), 3.2), squeeze=False)
     for ax, algorithm in zip(axes[0], algorithms, strict=True):
         rows = sorted((r for r in learning.rankings if r.scope == algorithm), key=lambda r: r.budget)
-        for k, h in enumerate(applicable(algorithm)):
+        ranked = {e.feature for r in rows for e in r.ranking}  # the algorithm's own hyperparameters and context
+        for k, h in enumerate(h for h in HYPERPARAMETERS if h in ranked):
             points = [(r.budget, e) for r in rows for e in r.ranking if e.feature == h]
             if not points:
                 continue

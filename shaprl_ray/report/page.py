@@ -38,8 +38,8 @@ from shaprl_ray.report.figures import Figure, draw
 from shaprl_ray.report.findings import QUESTIONS, findings, fmt, g, hp_value, interval, permutation_p, trust, unit
 from shaprl_ray.report.interactive import FILTER_SCRIPT, figure_divs, plotly_script
 from shaprl_ray.report.learning import draw_learning
-from shaprl_ray.report.markdown import PRACTICE_MARKDOWN, readme_tables, worth_tuning
-from shaprl_ray.vocab import ALGORITHMS, HYPERPARAMETERS
+from shaprl_ray.report.markdown import PRACTICE_MARKDOWN, at_defaults, coverage_words, readme_tables, worth_tuning
+from shaprl_ray.vocab import HYPERPARAMETERS, ordered_algorithms
 
 REPORT_FILE = "report.html"
 SENSITIVITY_REPORT = f"{SENSITIVITY_DIR}/{REPORT_FILE}"
@@ -170,10 +170,17 @@ def _transfer_rows(section: PracticeSection) -> dict[str, dict[str, float | None
     return rows
 
 
-def render_section(section: PracticeSection, target_label: str, include_plotly: bool = True) -> str:
+def render_section(
+    section: PracticeSection,
+    target_label: str,
+    include_plotly: bool = True,
+    validation: ValidationReport | None = None,
+) -> str:
     """The practitioner's sections as one HTML fragment, figures and filter script included.
 
     :param include_plotly: inline Plotly's bundle (once per page: pass False if the page has it).
+    :param validation: ``shaprl validate``'s report beside the analysis, for its measured SB3 defaults
+        and the intervals' coverage on its random controls.
     """
     contexts = list(dict.fromkeys(t.context for t in section.tunability))
     return (
@@ -187,24 +194,31 @@ def render_section(section: PracticeSection, target_label: str, include_plotly: 
             contexts=[ALL_CONTEXTS, *(c for c in contexts if c != ALL_CONTEXTS)],
             units=list(dict.fromkeys(c.unit for c in section.conformal)),
             worth_tuning=worth_tuning(section),
+            at_defaults=at_defaults(section, validation),
             transfer=_transfer_rows(section),
             plotly=plotly_script() if include_plotly else "",
             filter_script=FILTER_SCRIPT,
             all_contexts=ALL_CONTEXTS,
+            coverage=coverage_words(validation),
         )
     )
 
 
-def render_practice(summary: Summary, out: str | os.PathLike) -> str:
+def render_practice(summary: Summary, out: str | os.PathLike, validation: ValidationReport | None = None) -> str:
     """The practitioner's sections of ``summary`` as one HTML fragment (Plotly's bundle inlined once),
     for the report's page; ``""`` where the stage did not run. Writes their headline tables as
     Markdown to ``<out>/practice.md`` beside it.
+
+    :param validation: ``shaprl validate``'s report on this analysis (ignored where it measured another target).
     """
     if summary.practice is None:
         return ""
+    if validation is not None and validation.target != summary.target.name:
+        validation = None
     Path(out).mkdir(parents=True, exist_ok=True)
-    (Path(out) / PRACTICE_MARKDOWN).write_text("\n".join(readme_tables(summary.practice, summary.target.label)) + "\n")
-    return render_section(summary.practice, summary.target.label)
+    tables = readme_tables(summary.practice, summary.target.label, validation)
+    (Path(out) / PRACTICE_MARKDOWN).write_text("\n".join(tables) + "\n")
+    return render_section(summary.practice, summary.target.label, validation=validation)
 
 
 # --- the page ---------------------------------------------------------------------------------------
@@ -220,7 +234,7 @@ def sections(
         ("task-direction", "Pattern 3: task and direction dependence"),
         ("selection", "Pattern 4: best and worst configuration"),
     ]
-    if "testbeds" in figures:
+    if summary.testbeds is not None:
         out.append(("testbeds", "Testbeds side by side"))
     if "learning_curves" in figures:
         out.append(("learning", "Over training"))
@@ -237,7 +251,7 @@ def failure_table(summary: Summary) -> tuple[list[str], list[tuple[str, list[str
     and, per algorithm, ``failed of trials`` per bin."""
     bins = sorted({(f.learning_rate_low, f.learning_rate_high) for f in summary.failures})
     cells = {(f.algorithm, f.learning_rate_low, f.learning_rate_high): f for f in summary.failures}
-    algorithms = [a for a in ALGORITHMS if any(f.algorithm == a for f in summary.failures)]
+    algorithms = ordered_algorithms(f.algorithm for f in summary.failures)
     rows = []
     for a in algorithms:
         row = []
@@ -273,7 +287,7 @@ def render_report(
     if (out / SENSITIVITY_DIR / SUMMARY_FILE).is_file():
         render_report(read_summary(out / SENSITIVITY_DIR), out / SENSITIVITY_DIR)
     if practice_html is None:
-        practice_html = render_practice(summary, out)  # "" when the analysis ran no practice stage
+        practice_html = render_practice(summary, out, validation)  # "" when the analysis ran no practice stage
     figures = {**draw(summary, out), **draw_learning(summary, out)}
     has_sensitivity = summary.sensitivity is not None and (out / "sensitivity.parquet").exists()
     alpha = summary.options.alpha
@@ -299,9 +313,9 @@ def render_report(
             failure_bins=failure_bins,
             failure_rows=failure_rows,
             validated=validation is not None,
-            rank_scopes=[s for s in ["pooled", *ALGORITHMS] if s in summary.rankings],
+            rank_scopes=[s for s in ["pooled", *summary.study.algorithms] if s in summary.rankings],
             hyperparameters=HYPERPARAMETERS,
-            algorithms=list(ALGORITHMS),
+            algorithms=summary.study.algorithms,
             sensitivity_report=SENSITIVITY_REPORT,
             has_sensitivity=has_sensitivity,
             practice_html=practice_html,

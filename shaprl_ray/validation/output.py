@@ -57,11 +57,18 @@ def render_markdown(report: ValidationReport) -> str:
             f"{e.n_controls} | {_f(e.rank, '.1f')} | {_f(e.control_mean)} | {_f(e.default_mean)} | "
             f"{_f(e.incumbent_mean)} ({_f(e.incumbent_recorded)}) |"
         )
+    if report.control_coverage is not None:
+        lines += [
+            "",
+            f"Conformal intervals of the analysis ({_f(report.conformal_level, '.0%')} nominal), on the random "
+            f"controls (drawn like the study's configurations, failed seeds scored as the context's worst): "
+            f"{_f(report.control_coverage, '.0%')} of {report.control_n} lie inside.",
+        ]
     if report.conformal_coverage is not None:
         lines += [
             "",
-            f"Conformal intervals of the analysis ({_f(report.conformal_level, '.0%')} nominal): "
-            f"{_f(report.conformal_coverage, '.0%')} of {report.conformal_n} measured selection means lie inside.",
+            f"At the selections, chosen for their predictions (where conformal promises nothing): "
+            f"{_f(report.conformal_coverage, '.0%')} of {report.conformal_n} measured means lie inside.",
         ]
     lines += [
         "",

@@ -11,7 +11,8 @@ from typing import Any
 
 import pandas as pd
 
-from shaprl_ray.analysis.summary import ValidationReport, write_validation
+from shaprl_ray.analysis.options import SurrogateParams
+from shaprl_ray.analysis.summary import Summary, ValidationReport, write_validation
 from shaprl_ray.analysis.targets import get_target, reference_returns
 from shaprl_ray.errors import ShaprlError
 from shaprl_ray.store.results import ResultStore, is_uri, read_results
@@ -20,6 +21,7 @@ from shaprl_ray.study.study import Resources, SensitivityOptions
 from shaprl_ray.validation.plan import (
     VALIDATION_PLAN_FILE,
     AnalysedStudy,
+    Arm,
     References,
     analysed_study,
     best_measured,
@@ -30,7 +32,7 @@ from shaprl_ray.validation.plan import (
     validation_plan,
 )
 from shaprl_ray.validation.statistics import conformal_half_widths, validation_report
-from shaprl_ray.vocab import HYPERPARAMETERS
+from shaprl_ray.vocab import HYPERPARAMETERS, TABLE1, TESTBEDS
 
 logger = logging.getLogger(__name__)
 
@@ -73,6 +75,7 @@ def run_validation(
         selections = [s for s in selections if s["scope"] in scopes]
         if not selections:
             raise ShaprlError(f"no selection of scope(s) {sorted(scopes)} in {analysis_dir}")
+    refuse_declared(summary, selections)
     dataset = dataset or summary.dataset
     try:
         analysed = analysed_study(dataset)
@@ -132,6 +135,7 @@ def run_validation(
         already_done=len(rows) - len(todo),
     )
     widths, level = conformal_half_widths(summary)
+    predictions = control_predictions(dataset, summary, plan["arms"], target) if widths else {}
     report = validation_report(
         read_results(out),
         plan,
@@ -143,9 +147,28 @@ def run_validation(
         warnings=warnings,
         conformal=widths,
         conformal_level=level,
+        predictions=predictions,
     )
     write_validation(report, out)
     return report
+
+
+def refuse_declared(summary: Summary, selections: Sequence[Mapping[str, Any]]) -> None:
+    """Raise :class:`ShaprlError` in one line for what ``validate`` cannot train: rows of a testbed a
+    study declared (validate trains in the twin's environments), or a selection of an algorithm
+    beyond Table 1 (its space and SB3 defaults are Table 1's)."""
+    declared = [t for t in summary.study.versions.get("testbed", []) if t not in TESTBEDS]
+    if declared:
+        raise ShaprlError(
+            f"the analysed rows are of the declared testbed {declared[0]}: validate trains in the built-in "
+            "testbeds' environments; sweep the selected configurations as a study of that testbed instead"
+        )
+    beyond = sorted({s["algorithm"] for s in selections} - set(TABLE1))
+    if beyond:
+        raise ShaprlError(
+            f"{beyond[0]} is an algorithm beyond Table 1, which validate does not train; "
+            "leave its scope out with --scopes, or sweep its selected configurations as a study of its own"
+        )
 
 
 def _check_rows_match(store: ResultStore, rows: Sequence[PlanRow], have: Mapping[str, str]) -> None:
@@ -185,3 +208,44 @@ def _single(values: Any, name: str) -> int | None:
     if len(values) != 1:
         raise ShaprlError(f"the analysed study has several {name} {values}; pass --{name.replace('_', '-')}")
     return int(values[0])
+
+
+def control_predictions(
+    dataset: str | Path, summary: Summary, arms: Mapping[str, Arm], target: str
+) -> dict[str, float]:
+    """The analysis's prediction for every random control (config_id), in its context: each
+    algorithm's surrogate refitted as the analysis fitted it (its rows of the analysed dataset, its
+    settings), the one fit per algorithm the conformal intervals' coverage on the controls needs."""
+    from shaprl_ray.analysis.pipeline import load
+    from shaprl_ray.analysis.surrogate import design_matrix, feature_set, fit_catboost, pool
+
+    frame, y, _, _ = load(dataset, target)
+    settings = summary.options.surrogate.model_dump()
+    params = SurrogateParams(**{k: settings[k] for k in SurrogateParams.__dataclass_fields__ if k in settings})
+    out: dict[str, float] = {}
+    for algorithm in sorted({arm["algorithm"] for arm in arms.values() if arm["arm"] == "random"}):
+        mask = (frame["algorithm"] == algorithm).to_numpy()
+        ids = sorted(c for c, arm in arms.items() if arm["arm"] == "random" and arm["algorithm"] == algorithm)
+        if mask.sum() < 2 or not ids:
+            continue
+        rows = frame[mask].reset_index(drop=True)
+        features = feature_set(rows)
+        model = fit_catboost(design_matrix(rows, features), y[mask].to_numpy(dtype=float), features, params)
+        controls = pd.DataFrame(
+            [
+                {
+                    **dict.fromkeys(HYPERPARAMETERS, math.nan),
+                    **arms[c]["config"],
+                    "algorithm": algorithm,
+                    "task": arms[c]["context"].split("/")[0],
+                    "direction": arms[c]["context"].split("/")[1],
+                }
+                for c in ids
+            ]
+        )
+        extra = [f for f in features.categorical if f not in controls]
+        if extra:  # a feature the plan does not set (a pooled setup): no prediction to check
+            continue
+        predicted = model.predict(pool(design_matrix(controls, features), features))
+        out.update({c: float(v) for c, v in zip(ids, predicted, strict=True)})
+    return out

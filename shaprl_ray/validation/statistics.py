@@ -8,7 +8,7 @@ independently across contexts; enumerated by convolution). (2) For ``best`` sele
 SB3 default and against the incumbent: two fixed configurations, so the unit is the training
 seed; the per-seed differences (common seeds), standardised by the context's standard deviation,
 are averaged and referred to a stratified sign-flip null, exact up to 2^16 sign patterns, Monte
-Carlo beyond (:data:`PERMUTATIONS` draws, seeded). Every p-value is one-sided (better for ``best``,
+Carlo beyond (:func:`~shaprl_ray.analysis.sign_flip.sign_flip_test`). Every p-value is one-sided (better for ``best``,
 worse for ``worst``) and Holm-adjusted across all the verdicts of the report; a verdict is
 ``as_predicted`` when its adjusted p-value is below :data:`ALPHA`.
 """
@@ -21,12 +21,12 @@ from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 import pandas as pd
 from scipy import stats
 
 from shaprl_ray.analysis.conformal import coverage
 from shaprl_ray.analysis.multiple_testing import holm_adjusted
+from shaprl_ray.analysis.sign_flip import sign_flip_test
 from shaprl_ray.analysis.summary import (
     Summary,
     ValidatedSelection,
@@ -39,10 +39,6 @@ from shaprl_ray.validation.plan import Arm, References, row_values, scored
 
 #: Family-wise error rate of the report's verdicts (Holm).
 ALPHA = 0.05
-#: Monte Carlo draws of a sign-flip null too large to enumerate.
-PERMUTATIONS = 9999
-#: Sign patterns enumerated exactly (2^16).
-EXACT_LIMIT = 16
 
 
 def stratified_rank_test(scores: Sequence[Sequence[float]]) -> tuple[float, float, int]:
@@ -72,27 +68,6 @@ def stratified_rank_test(scores: Sequence[Sequence[float]]) -> tuple[float, floa
         observed += int(wins[0])
     p = float(min(1.0, pmf[observed:].sum()))
     return observed / (2 * lcm * len(scores)), p, math.prod(r + 1 for r in sizes)
-
-
-def sign_flip_test(
-    differences: npt.ArrayLike, seed: int = 0, permutations: int = PERMUTATIONS
-) -> tuple[float, float, str, int]:
-    """Is the mean of paired ``differences`` (already standardised per context) above zero?
-
-    :return: (mean difference, one-sided p-value, ``exact`` or ``monte carlo``, sign patterns used)
-    """
-    d = np.asarray(differences, dtype=float)
-    if d.size == 0:
-        return math.nan, math.nan, "exact", 0
-    observed = float(d.mean())
-    tolerance = 1e-12 * max(1.0, abs(observed))
-    if d.size <= EXACT_LIMIT:
-        patterns = ((np.arange(2**d.size)[:, None] >> np.arange(d.size)) & 1) * 2 - 1
-        null = patterns @ d / d.size
-        return observed, float(np.mean(null >= observed - tolerance)), "exact", 2**d.size
-    signs = np.random.default_rng(seed).choice([-1.0, 1.0], size=(permutations, d.size))
-    null = signs @ d / d.size
-    return observed, float((1 + np.sum(null >= observed - tolerance)) / (permutations + 1)), "monte carlo", permutations
 
 
 def _t_interval(values: np.ndarray) -> tuple[float, float]:
@@ -251,6 +226,21 @@ def _with_conformal(entry: ValidatedSelection, widths: Mapping[tuple[str, str], 
     return entry.model_copy(update={"conformal_half_width": width, "within_conformal": inside})
 
 
+def _control_coverage(
+    trials: _Trials, predictions: Mapping[str, float], widths: Mapping[tuple[str, str], float]
+) -> list[bool]:
+    """Per random control with a prediction and a half-width: whether its scored mean lies inside."""
+    out = []
+    for cid, predicted in sorted(predictions.items()):
+        arm = trials.arms.get(cid)
+        width = None if arm is None else widths.get((arm["algorithm"], arm["context"]))
+        if arm is None or arm["arm"] != "random" or width is None or cid not in trials.scored_mean:
+            continue
+        low, high = predicted - width, predicted + width
+        out.append(coverage([trials.scored_mean[cid]], [low], [high]) == 1.0)
+    return out
+
+
 def validation_report(
     frame: pd.DataFrame,
     plan: Mapping[str, Any],
@@ -263,6 +253,7 @@ def validation_report(
     warnings: Sequence[str] = (),
     conformal: Mapping[tuple[str, str], float] | None = None,
     conformal_level: float | None = None,
+    predictions: Mapping[str, float] | None = None,
 ) -> ValidationReport:
     """Judge every selection of ``plan`` on the validation rows in ``frame`` (see the module docstring).
 
@@ -271,6 +262,8 @@ def validation_report(
     :param conformal: the analysis's conformal half-width of a seed mean per (scope, context)
         (:func:`conformal_half_widths`), at ``conformal_level``: each selection's measured mean
         is checked against its predicted one +- that, and the report gives the coverage.
+    :param predictions: the analysis's surrogate's prediction per random control (config_id), in
+        its context: the controls' scored means against them +- ``conformal`` give ``control_coverage``.
     :return: the report; without verdicts (``complete`` False) where a planned trial has no row.
     """
     t = get_target(target)
@@ -314,9 +307,12 @@ def validation_report(
     entries = [_with_conformal(e, conformal or {}) for e in entries]
     checked = [e.within_conformal for e in entries if e.within_conformal is not None]
     adjusted = holm_adjusted([v["p_value"] for v in verdicts])
+    controls = _control_coverage(trials, predictions or {}, conformal or {})
     return report.model_copy(
         update={
-            "conformal_level": conformal_level if checked else None,
+            "control_coverage": float(np.mean(controls)) if controls else None,
+            "control_n": len(controls),
+            "conformal_level": conformal_level if checked or controls else None,
             "conformal_coverage": float(np.mean(checked)) if checked else None,
             "conformal_n": len(checked),
             "failure_rates": {str(k): float(v) for k, v in kinds.groupby("kind")["failed"].mean().items()},
