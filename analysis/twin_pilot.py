@@ -41,6 +41,8 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from shaprl_ray.common import markdown_table
+
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "analysis" / "data" / "twin-pilot"
 RESULT = ROOT / "analysis" / "results" / "twin_pilot"
@@ -82,12 +84,14 @@ def size(published: Path | None) -> int:
     from shaprl_ray.analysis.sizing import size_dataset
     from shaprl_ray.analysis.sizing_answer import record_dict
     from shaprl_ray.analysis.sizing_options import SizingOptions, Targets
-    from shaprl_ray.store.importers import import_shap_rlrobo
+    from shaprl_ray.store.importers import import_shap_rlrobo, published_data
     from shaprl_ray.store.results import ResultStore, read_results
     from shaprl_ray.study.cost import estimate
     from shaprl_ray.study.study import parse_study
 
-    folder = published or _published()
+    folder = published or published_data(ROOT)
+    if not folder.is_dir():
+        raise SystemExit(f"twin_pilot size: no published data at {folder} (--data DIR, or $SHAPRL_SHARED)")
     with tempfile.TemporaryDirectory() as tmp:
         import_shap_rlrobo(folder, Path(tmp) / "all")
         rows = read_results(Path(tmp) / "all")
@@ -109,15 +113,6 @@ def size(published: Path | None) -> int:
     SIZING.with_suffix(".md").write_text(sizing_markdown(record))
     print(SIZING.with_suffix(".md").read_text())
     return 0
-
-
-def _published() -> Path:
-    import os
-
-    for candidate in (os.environ.get("SHAPRL_SHARED"), ROOT.parent / "shared"):
-        if candidate and (Path(candidate) / "data" / "shap-rlrobo").is_dir():
-            return Path(candidate) / "data" / "shap-rlrobo"
-    raise SystemExit("twin_pilot size: the published data is not here (--data DIR, or $SHAPRL_SHARED)")
 
 
 def sizing_markdown(record: dict[str, Any]) -> str:
@@ -321,20 +316,18 @@ def markdown(result: dict[str, Any]) -> str:
             "",
             "Median [quartiles] over configurations (each its seeds' mean) at each budget:",
             "",
-            "| context | quantity | " + " | ".join(f"{b:,} steps" for b in learning["budgets"]) + " |",
-            "|---|---|" + "---:|" * len(learning["budgets"]),
         ]
         points = {(p["context"], p["quantity"], p["budget"]): p for p in learning["curves"]}
+        rows = []
         for context in sorted({p["context"] for p in learning["curves"]}):
             for quantity in ("j_source", "j_target", "gap"):
                 cells = [points.get((context, quantity, b)) for b in learning["budgets"]]
-                lines.append(
-                    f"| {context} | {quantity} | "
-                    + " | ".join(
-                        "-" if c is None else f"{c['median']:.0f} [{c['q25']:.0f}, {c['q75']:.0f}]" for c in cells
-                    )
-                    + " |"
+                rows.append(
+                    [context, quantity]
+                    + ["-" if c is None else f"{c['median']:.0f} [{c['q25']:.0f}, {c['q75']:.0f}]" for c in cells]
                 )
+        header = ["context", "quantity", *(f"{b:,} steps" for b in learning["budgets"])]
+        lines.append(markdown_table(header, rows, align="ll" + "r" * len(learning["budgets"])))
         for a in learning.get("agreement", []):
             lines.append(
                 f"\nThe {a['scope']} ranking at {a['budget']:,} steps against {a['final_budget']:,}: Kendall tau "

@@ -35,6 +35,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from shaprl_ray.common import markdown_table
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 ANALYSIS_RESULTS = ROOT / "analysis" / "results"
@@ -414,12 +416,6 @@ def _twins(d: dict[str, Any]) -> list[str]:
     ]
 
 
-def _table(header: list[str], rows: list[list[str]]) -> str:
-    """A Markdown table, the first column left-aligned and the others right."""
-    rule = "|---|" + "---:|" * (len(header) - 1)
-    return "\n".join(["| " + " | ".join(header) + " |", rule, *("| " + " | ".join(r) + " |" for r in rows)])
-
-
 def _plan(d: dict[str, Any]) -> list[str]:
     lo, hi = d["goal"]
     ratios = ", ".join(f"`{Path(r['study']).name}` {r['cpu_ratio']:.2f}" for r in d["studies"])
@@ -478,7 +474,7 @@ def plan_accuracy() -> str:
         "wall: estimated / measured",
     ]
     return (
-        _table(header, rows)
+        markdown_table(header, rows)
         + f"\n\nGoal: measured / estimated core-hours within {lo:.2f}-{hi:.2f}. The measured core-hours are the rows' "
         "`cpu_s` (each trial process's CPU time); the wall times are this shared machine's (load average "
         f"{m['loadavg_at_start'][0]:.1f} at the start), so only the CPU ratio tests the model. "
@@ -526,12 +522,8 @@ BENCHMARKS: dict[str, Callable[[dict[str, Any]], list[str]]] = {
 
 def benchmarks() -> str:
     """One row per benchmark from its ``benchmarks/results/<name>.json``."""
-    lines = ["| question | target | measured | command |", "|---|---|---|---|"]
-    for name, row in BENCHMARKS.items():
-        data = _results(name)
-        if data is not None:
-            lines.append("| " + " | ".join(row(data)) + " |")
-    return "\n".join(lines)
+    rows = [row(data) for name, row in BENCHMARKS.items() if (data := _results(name)) is not None]
+    return markdown_table(["question", "target", "measured", "command"], rows, align="llll")
 
 
 def pybullet_gym_ids() -> str:
@@ -905,6 +897,7 @@ REGIONS: dict[str, Callable[[], str]] = {
     "schema": schema,
     "study-example": study_example,
     "study-perturbed-hopper": study_file("docs/studies/perturbed-hopper.toml"),
+    "study-twin-hopper": study_file("docs/studies/twin-hopper.toml"),
     "study-point-mass": study_file("docs/studies/point-mass.toml"),
     "paper-results": paper_results,
     "twin-speed": include("benchmarks/results/twins.md"),  # benchmarks/bench_twins.py
