@@ -18,28 +18,37 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy import stats
 
-from shaprl_ray.analysis.multiple_testing import holm_adjusted
+from shaprl_ray.analysis.claims import (
+    BOOTSTRAP,
+    Agreement,
+    Claim,
+    Direction,
+    Effect,
+    InteractionRank,
+    Rank,
+    Selected,
+    Sensitivity,
+    judge_claims,
+)
 from shaprl_ray.analysis.options import AnalysisOptions
 from shaprl_ray.analysis.pipeline import load
 from shaprl_ray.analysis.pipeline import run_analysis as analyse
-from shaprl_ray.analysis.summary import RankingEntry, Summary, scope_file
+from shaprl_ray.analysis.summary import ClaimRecord, RankingEntry, Summary, write_summary
 from shaprl_ray.errors import ShaprlError
 from shaprl_ray.report.findings import permutation_p
 from shaprl_ray.report.markdown import readme_tables
 from shaprl_ray.report.page import render_report
-from shaprl_ray.store.importers import import_shap_rlrobo
-from shaprl_ray.vocab import ALGORITHMS, HYPERPARAMETERS
+from shaprl_ray.store.importers import import_shap_rlrobo, published_data
+from shaprl_ray.vocab import ALGORITHMS, HYPERPARAMETERS, TASKS
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
-DEFAULT_DATA = HERE.parent.parent / "shared" / "data" / "shap-rlrobo"
+DEFAULT_DATA = published_data(HERE.parent)
 TARGETS = ("gap", "transfer_ratio")
 
 # The paper's Pattern 1 (section 5), claim by claim: (algorithm, hyperparameter, sign of its effect
@@ -209,256 +218,123 @@ def selections_table(summary: Summary) -> list[str]:
     return lines
 
 
-#: Bootstrap resamples of the configurations behind each claim's interval and p.
-CLAIM_DRAWS = 999
-
-
-@dataclass(frozen=True)
-class Direction:
-    """Spearman's rho between a feature's value and its SHAP value in a scope (the sign of its
-    effect), with its bootstrap over configurations."""
-
-    rho: float
-    low: float
-    high: float
-    """The 95% percentile interval over ``CLAIM_DRAWS`` resamples of the configurations."""
-    se: float
-    draws: np.ndarray
-
-    def p(self, sign: int) -> float:
-        """One-sided bootstrap p of the claimed sign: resamples on the other side of 0, (1 + k) / (B + 1)."""
-        return float((1 + int((self.draws * sign <= 0).sum())) / (len(self.draws) + 1))
-
-    def detectable(self) -> float:
-        """The smallest |rho| a two-sided test at 0.05 would find with 80% power: (1.96 + 0.84) SE."""
-        return 2.8 * self.se
-
-
-def _direction(out: Path, scope: str, feature: str) -> Direction | None:
-    """:class:`Direction` of ``feature`` in ``scope`` (None where its SHAP values are missing)."""
-    path = out / "shap" / f"{scope_file(scope)}.parquet"
-    if not path.is_file():
-        return None
-    frame = pd.read_parquet(path, columns=["config_id", f"x:{feature}", f"shap:{feature}"]).dropna()
-    if len(frame) < 3 or frame[f"x:{feature}"].nunique() < 2:
-        return None
-    x, v = frame[f"x:{feature}"].to_numpy(), frame[f"shap:{feature}"].to_numpy()
-    rho = float(stats.spearmanr(x, v)[0])
-    labels, config = np.unique(frame["config_id"].to_numpy(), return_inverse=True)
-    rows_of = [np.flatnonzero(config == c) for c in range(len(labels))]
-    rng = np.random.default_rng(0)
-    draws = np.empty(CLAIM_DRAWS)
-    for b in range(CLAIM_DRAWS):
-        idx = np.concatenate([rows_of[c] for c in rng.integers(0, len(labels), len(labels))])
-        draws[b] = stats.spearmanr(x[idx], v[idx])[0]
-    draws = np.nan_to_num(draws)
-    low, high = np.percentile(draws, [2.5, 97.5])
-    return Direction(rho, float(low), float(high), float(draws.std(ddof=1)), draws)
-
-
-def _ranked(summary: Summary, scope: str) -> list[RankingEntry]:
-    return [r for r in summary.rankings.get(scope, []) if r.feature in HYPERPARAMETERS]
-
-
-def _entry_of(summary: Summary, scope: str, feature: str) -> RankingEntry | None:
-    return next((r for r in summary.rankings.get(scope, []) if r.feature == feature), None)
-
-
-Row = tuple[str, str, str, str]
-
-
-@dataclass
-class Claim:
-    """A claim whose verdict waits for Holm's adjustment across the claims (:func:`patterns`)."""
-
-    pattern: str
-    claim: str
-    here: str
-    p: float
-    """One-sided bootstrap p of the claimed sign."""
-    detectable: float
-    """The smallest |rho| the bootstrap could have told from 0 (80% power)."""
-    matters: bool
-    """Whether the feature is significant on held-out configurations."""
-
-
-def pattern1(summary: Summary, out: Path, claims: list[Claim]) -> list[Row]:
-    """Main impacts: each claimed direction (into ``claims``), the claimed orders (with their rank
-    intervals), the 'ambiguous' hyperparameters."""
-    rows: list[Row] = []
-    for algorithm, feature, sign, claim in PATTERN1:
-        entry, d = _entry_of(summary, algorithm, feature), _direction(out, algorithm, feature)
-        if entry is None or d is None:
-            continue
-        here = (
-            f"mean abs SHAP {_sig(entry.mean_abs_shap)} (null {_sig(entry.null_mean_abs_shap)}, held-out p "
-            f"{_p(entry.p_heldout)}), rho(value, SHAP) {d.rho:+.2f} [{d.low:+.2f}, {d.high:+.2f}]"
-        )
-        claims.append(
-            Claim("1", f"{algorithm}: {feature}: {claim}", here, d.p(sign), d.detectable(), bool(entry.significant))
-        )
-    if ppo := _ranked(summary, "PPO"):
-        top = ppo[0]
-        # first surely: no other hyperparameter's rank interval reaches its own
-        sure = all(
-            o.rank_ci_low is not None and top.rank_ci_high is not None and o.rank_ci_low > top.rank_ci_high
-            for o in ppo[1:]
-        )
-        verdict = ("holds" if sure else "first, not surely") if top.feature == "learning_rate" else "does not hold"
-        here = f"first: {top.feature}, rank interval [{_f(top.rank_ci_low, 0)}, {_f(top.rank_ci_high, 0)}]"
-        rows.append(("1", "PPO: learning rate is most influential", here, verdict))
-    if sac := [r.feature for r in _ranked(summary, "SAC")]:
-        verdict = "holds" if sac[0] == "gamma" and sac.index("learning_rate") == 2 else "does not hold"
-        rows.append(("1", "SAC: gamma most critical, learning rate third", f"order: {', '.join(sac)}", verdict))
-    gains = {
-        a: s.hp_gain_r2 for a in ALGORITHMS if (s := summary.surrogate(a)) is not None and s.hp_gain_r2 is not None
-    }
-    if gains:
-        verdict = "holds" if min(gains, key=lambda a: gains[a]) == "A2C" else "does not hold"
-        claim = "A2C has the lowest hyperparameter sensitivity (R^2 the hyperparameters add, scale-free)"
-        rows.append(("1", claim, ", ".join(f"{a} {_f(g)}" for a, g in gains.items()), verdict))
-    for algorithm, feature in [(a, f) for a in ("A2C", "SAC") for f in ("gae_lambda", "vf_coef", "tau", "ent_coef")]:
-        if (entry := _entry_of(summary, algorithm, feature)) is not None:
-            here = (
-                f"mean abs SHAP {_sig(entry.mean_abs_shap)} vs null {_sig(entry.null_mean_abs_shap)}, "
-                f"held-out p {_p(entry.p_heldout)}"
-            )
-            verdict = (
-                "an effect"
-                if entry.significant
-                else f"not shown (held-out p {_p(entry.p_heldout)}; an increase of "
-                f"{_sig(None if entry.heldout_se is None else 2.8 * entry.heldout_se)} would have been found)"
-            )
-            rows.append(("1", f"{algorithm}: {feature} has a 'bidirectional' / 'ambiguous' effect", here, verdict))
-    return rows
-
-
-def pattern2(summary: Summary) -> list[Row]:
-    """Interactions: where each claimed pair ranks among the hyperparameter pairs (no null: descriptive)."""
-    rows: list[Row] = []
-    for algorithm, a, b in PATTERN2:
-        inter = summary.interactions.get(algorithm)
-        if inter is None:
-            continue
-        pairs = sorted(
-            (p for p in inter.pairs if p.feature_i in HYPERPARAMETERS and p.feature_j in HYPERPARAMETERS),
-            key=lambda p: -(p.mean_abs or 0),
-        )
-        rank = next((i for i, p in enumerate(pairs) if {p.feature_i, p.feature_j} == {a, b}), None)
-        if rank is None:
-            continue
-        here = (
-            f"mean abs interaction {_sig(pairs[rank].mean_abs)}, rank {rank + 1} of {len(pairs)} hyperparameter pairs"
-        )
-        rows.append(("2", f"{algorithm}: {a} x {b} is a strong interaction", here, "descriptive (no null)"))
-    return rows
-
-
-def pattern3(summary: Summary, out: Path) -> list[Row]:
-    """Task and direction: which context the hyperparameters explain most, and whether both directions agree."""
-    contexts = [s for s in summary.surrogates if s.scope_type == "task_direction"]
-    if not contexts:
-        return []
-    ordered = sorted(contexts, key=lambda s: -(s.hp_gain_r2 if s.hp_gain_r2 is not None else -np.inf))
-    here = ", ".join(f"{s.scope} {_f(s.hp_gain_r2)}{'' if s.informative else ' (not informative)'}" for s in ordered)
-    verdict = ("holds" if ordered[0].scope.startswith("HalfCheetah/") else "does not hold") + (
-        " (point estimates; R^2 gains carry no interval here)"
-    )
-    claim = "HalfCheetah is the most sensitive to hyperparameters, InvertedPendulum stable (R^2 they add)"
-    rows: list[Row] = [("3", claim, here, verdict)]
-    tasks = sorted({s.scope.split("/")[0] for s in contexts})
-    for feature in ("learning_rate", "gamma"):
-        signs = {task: [_direction(out, f"{task}/{d}", feature) for d in ("mj2pb", "pb2mj")] for task in tasks}
-        pairs = {task: (a, b) for task, (a, b) in signs.items() if a is not None and b is not None}
-        here = "rho(value, SHAP) mj2pb/pb2mj [95% intervals]: " + ", ".join(
-            f"{t} {a.rho:+.2f} [{a.low:+.2f}, {a.high:+.2f}]/{b.rho:+.2f} [{b.low:+.2f}, {b.high:+.2f}]"
-            for t, (a, b) in pairs.items()
-        )
-        disagree = [t for t, (a, b) in pairs.items() if (a.low > 0 and b.high < 0) or (a.high < 0 and b.low > 0)]
-        same = all(np.sign(a.rho) == np.sign(b.rho) for a, b in pairs.values())
-        if disagree:
-            verdict = f"does not hold in {', '.join(disagree)} (intervals on opposite sides)"
-        else:
-            verdict = "holds (same sign)" if same else "not contradicted (no pair of intervals on opposite sides)"
-        rows.append(("3", f"both directions show similar {feature} patterns", here, verdict))
-    return rows
-
-
-def pattern4(summary: Summary) -> list[Row]:
-    """Selection: the pooled best and worst against the paper's A2C and SAC, and what their regions pin down."""
-    rows: list[Row] = []
-    claims = (("best", "A2C", "high learning rate, low gamma"), ("worst", "SAC", "high gamma, low learning rate"))
-    for goal, algorithm, claim in claims:
-        sel = next((s for s in summary.selections if s.scope == "pooled" and s.goal == goal), None)
-        if sel is None:
-            continue
-        region = {r.hyperparameter: r for r in sel.region}
-        ranges = "; ".join(
-            f"{h} {_g(r.low)}-{_g(r.high)}{'' if r.constrained else ' (not pinned)'}"
-            for h, r in region.items()
-            if h in ("learning_rate", "gamma")
-        )
-        here = (
-            f"{sel.algorithm}, predicted {_f(sel.predicted, 1)} (fold SD {_f(sel.predicted_sd, 1)}); {ranges}; "
-            f"source-return percentile {_f(sel.j_source_percentile, 2)}"
-        )
-        lr, gamma = region.get("learning_rate"), region.get("gamma")
-        # The geometric middle of Table 1's ranges: 1e-3 for the learning rate, ~0.894 for gamma.
-        if lr is None or gamma is None:
-            shape = False
-        elif goal == "best":
-            shape = lr.constrained and lr.low >= 1e-3 and gamma.constrained and gamma.high <= 0.894
-        else:
-            shape = lr.constrained and lr.high <= 1e-3 and gamma.constrained and gamma.low >= 0.894
-        verdict = ("same algorithm" if sel.algorithm == algorithm else "another algorithm") + (
-            ", same shape" if shape else ", not that shape"
-        )
-        rows.append(("4", f"{goal}: {algorithm}, {claim}", here, verdict))
-    return rows
-
-
-def patterns(summary: Summary, out: Path) -> list[str]:
-    """Each of the paper's claims (gap target) against the numbers; the direction claims with their
-    bootstrap intervals and Holm-adjusted p across them."""
-    claims: list[Claim] = []
-    rows = [*pattern1(summary, out, claims), *pattern2(summary), *pattern3(summary, out), *pattern4(summary)]
-    adjusted = holm_adjusted([c.p for c in claims])
-    alpha = summary.options.alpha
-    decided: list[Row] = []
-    for c, p in zip(claims, adjusted, strict=True):
-        assert p is not None
-        if not c.matters:
-            verdict = f"not shown: not significant on held-out configurations (|rho| >= {c.detectable:.2f} detectable)"
-        elif p <= alpha:
-            verdict = f"holds (Holm p {_p(p)})"
-        elif c.p > 0.5:
-            verdict = f"does not hold (sign; Holm p of the claimed sign {_p(p)})"
-        else:
-            verdict = f"not shown (Holm p {_p(p)}; |rho| >= {c.detectable:.2f} detectable)"
-        decided.append((c.pattern, c.claim, c.here, verdict))
-    return [
-        f"Direction claims: rho with its 95% interval over {CLAIM_DRAWS} bootstrap resamples of the configurations; "
-        f"the p of the claimed sign is the share of resamples on the other side, Holm-adjusted across the "
-        f"{len(claims)} direction claims; a claim not shown names the smallest |rho| it could have detected.",
-        "",
-        "| pattern | the paper says | here | verdict |",
-        "|---|---|---|---|",
-        *(f"| {' | '.join(r)} |" for r in [*decided, *rows]),
+def paper_claims(summary: Summary) -> list[Claim]:
+    """The paper's patterns (gap target), claim by claim, as :mod:`~shaprl_ray.analysis.claims` judges
+    them; the task claims over the tasks whose both directions ``summary`` analysed."""
+    claims: list[Claim] = [Direction("1", f"{a}: {f}: {text}", a, f, sign) for a, f, sign, text in PATTERN1]
+    claims += [
+        Rank("1", "PPO: learning rate is most influential", "PPO", "learning_rate"),
+        Rank("1", "SAC: gamma is most critical", "SAC", "gamma"),
+        Rank("1", "SAC: learning rate third", "SAC", "learning_rate", 3, 3),
+        Sensitivity(
+            "1",
+            "A2C has the lowest hyperparameter sensitivity (R^2 the hyperparameters add)",
+            {a: (a,) for a in ALGORITHMS},
+            "A2C",
+            highest=False,
+        ),
     ]
+    claims += [
+        Effect("1", f"{a}: {f} has a 'bidirectional' / 'ambiguous' effect", a, f)
+        for a in ("A2C", "SAC")
+        for f in ("gae_lambda", "vf_coef", "tau", "ent_coef")
+    ]
+    claims += [
+        InteractionRank("2", f"{a}: {i} x {j} is a strong interaction (top half of the pairs)", a, (i, j), 1, 3)
+        for a, i, j in PATTERN2
+    ]
+    scopes = {s.scope for s in summary.surrogates}
+    tasks = {t: (f"{t}/mj2pb", f"{t}/pb2mj") for t in TASKS if {f"{t}/mj2pb", f"{t}/pb2mj"} <= scopes}
+    claims += [
+        Sensitivity("3", "HalfCheetah is the most sensitive to hyperparameters", tasks, "HalfCheetah"),
+        Sensitivity("3", "InvertedPendulum is the most stable (least sensitive)", tasks, "InvertedPendulum", False),
+    ]
+    claims += [
+        Agreement("3", f"{t}: both directions show similar {f} patterns", pair, f)
+        for f in ("learning_rate", "gamma")
+        for t, pair in tasks.items()
+    ]
+    claims += [
+        Selected("4", "best: A2C (high learning rate, low gamma)", "best", "A2C"),
+        Selected("4", "worst: SAC (high gamma, low learning rate)", "worst", "SAC"),
+    ]
+    return claims
+
+
+def _claim_p(c: ClaimRecord) -> str:
+    if c.method == BOOTSTRAP and c.kind != "direction":
+        return f"p {permutation_p(c.p, c.exceed, c.draws)}"
+    if c.kind == "direction":
+        boot, held = c.parts.get("p_bootstrap"), c.parts.get("p_heldout")
+        return f"p {_p(c.p)} (sign: {permutation_p(boot, c.exceed, c.draws)}; held-out {_p(held)})"
+    return f"p {_p(c.p)}"
+
+
+def _shape(summary: Summary, goal: str) -> str:
+    """The pooled selection's learning rate and gamma region for ``goal`` (the paper's 'shape')."""
+    sel = next((s for s in summary.selections if s.scope == "pooled" and s.goal == goal), None)
+    if sel is None:
+        return ""
+    ranges = "; ".join(
+        f"{r.hyperparameter} {_g(r.low)}-{_g(r.high)}{'' if r.constrained else ' (not pinned)'}"
+        for r in sel.region
+        if r.hyperparameter in ("learning_rate", "gamma")
+    )
+    return f"; pooled pick {sel.algorithm}: {ranges}; source-return percentile {_f(sel.j_source_percentile, 2)}"
+
+
+def claims_table(summary: Summary) -> list[str]:
+    """Each claim of the summary's ``claims`` with its interval, p and Holm-adjusted p, and its verdict."""
+    section = summary.claims
+    if section is None:
+        return ["No claims were judged."]
+    lines = [
+        f"Each claim's statistic is positive when it holds; its 95% interval comes from {section.draws} bootstrap "
+        "resamples of the configurations (all seeds of one together; no refits), its p is the share of resamples at "
+        "or below 0, (1 + k) / (B + 1). A direction claim also needs its hyperparameter to matter on held-out "
+        "configurations (the larger of the two p); an effect claim is the held-out permutation test (t over the fold "
+        "models), a selection claim the fold models' jackknife. One Holm adjustment runs across all "
+        f"{len(section.claims)} claims at {section.alpha}. A claim not shown names the smallest value of its "
+        "statistic it would have found (80% power at the first Holm threshold, "
+        f"{section.alpha}/{len(section.claims)}).",
+        "",
+        "| pattern | the paper says | statistic: estimate [95% interval] | here | verdict |",
+        "|---|---|---|---|---|",
+    ]
+    for c in section.claims:
+        interval = f"{_sig(c.estimate)} [{_sig(c.low)}, {_sig(c.high)}]"
+        if c.rank_low is not None:
+            interval += f", rank [{_f(c.rank_low, 0)}, {_f(c.rank_high, 0)}]"
+        parts = ", ".join(f"{k} {_sig(v)}" for k, v in c.parts.items() if not k.startswith("p_"))
+        if c.kind == "selection":
+            parts += _shape(summary, c.goal)
+        held = f"Holm p {_p(c.p_adjusted)}"
+        verdict = {
+            "holds": f"holds ({held})",
+            "does not hold": f"does not hold (interval at or below 0; {held})",
+        }.get(c.verdict, f"not shown ({held}; {_sig(c.detectable)} would have been found)")
+        lines.append(
+            f"| {c.pattern} | {c.claim} | {c.statistic}: {interval} | {parts}{'; ' if parts else ''}{_claim_p(c)} "
+            f"| {verdict} |"
+        )
+    return lines
 
 
 def practice_section(summary: Summary) -> list[str]:
     """The practitioner's questions from the summary's ``practice``: the tunability table per
-    algorithm with its intervals, the leave-one-task-out scores and Kendall's W, the conformal coverage."""
+    algorithm with its intervals, the leave-one-task-out scores and Kendall's W, the conformal widths."""
     practice = summary.practice
     if practice is None:
         return ["The practitioner's stage did not run (`--no-practice`, or no algorithm scope)."]
     settings = practice.settings
     return [
-        f"From each algorithm's surrogate and its first repeat's {summary.options.folds} fold models (the intervals: "
-        f"their delete-d jackknife); {settings.candidates} random-search candidates per coalition of the "
-        f"tunability game; conformal intervals at {settings.level:.0%} from the out-of-fold residuals, their "
-        "coverage on held-out configuration folds; Kendall's W and the cross-context rho against "
+        f"From each algorithm's surrogate and its {summary.options.repeats} x {summary.options.folds} fold models; "
+        f"{settings.candidates} random-search candidates per coalition of the tunability game, cross-fitted (each "
+        "fold model picks, the next of its repeat scores; the gains: their mean, the intervals: their delete-d "
+        "jackknife with t quantiles); 'at defaults': SB3's default, or the nearest point of Table 1 where it lies "
+        f"outside, as its note says; conformal intervals at {settings.level:.0%} from the out-of-fold residuals "
+        "(their coverage is `shaprl validate`'s to measure, on its random-control arms); Kendall's W and the "
+        "cross-context rho against "
         f"{settings.permutations} permutations.",
         "",
         *readme_tables(practice, summary.target.label),
@@ -500,6 +376,9 @@ def main(argv: list[str] | None = None) -> int:
             start = time.perf_counter()
             where = out / f"analysis-{target}"
             summary = analyse(out / "dataset", where, AnalysisOptions(target=target))
+            if target == "gap":
+                summary = summary.model_copy(update={"claims": judge_claims(summary, where, paper_claims(summary))})
+                write_summary(summary, where)
             render_report(summary, where)
             wall = time.perf_counter() - start
             md += [
@@ -528,7 +407,7 @@ def main(argv: list[str] | None = None) -> int:
                 "",
             ]
             if target == "gap":
-                md += ["### Do the paper's four patterns survive?", "", *patterns(summary, where), ""]
+                md += ["### Do the paper's four patterns survive?", "", *claims_table(summary), ""]
             print(f"{target}: {len(summary.surrogates)} surrogates in {wall:.0f} s -> {where}/report.html")
             print(f"{target}: {stage_times(summary)}", flush=True)
     except ShaprlError as exc:
