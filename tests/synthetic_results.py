@@ -4,14 +4,28 @@ The gap is ``GAP_LR * log10(lr / 1e-4) - GAP_GAMMA * (gamma - 0.8) / 0.2`` plus 
 seed noise: learning_rate matters most, gamma less, every other hyperparameter not at all; a low
 learning_rate with a high gamma gives the lowest gap. ``effect="algorithm"`` keeps only the
 algorithm offsets (:data:`ALGORITHM_ONLY`: the algorithm explains everything), ``pure_noise`` none at all.
+
+:func:`synthetic_summary` and :func:`synthetic_validation` build an analysis's summary and a validation's
+report with nothing in them but the fields a test sets, for the tests of what reads them.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from shaprl_ray.analysis.options import AnalysisOptions
+from shaprl_ray.analysis.summary import (
+    OptionsRecord,
+    Provenance,
+    StudyDescription,
+    Summary,
+    SurrogateSettings,
+    TargetInfo,
+    ValidationReport,
+)
 from shaprl_ray.store.results import ResultStore
 from shaprl_ray.study.space import sample_table1
 from shaprl_ray.vocab import ALGORITHMS
@@ -85,3 +99,66 @@ def synthetic_rows(
 def write_synthetic(path: Path, **kwargs) -> Path:
     ResultStore(path).write_rows(synthetic_rows(**kwargs), name="all")
     return path
+
+
+def synthetic_summary(
+    *, study: dict[str, Any] | None = None, options: dict[str, Any] | None = None, **fields: Any
+) -> Summary:
+    """An analysis's summary of one PPO scope on Hopper/mj2pb with nothing computed; ``study`` and
+    ``options`` change fields of its study description and options record, ``fields`` the rest."""
+    description: dict[str, Any] = {
+        "studies": ["synthetic"],
+        "provenance": ["shaprl-ray"],
+        "n_rows": 0,
+        "n_configs": 0,
+        "algorithms": ["PPO"],
+        "tasks": ["Hopper"],
+        "directions": ["mj2pb"],
+        "train_steps": [1000],
+        "eval_episodes": [2],
+        "seeds_per_config": 1.0,
+        "versions": {},
+    }
+    record: dict[str, Any] = {
+        "seed": 0,
+        "folds": 5,
+        "n_boot": 1,
+        "scopes": ["algorithm"],
+        "interaction_rows": None,
+        "n_candidates": 1,
+        "surrogate": SurrogateSettings(**AnalysisOptions().surrogate.__dict__),
+    }
+    defaults: dict[str, Any] = {
+        "dataset": "data",
+        "provenance": Provenance(shaprl_version=None, created="2026-01-01T00:00:00", command=[]),
+        "study": StudyDescription(**{**description, **(study or {})}),
+        "target": TargetInfo(name="gap", label="gap", lower_is_better=True),
+        "options": OptionsRecord(**{**record, **(options or {})}),
+        "surrogates": [],
+        "rankings": {},
+        "interactions": {},
+        "lr_gamma_grid": {},
+        "selections": [],
+        "skipped": [],
+    }
+    return Summary(**{**defaults, **fields})
+
+
+def synthetic_validation(**fields: Any) -> ValidationReport:
+    """``shaprl validate``'s report of a complete validation that measured nothing; ``fields`` set what it did."""
+    defaults: dict[str, Any] = {
+        "analysis": "a",
+        "dataset": None,
+        "target": "gap",
+        "lower_is_better": True,
+        "space_source": "observed",
+        "seeds": {},
+        "complete": True,
+        "missing_trials": [],
+        "failure_rates": {},
+        "arms": [],
+        "selections": [],
+        "verdicts": [],
+        "warnings": [],
+    }
+    return ValidationReport(**{**defaults, **fields})

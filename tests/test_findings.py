@@ -7,23 +7,18 @@ from typing import Any
 
 import pytest
 from scipy import stats
+from synthetic_results import synthetic_summary, synthetic_validation
 
-from shaprl_ray.analysis.options import AnalysisOptions
 from shaprl_ray.analysis.summary import (
     ComparisonRecord,
-    OptionsRecord,
-    Provenance,
     RankingEntry,
     RegionRange,
     Selection,
     Skipped,
-    StudyDescription,
     Summary,
     SurrogateScore,
-    SurrogateSettings,
     TargetInfo,
     ValidatedSelection,
-    ValidationReport,
     ValidationVerdict,
 )
 from shaprl_ray.report.findings import (
@@ -119,39 +114,19 @@ def summary(
     selections: list[Selection] | None = None,
     skipped: list[Skipped] | None = None,
 ) -> Summary:
-    options = AnalysisOptions()
-    return Summary(
-        dataset="data",
-        provenance=Provenance(shaprl_version=None, created="2026-01-01T00:00:00", command=[]),
-        study=StudyDescription(
-            studies=["s"],
-            provenance=["shaprl-ray"],
-            n_rows=200,
-            n_configs=100,
+    return synthetic_summary(
+        study={
+            "studies": ["s"],
+            "n_rows": 200,
+            "n_configs": 100,
             # the algorithms a real summary's study names: those it has a scope of
-            algorithms=[a for a in ALGORITHMS if any(x.scope == a for x in surrogates)] or ["PPO"],
-            tasks=["Hopper"],
-            directions=["mj2pb"],
-            train_steps=[1000],
-            eval_episodes=[2],
-            seeds_per_config=2.0,
-            versions={},
-        ),
+            "algorithms": [a for a in ALGORITHMS if any(x.scope == a for x in surrogates)] or ["PPO"],
+            "seeds_per_config": 2.0,
+        },
+        options={"scopes": ["pooled"], "alpha": ALPHA},
         target=TargetInfo(name="gap", label="gap (return)", lower_is_better=True),
-        options=OptionsRecord(
-            seed=0,
-            folds=5,
-            n_boot=1,
-            scopes=["pooled"],
-            interaction_rows=None,
-            n_candidates=1,
-            surrogate=SurrogateSettings(**options.surrogate.__dict__),
-            alpha=ALPHA,
-        ),
         surrogates=surrogates,
         rankings=rankings or {},
-        interactions={},
-        lr_gamma_grid={},
         selections=selections or [],
         skipped=skipped or [],
     )
@@ -302,21 +277,7 @@ def test_a_recommendation_after_validate_gives_what_was_measured() -> None:
         failure_rate_selection=0.0,
         failure_rate_comparison=0.0,
     )
-    report = ValidationReport(
-        analysis="a",
-        dataset=None,
-        target="gap",
-        lower_is_better=True,
-        space_source="observed",
-        seeds={},
-        complete=True,
-        missing_trials=[],
-        failure_rates={},
-        arms=[],
-        selections=measured,
-        verdicts=[verdict],
-        warnings=[],
-    )
+    report = synthetic_validation(selections=measured, verdicts=[verdict])
     f = recommendation(summary([score("PPO")], selections=[sel]), sel, report)
     assert "Measured by the validation: 47.0 over 2 context(s)" in f.text
     assert "Hopper/mj2pb 44.0 [39.0, 49.0]" in f.text and "as predicted (Holm p = 0.0200)" in f.text

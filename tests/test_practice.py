@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from synthetic_results import GAP_LR, synthetic_rows, write_synthetic
+from synthetic_results import GAP_LR, synthetic_rows, synthetic_validation, write_synthetic
 
 from shaprl_ray.analysis.explanation import shap_values
 from shaprl_ray.analysis.options import (
@@ -154,20 +154,9 @@ def test_readme_tables_name_what_is_worth_tuning(section: PracticeSection) -> No
 
 def _validation(arms: list[ValidationArm], control_coverage: float | None = None) -> ValidationReport:
     """``shaprl validate``'s report with these arms (no selections or verdicts: the practice tables read arms)."""
-    return ValidationReport(
-        analysis="a",
-        dataset=None,
-        target="gap",
-        lower_is_better=True,
+    return synthetic_validation(
         space_source="Table 1",
-        seeds={},
-        complete=True,
-        missing_trials=[],
-        failure_rates={},
         arms=arms,
-        selections=[],
-        verdicts=[],
-        warnings=[],
         conformal_level=0.9 if control_coverage is not None else None,
         control_coverage=control_coverage,
         control_n=40 if control_coverage is not None else 0,

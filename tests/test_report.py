@@ -6,14 +6,13 @@ import re
 from pathlib import Path
 
 import pytest
-from synthetic_results import write_synthetic
+from synthetic_results import synthetic_validation, write_synthetic
 
 from shaprl_ray.analysis.options import fast
 from shaprl_ray.analysis.pipeline import run_analysis
 from shaprl_ray.analysis.summary import (
     Summary,
     ValidatedSelection,
-    ValidationReport,
     read_summary,
     write_validation,
 )
@@ -136,21 +135,7 @@ def test_a_validation_adds_what_was_measured(analysed: tuple[Summary, Path], tmp
         share_of_random_beaten=1.0,
         rank=1.0,
     )
-    report = ValidationReport(
-        analysis=str(out),
-        dataset=None,
-        target="gap",
-        lower_is_better=True,
-        space_source="observed",
-        seeds={},
-        complete=False,
-        missing_trials=[],
-        failure_rates={},
-        arms=[],
-        selections=[measured],
-        verdicts=[],
-        warnings=[],
-    )
+    report = synthetic_validation(analysis=str(out), complete=False, selections=[measured])
     write_validation(report, tmp_path)
     before = (out / REPORT_FILE).read_text()
     assert "Measured by the validation" not in before and 'id="not-validated"' in before

@@ -16,20 +16,15 @@ import numpy as np
 import pandas as pd
 import pytest
 from scipy import stats
+from synthetic_results import synthetic_summary
 
 from shaprl_ray import cli
 from shaprl_ray.analysis.multiple_testing import holm_adjusted
-from shaprl_ray.analysis.options import AnalysisOptions
 from shaprl_ray.analysis.sign_flip import sign_flip_test
 from shaprl_ray.analysis.summary import (
-    OptionsRecord,
-    Provenance,
     Selection,
-    StudyDescription,
     Summary,
     SurrogateScore,
-    SurrogateSettings,
-    TargetInfo,
     read_validation,
     write_summary,
     write_validation,
@@ -72,39 +67,10 @@ def _selection(scope: str, goal: str, config: dict, contexts: dict[str, float], 
 
 def summary_of(selections: list[dict], dataset: Path, train_steps: int, eval_episodes: int) -> Summary:
     """A summary.json holding only what validate reads: the dataset, selections, target and budgets."""
-    options = AnalysisOptions()
-    return Summary(
+    return synthetic_summary(
         dataset=str(dataset),
-        provenance=Provenance(shaprl_version=None, created="2026-01-01T00:00:00", command=[]),
-        study=StudyDescription(
-            studies=["synthetic"],
-            provenance=["shaprl-ray"],
-            n_rows=0,
-            n_configs=0,
-            algorithms=["PPO"],
-            tasks=["InvertedPendulum"],
-            directions=["mj2pb"],
-            train_steps=[train_steps],
-            eval_episodes=[eval_episodes],
-            seeds_per_config=1.0,
-            versions={},
-        ),
-        target=TargetInfo(name="gap", label="gap", lower_is_better=True),
-        options=OptionsRecord(
-            seed=0,
-            folds=5,
-            n_boot=1,
-            scopes=["algorithm"],
-            interaction_rows=None,
-            n_candidates=1,
-            surrogate=SurrogateSettings(**options.surrogate.__dict__),
-        ),
-        surrogates=[],
-        rankings={},
-        interactions={},
-        lr_gamma_grid={},
+        study={"tasks": ["InvertedPendulum"], "train_steps": [train_steps], "eval_episodes": [eval_episodes]},
         selections=[Selection(**s) for s in selections],
-        skipped=[],
     )
 
 
