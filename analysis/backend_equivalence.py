@@ -10,7 +10,9 @@ folder per backend, as a study folder holds one); a rerun trains only the trials
 a stop loses at most the trials in flight. The trials run seed by seed (every cell's seed 0 first,
 both backends side by side), so a run cut short still covers every cell, with fewer seeds.
 ``collect`` gathers the rows into ``analysis/results/backend_equivalence.parquet`` (rows, no models), the
-file ``report`` reads.
+file ``report`` reads. The rows committed there count as done: ``run`` on a new machine (an empty
+``OUT``) trains only the trials the repository has no row of, and ``collect`` keeps those rows
+beside the new ones, so a lost run folder loses no finished trial.
 
 The design: every algorithm, on Hopper and InvertedPendulum, direction mj2pb (trained in MuJoCo,
 evaluated in MuJoCo and in the PyBullet twin), at three configurations (SB3's defaults and two
@@ -125,9 +127,10 @@ def run(out: Path, workers: int, worker: int | None) -> int:
     # A cell's two backends go to the same worker, so both advance seed by seed at the same pace.
     mine = [t for i, t in enumerate(design()) if workers == 1 or (i // len(BACKENDS)) % workers == worker]
     stores = {b: ResultStore(out / b) for b in BACKENDS}
+    committed = _committed_keys()
     for backend, row in mine:
         store = stores[backend]
-        if store.row_status(row["trial_id"]) in ("ok", "failed"):
+        if (backend, row["trial_id"]) in committed or store.row_status(row["trial_id"]) in ("ok", "failed"):
             continue
         (result,) = run_trial(row, threads=1, backend=backend)  # no checkpoints: the final row only
         store.write_row(result)
@@ -139,15 +142,42 @@ def run(out: Path, workers: int, worker: int | None) -> int:
     return 0
 
 
+def _committed() -> pd.DataFrame | None:
+    """The repository's rows (``collect``'s file), or None before the first collect."""
+    path = RESULT.with_suffix(".parquet")
+    return pd.read_parquet(path) if path.is_file() else None
+
+
+def _committed_keys() -> set[tuple[str, str]]:
+    """(backend, trial id) of every finished row the repository holds (a trial id names a cell and
+    seed, the same in both backends)."""
+    frame = _committed()
+    if frame is None:
+        return set()
+    done = frame[frame["status"].isin(["ok", "failed"])]
+    return set(zip(done["backend"], done["trial_id"], strict=True))
+
+
 def collect(out: Path) -> Path:
-    """The rows of ``out``'s two backend folders as one parquet file beside this script."""
+    """The rows of ``out``'s two backend folders and the committed rows they do not replace, as one
+    parquet file beside this script (written beside it, then renamed: a reader never sees half)."""
     from shaprl_ray.store.results import read_results
 
     frames = [read_results(out / b) for b in BACKENDS if (out / b / "results").is_dir()]
-    frame = pd.concat(frames, ignore_index=True).sort_values("trial_id")
+    new = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=["backend", "trial_id"])
+    old = _committed()
+    if old is not None:
+        fresh = set(zip(new["backend"], new["trial_id"], strict=True))
+        keep = [key not in fresh for key in zip(old["backend"], old["trial_id"], strict=True)]
+        new = pd.concat([old[keep], new], ignore_index=True)
+    if new.empty:
+        raise SystemExit(f"backend_equivalence collect: no rows in {out} or the repository")
+    frame = new.sort_values(["trial_id", "backend"], ignore_index=True)
     path = RESULT.with_suffix(".parquet")
-    frame.to_parquet(path, index=False)
-    print(f"{len(frame)} rows -> {path.relative_to(ROOT)}")
+    partial = path.with_suffix(".parquet.partial")
+    frame.to_parquet(partial, index=False)
+    partial.replace(path)
+    print(f"{len(frame)} rows ({len(frame) - (0 if old is None else len(old))} new) -> {path.relative_to(ROOT)}")
     return path
 
 
