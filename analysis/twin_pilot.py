@@ -27,6 +27,10 @@ analyses that copy with ``shaprl analyze``'s default options (target: the gap) a
 - where no scope is informative: ``shaprl size`` on these rows, the size it predicts would be, and
   that size's cost by ``shaprl plan``.
 
+On a new machine the run resumes from the repository's copy: ``cp -r analysis/data/twin-pilot
+runs/twin-pilot`` first, and the sweep trains only the planned trials without a row (it checks
+that the stored study and plan are the preset's).
+
 The README's findings region is generated from ``twin_pilot.md`` (``python docs/generate.py``).
 A study cut short is reported as such: its figures are of the trials it has.
 """
