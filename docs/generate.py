@@ -828,12 +828,32 @@ def twin_pilot() -> str:
     """``analysis/results/twin_pilot.md`` (``analysis/twin_pilot.py report``), its title dropped, headings down."""
     path = ROOT / "analysis" / "results" / "twin_pilot.md"
     if not path.is_file():
-        return (
-            "Not analysed yet: the `twin-pilot` study runs (`shaprl sweep --study twin-pilot`), then "
-            "`python analysis/twin_pilot.py collect` and `report`."
-        )
+        return twin_pilot_progress(ROOT / "analysis" / "data" / "twin-pilot")
     body = path.read_text().split("\n", 1)[1].strip()
     return re.sub(r"^(#+) ", r"#\1 ", body, flags=re.M)
+
+
+def twin_pilot_progress(data: Path) -> str:
+    """How far the unfinished pilot's committed rows go: trials per direction of those planned, and
+    the core-hours they took (the final rows' ``cpu_s``)."""
+    import pandas as pd
+
+    from shaprl_ray.store.results import PLAN_FILE, read_results
+
+    analyse = "`python analysis/twin_pilot.py collect --run runs/twin-pilot` and `report`"
+    if not (data / PLAN_FILE).is_file():
+        return f"Not run yet: `shaprl sweep --study twin-pilot --out runs/twin-pilot`, then {analyse}."
+    planned = pd.read_parquet(data / PLAN_FILE).groupby("direction").size()
+    rows = read_results(data)
+    done = rows[rows["status"] == "ok"].groupby("direction").size()
+    per_direction = ", ".join(f"{d} {int(done.get(d, 0))} of {n}" for d, n in planned.items())
+    return (
+        f"Not analysed yet: the run is unfinished. {int(done.sum())} of {int(planned.sum())} planned trials have "
+        f"rows ({per_direction}), committed under `analysis/data/twin-pilot/`; they took "
+        f"{rows['cpu_s'].sum() / 3600:.1f} core-hours. It resumes from them (`cp -r analysis/data/twin-pilot "
+        f"runs/twin-pilot`, then `shaprl sweep --study twin-pilot --out runs/twin-pilot`) and is analysed when "
+        f"complete ({analyse})."
+    )
 
 
 def size_validation() -> str:
