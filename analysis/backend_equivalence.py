@@ -165,6 +165,7 @@ def collect(out: Path) -> Path:
 
     frames = [read_results(out / b) for b in BACKENDS if (out / b / "results").is_dir()]
     new = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=["backend", "trial_id"])
+    from_run = len(new)
     old = _committed()
     if old is not None:
         fresh = set(zip(new["backend"], new["trial_id"], strict=True))
@@ -177,7 +178,7 @@ def collect(out: Path) -> Path:
     partial = path.with_suffix(".parquet.partial")
     frame.to_parquet(partial, index=False)
     partial.replace(path)
-    print(f"{len(frame)} rows ({len(frame) - (0 if old is None else len(old))} new) -> {path.relative_to(ROOT)}")
+    print(f"{len(frame)} rows ({from_run} from {out}, the rest committed before) -> {path.relative_to(ROOT)}")
     return path
 
 
