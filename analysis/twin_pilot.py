@@ -159,8 +159,7 @@ def _measured(frame: Any) -> dict[str, Any]:
     forecast = estimate(study)
     done = frame[frame["status"].isin(["ok", "failed"])]
     cpu_h = float(done["cpu_s"].sum()) / 3600
-    # The estimate of the trials finished: the study's, scaled by the share of its trials they are.
-    share = len(done) / study.n_trials
+    finished = estimate(study, trials=done[["algorithm", "task", "direction"]].to_dict("records")).cpu_h
     return {
         "planned": study.n_trials,
         "finished": len(done),
@@ -168,8 +167,8 @@ def _measured(frame: Any) -> dict[str, Any]:
         "failed": int((done["status"] == "failed").sum()),
         "measured_cpu_h": cpu_h,
         "estimated_cpu_h": forecast.cpu_h,
-        "estimated_cpu_h_finished": forecast.cpu_h * share,
-        "ratio": cpu_h / (forecast.cpu_h * share) if share else None,
+        "estimated_cpu_h_finished": finished,
+        "ratio": cpu_h / finished if finished else None,
     }
 
 

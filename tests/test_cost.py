@@ -151,3 +151,32 @@ def test_a_declared_testbed_of_built_in_environments_is_priced_as_their_engines_
     point_mass = estimate(load_study(studies / "point-mass.toml"), cores=1)
     assert not point_mass.cells and len(point_mass.unpriced) == 4
     assert "sb3 PPO/PointMass/a (shaprl_ray.envs.point_mass:PointMassEnv (integrator='euler'))" in point_mass.unpriced
+
+
+def test_an_interrupted_run_is_compared_on_the_trials_it_trained_not_on_those_it_set_out_to() -> None:
+    import pyarrow as pa
+
+    from shaprl_ray.training.sweep import trained_cost
+
+    study = load_study("laptop")
+    todo = build_plan(study)[:10]
+    before = pa.table(
+        {
+            "trial_id": pa.array([], pa.string()),
+            "status": pa.array([], pa.string()),
+            "cpu_s": pa.array([], pa.float64()),
+        }
+    )
+    # The run was stopped after three trials: one failed, two ok; one more had only started (lost).
+    after = pa.table(
+        {
+            "trial_id": [r["trial_id"] for r in todo[:4]],
+            "status": ["ok", "failed", "ok", "lost"],
+            "cpu_s": [100.0, 20.0, 80.0, None],
+        }
+    )
+    measured, estimated = trained_cost(study, todo, before, after)
+    assert measured == pytest.approx(200 / 3600)
+    assert estimated is not None and estimated == pytest.approx(estimate(study, trials=todo[:3]).cpu_h)
+    assert estimated < estimate(study, trials=todo).cpu_h  # not the ten it set out to train
+    assert trained_cost(study, todo, after, after) == (0.0, None)  # a run that trained nothing

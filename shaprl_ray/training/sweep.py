@@ -158,7 +158,8 @@ class SweepOutcome:
     cpu_h: float = 0.0
     """CPU core-hours of the trials this run trained, measured (their rows' ``cpu_s``)."""
     estimated_cpu_h: float | None = None
-    """What the cost model estimated for them before the run (:mod:`shaprl_ray.study.cost`)."""
+    """What the cost model estimates for those same trials (:mod:`shaprl_ray.study.cost`): an
+    interrupted run is compared on what it trained, not on what it set out to."""
 
     def line(self) -> str:
         lost = f"{self.lost} lost, " if self.lost else ""
@@ -488,6 +489,7 @@ def sweep(
         print(f"shaprl sweep: warning: {drift}", file=sys.stderr)
     now = _statuses(after)
     statuses = [now.get(row["trial_id"]) for row in rows]
+    cpu_h, estimated_cpu_h = trained_cost(study, todo, before, after)
     return SweepOutcome(
         planned=len(rows),
         ok=statuses.count("ok"),
@@ -496,16 +498,27 @@ def sweep(
         missing=statuses.count(None),
         ran=ran,
         wall_s=time.perf_counter() - start,
-        cpu_h=_trained_cpu_s(before, after) / 3600,
-        estimated_cpu_h=forecast.cpu_h if forecast is not None and not forecast.unpriced else None,
+        cpu_h=cpu_h,
+        estimated_cpu_h=estimated_cpu_h,
     )
 
 
-def _trained_cpu_s(before: pa.Table, after: pa.Table) -> float:
-    """CPU seconds of the trials that got a finished row between ``before`` and ``after``."""
+def trained_cost(
+    study: Study, todo: Sequence[Mapping[str, Any]], before: pa.Table, after: pa.Table
+) -> tuple[float, float | None]:
+    """(measured, estimated) core-hours of the trials of ``todo`` that got a finished row between
+    the inventories ``before`` and ``after``; estimated is None where a cell has no rate."""
+    cpu_s = _trained_cpu_s(before, after)
+    trained = [row for row in todo if row["trial_id"] in cpu_s]
+    priced = estimate(study, trials=trained) if trained else None
+    return sum(cpu_s.values()) / 3600, priced.cpu_h if priced is not None and not priced.unpriced else None
+
+
+def _trained_cpu_s(before: pa.Table, after: pa.Table) -> dict[str, float]:
+    """CPU seconds of each trial that got a finished row between ``before`` and ``after``."""
     old = set(zip(before.column("trial_id").to_pylist(), before.column("status").to_pylist(), strict=True))
-    return sum(
-        cpu or 0.0
+    return {
+        trial_id: cpu or 0.0
         for trial_id, status, cpu in zip(
             after.column("trial_id").to_pylist(),
             after.column("status").to_pylist(),
@@ -513,7 +526,7 @@ def _trained_cpu_s(before: pa.Table, after: pa.Table) -> float:
             strict=True,
         )
         if status in ("ok", "failed") and (trial_id, status) not in old
-    )
+    }
 
 
 def _statuses(table: pa.Table) -> dict[str, str]:
