@@ -243,6 +243,9 @@ def _twins(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ppo-steps", type=int, default=None, help="PPO training steps per engine (default: 100,000)")
     p.add_argument("--fast", action="store_true", help="a smoke test: a few hundred steps of everything")
     p.add_argument("--merge", action="store_true", help="keep the other tasks of the sheet in --out (measured alike)")
+    p.add_argument(
+        "--workers", type=int, default=1, help="processes measuring at once, a core each (default: %(default)s)"
+    )
 
 
 def _demo(p: argparse.ArgumentParser) -> None:

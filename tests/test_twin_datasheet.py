@@ -114,3 +114,27 @@ def test_divergence_is_zero_between_identical_engines_and_not_otherwise() -> Non
     )
     mujoco = datasheet.rollouts("Hopper", states["contact"], "mujoco")
     assert datasheet.compare(mujoco, twin["contact"])["20"]["qpos"] > 1e-3
+
+
+@pytest.mark.slow
+def test_a_sheet_measured_by_two_workers_is_the_sheet_one_process_measures(tmp_path: Path) -> None:
+    one, two = tmp_path / "one", tmp_path / "two"
+    for out, workers in ((one, "1"), (two, "2")):
+        assert (
+            twins_report.run(_args("--fast", "--tasks", "InvertedPendulum", "--workers", workers, "--out", str(out)))
+            == 0
+        )
+
+    def without_timing(folder: Path) -> dict:
+        sheet = json.loads((folder / "twins_datasheet.json").read_text())
+        for task in sheet["tasks"].values():
+            assert task.pop("seconds") > 0
+        return {k: v for k, v in sheet.items() if k != "seconds"}
+
+    parallel = without_timing(two)
+    assert parallel == without_timing(one)  # every job seeded by itself: the same measurements
+    cell = parallel["tasks"]["InvertedPendulum"]["transfer"]["pybullet"]
+    assert len(cell["mujoco"]["values"]) == datasheet.FAST.transfer_seeds
+    with pytest.raises(ShaprlError, match="--workers must be positive, not 0"):
+        twins_report.run(_args("--fast", "--workers", "0", "--out", str(tmp_path / "none")))
+    assert not (tmp_path / "none").exists()

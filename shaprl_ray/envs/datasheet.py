@@ -374,12 +374,20 @@ def ppo_transfer(task: str, steps: int, episodes: int, seeds: int, seed: int = 0
     :return: ``{trained_in: {evaluated_in: seed_interval, "gap": seed_interval}}``; the gap is the
         return where trained minus the return in the other engine, seed by seed.
     """
+    runs = {
+        (source, k): ppo_returns(task, source, steps, episodes, seed + k) for source in ENGINES for k in range(seeds)
+    }
+    return transfer_table(runs, seeds)
+
+
+def transfer_table(runs: Mapping[tuple[str, int], Mapping[str, float]], seeds: int) -> dict[str, Any]:
+    """:func:`ppo_transfer`'s table from each (trained in, seed offset)'s returns in each engine."""
     out: dict[str, Any] = {}
     for source in ENGINES:
-        runs = [ppo_returns(task, source, steps, episodes, seed + k) for k in range(seeds)]
+        returns = [runs[(source, k)] for k in range(seeds)]
         other = next(e for e in ENGINES if e != source)
-        out[source] = {target: seed_interval([r[target] for r in runs]) for target in ENGINES}
-        out[source]["gap"] = seed_interval([r[source] - r[other] for r in runs])
+        out[source] = {target: seed_interval([r[target] for r in returns]) for target in ENGINES}
+        out[source]["gap"] = seed_interval([r[source] - r[other] for r in returns])
     return out
 
 
@@ -409,18 +417,62 @@ def task_datasheet(task: str, budget: Budget, seed: int = 0, ppo: bool = True, *
     return sheet
 
 
-def datasheet(tasks: list[str], budget: Budget, seed: int = 0, command: str = "shaprl twins") -> dict[str, Any]:
-    """The datasheet of ``tasks`` as a JSON-ready dict."""
+def datasheet(
+    tasks: list[str], budget: Budget, seed: int = 0, command: str = "shaprl twins", workers: int = 1
+) -> dict[str, Any]:
+    """The datasheet of ``tasks`` as a JSON-ready dict.
+
+    :param workers: processes measuring at once. Each task's physics and each PPO training run
+        (task x engine x seed) is a job of its own, seeded by itself, so the sheet is the one a
+        single process measures; a task's ``seconds`` are then its jobs' seconds added up.
+    """
     from shaprl_ray.common import library_versions
 
     start = time.perf_counter()
+    if workers <= 1:
+        measured = {task: task_datasheet(task, budget, seed) for task in tasks}
+    else:
+        measured = _in_parallel(tasks, budget, seed, workers)
     sheet = {
         "twin_version": TWIN_VERSION,
         "budget": budget.__dict__,
         "seed": seed,
         "command": command,
         "versions": library_versions(),
-        "tasks": {task: task_datasheet(task, budget, seed) for task in tasks},
+        "tasks": measured,
     }
     sheet["seconds"] = round(time.perf_counter() - start, 1)
     return sheet
+
+
+def _timed(function: Any, *args: Any, **kwargs: Any) -> tuple[Any, float]:
+    start = time.perf_counter()
+    return function(*args, **kwargs), time.perf_counter() - start
+
+
+def _in_parallel(tasks: list[str], budget: Budget, seed: int, workers: int) -> dict[str, Any]:
+    """Every task's datasheet, its jobs spread over ``workers`` fresh processes."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    # Fresh interpreters, not forks: a forked PyBullet or torch state is not the one a lone run has.
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        physics = {task: pool.submit(_timed, task_datasheet, task, budget, seed, ppo=False) for task in tasks}
+        trainings = {
+            (task, source, k): pool.submit(
+                _timed, ppo_returns, task, source, budget.ppo_steps, budget.episodes, seed + k
+            )
+            for task in tasks
+            for source in ENGINES
+            for k in range(budget.transfer_seeds)
+        }
+        out: dict[str, Any] = {}
+        for task in tasks:
+            sheet, _ = physics[task].result()
+            runs = {(s, k): trainings[(t, s, k)].result() for (t, s, k) in trainings if t == task}
+            sheet["transfer"] = transfer_table(
+                {key: returns for key, (returns, _) in runs.items()}, budget.transfer_seeds
+            )
+            sheet["seconds"] = round(sheet["seconds"] + sum(seconds for _, seconds in runs.values()), 1)
+            out[task] = sheet
+    return out

@@ -112,6 +112,8 @@ def run(args: argparse.Namespace) -> int:
         args.ppo_steps = FULL.ppo_steps
     if args.ppo_steps < 1:
         raise ShaprlError(f"--ppo-steps must be positive, not {args.ppo_steps}")
+    if args.workers < 1:
+        raise ShaprlError(f"--workers must be positive, not {args.workers}")
     budget = FAST if args.fast else Budget(ppo_steps=args.ppo_steps)
     out = Path(args.out)
     kept = _kept_tasks(out / "twins_datasheet.json", budget, args.seed) if args.merge else {}
@@ -120,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
         + (" --fast" if args.fast else "")
         + (f" --ppo-steps {args.ppo_steps}" if args.ppo_steps != FULL.ppo_steps and not args.fast else "")
     )
-    sheet = datasheet(list(args.tasks), budget, args.seed, command)
+    sheet = datasheet(list(args.tasks), budget, args.seed, command, workers=args.workers)
     if kept:
         sheet["tasks"] = {t: sheet["tasks"].get(t) or kept[t] for t in TASKS if t in sheet["tasks"] or t in kept}
         sheet["seconds"] = round(sum(t["seconds"] for t in sheet["tasks"].values()), 1)
