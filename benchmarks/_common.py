@@ -20,19 +20,11 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from shaprl_ray.common import cpu_model
+
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = Path(__file__).resolve().parent / "results"
 EXTRA_LIBRARIES = ("ray", "catboost", "shap", "scikit-learn", "numpy", "pandas", "pyarrow")
-
-
-def _cpu_model() -> str | None:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return None
 
 
 def _memory_gib() -> float | None:
@@ -75,7 +67,7 @@ def machine_info(shared: bool = True) -> dict[str, Any]:
     return {
         "nproc": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
         "cpu_count": os.cpu_count(),
-        "cpu_model": _cpu_model(),
+        "cpu_model": cpu_model(),
         "memory_gib": _memory_gib(),
         "loadavg_at_start": list(os.getloadavg()),
         "python": sys.version.split()[0],

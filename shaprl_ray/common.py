@@ -64,6 +64,17 @@ def code_provenance() -> dict[str, str | None]:
     return {"code_commit": commit, "image": os.environ.get("SHAPRL_IMAGE") or None}
 
 
+def cpu_model() -> str | None:
+    """This machine's CPU model as Linux names it (``/proc/cpuinfo``), or None where it does not say."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return None
+
+
 def seeded_rng(seed: int, *names: str) -> np.random.Generator:
     """A generator seeded by ``seed`` and a name, so that adding a name never reshuffles the others.
 

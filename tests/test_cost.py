@@ -180,3 +180,14 @@ def test_an_interrupted_run_is_compared_on_the_trials_it_trained_not_on_those_it
     assert estimated is not None and estimated == pytest.approx(estimate(study, trials=todo[:3]).cpu_h)
     assert estimated < estimate(study, trials=todo).cpu_h  # not the ten it set out to train
     assert trained_cost(study, todo, after, after) == (0.0, None)  # a run that trained nothing
+
+
+def test_the_plan_says_when_its_rates_were_measured_on_another_cpu() -> None:
+    from shaprl_ray.study.cost import _measured_where
+
+    rates = {"sources": {"core_hours": {"cpu_model": "Intel(R) Xeon(R) Processor", "nproc": 2, "commit": "abc"}}}
+    same = _measured_where(rates, here="Intel(R) Xeon(R) Processor")
+    other = _measured_where(rates, here="AMD EPYC")
+    assert same.startswith("measured on Intel(R) Xeon(R) Processor (2 cores) at commit abc") and "another" not in same
+    assert other.startswith(same) and "this machine's CPU is another (AMD EPYC)" in other
+    assert "bench_core_hours.py" in other

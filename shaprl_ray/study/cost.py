@@ -372,9 +372,21 @@ def plan_table(study: Study, here: Estimate, there: Estimate | None = None) -> s
     return "\n".join(lines)
 
 
-def _measured_where(rates: Mapping[str, Any]) -> str:
+def _measured_where(rates: Mapping[str, Any], here: str | None = None) -> str:
+    """Where the rates were measured, and a warning when this machine's CPU (``here``, default:
+    :func:`~shaprl_ray.common.cpu_model`) is another: a CPU's speed is in every rate."""
+    from shaprl_ray.common import cpu_model
+
     origin = rates.get("sources", {}).get("core_hours", {})
-    return (
-        f"measured on {origin.get('cpu_model') or 'an unnamed CPU'} ({origin.get('nproc')} cores) at commit "
+    measured_on = origin.get("cpu_model")
+    text = (
+        f"measured on {measured_on or 'an unnamed CPU'} ({origin.get('nproc')} cores) at commit "
         f"{origin.get('commit')}, {str(origin.get('started', ''))[:10]} (benchmarks/rates.py)"
     )
+    here = here if here is not None else cpu_model()
+    if here and measured_on and here != measured_on:
+        text += (
+            f"; this machine's CPU is another ({here}), so its times may differ by the two CPUs' speed: "
+            "`python benchmarks/bench_core_hours.py && python benchmarks/rates.py` measures them here"
+        )
+    return text
