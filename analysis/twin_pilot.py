@@ -151,6 +151,22 @@ def _interval(p: dict[str, Any]) -> str:
     return f"{p['estimate']:.2f} [{p['low']:.2f}, {p['high']:.2f}]"
 
 
+def _checkpoint_overhead(every: Any) -> dict[str, float]:
+    """The checkpoints' extra CPU: the earlier budgets' evaluations over the rest of each trial's CPU
+    (the final evaluation is a trial's in any case), overall and its quartiles over trials."""
+    final = every[every["budget"] == every["train_steps"]].set_index("trial_id")["cpu_s"]
+    extra = every[every["budget"] < every["train_steps"]].groupby("trial_id")["eval_cpu_s"].sum()
+    extra = extra.reindex(final.index, fill_value=0.0)
+    per_trial = extra / (final - extra)
+    return {
+        "share": float(extra.sum() / (final.sum() - extra.sum())),
+        "median": float(per_trial.median()),
+        "q25": float(per_trial.quantile(0.25)),
+        "q75": float(per_trial.quantile(0.75)),
+        "max": float(per_trial.max()),
+    }
+
+
 def _measured(frame: Any) -> dict[str, Any]:
     from shaprl_ray.study.cost import estimate
     from shaprl_ray.study.study import load_study
@@ -237,12 +253,13 @@ def report(out: Path) -> int:
 
     if not DATA.is_dir():
         raise SystemExit(f"twin_pilot: no rows at {DATA.relative_to(ROOT)}; run `collect` first")
+    every = read_results(DATA, budget="all")
     frame = read_results(DATA, budget="final")
     summary = run_analysis(DATA, out, AnalysisOptions())
     render_report(summary, out)
     data = json.loads((out / "summary.json").read_text())
     result: dict[str, Any] = {
-        "rows": _measured(frame),
+        "rows": {**_measured(frame), "checkpoint_overhead": _checkpoint_overhead(every)},
         "scopes": _scopes(data),
         "learning": data.get("learning"),
         "alpha": data["options"].get("alpha", 0.05),
@@ -264,6 +281,16 @@ def _p(x: float | None) -> str:
     return "-" if x is None else (f"{x:.3f}" if x >= 0.001 else f"{x:.1e}")
 
 
+def _overhead_sentence(o: dict[str, float] | None) -> str:
+    if not o:
+        return ""
+    return (
+        f" The three earlier checkpoints' evaluations added **{100 * o['share']:.1f}%** to the trials' CPU "
+        f"(median {100 * o['median']:.1f}% a trial, quartiles {100 * o['q25']:.1f}-{100 * o['q75']:.1f}%, "
+        f"at most {100 * o['max']:.1f}%)."
+    )
+
+
 def markdown(result: dict[str, Any]) -> str:
     rows = result["rows"]
     partial = rows["finished"] < rows["planned"]
@@ -275,7 +302,8 @@ def markdown(result: dict[str, Any]) -> str:
         + (", so every figure below is provisional: the study is still running." if partial else ".")
         + f" They used **{rows['measured_cpu_h']:.2f} core-hours** (their processes' CPU time) against "
         f"`shaprl plan`'s {rows['estimated_cpu_h_finished']:.2f} for as many trials "
-        f"(measured / estimated {_fmt(rows['ratio'])}; the whole study: {rows['estimated_cpu_h']:.1f} estimated).",
+        f"(measured / estimated {_fmt(rows['ratio'])}; the whole study: {rows['estimated_cpu_h']:.1f} estimated)."
+        + _overhead_sentence(rows.get("checkpoint_overhead")),
         "",
         "## Which scopes are informative",
         "",
