@@ -242,7 +242,45 @@ def _sizing(dataset: Path) -> dict[str, Any]:
         study = parse_study({"preset": PRESET, "configs": r.configs, "seeds": r.seeds})
         out["cost_cpu_h"] = estimate(study).cpu_h
         out["trials"] = study.n_trials
+    else:  # what the largest size it tried would cost, so "none reaches" has a price
+        points = [p for scope in out["record"]["scopes"] for p in scope["curves"].get("top1", [])]
+        if points:
+            largest = max(points, key=lambda p: (p["configs"], p["seeds"]))
+            study = parse_study({"preset": PRESET, "configs": largest["configs"], "seeds": largest["seeds"]})
+            out["largest"] = {
+                "configs": largest["configs"],
+                "seeds": largest["seeds"],
+                "trials": study.n_trials,
+                "cost_cpu_h": estimate(study).cpu_h,
+                "informative": max(
+                    (
+                        p["estimate"]
+                        for sc in out["record"]["scopes"]
+                        for p in sc["curves"].get("informative", [])
+                        if (p["configs"], p["seeds"]) == (largest["configs"], largest["seeds"])
+                        and p["estimate"] is not None
+                    ),
+                    default=None,
+                ),
+            }
     return out
+
+
+def _prior(frame: Any) -> dict[str, Any] | None:
+    """What the sizing on the paper's data (:data:`SIZING`, ``size``) predicted for the pilot's size:
+    PPO's P(informative) at the grid sizes on either side of its configurations, at its seeds."""
+    path = SIZING.with_suffix(".json")
+    if not path.is_file():
+        return None
+    configs = int(frame.groupby(["direction"])["config_id"].nunique().min())
+    seeds = int(frame.groupby(["direction", "config_id"]).size().min())
+    scope = next((s for s in json.loads(path.read_text())["scopes"] if s["scope"] == "PPO"), None)
+    points = [p for p in (scope or {}).get("curves", {}).get("informative", []) if p["seeds"] == seeds]
+    below = max((p for p in points if p["configs"] <= configs), key=lambda p: p["configs"], default=None)
+    above = min((p for p in points if p["configs"] >= configs), key=lambda p: p["configs"], default=None)
+    if below is None or above is None:
+        return None
+    return {"configs": configs, "seeds": seeds, "below": below, "above": above}
 
 
 def report(out: Path) -> int:
@@ -258,9 +296,14 @@ def report(out: Path) -> int:
     summary = run_analysis(DATA, out, AnalysisOptions())
     render_report(summary, out)
     data = json.loads((out / "summary.json").read_text())
+    # The return in the other engine, the second question a user asks (and the one seeds blur less).
+    other = out.with_name(out.name + "-j_target")
+    run_analysis(DATA, other, AnalysisOptions(target="j_target"))
+    j_target = json.loads((other / "summary.json").read_text())
     result: dict[str, Any] = {
         "rows": {**_measured(frame), "checkpoint_overhead": _checkpoint_overhead(every)},
         "scopes": _scopes(data),
+        "j_target_scopes": _scopes(j_target),
         "learning": data.get("learning"),
         "alpha": data["options"].get("alpha", 0.05),
         "analysis": str(out),
@@ -268,6 +311,7 @@ def report(out: Path) -> int:
     }
     if not any(s["informative"] for s in result["scopes"]):
         result["sizing"] = _sizing(DATA)
+        result["prior"] = _prior(frame)
     RESULT.parent.mkdir(parents=True, exist_ok=True)
     RESULT.with_suffix(".json").write_text(json.dumps(result, indent=1, default=float) + "\n")
     return render()
@@ -279,6 +323,35 @@ def _fmt(x: float | None, digits: int = 2) -> str:
 
 def _p(x: float | None) -> str:
     return "-" if x is None else (f"{x:.3f}" if x >= 0.001 else f"{x:.1e}")
+
+
+def _in_short(result: dict[str, Any]) -> str:
+    """The finding in one paragraph: which targets have an informative scope, and the seeds' share."""
+
+    def which(scopes: list[dict[str, Any]]) -> str:
+        found = [s["scope"] for s in scopes if s["informative"]]
+        return ", ".join(found) if found else "none"
+
+    ceilings = [s["r2_ceiling"] for s in result["scopes"] if s.get("r2_ceiling") is not None]
+    text = f"**In short**: informative scopes for the gap: {which(result['scopes'])}"
+    if result.get("j_target_scopes"):
+        text += f"; for the return in the other engine: {which(result['j_target_scopes'])}"
+    if ceilings:
+        text += (
+            f". The configuration accounts for {min(ceilings):.2f}-{max(ceilings):.2f} of the gap's variance between "
+            "trials (the ceiling: the share its seeds' agreement allows), so the rest is the seeds'"
+        )
+    return text + "."
+
+
+def _informative_row(s: dict[str, Any]) -> str:
+    perm = _p(s["p_permutation"])
+    if s.get("permutations"):
+        perm += f" ({s['permutation_exceed']} of {s['permutations']} reached it)"
+    return (
+        f"| {s['scope']} | {s['n_configs']} | {_fmt(s['cv_r2'])} [{_fmt(s['cv_r2_low'])}, {_fmt(s['cv_r2_high'])}] "
+        f"| {perm} | {_fmt(s['r2_ceiling'])} | {'**yes**' if s['informative'] else 'no'} |"
+    )
 
 
 def _overhead_sentence(o: dict[str, float] | None) -> str:
@@ -305,6 +378,8 @@ def markdown(result: dict[str, Any]) -> str:
         f"(measured / estimated {_fmt(rows['ratio'])}; the whole study: {rows['estimated_cpu_h']:.1f} estimated)."
         + _overhead_sentence(rows.get("checkpoint_overhead")),
         "",
+        _in_short(result),
+        "",
         "## Which scopes are informative",
         "",
         "Target: the gap J_source - J_target. A scope is informative when its surrogate predicts held-out "
@@ -314,14 +389,16 @@ def markdown(result: dict[str, Any]) -> str:
         "| scope | configurations | CV R^2 [95%] | permutation p | ceiling (ICC) | informative |",
         "|---|---:|---:|---:|---:|---|",
     ]
-    for s in result["scopes"]:
-        perm = _p(s["p_permutation"])
-        if s.get("permutations"):
-            perm += f" ({s['permutation_exceed']} of {s['permutations']} reached it)"
-        lines.append(
-            f"| {s['scope']} | {s['n_configs']} | {_fmt(s['cv_r2'])} [{_fmt(s['cv_r2_low'])}, {_fmt(s['cv_r2_high'])}] "
-            f"| {perm} | {_fmt(s['r2_ceiling'])} | {'**yes**' if s['informative'] else 'no'} |"
-        )
+    lines += [_informative_row(s) for s in result["scopes"]]
+    if result.get("j_target_scopes"):
+        lines += [
+            "",
+            "With the return in the other engine (J_target, higher is better) as the target instead:",
+            "",
+            "| scope | configurations | CV R^2 [95%] | permutation p | ceiling (ICC) | informative |",
+            "|---|---:|---:|---:|---:|---|",
+        ]
+        lines += [_informative_row(s) for s in result["j_target_scopes"]]
     lines += [
         "",
         "## Which hyperparameters beat their nulls",
@@ -381,7 +458,32 @@ def markdown(result: dict[str, Any]) -> str:
                     + f", at **{sizing['cost_cpu_h']:.0f} core-hours** by `shaprl plan`."
                 )
             else:
-                lines.append(f"`shaprl size` finds no size within its grid that reaches its targets: {r['why']}")
+                lines.append(f"`shaprl size` finds no size within its grid that reaches its targets: {r['why']}.")
+                big = sizing.get("largest")
+                if big:
+                    chance = big.get("informative")
+                    lines.append(
+                        f"\nThe largest it tried, {big['configs']} configurations x {big['seeds']} seeds per cell "
+                        f"({big['trials']:,} trials), would cost **{big['cost_cpu_h']:.0f} core-hours** "
+                        "by `shaprl plan`"
+                        + (
+                            f", and its predicted chance of an informative scope there is {chance:.2f}"
+                            if chance is not None
+                            else ""
+                        )
+                        + ". Where the rows carry no signal, agreement with their own ranking cannot grow with size: "
+                        "these rows cannot size a study that would find one."
+                    )
+            prior = result.get("prior")
+            if prior:
+                b, a = prior["below"], prior["above"]
+                lines.append(
+                    f"\nSized on the paper's published Hopper rows instead (`analysis/results/twin_pilot_sizing.md`), "
+                    f"PPO's chance of an informative scope at {prior['configs']} configurations x {prior['seeds']} "
+                    f"seeds per cell lay between {_interval(b)} ({b['configs']} configurations) and {_interval(a)} "
+                    f"({a['configs']}): on the paper's simulator pair the gap carries configuration signal that "
+                    "this twin's did not show at this size."
+                )
     lines += ["", "Regenerate: `python analysis/twin_pilot.py report` (after `collect`)."]
     return "\n".join(lines) + "\n"
 
