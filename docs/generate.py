@@ -288,10 +288,28 @@ def core_hours_summary() -> str:
     return data["summary"] if data is not None else "Not measured yet: `python benchmarks/bench_core_hours.py`."
 
 
+def paper_projection() -> tuple[dict[str, float], dict[str, dict[str, float]]]:
+    """The ``paper`` study's core-hours with each backend by ``shaprl plan``'s cost model (one trial
+    a core), in all and per algorithm: the same rates.json every estimate reads, so the projection
+    moves with the rates it is made from."""
+    from shaprl_ray.study.cost import estimate
+    from shaprl_ray.study.study import parse_study
+
+    hours: dict[str, float] = {}
+    per: dict[str, dict[str, float]] = {}
+    for backend in ("sb3", "sbx"):
+        cost = estimate(parse_study({"preset": "paper", "backend": backend}), cores=1)
+        hours[backend] = cost.cpu_h
+        for cell in cost.cells:
+            per.setdefault(cell.algorithm, {}).setdefault(backend, 0.0)
+            per[cell.algorithm][backend] += cell.cpu_h
+    return hours, per
+
+
 def _backends(d: dict[str, Any]) -> list[str]:
     g = d["figures"]["goals"]
     ratios = ", ".join(f"{a} {v['ratio_min']:.2f}-{v['ratio_max']:.2f}x" for a, v in g.items())
-    hours = d["figures"]["paper_core_hours"]
+    hours, _ = paper_projection()
     return [
         "SBX's train steps per CPU second / SB3's (`backend = \"sbx\"`)",
         ">= 2.0x SAC, DDPG; >= 1.2x PPO, A2C (or why not)",
@@ -344,11 +362,11 @@ def backends() -> str:
             f"(the environment, the policy's call per step, the buffers) {per_step('sb3', 'rest'):,.0f} and "
             f"{per_step('sbx', 'rest'):,.0f}."
         )
-    hours = f["paper_core_hours"]
-    per = f["paper_core_hours_per_algorithm"]
+    hours, per = paper_projection()
     lines += [
         "",
-        f"Projected `paper` study (core_hours.json's SB3 rates, each cell's ratio, SBX's compilation per trial): "
+        "Projected `paper` study by `shaprl plan` (rates.json: core_hours.json's SB3 rates, SBX's as those times "
+        "each cell's ratio here, plus its compilation per trial): "
         f"**{hours['sb3']:,.0f} core-hours with SB3, {hours['sbx']:,.0f} with SBX** ("
         + ", ".join(f"{a} {v['sb3']:,.0f} -> {v['sbx']:,.0f}" for a, v in per.items())
         + ").",
@@ -729,7 +747,8 @@ def cluster_cost() -> str:
     return "\n".join(
         [
             f"- The `paper` study is **{core_hours:,.0f} core-hours** (`benchmarks/results/core_hours.json`, "
-            "measured on a 2-core Xeon without SMT: one trial per physical core).",
+            f"measured on a 2-core {data['machine'].get('cpu_model') or 'machine'}, one trial a core; the figure "
+            "moves with the CPU it is measured on).",
             f"- A `{kind}` worker runs {vcpus} trials at once on {vcpus} vCPUs, which are {vcpus // 2} physical cores "
             "with two hyperthreads each. If a hyperthread were as fast as a core: "
             f"{core_hours:,.0f} / {vcpus} = **{best:,.0f} worker-hours**; if two trials on one core ran no faster than "
