@@ -45,6 +45,8 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+import pandas as pd
+
 from shaprl_ray.common import markdown_table
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -152,14 +154,16 @@ def _interval(p: dict[str, Any]) -> str:
 
 
 def _checkpoint_overhead(every: Any) -> dict[str, float]:
-    """The checkpoints' extra CPU: the earlier budgets' evaluations over the rest of each trial's CPU
-    (the final evaluation is a trial's in any case), overall and its quartiles over trials."""
-    final = every[every["budget"] == every["train_steps"]].set_index("trial_id")["cpu_s"]
-    extra = every[every["budget"] < every["train_steps"]].groupby("trial_id")["eval_cpu_s"].sum()
-    extra = extra.reindex(final.index, fill_value=0.0)
-    per_trial = extra / (final - extra)
+    """The checkpoints' extra CPU, each trial's by ``benchmarks/bench_checkpoints.py``'s
+    :func:`overhead_of` (the earlier budgets' evaluations over the rest of its CPU): overall, and its
+    quartiles over trials."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from bench_checkpoints import overhead_of
+
+    trials = [overhead_of(rows) for _, rows in every.groupby("trial_id")]
+    per_trial = pd.Series([t["overhead"] for t in trials])
     return {
-        "share": float(extra.sum() / (final.sum() - extra.sum())),
+        "share": sum(t["extra_cpu_s"] for t in trials) / sum(t["base_cpu_s"] for t in trials),
         "median": float(per_trial.median()),
         "q25": float(per_trial.quantile(0.25)),
         "q75": float(per_trial.quantile(0.75)),
@@ -247,21 +251,19 @@ def _sizing(dataset: Path) -> dict[str, Any]:
         if points:
             largest = max(points, key=lambda p: (p["configs"], p["seeds"]))
             study = parse_study({"preset": PRESET, "configs": largest["configs"], "seeds": largest["seeds"]})
+            size = (largest["configs"], largest["seeds"])
+            chances = [
+                p["estimate"]
+                for sc in out["record"]["scopes"]
+                for p in sc["curves"].get("informative", [])
+                if (p["configs"], p["seeds"]) == size and p["estimate"] is not None
+            ]
             out["largest"] = {
-                "configs": largest["configs"],
-                "seeds": largest["seeds"],
+                "configs": size[0],
+                "seeds": size[1],
                 "trials": study.n_trials,
                 "cost_cpu_h": estimate(study).cpu_h,
-                "informative": max(
-                    (
-                        p["estimate"]
-                        for sc in out["record"]["scopes"]
-                        for p in sc["curves"].get("informative", [])
-                        if (p["configs"], p["seeds"]) == (largest["configs"], largest["seeds"])
-                        and p["estimate"] is not None
-                    ),
-                    default=None,
-                ),
+                "informative": max(chances, default=None),
             }
     return out
 

@@ -21,6 +21,9 @@ def test_the_checkpoints_overhead_is_the_earlier_evaluations_over_the_rest_of_ea
             "train_steps": [100, 100, 100],
             "cpu_s": [40.0, 110.0, 50.0],
             "eval_cpu_s": [10.0, 10.0, 5.0],
+            "eval_episodes": [1, 1, 1],
+            "ep_len_source": [10.0, 10.0, 10.0],
+            "ep_len_target": [10.0, 10.0, 10.0],
         }
     )
     o = PILOT["_checkpoint_overhead"](every)

@@ -469,7 +469,7 @@ def _in_parallel(tasks: list[str], budget: Budget, seed: int, workers: int) -> d
         out: dict[str, Any] = {}
         for task in tasks:
             sheet, _ = physics[task].result()
-            runs = {(s, k): trainings[(t, s, k)].result() for (t, s, k) in trainings if t == task}
+            runs = {(s, k): trainings[(task, s, k)].result() for s in ENGINES for k in range(budget.transfer_seeds)}
             sheet["transfer"] = transfer_table(
                 {key: returns for key, (returns, _) in runs.items()}, budget.transfer_seeds
             )
