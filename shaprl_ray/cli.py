@@ -243,9 +243,7 @@ def _twins(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ppo-steps", type=int, default=None, help="PPO training steps per engine (default: 100,000)")
     p.add_argument("--fast", action="store_true", help="a smoke test: a few hundred steps of everything")
     p.add_argument("--merge", action="store_true", help="keep the other tasks of the sheet in --out (measured alike)")
-    p.add_argument(
-        "--workers", type=int, default=1, help="processes measuring at once, a core each (default: %(default)s)"
-    )
+    p.add_argument("--workers", type=int, default=1, help="processes measuring at once, a core each")
 
 
 def _demo(p: argparse.ArgumentParser) -> None:
@@ -285,9 +283,7 @@ def _report(p: argparse.ArgumentParser) -> None:
 
 def _plan(p: argparse.ArgumentParser) -> None:
     p.add_argument("study", help="a preset (docs/studies.md lists them) or a .toml/.yaml study file")
-    p.add_argument(
-        "--cores", type=_positive, default=None, help="also the wall time on this many cores (default: this machine's)"
-    )
+    p.add_argument("--cores", type=_positive, help="also the wall time on this many cores (default: this machine's)")
 
 
 def _size(p: argparse.ArgumentParser) -> None:
@@ -327,9 +323,7 @@ def _validate(p: argparse.ArgumentParser) -> None:
     p.add_argument("analysis", help="analysis folder (holds summary.json)")
     p.add_argument("--out", required=True, help="output folder for the validation trials and report")
     p.add_argument("--seeds", type=int, default=3, help="seeds K, the same for every configuration of a context")
-    p.add_argument(
-        "--random", type=int, default=10, help="random configs R per algorithm x context (default: %(default)s)"
-    )
+    p.add_argument("--random", type=int, default=10, help="random configs R per algorithm x context")
     p.add_argument("--train-steps", type=int, help="training budget (default: the analysed study's)")
     p.add_argument("--eval-episodes", type=int, help="evaluation episodes (default: the analysed study's)")
     p.add_argument("--target", choices=list(TARGETS), help="default: the analysis's target")
