@@ -30,6 +30,7 @@ directly, median and quartiles per algorithm x task x direction. Usage::
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -39,7 +40,7 @@ import numpy as np
 import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine_info, write_result
+from _common import RESULTS, machine_info, write_result
 
 from shaprl_ray.common import markdown_table
 from shaprl_ray.store.results import read_results
@@ -160,10 +161,18 @@ def main() -> None:
     parser.add_argument("--off-policy-steps", type=int, default=2_000, help="DDPG's and SAC's budget (steps)")
     parser.add_argument("--episodes", type=int, default=10, help="evaluation episodes per engine (the default)")
     parser.add_argument("--folder", action="append", default=[], help="a finished study folder with checkpoints")
-    parser.add_argument("--no-grid", action="store_true", help="only the folders")
+    parser.add_argument("--no-grid", action="store_true", help="only the folders; the stored grid is kept")
     args = parser.parse_args()
     machine = machine_info()
-    cells = [] if args.no_grid else run_grid(args.on_policy_steps, args.off_policy_steps, args.episodes)
+    if args.no_grid:
+        stored = RESULTS / "checkpoints.json"
+        if not stored.is_file():
+            parser.error(f"--no-grid keeps the stored grid, and {stored} has none: run without it once")
+        # The grid's cells keep the machine they were measured on; the folders' rows carry their own.
+        previous = json.loads(stored.read_text())
+        cells, machine = previous["cells"], previous["machine"]
+    else:
+        cells = run_grid(args.on_policy_steps, args.off_policy_steps, args.episodes)
     studies = [s for folder in args.folder for s in from_folder(folder)]
     print(grid_table(cells))
     if studies:
