@@ -172,21 +172,19 @@ def _checkpoint_overhead(every: Any) -> dict[str, float]:
 
 
 def _measured(frame: Any) -> dict[str, Any]:
-    from shaprl_ray.study.cost import estimate
+    from shaprl_ray.study.cost import estimate, measured
     from shaprl_ray.study.study import load_study
 
     study = load_study(PRESET)
-    forecast = estimate(study)
-    done = frame[frame["status"].isin(["ok", "failed"])]
-    cpu_h = float(done["cpu_s"].sum()) / 3600
-    finished = estimate(study, trials=done[["algorithm", "task", "direction"]].to_dict("records")).cpu_h
+    cpu_h, trials, priced = measured(study, frame.to_dict("records"))
+    finished = priced.cpu_h
     return {
         "planned": study.n_trials,
-        "finished": len(done),
-        "ok": int((done["status"] == "ok").sum()),
-        "failed": int((done["status"] == "failed").sum()),
+        "finished": trials,
+        "ok": int((frame["status"] == "ok").sum()),
+        "failed": int((frame["status"] == "failed").sum()),
         "measured_cpu_h": cpu_h,
-        "estimated_cpu_h": forecast.cpu_h,
+        "estimated_cpu_h": estimate(study).cpu_h,
         "estimated_cpu_h_finished": finished,
         "ratio": cpu_h / finished if finished else None,
     }

@@ -27,17 +27,8 @@ from _common import machine_info, write_result
 
 from shaprl_ray.common import markdown_table
 from shaprl_ray.store.results import ResultStore, read_results
-from shaprl_ray.study.cost import estimate
+from shaprl_ray.study.cost import estimate, measured
 from shaprl_ray.study.study import Study, load_study, stored_study
-
-
-def _finished(rows: Any) -> Any:
-    """The final rows of the trials that ran to an end (ok or failed; a lost trial has no CPU figure)."""
-    return rows[rows["status"].isin(["ok", "failed"])]
-
-
-def _measured_cpu_h(done: Any) -> tuple[float, int]:
-    return float(done["cpu_s"].sum()) / 3600, len(done)
 
 
 def run_preset(name: str, runs: Path) -> dict[str, Any]:
@@ -50,7 +41,7 @@ def run_preset(name: str, runs: Path) -> dict[str, Any]:
     start = time.perf_counter()
     summary = sweep(study, out, RunOptions(progress="off"))
     wall = time.perf_counter() - start
-    cpu_h, trials = _measured_cpu_h(_finished(read_results(out)))
+    cpu_h, trials, _ = measured(study, read_results(out).to_dict("records"))
     return {**_compare(name, study, forecast, cpu_h, trials, wall, summary.ok, summary.failed), "folder": str(out)}
 
 
@@ -61,16 +52,12 @@ def from_folder(folder: str) -> dict[str, Any]:
         raise SystemExit(f"{folder}: no study.toml")
     study = stored_study(text, folder)
     rows = read_results(folder)
-    done = _finished(rows)
-    cpu_h, trials = _measured_cpu_h(done)
+    cpu_h, trials, priced = measured(study, rows.to_dict("records"))
     statuses = rows["status"]
-    # An unfinished study (one still running, or stopped) is priced on the trials it has measured,
-    # cell by cell, so that measured / estimated compares the same trials.
-    finished = done[["algorithm", "task", "direction"]].to_dict("records")
     return _compare(
         folder,
         study,
-        estimate(study, trials=finished if trials < study.n_trials else None),
+        priced,
         cpu_h,
         trials,
         None,

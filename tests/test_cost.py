@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from shaprl_ray.study.cost import estimate, load_rates, schedule
+from shaprl_ray.study.cost import estimate, load_rates, measured, schedule
 from shaprl_ray.study.plan import build_plan
 from shaprl_ray.study.study import load_study, parse_study
 from shaprl_ray.vocab import engines_of
@@ -98,6 +98,18 @@ def test_a_resumed_run_is_priced_for_the_trials_it_has_left() -> None:
     rows = build_plan(study)
     left = estimate(study, cores=2, trials=rows[:10])
     assert left.trials == 10 and left.cpu_h < estimate(study, cores=2).cpu_h / 5
+
+
+def test_measured_rows_are_compared_with_the_estimate_of_the_trials_that_finished() -> None:
+    study = load_study("laptop")
+    plan = build_plan(study)
+    rows = [
+        {**r, "status": s, "cpu_s": c}
+        for r, s, c in zip(plan[:3], ["ok", "failed", "lost"], [60.0, 30.0, None], strict=True)
+    ]
+    cpu_h, trials, priced = measured(study, rows)
+    assert (cpu_h, trials) == (90 / 3600, 2)  # the lost trial measured nothing and is not priced either
+    assert priced.cpu_h == pytest.approx(estimate(study, trials=plan[:2]).cpu_h)
 
 
 def _plan(*args: str) -> subprocess.CompletedProcess:

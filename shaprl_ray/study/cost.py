@@ -281,6 +281,22 @@ def estimate(
     return Estimate(study.name, cells, unpriced, cores, slots, wall, at_most * cpu_ratio, speed, rates)
 
 
+#: The statuses of a trial that ran to an end and measured its CPU (a lost trial has no figure).
+FINISHED = ("ok", "failed")
+
+
+def measured(study: Study, rows: Sequence[Mapping[str, Any]]) -> tuple[float, int, Estimate]:
+    """(measured core-hours, finished trials, the estimate of those same trials) of ``study``'s
+    final rows: an unfinished study is compared cell by cell on the trials it has measured.
+
+    :param rows: one record per trial with ``status``, ``cpu_s`` (CPU seconds), ``algorithm``,
+        ``task`` and ``direction``
+    """
+    done = [r for r in rows if r["status"] in FINISHED]
+    cpu_h = sum(float(r["cpu_s"] or 0.0) for r in done) / 3600
+    return cpu_h, len(done), estimate(study, trials=done)
+
+
 def available_cores() -> int:
     """The cores this process may run on."""
     import os
