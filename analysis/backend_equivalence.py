@@ -134,9 +134,10 @@ def run(out: Path, workers: int, worker: int | None) -> int:
             continue
         (result,) = run_trial(row, threads=1, backend=backend)  # no checkpoints: the final row only
         store.write_row(result)
+        returns = " ".join(f"{m} {result[m]:.1f}" for m in ("j_source", "j_target") if result.get(m) is not None)
         print(
-            f"{backend} {row['trial_id']}: {result['status']} J_source {result.get('j_source')} "
-            f"J_target {result.get('j_target')} ({result['wall_s']:.0f} s wall, {result['cpu_s']:.0f} s CPU)",
+            f"{backend} {row['trial_id']}: {result['status']} {returns} "
+            f"({result['wall_s']:.0f} s wall, {result['cpu_s']:.0f} s CPU)",
             flush=True,
         )
     return 0
@@ -213,20 +214,40 @@ def _cell(a: np.ndarray, b: np.ndarray) -> dict[str, Any]:
 
 
 def _tost(cells: list[dict[str, Any]]) -> dict[str, Any] | None:
-    """Fixed-effect mean of the cells' standardised differences, its 95% interval, and TOST at the
-    margin, over the cells with two seeds a side at least; None without such a cell."""
+    """Fixed-effect mean of the cells' standardised differences, its 95% interval, TOST at the margin,
+    Cochran's Q of the cells' disagreement, and the design's power: the chance TOST finds two identical
+    learners equivalent at this standard error. Over the cells with two seeds a side at least; None
+    without such a cell."""
     cells = [c for c in cells if c["std_diff"] is not None]
     if not cells:
         return None
-    g = float(np.mean([c["std_diff"] for c in cells]))
-    se = math.sqrt(sum(c["std_diff_var"] for c in cells)) / len(cells)
-    p = max(stats.norm.sf((g + MARGIN_SD) / se), stats.norm.cdf((g - MARGIN_SD) / se))
+    g = np.array([c["std_diff"] for c in cells])
+    var = np.array([c["std_diff_var"] for c in cells])
+    mean = float(g.mean())
+    se = math.sqrt(var.sum()) / len(cells)
+    p = max(stats.norm.sf((mean + MARGIN_SD) / se), stats.norm.cdf((mean - MARGIN_SD) / se))
+    low, high = mean - 1.96 * se, mean + 1.96 * se
+    # A mean near 0 from cells that differ both ways is no equivalence: Q tests the cells against one
+    # common difference (chi-squared with cells - 1 degrees of freedom).
+    weights = 1 / var
+    q = float(np.sum(weights * (g - np.sum(weights * g) / weights.sum()) ** 2))
+    q_p = float(stats.chi2.sf(q, len(cells) - 1)) if len(cells) > 1 else 1.0
+    reach = MARGIN_SD / se - stats.norm.ppf(0.95)
+    power = float(max(2 * stats.norm.cdf(reach) - 1, 0.0))
+    equivalent = bool(p < 0.05 and q_p >= 0.05)
+    verdict = "equivalent" if equivalent else ("different" if low > 0 or high < 0 else "inconclusive")
+    if p < 0.05 and q_p < 0.05:
+        verdict = "cells disagree"
     return {
         "cells": len(cells),
-        "std_diff": g,
-        "ci95": [g - 1.96 * se, g + 1.96 * se],
+        "std_diff": mean,
+        "ci95": [low, high],
         "tost_p": float(p),
-        "equivalent": bool(p < 0.05),
+        "q": q,
+        "q_p": q_p,
+        "power": power,
+        "equivalent": equivalent,
+        "verdict": verdict,
     }
 
 
@@ -248,6 +269,9 @@ def report() -> dict[str, Any]:
         for algorithm in CONFIGS
         if any(key.startswith(f"{algorithm}/") for key in cells)
     }
+    # All algorithms' cells as one: four times the cells, so the power a single algorithm lacks, with
+    # Q to say whether one algorithm's cells stand apart from the rest.
+    pooled = {m: _tost([c[m] for c in cells.values()]) for m in METRICS}
     counts = frame.groupby("backend")["status"].value_counts().unstack(fill_value=0).to_dict("index")
     data = {
         "design": {
@@ -266,6 +290,7 @@ def report() -> dict[str, Any]:
         },
         "cells": cells,
         "verdicts": verdicts,
+        "pooled": pooled,
     }
     RESULT.with_suffix(".json").write_text(json.dumps(data, indent=1) + "\n")
     RESULT.with_suffix(".md").write_text(markdown(data))
@@ -274,6 +299,78 @@ def report() -> dict[str, Any]:
 
 def _f(x: float) -> str:
     return f"{x:,.0f}" if abs(x) >= 100 else f"{x:,.1f}"
+
+
+def _verdict(t: dict[str, Any] | None) -> str:
+    """One table cell: the pooled difference, its interval, TOST's and Q's p, and the word."""
+    if t is None:
+        return "- (no cell with 2 seeds a side yet)"
+    word = {"equivalent": "**equivalent**", "different": "**different**"}.get(t["verdict"], t["verdict"])
+    interval = f"[{t['ci95'][0]:+.2f}, {t['ci95'][1]:+.2f}]"
+    return f"{t['std_diff']:+.2f} {interval}, TOST p {t['tost_p']:.3f}, Q p {t['q_p']:.2f}: {word}"
+
+
+def seeds_for_power(cells: int, power: float = 0.8) -> int:
+    """Seeds per backend and cell at which TOST over ``cells`` cells finds two identical learners
+    equivalent with probability ``power``: the pooled mean's standard error sqrt(2 / (seeds x cells))
+    (each cell's standardised difference has variance ~2 / seeds) must be at most the margin over
+    z_0.95 + z_((1 + power) / 2)."""
+    z = stats.norm.ppf(0.95) + stats.norm.ppf((1 + power) / 2)
+    return math.ceil(2 * (z / MARGIN_SD) ** 2 / cells)
+
+
+def _verdicts_of(algorithm: str, verdicts: dict[str, str]) -> str:
+    """``PPO inconclusive in all three`` or ``PPO: j_source different, gap inconclusive``."""
+    if len(verdicts) == len(METRICS) and len(set(verdicts.values())) == 1:
+        return f"{algorithm} {next(iter(verdicts.values()))} in all three"
+    return f"{algorithm}: {', '.join(f'{m} {w}' for m, w in verdicts.items())}"
+
+
+def _conclusion(data: dict[str, Any]) -> list[str]:
+    """What the verdicts mean for a study that chooses ``backend = "sbx"``, with the design's power."""
+    verdicts = {a: {m: t for m, t in v.items() if t is not None} for a, v in data["verdicts"].items()}
+    powers = ", ".join(f"{a} {v['j_source']['power']:.0%}" for a, v in verdicts.items() if "j_source" in v)
+    lines = (
+        []
+        if not powers
+        else [
+            "Equivalent: TOST p < 0.05 and the cells agree (Cochran's Q p >= 0.05); different: the interval excludes "
+            "0; inconclusive: neither, which is not evidence of a difference. TOST's power at this design, the "
+            f"chance it calls two identical learners equivalent (J_source): {powers}, all four pooled "
+            f"{data['pooled']['j_source']['power']:.0%}; 80% power for one algorithm at this margin needs "
+            f"{seeds_for_power(len(CONFIGS['PPO']) * len(TASKS))} seeds per backend and cell.",
+            "",
+        ]
+    )
+    same = [a for a, v in verdicts.items() if len(v) == len(METRICS) and all(t["equivalent"] for t in v.values())]
+    other = {a: {m: t["verdict"] for m, t in v.items() if not t["equivalent"]} for a, v in verdicts.items()}
+    other = {a: v for a, v in other.items() if v}
+    provisional = sum(sum(c.values()) for c in data["rows"].values()) < data["design"]["planned_trials"]
+    text = ["**What it means for a study**" + (" (provisional: the design is not complete)." if provisional else ".")]
+    if same:
+        text.append(
+            f"SBX's {', '.join(same)} train policies equivalent to SB3's at this margin, in both engines "
+            "and in the gap."
+        )
+    pooled = {m: t for m, t in data["pooled"].items() if t is not None}
+    if pooled and all(t["equivalent"] for t in pooled.values()):
+        text.append(
+            f"Over all {pooled['j_source']['cells']} cells, SBX's results are equivalent to SB3's at this margin "
+            "in J_source, J_target and the gap, and the cells agree (Q): no algorithm's cells stand apart."
+        )
+    elif pooled:
+        named = ", ".join(f"{m} {t['verdict']}" for m, t in pooled.items() if not t["equivalent"])
+        text.append(f"All four pooled: not shown equivalent ({named}).")
+    if other:
+        named = "; ".join(_verdicts_of(a, v) for a, v in other.items())
+        text.append(
+            f'Not shown equivalent ({named}). For these, `backend = "sbx"` stays opt-in and is not a '
+            "stand-in for SB3: its rows answer their own study, and the analysis pools them with SB3's "
+            "only under `--pool backend`."
+        )
+    if not same and not other:
+        text.append("No algorithm has a cell with two seeds a side yet.")
+    return [*lines, " ".join(text), ""]
 
 
 def markdown(data: dict[str, Any]) -> str:
@@ -291,22 +388,21 @@ def markdown(data: dict[str, Any]) -> str:
         "",
         "Per algorithm, the six cells (2 tasks x 3 configurations) pooled as standardised differences SBX - SB3 "
         "(in seed standard deviations), with the 95% interval and TOST at a margin of "
-        f"+-{d['margin_sd']} seed standard deviations (equivalent: p < 0.05):",
+        f"+-{d['margin_sd']} seed standard deviations: less than the standard error the paper's 3 seeds leave on "
+        "each configuration's mean (1/sqrt(3) = 0.58 of one), so a backend inside it moves a result less than "
+        "reseeding already does.",
         "",
         "| algorithm | cells | J_source | J_target | gap |",
         "|---|---:|---|---|---|",
     ]
     for algorithm, v in data["verdicts"].items():
-
-        def verdict(t: dict[str, Any] | None) -> str:
-            if t is None:
-                return "- (no cell with 2 seeds a side yet)"
-            word = "**equivalent**" if t["equivalent"] else "not shown equivalent"
-            interval = f"[{t['ci95'][0]:+.2f}, {t['ci95'][1]:+.2f}]"
-            return f"{t['std_diff']:+.2f} {interval}, TOST p = {t['tost_p']:.3f}: {word}"
-
         n = v["j_source"]["cells"] if v["j_source"] else 0
-        lines.append(f"| {algorithm} | {n} | " + " | ".join(verdict(v[m]) for m in METRICS) + " |")
+        lines.append(f"| {algorithm} | {n} | " + " | ".join(_verdict(v[m]) for m in METRICS) + " |")
+    pooled = data["pooled"]
+    if pooled["j_source"] is not None:
+        row = " | ".join(_verdict(pooled[m]) for m in METRICS)
+        lines.append(f"| all four, pooled | {pooled['j_source']['cells']} | {row} |")
+    lines += ["", *_conclusion(data)]
     lines += [
         "",
         "Per cell, each backend's mean over its seeds and the difference SBX - SB3 with its 95% Welch interval "
