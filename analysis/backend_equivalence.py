@@ -346,7 +346,7 @@ def _conclusion(data: dict[str, Any]) -> list[str]:
     other = {a: {m: t["verdict"] for m, t in v.items() if not t["equivalent"]} for a, v in verdicts.items()}
     other = {a: v for a, v in other.items() if v}
     provisional = sum(sum(c.values()) for c in data["rows"].values()) < data["design"]["planned_trials"]
-    text = ["**What it means for a study**" + (" (provisional: the design is not complete)." if provisional else ".")]
+    text = ["**What it means for a study" + (" (provisional: the design is not complete).**" if provisional else ".**")]
     if same:
         text.append(
             f"SBX's {', '.join(same)} train policies equivalent to SB3's at this margin, in both engines "
@@ -354,9 +354,15 @@ def _conclusion(data: dict[str, Any]) -> list[str]:
         )
     pooled = {m: t for m, t in data["pooled"].items() if t is not None}
     if pooled and all(t["equivalent"] for t in pooled.values()):
+        q = ", ".join(f"{t['q_p']:.2f}" for t in pooled.values())
+        a, m, t = max(
+            ((a, m, t) for a, v in verdicts.items() for m, t in v.items()), key=lambda x: abs(x[2]["std_diff"])
+        )
         text.append(
             f"Over all {pooled['j_source']['cells']} cells, SBX's results are equivalent to SB3's at this margin "
-            "in J_source, J_target and the gap, and the cells agree (Q): no algorithm's cells stand apart."
+            f"in J_source, J_target and the gap, and Cochran's Q finds no cells standing apart (p {q}). Per "
+            f"algorithm the design cannot tell: the largest shift is {a}'s {m}, {t['std_diff']:+.2f} "
+            f"[{t['ci95'][0]:+.2f}, {t['ci95'][1]:+.2f}] seed standard deviations."
         )
     elif pooled:
         named = ", ".join(f"{m} {t['verdict']}" for m, t in pooled.items() if not t["equivalent"])
