@@ -28,7 +28,10 @@ it pools the six cells as standardised differences (each cell's difference over 
 standard deviation, a fixed-effect mean with Hedges' variances) and runs TOST at a margin of
 **0.5 seed standard deviations**: less than the standard error of the 3-seed mean the paper study
 puts on each configuration (1/sqrt(3) = 0.58 of one), so a backend inside it moves a result less
-than reseeding already does. With 5 seeds per cell a single cell can only show equivalence at
+than reseeding already does. Cochran's Q tests the cells against one common difference, so a mean
+near 0 from cells that differ both ways is not called equivalent; each verdict carries TOST's power
+at its standard error (:func:`seeds_for_power` says how many seeds 80% would need), and a last row
+pools all four algorithms' cells. With 5 seeds per cell a single cell can only show equivalence at
 ~1.2 standard deviations, so the per-cell rows give the interval and no verdict.
 """
 
