@@ -27,6 +27,7 @@ Name                        Meaning
 :meth:`Range.declared`      the range a study's ``[space.<ALGO>]`` declares for an algorithm beyond Table 1
 :data:`ROW_KINDS`           the dataset's ``row_kind``: a sampled study trial or a validation one
 :data:`STATUSES`            the dataset's ``status`` of a trial
+:data:`FINISHED`            the statuses of a trial that ran to an end (its row is final)
 :data:`ERROR_KINDS`         why a trial has no measurement: its own failure, or the infrastructure's
 :data:`SCOPE_TYPES`         what one surrogate is fitted on: all rows, one algorithm, one context
 :data:`GOALS`               what a selection looks for: the best or the worst configuration
@@ -112,6 +113,8 @@ ROW_KINDS = ("study", "validation")
 #: data; ``lost``: the infrastructure lost it (its worker or node died, its row could not be
 #: written) after every retry, which is not data (a rerun, or ``shaprl sweep --retry-lost``, trains it).
 STATUSES = ("ok", "failed", "lost")
+#: The statuses of a trial that ran to an end: its row is final (never trained again) and carries its CPU.
+FINISHED = ("ok", "failed")
 #: The dataset's ``error_kind``: null for an ``ok`` row, ``trial`` for a ``failed`` one, and for a
 #: ``lost`` one what lost it: ``worker_died`` (its worker process died or was killed), ``node_died``
 #: (its node went away), ``oom`` (Ray's memory monitor killed it), ``preempted`` (its node was

@@ -110,6 +110,8 @@ def test_measured_rows_are_compared_with_the_estimate_of_the_trials_that_finishe
     cpu_h, trials, priced = measured(study, rows)
     assert (cpu_h, trials) == (90 / 3600, 2)  # the lost trial measured nothing and is not priced either
     assert priced.cpu_h == pytest.approx(estimate(study, trials=plan[:2]).cpu_h)
+    # a finished row without a CPU figure (NaN from a DataFrame's records) adds none, as a column sum skips it
+    assert measured(study, [*rows, {**plan[3], "status": "ok", "cpu_s": float("nan")}])[:2] == (90 / 3600, 3)
 
 
 def _plan(*args: str) -> subprocess.CompletedProcess:

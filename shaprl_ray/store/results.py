@@ -63,6 +63,7 @@ from shaprl_ray.store.schema import (
     validate_rows,
 )
 from shaprl_ray.store.trust import model_fields
+from shaprl_ray.vocab import FINISHED
 
 logger = logging.getLogger(__name__)
 
@@ -392,7 +393,7 @@ class ResultStore:
         with self._row_guard(trial_id):
             if self.exists(path):
                 status = self.row_status(trial_id)
-                if status in ("ok", "failed"):
+                if status in FINISHED:
                     return False
                 if status is None:  # unreadable: keep it as evidence, as the inventory would
                     self._quarantine_if_unusable(path)

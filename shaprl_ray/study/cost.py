@@ -46,7 +46,7 @@ from importlib import resources
 from typing import Any
 
 from shaprl_ray.study.study import Study
-from shaprl_ray.vocab import TESTBEDS, builtin_testbed, sides_of
+from shaprl_ray.vocab import FINISHED, TESTBEDS, builtin_testbed, sides_of
 
 #: S(theta)'s episodes per trial, in units of ``[sensitivity] episodes``: the unperturbed physics
 #: and each of the three physics parameters scaled up and down.
@@ -281,10 +281,6 @@ def estimate(
     return Estimate(study.name, cells, unpriced, cores, slots, wall, at_most * cpu_ratio, speed, rates)
 
 
-#: The statuses of a trial that ran to an end and measured its CPU (a lost trial has no figure).
-FINISHED = ("ok", "failed")
-
-
 def measured(study: Study, rows: Sequence[Mapping[str, Any]]) -> tuple[float, int, Estimate]:
     """(measured core-hours, finished trials, the estimate of those same trials) of ``study``'s
     final rows: an unfinished study is compared cell by cell on the trials it has measured.
@@ -293,7 +289,8 @@ def measured(study: Study, rows: Sequence[Mapping[str, Any]]) -> tuple[float, in
         ``task`` and ``direction``
     """
     done = [r for r in rows if r["status"] in FINISHED]
-    cpu_h = sum(float(r["cpu_s"] or 0.0) for r in done) / 3600
+    # A missing figure (None, or NaN from a DataFrame's records) counts as none, as a column sum skips it.
+    cpu_h = sum(float(r["cpu_s"]) for r in done if r["cpu_s"] is not None and r["cpu_s"] == r["cpu_s"]) / 3600
     return cpu_h, len(done), estimate(study, trials=done)
 
 

@@ -64,7 +64,7 @@ from shaprl_ray.training.lease import hold_folder
 from shaprl_ray.training.progress import Progress
 from shaprl_ray.training.tracking import TENSORBOARD_DIR, check_tracking, tune_callbacks
 from shaprl_ray.training.trial import PROVENANCE, run_trial
-from shaprl_ray.vocab import Testbed
+from shaprl_ray.vocab import FINISHED, Testbed
 
 logger = logging.getLogger(__name__)
 
@@ -204,7 +204,7 @@ def _train(
         tune.report({"status": UNSHARED, **node})
         return
     status = store.row_status(trial_id)
-    if status in ("ok", "failed"):  # a retried trial whose earlier attempt got as far as writing
+    if status in FINISHED:  # a retried trial whose earlier attempt got as far as writing
         logger.debug("trial %s already has a row; not training it again", trial_id)
         tune.report({"status": status, "skipped": True})
         return
@@ -525,7 +525,7 @@ def _trained_cpu_s(before: pa.Table, after: pa.Table) -> dict[str, float]:
             after.column("cpu_s").to_pylist(),
             strict=True,
         )
-        if status in ("ok", "failed") and (trial_id, status) not in old
+        if status in FINISHED and (trial_id, status) not in old
     }
 
 
